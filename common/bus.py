@@ -1,0 +1,241 @@
+"""The Zenoh bus: one session per process, typed publish/subscribe, latest values, liveliness.
+
+This module (and each service's ``node.py`` through it) is the only code that touches Zenoh.
+
+    bus = Bus(BusConfig.from_section(cfg["bus"]), service="planner", instance="r1")
+    bus.publish(keys.robot_cmd_vel, Twist(stamp=t, v=0.2, w=0.0))
+    bus.subscribe(keys.robot_scan, on_raw)       # on_raw(key, payload_bytes) runs in Zenoh's thread:
+                                                 # only enqueue there (see common.runtime.node)
+    maps = bus.get(keys.map, MapData)            # queryable -> list of replies
+    bus.serve_latest(keys.explorer_map)          # late joiners can `get` the last value we published
+    bus.close()
+
+Topology (DESIGN.md §4): a router per host, services connect to it as peers; multicast scouting
+off; loopback by default. TLS, user/password and access control come from a Zenoh json5 file given
+as ``bus.zenoh_config``, applied before our own settings.
+
+A payload that fails to decode is counted per key and logged at most once per second per key
+(`BadMessages`); callbacks never raise into Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import zenoh
+
+from common import codec
+from common.config import Param, declare
+from common.keys import Keys
+
+log = logging.getLogger("srs.bus")
+
+ENCODING = "application/x-msgpack"
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+BUS = declare("bus", [
+    Param("mode", "peer", "", ("peer", "client", "router"), "Zenoh session mode of each service"),
+    Param("connect", [DEFAULT_ROUTER], "", None, "endpoints to connect to (the host's router)"),
+    Param("listen", ["tcp/127.0.0.1:0"], "", None, "endpoints to listen on (loopback: nothing exposed by default)"),
+    Param("multicast_scouting", False, "", None, "discover peers by UDP multicast (off: explicit routers only)"),
+    Param("zenoh_config", "", "", None, "Zenoh json5 file applied first (TLS, user/password, access control)"),
+    Param("namespace", "srs", "", None, "key namespace, to run several systems on one network"),
+    Param("robot_id", "r1", "", None, "robot id used in keys"),
+    Param("human_id", "h1", "", None, "human id used in keys"),
+    Param("use_sim_time", True, "", None, "stamp with the simulator's clock instead of wall time"),
+    Param("query_timeout", 2.0, "s", (0.05, 60.0), "how long a query waits for replies"),
+])
+
+
+@dataclass
+class BusConfig:
+    mode: str = "peer"
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER])
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    multicast_scouting: bool = False
+    zenoh_config: str = ""
+    query_timeout: float = 2.0
+
+    @classmethod
+    def from_section(cls, section: dict[str, Any]) -> "BusConfig":
+        return cls(
+            mode=section["mode"],
+            connect=list(section["connect"]),
+            listen=list(section["listen"]),
+            multicast_scouting=section["multicast_scouting"],
+            zenoh_config=section["zenoh_config"],
+            query_timeout=section["query_timeout"],
+        )
+
+    def zenoh(self) -> zenoh.Config:
+        conf = zenoh.Config.from_file(self.zenoh_config) if self.zenoh_config else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        return conf
+
+
+def keys_from_section(section: dict[str, Any]) -> Keys:
+    return Keys(section["namespace"], section["robot_id"], section["human_id"])
+
+
+class BadMessages:
+    """Counts payloads that failed to decode, per key, and logs them at most once a second per key."""
+
+    def __init__(self, logger: logging.Logger = log, min_interval: float = 1.0):
+        self.counts: dict[str, int] = {}
+        self._last_log: dict[str, float] = {}
+        self._logger = logger
+        self._min_interval = min_interval
+        self._lock = threading.Lock()
+
+    def record(self, key: str, error: Exception) -> None:
+        with self._lock:
+            self.counts[key] = self.counts.get(key, 0) + 1
+            now = time.monotonic()
+            if now - self._last_log.get(key, -1e9) >= self._min_interval:
+                self._last_log[key] = now
+                self._logger.warning("bad message on %s (%d so far): %s", key, self.counts[key], error)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class Bus:
+    """One Zenoh session with the project's conventions."""
+
+    def __init__(self, config: BusConfig, service: str, instance: str, keys: Keys | None = None):
+        self.config = config
+        self.keys = keys or Keys()
+        self.session = zenoh.open(config.zenoh())
+        self.bad = BadMessages(logging.getLogger(f"srs.{service}"))
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._latest: dict[str, bytes] = {}
+        self._declared: list[Any] = []
+        self._lock = threading.Lock()
+        self._token = self.session.liveliness().declare_token(self.keys.alive(service, instance))
+
+    # --- publishing ---------------------------------------------------------------------------
+
+    def publish(self, key: str, msg: Any) -> None:
+        self.publish_bytes(key, codec.encode(msg))
+
+    def publish_bytes(self, key: str, payload: bytes) -> None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._publishers[key] = self.session.declare_publisher(key, encoding=zenoh.Encoding(ENCODING))
+        with self._lock:
+            if key in self._latest:
+                self._latest[key] = payload
+        pub.put(payload)
+
+    def serve_latest(self, key: str) -> None:
+        """Answer `get` on key with the last payload published on it (late joiners)."""
+        with self._lock:
+            if key in self._latest:
+                return
+            self._latest[key] = b""
+
+        def answer(query: zenoh.Query) -> None:
+            with self._lock:
+                payload = self._latest.get(key, b"")
+            if payload:
+                query.reply(key, payload, encoding=zenoh.Encoding(ENCODING))
+
+        self._declared.append(self.session.declare_queryable(key, answer))
+
+    # --- receiving ----------------------------------------------------------------------------
+
+    def subscribe(self, key: str, on_payload: Callable[[str, bytes], None]) -> None:
+        """Call on_payload(key, bytes) for every sample; it runs in Zenoh's thread: keep it tiny."""
+
+        def callback(sample: zenoh.Sample) -> None:
+            try:
+                on_payload(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception as exc:  # never raise into Zenoh
+                self.bad.record(str(sample.key_expr), exc)
+
+        self._declared.append(self.session.declare_subscriber(key, callback))
+
+    def subscribe_decoded(self, key: str, cls: type, on_msg: Callable[[str, Any], None]) -> None:
+        """Decode in the callback and call on_msg(key, msg); bad payloads are counted and dropped."""
+
+        def on_payload(k: str, payload: bytes) -> None:
+            try:
+                msg = codec.decode(payload, cls)
+            except codec.DecodeError as exc:
+                self.bad.record(k, exc)
+                return
+            on_msg(k, msg)
+
+        self.subscribe(key, on_payload)
+
+    def get(self, key: str, cls: type, request: Any = None, timeout: float | None = None) -> list[Any]:
+        """Query key; return the decoded replies (bad ones are counted and skipped)."""
+        payload = codec.encode(request) if request is not None else None
+        replies = self.session.get(key, payload=payload, timeout=timeout or self.config.query_timeout)
+        out = []
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                out.append(codec.decode(reply.ok.payload.to_bytes(), cls))
+            except codec.DecodeError as exc:
+                self.bad.record(str(reply.ok.key_expr), exc)
+        return out
+
+    def serve(self, key: str, handler: Callable[[bytes | None], bytes | None]) -> None:
+        """Answer queries on key with handler(request payload or None) -> reply payload (None: no reply)."""
+
+        def answer(query: zenoh.Query) -> None:
+            try:
+                request = query.payload.to_bytes() if query.payload is not None else None
+                reply = handler(request)
+            except Exception as exc:  # never raise into Zenoh
+                self.bad.record(key, exc)
+                return
+            if reply is not None:
+                query.reply(key, reply, encoding=zenoh.Encoding(ENCODING))
+
+        self._declared.append(self.session.declare_queryable(key, answer))
+
+    # --- liveliness ---------------------------------------------------------------------------
+
+    def alive(self, timeout: float = 1.0) -> list[str]:
+        """Keys of the liveliness tokens currently declared (who is alive)."""
+        replies = self.session.liveliness().get(self.keys.alive_all, timeout=timeout)
+        return sorted({str(r.ok.key_expr) for r in replies if r.ok is not None})
+
+    def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
+        """callback(token key, alive) on every token appearing (True) or vanishing (False)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._declared.append(self.session.liveliness().declare_subscriber(self.keys.alive_all, on_sample, history=True))
+
+    def close(self) -> None:
+        for entity in self._declared:
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass  # already gone with the session
+        self._token.undeclare()
+        self.session.close()
+
+
+def open_router(listen: list[str], zenoh_config: str = "", connect: list[str] | None = None) -> zenoh.Session:
+    """Host a Zenoh router in this process (no zenohd binary needed)."""
+    conf = zenoh.Config.from_file(zenoh_config) if zenoh_config else zenoh.Config()
+    conf.insert_json5("mode", json.dumps("router"))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect or []))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)

@@ -1,0 +1,193 @@
+"""The `srs` command: one entry point whose subcommands start and inspect every part.
+
+    srs --help                 every subcommand, one line each
+    srs router                 host a Zenoh router (what `srs launch` does for you)
+    srs status                 who is alive on the bus
+    srs keys                   the key-expression table
+    srs config --show          the effective configuration with units, ranges and descriptions
+
+Each module in `COMMAND_MODULES` adds its subcommands with ``register(subparsers)``; each
+subcommand sets ``func(args) -> exit code``. Modules import their heavy dependencies inside the
+command, so ``srs --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import sys
+import threading
+
+from common.config import ConfigError, load_config, to_toml
+
+# Modules that add subcommands, in the order `srs --help` lists them.
+COMMAND_MODULES = [
+    "deploy.launch",
+    "services.sim.cli",
+    "services.tracker.cli",
+    "services.explorer.cli",
+    "services.planner.cli",
+    "services.hmi.cli",
+    "common.map_cli",
+]
+# Modules that declare configuration sections (imported for `srs config --show`).
+PARAM_MODULES = [
+    "common.bus",
+    "services.sim.params",
+    "services.tracker.params",
+    "services.explorer.params",
+    "services.planner.params",
+    "services.hmi.params",
+]
+
+
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """--config FILE and --set section.key=value, shared by every command that reads config."""
+    parser.add_argument("--config", metavar="FILE", help="TOML file with [section] tables overriding the defaults")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one parameter (repeatable), e.g. --set sim.robot_max_v=0.5")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def import_param_modules() -> None:
+    for name in PARAM_MODULES:
+        _import_if_present(name)
+
+
+def effective_config(args: argparse.Namespace) -> dict:
+    import_param_modules()
+    return load_config(args.config, args.overrides)
+
+
+def setup_logging(level: str, name: str) -> None:
+    logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S", stream=sys.stderr)
+
+
+def _import_if_present(name: str):
+    # A service package that is not part of this checkout is skipped, anything else that fails
+    # to import is a real error and propagates.
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name and name.startswith(exc.name):
+            return None
+        raise
+
+
+def _cmd_keys(args: argparse.Namespace) -> int:
+    from common.keys import Keys, key_table_markdown
+
+    print(key_table_markdown(Keys(args.namespace, args.robot_id, args.human_id)))
+    return 0
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    cfg = effective_config(args)
+    if args.section:
+        if args.section not in cfg:
+            raise ConfigError(f"unknown section [{args.section}]; known: {', '.join(sorted(cfg))}")
+        cfg = {args.section: cfg[args.section]}
+    print(to_toml(cfg))
+    return 0
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from common.bus import open_router
+
+    setup_logging(args.log_level, "router")
+    session = open_router(args.listen, args.zenoh_config or "", args.connect)
+    logging.getLogger("srs.router").info("Zenoh router listening on %s", ", ".join(args.listen))
+    stop = threading.Event()
+    from common.runtime.node import install_stop_signals
+
+    install_stop_signals(stop)
+    stop.wait()
+    session.close()
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from common.bus import Bus, BusConfig, keys_from_section
+
+    cfg = effective_config(args)
+    keys = keys_from_section(cfg["bus"])
+    bus = Bus(BusConfig.from_section(cfg["bus"]), "status", "cli", keys)
+    try:
+        alive = [k for k in bus.alive(timeout=args.timeout) if not k.endswith("/status/cli")]
+    finally:
+        bus.close()
+    prefix = keys.alive_all[:-2]
+    entries = [k[len(prefix):].split("/", 1) for k in alive]
+    if args.json:
+        print(json.dumps([{"service": s, "instance": i} for s, i in entries]))
+    else:
+        print(f"{len(entries)} alive on {keys.namespace}:" if entries else f"nobody alive on {keys.namespace}")
+        for service, instance in entries:
+            print(f"  {service:12s} {instance}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="srs", description="Human-robot collaborative search with Social Reward Sources "
+                                     "(S-RRT*), as Zenoh services with Rerun visualisation.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("keys", help="print the key-expression table", description="Print every Zenoh key the system uses.")
+    p.add_argument("--namespace", default="srs")
+    p.add_argument("--robot-id", default="r1")
+    p.add_argument("--human-id", default="h1")
+    p.set_defaults(func=_cmd_keys)
+
+    p = sub.add_parser("config", help="print the effective configuration",
+                       description="Print the effective configuration (defaults, then --config, then --set) as TOML, "
+                                   "each parameter with its unit, allowed values and description.")
+    p.add_argument("--show", action="store_true", help="print it (the default action)")
+    p.add_argument("--section", help="only this [section]")
+    add_config_options(p)
+    p.set_defaults(func=_cmd_config)
+
+    p = sub.add_parser("router", help="host a Zenoh router in this process",
+                       description="Host a Zenoh router (no zenohd binary needed). Services connect to it.")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to connect to")
+    p.add_argument("--zenoh-config", metavar="JSON5", help="Zenoh config file (TLS, auth, access control)")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(func=_cmd_router)
+
+    p = sub.add_parser("status", help="list the services alive on the bus",
+                       description="List the liveliness tokens srs/@alive/<service>/<instance> currently declared.")
+    p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for answers")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_config_options(p)
+    p.set_defaults(func=_cmd_status)
+
+    for name in COMMAND_MODULES:
+        module = _import_if_present(name)
+        if module is not None:
+            module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "command", None) == "router" and not args.listen:
+        args.listen = ["tcp/127.0.0.1:7447"]
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        print(f"srs: config error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,145 @@
+"""The single registry of Zenoh key expressions (DESIGN.md §4).
+
+Every key the system uses is declared once in `KEY_TABLE`, with its message type, who
+publishes it and who listens; services build concrete keys from a `Keys` instance so the
+namespace and the robot/human ids are configurable (multi-robot, several deployments on one
+network)::
+
+    keys = Keys(namespace="srs", rid="r1", hid="h1")
+    keys.robot_scan            # 'srs/robot/r1/scan'
+    keys.alive("planner", "r1")  # 'srs/@alive/planner/r1'
+
+``srs keys`` prints the table (the README shows it).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+_ID = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
+
+
+@dataclass(frozen=True)
+class KeyInfo:
+    attr: str  # attribute on Keys
+    pattern: str  # with {ns}, {rid}, {hid}
+    message: str  # message class in common.messages ('' for liveliness)
+    kind: str  # "pub" (latest value also queryable when latched), "query", "liveliness"
+    publisher: str
+    subscribers: str
+    latched: bool  # a late joiner can `get` the latest value
+    description: str
+
+
+KEY_TABLE: tuple[KeyInfo, ...] = (
+    KeyInfo("sim_clock", "{ns}/sim/clock", "Clock", "pub", "sim", "all (sim time)", True, "simulated time"),
+    KeyInfo("robot_scan", "{ns}/robot/{rid}/scan", "LaserScan", "pub", "sim | bridge", "tracker, planner, viz", False, "2D laser scan (REP-117)"),
+    KeyInfo("robot_pose", "{ns}/robot/{rid}/pose", "Pose2D", "pub", "sim | bridge", "tracker, explorer, planner, hmi", True, "robot pose in the map (localisation)"),
+    KeyInfo("robot_odom", "{ns}/robot/{rid}/odom", "Odometry", "pub", "sim | bridge", "planner", False, "wheel odometry"),
+    KeyInfo("robot_cmd_vel", "{ns}/robot/{rid}/cmd_vel", "Twist", "pub", "planner", "sim | bridge", False, "robot velocity command"),
+    KeyInfo("human_cmd_vel", "{ns}/human/{hid}/cmd_vel", "HumanCommand", "pub", "hmi | participant", "sim", False, "person's velocity command, map frame"),
+    KeyInfo("tracker_people", "{ns}/tracker/{rid}/people", "PeopleTracks", "pub", "tracker", "explorer, planner, viz", False, "tracked people, partner flagged"),
+    KeyInfo("explorer_map", "{ns}/explorer/{rid}/map", "ExplorationMap", "pub", "explorer", "planner, hmi", True, "robot's belief of the explored area"),
+    KeyInfo("explorer_reward", "{ns}/explorer/{rid}/reward", "RewardField", "pub", "explorer", "planner, viz", True, "search reward R with O and I"),
+    KeyInfo("planner_path", "{ns}/planner/{rid}/path", "Path", "pub", "planner", "hmi, viz", True, "selected path"),
+    KeyInfo("planner_tree", "{ns}/planner/{rid}/tree", "PlannerTree", "pub", "planner", "viz", True, "S-RRT* tree (decimated)"),
+    KeyInfo("planner_sources", "{ns}/planner/{rid}/sources", "SourceSet", "pub", "planner", "hmi, viz", True, "active social reward sources"),
+    KeyInfo("planner_stats", "{ns}/planner/{rid}/stats", "PlannerStats", "pub", "planner", "hmi, viz", True, "planning statistics"),
+    KeyInfo("planner_estop", "{ns}/planner/{rid}/estop", "EStop", "pub", "hmi | any operator", "planner, bridge", True, "latched emergency stop"),
+    KeyInfo("hmi_instruction", "{ns}/hmi/{hid}/instruction", "Instruction", "pub", "hmi", "planner, explorer", False, "one instruction event (add / cancel)"),
+    KeyInfo("hmi_instructions", "{ns}/hmi/{hid}/instructions", "InstructionSet", "pub", "hmi", "planner, explorer", True, "the set of active instructions"),
+    KeyInfo("instruction_status", "{ns}/hmi/{hid}/instruction_status/*", "InstructionStatus", "pub", "planner, explorer", "hmi", False, "accepted / refused / completed, per instruction"),
+    KeyInfo("sim_truth", "{ns}/sim/truth", "Truth", "pub", "sim", "hmi, experiments, viz", True, "ground truth: people, true explored area"),
+    KeyInfo("episode_state", "{ns}/episode/state", "EpisodeState", "pub", "sim", "all", True, "episode phase, setup, result"),
+    KeyInfo("map", "{ns}/map", "MapData", "query", "sim | map serve", "all", False, "the occupancy grid (queryable)"),
+    KeyInfo("sim_control", "{ns}/sim/control", "ControlRequest", "query", "sim", "hmi, launcher, experiments", False, "reset / pause / resume / step / speed (queryable, replies ControlReply)"),
+    KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
+)
+
+
+def _check_id(name: str, value: str) -> str:
+    if not _ID.match(value):
+        raise ValueError(f"{name} {value!r}: use lowercase letters, digits, '_' or '-'")
+    return value
+
+
+class Keys:
+    """Concrete key expressions for one namespace, robot id and human id."""
+
+    def __init__(self, namespace: str = "srs", rid: str = "r1", hid: str = "h1"):
+        self.namespace = "/".join(_check_id("namespace", part) for part in namespace.split("/"))
+        self.rid = _check_id("robot id", rid)
+        self.hid = _check_id("human id", hid)
+        for info in KEY_TABLE:
+            setattr(self, info.attr, self._fill(info.pattern))
+
+    def _fill(self, pattern: str) -> str:
+        return pattern.format(ns=self.namespace, rid=self.rid, hid=self.hid)
+
+    def instruction_status_for(self, instruction_id: str) -> str:
+        return f"{self.namespace}/hmi/{self.hid}/instruction_status/{_check_id('instruction id', instruction_id)}"
+
+    def alive(self, service: str, instance: str) -> str:
+        return f"{self.namespace}/@alive/{_check_id('service', service)}/{_check_id('instance', instance)}"
+
+    def info(self, key: str) -> KeyInfo | None:
+        """The table entry whose pattern matches a concrete key."""
+        for info in KEY_TABLE:
+            if key_matches(self._fill(info.pattern), key):
+                return info
+        return None
+
+    # These attributes are set from KEY_TABLE in __init__; declared for readers and type checkers.
+    sim_clock: str
+    robot_scan: str
+    robot_pose: str
+    robot_odom: str
+    robot_cmd_vel: str
+    human_cmd_vel: str
+    tracker_people: str
+    explorer_map: str
+    explorer_reward: str
+    planner_path: str
+    planner_tree: str
+    planner_sources: str
+    planner_stats: str
+    planner_estop: str
+    hmi_instruction: str
+    hmi_instructions: str
+    instruction_status: str
+    sim_truth: str
+    episode_state: str
+    map: str
+    sim_control: str
+    alive_all: str
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh-style match of a concrete key against a pattern with '*' (one chunk) and '**' (any)."""
+    return _match(pattern.split("/"), key.split("/"))
+
+
+def _match(pat: list[str], key: list[str]) -> bool:
+    if not pat:
+        return not key
+    head = pat[0]
+    if head == "**":
+        return any(_match(pat[1:], key[i:]) for i in range(len(key) + 1))
+    if not key:
+        return False
+    if head == "*" or head == key[0]:
+        return _match(pat[1:], key[1:])
+    return False
+
+
+def key_table_markdown(keys: Keys | None = None) -> str:
+    """The key table as Markdown (for `srs keys` and the README)."""
+    keys = keys or Keys()
+    rows = ["| key | message | kind | published by | used by | description |", "|---|---|---|---|---|---|"]
+    for info in KEY_TABLE:
+        kind = info.kind + (" (latched)" if info.latched else "")
+        rows.append(
+            f"| `{keys._fill(info.pattern)}` | {info.message or '-'} | {kind} | {info.publisher} | {info.subscribers} | {info.description} |"
+        )
+    return "\n".join(rows)

@@ -1,0 +1,422 @@
+"""Every message that crosses the bus (DESIGN.md §3-4), one dataclass each.
+
+SI units, map frame (REP-103/105: x forward, y left, theta counter-clockwise) unless a
+``frame_id`` says otherwise. Each message carries ``stamp`` (seconds on the run's clock, see
+`common.clock`) and a schema version (`SCHEMA_VERSION`, set by ``@message``). Encode and decode
+with `common.codec`::
+
+    from common import codec
+    from common.messages import Twist
+    data = codec.encode(Twist(stamp=1.0, v=0.3, w=0.0))
+    cmd = codec.decode(data, Twist)
+
+Per-cell arrays (exploration, reward, truth) are indexed by the shared `SearchGrid`'s compact
+cell ids and carry the grid's hash, so every service counts the same cells.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+
+from common.codec import array, message, nonfinite
+
+# --- enums -----------------------------------------------------------------------------------
+
+InstructionKind = Literal["go_to", "pass_through", "avoid", "going_to", "been_here"]
+INSTRUCTION_KINDS: tuple[str, ...] = ("go_to", "pass_through", "avoid", "going_to", "been_here")
+# Which consumer owns each instruction kind (DESIGN.md §2.5).
+PLANNER_INSTRUCTIONS = ("go_to", "pass_through", "avoid")
+EXPLORER_INSTRUCTIONS = ("going_to", "been_here")
+
+InstructionOp = Literal["add", "cancel"]
+InstructionState = Literal["accepted", "refused", "completed", "expired", "cancelled"]
+TrackState = Literal["tentative", "confirmed", "coasting"]
+Setup = Literal["robot_only", "person_only", "collab_l1", "collab_l2", "collab_l3"]
+SETUPS: tuple[str, ...] = ("robot_only", "person_only", "collab_l1", "collab_l2", "collab_l3")
+EpisodeMode = Literal["task", "coverage"]
+EpisodePhase = Literal["idle", "running", "paused", "finished"]
+Agent = Literal["", "robot", "human"]
+ControlOp = Literal["reset", "pause", "resume", "step", "speed", "status"]
+ShapeKind = Literal["circle", "polygon"]
+
+
+# --- time ------------------------------------------------------------------------------------
+
+@message(1)
+class Clock:
+    """Simulated time, published by the simulator (like ROS /clock with use_sim_time)."""
+
+    stamp: float
+    speed: float = 1.0  # sim seconds per wall second; 0 while paused, inf in lockstep
+    paused: bool = False
+
+
+# --- robot sensing and actuation ---------------------------------------------------------------
+
+@message(1)
+class LaserScan:
+    """A planar laser scan in the sensor_msgs/LaserScan sense (REP-117 for no-returns).
+
+    Beam i points at ``angle_min + i * angle_increment`` in the laser frame. ranges: +inf = no
+    return within range, -inf = too close, NaN = invalid; values outside [range_min, range_max]
+    (0 included, as real drivers emit) are no-returns too.
+    """
+
+    stamp: float
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: np.ndarray = array("float32", (None,), nonfinite=True)
+    frame_id: str = "laser"
+    time_increment: float = 0.0
+    scan_time: float = 0.0
+    # Mounting pose of the laser in the robot base frame (x, y, theta); zero for the simulator.
+    mount_x: float = 0.0
+    mount_y: float = 0.0
+    mount_theta: float = 0.0
+
+    def beam_count_expected(self) -> int:
+        """Beams implied by the angles: round((max - min) / increment) + 1."""
+        return int(round((self.angle_max - self.angle_min) / self.angle_increment)) + 1
+
+    def angles(self) -> np.ndarray:
+        return self.angle_min + self.angle_increment * np.arange(len(self.ranges))
+
+    def consistency_error(self) -> str:
+        """Why the scan's ranges disagree with its angles ('' if they agree)."""
+        if not self.angle_increment > 0 and not self.angle_increment < 0:
+            return "angle_increment is zero"
+        if not (0 <= self.range_min < self.range_max):
+            return f"range_min {self.range_min} / range_max {self.range_max} are not 0 <= min < max"
+        expected = self.beam_count_expected()
+        if abs(len(self.ranges) - expected) > 1:
+            return f"{len(self.ranges)} beams, the angles imply {expected}"
+        return ""
+
+
+@message(1)
+class Pose2D:
+    """The robot's pose in the map frame, as a localiser publishes it."""
+
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    frame_id: str = "map"
+    covariance: np.ndarray = array("float64", (3, 3), default=lambda: np.zeros((3, 3)))
+
+
+@message(1)
+class Odometry:
+    """Wheel odometry: pose in the odom frame and body velocities."""
+
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+    frame_id: str = "odom"
+
+
+@message(1)
+class Twist:
+    """Robot velocity command (cmd_vel): forward speed v [m/s], turn rate w [rad/s]."""
+
+    stamp: float
+    v: float
+    w: float
+
+
+@message(1)
+class HumanCommand:
+    """The person's command in the map frame [m/s]; the avatar's heading follows its velocity."""
+
+    stamp: float
+    vx: float
+    vy: float
+
+
+@message(1)
+class EStop:
+    """Emergency stop: latched until an explicit release (latched=False)."""
+
+    stamp: float
+    latched: bool
+    source: str = ""
+    reason: str = ""
+
+
+# --- people ---------------------------------------------------------------------------------
+
+@message(1)
+class PersonTrack:
+    """One tracked person in the map frame (or the laser/odom frame offline)."""
+
+    track_id: int
+    x: float
+    y: float
+    vx: float
+    vy: float
+    covariance: np.ndarray = array("float64", (4, 4), default=lambda: np.eye(4))  # x, y, vx, vy
+    confidence: float = 0.0
+    state: TrackState = "tentative"
+    last_detection: float = nonfinite(-math.inf)  # stamp of the last detection that updated it
+    partner: bool = False
+
+
+@message(1)
+class PeopleTracks:
+    stamp: float
+    tracks: list[PersonTrack]
+    frame_id: str = "map"
+    partner_id: int = -1  # -1: no partner track
+    partner_seen: bool = False  # the partner's track was updated by a detection in this scan
+
+
+# --- exploration -------------------------------------------------------------------------------
+
+@message(1)
+class ExplorationMap:
+    """The robot's belief of what has been searched, per search-grid cell (compact ids)."""
+
+    stamp: float
+    grid_hash: str
+    explored: np.ndarray = array("uint8", (None,))  # bit 0: by the robot, bit 1: inferred from the partner, bit 2: instruction
+    claimed: np.ndarray = array("uint8", (None,))  # 1 while claimed by the person ("I'm going to")
+    progress: float = 0.0  # explored fraction of the explorable area
+    contributions: dict[str, float] = None  # explored fraction per source (robot, partner, instruction)
+    episode_id: str = ""
+
+    def __post_init__(self) -> None:
+        if self.contributions is None:
+            self.contributions = {}
+
+
+@message(1)
+class RewardField:
+    """The search reward R and its parts O (observability) and I (isolation), per cell."""
+
+    stamp: float
+    grid_hash: str
+    reward: np.ndarray = array("float32", (None,))
+    observability: np.ndarray = array("float32", (None,))
+    isolation: np.ndarray = array("float32", (None,))
+    episode_id: str = ""
+
+
+# --- planning ------------------------------------------------------------------------------------
+
+@message(1)
+class Shape:
+    """A place: circle (x, y, r) or polygon (points, metres, map frame)."""
+
+    kind: ShapeKind
+    x: float = 0.0
+    y: float = 0.0
+    r: float = 0.0
+    points: np.ndarray = array("float64", (None, 2))
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """Vectorised point-in-shape test for points [..., 2]."""
+        xy = np.asarray(xy, dtype=float)
+        if self.kind == "circle":
+            return np.hypot(xy[..., 0] - self.x, xy[..., 1] - self.y) <= self.r
+        px, py = self.points[:, 0], self.points[:, 1]
+        x, y = xy[..., 0, None], xy[..., 1, None]
+        qx, qy = np.roll(px, -1), np.roll(py, -1)
+        crosses = ((py > y) != (qy > y)) & (x < (qx - px) * (y - py) / np.where(qy == py, 1e-300, qy - py) + px)
+        return np.count_nonzero(crosses, axis=-1) % 2 == 1
+
+    def centroid(self) -> tuple[float, float]:
+        if self.kind == "circle":
+            return self.x, self.y
+        c = self.points.mean(axis=0)
+        return float(c[0]), float(c[1])
+
+
+@message(1)
+class Path:
+    """The selected plan: points from the robot to the chosen end node."""
+
+    stamp: float
+    points: np.ndarray = array("float64", (None, 2))
+    cost: float = 0.0
+    length_m: float = 0.0
+    goal_kind: str = ""  # what the end node is for: "search", "go_to", ...
+    valid: bool = True
+
+
+@message(1)
+class PlannerTree:
+    """The S-RRT* tree for viewing (decimated): node positions and parent indices (-1 = root)."""
+
+    stamp: float
+    nodes: np.ndarray = array("float32", (None, 2))
+    parents: np.ndarray = array("int32", (None,))
+
+
+@message(1)
+class SourceInfo:
+    """One active social reward source, as the planner sees it."""
+
+    sid: str
+    model: str  # registered model name: gaussian, power_decay, uniform, grid_field, ...
+    sign: Literal["attractive", "repulsive"]
+    policy: Literal["gen", "sel", "both"]
+    nature: Literal["cumulative", "consumable", "final"]
+    amplitude: float
+    shape: Shape
+    origin: str = "system"  # "system", or the instruction id it comes from
+    params: dict[str, float] = None
+
+    def __post_init__(self) -> None:
+        if self.params is None:
+            self.params = {}
+
+
+@message(1)
+class SourceSet:
+    stamp: float
+    sources: list[SourceInfo]
+
+
+@message(1)
+class PlannerStats:
+    stamp: float
+    nodes: int
+    plan_time_s: float
+    best_cost: float = nonfinite(math.inf)
+    status: str = ""  # "ok", "no_plan", "stopped: <why>", ...
+    estop: bool = False
+
+
+# --- instructions (DESIGN.md §2.5) ---------------------------------------------------------------
+
+@message(1)
+class Instruction:
+    """A person's instruction: an action on a place; ttl_s = 0 means until cancelled."""
+
+    id: str
+    hid: str
+    kind: InstructionKind
+    op: InstructionOp
+    shape: Shape
+    ttl_s: float = 0.0
+    stamp: float = 0.0
+
+    def expired(self, now: float) -> bool:
+        return self.ttl_s > 0 and now >= self.stamp + self.ttl_s
+
+
+@message(1)
+class InstructionSet:
+    """The HMI's set of active instructions, republished as a latest value."""
+
+    stamp: float
+    hid: str
+    instructions: list[Instruction]
+
+
+@message(1)
+class InstructionStatus:
+    """A consumer's answer about one instruction."""
+
+    stamp: float
+    instruction_id: str
+    consumer: str  # "planner" or "explorer"
+    state: InstructionState
+    reason: str = ""
+
+
+# --- the simulator: truth, episodes, control -------------------------------------------------------
+
+@message(1)
+class PersonTruth:
+    pid: str  # "partner" or "walker<N>"
+    x: float
+    y: float
+    theta: float
+    vx: float
+    vy: float
+    is_partner: bool = False
+
+
+@message(1)
+class Truth:
+    """The simulator's ground truth. Only the HMI (for what a person sees) and evaluators read it."""
+
+    stamp: float
+    robot: Pose2D | None
+    people: list[PersonTruth]
+    grid_hash: str
+    explored: np.ndarray = array("uint8", (None,))  # bit 0: seen by the robot, bit 1: by the person
+    progress: float = 0.0
+    robot_fraction: float = 0.0
+    human_fraction: float = 0.0
+    collisions: int = 0
+    min_robot_person_distance: float = nonfinite(math.inf)
+    object_xy: np.ndarray = array("float64", (None,))  # [x, y] in task mode, empty otherwise
+
+
+@message(1)
+class EpisodeState:
+    stamp: float
+    episode_id: str
+    phase: EpisodePhase
+    mode: EpisodeMode = "task"
+    setup: Setup = "collab_l3"
+    origin: str = "A"
+    seed: int = 0
+    found: bool = False
+    found_by: Agent = ""
+    found_time: float = nonfinite(math.nan)
+    progress: float = 0.0
+    elapsed: float = 0.0
+    timeout: float = 600.0
+    world: str = ""
+
+
+@message(1)
+class ControlRequest:
+    """A request to the simulator's control queryable."""
+
+    op: ControlOp
+    origin: str = ""  # "A", "B", "C" or "" with x, y
+    x: float = nonfinite()
+    y: float = nonfinite()
+    seed: int = 0
+    setup: Setup = "collab_l3"
+    mode: EpisodeMode = "task"
+    speed: float = 1.0
+    steps: int = 1
+    timeout: float = 600.0
+
+
+@message(1)
+class ControlReply:
+    ok: bool
+    message: str = ""
+    state: EpisodeState | None = None
+
+
+@message(1)
+class MapData:
+    """An occupancy grid served on the map queryable (row 0 = lowest y; 1 = free)."""
+
+    stamp: float
+    name: str
+    resolution: float
+    origin_x: float
+    origin_y: float
+    free: np.ndarray = array("uint8", (None, None))
+    origins: dict[str, list[float]] = None
+
+    def __post_init__(self) -> None:
+        if self.origins is None:
+            self.origins = {}

@@ -1,0 +1,52 @@
+"""The core interface every service implements (see `common.runtime`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+# What a core returns: messages to publish, as (key, message) pairs.
+Output = list[tuple[str, Any]]
+
+
+@dataclass(frozen=True)
+class Subscription:
+    """A key a core listens to.
+
+    latest_only: an unprocessed sample is replaced by a newer one (state topics such as pose,
+    scan, maps); False keeps every sample in order (events such as instructions).
+    fetch_latest: on start, ask the publisher's latest-value queryable (late joiner).
+    """
+
+    key: str
+    msg_type: type
+    latest_only: bool = True
+    fetch_latest: bool = False
+
+
+@dataclass(frozen=True)
+class Queryable:
+    """A key a core answers queries on: handler(request or None, now) -> reply message."""
+
+    key: str
+    request_type: type | None
+    handler: Callable[[Any, float], Any]
+
+
+class Core:
+    """Base class for service cores; subclasses set name, tick_hz and subscriptions."""
+
+    name: str = "core"
+    tick_hz: float = 0.0  # 0: the core only reacts to messages
+    subscriptions: list[Subscription] = []
+    queryables: list[Queryable] = []
+
+    def on_message(self, key: str, msg: Any, now: float) -> Output:
+        return []
+
+    def tick(self, now: float) -> Output:
+        return []
+
+    def stats(self) -> dict[str, Any]:
+        """Counters worth logging (messages handled, errors, timings)."""
+        return {}
