@@ -35,6 +35,7 @@ COMMAND_MODULES = [
 # Modules that declare configuration sections (imported for `srs config --show`).
 PARAM_MODULES = [
     "common.bus",
+    "common.params",
     "services.sim.params",
     "services.tracker.params",
     "services.explorer.params",

@@ -1,0 +1,13 @@
+"""Parameters shared by several services, declared once (the search grid everyone counts on).
+
+The simulator (truth), the explorer (belief), the HMI and the metrics must discretise the map the
+same way, so the search grid's parameters live here and not in any one service.
+"""
+
+from common.config import Param, declare
+
+SEARCH = declare("search", [
+    Param("cell", 0.5, "m", (0.1, 5.0), "search-grid cell size"),
+    Param("robot_detection_radius", 5.0, "m", (0.5, 50.0), "radius within which the robot sees the object (360°, line of sight)"),
+    Param("human_detection_radius", 5.0, "m", (0.5, 50.0), "radius within which the person sees the object (360°, line of sight)"),
+])
