@@ -1,0 +1,35 @@
+"""Shared fixtures: a real in-process Zenoh router on a free loopback port, and configs for it."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from common.bus import BusConfig, open_router
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def router_endpoint():
+    """A running Zenoh router on loopback; yields its endpoint, e.g. 'tcp/127.0.0.1:40123'."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = open_router([endpoint])
+    yield endpoint
+    session.close()
+
+
+@pytest.fixture
+def bus_config(router_endpoint) -> BusConfig:
+    """A BusConfig for a peer connected to the test router and listening on loopback only."""
+    return BusConfig(connect=[router_endpoint], listen=["tcp/127.0.0.1:0"], query_timeout=2.0)
+
+
+def bus_overrides(endpoint: str) -> list[str]:
+    """--set arguments that point a subprocess's bus at the test router."""
+    return ["--set", f'bus.connect=["{endpoint}"]']
