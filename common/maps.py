@@ -145,7 +145,7 @@ class OccupancyGrid:
 
     def world_to_pixel(self, xy) -> tuple[np.ndarray, np.ndarray]:
         """(iy, ix) integer indices of the pixels containing ``xy`` [..., 2]; may be out of range."""
-        px = self._to_pixel_units(xy)
+        px = self.to_pixel_units(xy)
         return np.floor(px[..., 1]).astype(np.int64), np.floor(px[..., 0]).astype(np.int64)
 
     def pixel_center(self, iy, ix) -> np.ndarray:
@@ -154,6 +154,13 @@ class OccupancyGrid:
         return np.stack(
             [self.origin[0] + (ix + 0.5) * self.resolution, self.origin[1] + (iy + 0.5) * self.resolution], axis=-1
         )
+
+    def to_pixel_units(self, xy) -> np.ndarray:
+        """Continuous pixel coordinates (x along columns, y along rows) of world points ``xy`` [..., 2]."""
+        xy = np.asarray(xy, dtype=np.float64)
+        if xy.shape[-1:] != (2,):
+            raise MapError(f"map {self.name!r}: points must have shape [..., 2], got {xy.shape}")
+        return (xy - np.asarray(self.origin)) / self.resolution
 
     def in_bounds(self, xy) -> np.ndarray:
         iy, ix = self.world_to_pixel(xy)
@@ -179,13 +186,13 @@ class OccupancyGrid:
     # ----- line of sight -------------------------------------------------
     def line_of_sight(self, p, q) -> bool:
         """True iff no blocked pixel lies on the segment p -> q (pure NumPy reference of the kernel)."""
-        (x0, y0), (x1, y1) = self._to_pixel_units(p), self._to_pixel_units(q)
+        (x0, y0), (x1, y1) = self.to_pixel_units(p), self.to_pixel_units(q)
         return _segment_clear_reference(self.free, float(x0), float(y0), float(x1), float(y1))
 
     def line_of_sight_many(self, starts, ends) -> np.ndarray:
         """``line_of_sight`` for each row of ``starts`` / ``ends`` ([N, 2]), in the numba kernel."""
-        starts_px = np.ascontiguousarray(self._to_pixel_units(starts).reshape(-1, 2))
-        ends_px = np.ascontiguousarray(self._to_pixel_units(ends).reshape(-1, 2))
+        starts_px = np.ascontiguousarray(self.to_pixel_units(starts).reshape(-1, 2))
+        ends_px = np.ascontiguousarray(self.to_pixel_units(ends).reshape(-1, 2))
         if starts_px.shape != ends_px.shape:
             raise MapError(f"map {self.name!r}: line_of_sight_many needs as many starts as ends")
         return kernels_grid.segments_clear(self.free, starts_px, ends_px)
@@ -224,12 +231,6 @@ class OccupancyGrid:
         return labels == labels[iy, ix]
 
     # ----- helpers -------------------------------------------------------
-    def _to_pixel_units(self, xy) -> np.ndarray:
-        xy = np.asarray(xy, dtype=np.float64)
-        if xy.shape[-1:] != (2,):
-            raise MapError(f"map {self.name!r}: points must have shape [..., 2], got {xy.shape}")
-        return (xy - np.asarray(self.origin)) / self.resolution
-
     def _lookup(self, layer: np.ndarray, xy, outside):
         iy, ix = self.world_to_pixel(xy)
         inside = (iy >= 0) & (iy < self.shape[0]) & (ix >= 0) & (ix < self.shape[1])
@@ -347,19 +348,17 @@ def _read_image_channels(image_path: Path, yaml_path: Path) -> tuple[np.ndarray,
                 image = image.convert("RGBA" if "transparency" in image.info else "RGB")
             elif image.mode == "1":
                 image = image.convert("L")
-            if image.mode not in ("L", "LA", "RGB", "RGBA"):
-                raise MapError(f"{yaml_path}: image {image_path.name} has unsupported mode {image.mode} (need 8-bit)")
+            mode = image.mode
             channels = np.asarray(image, dtype=np.float64)
-            has_alpha = image.mode in ("LA", "RGBA")
     except FileNotFoundError:
         raise MapError(f"{yaml_path}: image {image_path} not found") from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        if isinstance(exc, MapError):
-            raise
         raise MapError(f"{yaml_path}: cannot read image {image_path} ({exc})") from None
+    if mode not in ("L", "LA", "RGB", "RGBA"):
+        raise MapError(f"{yaml_path}: image {image_path} has unsupported mode {mode} (need 8-bit grey or colour)")
     if channels.ndim == 2:
         channels = channels[..., None]
-    return channels, has_alpha
+    return channels, mode in ("LA", "RGBA")
 
 
 def _free_from_channels(channels: np.ndarray, has_alpha: bool, params: dict) -> np.ndarray:
@@ -438,8 +437,7 @@ class PolygonObstacle:
     points: tuple[tuple[float, float], ...]
 
     def covers(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        # Even-odd crossing rule, plus the bounding box test so pixels on a
-        # vertical/horizontal edge count as inside like the rect's closed edges.
+        # Even-odd crossing rule; a centre exactly on an edge may fall either way.
         inside = np.zeros(np.broadcast(x, y).shape, dtype=bool)
         vertices = self.points
         for (xa, ya), (xb, yb) in zip(vertices, vertices[1:] + vertices[:1]):
