@@ -30,6 +30,7 @@ COMMAND_MODULES = [
     "services.explorer.cli",
     "services.planner.cli",
     "services.hmi.cli",
+    "services.bridge.cli",
     "common.map_cli",
 ]
 # Modules that declare configuration sections (imported for `srs config --show`).
@@ -41,6 +42,8 @@ PARAM_MODULES = [
     "services.explorer.params",
     "services.planner.params",
     "services.hmi.params",
+    "services.bridge.params",
+    "common.viz",
 ]
 
 
