@@ -196,7 +196,8 @@ class SearchGrid:
         if not path.exists():
             return None
         try:
-            with np.load(path, allow_pickle=False) as archive:
+            # Our own handle: np.load leaks its file when the archive is truncated.
+            with open(path, "rb") as handle, np.load(handle, allow_pickle=False) as archive:
                 header = json.loads(str(archive["header"]))
                 indptr = archive["indptr"]
                 indices = archive["indices"]
