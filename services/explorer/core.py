@@ -1,0 +1,340 @@
+"""The explorer core: the robot's belief of what has been searched, and the search reward it implies.
+
+Pure (no bus, no wall clock, no threads; DESIGN.md §3). It owns, per search-grid cell:
+
+* ``explored`` bits — 1: seen by the robot (obs of its pose, robot radius); 2: inferred from the
+  partner (obs of the partner's position, person radius, only while the tracker really sees it:
+  a detection updated its track within ``partner_seen_window`` of the message stamp — a coasting
+  track infers nothing, paper Fig. 2b); 4: marked by an "I've already been here" instruction;
+* ``claimed`` — cells inside an active "I'm going to this place" instruction: belief 0 while the
+  claim lasts, released on cancel or expiry;
+
+and from them the belief B (uniform over cells neither explored nor claimed) and the reward
+fields O, I, S, R (`services.explorer.reward`, DESIGN.md §2.4). Other instruction kinds belong to
+the planner and are ignored here. Every instruction the explorer owns is answered on its status key
+(accepted, refused with a reason, expired, cancelled). A new episode id resets the belief.
+
+The state is written through a `StateStore` on every change (observations at most every
+``save_interval``, instructions at once) and adopted at construction when the file is for the same
+grid; the first episode state then keeps it (same episode) or resets it (another one).
+
+    core = ExplorerCore(search, keys, cfg["explorer"], cfg["search"], store=StateStore(path))
+    runner = LocalRunner([core]); runner.publish(keys.robot_pose, Pose2D(stamp=0.0, x=5, y=5, theta=0))
+    runner.step(0.1); runner.latest[keys.explorer_map].progress
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter
+from typing import Any, Callable
+
+import numpy as np
+
+from common.keys import Keys
+from common.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
+                             PeopleTracks, Pose2D, RewardField, Shape)
+from common.runtime.core import Core, Output, Subscription
+from common.search_grid import SearchGrid
+from services.explorer.reward import SearchFields, SearchReward
+from services.explorer.state import ExplorerState, StateStore
+
+log = logging.getLogger("srs.explorer")
+
+# The explored bits of ExplorationMap, by who contributed them.
+ROBOT_BIT, PARTNER_BIT, INSTRUCTION_BIT = 1, 2, 4
+CONTRIBUTION_BITS = {"robot": ROBOT_BIT, "partner": PARTNER_BIT, "instruction": INSTRUCTION_BIT}
+CONSUMER = "explorer"
+# A polygon needs three corners to enclose anything.
+MIN_POLYGON_POINTS = 3
+
+
+class ExplorerCore(Core):
+    """The exploration belief and the search reward (see the module docstring)."""
+
+    name = "explorer"
+
+    def __init__(self, search: SearchGrid, keys: Keys, params: dict[str, Any], search_params: dict[str, Any],
+                 store: StateStore | None = None):
+        self.search = search
+        self.keys = keys
+        self.params = dict(params)
+        self.robot_radius = float(search_params["robot_detection_radius"])
+        self.human_radius = float(search_params["human_detection_radius"])
+        self.store = store
+        save_rate = 1.0 / params["save_interval"] if params["save_interval"] > 0 else 0.0
+        # Ticks drive expiry, coalesced publications and delayed writes, so they run at the fastest of those rates.
+        self.tick_hz = max(params["publish_hz"], params["max_publish_hz"], save_rate)
+        self.subscriptions = [
+            Subscription(keys.robot_pose, Pose2D, latest_only=True, fetch_latest=True),
+            Subscription(keys.tracker_people, PeopleTracks, latest_only=True),
+            Subscription(keys.hmi_instructions, InstructionSet, latest_only=True, fetch_latest=True),
+            Subscription(keys.hmi_instruction, Instruction, latest_only=False),
+            Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
+        ]
+        self._handlers: dict[str, Callable[[Any, float], Output]] = {
+            keys.robot_pose: self._on_pose,
+            keys.tracker_people: self._on_people,
+            keys.hmi_instructions: self._on_instruction_set,
+            keys.hmi_instruction: self._on_instruction,
+            keys.episode_state: self._on_episode,
+        }
+        # The instruction kinds this service owns, by name (the planner owns the others).
+        self._kinds: dict[str, dict[str, tuple[Instruction, np.ndarray]]] = {"going_to": {}, "been_here": {}}
+        self.reward = SearchReward(search.obs(self.robot_radius), params["w_o"], params["w_i"])
+        search.obs(self.human_radius)  # built (or loaded) now rather than at the first sighting
+        self.counters: Counter = Counter()
+        self.last_update_ms = 0.0
+        self._last_publish = -math.inf
+        self._last_save = -math.inf
+        self._publish_pending = False
+        self._save_pending = False
+        self._save_urgent = False
+        self.episode_id = ""
+        self.explored = np.zeros(search.n_cells, dtype=np.uint8)
+        self.claimed = np.zeros(search.n_cells, dtype=bool)
+        self.answered: dict[str, str] = {}
+        self.fields: SearchFields | None = None
+        self._restore()
+        self._update_reward()
+
+    # ----- the Core interface ---------------------------------------------------------------------
+    def on_message(self, key: str, msg: Any, now: float) -> Output:
+        handler = self._handlers.get(key)
+        if handler is None:
+            self.counters["unexpected_key"] += 1
+            return []
+        self.counters[f"received.{key.rsplit('/', 1)[-1]}"] += 1
+        return handler(msg, now) + self._after_change(now)
+
+    def tick(self, now: float) -> Output:
+        out: Output = []
+        for kind, active in self._kinds.items():
+            for iid in [iid for iid, (instruction, _) in active.items() if instruction.expired(now)]:
+                out += self._release(kind, iid, "expired", "its time to live is over", now)
+        out += self._after_change(now)
+        if self._save_pending and _due(now, self._last_save, self.params["save_interval"]):
+            self._save(now)
+        if not out and _due(now, self._last_publish, 1.0 / self.params["publish_hz"]):
+            out += self._publication(now)
+        return out
+
+    def stats(self) -> dict[str, Any]:
+        return {"episode_id": self.episode_id, "progress": self.progress, "claimed_cells": int(self.claimed.sum()),
+                "active_instructions": sum(len(a) for a in self._kinds.values()),
+                "last_update_ms": round(self.last_update_ms, 3), "state_writes": self.store.writes if self.store else 0,
+                **dict(self.counters)}
+
+    @property
+    def progress(self) -> float:
+        return float(np.count_nonzero(self.explored)) / max(self.search.n_cells, 1)
+
+    # ----- observations -----------------------------------------------------------------------------
+    def _on_pose(self, pose: Pose2D, now: float) -> Output:
+        if pose.frame_id != "map":
+            return self._reject("pose", f"frame {pose.frame_id!r}, expected 'map'")
+        if not self.search.grid.in_bounds((pose.x, pose.y)):
+            return self._reject("pose", f"({pose.x:.2f}, {pose.y:.2f}) is outside the map")
+        self._mark(self.search.visible_from((pose.x, pose.y), self.robot_radius), ROBOT_BIT)
+        return []
+
+    def _on_people(self, tracks: PeopleTracks, now: float) -> Output:
+        if tracks.frame_id != "map":
+            return self._reject("people", f"frame {tracks.frame_id!r}, expected 'map'")
+        if not tracks.partner_seen or tracks.partner_id < 0:
+            self.counters["partner_not_seen"] += 1
+            return []
+        partner = next((t for t in tracks.tracks if t.track_id == tracks.partner_id), None)
+        if partner is None:
+            return self._reject("people", f"partner_id {tracks.partner_id} is not among the tracks")
+        fresh = abs(tracks.stamp - partner.last_detection) <= self.params["partner_seen_window"]
+        if partner.state == "coasting" or not fresh:
+            # Flagged as seen, but no detection backs it: inferring from a predicted position would invent coverage.
+            self.counters["partner_not_detected"] += 1
+            return []
+        if not self.search.grid.in_bounds((partner.x, partner.y)):
+            return self._reject("people", f"partner at ({partner.x:.2f}, {partner.y:.2f}) is outside the map")
+        self._mark(self.search.visible_from((partner.x, partner.y), self.human_radius), PARTNER_BIT)
+        return []
+
+    def _mark(self, cells: np.ndarray, bit: int) -> None:
+        if cells.size and not np.all(self.explored[cells] & bit):
+            self.explored[cells] |= bit
+            self._changed(urgent=False)
+
+    # ----- instructions ---------------------------------------------------------------------------------
+    def _on_instruction(self, instruction: Instruction, now: float) -> Output:
+        return self._apply(instruction, now)
+
+    def _on_instruction_set(self, active: InstructionSet, now: float) -> Output:
+        out: Output = []
+        listed = {i.id for i in active.instructions}
+        for instruction in active.instructions:
+            out += self._apply(instruction, now)
+        # The HMI drops an instruction from its set when it ends; one newer than the set may not be in it yet.
+        for kind, held in self._kinds.items():
+            for iid in [iid for iid, (i, _) in held.items() if iid not in listed and i.stamp <= active.stamp]:
+                ended = "expired" if held[iid][0].expired(now) else "cancelled"
+                out += self._release(kind, iid, ended, "no longer in the HMI's active set", now)
+        return out
+
+    def _apply(self, instruction: Instruction, now: float) -> Output:
+        held = self._kinds.get(instruction.kind)
+        if held is None:
+            self.counters["instructions_for_planner"] += 1
+            return []
+        if instruction.op == "cancel":
+            if instruction.id not in held:
+                self.counters["cancel_of_unknown_instruction"] += 1
+                return []
+            return self._release(instruction.kind, instruction.id, "cancelled", "cancelled by the person", now)
+        if instruction.id in self.answered:
+            self.counters["instruction_repeats"] += 1
+            return []
+        if instruction.expired(now):
+            return self._answer(instruction.id, "expired", "it had expired when it arrived", now)
+        cells, reason = self._area_cells(instruction.shape)
+        if reason:
+            self.counters["instructions_refused"] += 1
+            return self._answer(instruction.id, "refused", reason, now)
+        held[instruction.id] = (instruction, cells)
+        self._apply_instruction_effects()
+        self._changed(urgent=True)
+        return self._answer(instruction.id, "accepted", "", now)
+
+    def _release(self, kind: str, iid: str, state: str, reason: str, now: float) -> Output:
+        del self._kinds[kind][iid]
+        self._apply_instruction_effects()
+        self._changed(urgent=True)
+        return self._answer(iid, state, reason, now)
+
+    def _apply_instruction_effects(self) -> None:
+        """Claims and instruction marks are the union of the instructions in force."""
+        self.claimed[:] = False
+        for _, cells in self._kinds["going_to"].values():
+            self.claimed[cells] = True
+        self.explored &= np.uint8(~INSTRUCTION_BIT & 0xFF)
+        for _, cells in self._kinds["been_here"].values():
+            self.explored[cells] |= INSTRUCTION_BIT
+
+    def _area_cells(self, shape: Shape) -> tuple[np.ndarray, str]:
+        """The explorable cells a place covers, or the reason it is refused."""
+        low, high = self.params["instruction_min_radius"], self.params["instruction_max_radius"]
+        if shape.kind == "polygon" and len(shape.points) < MIN_POLYGON_POINTS:
+            return np.empty(0, np.int64), f"a polygon needs at least {MIN_POLYGON_POINTS} points, got {len(shape.points)}"
+        if shape.kind == "circle" and not low <= shape.r <= high:
+            return np.empty(0, np.int64), f"radius {shape.r:.2f} m is outside [{low:g}, {high:g}] m"
+        cx, cy = shape.centroid()
+        if not self.search.grid.in_bounds((cx, cy)):
+            x0, y0, x1, y1 = self.search.grid.bounds
+            return np.empty(0, np.int64), (f"the place's centre ({cx:.2f}, {cy:.2f}) is outside the map "
+                                           f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]")
+        cells = np.flatnonzero(shape.contains(self.search.centers))
+        if cells.size == 0:
+            return cells, "the place covers no explorable cell"
+        return cells, ""
+
+    def _answer(self, iid: str, state: str, reason: str, now: float) -> Output:
+        try:
+            key = self.keys.instruction_status_for(iid)
+        except ValueError as exc:
+            self.counters["unanswerable_instruction_ids"] += 1
+            log.warning("cannot answer instruction %r: %s", iid, exc)
+            return []
+        self.answered[iid] = state
+        self._changed(urgent=True)
+        return [(key, InstructionStatus(stamp=now, instruction_id=iid, consumer=CONSUMER, state=state, reason=reason))]
+
+    # ----- episodes and persistence --------------------------------------------------------------------
+    def _on_episode(self, episode: EpisodeState, now: float) -> Output:
+        if episode.episode_id == self.episode_id:
+            return []
+        log.info("episode %r: belief reset (was %r)", episode.episode_id, self.episode_id)
+        self.episode_id = episode.episode_id
+        self.explored[:] = 0
+        for held in self._kinds.values():
+            held.clear()
+        self._apply_instruction_effects()
+        self.counters["episode_resets"] += 1
+        self._changed(urgent=True)
+        return []
+
+    def _restore(self) -> None:
+        saved = self.store.load() if self.store else None
+        if saved is None:
+            return
+        if saved.grid_hash != self.search.hash or saved.explored.shape != (self.search.n_cells,):
+            log.warning("state file %s is for another grid: starting fresh", self.store.path)
+            return
+        self.episode_id = saved.episode_id
+        self.explored = saved.explored.copy()
+        self.answered = dict(saved.answered)
+        for instruction in saved.instructions:
+            cells, reason = self._area_cells(instruction.shape)
+            if instruction.kind in self._kinds and not reason:
+                self._kinds[instruction.kind][instruction.id] = (instruction, cells)
+        self._apply_instruction_effects()
+        self.counters["restored"] += 1
+        log.info("restored episode %r from %s: %.1f %% explored", self.episode_id, self.store.path, 100 * self.progress)
+
+    def _changed(self, urgent: bool) -> None:
+        self._publish_pending = True
+        self._save_pending = True
+        # An instruction is written at once: it must survive a crash that follows its answer.
+        self._save_urgent = self._save_urgent or urgent
+
+    def _after_change(self, now: float) -> Output:
+        if not self._publish_pending:
+            return []
+        if self._save_pending and (self._save_urgent or _due(now, self._last_save, self.params["save_interval"])):
+            self._save(now)
+        if not _due(now, self._last_publish, 1.0 / self.params["max_publish_hz"]):
+            return []
+        return self._publication(now)
+
+    def _save(self, now: float) -> None:
+        self._save_pending = self._save_urgent = False
+        self._last_save = now
+        if self.store is None or not self.params["persist"]:
+            return
+        instructions = [i for held in self._kinds.values() for i, _ in held.values()]
+        try:
+            self.store.save(ExplorerState(self.episode_id, self.search.hash, self.explored, instructions, self.answered))
+        except OSError as exc:
+            self.counters["state_write_errors"] += 1
+            log.warning("cannot write the state file %s: %s", self.store.path, exc)
+
+    # ----- publication --------------------------------------------------------------------------------
+    def _update_reward(self) -> SearchFields:
+        started = time.perf_counter()
+        if self.reward.set_to_search((self.explored == 0) & ~self.claimed) or self.fields is None:
+            self.fields = self.reward.fields()
+            self.last_update_ms = (time.perf_counter() - started) * 1e3
+        return self.fields
+
+    def _publication(self, now: float) -> Output:
+        self._publish_pending = False
+        self._last_publish = now
+        fields = self._update_reward()
+        n = max(self.search.n_cells, 1)
+        contributions = {name: float(np.count_nonzero(self.explored & bit)) / n for name, bit in CONTRIBUTION_BITS.items()}
+        belief = ExplorationMap(stamp=now, grid_hash=self.search.hash, explored=self.explored.copy(),
+                                claimed=self.claimed.astype(np.uint8), progress=self.progress,
+                                contributions=contributions, episode_id=self.episode_id)
+        reward = RewardField(stamp=now, grid_hash=self.search.hash, reward=fields.reward.astype(np.float32),
+                             observability=fields.observability.astype(np.float32),
+                             isolation=fields.isolation.astype(np.float32), episode_id=self.episode_id)
+        return [(self.keys.explorer_map, belief), (self.keys.explorer_reward, reward)]
+
+    def _reject(self, what: str, reason: str) -> Output:
+        self.counters[f"rejected.{what}"] += 1
+        if self.counters[f"rejected.{what}"] <= 3:
+            log.warning("%s message rejected: %s", what, reason)
+        return []
+
+
+def _due(now: float, last: float, period: float) -> bool:
+    # A clock that went back (a new simulated episode) makes everything due again.
+    return now - last >= period or now < last

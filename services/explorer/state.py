@@ -1,0 +1,93 @@
+"""The explorer's state file: what it must get back after a crash (DESIGN.md §3, "nothing is lost").
+
+One ``.npz`` per robot holds the episode id, the grid hash, the explored bits, the instructions
+in force (their own encoding, so shapes and expiry come back exactly) and the ids of every
+instruction already answered. Writes go to a temporary file in the same directory and are renamed
+over the old one (``os.replace`` is atomic), so a reader sees the old state or the new one, never
+half of either. A missing, unreadable or foreign file reads as "no state" with a logged reason.
+
+    store = StateStore(default_state_path("r1"))
+    store.save(ExplorerState(...))
+    state = store.load()         # ExplorerState or None
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from common import codec
+from common.messages import Instruction, InstructionSet
+
+log = logging.getLogger("srs.explorer.state")
+
+# Bump when the layout changes: older files then read as "no state" instead of as garbage.
+STATE_FORMAT = 1
+
+
+def default_state_path(robot_id: str, state_dir: str = "") -> Path:
+    """``state_dir`` or ``$SRS_STATE_DIR/explorer`` or ``~/.cache/srs-search/explorer``, then ``<robot id>.npz``."""
+    if state_dir:
+        base = Path(state_dir).expanduser()
+    elif os.environ.get("SRS_STATE_DIR"):
+        base = Path(os.environ["SRS_STATE_DIR"]) / "explorer"
+    else:
+        base = Path.home() / ".cache" / "srs-search" / "explorer"
+    return base / f"{robot_id}.npz"
+
+
+@dataclass
+class ExplorerState:
+    """Everything the explorer needs to resume an episode."""
+
+    episode_id: str
+    grid_hash: str
+    explored: np.ndarray  # uint8 [n_cells], the ExplorationMap bits
+    instructions: list[Instruction] = field(default_factory=list)  # accepted and still in force
+    answered: dict[str, str] = field(default_factory=dict)  # instruction id -> last state answered
+
+
+class StateStore:
+    """Atomic load/save of an `ExplorerState` at one path."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.writes = 0
+
+    def save(self, state: ExplorerState) -> None:
+        header = json.dumps({"format": STATE_FORMAT, "episode_id": state.episode_id, "grid_hash": state.grid_hash,
+                             "answered": state.answered})
+        instructions = codec.encode(InstructionSet(stamp=0.0, hid="", instructions=list(state.instructions)))
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=self.path.parent, prefix=self.path.stem, suffix=".tmp", delete=False) as tmp:
+            np.savez(tmp, header=np.array(header), explored=np.asarray(state.explored, dtype=np.uint8),
+                     instructions=np.frombuffer(instructions, dtype=np.uint8))
+        os.replace(tmp.name, self.path)
+        self.writes += 1
+
+    def load(self) -> ExplorerState | None:
+        if not self.path.exists():
+            return None
+        try:
+            with open(self.path, "rb") as handle, np.load(handle, allow_pickle=False) as archive:
+                header = json.loads(str(archive["header"]))
+                explored = np.array(archive["explored"], dtype=np.uint8)
+                blob = archive["instructions"].tobytes()
+            if header.get("format") != STATE_FORMAT:
+                log.warning("state file %s has format %r, expected %d: starting fresh", self.path,
+                            header.get("format"), STATE_FORMAT)
+                return None
+            instructions = codec.decode(blob, InstructionSet).instructions
+            return ExplorerState(episode_id=str(header["episode_id"]), grid_hash=str(header["grid_hash"]),
+                                 explored=explored, instructions=instructions,
+                                 answered={str(k): str(v) for k, v in header["answered"].items()})
+        except (OSError, ValueError, KeyError, EOFError, TypeError, zipfile.BadZipFile, codec.DecodeError) as exc:
+            log.warning("state file %s is unreadable (%s): starting fresh", self.path, exc)
+            return None
