@@ -22,7 +22,7 @@ demo: $(STAMP)
 	$(VENV)/bin/srs demo $(ARGS)
 
 bench: $(STAMP)
-	@for b in bench/bench_*.py; do echo "== $$b"; $(VENV)/bin/python $$b || exit 1; done
+	@for b in bench/bench_*.py; do m=$$(basename $$b .py); echo "== $$m"; $(VENV)/bin/python -m bench.$$m || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -19,6 +19,7 @@ import json
 import logging
 import sys
 import threading
+import time
 
 from common.config import ConfigError, load_config, to_toml
 
@@ -119,8 +120,14 @@ def _cmd_status(args: argparse.Namespace) -> int:
     cfg = effective_config(args)
     keys = keys_from_section(cfg["bus"])
     bus = Bus(BusConfig.from_section(cfg["bus"]), "status", "cli", keys)
+    # A liveliness subscriber with history hears every token once the session has joined the
+    # router; a single `get` right after opening can run before that and see nobody.
+    seen: dict[str, bool] = {}
     try:
-        alive = [k for k in bus.alive(timeout=args.timeout) if not k.endswith("/status/cli")]
+        bus.watch_alive(lambda key, alive: seen.__setitem__(key, alive))
+        time.sleep(args.timeout)
+        alive = sorted(set(k for k, up in seen.items() if up) | set(bus.alive(timeout=args.timeout)))
+        alive = [k for k in alive if not k.endswith("/status/cli")]
     finally:
         bus.close()
     prefix = keys.alive_all[:-2]

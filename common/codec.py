@@ -132,7 +132,27 @@ class _Schema:
             self.encoders.append((f.name, None if scalar and "array" not in f.metadata else _to_wire))
         self.cls = cls
         self.header = {SCHEMA_KEY: cls.__name__, VERSION_KEY: cls.SCHEMA_VERSION}
-        self.paths = [f"{cls.__name__}.{name}" for name, _, _ in self.fields]  # for error messages
+        self._fast_build = self._compile_fast_build(hints)
+
+    def _compile_fast_build(self, hints: dict) -> Callable[[dict], Any]:
+        """Generate a decoder for a top-level message with every field present.
+
+        Finite floats (the common case) are checked inline; anything else goes through the
+        field's checker, which also produces the error message. Generating the code once per
+        class keeps decoding a scan within its microsecond budget.
+        """
+        lines = ["def fast_build(raw, where):", "    obj = new(cls)", "    d = obj.__dict__"]
+        env: dict[str, Any] = {"new": object.__new__, "cls": self.cls}
+        for i, (name, check, _) in enumerate(self.fields):
+            env[f"c{i}"] = check
+            lines.append(f"    v = raw[{name!r}]")
+            if hints[name] is float and check is _float_finite:
+                lines.append(f"    d[{name!r}] = v if type(v) is float and v - v == 0.0 else c{i}(v, where + {'.' + name!r})")
+            else:
+                lines.append(f"    d[{name!r}] = c{i}(v, where + {'.' + name!r})")
+        lines.append("    return obj")
+        exec("\n".join(lines), env)
+        return env["fast_build"]
 
     def to_wire(self, msg: Any) -> dict:
         out = dict(self.header)
@@ -142,12 +162,16 @@ class _Schema:
         return out
 
     def build(self, raw: dict, where: str) -> Any:
+        if len(raw) == len(self.fields) + 2:
+            try:
+                return self._fast_build(raw, where)
+            except KeyError:
+                pass  # a field is missing (another one is extra): the slow path names it
         kwargs = {}
         complete = True
-        paths = self.paths if where == self.cls.__name__ else [f"{where}.{n}" for n, _, _ in self.fields]
-        for (name, check, has_default), path in zip(self.fields, paths):
+        for name, check, has_default in self.fields:
             if name in raw:
-                kwargs[name] = check(raw[name], path)
+                kwargs[name] = check(raw[name], f"{where}.{name}")
             elif not has_default:
                 raise DecodeError(f"{where}.{name}: missing")
             else:

@@ -1,0 +1,352 @@
+"""`srs launch`: host the Zenoh router and supervise the services a launch file lists.
+
+    srs launch deploy/local.toml                  # everything on this machine
+    srs launch deploy/two-hosts.toml --host robot # only the robot's part, its router joins the operator's
+
+A launch file is TOML::
+
+    [launch]
+    name = "local"
+    [hosts.local]                      # one router per host (the rmw_zenoh topology)
+    listen = ["tcp/127.0.0.1:7447"]    # where this host's router listens
+    connect = []                       # other hosts' routers it joins
+    zenoh_config = ""                  # optional json5 for the router (TLS, auth, access control)
+    [[services]]
+    name = "sim"
+    host = "local"
+    command = ["sim", "--world", "campus"]   # an `srs` subcommand and its arguments
+    # exec = ["python3", "my_driver.py"]      # or any program instead of an srs command
+    restart = true                            # restart with backoff when it exits or crashes
+    env = { KEY = "value" }
+
+Strings may use ``${VAR}`` or ``${VAR:-default}`` from the environment (e.g. the other host's
+address), and relative paths are taken from the launch file's folder.
+
+Each service runs as its own OS process in its own process group, connected to its host's router
+(``--set bus.connect=[...]`` is added to srs commands, and ``SRS_BUS_CONNECT`` is set for any
+program); its output is prefixed with its name. A service that exits is restarted after a backoff
+that doubles up to 10 s and resets once it has run for 30 s. Ctrl-C (or SIGTERM) stops everything
+within 3 s: SIGTERM to every process group, SIGKILL after 2 s. Children also get SIGKILL if the
+launcher itself dies (PR_SET_PDEATHSIG), so nothing is orphaned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import logging
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+log = logging.getLogger("srs.launch")
+
+BACKOFF_START_S = 1.0
+BACKOFF_MAX_S = 10.0
+BACKOFF_RESET_AFTER_S = 30.0  # a service that ran this long is considered healthy again
+STOP_GRACE_S = 2.0  # SIGTERM → SIGKILL; with the wait this keeps shutdown under 3 s
+
+_PR_SET_PDEATHSIG = 1
+
+
+class LaunchError(ValueError):
+    """A launch file is wrong; the text names the file, the entry and the problem."""
+
+
+@dataclass
+class HostSpec:
+    name: str
+    listen: list[str]
+    connect: list[str] = field(default_factory=list)
+    zenoh_config: str = ""
+
+
+_ENV_REF = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::-([^}]*))?\}")
+
+
+def _expand(value: str, where: str) -> str:
+    def sub(m: re.Match) -> str:
+        if m.group(1) in os.environ:
+            return os.environ[m.group(1)]
+        if m.group(2) is not None:
+            return m.group(2)
+        raise LaunchError(f"{where}: environment variable {m.group(1)} is not set and has no default")
+
+    return _ENV_REF.sub(sub, value)
+
+
+@dataclass
+class ServiceSpec:
+    name: str
+    host: str
+    argv: list[str]  # full argv of the process
+    is_srs: bool
+    restart: bool = True
+    env: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class LaunchPlan:
+    name: str
+    hosts: dict[str, HostSpec]
+    services: list[ServiceSpec]
+    path: Path
+
+    def services_on(self, host: str | None) -> list[ServiceSpec]:
+        return [s for s in self.services if host is None or s.host == host]
+
+
+def read_launch_file(path: str | Path) -> LaunchPlan:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise LaunchError(f"launch file {path}: not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise LaunchError(f"launch file {path}: not valid TOML ({exc})") from None
+    name = data.get("launch", {}).get("name", path.stem)
+    hosts = {}
+    for host_name, h in data.get("hosts", {}).items():
+        where = f"{path}: [hosts.{host_name}]"
+        if not isinstance(h, dict) or not isinstance(h.get("listen"), list) or not h["listen"]:
+            raise LaunchError(f"{where} needs listen = [endpoints]")
+        zconf = _expand(str(h.get("zenoh_config", "")), where)
+        if zconf and not Path(zconf).is_absolute():
+            zconf = str(path.resolve().parent / zconf)
+        hosts[host_name] = HostSpec(host_name, [_expand(str(e), where) for e in h["listen"]],
+                                    [_expand(str(e), where) for e in h.get("connect", [])], zconf)
+    if not hosts:
+        raise LaunchError(f"{path}: no [hosts.<name>] table")
+    services = []
+    seen = set()
+    for i, s in enumerate(data.get("services", [])):
+        where = f"{path}: services[{i}]"
+        sname = s.get("name")
+        if not isinstance(sname, str) or not sname:
+            raise LaunchError(f"{where}: needs a name")
+        if sname in seen:
+            raise LaunchError(f"{where}: service name {sname!r} used twice")
+        seen.add(sname)
+        host = s.get("host", next(iter(hosts)))
+        if host not in hosts:
+            raise LaunchError(f"{where} ({sname}): host {host!r} is not one of {', '.join(hosts)}")
+        if ("command" in s) == ("exec" in s):
+            raise LaunchError(f"{where} ({sname}): give exactly one of command (an srs subcommand) or exec (a program)")
+        args = s.get("command", s.get("exec"))
+        if not isinstance(args, list) or not args or not all(isinstance(a, str) for a in args):
+            raise LaunchError(f"{where} ({sname}): command/exec must be a non-empty list of strings")
+        is_srs = "command" in s
+        args = [_expand(a, where) for a in args]
+        argv = [sys.executable, "-m", "common.cli", *args] if is_srs else list(args)
+        env = s.get("env", {})
+        if not isinstance(env, dict):
+            raise LaunchError(f"{where} ({sname}): env must be a table")
+        services.append(ServiceSpec(sname, host, argv, is_srs, bool(s.get("restart", True)), {k: str(v) for k, v in env.items()}))
+    return LaunchPlan(name, hosts, services, path)
+
+
+def _die_with_parent() -> None:
+    # Runs in the child between fork and exec: new process group (so we can signal the whole
+    # group, grandchildren included) and SIGKILL when the launcher dies.
+    os.setsid()
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        pass  # not Linux: the process-group kill on shutdown still applies
+
+
+class Supervised:
+    """One service process, restarted with backoff."""
+
+    def __init__(self, spec: ServiceSpec, extra_args: list[str], env: dict[str, str], out: IO[str]):
+        self.spec = spec
+        self.extra_args = extra_args
+        self.env = env
+        self.out = out
+        self.proc: subprocess.Popen | None = None
+        self.started_at = 0.0
+        self.backoff = BACKOFF_START_S
+        self.next_start = 0.0
+        self.starts = 0
+        self._reader: threading.Thread | None = None
+
+    def start(self) -> None:
+        argv = self.spec.argv + (self.extra_args if self.spec.is_srs else [])
+        env = dict(os.environ)
+        env.update(self.env)
+        env.update(self.spec.env)
+        env["PYTHONUNBUFFERED"] = "1"
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     env=env, preexec_fn=_die_with_parent, text=True, bufsize=1)
+        self.started_at = time.monotonic()
+        self.starts += 1
+        log.info("started %s (pid %d)%s", self.spec.name, self.proc.pid, f", restart #{self.starts - 1}" if self.starts > 1 else "")
+        self._reader = threading.Thread(target=self._pump, args=(self.proc,), daemon=True)
+        self._reader.start()
+
+    def _pump(self, proc: subprocess.Popen) -> None:
+        prefix = f"[{self.spec.name}] "
+        for line in proc.stdout:
+            self.out.write(prefix + line if line.endswith("\n") else prefix + line + "\n")
+            self.out.flush()
+
+    def poll(self, now: float) -> None:
+        """Restart the process if it exited and its backoff has passed."""
+        if self.proc is not None and self.proc.poll() is not None:
+            code = self.proc.returncode
+            ran = now - self.started_at
+            _kill_group(self.proc.pid)  # what the dead service left running in its group goes with it
+            self.proc = None
+            if not self.spec.restart:
+                log.warning("%s exited with code %s; not restarting (restart = false)", self.spec.name, code)
+                return
+            if ran >= BACKOFF_RESET_AFTER_S:
+                self.backoff = BACKOFF_START_S
+            self.next_start = now + self.backoff
+            log.warning("%s exited with code %s after %.1f s; restarting in %.0f s", self.spec.name, code, ran, self.backoff)
+            self.backoff = min(self.backoff * 2, BACKOFF_MAX_S)
+        if self.proc is None and self.spec.restart and self.next_start and now >= self.next_start:
+            self.next_start = 0.0
+            self.start()
+
+    def signal(self, sig: int) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+class Launcher:
+    """Hosts a router and supervises services until stop() or a signal."""
+
+    def __init__(self, plan: LaunchPlan, host: str | None = None, overrides: list[str] | None = None,
+                 env: dict[str, str] | None = None, out: IO[str] | None = None, router: bool = True):
+        if host is not None and host not in plan.hosts:
+            raise LaunchError(f"{plan.path}: host {host!r} is not one of {', '.join(plan.hosts)}")
+        self.plan = plan
+        self.host = host if host is not None else (next(iter(plan.hosts)) if len(plan.hosts) == 1 else None)
+        self.stop_event = threading.Event()
+        self.out = out or sys.stdout
+        self._router_session = None
+        self._want_router = router
+        self.procs: list[Supervised] = []
+        self._overrides = list(overrides or [])
+        self._env = dict(env or {})
+
+    def _router_for(self, host: str) -> HostSpec:
+        return self.plan.hosts[host]
+
+    def start(self) -> None:
+        hosts = [self.host] if self.host else list(self.plan.hosts)
+        if self._want_router:
+            from common.bus import open_router
+
+            # One router per host; on a single machine running every host's part, one router
+            # listening on all the hosts' endpoints stands in for them.
+            listen = sorted({e for h in hosts for e in self.plan.hosts[h].listen})
+            connect = sorted({e for h in hosts for e in self.plan.hosts[h].connect} - set(listen))
+            zconf = next((self.plan.hosts[h].zenoh_config for h in hosts if self.plan.hosts[h].zenoh_config), "")
+            self._router_session = open_router(listen, zconf, connect=connect)
+            log.info("router listening on %s%s", ", ".join(listen), f", joining {', '.join(connect)}" if connect else "")
+        for spec in self.plan.services:
+            if spec.host not in hosts:
+                continue
+            endpoints = [_client_endpoint(e) for e in self.plan.hosts[spec.host].listen]
+            connect_arg = "bus.connect=[" + ", ".join(f'"{e}"' for e in endpoints) + "]"
+            extra = ["--set", connect_arg] + [a for o in self._overrides for a in ("--set", o)]
+            env = dict(self._env, SRS_BUS_CONNECT=",".join(endpoints))
+            sup = Supervised(spec, extra, env, self.out)
+            self.procs.append(sup)
+            sup.start()
+
+    def run(self, until: float | None = None) -> None:
+        """Supervise until stop() (or the deadline); then stop everything."""
+        try:
+            while not self.stop_event.is_set():
+                now = time.monotonic()
+                for p in self.procs:
+                    p.poll(now)
+                if until is not None and now >= until:
+                    break
+                self.stop_event.wait(0.1)
+        finally:
+            self.shutdown()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def shutdown(self) -> None:
+        for p in self.procs:
+            p.spec.restart = False
+            p.signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        while time.monotonic() < deadline and any(p.alive() for p in self.procs):
+            time.sleep(0.05)
+        for p in self.procs:
+            if p.alive():
+                log.warning("%s did not stop within %.0f s: killing it", p.spec.name, STOP_GRACE_S)
+            # The group may hold grandchildren (e.g. a viewer) even when the leader exited.
+            if p.proc is not None:
+                _kill_group(p.proc.pid)
+                p.proc.wait()
+        if self._router_session is not None:
+            self._router_session.close()
+            self._router_session = None
+
+
+def _kill_group(pgid: int) -> None:
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _client_endpoint(listen: str) -> str:
+    """Where a local service connects for a router listening on `listen` (0.0.0.0 → loopback)."""
+    return listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
+def _cmd_launch(args: argparse.Namespace) -> int:
+    from common.cli import setup_logging
+
+    setup_logging(args.log_level, "launch")
+    try:
+        plan = read_launch_file(args.file)
+        launcher = Launcher(plan, host=args.host, overrides=args.overrides)
+    except LaunchError as exc:
+        print(f"srs launch: {exc}", file=sys.stderr)
+        return 2
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: launcher.stop())
+    launcher.start()
+    names = ", ".join(p.spec.name for p in launcher.procs) or "no services"
+    log.info("launched %s (%s); Ctrl-C stops everything", plan.name, names)
+    launcher.run(until=time.monotonic() + args.duration if args.duration else None)
+    log.info("stopped")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("launch", help="host the router and start the services of a launch file",
+                              description="Host a Zenoh router and start, supervise and restart the services a launch "
+                                          "file lists, each as its own process. Ctrl-C stops everything.")
+    p.add_argument("file", nargs="?", default=str(Path(__file__).resolve().parent / "local.toml"),
+                   help="launch file (default: deploy/local.toml)")
+    p.add_argument("--host", help="start only the services assigned to this host (multi-machine launch files)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="config override passed to every srs service")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(func=_cmd_launch)

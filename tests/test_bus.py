@@ -1,0 +1,135 @@
+"""The bus over real Zenoh: two OS processes on loopback, queryables, liveliness, bad payloads."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import pytest
+
+from common import codec
+from common.bus import Bus
+from common.clock import WallClock
+from common.keys import Keys
+from common.messages import Pose2D, Twist
+from common.runtime import Core, Subscription
+from common.runtime.node import NodeRunner, wait_for
+
+PEER = textwrap.dedent("""
+    import sys, time, signal
+    from common.bus import Bus, BusConfig
+    from common.keys import Keys
+    from common.messages import Twist
+    endpoint, mode = sys.argv[1], sys.argv[2]
+    keys = Keys()
+    bus = Bus(BusConfig(connect=[endpoint]), "peer", "p1", keys)
+    if mode == "publish":
+        for i in range(200):
+            bus.publish(keys.robot_cmd_vel, Twist(stamp=float(i), v=0.1, w=0.0))
+            time.sleep(0.01)
+    elif mode == "serve":
+        bus.publish(keys.robot_cmd_vel, Twist(stamp=7.0, v=0.5, w=0.0))
+        bus.serve_latest(keys.robot_cmd_vel)
+        bus.publish(keys.robot_cmd_vel, Twist(stamp=8.0, v=0.6, w=0.0))
+        print("ready", flush=True)
+        time.sleep(60)
+    bus.close()
+""")
+
+
+def _peer(endpoint: str, mode: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", PEER, endpoint, mode], stdout=subprocess.PIPE, text=True)
+
+
+def test_publish_subscribe_across_processes(bus_config, router_endpoint):
+    keys = Keys()
+    bus = Bus(bus_config, "test", "sub", keys)
+    got: list[Twist] = []
+    bus.subscribe_decoded(keys.robot_cmd_vel, Twist, lambda k, m: got.append(m))
+    proc = _peer(router_endpoint, "publish")
+    try:
+        assert wait_for(lambda: len(got) >= 20, timeout=10), "no messages from the other process"
+        assert all(m.v == pytest.approx(0.1) for m in got)
+        stamps = [m.stamp for m in got]
+        assert stamps == sorted(stamps)
+    finally:
+        proc.wait(timeout=10)
+        proc.stdout.close()
+        bus.close()
+
+
+def test_latest_value_queryable_and_liveliness_across_processes(bus_config, router_endpoint):
+    keys = Keys()
+    bus = Bus(bus_config, "test", "getter", keys)
+    events: list[tuple[str, bool]] = []
+    bus.watch_alive(lambda k, alive: events.append((k, alive)))
+    proc = _peer(router_endpoint, "serve")
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        replies = bus.get(keys.robot_cmd_vel, Twist)
+        assert [r.stamp for r in replies] == [8.0], "a late joiner gets the latest value only"
+        assert keys.alive("peer", "p1") in bus.alive()
+        proc.kill()  # liveliness must vanish when the process dies
+        proc.wait()
+        assert wait_for(lambda: (keys.alive("peer", "p1"), False) in events, timeout=5)
+        assert keys.alive("peer", "p1") not in bus.alive()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        bus.close()
+
+
+def test_bad_payloads_are_counted_and_the_node_keeps_running(bus_config):
+    keys = Keys()
+
+    class Echo(Core):
+        name = "echo"
+        tick_hz = 0.0
+
+        def __init__(self):
+            self.subscriptions = [Subscription(keys.robot_pose, Pose2D, latest_only=False)]
+            self.seen: list[Pose2D] = []
+
+        def on_message(self, key, msg, now):
+            self.seen.append(msg)
+            return [(keys.robot_cmd_vel, Twist(stamp=msg.stamp, v=msg.x, w=0.0))]
+
+    core = Echo()
+    node_bus = Bus(bus_config, "echo", "r1", keys)
+    runner = NodeRunner(core, node_bus, WallClock(), keys)
+    thread = threading.Thread(target=runner.run, daemon=True)
+    thread.start()
+    client = Bus(bus_config, "test", "client", keys)
+    replies: list[Twist] = []
+    client.subscribe_decoded(keys.robot_cmd_vel, Twist, lambda k, m: replies.append(m))
+    try:
+        time.sleep(0.3)
+        client.publish_bytes(keys.robot_pose, b"\x00garbage")
+        client.publish_bytes(keys.robot_pose, codec.encode(Twist(stamp=0.0, v=0.0, w=0.0)))  # wrong type
+        client.publish(keys.robot_pose, Pose2D(stamp=1.0, x=0.25, y=0.0, theta=0.0))
+        assert wait_for(lambda: len(replies) == 1, timeout=5)
+        assert replies[0].v == pytest.approx(0.25)
+        assert node_bus.bad.counts == {keys.robot_pose: 2}
+        assert thread.is_alive()
+    finally:
+        runner.stop.set()
+        thread.join(timeout=5)
+        node_bus.close()
+        client.close()
+
+
+def test_srs_status_lists_who_is_alive(bus_config, router_endpoint):
+    keys = Keys()
+    bus = Bus(bus_config, "planner", "r1", keys)
+    try:
+        out = subprocess.run([sys.executable, "-m", "common.cli", "status", "--json", "--set",
+                              f'bus.connect=["{router_endpoint}"]'], capture_output=True, text=True, timeout=30)
+        assert out.returncode == 0, out.stderr
+        assert '{"service": "planner", "instance": "r1"}' in out.stdout
+    finally:
+        bus.close()

@@ -1,0 +1,188 @@
+"""The wire codec: every message round-trips, and every kind of bad input gives one clear error."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import codec, messages
+from common.codec import DecodeError
+
+
+def sample_messages() -> list:
+    """One realistic instance of every message type."""
+    rng = np.random.default_rng(0)
+    ranges = rng.uniform(0.1, 30, 1081).astype(np.float32)
+    ranges[[3, 7, 11]] = [np.inf, -np.inf, np.nan]
+    shape = messages.Shape(kind="polygon", points=np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 2.0]]))
+    circle = messages.Shape(kind="circle", x=1.0, y=2.0, r=1.5)
+    instr = messages.Instruction(id="i1", hid="h1", kind="avoid", op="add", shape=shape, ttl_s=30.0, stamp=4.0)
+    track = messages.PersonTrack(track_id=3, x=1.0, y=2.0, vx=0.1, vy=-0.2, confidence=0.9, state="confirmed",
+                                 last_detection=5.0, partner=True)
+    pose = messages.Pose2D(stamp=1.0, x=1.0, y=2.0, theta=0.5)
+    state = messages.EpisodeState(stamp=1.0, episode_id="e1", phase="running")
+    return [
+        messages.Clock(stamp=1.5, speed=4.0),
+        messages.LaserScan(stamp=1.0, angle_min=-2.356, angle_max=2.356, angle_increment=4.712 / 1080, range_min=0.1,
+                           range_max=30.0, ranges=ranges),
+        pose,
+        messages.Odometry(stamp=1.0, x=0.0, y=0.0, theta=0.0, v=0.3, w=0.1),
+        messages.Twist(stamp=1.0, v=0.2, w=-0.1),
+        messages.HumanCommand(stamp=1.0, vx=0.5, vy=0.5),
+        messages.EStop(stamp=1.0, latched=True, source="hmi", reason="button"),
+        messages.PeopleTracks(stamp=1.0, tracks=[track], partner_id=3, partner_seen=True),
+        messages.ExplorationMap(stamp=1.0, grid_hash="abc", explored=np.array([0, 1, 3], np.uint8),
+                                claimed=np.zeros(3, np.uint8), progress=0.5, contributions={"robot": 0.3}),
+        messages.RewardField(stamp=1.0, grid_hash="abc", reward=np.ones(3, np.float32),
+                             observability=np.ones(3, np.float32), isolation=np.ones(3, np.float32)),
+        messages.Path(stamp=1.0, points=np.array([[0.0, 0.0], [1.0, 1.0]]), cost=3.0, length_m=1.41, goal_kind="search"),
+        messages.PlannerTree(stamp=1.0, nodes=np.zeros((4, 2), np.float32), parents=np.array([-1, 0, 0, 1], np.int32)),
+        messages.SourceSet(stamp=1.0, sources=[messages.SourceInfo(sid="s1", model="gaussian", sign="repulsive", policy="both",
+                                                                  nature="cumulative", amplitude=2.0, shape=circle,
+                                                                  params={"sigma": 0.5})]),
+        messages.PlannerStats(stamp=1.0, nodes=2000, plan_time_s=0.04),
+        instr,
+        messages.InstructionSet(stamp=1.0, hid="h1", instructions=[instr]),
+        messages.InstructionStatus(stamp=1.0, instruction_id="i1", consumer="planner", state="refused", reason="outside"),
+        messages.Truth(stamp=1.0, robot=pose, people=[messages.PersonTruth(pid="partner", x=1, y=1, theta=0, vx=0, vy=0,
+                                                                            is_partner=True)],
+                       grid_hash="abc", explored=np.zeros(3, np.uint8), object_xy=np.array([1.0, 2.0])),
+        state,
+        messages.ControlRequest(op="reset", origin="A", seed=3),
+        messages.ControlReply(ok=True, message="reset", state=state),
+        messages.MapData(stamp=0.0, name="m", resolution=0.1, origin_x=0.0, origin_y=0.0,
+                         free=np.ones((3, 4), np.uint8), origins={"A": [1.0, 1.0, 0.0]}),
+    ]
+
+
+def test_every_message_type_has_a_sample():
+    names = {type(m).__name__ for m in sample_messages()}
+    top_level = set(codec.MESSAGE_TYPES) - {"PersonTrack", "Shape", "SourceInfo", "PersonTruth"}
+    assert top_level <= names, f"add samples for {sorted(top_level - names)}"
+
+
+def _equal(a, b) -> bool:
+    if dataclasses.is_dataclass(a):
+        return type(a) is type(b) and all(_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and math.isnan(a):
+        return isinstance(b, float) and math.isnan(b)
+    return a == b
+
+
+@pytest.mark.parametrize("msg", sample_messages(), ids=lambda m: type(m).__name__)
+def test_round_trip(msg):
+    back = codec.decode(codec.encode(msg), type(msg))
+    assert _equal(msg, back)
+
+
+def _wire(msg) -> dict:
+    return msgpack.unpackb(codec.encode(msg))
+
+
+def _twist_with(**fields) -> bytes:
+    raw = _wire(messages.Twist(stamp=1.0, v=0.0, w=0.0))
+    raw.update(fields)
+    return msgpack.packb(raw)
+
+
+def test_wrong_type_names_the_field():
+    with pytest.raises(DecodeError, match=r"Twist\.v: expected a number, got str"):
+        codec.decode(_twist_with(v="fast"), messages.Twist)
+
+
+def test_nan_and_inf_rejected_where_finite():
+    with pytest.raises(DecodeError, match=r"Twist\.w: nan is not a finite number"):
+        codec.decode(_twist_with(w=math.nan), messages.Twist)
+    with pytest.raises(DecodeError, match=r"Twist\.v: inf"):
+        codec.decode(_twist_with(v=math.inf), messages.Twist)
+
+
+def test_nonfinite_allowed_where_declared():
+    scan = sample_messages()[1]
+    back = codec.decode(codec.encode(scan), messages.LaserScan)
+    assert np.isinf(back.ranges[3]) and np.isnan(back.ranges[11])
+
+
+def test_non_finite_array_rejected():
+    reward = messages.RewardField(stamp=0.0, grid_hash="h", reward=np.array([1.0, np.nan], np.float32))
+    with pytest.raises(DecodeError, match=r"RewardField\.reward: contains non-finite"):
+        codec.decode(codec.encode(reward), messages.RewardField)
+
+
+def test_wrong_shape_rejected():
+    path = messages.Path(stamp=0.0, points=np.zeros((3, 3)))
+    with pytest.raises(DecodeError, match=r"Path\.points: shape \(3, 3\), expected \(None, 2\)"):
+        codec.decode(codec.encode(path), messages.Path)
+
+
+def test_wrong_dtype_and_byte_count_rejected():
+    raw = _wire(messages.PlannerTree(stamp=0.0, parents=np.zeros(3, np.int32)))
+    raw["parents"][0] = "<i8"
+    with pytest.raises(DecodeError, match=r"PlannerTree\.parents: dtype"):
+        codec.decode(msgpack.packb(raw), messages.PlannerTree)
+    raw = _wire(messages.PlannerTree(stamp=0.0, parents=np.zeros(3, np.int32)))
+    raw["parents"][2] = raw["parents"][2][:-1]
+    with pytest.raises(DecodeError, match=r"bytes for shape"):
+        codec.decode(msgpack.packb(raw), messages.PlannerTree)
+
+
+def test_unknown_enum_rejected():
+    instr = sample_messages()[14]
+    raw = _wire(instr)
+    raw["kind"] = "teleport"
+    with pytest.raises(DecodeError, match=r"Instruction\.kind: 'teleport' is not one of 'go_to'"):
+        codec.decode(msgpack.packb(raw), messages.Instruction)
+
+
+def test_nested_errors_name_the_path():
+    tracks = sample_messages()[7]
+    raw = _wire(tracks)
+    raw["tracks"][0]["x"] = math.nan
+    with pytest.raises(DecodeError, match=r"PeopleTracks\.tracks\[0\]\.x"):
+        codec.decode(msgpack.packb(raw), messages.PeopleTracks)
+
+
+def test_missing_field_and_wrong_message_type():
+    raw = _wire(messages.Twist(stamp=1.0, v=0.0, w=0.0))
+    del raw["v"]
+    with pytest.raises(DecodeError, match=r"Twist\.v: missing"):
+        codec.decode(msgpack.packb(raw), messages.Twist)
+    with pytest.raises(DecodeError, match=r"payload is a 'Twist' message"):
+        codec.decode(codec.encode(messages.Twist(stamp=1.0, v=0.0, w=0.0)), messages.Pose2D)
+
+
+def test_schema_version_mismatch_rejected():
+    raw = _wire(messages.Twist(stamp=1.0, v=0.0, w=0.0))
+    raw["_v"] = 99
+    with pytest.raises(DecodeError, match=r"schema version 99"):
+        codec.decode(msgpack.packb(raw), messages.Twist)
+
+
+def test_truncated_bytes_rejected():
+    data = codec.encode(sample_messages()[1])
+    for cut in (1, 10, len(data) // 2, len(data) - 1):
+        with pytest.raises(DecodeError):
+            codec.decode(data[:cut], messages.LaserScan)
+
+
+def test_random_bytes_never_escape_as_another_error():
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        data = rng.integers(0, 256, int(rng.integers(0, 64)), dtype=np.uint8).tobytes()
+        with pytest.raises(DecodeError):
+            codec.decode(data, messages.PeopleTracks)
+
+
+def test_scan_consistency_check():
+    scan = sample_messages()[1]
+    assert scan.consistency_error() == ""
+    bad = dataclasses.replace(scan, ranges=scan.ranges[:500])
+    assert "500 beams" in bad.consistency_error()
