@@ -1,0 +1,461 @@
+"""The simulator core: world, robot, laser, people, episodes and the ground truth (pure, no bus).
+
+`SimCore` is the clock source of a run: its physics advances in fixed steps of 1 / physics_hz
+while an episode runs, and every step publishes the Clock; the scan, pose and odometry every
+``physics_hz / laser_hz`` steps; the Truth at truth_hz; the EpisodeState on every change and at
+episode_state_hz. Sim time never runs backwards (a reset starts a new episode at the current
+time); per-episode times (first-seen, found) are measured from the episode's start.
+
+Batch experiments drive it directly, without a runner::
+
+    core = SimCore(grid, search, cfg["sim"], cfg["search"], keys)
+    ok, why = core.reset(origin="A", seed=3, setup="robot_only", mode="coverage")
+    core.command_robot(0.5, 0.1)                 # as a Twist on keys.robot_cmd_vel would
+    while core.phase == "running":
+        core.advance(1)                          # one physics step; returns the messages due
+    core.first_seen_time, core.first_seen_by     # per search cell: seconds from start, agent bits
+
+Over the bus, `services.sim.node` runs it; with other cores in one process, `LocalRunner` calls
+`tick(now)`, which advances the physics to ``now``. Control requests (`ControlRequest` on
+keys.sim_control): reset, pause, resume, step (N steps while paused), speed, status; a request
+that cannot be honoured gets ``ok=False`` and a message saying why, and changes nothing.
+
+Setups: robot_only has no partner; person_only has no robot (then nothing is published on the
+robot's scan, pose and odometry keys, and Truth.robot is None); collab_l1..l3 have both.
+Passers-by (``walkers``) take part in every setup.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import numpy as np
+
+from common.config import ConfigError
+from common.keys import Keys
+from common.map_source import map_to_message
+from common.maps import OccupancyGrid
+from common.messages import (
+    SETUPS, Clock, ControlReply, ControlRequest, EpisodeState, HumanCommand, Odometry, PersonTruth, Pose2D, Truth, Twist,
+)
+from common.runtime import Core, Output, Queryable, Subscription
+from services.sim.laser import Laser, LaserSpec
+from services.sim.people import People
+from services.sim.robot import Robot, RobotLimits
+
+ROBOT_SEES = np.uint8(1)  # explored bit 0
+HUMAN_SEES = np.uint8(2)  # explored bit 1
+MODES = ("task", "coverage")
+MAX_CATCH_UP_STEPS = 400  # a runner that calls tick() late gets at most 10 s (at 40 Hz) replayed at once
+OFF_GRID_RECHECK = 0.1  # m: off the search grid, observations are recomputed after moving this far
+PARTNER_PLACEMENTS = ((0.0, 1.0), (0.0, -1.0), (-1.0, 0.0), (1.0, 0.0), (-1.0, 1.0), (-1.0, -1.0))  # left, right, behind, ...
+
+
+def _decimation(physics_hz: float, rate_hz: float, name: str) -> int:
+    ratio = physics_hz / rate_hz
+    every = max(1, round(ratio))
+    if abs(ratio - every) > 1e-6 * ratio:
+        raise ConfigError(f"sim.{name} = {rate_hz}: must divide sim.physics_hz = {physics_hz} a whole number of times")
+    return every
+
+
+class SimCore(Core):
+    name = "sim"
+
+    def __init__(self, grid: OccupancyGrid, search, sim: dict[str, Any], search_params: dict[str, Any], keys: Keys):
+        self.grid = grid
+        self.search = search
+        self.cfg = dict(sim)
+        self.keys = keys
+        self.tick_hz = float(sim["physics_hz"])
+        self.dt = 1.0 / self.tick_hz
+        self.laser_every = _decimation(self.tick_hz, sim["laser_hz"], "laser_hz")
+        self.truth_every = max(1, round(self.tick_hz / sim["truth_hz"]))
+        self.state_every = max(1, round(self.tick_hz / sim["episode_state_hz"]))
+        self.robot_radius_detect = search_params["robot_detection_radius"]
+        self.human_radius_detect = search_params["human_detection_radius"]
+        self.limits = RobotLimits.from_config(sim)
+        self.laser = Laser(grid, LaserSpec.from_config(sim))
+        self.clearance_px = np.ascontiguousarray(grid.clearance / grid.resolution, dtype=np.float64)
+        self._main_region = grid.largest_free_region()
+        self._map_message = map_to_message(grid)
+        self.subscriptions = [Subscription(keys.robot_cmd_vel, Twist), Subscription(keys.human_cmd_vel, HumanCommand)]
+        self.queryables = [Queryable(keys.map, None, lambda request, now: self._map_message),
+                           Queryable(keys.sim_control, ControlRequest, self._answer_control)]
+        self._control_ops: dict[str, Callable[[ControlRequest], tuple[bool, str]]] = {
+            "reset": self._op_reset, "pause": self._op_pause, "resume": self._op_resume,
+            "step": self._op_step, "speed": self._op_speed, "status": lambda request: (True, ""),
+        }
+        self.speed = float(sim["speed"])
+        self.t = 0.0
+        self._driven_until: float | None = None
+        self.steps = 0
+        self.counters = {"bad_robot_commands": 0, "bad_human_commands": 0, "refused_controls": 0, "resets": 0,
+                         "person_contacts": 0}
+        self.last_refusal = ""
+        # Episode state (set by reset).
+        self.phase = "idle"
+        self.episode_number = 0
+        self.episode_id = ""
+        self.mode = sim["mode"]
+        self.setup = sim["setup"]
+        self.origin_label = sim["origin"]
+        self.seed = sim["seed"]
+        self.timeout = sim["timeout"]
+        self.t_start = 0.0
+        self.robot: Robot | None = None
+        self.people: People | None = None
+        self.found = False
+        self.found_by = ""
+        self.found_time = math.nan
+        self.object_cell = -1
+        self.explored = np.zeros(search.n_cells, dtype=np.uint8)
+        self.first_seen_time = np.full(search.n_cells, np.inf)
+        self.first_seen_by = np.zeros(search.n_cells, dtype=np.uint8)
+        self.progress_at_start = 0.0
+        self.min_robot_person_distance = math.inf
+        self._seen_count = 0
+        self._robot_cmd = (0.0, 0.0, -math.inf)  # v, w, sim time received
+        self._human_cmd = (0.0, 0.0, -math.inf)  # vx, vy, sim time received
+        self._obs_memo: dict[str, tuple[int, np.ndarray]] = {}
+        self._pending: dict[str, Any] = {}
+        self._state_changed = False
+        self._noise_rng = np.random.default_rng(0)
+
+    # ----- episodes -----------------------------------------------------------------------------
+    def reset(self, origin: str = "A", x: float = math.nan, y: float = math.nan, theta: float = 0.0, *,
+              seed: int = 0, setup: str = "collab_l3", mode: str = "task", timeout: float | None = None) -> tuple[bool, str]:
+        """Start a new episode; (False, why) and nothing changes if the request cannot be honoured."""
+        if setup not in SETUPS:
+            return False, f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}"
+        if mode not in MODES:
+            return False, f"unknown mode {mode!r}; expected one of {', '.join(MODES)}"
+        timeout = self.cfg["timeout"] if timeout is None else timeout
+        if not (math.isfinite(timeout) and timeout > 0):
+            return False, f"timeout must be a positive number of seconds, got {timeout!r}"
+        if not isinstance(seed, int) or seed < 0:
+            return False, f"seed must be a whole number >= 0, got {seed!r}"
+        if origin:
+            if origin not in self.grid.origins:
+                known = ", ".join(sorted(self.grid.origins)) or "none (give x, y)"
+                return False, f"unknown origin {origin!r}; map {self.grid.name!r} has {known}"
+            x, y, theta = self.grid.origins[origin]
+        elif not (math.isfinite(x) and math.isfinite(y)):
+            return False, "reset needs an origin label (A, B, C) or finite x, y"
+        where = f"origin ({x:.2f}, {y:.2f})"
+        if not self.grid.in_bounds(np.array([x, y])):
+            x0, y0, x1, y1 = self.grid.bounds
+            return False, f"{where} is outside the map (x {x0:.1f}..{x1:.1f}, y {y0:.1f}..{y1:.1f})"
+        if not self.grid.is_free(np.array([x, y])):
+            return False, f"{where} is inside an obstacle"
+        iy, ix = self.grid.world_to_pixel(np.array([x, y]))
+        if not self._main_region[iy, ix]:
+            return False, f"{where} is not connected to the searched area (the map's largest free region)"
+        has_robot = setup != "person_only"
+        has_partner = setup != "robot_only"
+        rng_world = np.random.default_rng([seed, 1])
+        robot = Robot(self.grid, self.clearance_px, self.limits, (x, y, theta)) if has_robot else None
+        people = People(self.grid, self.clearance_px, self.cfg, rng_world)
+        if robot is not None and not robot.fits(x, y, np.zeros((0, 2)), 0.0):
+            return False, f"{where} is closer to an obstacle than the robot radius {self.limits.radius:.2f} m"
+        if has_partner:
+            spot = self._partner_spot(people, x, y, theta, robot)
+            if spot is None:
+                return False, f"no room for the partner near {where}"
+            people.add_partner(spot, theta)
+        try:
+            people.add_walkers(self.cfg["walkers"], robot_xy=(x, y) if robot else None, robot_radius=self.limits.radius)
+        except ValueError as exc:
+            return False, str(exc)
+        # Accepted: replace the episode.
+        self.robot, self.people = robot, people
+        self.episode_number += 1
+        self.counters["resets"] += 1
+        self.episode_id = f"ep{self.episode_number}-{setup}-{origin or 'xy'}-s{seed}"
+        self.mode, self.setup, self.origin_label, self.seed, self.timeout = mode, setup, origin, seed, timeout
+        self.t_start = self.t
+        self.found, self.found_by, self.found_time = False, "", math.nan
+        self.explored[:] = 0
+        self.first_seen_time[:] = np.inf
+        self.first_seen_by[:] = 0
+        self._seen_count = 0
+        self._obs_memo.clear()
+        self._robot_cmd = (0.0, 0.0, -math.inf)
+        self._human_cmd = (0.0, 0.0, -math.inf)
+        self._noise_rng = np.random.default_rng([seed, 2])
+        self.min_robot_person_distance = math.inf
+        self._observe(0.0)
+        self.progress_at_start = self.progress
+        self.object_cell = -1
+        if mode == "task":
+            hidden = np.flatnonzero(self.explored == 0)
+            if hidden.size == 0:
+                self.phase = "finished"
+                self._state_changed = True
+                return True, "everything is visible from the start: nothing to hide the object in"
+            self.object_cell = int(np.random.default_rng([seed, 0]).choice(hidden))
+        self.phase = "running"
+        self._state_changed = True
+        self._track_distance()
+        self._queue_outputs(laser=True, truth=True)
+        return True, f"episode {self.episode_id} started"
+
+    def _partner_spot(self, people: People, x: float, y: float, theta: float, robot: Robot | None):
+        if robot is None:
+            return (x, y) if people.fits((x, y)) else None
+        offset = max(self.cfg["partner_offset"], self.limits.radius + self.cfg["person_radius"] + 0.05)
+        forward = np.array([math.cos(theta), math.sin(theta)])
+        left = np.array([-forward[1], forward[0]])
+        for along, side in PARTNER_PLACEMENTS:
+            spot = np.array([x, y]) + offset * (along * forward + side * left)
+            if self.grid.in_bounds(spot) and people.fits(spot, (x, y), self.limits.radius):
+                return spot
+        return None
+
+    @property
+    def progress(self) -> float:
+        return self._seen_count / max(1, self.search.n_cells)
+
+    @property
+    def elapsed(self) -> float:
+        return self.t - self.t_start
+
+    # ----- commands -----------------------------------------------------------------------------
+    def command_robot(self, v: float, w: float) -> bool:
+        """Set the robot's command (as a Twist would); False if rejected as not finite or absurd."""
+        factor = self.cfg["bad_command_factor"]
+        if not (math.isfinite(v) and math.isfinite(w)) or abs(v) > factor * self.limits.max_v or \
+                abs(w) > factor * self.limits.max_w:
+            self.counters["bad_robot_commands"] += 1
+            self.last_refusal = f"robot command v={v!r} w={w!r} rejected: not finite or beyond {factor:g}x the limits"
+            return False
+        self._robot_cmd = (float(v), float(w), self.t)
+        return True
+
+    def command_human(self, vx: float, vy: float) -> bool:
+        """Set the partner's map-frame velocity command; False if rejected."""
+        factor = self.cfg["bad_command_factor"]
+        if not (math.isfinite(vx) and math.isfinite(vy)) or math.hypot(vx, vy) > factor * self.cfg["person_max_v"]:
+            self.counters["bad_human_commands"] += 1
+            self.last_refusal = f"human command vx={vx!r} vy={vy!r} rejected: not finite or beyond {factor:g}x the limit"
+            return False
+        self._human_cmd = (float(vx), float(vy), self.t)
+        return True
+
+    def on_message(self, key: str, msg: Any, now: float) -> Output:
+        # Command age is measured on the simulator's own clock (the runner's `now` may differ while paused).
+        if key == self.keys.robot_cmd_vel:
+            self.command_robot(msg.v, msg.w)
+        elif key == self.keys.human_cmd_vel:
+            self.command_human(msg.vx, msg.vy)
+        return []
+
+    # ----- stepping -----------------------------------------------------------------------------
+    @property
+    def advancing(self) -> bool:
+        """Time runs while an episode runs or after it finished (the world stays live); not idle or paused."""
+        return self.phase in ("running", "finished")
+
+    def tick(self, now: float) -> Output:
+        """Advance the physics to ``now`` (LocalRunner path); paused or idle time is skipped, not replayed."""
+        if self._driven_until is None:
+            self._driven_until = now - self.dt
+        due = int(math.floor((now - self._driven_until) * self.tick_hz + 1e-6))
+        self._driven_until += due * self.dt
+        return self.advance(min(due, MAX_CATCH_UP_STEPS)) if self.advancing else self.flush()
+
+    def advance(self, steps: int = 1) -> Output:
+        """Run ``steps`` physics steps (if time is running) and return the messages due."""
+        for _ in range(steps if self.advancing else 0):
+            self.step()
+        return self.flush()
+
+    def step(self, dt: float | None = None) -> None:
+        """One physics step of dt (default 1 / physics_hz); messages due are queued for `flush`."""
+        dt = self.dt if dt is None else dt
+        self.t += dt
+        self.steps += 1
+        watchdog = self.cfg["watchdog"]
+        people_xy = self.people.pos if self.people is not None else np.zeros((0, 2))
+        if self.robot is not None:
+            v, w, at = self._robot_cmd
+            if self.t - at > watchdog:
+                v, w = 0.0, 0.0
+            self.robot.step(dt, v, w, people_xy, self.cfg["person_radius"])
+        if self.people is not None and self.people.count:
+            vx, vy, at = self._human_cmd
+            if self.t - at > watchdog:
+                vx, vy = 0.0, 0.0
+            robot_xy = (self.robot.x, self.robot.y) if self.robot is not None else None
+            self.counters["person_contacts"] += self.people.step(dt, (vx, vy), robot_xy, self.limits.radius)
+        self._track_distance()
+        if self.phase == "running":
+            self._observe(self.elapsed)
+            self._check_end()
+        self._queue_outputs(laser=self.steps % self.laser_every == 0, truth=self.steps % self.truth_every == 0)
+
+    def _track_distance(self) -> None:
+        if self.robot is not None and self.people is not None and self.people.count:
+            d = float(np.min(np.hypot(self.people.pos[:, 0] - self.robot.x, self.people.pos[:, 1] - self.robot.y)))
+            self.min_robot_person_distance = min(self.min_robot_person_distance, d)
+
+    def _visible(self, agent: str, xy, radius: float) -> np.ndarray | None:
+        """Cells seen from xy, or None when nothing new can be seen since the last call (same cell)."""
+        cell = int(self.search.cell_id(xy))
+        memo = self._obs_memo.get(agent)
+        if memo is not None:
+            last_cell, last_xy = memo
+            if cell >= 0 and cell == last_cell:
+                return None
+            if cell < 0 and last_cell < 0 and math.dist(last_xy, xy) < OFF_GRID_RECHECK:
+                return None
+        self._obs_memo[agent] = (cell, np.array(xy, dtype=np.float64))
+        return self.search.visible_from(xy, radius)
+
+    def _observe(self, elapsed: float) -> None:
+        views = []
+        if self.robot is not None:
+            views.append(("robot", ROBOT_SEES, self._visible("robot", (self.robot.x, self.robot.y), self.robot_radius_detect)))
+        if self.people is not None and self.people.has_partner:
+            views.append(("human", HUMAN_SEES, self._visible("human", self.people.pos[0], self.human_radius_detect)))
+        for agent, bit, ids in views:
+            if ids is None or ids.size == 0:
+                continue
+            self.explored[ids] |= bit
+            new = ids[np.isinf(self.first_seen_time[ids])]
+            self.first_seen_time[new] = elapsed
+            # First seen by both agents in the same step: both bits.
+            same = ids[self.first_seen_time[ids] == elapsed]
+            self.first_seen_by[same] |= bit
+            self._seen_count += int(new.size)
+            if self.object_cell >= 0 and not self.found and np.any(ids == self.object_cell):
+                self.found, self.found_by, self.found_time = True, agent, elapsed
+
+    def _check_end(self) -> None:
+        if self.mode == "task" and self.found:
+            self._finish()
+        elif self.mode == "coverage" and self.progress >= self.cfg["coverage_target"]:
+            self._finish()
+        elif self.elapsed >= self.timeout - 1e-9:
+            self._finish()
+
+    def _finish(self) -> None:
+        self.phase = "finished"
+        self._state_changed = True
+
+    # ----- messages -----------------------------------------------------------------------------
+    def _queue_outputs(self, laser: bool, truth: bool) -> None:
+        pending = self._pending
+        pending[self.keys.sim_clock] = self.clock_message()
+        if laser and self.robot is not None:
+            legs = self.people.legs() if self.people is not None else np.zeros((0, 3))
+            ranges = self.laser.scan(self.robot.pose, legs, self._noise_rng)
+            pending[self.keys.robot_scan] = self.laser.spec.message(ranges, self.t, self.laser_every * self.dt)
+            x, y, theta = self.robot.pose
+            pending[self.keys.robot_pose] = Pose2D(stamp=self.t, x=x, y=y, theta=theta)
+            pending[self.keys.robot_odom] = Odometry(stamp=self.t, x=x, y=y, theta=theta, v=self.robot.v, w=self.robot.w)
+        if truth:
+            pending[self.keys.sim_truth] = self.truth_message()
+        if self._state_changed or self.steps % self.state_every == 0:
+            pending[self.keys.episode_state] = self.episode_state()
+            self._state_changed = False
+
+    def flush(self) -> Output:
+        """The messages queued since the last flush, latest per key."""
+        out = list(self._pending.items())
+        self._pending.clear()
+        return out
+
+    def heartbeat(self) -> Output:
+        """Clock and episode state while time stands still (idle, paused), for late joiners."""
+        return [(self.keys.sim_clock, self.clock_message()), (self.keys.episode_state, self.episode_state())]
+
+    def clock_message(self) -> Clock:
+        paused = not self.advancing
+        speed = 0.0 if paused else (math.inf if self.speed == 0 else self.speed)
+        return Clock(stamp=self.t, speed=speed, paused=paused)
+
+    def truth_message(self) -> Truth:
+        robot = None
+        if self.robot is not None:
+            robot = Pose2D(stamp=self.t, x=self.robot.x, y=self.robot.y, theta=self.robot.theta)
+        people = []
+        if self.people is not None:
+            for i, pid in enumerate(self.people.pids):
+                people.append(PersonTruth(pid=pid, x=float(self.people.pos[i, 0]), y=float(self.people.pos[i, 1]),
+                                          theta=float(self.people.heading[i]), vx=float(self.people.vel[i, 0]),
+                                          vy=float(self.people.vel[i, 1]), is_partner=pid == "partner"))
+        n = max(1, self.search.n_cells)
+        object_xy = self.search.centers[self.object_cell].copy() if self.object_cell >= 0 else np.zeros(0)
+        return Truth(stamp=self.t, robot=robot, people=people, grid_hash=self.search.hash, explored=self.explored.copy(),
+                     progress=self.progress, robot_fraction=float(np.count_nonzero(self.explored & ROBOT_SEES)) / n,
+                     human_fraction=float(np.count_nonzero(self.explored & HUMAN_SEES)) / n,
+                     collisions=self.robot.collisions if self.robot is not None else 0,
+                     min_robot_person_distance=self.min_robot_person_distance, object_xy=object_xy)
+
+    def episode_state(self) -> EpisodeState:
+        return EpisodeState(stamp=self.t, episode_id=self.episode_id, phase=self.phase, mode=self.mode,
+                            setup=self.setup, origin=self.origin_label, seed=self.seed, found=self.found,
+                            found_by=self.found_by, found_time=self.found_time, progress=self.progress,
+                            elapsed=self.elapsed if self.phase != "idle" else 0.0, timeout=self.timeout,
+                            world=self.grid.name)
+
+    # ----- control ------------------------------------------------------------------------------
+    def control(self, request: ControlRequest) -> ControlReply:
+        """Apply one control request; a refusal changes nothing and says why."""
+        op = self._control_ops.get(request.op)
+        ok, message = op(request) if op is not None else (False, f"unknown op {request.op!r}")
+        if not ok:
+            self.counters["refused_controls"] += 1
+            self.last_refusal = message
+        return ControlReply(ok=ok, message=message, state=self.episode_state())
+
+    def _answer_control(self, request: ControlRequest | None, now: float) -> ControlReply:
+        if request is None:
+            return ControlReply(ok=False, message="empty request: send a ControlRequest", state=self.episode_state())
+        return self.control(request)
+
+    def _op_reset(self, r: ControlRequest) -> tuple[bool, str]:
+        return self.reset(r.origin, r.x, r.y, seed=r.seed, setup=r.setup, mode=r.mode, timeout=r.timeout)
+
+    def _op_pause(self, r: ControlRequest) -> tuple[bool, str]:
+        if self.phase != "running":
+            return False, f"cannot pause: the episode is {self.phase}"
+        self.phase = "paused"
+        self._state_changed = True
+        self._pending[self.keys.episode_state] = self.episode_state()
+        return True, "paused"
+
+    def _op_resume(self, r: ControlRequest) -> tuple[bool, str]:
+        if self.phase != "paused":
+            return False, f"cannot resume: the episode is {self.phase}"
+        self.phase = "running"
+        self._state_changed = True
+        return True, "running"
+
+    def _op_step(self, r: ControlRequest) -> tuple[bool, str]:
+        if self.phase != "paused":
+            return False, f"step needs a paused episode (it is {self.phase}); pause first"
+        if not 1 <= r.steps <= 100_000:
+            return False, f"steps must be 1..100000, got {r.steps}"
+        self.phase = "running"
+        for _ in range(r.steps):
+            self.step()
+            if self.phase != "running":
+                break
+        if self.phase == "running":
+            self.phase = "paused"
+        self._state_changed = True
+        return True, f"stepped to t = {self.t:.3f} s"
+
+    def _op_speed(self, r: ControlRequest) -> tuple[bool, str]:
+        if not (math.isfinite(r.speed) and 0 <= r.speed <= 1000):
+            return False, f"speed must be in [0, 1000] (0 = lockstep), got {r.speed!r}"
+        self.speed = float(r.speed)
+        return True, "lockstep" if self.speed == 0 else f"speed x{self.speed:g}"
+
+    def stats(self) -> dict[str, Any]:
+        return {"t": self.t, "steps": self.steps, "phase": self.phase, "episode": self.episode_id,
+                "collisions": self.robot.collisions if self.robot is not None else 0,
+                "progress": self.progress, **self.counters, "last_refusal": self.last_refusal}

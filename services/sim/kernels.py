@@ -1,0 +1,172 @@
+"""Numba kernels of the simulator: the laser ray cast and the footprint contact test.
+
+All work in *pixel units* of an `OccupancyGrid` (a point (x, y) lies in pixel row ``floor(y)``,
+column ``floor(x)``; row 0 is the lowest y), like `common.kernels_grid`. Pixels outside the grid
+are blocked. `services.sim.laser` holds the pure NumPy reference the tests compare against.
+
+Ray cast (`cast_scan`): for every beam, the exact distance to the first blocked pixel along the
+ray — Amanatides & Woo's traversal, the hit at the exact parameter where the ray enters the pixel
+boundary — and to the first leg circle (exact ray–circle intersection). Two accelerations keep it
+well inside the 0.5 ms budget without giving up exactness:
+
+* sphere jumps: from a pixel whose clearance (centre to nearest blocked centre) is c pixels, no
+  blocked pixel lies within c - sqrt(2) of any point of it, so the walk skips ``c - JUMP_MARGIN``
+  at once in open space and resumes the exact traversal near walls;
+* legs are tested only by the beams inside their angular window (precomputed per leg), and the
+  nearest leg hit bounds the grid walk.
+
+Usage::
+
+    dist = np.empty(n)
+    cast_scan(grid.free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, legs_px, dist)
+    ok = circle_clear(grid.free, clearance_px, cx, cy, r)      # footprint touches no blocked pixel
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Two crossing parameters closer than this count as one corner crossing (as in common.kernels_grid).
+CORNER_TOLERANCE = 1e-9
+# A jump from a pixel of clearance c is safe up to c - sqrt(2) (centre-to-centre distance minus
+# half a diagonal on either side); 1.5 keeps a margin for rounding.
+JUMP_MARGIN = 1.5
+# Jumping pays only when it skips several pixels at once.
+JUMP_MIN_CLEARANCE = 4.0
+
+
+@njit(cache=True, inline="always")
+def _free_at(free, iy, ix):
+    return 0 <= iy < free.shape[0] and 0 <= ix < free.shape[1] and free[iy, ix]
+
+
+@njit(cache=True)
+def cast_ray(free, clearance_px, px, py, c, s, t_max):
+    """Pixel-unit distance from (px, py) along the unit direction (c, s) to the first blocked pixel; inf if none before t_max."""
+    ix = int(math.floor(px))
+    iy = int(math.floor(py))
+    if not _free_at(free, iy, ix):
+        return 0.0
+    step_x = 1 if c > 0 else -1
+    step_y = 1 if s > 0 else -1
+    t = 0.0
+    while True:
+        clearance = clearance_px[iy, ix]
+        if clearance >= JUMP_MIN_CLEARANCE:
+            t += clearance - JUMP_MARGIN
+            if t >= t_max:
+                return math.inf
+            ix = int(math.floor(px + t * c))
+            iy = int(math.floor(py + t * s))
+            continue
+        # Crossing parameters measured from the ray origin (not accumulated): exact, and the corner
+        # test is not eroded by rounding.
+        boundary_x = ix + 1 if c > 0 else ix
+        boundary_y = iy + 1 if s > 0 else iy
+        t_x = (boundary_x - px) / c if c != 0.0 else math.inf
+        t_y = (boundary_y - py) / s if s != 0.0 else math.inf
+        if abs(t_x - t_y) <= CORNER_TOLERANCE * max(1.0, t_x):
+            t = t_x
+            if t > t_max:
+                return math.inf
+            # Through a pixel corner: the ray touches all four pixels there.
+            if not _free_at(free, iy, ix + step_x) or not _free_at(free, iy + step_y, ix):
+                return t
+            ix += step_x
+            iy += step_y
+        elif t_x < t_y:
+            t = t_x
+            ix += step_x
+        else:
+            t = t_y
+            iy += step_y
+        if t > t_max:
+            return math.inf
+        if not _free_at(free, iy, ix):
+            return t
+
+
+@njit(cache=True)
+def cast_scan(free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, legs_px, out):
+    """Distances (pixel units, inf = nothing within max_px) for len(out) beams; legs_px [K, 3] = (x, y, r)."""
+    n = out.shape[0]
+    for i in range(n):
+        out[i] = math.inf
+    span = angle_inc * (n - 1)
+    for k in range(legs_px.shape[0]):
+        dx = legs_px[k, 0] - px
+        dy = legs_px[k, 1] - py
+        r = legs_px[k, 2]
+        d = math.hypot(dx, dy)
+        if d - r > max_px:
+            continue
+        if d <= r:
+            # The sensor is inside the leg: every beam is blocked at once.
+            for i in range(n):
+                out[i] = 0.0
+            continue
+        half = math.asin(r / d)
+        # Bearing of the leg from the first beam, in [0, 2 pi).
+        rel = (math.atan2(dy, dx) - theta - angle_min) % (2.0 * math.pi)
+        for shift in (-2.0 * math.pi, 0.0, 2.0 * math.pi):
+            lo = rel + shift - half
+            hi = rel + shift + half
+            if hi < 0.0 or lo > span:
+                continue
+            # One beam of slack each side; the exact test below decides.
+            i_lo = max(0, int(math.floor(lo / angle_inc)))
+            i_hi = min(n - 1, int(math.ceil(hi / angle_inc)))
+            for i in range(i_lo, i_hi + 1):
+                a = theta + angle_min + i * angle_inc
+                c = math.cos(a)
+                s = math.sin(a)
+                along = dx * c + dy * s
+                across = dx * s - dy * c
+                gap = r * r - across * across
+                if gap < 0.0 or along <= 0.0:
+                    continue
+                t = along - math.sqrt(gap)
+                if t < out[i]:
+                    out[i] = t
+    for i in range(n):
+        leg = out[i]
+        t_max = min(max_px, leg)
+        a = theta + angle_min + i * angle_inc
+        wall = cast_ray(free, clearance_px, px, py, math.cos(a), math.sin(a), t_max)
+        if wall < leg:
+            out[i] = wall
+        elif leg > max_px:
+            out[i] = math.inf
+
+
+@njit(cache=True)
+def circle_clear(free, clearance_px, cx, cy, r):
+    """True iff the disc (cx, cy, r) overlaps no blocked pixel (touching is allowed), in pixel units."""
+    ix = int(math.floor(cx))
+    iy = int(math.floor(cy))
+    if not _free_at(free, iy, ix):
+        return False
+    # Fast path: the point is at least clearance - sqrt(2) from every blocked pixel.
+    if clearance_px[iy, ix] - 1.4142135623730951 >= r:
+        return True
+    r2 = r * r
+    for jy in range(int(math.floor(cy - r)), int(math.floor(cy + r)) + 1):
+        for jx in range(int(math.floor(cx - r)), int(math.floor(cx + r)) + 1):
+            if _free_at(free, jy, jx):
+                continue
+            qx = min(max(cx, jx), jx + 1.0)
+            qy = min(max(cy, jy), jy + 1.0)
+            if (qx - cx) ** 2 + (qy - cy) ** 2 < r2:
+                return False
+    return True
+
+
+@njit(cache=True)
+def circles_clear(free, clearance_px, centres_px, r):
+    """``circle_clear`` for each row of centres_px [N, 2]."""
+    n = centres_px.shape[0]
+    out = np.empty(n, dtype=np.bool_)
+    for k in range(n):
+        out[k] = circle_clear(free, clearance_px, centres_px[k, 0], centres_px[k, 1], r)
+    return out

@@ -1,0 +1,371 @@
+"""People in the simulator: the partner (driven by HumanCommand) and passers-by, with walking legs.
+
+Everybody is a disc of ``person_radius`` that never overlaps a blocked pixel (checked exactly by
+`kernels.circle_clear`) nor the robot; the laser sees each person as two leg circles.
+
+* The **partner** is holonomic: the commanded map-frame velocity (clipped to ``person_max_v``) is
+  approached under ``person_max_acc``; against a wall it slides along it, else it stops at contact.
+* **Passers-by** walk between random reachable goals: a route on a coarse graph (0.5 m cells with
+  room for a body, 8-connected, shortest paths by Dijkstra from the goal) gives waypoints; a
+  social-force model (Helbing & Molnár 1995: relaxation to the desired velocity plus exponential
+  repulsion from other people, the robot and walls) moves them; the hard disc constraint keeps
+  them out of walls whatever the forces say.
+* **Gait**: the legs stand ``leg_spacing`` apart across the heading; while walking they swing fore
+  and aft in antiphase, the phase advancing with distance walked (half a cycle per
+  ``step_length``), the swing amplitude growing with speed — still legs stand side by side.
+
+Usage::
+
+    people = People(grid, clearance_px, cfg["sim"], rng)
+    people.add_partner((x, y), heading)
+    people.add_walkers(8, robot_xy=(x, y), robot_radius=0.3)
+    people.step(dt, partner_velocity=(vx, vy), robot_xy=(x, y), robot_radius=0.3)
+    legs = people.legs()        # [2 N, 3]: x, y, r
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from common.maps import OccupancyGrid
+from services.sim import kernels
+
+ROUTE_CELL = 0.5  # m: coarse enough for a quick Dijkstra on a campus, fine enough for 4 m passages
+ROUTE_MARGIN = 0.1  # m of room beyond the body radius for a route cell
+WAYPOINT_REACHED = 0.6  # m: switch to the next waypoint this close to the current one
+GOAL_REACHED = 0.8  # m
+STUCK_AFTER = 8.0  # s without reaching a waypoint: pick another goal
+# Social force (Helbing & Molnár 1995; values in the range of Moussaïd et al. 2009).
+RELAXATION_TIME = 0.5  # s
+PEOPLE_FORCE = 2.0  # m/s²
+PEOPLE_RANGE = 0.35  # m
+ROBOT_FORCE = 3.0  # m/s²: keep more distance from a machine
+WALL_FORCE = 2.0  # m/s²
+WALL_RANGE = 0.25  # m
+INTERACTION_CUTOFF = 3.0  # m: farther people exert no force worth computing
+MAX_SPEED_FACTOR = 1.3  # pushes may exceed the preferred speed by this much
+GAIT_FULL_SPEED = 0.6  # m/s: at and above this speed the legs swing at full amplitude
+HEADING_MIN_SPEED = 0.05  # m/s: slower than this, the heading is kept
+
+
+class People:
+    """Positions, velocities, headings and gait of every person; index 0 is the partner if present."""
+
+    def __init__(self, grid: OccupancyGrid, clearance_px: np.ndarray, sim: dict[str, Any], rng: np.random.Generator):
+        self.grid = grid
+        self.res = grid.resolution
+        self.origin = np.asarray(grid.origin, dtype=np.float64)
+        self.free = np.ascontiguousarray(grid.free)
+        self.clearance_px = clearance_px
+        self.radius = sim["person_radius"]
+        self.max_v = sim["person_max_v"]
+        self.max_acc = sim["person_max_acc"]
+        self.leg_radius = sim["leg_radius"]
+        self.leg_spacing = sim["leg_spacing"]
+        self.stride_amplitude = sim["stride_amplitude"]
+        self.step_length = sim["step_length"]
+        self.walker_speed = sim["walker_speed"]
+        self.walker_speed_spread = sim["walker_speed_spread"]
+        self.rng = rng
+        self.pos = np.zeros((0, 2))
+        self.vel = np.zeros((0, 2))
+        self.heading = np.zeros(0)
+        self.phase = np.zeros(0)
+        self.pids: list[str] = []
+        self.has_partner = False
+        # Walkers (rows 1.. if there is a partner, else 0..): preferred speed, route, progress.
+        self.preferred = np.zeros(0)
+        self.routes: list[np.ndarray] = []
+        self.route_index: list[int] = []
+        self.since_progress: list[float] = []
+        self._graph: RouteGraph | None = None
+        # Wall-force direction: the clearance gradient points away from the nearest wall.
+        gy, gx = np.gradient(grid.clearance.astype(np.float64))
+        norm = np.hypot(gx, gy)
+        norm[norm == 0] = 1.0
+        self._wall_dir = np.stack([gx / norm, gy / norm], axis=-1)
+
+    # ----- set-up -------------------------------------------------------------------------------
+    @property
+    def count(self) -> int:
+        return len(self.pids)
+
+    @property
+    def first_walker(self) -> int:
+        return 1 if self.has_partner else 0
+
+    def _append(self, pid: str, xy, heading: float) -> None:
+        self.pos = np.vstack([self.pos, np.asarray(xy, dtype=np.float64).reshape(1, 2)])
+        self.vel = np.vstack([self.vel, np.zeros((1, 2))])
+        self.heading = np.append(self.heading, heading)
+        self.phase = np.append(self.phase, 0.0)
+        self.pids.append(pid)
+
+    def add_partner(self, xy, heading: float) -> None:
+        if self.count:
+            raise ValueError("the partner must be added first")
+        self._append("partner", xy, heading)
+        self.has_partner = True
+
+    def fits(self, xy, robot_xy=None, robot_radius: float = 0.0) -> bool:
+        """A body at xy overlaps no wall, no other person and not the robot."""
+        xy = np.asarray(xy, dtype=np.float64)
+        if not self._disc_clear(xy):
+            return False
+        if self.count and np.min(np.hypot(*(self.pos - xy).T)) < 2 * self.radius:
+            return False
+        return robot_xy is None or math.dist(xy, robot_xy) >= self.radius + robot_radius
+
+    def add_walkers(self, n: int, robot_xy=None, robot_radius: float = 0.0) -> None:
+        """Place n passers-by at random reachable places (not on anyone), each with a first goal."""
+        if n == 0:
+            return
+        graph = self.graph()
+        nodes = graph.main_nodes
+        if nodes.size == 0:
+            raise ValueError(f"map {self.grid.name!r}: no room for passers-by")
+        for k in range(n):
+            for _ in range(1000):
+                xy = graph.xy[self.rng.choice(nodes)] + self.rng.uniform(-0.2, 0.2, 2)
+                if self.fits(xy, robot_xy, robot_radius):
+                    break
+            else:
+                raise ValueError(f"map {self.grid.name!r}: no free place for passer-by {k}")
+            self._append(f"walker{k}", xy, float(self.rng.uniform(-math.pi, math.pi)))
+            speed = self.walker_speed + self.walker_speed_spread * self.rng.standard_normal()
+            self.preferred = np.append(self.preferred, float(np.clip(speed, 0.3 * self.walker_speed, 1.5 * self.walker_speed)))
+            self.routes.append(np.zeros((0, 2)))
+            self.route_index.append(0)
+            self.since_progress.append(0.0)
+            self._new_goal(len(self.routes) - 1)
+
+    def graph(self) -> "RouteGraph":
+        if self._graph is None:
+            self._graph = RouteGraph(self.grid, self.radius + ROUTE_MARGIN)
+        return self._graph
+
+    def _new_goal(self, w: int) -> None:
+        graph = self.graph()
+        start = graph.node_at(self.pos[self.first_walker + w])
+        for _ in range(20):
+            goal = int(self.rng.choice(graph.main_nodes))
+            route = graph.route(start, goal) if start >= 0 else graph.xy[[goal]]
+            if len(route) >= 2:
+                break
+        self.routes[w] = route
+        self.route_index[w] = min(1, len(route) - 1)
+        self.since_progress[w] = 0.0
+
+    # ----- motion -------------------------------------------------------------------------------
+    def _disc_clear(self, xy) -> bool:
+        p = (np.asarray(xy) - self.origin) / self.res
+        return bool(kernels.circle_clear(self.free, self.clearance_px, float(p[0]), float(p[1]), self.radius / self.res))
+
+    def _move(self, i: int, delta: np.ndarray, robot_xy, robot_radius: float) -> bool:
+        """Move person i by delta, sliding along walls; False (and no move) if both axes are blocked."""
+        for candidate in (delta, np.array([delta[0], 0.0]), np.array([0.0, delta[1]])):
+            if not candidate.any():
+                continue
+            target = self.pos[i] + candidate
+            if not self._disc_clear(target):
+                continue
+            if robot_xy is not None and math.dist(target, robot_xy) < self.radius + robot_radius and \
+                    math.dist(target, robot_xy) < math.dist(self.pos[i], robot_xy):
+                continue
+            self.pos[i] = target
+            return True
+        return False
+
+    def step(self, dt: float, partner_velocity=(0.0, 0.0), robot_xy=None, robot_radius: float = 0.0) -> int:
+        """Advance everybody by dt; returns how many people were stopped by the robot (contacts)."""
+        if not self.count:
+            return 0
+        old = self.pos.copy()
+        contacts = 0
+        if self.has_partner:
+            contacts += self._step_partner(dt, np.asarray(partner_velocity, dtype=np.float64), robot_xy, robot_radius)
+        if self.count > self.first_walker:
+            contacts += self._step_walkers(dt, robot_xy, robot_radius)
+        moved = np.hypot(*(self.pos - old).T)
+        speed = np.hypot(*self.vel.T)
+        turning = speed > HEADING_MIN_SPEED
+        self.heading[turning] = np.arctan2(self.vel[turning, 1], self.vel[turning, 0])
+        self.phase = (self.phase + math.pi * moved / self.step_length) % (2 * math.pi)
+        return contacts
+
+    def _step_partner(self, dt: float, command: np.ndarray, robot_xy, robot_radius: float) -> int:
+        speed = math.hypot(*command)
+        if speed > self.max_v:
+            command = command * (self.max_v / speed)
+        change = command - self.vel[0]
+        limit = self.max_acc * dt
+        if math.hypot(*change) > limit:
+            change *= limit / math.hypot(*change)
+        self.vel[0] += change
+        if not self._move_substeps(0, self.vel[0] * dt, robot_xy, robot_radius):
+            self.vel[0] = 0.0
+            return int(robot_xy is not None and math.dist(self.pos[0], robot_xy) < self.radius + robot_radius + 0.05)
+        return 0
+
+    def _move_substeps(self, i: int, delta: np.ndarray, robot_xy, robot_radius: float) -> bool:
+        # Sub-steps of at most half a pixel: a body can never hop over a thin wall.
+        n = max(1, math.ceil(math.hypot(*delta) / (0.5 * self.res)))
+        for _ in range(n):
+            if not self._move(i, delta / n, robot_xy, robot_radius):
+                return False
+        return True
+
+    def _step_walkers(self, dt: float, robot_xy, robot_radius: float) -> int:
+        first = self.first_walker
+        idx = np.arange(first, self.count)
+        pos, vel = self.pos[idx], self.vel[idx]
+        targets = np.empty_like(pos)
+        for w in range(len(idx)):
+            route = self.routes[w]
+            self.since_progress[w] += dt
+            k = self.route_index[w]
+            last = k == len(route) - 1
+            if math.dist(pos[w], route[k]) < (GOAL_REACHED if last else WAYPOINT_REACHED):
+                if last:
+                    self._new_goal(w)
+                else:
+                    self.route_index[w] = k + 1
+                    self.since_progress[w] = 0.0
+            elif self.since_progress[w] > STUCK_AFTER:
+                self._new_goal(w)
+            targets[w] = self.routes[w][self.route_index[w]]
+        to_target = targets - pos
+        dist = np.maximum(np.hypot(*to_target.T), 1e-9)
+        desired = to_target * (self.preferred / dist)[:, None]
+        force = (desired - vel) / RELAXATION_TIME
+        # Repulsion from every other person (partner included).
+        diff = pos[:, None, :] - self.pos[None, :, :]
+        d = np.hypot(diff[..., 0], diff[..., 1])
+        d[np.arange(len(idx)), idx] = np.inf
+        near = d < INTERACTION_CUTOFF
+        if near.any():
+            push = np.where(near, PEOPLE_FORCE * np.exp((2 * self.radius - d) / PEOPLE_RANGE), 0.0)
+            force += (push[..., None] * diff / np.maximum(d, 1e-9)[..., None]).sum(axis=1)
+        if robot_xy is not None:
+            diff_r = pos - np.asarray(robot_xy)
+            d_r = np.maximum(np.hypot(*diff_r.T), 1e-9)
+            push_r = np.where(d_r < INTERACTION_CUTOFF,
+                              ROBOT_FORCE * np.exp((self.radius + robot_radius - d_r) / PEOPLE_RANGE), 0.0)
+            force += push_r[:, None] * diff_r / d_r[:, None]
+        iy, ix = self.grid.world_to_pixel(pos)
+        iy = np.clip(iy, 0, self.free.shape[0] - 1)
+        ix = np.clip(ix, 0, self.free.shape[1] - 1)
+        wall_gap = self.clearance_px[iy, ix] * self.res - self.radius
+        force += (WALL_FORCE * np.exp(-wall_gap / WALL_RANGE))[:, None] * self._wall_dir[iy, ix]
+        vel = vel + force * dt
+        speed = np.hypot(*vel.T)
+        cap = MAX_SPEED_FACTOR * self.preferred
+        too_fast = speed > cap
+        vel[too_fast] *= (cap[too_fast] / speed[too_fast])[:, None]
+        self.vel[idx] = vel
+        contacts = 0
+        for w, i in enumerate(idx):
+            if not self._move_substeps(i, vel[w] * dt, robot_xy, robot_radius):
+                self.vel[i] = 0.0
+                if robot_xy is not None and math.dist(self.pos[i], robot_xy) < self.radius + robot_radius + 0.05:
+                    contacts += 1
+        return contacts
+
+    # ----- what the laser sees ------------------------------------------------------------------
+    def legs(self) -> np.ndarray:
+        """Two leg circles per person, [2 N, 3] rows (x, y, r)."""
+        if not self.count:
+            return np.zeros((0, 3))
+        forward = np.stack([np.cos(self.heading), np.sin(self.heading)], axis=-1)
+        lateral = np.stack([-forward[:, 1], forward[:, 0]], axis=-1)
+        speed = np.hypot(*self.vel.T)
+        swing = 0.5 * self.stride_amplitude * np.sin(self.phase) * np.minimum(1.0, speed / GAIT_FULL_SPEED)
+        offset = lateral * (self.leg_spacing / 2) + forward * swing[:, None]
+        out = np.empty((2 * self.count, 3))
+        out[0::2, :2] = self.pos + offset
+        out[1::2, :2] = self.pos - offset
+        out[:, 2] = self.leg_radius
+        return out
+
+
+class RouteGraph:
+    """Coarse 8-connected graph of places with room for a body, for passers-by's routes."""
+
+    def __init__(self, grid: OccupancyGrid, room: float):
+        nx = max(1, int(grid.width_m / ROUTE_CELL))
+        ny = max(1, int(grid.height_m / ROUTE_CELL))
+        self.cell = ROUTE_CELL
+        self.corner = np.asarray(grid.origin, dtype=np.float64)
+        self.shape = (ny, nx)
+        iy, ix = np.mgrid[0:ny, 0:nx]
+        xy = self.corner + (np.stack([ix, iy], axis=-1) + 0.5) * ROUTE_CELL
+        ok = grid.clearance_at(xy) >= room
+        self.node_of = np.full((ny, nx), -1, dtype=np.int64)
+        self.node_of[ok] = np.arange(int(ok.sum()))
+        self.xy = xy[ok]
+        rows, cols, weights = [], [], []
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            window_rows, window_cols = self._window(dy, dx)
+            a = self.node_of[window_rows, window_cols]
+            b = self._shifted(dy, dx)
+            both = (a >= 0) & (b >= 0)
+            if dy and dx:
+                # A diagonal step must not cut a corner: both orthogonal neighbours must be open.
+                both &= self._corner_open(dy, dx)
+            rows.append(a[both])
+            cols.append(b[both])
+            weights.append(np.full(int(both.sum()), math.hypot(dx, dy) * ROUTE_CELL))
+        n = len(self.xy)
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        w = np.concatenate(weights)
+        self.matrix = sparse.csr_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(n, n))
+        _, labels = csgraph.connected_components(self.matrix, directed=False)
+        main = np.argmax(np.bincount(labels)) if n else 0
+        self.main_nodes = np.flatnonzero(labels == main) if n else np.zeros(0, dtype=np.int64)
+        self.labels = labels
+
+    def _window(self, dy: int, dx: int) -> tuple[slice, slice]:
+        """Slices selecting the cells whose neighbour at (+dy, +dx) exists."""
+        ny, nx = self.shape
+        return slice(max(0, -dy), ny - max(0, dy)), slice(max(0, -dx), nx - max(0, dx))
+
+    def _shifted(self, dy: int, dx: int) -> np.ndarray:
+        rows, cols = self._window(dy, dx)
+        return self.node_of[rows.start + dy:rows.stop + dy, cols.start + dx:cols.stop + dx]
+
+    def _corner_open(self, dy: int, dx: int) -> np.ndarray:
+        rows, cols = self._window(dy, dx)
+        via_y = self.node_of[rows.start + dy:rows.stop + dy, cols]
+        via_x = self.node_of[rows, cols.start + dx:cols.stop + dx]
+        return (via_y >= 0) & (via_x >= 0)
+
+    def node_at(self, xy) -> int:
+        """The graph node containing xy, or the nearest one within 1.5 cells (-1 if none)."""
+        index = np.floor((np.asarray(xy) - self.corner) / self.cell).astype(int)
+        ix, iy = int(index[0]), int(index[1])
+        ny, nx = self.shape
+        best, best_d = -1, math.inf
+        for jy in range(max(0, iy - 1), min(ny, iy + 2)):
+            for jx in range(max(0, ix - 1), min(nx, ix + 2)):
+                node = self.node_of[jy, jx]
+                if node >= 0:
+                    d = math.dist(self.xy[node], xy)
+                    if d < best_d:
+                        best, best_d = int(node), d
+        return best
+
+    def route(self, start: int, goal: int) -> np.ndarray:
+        """Waypoints from start to goal ([m, 2]; empty if unreachable)."""
+        if self.labels[start] != self.labels[goal]:
+            return np.zeros((0, 2))
+        _, pred = csgraph.dijkstra(self.matrix, indices=goal, return_predecessors=True, limit=np.inf)
+        chain = [start]
+        while chain[-1] != goal:
+            chain.append(int(pred[chain[-1]]))
+        return self.xy[chain]
