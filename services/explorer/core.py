@@ -14,9 +14,10 @@ fields O, I, S, R (`services.explorer.reward`, DESIGN.md §2.4). Other instructi
 the planner and are ignored here. Every instruction the explorer owns is answered on its status key
 (accepted, refused with a reason, expired, cancelled). A new episode id resets the belief.
 
-The state is written through a `StateStore` on every change (observations at most every
-``save_interval``, instructions at once) and adopted at construction when the file is for the same
-grid; the first episode state then keeps it (same episode) or resets it (another one).
+The state is written through a `StateStore` before every publication that changes it and at once
+after an instruction is answered, so whatever the explorer has published or answered survives a
+crash. It is adopted at construction when the file is for the same grid; the first episode state
+then keeps it (same episode) or resets it (another one).
 
     core = ExplorerCore(search, keys, cfg["explorer"], cfg["search"], store=StateStore(path))
     runner = LocalRunner([core]); runner.publish(keys.robot_pose, Pose2D(stamp=0.0, x=5, y=5, theta=0))
@@ -64,9 +65,8 @@ class ExplorerCore(Core):
         self.robot_radius = float(search_params["robot_detection_radius"])
         self.human_radius = float(search_params["human_detection_radius"])
         self.store = store
-        save_rate = 1.0 / params["save_interval"] if params["save_interval"] > 0 else 0.0
-        # Ticks drive expiry, coalesced publications and delayed writes, so they run at the fastest of those rates.
-        self.tick_hz = max(params["publish_hz"], params["max_publish_hz"], save_rate)
+        # Ticks drive expiry and coalesced publications, so they run at the faster of the two rates.
+        self.tick_hz = max(params["publish_hz"], params["max_publish_hz"])
         self.subscriptions = [
             Subscription(keys.robot_pose, Pose2D, latest_only=True, fetch_latest=True),
             Subscription(keys.tracker_people, PeopleTracks, latest_only=True),
@@ -88,7 +88,6 @@ class ExplorerCore(Core):
         self.counters: Counter = Counter()
         self.last_update_ms = 0.0
         self._last_publish = -math.inf
-        self._last_save = -math.inf
         self._publish_pending = False
         self._save_pending = False
         self._save_urgent = False
@@ -115,9 +114,9 @@ class ExplorerCore(Core):
             for iid in [iid for iid, (instruction, _) in active.items() if instruction.expired(now)]:
                 out += self._release(kind, iid, "expired", "its time to live is over", now)
         out += self._after_change(now)
-        if self._save_pending and _due(now, self._last_save, self.params["save_interval"]):
-            self._save(now)
         if not out and _due(now, self._last_publish, 1.0 / self.params["publish_hz"]):
+            if self._save_pending:
+                self._save()
             out += self._publication(now)
         return out
 
@@ -282,22 +281,19 @@ class ExplorerCore(Core):
     def _changed(self, urgent: bool) -> None:
         self._publish_pending = True
         self._save_pending = True
-        # An instruction is written at once: it must survive a crash that follows its answer.
+        # An answered instruction is written at once: the person was told, so it must survive a crash.
         self._save_urgent = self._save_urgent or urgent
 
     def _after_change(self, now: float) -> Output:
-        if not self._publish_pending:
-            return []
-        if self._save_pending and (self._save_urgent or _due(now, self._last_save, self.params["save_interval"])):
-            self._save(now)
-        if not _due(now, self._last_publish, 1.0 / self.params["max_publish_hz"]):
-            return []
-        return self._publication(now)
+        publish = self._publish_pending and _due(now, self._last_publish, 1.0 / self.params["max_publish_hz"])
+        # Written before it is published: what others have seen is what a restart gets back.
+        if self._save_pending and (publish or self._save_urgent):
+            self._save()
+        return self._publication(now) if publish else []
 
-    def _save(self, now: float) -> None:
+    def _save(self) -> None:
         self._save_pending = self._save_urgent = False
-        self._last_save = now
-        if self.store is None or not self.params["persist"]:
+        if self.store is None:
             return
         instructions = [i for held in self._kinds.values() for i, _ in held.values()]
         try:

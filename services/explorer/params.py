@@ -19,8 +19,6 @@ EXPLORER = declare("explorer", [
     Param("persist", True, "", None, "keep the belief on disk so a crashed explorer restarts with it"),
     Param("state_dir", "", "", None,
           "directory of the state file <robot id>.npz; empty: $SRS_STATE_DIR/explorer, else ~/.cache/srs-search/explorer"),
-    Param("save_interval", 0.2, "s", (0.0, 5.0),
-          "at most one state write per interval for observations (instructions are written at once)"),
     Param("instruction_min_radius", 0.5, "m", (0.0, 100.0), "smallest circle radius accepted for 'going to' / 'been here'"),
     Param("instruction_max_radius", 30.0, "m", (0.1, 1000.0), "largest circle radius accepted for 'going to' / 'been here'"),
 ])
