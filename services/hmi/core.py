@@ -1,0 +1,146 @@
+"""The HMI's pure core: the topics a person's view is made of, the instruction manager, teleop limits.
+
+`ViewInputs` keeps the latest message of each topic the view is built from (the simulator's truth,
+the robot's pose, the explorer's belief, the planner's path and sources, the episode state); the web
+server (`HmiCore`) and the virtual participant (`services.hmi.participant`) both use it, so they
+see exactly the same thing at a level.
+
+    core = HmiCore(grid, search, keys, cfg["hmi"], detection_radius=cfg["search"]["human_detection_radius"])
+    runner = LocalRunner([sim, core])           # or: the web server drives it (services.hmi.server)
+    core.view(now)                              # the current View (services.hmi.view)
+    core.command(0.4, -0.2, now)                # -> [(keys.human_cmd_vel, HumanCommand)], clamped to max_speed
+    core.place("go_to", Shape("circle", x=5, y=5, r=1), now)   # -> Result (ok, error, outputs)
+"""
+
+from __future__ import annotations
+
+import math
+
+from common.keys import Keys
+from common.messages import (
+    EpisodeState,
+    ExplorationMap,
+    HumanCommand,
+    InstructionStatus,
+    Path,
+    Pose2D,
+    Shape,
+    SourceSet,
+    Truth,
+)
+from common.runtime import Core, Output, Subscription
+from services.hmi.instructions import InstructionLimits, InstructionManager, Result
+from services.hmi.view import View, build_view, level_for
+
+
+class ViewInputs:
+    """The latest message of each topic a View is made of."""
+
+    def __init__(self, keys: Keys):
+        self.keys = keys
+        self.topics = {
+            keys.sim_truth: Truth,
+            keys.robot_pose: Pose2D,
+            keys.explorer_map: ExplorationMap,
+            keys.planner_path: Path,
+            keys.planner_sources: SourceSet,
+            keys.episode_state: EpisodeState,
+        }
+        self.latest: dict[str, object] = {}
+
+    def subscriptions(self) -> list[Subscription]:
+        return [Subscription(key, cls, latest_only=True, fetch_latest=True) for key, cls in self.topics.items()]
+
+    def update(self, key: str, msg: object) -> bool:
+        """Keep msg if it is one of the view's topics; True when it was."""
+        if key in self.topics and isinstance(msg, self.topics[key]):
+            self.latest[key] = msg
+            return True
+        return False
+
+    @property
+    def episode(self) -> EpisodeState | None:
+        return self.latest.get(self.keys.episode_state)
+
+    def view(self, level: int, search, instructions=(), detection_radius: float = 5.0, now: float | None = None) -> View:
+        get = self.latest.get
+        k = self.keys
+        return build_view(level=level, search=search, truth=get(k.sim_truth), robot_pose=get(k.robot_pose),
+                          explorer_map=get(k.explorer_map), path=get(k.planner_path), episode=get(k.episode_state),
+                          instructions=instructions, sources=get(k.planner_sources), detection_radius=detection_radius,
+                          now=now)
+
+
+def clamp_speed(vx: float, vy: float, max_speed: float) -> tuple[float, float]:
+    """The command scaled down (direction kept) to at most max_speed; non-numbers become a stop."""
+    if not (math.isfinite(vx) and math.isfinite(vy)):
+        return 0.0, 0.0
+    speed = math.hypot(vx, vy)
+    if speed > max_speed:
+        return vx * max_speed / speed, vy * max_speed / speed
+    return vx, vy
+
+
+class HmiCore(Core):
+    """What the web server runs: the view inputs, the instructions and the person's commands."""
+
+    name = "hmi"
+
+    def __init__(self, grid, search, keys: Keys, hmi: dict, detection_radius: float = 5.0, id_prefix: str | None = None):
+        self.grid, self.search, self.keys, self.hmi = grid, search, keys, hmi
+        self.tick_hz = float(hmi["view_hz"])
+        self.detection_radius = detection_radius
+        self.inputs = ViewInputs(keys)
+        self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi), id_prefix=id_prefix)
+        self.subscriptions = self.inputs.subscriptions() + [
+            Subscription(keys.instruction_status, InstructionStatus, latest_only=False)]
+        self._episode_id: str | None = None
+        self.counters = {"commands": 0, "commands_clamped": 0, "placed": 0, "refused_here": 0}
+
+    @property
+    def level(self) -> int:
+        episode = self.inputs.episode
+        return level_for(episode.setup if episode else None, self.hmi["level"], self.hmi["level_from_setup"])
+
+    def on_message(self, key: str, msg, now: float) -> Output:
+        if isinstance(msg, InstructionStatus):
+            return self.manager.on_status(msg, now)
+        self.inputs.update(key, msg)
+        if isinstance(msg, EpisodeState) and msg.episode_id != self._episode_id:
+            first = self._episode_id is None
+            self._episode_id = msg.episode_id
+            if not first:  # a new episode starts with no instructions from the last one
+                return self.manager.clear(now)
+        return []
+
+    def tick(self, now: float) -> Output:
+        return self.manager.tick(now)
+
+    def view(self, now: float | None = None) -> View:
+        return self.inputs.view(self.level, self.search, self.manager.entries(), self.detection_radius, now)
+
+    # --- the person's actions ----------------------------------------------------------------------
+
+    def command(self, vx: float, vy: float, now: float) -> Output:
+        self.counters["commands"] += 1
+        cvx, cvy = clamp_speed(float(vx), float(vy), self.hmi["max_speed"])
+        if (cvx, cvy) != (vx, vy):
+            self.counters["commands_clamped"] += 1
+        return [(self.keys.human_cmd_vel, HumanCommand(stamp=float(now), vx=cvx, vy=cvy))]
+
+    def stop(self, now: float) -> Output:
+        return [(self.keys.human_cmd_vel, HumanCommand(stamp=float(now), vx=0.0, vy=0.0))]
+
+    def place(self, kind: str, shape: Shape, now: float, ttl_s: float | None = None) -> Result:
+        result = self.manager.add(kind, shape, now, self.level, ttl_s)
+        self.counters["placed" if result.ok else "refused_here"] += 1
+        return result
+
+    def cancel(self, instruction_id: str, now: float) -> Result:
+        return self.manager.cancel(instruction_id, now)
+
+    def estop(self, latched: bool, now: float) -> Output:
+        return self.manager.estop(latched, now)
+
+    def stats(self) -> dict:
+        return dict(self.counters, level=self.level, **{f"instructions_{k}": v for k, v in self.manager.stats().items()})

@@ -1,0 +1,253 @@
+"""The person's instructions: validation, the active set, expiry and the consumers' answers (DESIGN.md §2.5).
+
+The HMI owns the set of active instructions. `InstructionManager` is the pure core of that job,
+used by the web server and by the virtual participant alike:
+
+    manager = InstructionManager(grid, keys, limits=InstructionLimits.from_section(cfg["hmi"]), id_prefix="h1-s1")
+    result = manager.add("avoid", Shape("circle", x=12.0, y=8.0, r=2.0), now=t, level=3)
+    result.ok, result.error          # False and a sentence the page shows when it is not valid
+    result.outputs                   # [(keys.hmi_instruction, Instruction), (keys.hmi_instructions, InstructionSet)]
+    manager.cancel(result.instruction.id, now=t)
+    manager.on_status(status)        # InstructionStatus from keys.instruction_status (wildcard)
+    manager.tick(now)                # expiry + the periodic, latched republication of the set
+
+Nothing invalid reaches the bus: every check runs before an id is given out. An instruction
+leaves the active set when it is cancelled, expires (``ttl_s``), is completed, or is refused by
+the consumer that owns its kind (planner: go_to / pass_through / avoid; explorer: going_to /
+been_here); it then stays on the page, with its last answer, among the recent ones.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.keys import Keys
+from common.maps import OccupancyGrid
+from common.messages import (
+    INSTRUCTION_KINDS,
+    PLANNER_INSTRUCTIONS,
+    EStop,
+    Instruction,
+    InstructionSet,
+    InstructionStatus,
+    Shape,
+)
+from common.runtime import Output
+
+# Only level 3 gives the person the instruction tools (the paper's L3).
+INSTRUCTION_LEVEL = 3
+# Kinds whose place the robot must be able to stand in.
+KINDS_NEEDING_FREE_CENTRE = ("go_to", "pass_through")
+# Kinds that accept a polygon area as well as a circle (a go-to or pass-through is a place, a circle).
+KINDS_ALLOWING_POLYGON = ("avoid", "going_to", "been_here")
+MAX_POLYGON_POINTS = 64
+
+
+def owner_of(kind: str) -> str:
+    """The consumer that acts on an instruction kind."""
+    return "planner" if kind in PLANNER_INSTRUCTIONS else "explorer"
+
+
+@dataclass(frozen=True)
+class InstructionLimits:
+    min_radius: float = 0.5
+    max_radius: float = 10.0
+    max_area_m2: float = 400.0
+    default_ttl: float = 120.0
+    max_active: int = 16
+    republish_period: float = 1.0
+    history: int = 20
+
+    @classmethod
+    def from_section(cls, hmi: dict) -> "InstructionLimits":
+        return cls(min_radius=hmi["min_radius"], max_radius=hmi["max_radius"], max_area_m2=hmi["max_area_m2"],
+                   default_ttl=hmi["default_ttl"], max_active=hmi["max_active"],
+                   republish_period=hmi["republish_period"], history=hmi["history"])
+
+
+@dataclass
+class Entry:
+    """An instruction the person gave, with what each consumer said about it."""
+
+    instruction: Instruction
+    active: bool = True
+    statuses: dict[str, tuple[str, str]] = field(default_factory=dict)  # consumer -> (state, reason)
+    ended: float = math.nan
+
+
+@dataclass(frozen=True)
+class Result:
+    ok: bool
+    error: str = ""
+    instruction: Instruction | None = None
+    outputs: Output = ()
+
+
+def _polygon_area(points: np.ndarray) -> float:
+    x, y = points[:, 0], points[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+class InstructionManager:
+    """Validates, numbers, publishes and retires the person's instructions (see the module docstring)."""
+
+    def __init__(self, grid: OccupancyGrid, keys: Keys, limits: InstructionLimits | None = None, id_prefix: str | None = None):
+        self.grid = grid
+        self.keys = keys
+        self.limits = limits or InstructionLimits()
+        if self.limits.min_radius > self.limits.max_radius:
+            raise ValueError(f"instruction radius bounds [{self.limits.min_radius}, {self.limits.max_radius}] are empty")
+        self.id_prefix = id_prefix or keys.hid
+        keys.instruction_status_for(f"{self.id_prefix}-0")  # fails now, not at the first instruction, on a bad prefix
+        self.entries_by_id: dict[str, Entry] = {}
+        self._order: list[str] = []
+        self._counter = 0
+        self._next_republish = -math.inf
+        self.counters = {"added": 0, "rejected": 0, "cancelled": 0, "expired": 0, "statuses": 0, "unknown_status": 0}
+
+    # --- what the page and the participant do ------------------------------------------------
+
+    def validate(self, kind: str, shape: Shape, ttl_s: float, level: int) -> str:
+        """'' when the instruction may be given, else a sentence saying what is wrong."""
+        if level < INSTRUCTION_LEVEL:
+            return f"instructions are not available at communication level {level} (only at level {INSTRUCTION_LEVEL})"
+        if kind not in INSTRUCTION_KINDS:
+            return f"unknown instruction {kind!r}; known: {', '.join(INSTRUCTION_KINDS)}"
+        if not (isinstance(ttl_s, (int, float)) and math.isfinite(ttl_s) and ttl_s >= 0):
+            return f"time to live {ttl_s!r} must be a number of seconds >= 0 (0: until cancelled)"
+        if len(self.active()) >= self.limits.max_active:
+            return f"already {self.limits.max_active} active instructions: cancel one first"
+        x0, y0, x1, y1 = self.grid.bounds
+        if shape.kind == "circle":
+            if not all(math.isfinite(v) for v in (shape.x, shape.y, shape.r)):
+                return "the place has a coordinate that is not a number"
+            lo, hi = self.limits.min_radius, self.limits.max_radius
+            if not lo <= shape.r <= hi:
+                return f"radius {shape.r:.2f} m is outside [{lo:g}, {hi:g}] m"
+            if not bool(self.grid.in_bounds([[shape.x, shape.y]])[0]):
+                return f"the place ({shape.x:.1f}, {shape.y:.1f}) is outside the map [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m"
+        elif shape.kind == "polygon":
+            if kind not in KINDS_ALLOWING_POLYGON:
+                return f"a {kind.replace('_', ' ')} instruction is a place: give a circle, not an area"
+            points = np.asarray(shape.points, dtype=float)
+            if points.ndim != 2 or points.shape[1] != 2 or not 3 <= len(points) <= MAX_POLYGON_POINTS:
+                return f"an area needs 3 to {MAX_POLYGON_POINTS} points, got {len(points)}"
+            if not np.all(np.isfinite(points)):
+                return "the area has a coordinate that is not a number"
+            if not np.all(self.grid.in_bounds(points)):
+                return "the area reaches outside the map"
+            area = _polygon_area(points)
+            if area < self.limits.min_radius**2:
+                return f"the area is degenerate ({area:.2f} m²)"
+            if area > self.limits.max_area_m2:
+                return f"the area is {area:.0f} m², more than {self.limits.max_area_m2:g} m²"
+        else:
+            return f"unknown shape {shape.kind!r}; use a circle or a polygon"
+        if kind in KINDS_NEEDING_FREE_CENTRE and not bool(self.grid.is_free([list(shape.centroid())])[0]):
+            return f"the robot cannot stand at ({shape.x:.1f}, {shape.y:.1f}): the place is inside an obstacle"
+        return ""
+
+    def add(self, kind: str, shape: Shape, now: float, level: int, ttl_s: float | None = None) -> Result:
+        ttl = self.limits.default_ttl if ttl_s is None else ttl_s
+        error = self.validate(kind, shape, ttl, level)
+        if error:
+            self.counters["rejected"] += 1
+            return Result(False, error)
+        self._counter += 1
+        instruction = Instruction(id=f"{self.id_prefix}-{self._counter}", hid=self.keys.hid, kind=kind, op="add",
+                                  shape=shape, ttl_s=float(ttl), stamp=float(now))
+        self.entries_by_id[instruction.id] = Entry(instruction)
+        self._order.append(instruction.id)
+        self.counters["added"] += 1
+        self._trim_history()
+        return Result(True, "", instruction, [(self.keys.hmi_instruction, instruction), self._set_output(now)])
+
+    def cancel(self, instruction_id: str, now: float) -> Result:
+        entry = self.entries_by_id.get(instruction_id)
+        if entry is None or not entry.active:
+            return Result(False, f"no active instruction {instruction_id!r}")
+        self.counters["cancelled"] += 1
+        return Result(True, "", entry.instruction, self._retire(entry, "cancelled", now))
+
+    def on_status(self, status: InstructionStatus, now: float) -> Output:
+        """Record a consumer's answer; a refusal by the owner or a completion ends the instruction."""
+        entry = self.entries_by_id.get(status.instruction_id)
+        if entry is None:
+            self.counters["unknown_status"] += 1  # another HMI's, or one we have forgotten
+            return []
+        self.counters["statuses"] += 1
+        entry.statuses[status.consumer] = (status.state, status.reason)
+        owner = owner_of(entry.instruction.kind)
+        ends = status.state == "completed" or (status.state == "refused" and status.consumer == owner)
+        if entry.active and ends:
+            entry.active = False
+            entry.ended = now
+            return [self._set_output(now)]
+        return []
+
+    def tick(self, now: float) -> Output:
+        """Expire instructions whose time is up and republish the set every republish_period."""
+        outputs: Output = []
+        for entry in self.active():
+            if entry.instruction.expired(now):
+                self.counters["expired"] += 1
+                outputs += self._retire(entry, "expired", now, republish=False)
+        if outputs or now >= self._next_republish:
+            outputs.append(self._set_output(now))
+        return outputs
+
+    def estop(self, latched: bool, now: float, reason: str = "") -> Output:
+        """The e-stop button: latch the planner's stop, or release it."""
+        return [(self.keys.planner_estop, EStop(stamp=float(now), latched=latched, source=f"hmi/{self.keys.hid}",
+                                                reason=reason or ("e-stop button" if latched else "released from the HMI")))]
+
+    def clear(self, now: float) -> Output:
+        """Cancel everything (a new episode starts with no instructions)."""
+        outputs: Output = []
+        for entry in self.active():
+            outputs += self._retire(entry, "cancelled", now, republish=False)
+        return outputs + [self._set_output(now)]
+
+    # --- what the view shows -------------------------------------------------------------------
+
+    def active(self) -> list[Entry]:
+        return [self.entries_by_id[i] for i in self._order if self.entries_by_id[i].active]
+
+    def entries(self) -> list[Entry]:
+        """Active instructions first, then the recent finished ones, each in the order given."""
+        entries = [self.entries_by_id[i] for i in self._order]
+        return [e for e in entries if e.active] + [e for e in entries if not e.active]
+
+    def instruction_set(self, now: float) -> InstructionSet:
+        return InstructionSet(stamp=float(now), hid=self.keys.hid, instructions=[e.instruction for e in self.active()])
+
+    def stats(self) -> dict:
+        return dict(self.counters, active=len(self.active()))
+
+    # --- internals --------------------------------------------------------------------------------
+
+    def _set_output(self, now: float) -> tuple[str, InstructionSet]:
+        self._next_republish = now + self.limits.republish_period
+        return (self.keys.hmi_instructions, self.instruction_set(now))
+
+    def _retire(self, entry: Entry, state: str, now: float, republish: bool = True) -> Output:
+        entry.active = False
+        entry.ended = now
+        entry.statuses["hmi"] = (state, "")
+        original = entry.instruction
+        event = Instruction(id=original.id, hid=original.hid, kind=original.kind, op="cancel", shape=original.shape,
+                            ttl_s=original.ttl_s, stamp=float(now))
+        outputs: Output = [(self.keys.hmi_instruction, event)]
+        if republish:
+            outputs.append(self._set_output(now))
+        self._trim_history()
+        return outputs
+
+    def _trim_history(self) -> None:
+        finished = [i for i in self._order if not self.entries_by_id[i].active]
+        for old in finished[: max(0, len(finished) - self.limits.history)]:
+            self._order.remove(old)
+            del self.entries_by_id[old]

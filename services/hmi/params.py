@@ -1,0 +1,45 @@
+"""Parameters of the HMI service and the virtual participant, declared once as ``[hmi]``.
+
+    from services.hmi.params import HMI
+    cfg = load_config(None, ["hmi.level=2"])
+    cfg["hmi"]["port"]           # 8080
+
+The web page (`srs hmi`) and the virtual participant (`srs participant`) read the same section:
+both see the world through `services.hmi.view` at a communication level, and both place
+instructions through `services.hmi.instructions`, so their limits are the same numbers.
+"""
+
+from common.config import Param, declare
+
+HMI = declare("hmi", [
+    Param("host", "127.0.0.1", "", None, "address the web page is served on (loopback: nothing exposed by default)"),
+    Param("port", 8080, "", (0, 65535), "TCP port of the web page (0: any free port, printed at start)"),
+    Param("level", 3, "", (1, 3), "communication level when the episode's setup does not name one "
+          "(1: progress + robot location, 2: + robot belief and path, 3: + the five instructions)"),
+    Param("level_from_setup", True, "", None, "follow the episode's setup (collab_l1/l2/l3) for the level"),
+    Param("view_hz", 10.0, "Hz", (1.0, 60.0), "how often the page (and the participant) get a new view"),
+    Param("teleop_hz", 20.0, "Hz", (10.0, 60.0), "rate the page sends the person's command at (>= 10 Hz)"),
+    Param("max_speed", 1.0, "m/s", (0.1, 1.0), "the person's top speed (the paper's gamepad limit)"),
+    Param("teleop_timeout", 0.3, "s", (0.05, 0.5), "a command older than this is replaced by zero "
+          "(under the simulator's 0.5 s watchdog)"),
+    Param("min_radius", 0.5, "m", (0.1, 10.0), "smallest instruction radius (about one search cell)"),
+    Param("max_radius", 10.0, "m", (0.5, 50.0), "largest instruction radius"),
+    Param("max_area_m2", 400.0, "m2", (1.0, 100000.0), "largest polygon area for an instruction"),
+    Param("default_ttl", 120.0, "s", (0.0, 3600.0), "time to live of an instruction (0: until cancelled)"),
+    Param("max_active", 16, "", (1, 100), "active instructions at most (the list must stay readable)"),
+    Param("republish_period", 1.0, "s", (0.1, 30.0), "period of the latched instruction-set republication"),
+    Param("history", 20, "", (0, 200), "finished instructions kept on the page with their last status"),
+    Param("study_folder", "study", "", None, "folder of study-mode records (JSON lines + CSV, never overwritten)"),
+    Param("world", "", "", None, "map to show ('' : fetch it from the map queryable)"),
+    # --- the virtual participant --------------------------------------------------------------
+    Param("participant_speed", 1.0, "m/s", (0.1, 1.0), "the virtual participant's walking speed"),
+    Param("participant_clearance", 0.4, "m", (0.0, 2.0), "distance the participant keeps from walls"),
+    Param("participant_cooperative", 0.5, "", (0.0, 1.0), "weight of staying away from the robot and its path "
+          "(needs level >= 2 to see the path)"),
+    Param("participant_independent", 0.5, "", (0.0, 1.0), "weight of the participant's own information gain "
+          "against the travel time to get it"),
+    Param("participant_instruct_period", 15.0, "s", (1.0, 600.0), "the participant gives at most one instruction per period"),
+    Param("participant_avoid_probability", 0.3, "", (0.0, 1.0), "chance an instruction is 'avoid my region' "
+          "instead of 'I'm going to'"),
+    Param("participant_seed", 0, "", (0, 2**31 - 1), "seed of the participant's choices"),
+])

@@ -1,0 +1,335 @@
+"""The virtual participant: a simulated person who searches with the robot, seeing only the page's View.
+
+It looks at the world through the same `services.hmi.view.View` the web page draws at its level,
+drives its avatar with a grid planner toward unexplored regions, prefers regions away from the
+robot (and, from level 2, its planned path), and at level 3 talks to the robot the way a study
+participant does — "I'm going to" its target or "avoid" the region it is about to search, and
+"I've been here" for an area it cleared while the robot (its belief is shown from level 2) did not
+see it clear. Deterministic with a seed.
+
+    core = ParticipantCore(grid, search, keys, cfg["hmi"], level=3, seed=7,
+                           detection_radius=cfg["search"]["human_detection_radius"])
+    runner = LocalRunner([sim, core]); runner.run(until=120.0, dt=0.05)   # in-process (experiments)
+    # or as a process: srs participant --level 3 --seed 7
+
+Target choice (every `REPLAN_PERIOD` s, or when the target is reached or cleared): for every
+walkable cell c, gain(c) = unexplored cells visible from c (the shared observability graph times
+the unexplored mask the view shows), travel d(c) = walking distance (Dijkstra on the 8-connected
+walkable cells), and
+
+    score(c) = gain(c) / (d(c) + D0) · 1 / (1 + cooperative · near_robot(c))
+
+with near_robot(c) = exp(-dist(c, robot and path)² / 2σ²), σ = the detection radius. The current
+target is kept unless a new one scores (1 + independent) times better: an independent person sticks
+to their plan, a cooperative one steers clear of the robot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from common.keys import Keys
+from common.messages import EpisodeState, HumanCommand, InstructionStatus, Shape
+from common.runtime import Core, Output, Subscription
+from services.hmi.core import ViewInputs
+from services.hmi.instructions import InstructionLimits, InstructionManager
+from services.hmi.view import INSTRUCTION_LEVEL, View
+
+REPLAN_PERIOD = 1.0  # s: a person re-thinks their target about once a second
+TRAVEL_OFFSET = 2.0  # m (D0): a cell right here is not infinitely better than one two steps away
+ARRIVAL_RADIUS = 0.4  # m: the target cell counts as reached
+LOOKAHEAD = 2.0  # m: steer at the furthest path point within this distance that is in line of sight
+SEGMENT_SAMPLE = 0.1  # m: spacing of the clearance checks along a shortcut
+BODY_SHARE = 0.8  # of the walking clearance a shortcut must keep
+STUCK_WINDOW = 1.0  # s
+STUCK_DISTANCE = 0.2  # m walked in STUCK_WINDOW below which the participant is stuck
+SLOW_DOWN = 0.5  # m: approach the final waypoint gently instead of overshooting it
+MIN_GAIN_CELLS = 1  # a target must still show at least this many unexplored cells
+BEEN_HERE_MIN_CELLS = 24  # ~6 m² with 0.5 m cells: smaller unseen clearings are not worth telling
+GOING_TO_TTL = 60.0  # s: a claim lasts about as long as the walk to it
+
+
+class Walker:
+    """Walking distances and paths over the walkable search cells (8-connected, no corner cutting)."""
+
+    def __init__(self, grid, search, clearance: float):
+        self.grid, self.search = grid, search
+        centers = search.centers
+        walkable = grid.clearance_at(centers) >= clearance
+        if not walkable.any():
+            walkable = np.ones(search.n_cells, dtype=bool)
+        self.walkable = walkable
+        ny, nx = search.shape
+        ids = np.full(search.shape, -1, dtype=np.int64)
+        ids.flat[search.flat] = np.where(walkable, np.arange(search.n_cells), -1)
+        rows, cols, weights = [], [], []
+        iy, ix = np.divmod(search.flat, nx)
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            ty, tx = iy + dy, ix + dx
+            inside = (ty >= 0) & (ty < ny) & (tx >= 0) & (tx < nx)
+            target = np.full(search.n_cells, -1, dtype=np.int64)
+            target[inside] = ids[ty[inside], tx[inside]]
+            ok = walkable & (target >= 0)
+            if dx and dy:  # a diagonal step needs both orthogonal neighbours: never cut a wall's corner
+                side_a = np.full(search.n_cells, -1, dtype=np.int64)
+                side_b = np.full(search.n_cells, -1, dtype=np.int64)
+                in_a = (iy + dy < ny) & (iy + dy >= 0)
+                in_b = (ix + dx < nx) & (ix + dx >= 0)
+                side_a[in_a] = ids[iy[in_a] + dy, ix[in_a]]
+                side_b[in_b] = ids[iy[in_b], ix[in_b] + dx]
+                ok &= (side_a >= 0) & (side_b >= 0)
+            src = np.flatnonzero(ok)
+            rows.append(src)
+            cols.append(target[src])
+            weights.append(np.full(src.size, search.cell * math.hypot(dx, dy)))
+        r, c, w = (np.concatenate(a) for a in (rows, cols, weights))
+        self.graph = sparse.coo_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))),
+                                       shape=(search.n_cells, search.n_cells)).tocsr()
+
+    def nearest_walkable(self, xy) -> int:
+        own = int(self.search.cell_id(np.asarray(xy, dtype=float)))
+        if own >= 0 and self.walkable[own]:
+            return own
+        candidates = np.flatnonzero(self.walkable)
+        return int(candidates[np.argmin(np.linalg.norm(self.search.centers[candidates] - np.asarray(xy), axis=1))])
+
+    def from_cell(self, cell: int) -> tuple[np.ndarray, np.ndarray]:
+        """Walking distances to every cell (inf where unreachable) and the predecessor tree."""
+        dist, pred = dijkstra(self.graph, directed=False, indices=cell, return_predecessors=True)
+        return dist, pred
+
+    @staticmethod
+    def route(pred: np.ndarray, target: int) -> list[int]:
+        cells = [target]
+        while pred[cells[-1]] >= 0:
+            cells.append(int(pred[cells[-1]]))
+        return cells[::-1]
+
+
+class ParticipantBehaviour:
+    """The decisions of one simulated person, from Views to commands and instruction requests."""
+
+    def __init__(self, grid, search, hmi: dict, detection_radius: float, seed: int = 0):
+        self.grid, self.search = grid, search
+        self.speed = float(hmi["participant_speed"])
+        self.cooperative = float(hmi["participant_cooperative"])
+        self.independent = float(hmi["participant_independent"])
+        self.instruct_period = float(hmi["participant_instruct_period"])
+        self.avoid_probability = float(hmi["participant_avoid_probability"])
+        self.max_radius = float(hmi["max_radius"])
+        self.min_radius = float(hmi["min_radius"])
+        self.radius = float(detection_radius)
+        self.rng = np.random.default_rng(seed)
+        self.walker = Walker(grid, search, float(hmi["participant_clearance"]))
+        # Shortcuts between waypoints may pass a little closer to walls than the cell centres do.
+        self.body_clearance = BODY_SHARE * float(hmi["participant_clearance"])
+        self.obs = search.obs(self.radius)
+        self.reset()
+
+    def reset(self) -> None:
+        self.target: int | None = None
+        self.target_score = 0.0
+        self.route: np.ndarray | None = None  # [k, 2] waypoints
+        self.next_replan = -math.inf
+        self.next_instruction = -math.inf
+        self.cleared_unseen = np.zeros(self.search.n_cells, dtype=bool)  # cleared by me, not in the robot's belief
+        self.announced_target: int | None = None
+        self.claim_id: str | None = None
+        self.replans = 0
+        self.progress_mark: tuple[float, np.ndarray] | None = None
+        self.careful_until = -math.inf
+        self.stuck_events = 0
+
+    # --- choosing where to go ------------------------------------------------------------------------
+
+    def _near_robot(self, view: View) -> np.ndarray:
+        points = []
+        if view.robot is not None:
+            points.append([[view.robot.x, view.robot.y]])
+        if view.path is not None and len(view.path):
+            points.append(view.path)
+        if not points:
+            return np.zeros(self.search.n_cells)
+        distance, _ = cKDTree(np.concatenate(points, axis=0)).query(self.search.centers)
+        return np.exp(-distance**2 / (2 * self.radius**2))
+
+    def choose_target(self, view: View, here: int) -> None:
+        unexplored = ~view.joint_explored
+        gain = self.obs @ unexplored.astype(np.float64)
+        dist, pred = self.walker.from_cell(here)
+        score = gain / (dist + TRAVEL_OFFSET)
+        score /= 1.0 + self.cooperative * self._near_robot(view)
+        # A hair of seeded noise breaks ties the same way in every run with this seed.
+        score *= 1.0 + 1e-6 * self.rng.random(score.size)
+        score[~self.walker.walkable | ~np.isfinite(dist) | (gain < MIN_GAIN_CELLS)] = 0.0
+        best = int(np.argmax(score))
+        if score[best] <= 0:
+            self.target, self.route = None, None
+            return
+        keep = (self.target is not None and score[self.target] > 0
+                and score[best] < (1.0 + self.independent) * score[self.target])
+        target = self.target if keep else best
+        self.replans += 0 if keep else 1
+        self.target = target
+        self.target_score = float(score[target])
+        self.route = self.search.centers[Walker.route(pred, target)]
+
+    # --- walking ---------------------------------------------------------------------------------------
+
+    def _steer(self, here_xy: np.ndarray, now: float) -> tuple[float, float]:
+        route = self.route
+        # Drop waypoints already passed, then steer at the furthest one still in line of sight.
+        d = np.linalg.norm(route - here_xy, axis=1)
+        nearest = int(np.argmin(d))
+        route = route[nearest:]
+        self.route = route
+        aim = route[0]
+        for point in ([] if now < self.careful_until else route[1:]):
+            if np.linalg.norm(point - here_xy) > LOOKAHEAD or not self._body_fits(here_xy, point):
+                break
+            aim = point
+        delta = aim - here_xy
+        distance = float(np.hypot(*delta))
+        if distance < 1e-6:
+            return 0.0, 0.0
+        speed = self.speed if len(route) > 1 or distance > SLOW_DOWN else self.speed * distance / SLOW_DOWN
+        return float(delta[0] / distance * speed), float(delta[1] / distance * speed)
+
+    def _check_progress(self, here_xy: np.ndarray, now: float) -> None:
+        """Walked less than STUCK_DISTANCE in STUCK_WINDOW (a wall's corner held us): walk cell by cell for a while."""
+        if self.progress_mark is None or now < self.progress_mark[0]:
+            self.progress_mark = (now, here_xy)
+            return
+        if now - self.progress_mark[0] >= STUCK_WINDOW:
+            if np.hypot(*(here_xy - self.progress_mark[1])) < STUCK_DISTANCE:
+                self.careful_until = now + STUCK_WINDOW
+                self.stuck_events += 1
+            self.progress_mark = (now, here_xy)
+
+    def _body_fits(self, p: np.ndarray, q: np.ndarray) -> bool:
+        """The straight walk p -> q keeps the body clear of walls (a point's line of sight is not enough at corners)."""
+        samples = max(2, int(math.ceil(np.hypot(*(q - p)) / SEGMENT_SAMPLE)) + 1)
+        points = p + np.linspace(0.0, 1.0, samples)[:, None] * (q - p)
+        return bool(np.all(self.grid.clearance_at(points) >= self.body_clearance))
+
+    def act(self, view: View, now: float) -> tuple[float, float]:
+        """The velocity command for this view (zero when there is nothing to do or nobody to move)."""
+        if view.person is None or view.joint_explored is None:
+            return 0.0, 0.0
+        here_xy = np.array([view.person.x, view.person.y])
+        self._remember_clearing(view, here_xy)
+        reached = self.target is not None and np.hypot(*(self.search.centers[self.target] - here_xy)) < ARRIVAL_RADIUS
+        if self.target is None or reached or now >= self.next_replan:
+            if reached:
+                self.target = None
+            self.choose_target(view, self.walker.nearest_walkable(here_xy))
+            self.next_replan = now + REPLAN_PERIOD
+        if self.route is None:
+            return 0.0, 0.0
+        self._check_progress(here_xy, now)
+        return self._steer(here_xy, now)
+
+    # --- talking to the robot (level 3) ---------------------------------------------------------------
+
+    def _remember_clearing(self, view: View, here_xy: np.ndarray) -> None:
+        own = int(self.search.cell_id(here_xy))
+        if own < 0:
+            return
+        seen = self.obs.indices[self.obs.indptr[own]:self.obs.indptr[own + 1]]
+        self.cleared_unseen[seen] = True
+        if view.robot_explored is not None:
+            self.cleared_unseen &= ~view.robot_explored
+
+    def instructions(self, view: View, now: float, manager: InstructionManager) -> Output:
+        """At most one instruction per period, the way a participant talks to the robot."""
+        if view.level < INSTRUCTION_LEVEL or now < self.next_instruction or view.person is None:
+            return []
+        outputs: Output = []
+        radius = float(np.clip(self.radius, self.min_radius, self.max_radius))
+        if view.robot_explored is not None and np.count_nonzero(self.cleared_unseen) >= BEEN_HERE_MIN_CELLS:
+            cells = self.search.centers[self.cleared_unseen]
+            centre = cells.mean(axis=0)
+            spread = float(np.percentile(np.linalg.norm(cells - centre, axis=1), 80))
+            shape = Shape("circle", x=float(centre[0]), y=float(centre[1]),
+                          r=float(np.clip(spread, self.min_radius, self.max_radius)))
+            result = manager.add("been_here", shape, now, view.level)
+            if result.ok:
+                self.cleared_unseen[shape.contains(self.search.centers)] = False
+                self.next_instruction = now + self.instruct_period
+                return list(result.outputs)
+        if self.target is not None and self.target != self.announced_target:
+            if self.claim_id is not None and self.claim_id in {e.instruction.id for e in manager.active()}:
+                outputs += manager.cancel(self.claim_id, now).outputs
+            x, y = (float(v) for v in self.search.centers[self.target])
+            kind = "avoid" if self.rng.random() < self.avoid_probability else "going_to"
+            result = manager.add(kind, Shape("circle", x=x, y=y, r=radius), now, view.level, ttl_s=GOING_TO_TTL)
+            if result.ok:
+                self.claim_id = result.instruction.id
+                self.announced_target = self.target
+                self.next_instruction = now + self.instruct_period
+                outputs += list(result.outputs)
+        return outputs
+
+
+class ParticipantCore(Core):
+    """The virtual participant as a Core: Views in, HumanCommand (and at level 3 instructions) out."""
+
+    name = "participant"
+
+    def __init__(self, grid, search, keys: Keys, hmi: dict, level: int, seed: int = 0,
+                 detection_radius: float = 5.0, tick_hz: float = 10.0, id_prefix: str | None = None):
+        if level not in (1, 2, 3):
+            raise ValueError(f"participant level {level!r}: expected 1, 2 or 3")
+        self.keys, self.level, self.search = keys, level, search
+        self.tick_hz = tick_hz
+        self.detection_radius = detection_radius
+        self.inputs = ViewInputs(keys)
+        self.behaviour = ParticipantBehaviour(grid, search, hmi, detection_radius, seed)
+        self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi),
+                                          id_prefix=id_prefix or f"{keys.hid}-p{seed}")
+        self.subscriptions = self.inputs.subscriptions() + [
+            Subscription(keys.instruction_status, InstructionStatus, latest_only=False)]
+        self._episode_id: str | None = None
+        self.last_view: View | None = None
+        self.counters = {"ticks": 0, "moving_ticks": 0}
+
+    def on_message(self, key: str, msg, now: float) -> Output:
+        if isinstance(msg, InstructionStatus):
+            return self.manager.on_status(msg, now)
+        self.inputs.update(key, msg)
+        if isinstance(msg, EpisodeState) and msg.episode_id != self._episode_id:
+            first = self._episode_id is None
+            self._episode_id = msg.episode_id
+            self.behaviour.reset()
+            if not first:
+                return self.manager.clear(now)
+        return []
+
+    def _running(self) -> bool:
+        episode = self.inputs.episode
+        return episode is None or episode.phase == "running"
+
+    def tick(self, now: float) -> Output:
+        self.counters["ticks"] += 1
+        view = self.inputs.view(self.level, self.search, self.manager.entries(), self.detection_radius, now)
+        self.last_view = view
+        outputs: Output = []
+        vx = vy = 0.0
+        if self._running():
+            vx, vy = self.behaviour.act(view, now)
+            if self.level >= INSTRUCTION_LEVEL:
+                outputs += self.behaviour.instructions(view, now, self.manager)
+        if vx or vy:
+            self.counters["moving_ticks"] += 1
+        outputs.append((self.keys.human_cmd_vel, HumanCommand(stamp=float(now), vx=vx, vy=vy)))
+        if self.level >= INSTRUCTION_LEVEL:
+            outputs += self.manager.tick(now)
+        return outputs
+
+    def stats(self) -> dict:
+        return dict(self.counters, replans=self.behaviour.replans, stuck=self.behaviour.stuck_events, **{f"instructions_{k}": v for k, v in self.manager.stats().items()})

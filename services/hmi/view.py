@@ -1,0 +1,214 @@
+"""What the person sees: View = f(truth, robot topics, level) — pure, shared by the page and the participant.
+
+The web page and the virtual participant both look at the world through `build_view`, and the
+server sends the browser nothing but `to_frame(view)`, so what a communication level hides never
+leaves the server (DESIGN.md §2.5, the paper's levels):
+
+| level | the person sees |
+|---|---|
+| 1 | their avatar and detection circle, the true joint exploration and progress, the robot's location, the episode |
+| 2 | + the robot's perceived exploration (its belief) and its planned path |
+| 3 | + the five instruction tools and the active instructions with the robot's answers |
+
+    view = build_view(level=2, search=search, truth=truth, robot_pose=pose, explorer_map=belief,
+                      path=path, episode=state, instructions=manager.entries(), sources=sources)
+    view.joint_explored        # bool [n_cells]: the true joint explored cells (compact SearchGrid ids)
+    view.path                  # [k, 2] at level >= 2, None at level 1
+    frame = to_frame(view)     # JSON-ready dict for the websocket; hidden parts are absent
+    first = map_frame(grid, search)   # sent once per connection: the map PNG and the cell geometry
+
+Explored cells are per compact `SearchGrid` cell and travel as packed bits (numpy ``packbits``,
+most significant bit first), so a campus-size frame stays a few kilobytes.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from PIL import Image
+
+from common.maps import OccupancyGrid
+from common.messages import (
+    INSTRUCTION_KINDS,
+    EpisodeState,
+    ExplorationMap,
+    Instruction,
+    Path,
+    Pose2D,
+    SourceSet,
+    Truth,
+)
+
+LEVELS = (1, 2, 3)
+# The level each collaborative setup means (the paper's L1-L3); the other setups have no partner
+# interface, so the configured level applies.
+SETUP_LEVELS = {"collab_l1": 1, "collab_l2": 2, "collab_l3": 3}
+# Level from which each layer is shown.
+ROBOT_BELIEF_LEVEL = 2
+ROBOT_PATH_LEVEL = 2
+INSTRUCTION_LEVEL = 3
+
+
+def level_for(setup: str | None, configured: int, follow_setup: bool = True) -> int:
+    """The communication level in force: the setup's (collab_lN) when followed, else the configured one."""
+    if configured not in LEVELS:
+        raise ValueError(f"communication level {configured!r}: expected one of {LEVELS}")
+    if follow_setup and setup in SETUP_LEVELS:
+        return SETUP_LEVELS[setup]
+    return configured
+
+
+@dataclass(frozen=True)
+class AgentView:
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass(frozen=True)
+class InstructionView:
+    """One instruction as the person sees it: what it is and what each consumer answered."""
+
+    instruction: Instruction
+    active: bool  # still in the HMI's active set (not cancelled, expired, completed or refused)
+    statuses: dict[str, tuple[str, str]]  # consumer -> (state, reason)
+    in_planner: bool = False  # the planner lists a source made from it
+
+
+@dataclass(frozen=True)
+class View:
+    stamp: float
+    level: int
+    person: AgentView | None
+    detection_radius: float
+    robot: AgentView | None
+    joint_explored: np.ndarray | None  # bool [n_cells], None until the truth matches the grid
+    progress: float
+    episode: EpisodeState | None
+    robot_explored: np.ndarray | None = None  # level >= 2
+    robot_claimed: np.ndarray | None = None  # level >= 2: cells the robot treats as claimed by the person
+    robot_progress: float | None = None  # level >= 2
+    path: np.ndarray | None = None  # level >= 2, [k, 2]
+    instructions: tuple[InstructionView, ...] = ()  # level 3
+    tools: tuple[str, ...] = ()  # instruction kinds the person may place (level 3: all five)
+    notes: tuple[str, ...] = field(default=())  # why something is missing (e.g. a grid mismatch)
+
+
+def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | None = None,
+               explorer_map: ExplorationMap | None = None, path: Path | None = None,
+               episode: EpisodeState | None = None, instructions=(), sources: SourceSet | None = None,
+               detection_radius: float = 5.0, now: float | None = None) -> View:
+    """The person's view at ``level``; parts of a higher level are not even computed."""
+    if level not in LEVELS:
+        raise ValueError(f"communication level {level!r}: expected one of {LEVELS}")
+    notes: list[str] = []
+    person = None
+    robot = None
+    joint = None
+    progress = 0.0
+    if truth is not None:
+        partner = next((p for p in truth.people if p.is_partner), None)
+        if partner is not None:
+            person = AgentView(partner.x, partner.y, partner.theta)
+        if truth.robot is not None:
+            robot = AgentView(truth.robot.x, truth.robot.y, truth.robot.theta)
+        if truth.grid_hash == search.hash and truth.explored.shape == (search.n_cells,):
+            joint = truth.explored != 0
+            progress = float(truth.progress)
+        else:
+            notes.append("the simulator's search grid differs from the HMI's: exploration not shown")
+    if robot is None and robot_pose is not None:
+        robot = AgentView(robot_pose.x, robot_pose.y, robot_pose.theta)
+    stamp = now if now is not None else (truth.stamp if truth is not None else 0.0)
+    view = dict(stamp=float(stamp), level=level, person=person, detection_radius=float(detection_radius), robot=robot,
+                joint_explored=joint, progress=progress, episode=episode)
+    if level >= ROBOT_BELIEF_LEVEL and explorer_map is not None:
+        if explorer_map.grid_hash == search.hash and explorer_map.explored.shape == (search.n_cells,):
+            view["robot_explored"] = explorer_map.explored != 0
+            if explorer_map.claimed.shape == (search.n_cells,):
+                view["robot_claimed"] = explorer_map.claimed != 0
+            view["robot_progress"] = float(explorer_map.progress)
+        else:
+            notes.append("the explorer's search grid differs from the HMI's: the robot's belief is not shown")
+    if level >= ROBOT_PATH_LEVEL and path is not None and path.valid:
+        view["path"] = np.asarray(path.points, dtype=float).reshape(-1, 2)
+    if level >= INSTRUCTION_LEVEL:
+        planned = {s.origin for s in sources.sources} if sources is not None else set()
+        view["instructions"] = tuple(
+            InstructionView(e.instruction, e.active, dict(e.statuses), e.instruction.id in planned) for e in instructions)
+        view["tools"] = INSTRUCTION_KINDS
+    return View(**view, notes=tuple(notes))
+
+
+# --- the wire form for the browser ---------------------------------------------------------------
+
+def pack_bits(mask: np.ndarray) -> str:
+    """A bool array as base64 of numpy packbits (MSB first); the page unpacks it per cell."""
+    return base64.b64encode(np.packbits(np.asarray(mask, dtype=bool)).tobytes()).decode("ascii")
+
+
+def unpack_bits(text: str, n: int) -> np.ndarray:
+    return np.unpackbits(np.frombuffer(base64.b64decode(text), dtype=np.uint8), count=n).astype(bool)
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def _shape_json(shape) -> dict:
+    if shape.kind == "circle":
+        return {"kind": "circle", "x": shape.x, "y": shape.y, "r": shape.r}
+    return {"kind": "polygon", "points": np.asarray(shape.points, dtype=float).tolist()}
+
+
+def to_frame(view: View) -> dict:
+    """The JSON-ready frame the page draws; keys of hidden layers are absent, not empty."""
+    frame: dict = {"type": "view", "stamp": view.stamp, "level": view.level, "progress": view.progress,
+                   "detection_radius": view.detection_radius, "notes": list(view.notes), "tools": list(view.tools)}
+    if view.person is not None:
+        frame["person"] = {"x": view.person.x, "y": view.person.y, "theta": view.person.theta}
+    if view.robot is not None:
+        frame["robot"] = {"x": view.robot.x, "y": view.robot.y, "theta": view.robot.theta}
+    if view.joint_explored is not None:
+        frame["explored"] = pack_bits(view.joint_explored)
+    if view.episode is not None:
+        e = view.episode
+        frame["episode"] = {"id": e.episode_id, "phase": e.phase, "mode": e.mode, "setup": e.setup, "origin": e.origin,
+                            "found": e.found, "found_by": e.found_by, "found_time": _finite(e.found_time),
+                            "elapsed": e.elapsed, "timeout": e.timeout, "world": e.world, "seed": e.seed}
+    if view.robot_explored is not None:
+        frame["robot_explored"] = pack_bits(view.robot_explored)
+        frame["robot_progress"] = view.robot_progress
+    if view.robot_claimed is not None:
+        frame["robot_claimed"] = pack_bits(view.robot_claimed)
+    if view.path is not None:
+        frame["path"] = view.path.tolist()
+    if view.level >= INSTRUCTION_LEVEL:
+        frame["instructions"] = [
+            {"id": iv.instruction.id, "kind": iv.instruction.kind, "shape": _shape_json(iv.instruction.shape),
+             "ttl_s": iv.instruction.ttl_s, "stamp": iv.instruction.stamp, "active": iv.active,
+             "statuses": {c: {"state": s, "reason": r} for c, (s, r) in iv.statuses.items()}, "in_planner": iv.in_planner}
+            for iv in view.instructions]
+    return frame
+
+
+def map_png(grid: OccupancyGrid) -> bytes:
+    """The map as a PNG, image row 0 at the top (free white, blocked dark grey)."""
+    image = np.where(grid.free[::-1], 255, 60).astype(np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(image, mode="L").save(buffer, format="PNG", optimize=True)
+    return buffer.getvalue()
+
+
+def map_frame(grid: OccupancyGrid, search) -> dict:
+    """Sent once per connection: the map image and the search-cell geometry the frames refer to."""
+    height, width = grid.shape
+    return {"type": "map", "name": grid.name, "resolution": grid.resolution, "origin": list(map(float, grid.origin)),
+            "width_px": width, "height_px": height, "png": base64.b64encode(map_png(grid)).decode("ascii"),
+            "origins": {k: list(map(float, v)) for k, v in grid.origins.items()},
+            "cells": {"origin": list(map(float, search.origin)), "cell": search.cell, "shape": list(search.shape),
+                      "n": search.n_cells, "explorable": pack_bits(search.explorable.ravel()), "hash": search.hash}}
