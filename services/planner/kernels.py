@@ -1,0 +1,320 @@
+"""Numba kernels of S-RRT* (DESIGN.md §2.3): growth with choose-parent, rewire and tree merging.
+
+The tree lives in flat arrays (`services.planner.srrt.Tree` owns them); these kernels mutate
+them in place. Every function is plain Python too (``fn.py_func``): the tests run the same
+growth interpreted and compiled and compare the trees, and compare the stored costs with an
+independent recomputation from each node's path (`srrt.recompute_costs_reference`).
+
+Cost bookkeeping (DESIGN.md §2.2), per node n with parent p:
+
+    cm[n]      = cm[p] + factor[n] * |x_n - x_p|            factor = max(1 + Σ cumulative densities at n, min_edge_factor)
+    cbest[n,k] = max(cbest[p,k], cval[n,k])                 best magnitude of consumable k along the path
+    cost[n]    = cm[n] + Σ_k csign[k] * cbest[n,k]          csign = +1 repulsive, -1 attractive
+
+A rewire or merge changes a node's path, so ``propagate`` recomputes its whole subtree.
+Clearance: a node needs ``clearance >= r_safe``; an edge is checked by sphere tracing on the
+clearance raster (clearance is 1-Lipschitz, so the stretch of ``c - limit`` ahead of a point with
+clearance ``c`` is clear; steps never exceed half a pixel once within that of the limit).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def raster_at(raster, ox, oy, res, x, y):
+    """Value of the pixel containing (x, y) (0 outside the map: outside is an obstacle)."""
+    ix = int(math.floor((x - ox) / res))
+    iy = int(math.floor((y - oy) / res))
+    if iy < 0 or ix < 0 or iy >= raster.shape[0] or ix >= raster.shape[1]:
+        return 0.0
+    return raster[iy, ix]
+
+
+@njit(cache=True)
+def segment_free(clear, ox, oy, res, ax, ay, bx, by, limit):
+    """True iff every point of a -> b keeps clearance >= limit (sphere tracing on the raster)."""
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    s = 0.0
+    min_step = 0.5 * res
+    while True:
+        f = s / length if length > 0.0 else 0.0
+        c = raster_at(clear, ox, oy, res, ax + f * dx, ay + f * dy)
+        if c < limit:
+            return False
+        if s >= length:
+            return True
+        s = min(s + max(c - limit, min_step), length)
+
+
+@njit(cache=True)
+def add_child(first_child, next_sib, prev_sib, p, c):
+    head = first_child[p]
+    next_sib[c] = head
+    prev_sib[c] = -1
+    if head >= 0:
+        prev_sib[head] = c
+    first_child[p] = c
+
+
+@njit(cache=True)
+def remove_child(first_child, next_sib, prev_sib, p, c):
+    if prev_sib[c] >= 0:
+        next_sib[prev_sib[c]] = next_sib[c]
+    else:
+        first_child[p] = next_sib[c]
+    if next_sib[c] >= 0:
+        prev_sib[next_sib[c]] = prev_sib[c]
+    next_sib[c] = -1
+    prev_sib[c] = -1
+
+
+@njit(cache=True)
+def set_from_parent(xy, parent, factor, cval, csign, cm, cbest, cost, n):
+    """Recompute node n's costs from its parent's (the bookkeeping in the module docstring)."""
+    p = parent[n]
+    dx = xy[n, 0] - xy[p, 0]
+    dy = xy[n, 1] - xy[p, 1]
+    cm[n] = cm[p] + factor[n] * math.sqrt(dx * dx + dy * dy)
+    total = cm[n]
+    for k in range(cval.shape[1]):
+        best = max(cbest[p, k], cval[n, k])
+        cbest[n, k] = best
+        total += csign[k] * best
+    cost[n] = total
+
+
+@njit(cache=True)
+def propagate(xy, parent, first_child, next_sib, factor, cval, csign, cm, cbest, cost, start, stack):
+    """Recompute the costs of ``start`` and all its descendants (after its path changed)."""
+    top = 0
+    stack[top] = start
+    top += 1
+    while top > 0:
+        top -= 1
+        n = stack[top]
+        set_from_parent(xy, parent, factor, cval, csign, cm, cbest, cost, n)
+        c = first_child[n]
+        while c >= 0:
+            stack[top] = c
+            top += 1
+            c = next_sib[c]
+
+
+@njit(cache=True)
+def reroot(parent, first_child, next_sib, prev_sib, b, a):
+    """Make b the root of its tree by reversing the path b -> root, then hang b under a."""
+    prev = a
+    node = b
+    while node >= 0:
+        up = parent[node]
+        if up >= 0:
+            remove_child(first_child, next_sib, prev_sib, up, node)
+        parent[node] = prev
+        add_child(first_child, next_sib, prev_sib, prev, node)
+        prev = node
+        node = up
+
+
+@njit(cache=True)
+def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_child, next_sib, prev_sib,
+         label_alive, samples, n, n_max, clear, density, cons, ox, oy, res, r_safe, step, r_max, gamma,
+         max_neighbours, min_factor, scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark):
+    """Grow the trees with ``samples`` [S, 2] until n_max nodes; returns (n, samples used, merges).
+
+    For each sample and each live tree (label): steer from the tree's nearest node, choose the
+    cheapest collision-free parent among the neighbours, insert, rewire the neighbours through the
+    new node, and merge any other tree that the new node reaches (the smaller label survives, so
+    the robot's tree, label 0, absorbs the others).
+    """
+    n_labels = label_alive.shape[0]
+    best_i = np.empty(n_labels, dtype=np.int64)
+    best_d = np.empty(n_labels)
+    used = 0
+    merges = 0
+    n_cons = cval.shape[1]
+    for s in range(samples.shape[0]):
+        if n >= n_max:
+            break
+        used += 1
+        qx = samples[s, 0]
+        qy = samples[s, 1]
+        for t in range(n_labels):
+            best_i[t] = -1
+            best_d[t] = math.inf
+        for i in range(n):
+            dx = xy[i, 0] - qx
+            dy = xy[i, 1] - qy
+            d2 = dx * dx + dy * dy
+            lab = label[i]
+            if d2 < best_d[lab]:
+                best_d[lab] = d2
+                best_i[lab] = i
+        for t in range(n_labels):
+            if n >= n_max:
+                break
+            if not label_alive[t] or best_i[t] < 0:
+                continue
+            near = best_i[t]
+            dist = math.sqrt(best_d[t])
+            if dist < 1e-9:
+                continue
+            f = min(1.0, step / dist)
+            nx = xy[near, 0] + f * (qx - xy[near, 0])
+            ny = xy[near, 1] + f * (qy - xy[near, 1])
+            if raster_at(clear, ox, oy, res, nx, ny) < r_safe:
+                continue
+            if not segment_free(clear, ox, oy, res, xy[near, 0], xy[near, 1], nx, ny, min(limit[near], r_safe)):
+                continue
+            # Neighbours: the shrinking RRT* radius, at least the steer step, at most r_max.
+            radius = min(r_max, max(step, gamma * math.sqrt(math.log(n + 1.0) / (n + 1.0))))
+            r2 = radius * radius
+            m = 0
+            for i in range(n):
+                dx = xy[i, 0] - nx
+                dy = xy[i, 1] - ny
+                d2 = dx * dx + dy * dy
+                if d2 <= r2:
+                    scratch_idx[m] = i
+                    scratch_d[m] = math.sqrt(d2)
+                    m += 1
+            if m > max_neighbours:
+                order = np.argsort(scratch_d[:m])[:max_neighbours]
+                keep_i = scratch_idx[:m][order].copy()
+                keep_d = scratch_d[:m][order].copy()
+                m = max_neighbours
+                scratch_idx[:m] = keep_i
+                scratch_d[:m] = keep_d
+            # The values of the sources at the new node.
+            new = n
+            fac = max(1.0 + raster_at(density, ox, oy, res, nx, ny), min_factor)
+            for k in range(n_cons):
+                cval[new, k] = raster_at(cons[k], ox, oy, res, nx, ny)
+            # Choose parent: candidates of this tree by cost, the first with a free edge wins.
+            for j in range(m):
+                i = scratch_idx[j]
+                scratch_ok[j] = -1
+                if label[i] != t:
+                    scratch_c[j] = math.inf
+                    continue
+                c = cm[i] + fac * scratch_d[j]
+                for k in range(n_cons):
+                    c += csign[k] * max(cbest[i, k], cval[new, k])
+                scratch_c[j] = c
+            order = np.argsort(scratch_c[:m])
+            chosen = -1
+            for jj in range(m):
+                j = order[jj]
+                if scratch_c[j] == math.inf:
+                    break
+                i = scratch_idx[j]
+                ok = i == near or segment_free(clear, ox, oy, res, xy[i, 0], xy[i, 1], nx, ny, min(limit[i], r_safe))
+                scratch_ok[j] = 1 if ok else 0
+                if ok:
+                    chosen = i
+                    break
+            if chosen < 0:
+                continue
+            xy[new, 0] = nx
+            xy[new, 1] = ny
+            parent[new] = chosen
+            label[new] = t
+            limit[new] = r_safe
+            factor[new] = fac
+            first_child[new] = -1
+            add_child(first_child, next_sib, prev_sib, chosen, new)
+            set_from_parent(xy, parent, factor, cval, csign, cm, cbest, cost, new)
+            n += 1
+            # Rewire: a neighbour of this tree gets the new node as parent if that is cheaper.
+            # Ancestors of the new node are skipped (consumables make costs non-monotone along a
+            # path, so "cheaper" alone would not rule out a cycle).
+            a = new
+            while a >= 0:
+                mark[a] = new
+                a = parent[a]
+            for j in range(m):
+                i = scratch_idx[j]
+                if label[i] != t or mark[i] == new:
+                    continue
+                c = cm[new] + factor[i] * scratch_d[j]
+                for k in range(n_cons):
+                    c += csign[k] * max(cbest[new, k], cval[i, k])
+                if c >= cost[i] - 1e-9:
+                    continue
+                ok = scratch_ok[j] == 1 or (scratch_ok[j] == -1 and segment_free(
+                    clear, ox, oy, res, nx, ny, xy[i, 0], xy[i, 1], min(limit[i], r_safe)))
+                if not ok:
+                    continue
+                remove_child(first_child, next_sib, prev_sib, parent[i], i)
+                parent[i] = new
+                add_child(first_child, next_sib, prev_sib, new, i)
+                propagate(xy, parent, first_child, next_sib, factor, cval, csign, cm, cbest, cost, i, stack)
+            # Merge: another tree within reach of the new node joins this one (or this one joins it).
+            for u in range(n_labels):
+                if u == t or not label_alive[u]:
+                    continue
+                link = -1
+                link_d = math.inf
+                for j in range(m):
+                    i = scratch_idx[j]
+                    if label[i] == u and scratch_d[j] < link_d:
+                        if segment_free(clear, ox, oy, res, nx, ny, xy[i, 0], xy[i, 1], min(limit[i], r_safe)):
+                            link = i
+                            link_d = scratch_d[j]
+                if link < 0:
+                    continue
+                survivor = min(t, u)
+                absorbed = max(t, u)
+                if survivor == t:
+                    reroot(parent, first_child, next_sib, prev_sib, link, new)
+                    start = link
+                else:
+                    reroot(parent, first_child, next_sib, prev_sib, new, link)
+                    start = new
+                for i in range(n):
+                    if label[i] == absorbed:
+                        label[i] = survivor
+                label_alive[absorbed] = False
+                propagate(xy, parent, first_child, next_sib, factor, cval, csign, cm, cbest, cost, start, stack)
+                merges += 1
+                t = survivor
+    return n, used, merges
+
+
+@njit(cache=True)
+def path_costs(xy, parent, first_child, next_sib, roots, factor, cval, csign, n, stack):
+    """Costs of every node from scratch in tree order (for the selection's sources): (cm, cost)."""
+    cm = np.zeros(n)
+    cost = np.zeros(n)
+    cbest = np.zeros((n, cval.shape[1]))
+    for r in roots:
+        if parent[r] >= 0:
+            continue  # an absorbed root: reached from its new tree
+        cm[r] = 0.0
+        total = 0.0
+        for k in range(cval.shape[1]):
+            cbest[r, k] = cval[r, k]
+            total += csign[k] * cval[r, k]
+        cost[r] = total
+        top = 0
+        c = first_child[r]
+        while c >= 0:
+            stack[top] = c
+            top += 1
+            c = next_sib[c]
+        while top > 0:
+            top -= 1
+            node = stack[top]
+            set_from_parent(xy, parent, factor, cval, csign, cm, cbest, cost, node)
+            c = first_child[node]
+            while c >= 0:
+                stack[top] = c
+                top += 1
+                c = next_sib[c]
+    return cm, cost

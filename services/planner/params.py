@@ -1,0 +1,64 @@
+"""The planner's parameters, declared once (OMPL-style: name, default, unit, range, description).
+
+Every number the planner uses lives here, so ``srs config --show --section planner`` documents the
+whole service and ``--set planner.nodes=5000`` tunes it::
+
+    from common.config import load_config
+    import services.planner.params  # declares [planner]
+    cfg = load_config(None, ["planner.nodes=5000"])["planner"]
+
+Scale (DESIGN.md §2.3): costs are in metres of travel. ``c_conn`` is the segment length, a
+cumulative density ``s`` adds ``s`` metres per metre driven, a consumable or final amplitude is
+worth that many metres of detour. The search reward R lies in [0, log 2], so ``w_R = 50`` makes the
+best cell worth ~35 m of travel, and a go-to (500) beats any search reward.
+"""
+
+from common.config import Param, declare
+
+PLANNER = declare("planner", [
+    # --- S-RRT* growth ------------------------------------------------------------------------
+    Param("nodes", 2000, "", (10, 200000), "node budget per plan (tree size, all trees together)"),
+    Param("time_budget", 0.15, "s", (0.001, 60.0), "wall-time budget per plan (ignored in lockstep runs: only the node budget counts)"),
+    Param("steer_step", 2.0, "m", (0.05, 20.0), "longest new edge: samples further than this from the tree are pulled in"),
+    Param("neighbour_radius", 4.0, "m", (0.1, 50.0), "largest choose-parent / rewire radius (the shrinking radius never exceeds it)"),
+    Param("rewire_factor", 1.1, "", (0.1, 10.0), "multiplies the RRT* optimal radius gamma* = 2 sqrt(1.5 A_free / pi) (OMPL's default 1.1)"),
+    Param("max_neighbours", 40, "", (1, 1000), "at most this many nearest neighbours are considered for choose-parent and rewire"),
+    Param("seed", 0, "", (0, 2**31 - 1), "random seed; plan k uses seed + k so runs repeat exactly"),
+    Param("sample_chunk", 256, "", (1, 100000), "samples drawn per call of the growth kernel (the time budget is checked between calls)"),
+    # --- geometry -------------------------------------------------------------------------------
+    Param("robot_radius", 0.30, "m", (0.05, 2.0), "robot footprint radius (Pioneer P3-DX with luggage carrier)"),
+    Param("clearance_margin", 0.25, "m", (0.0, 2.0), "extra clearance for tree nodes and edges on top of the robot radius"),
+    # --- cost scale (DESIGN.md §2.3) ------------------------------------------------------------
+    Param("w_R", 50.0, "m", (0.0, 10000.0), "weight of the search reward: metres of travel worth one unit of R"),
+    Param("min_edge_factor", 0.05, "", (0.0, 1.0), "cumulative densities are clamped so that an edge costs at least this times its length (>= 0 keeps RRT* sound)"),
+    Param("selection_min_distance", 1.0, "m", (0.0, 20.0), "end nodes closer than this to the robot are not selected"),
+    Param("selection_hysteresis", 0.10, "", (0.0, 1.0), "keep the current target unless a new end node lowers C_sel by at least this fraction"),
+    Param("target_keep_radius", 1.0, "m", (0.05, 10.0), "a node within this of the previous target counts as the current target"),
+    # --- the source set ---------------------------------------------------------------------------
+    Param("go_to_amplitude", 500.0, "m", (1.0, 1e6), "go-to reward (final, attractive): must exceed w_R * log 2 and the travel to the target"),
+    Param("go_to_r0", 20.0, "m", (0.1, 1000.0), "go-to reward fall-off outside its place, A / (1 + d / r0): its slope beats travel out to ~4 r0"),
+    Param("go_to_dwell", 2.0, "s", (0.0, 60.0), "a go-to completes once the robot stayed inside its place this long"),
+    Param("pass_through_amplitude", 20.0, "m", (0.0, 1e5), "pass-through reward (consumable, attractive): the detour it is worth"),
+    Param("avoid_amplitude", 5.0, "", (0.0, 1e4), "avoid density (cumulative, repulsive): extra metres of cost per metre driven inside"),
+    Param("personal_space_amplitude", 3.0, "", (0.0, 1e4), "personal-space density at a person (cumulative, repulsive Gaussian)"),
+    Param("personal_space_sigma", 0.8, "m", (0.05, 10.0), "personal-space Gaussian width (proxemics: personal zone ~0.5-1.2 m)"),
+    Param("obstacle_amplitude", 1.0, "", (0.0, 1e4), "obstacle-proximity density at the clearance limit (cumulative, repulsive)"),
+    Param("obstacle_r0", 0.5, "m", (0.01, 100.0), "obstacle-proximity power-decay length: A (1 + d / r0)^-k, d = clearance beyond the limit"),
+    Param("obstacle_k", 2.0, "", (0.1, 10.0), "obstacle-proximity power-decay exponent"),
+    Param("obstacle_reach", 3.0, "m", (0.0, 100.0), "obstacle proximity is zero beyond this distance past the clearance limit"),
+    # --- execution --------------------------------------------------------------------------------
+    Param("replan_hz", 1.0, "Hz", (1.0, 50.0), "replanning rate (also replans at once when the sources change)"),
+    Param("control_hz", 10.0, "Hz", (10.0, 200.0), "cmd_vel rate"),
+    Param("lookahead", 0.8, "m", (0.1, 10.0), "pure-pursuit lookahead distance"),
+    Param("max_v", 0.7, "m/s", (0.0, 3.0), "forward speed limit (the paper's Pioneer with a luggage carrier)"),
+    Param("max_w", 1.75, "rad/s", (0.0, 10.0), "turn-rate limit (Pioneer P3-DX)"),
+    Param("max_accel", 0.6, "m/s^2", (0.01, 10.0), "forward acceleration limit (also used to brake towards the path's end)"),
+    Param("max_alpha", 3.0, "rad/s^2", (0.01, 50.0), "turn-rate acceleration limit"),
+    Param("turn_in_place_angle", 1.0, "rad", (0.1, 3.1416), "heading error above which the robot turns on the spot"),
+    Param("safety_distance", 0.20, "m", (0.0, 5.0), "stop if the laser sees an obstacle this close to the robot's front (inside its width)"),
+    Param("people_slow_distance", 2.0, "m", (0.0, 20.0), "start slowing down when a person is this close"),
+    Param("people_stop_distance", 0.7, "m", (0.0, 10.0), "stop moving towards a person this close (never drive into the partner)"),
+    Param("stale_limit", 0.2, "s", (0.01, 10.0), "stop when the latest pose or scan is older than this"),
+    Param("goal_tolerance", 0.3, "m", (0.01, 5.0), "the path's end counts as reached within this distance"),
+    Param("tree_view_nodes", 1500, "", (0, 100000), "at most this many tree nodes are published for viewing (decimated)"),
+])

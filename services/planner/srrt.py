@@ -1,0 +1,286 @@
+"""S-RRT* (DESIGN.md §2.3): RRT* over the sum of the social reward sources, with several trees.
+
+    T ← get_tree_origins(S); initialise
+    while n < nodes and t < time: expand_rrt(S_gen)
+    eval_rrt(S_sel)
+
+Our reading (docs/planner.md): one tree is rooted at the robot, one more at every source with a
+place the robot should reach (a go-to); a sample is offered to every live tree (each steers
+towards it from its nearest node), and when a new node reaches a node of another tree the two
+merge (the robot's tree absorbs the other, re-rooted at the meeting node). Growth stops when
+either budget is spent; without a wall clock (lockstep runs) only the node budget counts.
+``select`` is eval_rrt: the node of the robot's tree minimising C_sel, and the path to it::
+
+    from services.planner.srrt import SRRTStar
+    from services.planner.costs import bake, selection_values
+    planner = SRRTStar(grid, cfg["planner"])
+    tree = planner.plan([(x, y)], bake(book, grid, now), nodes=2000, seed=0)
+    choice = planner.select(tree, selection_values(book, tree.points, now, 0.05), robot_xy=(x, y))
+    choice.path            # [[x, y], ...] from the robot to the chosen end node
+
+The hot loop is `services.planner.kernels.grow` (numba); this module draws the samples
+(uniform over the pixels with enough clearance), owns the arrays and does the selection.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from common.maps import OccupancyGrid
+from services.planner import kernels
+from services.planner.costs import GenFields, SelectionValues
+
+
+@dataclass
+class Tree:
+    """The S-RRT* forest in flat arrays (capacity ``len(xy)``, ``n`` nodes used); node i < len(roots) is root i."""
+
+    xy: np.ndarray
+    parent: np.ndarray
+    label: np.ndarray
+    limit: np.ndarray
+    factor: np.ndarray
+    cval: np.ndarray
+    csign: np.ndarray
+    cm: np.ndarray
+    cbest: np.ndarray
+    cost: np.ndarray
+    first_child: np.ndarray
+    next_sib: np.ndarray
+    prev_sib: np.ndarray
+    label_alive: np.ndarray
+    n: int
+    roots: np.ndarray
+    samples_used: int = 0
+    merges: int = 0
+    grow_time_s: float = 0.0
+    stopped_by: str = "nodes"  # which budget ended growth: "nodes", "time" or "samples"
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.xy[: self.n]
+
+    def path_to(self, node: int) -> np.ndarray:
+        """Points from the node's root to the node."""
+        chain = []
+        while node >= 0:
+            chain.append(node)
+            node = int(self.parent[node])
+        return self.xy[chain[::-1]].copy()
+
+    def decimated(self, limit: int) -> tuple[np.ndarray, np.ndarray]:
+        """At most ``limit`` nodes for viewing, closed under parents (every kept node's parent is kept)."""
+        keep = np.zeros(self.n, dtype=bool)
+        stride = max(1, math.ceil(self.n / max(limit, 1)))
+        keep[::stride] = True
+        keep[: len(self.roots)] = True
+        parent = self.parent[: self.n]
+        # Walk kept nodes up to their nearest kept ancestor so edges stay meaningful.
+        index = np.full(self.n, -1, dtype=np.int64)
+        kept = np.flatnonzero(keep)
+        index[kept] = np.arange(kept.size)
+        parents = np.empty(kept.size, dtype=np.int32)
+        for j, node in enumerate(kept):
+            p = parent[node]
+            while p >= 0 and not keep[p]:
+                p = parent[p]
+            parents[j] = index[p] if p >= 0 else -1
+        return self.xy[kept].astype(np.float32), parents
+
+
+@dataclass
+class Selection:
+    node: int
+    cost: float
+    path: np.ndarray
+    length_m: float
+    kept_previous: bool = False
+    costs: np.ndarray = field(default=None, repr=False)  # C_sel of every node (inf where not selectable)
+
+
+def _empty_tree(capacity: int, n_cons: int, n_roots: int) -> Tree:
+    return Tree(
+        xy=np.zeros((capacity, 2)), parent=np.full(capacity, -1, dtype=np.int64), label=np.zeros(capacity, dtype=np.int64),
+        limit=np.zeros(capacity), factor=np.ones(capacity), cval=np.zeros((capacity, n_cons)), csign=np.zeros(n_cons),
+        cm=np.zeros(capacity), cbest=np.zeros((capacity, n_cons)), cost=np.zeros(capacity),
+        first_child=np.full(capacity, -1, dtype=np.int64), next_sib=np.full(capacity, -1, dtype=np.int64),
+        prev_sib=np.full(capacity, -1, dtype=np.int64), label_alive=np.ones(n_roots, dtype=np.bool_), n=0,
+        roots=np.arange(n_roots, dtype=np.int64))
+
+
+class SRRTStar:
+    """The planner over one map; ``plan`` grows trees, ``select`` picks the path (see the module docstring)."""
+
+    def __init__(self, grid: OccupancyGrid, params: dict):
+        self.grid = grid
+        self.p = params
+        self.r_safe = float(params["robot_radius"] + params["clearance_margin"])
+        self.clear = np.ascontiguousarray(grid.clearance, dtype=np.float32)
+        pool = np.flatnonzero(self.clear.ravel() >= self.r_safe)
+        self.sample_pool = pool
+        free_area = max(pool.size * grid.resolution**2, 1.0)
+        # Karaman & Frazzoli's gamma*_RRT* for d = 2, scaled like OMPL's rewire factor.
+        self.gamma = params["rewire_factor"] * 2.0 * math.sqrt(1.5 * free_area / math.pi)
+
+    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """Uniform points over the pixels whose clearance admits the robot."""
+        if self.sample_pool.size == 0:
+            return np.zeros((0, 2))
+        idx = self.sample_pool[rng.integers(0, self.sample_pool.size, count)]
+        iy, ix = np.divmod(idx, self.grid.shape[1])
+        jitter = rng.random((count, 2))
+        ox, oy = self.grid.origin
+        res = self.grid.resolution
+        return np.stack([ox + (ix + jitter[:, 0]) * res, oy + (iy + jitter[:, 1]) * res], axis=1)
+
+    def plan(self, roots, fields: GenFields, nodes: int, seed: int, *, time_budget: float | None = None,
+             timer: Callable[[], float] | None = None, grow=kernels.grow) -> Tree:
+        """Grow the forest from ``roots`` (robot first) until ``nodes`` nodes or the time budget.
+
+        ``timer`` (seconds, e.g. time.perf_counter) enables the time budget; a core passes none in
+        lockstep runs so that only the node budget counts. ``grow`` may be the interpreted kernel
+        (``kernels.grow.py_func``) for the tests.
+        """
+        roots = np.asarray(roots, dtype=np.float64).reshape(-1, 2)
+        n_roots = len(roots)
+        capacity = max(int(nodes), n_roots)
+        tree = _empty_tree(capacity, fields.consumables.shape[0], n_roots)
+        ox, oy = self.grid.origin
+        res = self.grid.resolution
+        tree.csign[:] = fields.signs
+        for r, (x, y) in enumerate(roots):
+            tree.xy[r] = (x, y)
+            tree.label[r] = r
+            # A root may sit closer to an obstacle than the limit (the robot is where it is):
+            # edges leaving it only need the clearance it already has.
+            tree.limit[r] = min(self.r_safe, 0.999 * kernels.raster_at(self.clear, ox, oy, res, x, y))
+            tree.factor[r] = 1.0
+            for k in range(fields.consumables.shape[0]):
+                tree.cval[r, k] = kernels.raster_at(fields.consumables[k], ox, oy, res, x, y)
+            tree.cbest[r] = tree.cval[r]
+            tree.cost[r] = float(np.sum(tree.csign * tree.cbest[r]))
+        tree.n = n_roots
+        rng = np.random.default_rng(seed)
+        scratch_idx = np.zeros(capacity, dtype=np.int64)
+        scratch_d = np.zeros(capacity)
+        scratch_c = np.zeros(capacity)
+        scratch_ok = np.zeros(capacity, dtype=np.int64)
+        stack = np.zeros(capacity, dtype=np.int64)
+        mark = np.full(capacity, -1, dtype=np.int64)
+        start = timer() if timer is not None else 0.0
+        chunk = int(self.p["sample_chunk"])
+        # Give up when samples stop producing nodes (e.g. a robot boxed in by obstacles).
+        max_samples = 50 * capacity + 10000
+        tree.stopped_by = "nodes"
+        while tree.n < capacity:
+            if timer is not None and time_budget is not None and timer() - start >= time_budget:
+                tree.stopped_by = "time"
+                break
+            if tree.samples_used >= max_samples or self.sample_pool.size == 0:
+                tree.stopped_by = "samples"
+                break
+            samples = self.sample(rng, chunk)
+            n, used, merges = grow(
+                tree.xy, tree.parent, tree.label, tree.limit, tree.factor, tree.cval, tree.csign, tree.cm, tree.cbest,
+                tree.cost, tree.first_child, tree.next_sib, tree.prev_sib, tree.label_alive, samples, tree.n, capacity,
+                self.clear, fields.density, fields.consumables, ox, oy, res, self.r_safe, float(self.p["steer_step"]),
+                float(self.p["neighbour_radius"]), self.gamma, int(self.p["max_neighbours"]), float(self.p["min_edge_factor"]),
+                scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark)
+            tree.n = int(n)
+            tree.samples_used += int(used)
+            tree.merges += int(merges)
+        if timer is not None:
+            tree.grow_time_s = timer() - start
+        return tree
+
+    def selection_costs(self, tree: Tree, values: SelectionValues) -> np.ndarray:
+        """C_sel of every node (DESIGN.md §2.2), from the selection sources at the nodes."""
+        n = tree.n
+        stack = np.zeros(max(n, 1), dtype=np.int64)
+        _, cost = kernels.path_costs(tree.xy, tree.parent, tree.first_child, tree.next_sib, tree.roots,
+                                     np.ascontiguousarray(values.factor), np.ascontiguousarray(values.consumables),
+                                     np.ascontiguousarray(values.signs), n, stack)
+        return cost + values.final
+
+    def select(self, tree: Tree, values: SelectionValues, robot_xy, previous_target=None) -> Selection | None:
+        """eval_rrt: the node of the robot's tree minimising C_sel, with hysteresis on the target."""
+        costs = self.selection_costs(tree, values)
+        pts = tree.points
+        robot = np.asarray(robot_xy, dtype=float)
+        selectable = (tree.label[: tree.n] == 0) & np.isfinite(costs)
+        selectable &= np.linalg.norm(pts - robot, axis=1) >= self.p["selection_min_distance"]
+        if not selectable.any():
+            return None
+        masked = np.where(selectable, costs, np.inf)
+        best = int(np.argmin(masked))
+        kept = False
+        if previous_target is not None:
+            d = np.linalg.norm(pts - np.asarray(previous_target, dtype=float), axis=1)
+            d = np.where(selectable, d, np.inf)
+            near = int(np.argmin(d))
+            if d[near] <= self.p["target_keep_radius"]:
+                keep_cost = masked[near]
+                if masked[best] > keep_cost - self.p["selection_hysteresis"] * abs(keep_cost):
+                    best, kept = near, True
+        path = tree.path_to(best)
+        length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+        return Selection(node=best, cost=float(masked[best]), path=path, length_m=length, kept_previous=kept, costs=masked)
+
+    def path_clearance_ok(self, path: np.ndarray) -> bool:
+        """Every segment of the path keeps the clearance limit (edges at a root use the root's own)."""
+        ox, oy = self.grid.origin
+        res = self.grid.resolution
+        for k in range(len(path) - 1):
+            (ax, ay), (bx, by) = path[k], path[k + 1]
+            limit = self.r_safe if k > 0 else min(self.r_safe, 0.999 * kernels.raster_at(self.clear, ox, oy, res, ax, ay))
+            if not kernels.segment_free(self.clear, ox, oy, res, ax, ay, bx, by, limit):
+                return False
+        return True
+
+
+def recompute_costs_reference(tree: Tree) -> np.ndarray:
+    """Every node's C_gen recomputed from its path alone (walks to the root; independent of the kernels)."""
+    out = np.empty(tree.n)
+    for node in range(tree.n):
+        chain = []
+        i = node
+        while i >= 0:
+            chain.append(i)
+            i = int(tree.parent[i])
+            if len(chain) > tree.n:
+                raise AssertionError(f"cycle through node {node}")
+        chain.reverse()
+        pts = tree.xy[chain]
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        cumulative = float(np.sum(tree.factor[chain[1:]] * seg))
+        best = tree.cval[chain].max(axis=0)
+        out[node] = cumulative + float(np.sum(tree.csign * best))
+    return out
+
+
+@dataclass
+class PlanResult:
+    tree: Tree
+    selection: Selection | None
+    gen_sources: list[str]
+    sel_sources: list[str]
+    time_s: float  # wall time of baking, growth and selection (0 without a timer)
+
+
+def plan_and_select(planner: SRRTStar, book, roots, robot_xy, now: float, *, nodes: int, seed: int,
+                    previous_target=None, timer: Callable[[], float] | None = None,
+                    time_budget: float | None = None) -> PlanResult:
+    """One S-RRT* cycle on the current sources: bake the generation fields, grow, select."""
+    from services.planner.costs import bake, selection_values
+
+    start = timer() if timer is not None else 0.0
+    fields = bake(book, planner.grid, now)
+    tree = planner.plan(roots, fields, nodes, seed, time_budget=time_budget, timer=timer)
+    values = selection_values(book, tree.points, now, planner.p["min_edge_factor"])
+    selection = planner.select(tree, values, robot_xy, previous_target)
+    elapsed = timer() - start if timer is not None else 0.0
+    return PlanResult(tree=tree, selection=selection, gen_sources=fields.sources, sel_sources=values.sources, time_s=elapsed)
