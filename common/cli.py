@@ -26,6 +26,7 @@ from common.config import ConfigError, load_config, to_toml
 # Modules that add subcommands, in the order `srs --help` lists them.
 COMMAND_MODULES = [
     "deploy.launch",
+    "deploy.demo",
     "services.sim.cli",
     "services.tracker.cli",
     "services.explorer.cli",

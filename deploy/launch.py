@@ -271,14 +271,18 @@ class Launcher:
             self.procs.append(sup)
             sup.start()
 
+    def supervise_once(self) -> None:
+        """Restart whatever exited and is due (call this regularly when driving the launcher)."""
+        now = time.monotonic()
+        for p in self.procs:
+            p.poll(now)
+
     def run(self, until: float | None = None) -> None:
         """Supervise until stop() (or the deadline); then stop everything."""
         try:
             while not self.stop_event.is_set():
-                now = time.monotonic()
-                for p in self.procs:
-                    p.poll(now)
-                if until is not None and now >= until:
+                self.supervise_once()
+                if until is not None and time.monotonic() >= until:
                     break
                 self.stop_event.wait(0.1)
         finally:
