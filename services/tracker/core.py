@@ -1,0 +1,138 @@
+"""The tracker's pure core: laser scans + robot pose in, people tracks (partner flagged) out.
+
+    core = TrackerCore(cfg["tracker"], keys, grid=load_map("plaza"))   # grid=None: no static removal
+    runner = LocalRunner([sim, core]) ...                              # or run_core(core, bus, clock, keys)
+    core.set_partner(track_id)                                         # the HMI names the partner
+
+Per scan (published at scan rate on ``keys.tracker_people``, one PeopleTracks per processed scan):
+the laser's map pose is the latest robot pose composed with the scan's mount pose (the simulator
+stamps pose and scan alike); `LegDetector` finds people, `MultiTracker` updates the tracks,
+`PartnerIdentifier` says which one is the partner. A new ``episode_id`` on ``keys.episode_state``
+resets the tracks and looks for the partner beside the robot again.
+
+Bad input never crashes the core and never leaks NaN: scans whose beam count disagrees with their
+angles, scans whose stamp goes backwards and scans before any pose are dropped and counted in
+`stats()`; a track whose state stops being finite is deleted and counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from common.keys import Keys
+from common.messages import EpisodeState, LaserScan, PeopleTracks, PersonTrack, Pose2D
+from common.runtime.core import Core, Output, Subscription
+from services.tracker.detection import BackgroundModel, Detections, LegDetector
+from services.tracker.partner import PartnerIdentifier
+from services.tracker.tracking import MultiTracker
+
+log = logging.getLogger("srs.tracker")
+
+class TrackerCore(Core):
+    name = "tracker"
+    tick_hz = 0.0  # publishes once per processed scan
+
+    def __init__(self, params: dict[str, Any], keys: Keys, grid=None):
+        self.params = dict(params)
+        self.keys = keys
+        self.grid = grid if params["static_removal"] else None
+        self.detector = LegDetector(self.params)
+        self.tracker = MultiTracker(self.params, 
+                                    require_travel=0.0 if self.grid is not None else params["unmapped_confirm_travel"])
+        self.partner = PartnerIdentifier(self.params)
+        self.background = BackgroundModel(self.params) if self.grid is None and params["learn_background"] else None
+        self.subscriptions = [
+            Subscription(keys.robot_scan, LaserScan, latest_only=True),
+            Subscription(keys.robot_pose, Pose2D, latest_only=True),
+            Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
+        ]
+        self.pose: Pose2D | None = None
+        self.episode_id: str | None = None
+        self.last_scan_stamp: float | None = None
+        self.last_detections = Detections()
+        self.counters = {"scans": 0, "published": 0, "dropped_inconsistent": 0, "dropped_backwards": 0,
+                         "dropped_no_pose": 0, "tracks_nonfinite": 0, "episodes": 0}
+
+    # --- Core interface ---------------------------------------------------------------------------
+
+    def on_message(self, key: str, msg: Any, now: float) -> Output:
+        if key == self.keys.robot_pose:
+            self.pose = msg
+            return []
+        if key == self.keys.episode_state:
+            if msg.episode_id != self.episode_id:
+                self.episode_id = msg.episode_id
+                self.reset(msg.stamp)
+            return []
+        if key == self.keys.robot_scan:
+            out = self.process_scan(msg)
+            return [] if out is None else [(self.keys.tracker_people, out)]
+        return []
+
+    def stats(self) -> dict[str, Any]:
+        return dict(self.counters, tracks=len(self.tracker.tracks), partner_id=self.partner.partner_id,
+                    partner_reacquisitions=self.partner.reacquisitions)
+
+    # --- API --------------------------------------------------------------------------------------
+
+    def reset(self, stamp: float | None = None) -> None:
+        """Forget every track and look for the partner anew from ``stamp`` (a new episode)."""
+        self.tracker.reset()
+        self.partner.start_episode(stamp)
+        if self.background is not None:
+            self.background = BackgroundModel(self.params)
+        self.last_scan_stamp = None
+        self.counters["episodes"] += 1
+
+    def set_partner(self, track_id: int) -> None:
+        self.partner.set_partner(track_id)
+
+    def process_scan(self, scan: LaserScan) -> PeopleTracks | None:
+        """Detect and track in one scan; None when the scan is dropped (counted in stats)."""
+        problem = scan.consistency_error()
+        if problem:
+            return self._drop("dropped_inconsistent", f"scan at {scan.stamp}: {problem}")
+        if self.last_scan_stamp is not None and scan.stamp < self.last_scan_stamp:
+            return self._drop("dropped_backwards", f"scan at {scan.stamp} is older than the last one ({self.last_scan_stamp})")
+        if self.pose is None:
+            return self._drop("dropped_no_pose", f"scan at {scan.stamp}: no robot pose yet")
+        self.last_scan_stamp = scan.stamp
+        self.counters["scans"] += 1
+        pose = self.pose
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        laser_pose = (pose.x + c * scan.mount_x - s * scan.mount_y, pose.y + s * scan.mount_x + c * scan.mount_y,
+                      pose.theta + scan.mount_theta)
+        det = self.detector.detect(scan, laser_pose, self.grid, self.background)
+        self.last_detections = det
+        self.tracker.step(scan.stamp, det.people, det.single)
+        self._drop_nonfinite_tracks()
+        self.partner.update(scan.stamp, self.tracker.tracks, (pose.x, pose.y))
+        self.counters["published"] += 1
+        return self._message(scan.stamp, pose.frame_id)
+
+    # --- helpers ----------------------------------------------------------------------------------
+
+    def _drop(self, counter: str, why: str) -> None:
+        self.counters[counter] += 1
+        log.warning("dropped %s (%d so far)", why, self.counters[counter])
+        return None
+
+    def _drop_nonfinite_tracks(self) -> None:
+        good = [t for t in self.tracker.tracks if np.all(np.isfinite(t.x)) and np.all(np.isfinite(t.P))]
+        self.counters["tracks_nonfinite"] += len(self.tracker.tracks) - len(good)
+        self.tracker.tracks = good
+
+    def _message(self, stamp: float, frame_id: str) -> PeopleTracks:
+        partner_id = self.partner.partner_id
+        tracks = [
+            PersonTrack(track_id=t.id, x=float(t.x[0]), y=float(t.x[1]), vx=float(t.x[2]), vy=float(t.x[3]),
+                        covariance=t.P.copy(), confidence=self.tracker.confidence(t, stamp), state=t.state,
+                        last_detection=float(t.last_detection), partner=t.id == partner_id)
+            for t in self.tracker.tracks
+        ]
+        return PeopleTracks(stamp=stamp, tracks=tracks, frame_id=frame_id, partner_id=partner_id,
+                            partner_seen=self.partner.seen)

@@ -1,0 +1,258 @@
+"""People detection in one 2D laser scan: static removal, segmentation, leg classification, pairing.
+
+The pipeline, all vectorised NumPy over the scan's returns (no Python loop over beams)::
+
+    returns   ranges inside [range_min, range_max] (REP-117: 0, ±inf, NaN are no-returns)
+    static    with a map and the laser's map pose, a return within `static_tolerance` of a blocked
+              map pixel is background (clearance transform at the hit point) — the cure for the
+              "ghost people along walls" of classifiers that do not know the map
+    segments  consecutive returns break where they are farther apart than
+              jump_base + jump_per_m * range (the beam spread grows with range) or where a
+              background return lies between them
+    features  point count, width (first to last), fitted-circle radius, curvature, occluded edges
+    legs      hand-tuned thresholds on those features (`LEG_RULES`, each a named rule)
+    people    legs closer than `leg_pair_distance` pair greedily (nearest first) into a person at
+              their midpoint; unpaired legs stay single-leg detections (the other leg is occluded)
+
+    detector = LegDetector(cfg["tracker"])
+    det = detector.detect(scan, laser_pose=(x, y, theta), grid=grid)   # grid=None: no static removal
+    det.legs          # [L, 2] leg centres, in the frame of laser_pose (map frame, or laser frame with (0, 0, 0))
+    det.people        # [P, 2] person positions; det.single [P] True for single-leg detections
+
+Positions are the centroid of a leg's returns: the label convention of the real data (leg_tracker's
+cluster centres) and within a few centimetres of the leg's axis at the ranges that matter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from common.messages import LaserScan
+
+# Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
+RANGE_NOISE_M = 0.005
+# A neighbouring return this much nearer than a segment's edge hides part of the segment.
+OCCLUSION_MARGIN_M = 0.1
+# Width, curvature and circle fits mean something from this many returns on; fewer pass unjudged.
+SHAPE_MIN_POINTS = 3
+# The leg diameter used to predict how many beams a leg spans at a range.
+LEG_DIAMETER_M = 0.12
+
+
+@dataclass
+class Segments:
+    """Per-segment features of one scan (arrays of length S)."""
+
+    count: np.ndarray  # returns in the segment
+    centroid: np.ndarray  # [S, 2], output frame
+    width: np.ndarray  # first to last return [m]
+    mean_range: np.ndarray  # [m]
+    radius: np.ndarray  # fitted circle radius [m] (inf when the points are collinear)
+    curvature: np.ndarray  # RMS line residual / that of a leg-sized arc with this chord (0: straight, ~1: a leg)
+    occluded_edges: np.ndarray  # 0, 1 or 2 edges behind a nearer neighbouring return
+    expected_points: np.ndarray  # beams a leg at this range spans
+
+    def __len__(self) -> int:
+        return len(self.count)
+
+
+@dataclass
+class Detections:
+    """What one scan shows: legs and people, in the frame of the laser pose passed to detect()."""
+
+    legs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    people: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    single: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    segments: Segments | None = None
+    static_returns: int = 0
+    returns: int = 0
+
+
+# Leg rules by name: each takes (features, params) and says which segments may be legs.
+# Shape rules judge only segments with enough returns to have a shape (far legs get 1-2 beams).
+def _shaped(s: Segments) -> np.ndarray:
+    return s.count >= SHAPE_MIN_POINTS
+
+
+LEG_RULES: dict[str, Callable[[Segments, dict[str, Any]], np.ndarray]] = {
+    "enough_points": lambda s, p: s.count >= np.clip(np.ceil(p["leg_min_beam_fraction"] * s.expected_points),
+                                                     1, p["segment_min_points"]),
+    "not_too_many_points": lambda s, p: s.count <= p["segment_max_points"],
+    "narrow": lambda s, p: s.width <= p["leg_max_width"],
+    "wide_enough": lambda s, p: ~_shaped(s) | (s.width >= p["leg_min_width"]),
+    "in_range": lambda s, p: s.mean_range <= p["leg_max_range"],
+    "curved": lambda s, p: ~_shaped(s) | (s.curvature >= p["leg_min_curvature"]),
+    "radius": lambda s, p: ~_shaped(s) | (s.radius <= p["leg_max_radius"]),
+    "visible": lambda s, p: s.occluded_edges <= p["leg_max_occluded_edges"],
+}
+
+
+def valid_returns(scan: LaserScan) -> np.ndarray:
+    """Beams with a real return (REP-117): finite and inside [range_min, range_max], 0 excluded."""
+    r = np.asarray(scan.ranges)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max) & (r > 0)
+
+
+class BackgroundModel:
+    """Static background learnt from the scans themselves, for when there is no map.
+
+    A cell of a fixed-frame grid (centred on the first point it sees) is background once it has
+    been hit without a break longer than `background_gap` for `background_time` seconds: walls and
+    furniture are hit scan after scan, a walking person's legs leave a cell within a second. A
+    return is background when its cell or one of the 8 around it is (odometry drift, beam jitter).
+    A person standing still that long is absorbed too: the price of not knowing the map.
+    """
+
+    def __init__(self, params: dict[str, Any]):
+        self.cell = params["background_cell"]
+        self.hold = params["background_time"]
+        self.gap = params["background_gap"]
+        self.size = max(3, int(round(params["background_extent"] / self.cell)))
+        self.origin: np.ndarray | None = None
+        self.streak_start = np.full((self.size, self.size), np.inf)
+        self.last_hit = np.full((self.size, self.size), -np.inf)
+
+    def update(self, xy: np.ndarray, stamp: float) -> np.ndarray:
+        """Record the returns xy [N, 2] of a scan at ``stamp``; True where a return is background."""
+        if self.origin is None:
+            self.origin = xy.mean(axis=0) - 0.5 * self.size * self.cell if len(xy) else None
+            if self.origin is None:
+                return np.zeros(0, dtype=bool)
+        ij = np.floor((xy - self.origin) / self.cell).astype(np.int64)
+        inside = np.all((ij >= 1) & (ij < self.size - 1), axis=1)
+        static = np.zeros(len(xy), dtype=bool)
+        ix, iy = ij[inside, 0], ij[inside, 1]
+        broken = stamp - self.last_hit[iy, ix] > self.gap
+        self.streak_start[iy[broken], ix[broken]] = stamp
+        self.last_hit[iy, ix] = stamp
+        near = np.zeros(len(ix), dtype=bool)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                cy, cx = iy + dy, ix + dx
+                alive = stamp - self.last_hit[cy, cx] <= self.gap
+                near |= alive & (stamp - self.streak_start[cy, cx] >= self.hold)
+        static[inside] = near
+        return static
+
+
+class LegDetector:
+    """Detects legs and people in LaserScans with the ``[tracker]`` thresholds."""
+
+    def __init__(self, params: dict[str, Any]):
+        self.params = dict(params)
+
+    def detect(self, scan: LaserScan, laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0), grid=None,
+               background: BackgroundModel | None = None) -> Detections:
+        """Detect legs and people; positions in the frame laser_pose is given in.
+
+        grid: the map for static removal; background: a learnt background used instead (no map).
+        """
+        p = self.params
+        ranges = np.asarray(scan.ranges, dtype=np.float64)
+        valid = valid_returns(scan)
+        beams = np.flatnonzero(valid)
+        if beams.size == 0:
+            return Detections()
+        angles = scan.angle_min + scan.angle_increment * beams
+        r = ranges[beams]
+        lx, ly, lth = laser_pose
+        world_angles = angles + lth
+        x = lx + r * np.cos(world_angles)
+        y = ly + r * np.sin(world_angles)
+        static = np.zeros(beams.size, dtype=bool)
+        if grid is not None and p["static_removal"]:
+            static = grid.clearance_at(np.stack([x, y], axis=1)) <= p["static_tolerance"]
+        elif background is not None:
+            static = background.update(np.stack([x, y], axis=1), scan.stamp)
+        keep = ~static
+        n_static = int(np.count_nonzero(static))
+        # Background returns between two kept returns split them: count static returns seen so far.
+        static_before = np.cumsum(static)[keep]
+        beams, r, x, y = beams[keep], r[keep], x[keep], y[keep]
+        result = Detections(static_returns=n_static, returns=int(valid.sum()))
+        if beams.size == 0:
+            return result
+        gaps = np.hypot(np.diff(x), np.diff(y))
+        jump = p["jump_base"] + p["jump_per_m"] * np.minimum(r[:-1], r[1:])
+        breaks = (gaps > jump) | (np.diff(static_before) > 0)
+        starts = np.concatenate([[0], np.flatnonzero(breaks) + 1])
+        segments = self._features(starts, beams, r, x, y, ranges, valid, scan.angle_increment)
+        is_leg = np.ones(len(segments), dtype=bool)
+        for rule in LEG_RULES.values():
+            is_leg &= rule(segments, p)
+        legs = segments.centroid[is_leg]
+        people, single = pair_legs(legs, p["leg_pair_distance"])
+        result.legs, result.people, result.single, result.segments = legs, people, single, segments
+        return result
+
+    @staticmethod
+    def _features(starts, beams, r, x, y, ranges, valid, angle_increment) -> Segments:
+        n = len(beams)
+        ends = np.concatenate([starts[1:], [n]]) - 1
+        count = (ends - starts + 1).astype(np.int64)
+
+        def seg_sum(values: np.ndarray) -> np.ndarray:
+            return np.add.reduceat(values, starts)
+
+        mx, my = seg_sum(x) / count, seg_sum(y) / count
+        # Centred coordinates keep the sums well conditioned far from the origin (map frame).
+        seg_of = np.repeat(np.arange(len(starts)), count)
+        u, v = x - mx[seg_of], y - my[seg_of]
+        suu, svv, suv = seg_sum(u * u) / count, seg_sum(v * v) / count, seg_sum(u * v) / count
+        # Smallest eigenvalue of the 2x2 covariance: mean squared distance to the best line.
+        half_trace = 0.5 * (suu + svv)
+        disc = np.sqrt(np.maximum(0.25 * (suu - svv) ** 2 + suv * suv, 0.0))
+        line_rms = np.sqrt(np.maximum(half_trace - disc, 0.0))
+        width = np.hypot(x[ends] - x[starts], y[ends] - y[starts])
+        # RMS residual of an arc of the leg radius with this chord: ~ sagitta / 3 (uniform samples).
+        leg_radius = 0.06
+        half_chord = np.minimum(0.5 * width, leg_radius)
+        sagitta = leg_radius - np.sqrt(leg_radius ** 2 - half_chord ** 2)
+        curvature = line_rms / (sagitta / 3.0 + RANGE_NOISE_M)
+        # Kåsa circle fit in centred coordinates: u² + v² = 2 a u + 2 b v + c.
+        z = u * u + v * v
+        suz, svz, sz = seg_sum(u * z) / count, seg_sum(v * z) / count, seg_sum(z) / count
+        det = suu * svv - suv * suv
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = 0.5 * (suz * svv - svz * suv) / det
+            b = 0.5 * (svz * suu - suz * suv) / det
+            radius = np.sqrt(a * a + b * b + sz)
+        radius = np.where(np.isfinite(radius) & (count >= SHAPE_MIN_POINTS), radius, np.inf)
+        # An edge is occluded when the beam just outside it returned nearer than the edge itself.
+        occluded = np.zeros(len(starts), dtype=np.int64)
+        for edge, step in ((beams[starts], -1), (beams[ends], 1)):
+            neighbour = np.clip(edge + step, 0, len(ranges) - 1)
+            nearer = valid[neighbour] & (ranges[neighbour] < ranges[edge] - OCCLUSION_MARGIN_M) & (neighbour != edge)
+            occluded += nearer
+        mean_range = seg_sum(r) / count
+        expected = LEG_DIAMETER_M / np.maximum(mean_range * abs(angle_increment), 1e-9)
+        return Segments(count=count, centroid=np.stack([mx, my], axis=1), width=width, mean_range=mean_range,
+                        radius=radius, curvature=curvature, occluded_edges=occluded, expected_points=expected)
+
+
+def pair_legs(legs: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pair legs greedily, nearest pair first, if ≤ max_distance apart; returns (people [P, 2], single [P])."""
+    n = len(legs)
+    if n == 0:
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool)
+    d = np.hypot(legs[:, None, 0] - legs[None, :, 0], legs[:, None, 1] - legs[None, :, 1])
+    iu, ju = np.triu_indices(n, k=1)
+    close = d[iu, ju] <= max_distance
+    iu, ju = iu[close], ju[close]
+    order = np.argsort(d[iu, ju], kind="stable")
+    used = np.zeros(n, dtype=bool)
+    people: list[np.ndarray] = []
+    single: list[bool] = []
+    for i, j in zip(iu[order], ju[order]):  # few candidate pairs: a handful of people per scan
+        if not used[i] and not used[j]:
+            used[i] = used[j] = True
+            people.append(0.5 * (legs[i] + legs[j]))
+            single.append(False)
+    for i in np.flatnonzero(~used):
+        people.append(legs[i])
+        single.append(True)
+    return np.asarray(people, dtype=np.float64).reshape(-1, 2), np.asarray(single, dtype=bool)

@@ -1,0 +1,66 @@
+"""The tracker's parameters, declared once (section ``[tracker]``; `srs config --section tracker`).
+
+Detection thresholds were tuned on the real scans in ../shared/laser/leg_tracker_bsd (see
+docs/tracker.md for the measured recall and precision); tracking and partner thresholds assume
+walking people (≤ 1.5 m/s) seen at 10-40 Hz.
+
+    from services.tracker.params import TRACKER
+    cfg = load_config(None, ["tracker.leg_pair_distance=0.7"])["tracker"]
+"""
+
+from common.config import Param, declare
+
+TRACKER = declare("tracker", [
+    # --- static background (needs the map and the robot pose) -------------------------------------
+    Param("static_removal", True, "", None, "drop returns that lie on the map's blocked pixels (needs a map)"),
+    Param("static_tolerance", 0.12, "m", (0.0, 1.0),
+          "a return within this distance of a blocked map pixel is background (localisation + map error)"),
+    # --- learned background (no map: offline bags, a laser without localisation) -------------------
+    Param("learn_background", True, "", None,
+          "without a map, learn static background from the scans: cells hit without a break for background_time"),
+    Param("background_cell", 0.1, "m", (0.02, 1.0), "cell size of the learned background grid"),
+    Param("background_extent", 80.0, "m", (5.0, 1000.0), "side of the learned background grid, centred on the first laser pose"),
+    Param("background_time", 8.0, "s", (0.5, 600.0), "a cell hit without a break this long is background (people walk on)"),
+    Param("background_gap", 1.0, "s", (0.05, 60.0), "a break in a cell's hits shorter than this (someone walking past) is ignored"),
+    # --- segmentation: break between consecutive returns farther apart than base + per_m * range ---
+    Param("jump_base", 0.06, "m", (0.0, 1.0), "jump distance at zero range"),
+    Param("jump_per_m", 0.02, "m/m", (0.0, 0.5), "jump distance growth per metre of range (beam spread)"),
+    Param("segment_min_points", 3, "", (1, 100), "a leg needs this many returns where it spans more beams ..."),
+    Param("leg_min_beam_fraction", 0.4, "", (0.0, 1.0),
+          "... and at least this share of the beams a leg spans at its range (far legs get 1-2 beams)"),
+    Param("segment_max_points", 200, "", (2, 10000), "segments with more returns are background"),
+    # --- leg classifier (hand-tuned on the real data) --------------------------------------------------
+    Param("leg_min_width", 0.03, "m", (0.0, 1.0), "narrowest leg segment (first to last return)"),
+    Param("leg_max_width", 0.40, "m", (0.05, 2.0), "widest leg segment (two legs side by side merge into one and still pass)"),
+    Param("leg_max_range", 30.0, "m", (0.5, 100.0), "legs farther than this are not looked for"),
+    Param("leg_min_curvature", 0.05, "", (0.0, 100.0),
+          "min RMS residual to the best line, relative to that of a leg-radius arc of the same chord plus noise (0 = straight)"),
+    Param("leg_max_radius", 0.30, "m", (0.02, 2.0), "largest fitted-circle radius of a leg (or of two legs together)"),
+    Param("leg_max_occluded_edges", 1, "", (0, 2),
+          "edges of a leg segment that may sit behind a nearer neighbour (0 = both edges in the clear)"),
+    Param("leg_pair_distance", 0.8, "m", (0.1, 2.0), "two legs this close (centre to centre) are one person"),
+    # --- tracking: constant-velocity Kalman filter in the map frame ---------------------------------
+    Param("process_accel", 2.0, "m/s²", (0.01, 50.0), "white-noise acceleration of a walking person"),
+    Param("person_meas_sigma", 0.08, "m", (0.005, 1.0), "position noise of a paired-legs detection"),
+    Param("leg_meas_sigma", 0.15, "m", (0.005, 1.0), "position noise of a single-leg detection (the other leg is hidden)"),
+    Param("initial_speed_sigma", 1.0, "m/s", (0.01, 10.0), "velocity uncertainty of a new track"),
+    Param("gate_chi2", 9.21, "", (1.0, 100.0), "Mahalanobis gate (chi-square, 2 dof; 9.21 = 99 %)"),
+    Param("gate_max_distance", 1.0, "m", (0.1, 5.0), "never associate a detection farther than this from a track"),
+    Param("max_speed", 2.5, "m/s", (0.1, 20.0), "velocities are clamped to this (people do not run past robots)"),
+    Param("confirm_hits", 3, "", (1, 50), "N: detections needed to confirm a track ..."),
+    Param("confirm_window", 5, "", (1, 100), "M: ... within this many of its latest scans"),
+    Param("tentative_max_misses", 2, "", (0, 50), "a tentative track missed this many scans in a row is dropped"),
+    Param("coast_time", 2.0, "s", (0.0, 60.0), "a confirmed track with no detection for this long is deleted"),
+    Param("max_position_sigma", 1.5, "m", (0.1, 10.0), "a coasting track whose position sigma grows past this is deleted"),
+    Param("unmapped_confirm_travel", 0.4, "m", (0.0, 10.0),
+          "without a map (no static removal) a track is confirmed only once it has moved this far: background never walks"),
+    Param("min_track_separation", 0.35, "m", (0.0, 2.0), "a new track is not started this close to an existing one"),
+    # --- partner --------------------------------------------------------------------------------------
+    Param("partner_search_radius", 2.0, "m", (0.2, 10.0), "at episode start the partner is the nearest confirmed track within this of the robot"),
+    Param("partner_search_time", 5.0, "s", (0.1, 120.0), "how long after the episode start the partner is looked for"),
+    Param("partner_reacquire_time", 15.0, "s", (0.0, 600.0), "how long after losing the partner a new track may be adopted"),
+    Param("partner_reacquire_radius", 1.5, "m", (0.1, 10.0), "a new track must appear this close to where the lost partner is predicted"),
+    Param("partner_reacquire_speed", 1.2, "m/s", (0.0, 5.0), "the reacquire radius grows at this speed with the time since the loss"),
+    Param("partner_reacquire_max_radius", 4.0, "m", (0.1, 20.0), "the reacquire radius never exceeds this"),
+    Param("partner_prediction_horizon", 1.0, "s", (0.0, 10.0), "the lost partner's last velocity is extrapolated at most this long"),
+])

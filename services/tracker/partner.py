@@ -1,0 +1,114 @@
+"""Which track is the partner: found at the episode start, kept through occlusions, re-acquired safely.
+
+Rules (all thresholds in ``[tracker]``):
+
+* **Start**: during the first `partner_search_time` seconds of an episode, the partner is the
+  nearest confirmed track within `partner_search_radius` of the robot (the person stands beside
+  the robot when the search begins). `set_partner(track_id)` names it instead (the HMI).
+* **Keep**: identity rides on the track itself; the tracker's gating and global assignment on a
+  constant-velocity prediction keep it through crossings (motion consistency, no appearance) and
+  a coasting track keeps it through short occlusions.
+* **Re-acquire**: once the partner's track has gone without a detection, a *different* track may
+  take over only if it was born after the partner's last detection, within
+  `partner_reacquire_time` of it, and near where the partner would be: its birth position within
+  ``min(partner_reacquire_radius + partner_reacquire_speed * Δt, partner_reacquire_max_radius)``
+  of the partner's last position extrapolated for ``min(Δt, partner_prediction_horizon)``, Δt being
+  the time from the partner's last detection to the new track's birth. A passer-by whose track
+  already existed elsewhere while the partner was lost never qualifies.
+
+    partner = PartnerIdentifier(cfg["tracker"])
+    partner.start_episode(stamp)
+    partner.update(stamp, tracker.tracks, robot_xy)   # after each tracker step
+    partner.partner_id, partner.seen
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from services.tracker.tracking import Track
+
+
+class PartnerIdentifier:
+    def __init__(self, params: dict[str, Any]):
+        self.p = dict(params)
+        self.partner_id = -1
+        self.seen = False
+        self.episode_start: float | None = None
+        self.requested_id: int | None = None
+        # The partner as last detected: stamp, position, velocity (for re-acquisition).
+        self.last_seen_stamp: float | None = None
+        self.last_seen_xy = np.zeros(2)
+        self.last_seen_v = np.zeros(2)
+        self.reacquisitions = 0
+
+    def start_episode(self, stamp: float | None) -> None:
+        """Forget the partner; look for the person beside the robot from ``stamp`` on (None: next update)."""
+        self.partner_id, self.seen, self.episode_start = -1, False, stamp
+        self.requested_id = None
+        self.last_seen_stamp = None
+
+    def set_partner(self, track_id: int) -> None:
+        """Name the partner's track (applied at the next update if that track exists)."""
+        self.requested_id = int(track_id)
+
+    def update(self, stamp: float, tracks: list[Track], robot_xy) -> None:
+        if self.episode_start is None:
+            self.episode_start = stamp
+        by_id = {t.id: t for t in tracks}
+        if self.requested_id is not None and self.requested_id in by_id:
+            self._adopt(by_id[self.requested_id])
+            self.requested_id = None
+        partner = by_id.get(self.partner_id)
+        if partner is None and self.partner_id >= 0:
+            self.partner_id = -1  # its track was deleted; re-acquisition may still find the person
+        if partner is not None and partner.updated_now:
+            self._remember(partner)
+        elif self.last_seen_stamp is not None:
+            candidate = self._reacquire_candidate(stamp, tracks)
+            if candidate is not None:
+                self._adopt(candidate)
+                self.reacquisitions += 1
+        elif self.partner_id < 0 and stamp - self.episode_start <= self.p["partner_search_time"]:
+            self._find_at_start(tracks, np.asarray(robot_xy, dtype=float))
+        partner = by_id.get(self.partner_id)
+        self.seen = partner is not None and partner.updated_now
+
+    def _adopt(self, track: Track) -> None:
+        self.partner_id = track.id
+        if track.updated_now:
+            self._remember(track)
+
+    def _remember(self, track: Track) -> None:
+        self.last_seen_stamp = track.last_detection
+        self.last_seen_xy = track.x[:2].copy()
+        self.last_seen_v = track.x[2:].copy()
+
+    def _find_at_start(self, tracks: list[Track], robot_xy: np.ndarray) -> None:
+        confirmed = [t for t in tracks if t.state == "confirmed"]
+        if not confirmed:
+            return
+        d = np.array([math.hypot(*(t.x[:2] - robot_xy)) for t in confirmed])
+        best = int(np.argmin(d))
+        if d[best] <= self.p["partner_search_radius"]:
+            self._adopt(confirmed[best])
+
+    def _reacquire_candidate(self, stamp: float, tracks: list[Track]) -> Track | None:
+        p = self.p
+        lost_at = self.last_seen_stamp
+        if stamp - lost_at > p["partner_reacquire_time"]:
+            return None
+        best, best_d = None, math.inf
+        for t in tracks:
+            if t.id == self.partner_id or t.state != "confirmed" or t.born <= lost_at:
+                continue
+            dt = t.born - lost_at
+            predicted = self.last_seen_xy + self.last_seen_v * min(dt, p["partner_prediction_horizon"])
+            radius = min(p["partner_reacquire_radius"] + p["partner_reacquire_speed"] * dt, p["partner_reacquire_max_radius"])
+            d = math.hypot(*(t.birth_xy - predicted))
+            if d <= radius and d < best_d:
+                best, best_d = t, d
+        return best

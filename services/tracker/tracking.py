@@ -1,0 +1,205 @@
+"""Multi-person tracking: constant-velocity Kalman filters, Mahalanobis gating, global assignment.
+
+Each track's state is ``[x, y, vx, vy]`` in one fixed frame (the map frame online, odom or laser
+offline). Per scan::
+
+    predict   x ← F x, P ← F P Fᵀ + Q  (white-noise acceleration `process_accel`)
+    gate      d² = νᵀ S⁻¹ ν ≤ gate_chi2 and |ν| ≤ gate_max_distance, with S = H P Hᵀ + R(detection)
+    assign    scipy.optimize.linear_sum_assignment on d² (one detection per track, globally best)
+    update    Kalman update with the detection's noise (paired legs are sharper than a single leg)
+    birth     an unassigned detection farther than `min_track_separation` from every track starts a
+              tentative track
+    life      tentative → confirmed once it has `confirm_hits` detections in its last `confirm_window`
+              scans (and, if `require_travel` > 0, has moved that far: background never walks);
+              confirmed → coasting on a miss; coasting → confirmed on a hit; deleted after
+              `coast_time` without detection or when its position sigma exceeds `max_position_sigma`;
+              a tentative track missed `tentative_max_misses` scans in a row is deleted.
+
+    tracker = MultiTracker(cfg["tracker"])
+    assigned = tracker.step(stamp, people_xy, single_leg_mask)   # track id per detection, -1 = none
+    for t in tracker.tracks: t.id, t.x, t.P, t.state
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+# Cost given to gated-out pairs so the assignment never prefers them (any finite value > the gate works).
+FORBIDDEN = 1e6
+# Measurement model: detections see the position only.
+H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+
+
+@dataclass
+class Track:
+    id: int
+    x: np.ndarray  # [x, y, vx, vy]
+    P: np.ndarray  # 4x4
+    born: float
+    birth_xy: np.ndarray
+    last_detection: float
+    state: str = "tentative"
+    history: int = 1  # bit i set: detected i scans ago (bit 0 = this scan)
+    misses: int = 0  # scans in a row without a detection
+    travelled: float = 0.0  # farthest distance from the birth position [m]
+    updated_now: bool = True  # a detection updated it in the latest scan
+    ever_confirmed: bool = False
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self.x[:2]
+
+    @property
+    def position_sigma(self) -> float:
+        return math.sqrt(max(self.P[0, 0], self.P[1, 1]))
+
+
+class MultiTracker:
+    """All people tracks in one frame; ``step`` once per scan with that scan's person detections."""
+
+    def __init__(self, params: dict[str, Any], require_travel: float = 0.0):
+        self.p = dict(params)
+        self.require_travel = require_travel
+        self.tracks: list[Track] = []
+        self.next_id = 1
+        self.last_stamp: float | None = None
+        self.deleted: list[Track] = []  # tracks deleted in the latest step (for the partner logic)
+
+    def reset(self) -> None:
+        self.tracks, self.next_id, self.last_stamp, self.deleted = [], 1, None, []
+
+    # --- one scan ---------------------------------------------------------------------------------
+
+    def step(self, stamp: float, people: np.ndarray, single: np.ndarray) -> np.ndarray:
+        """Advance to ``stamp`` and absorb the detections; returns the track id of each detection (-1 none)."""
+        dt = 0.0 if self.last_stamp is None else max(0.0, stamp - self.last_stamp)
+        self.last_stamp = stamp
+        self._predict(dt)
+        people = np.asarray(people, dtype=np.float64).reshape(-1, 2)
+        meas_var = np.where(np.asarray(single, dtype=bool), self.p["leg_meas_sigma"], self.p["person_meas_sigma"]) ** 2
+        track_of_det = np.full(len(people), -1, dtype=np.int64)
+        det_of_track = self._associate(people, meas_var)
+        for ti, track in enumerate(self.tracks):
+            dj = det_of_track[ti]
+            track.history = (track.history << 1) & ((1 << max(self.p["confirm_window"], 1)) - 1)
+            track.updated_now = dj >= 0
+            if dj >= 0:
+                self._update(track, people[dj], meas_var[dj])
+                track.history |= 1
+                track.misses = 0
+                track.last_detection = stamp
+                track_of_det[dj] = track.id
+            else:
+                track.misses += 1
+        self._advance_states(stamp)
+        self._birth(stamp, people, meas_var, track_of_det)
+        return track_of_det
+
+    # --- Kalman filter ----------------------------------------------------------------------------
+
+    def _predict(self, dt: float) -> None:
+        if not self.tracks or dt <= 0:
+            return
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        g = np.array([0.5 * dt * dt, dt])
+        q1 = self.p["process_accel"] ** 2 * np.outer(g, g)
+        Q = np.zeros((4, 4))
+        Q[np.ix_([0, 2], [0, 2])] = q1
+        Q[np.ix_([1, 3], [1, 3])] = q1
+        X = np.stack([t.x for t in self.tracks])
+        P = np.stack([t.P for t in self.tracks])
+        X = X @ F.T
+        P = F @ P @ F.T + Q
+        for t, x, cov in zip(self.tracks, X, P):
+            t.x, t.P = x, cov
+
+    def _update(self, track: Track, z: np.ndarray, var: float) -> None:
+        S = track.P[:2, :2] + var * np.eye(2)
+        K = track.P[:, :2] @ np.linalg.inv(S)
+        track.x = track.x + K @ (z - track.x[:2])
+        track.P = (np.eye(4) - K @ H) @ track.P
+        track.P = 0.5 * (track.P + track.P.T)
+        speed = math.hypot(track.x[2], track.x[3])
+        if speed > self.p["max_speed"]:
+            track.x[2:] *= self.p["max_speed"] / speed
+        track.travelled = max(track.travelled, float(np.hypot(*(track.x[:2] - track.birth_xy))))
+
+    def _associate(self, people: np.ndarray, meas_var: np.ndarray) -> np.ndarray:
+        """Detection index per track (-1 = none), globally optimal on gated Mahalanobis distances."""
+        det_of_track = np.full(len(self.tracks), -1, dtype=np.int64)
+        if not self.tracks or len(people) == 0:
+            return det_of_track
+        X = np.stack([t.x[:2] for t in self.tracks])  # [T, 2]
+        Ppos = np.stack([t.P[:2, :2] for t in self.tracks])  # [T, 2, 2]
+        nu = people[None, :, :] - X[:, None, :]  # [T, D, 2]
+        S = Ppos[:, None, :, :] + meas_var[None, :, None, None] * np.eye(2)  # [T, D, 2, 2]
+        a, b, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+        det = a * d - b * b
+        nx, ny = nu[..., 0], nu[..., 1]
+        d2 = (d * nx * nx - 2 * b * nx * ny + a * ny * ny) / det
+        euclid = np.hypot(nx, ny)
+        allowed = (d2 <= self.p["gate_chi2"]) & (euclid <= self.p["gate_max_distance"])
+        cost = np.where(allowed, d2, FORBIDDEN)
+        rows, cols = linear_sum_assignment(cost)
+        ok = allowed[rows, cols]
+        det_of_track[rows[ok]] = cols[ok]
+        return det_of_track
+
+    # --- life cycle -------------------------------------------------------------------------------
+
+    def _advance_states(self, stamp: float) -> None:
+        p = self.p
+        keep: list[Track] = []
+        self.deleted = []
+        for t in self.tracks:
+            hits = bin(t.history).count("1")
+            if t.state == "tentative":
+                if t.misses > p["tentative_max_misses"]:
+                    self.deleted.append(t)
+                    continue
+                if hits >= p["confirm_hits"] and t.travelled >= self.require_travel:
+                    t.state = "confirmed"
+                    t.ever_confirmed = True
+            elif t.updated_now:
+                t.state = "confirmed"
+            else:
+                t.state = "coasting"
+                if stamp - t.last_detection > p["coast_time"] or t.position_sigma > p["max_position_sigma"]:
+                    self.deleted.append(t)
+                    continue
+            keep.append(t)
+        self.tracks = keep
+
+    def _birth(self, stamp: float, people: np.ndarray, meas_var: np.ndarray, track_of_det: np.ndarray) -> None:
+        free = np.flatnonzero(track_of_det < 0)
+        if free.size == 0:
+            return
+        sep = self.p["min_track_separation"]
+        existing = np.array([t.x[:2] for t in self.tracks]).reshape(-1, 2)
+        for j in free:
+            z = people[j]
+            if len(existing) and np.min(np.hypot(*(existing - z).T)) < sep:
+                continue
+            P = np.diag([meas_var[j], meas_var[j], self.p["initial_speed_sigma"] ** 2, self.p["initial_speed_sigma"] ** 2])
+            # Velocity starts at zero with a wide sigma: a new person may walk any way.
+            track = Track(id=self.next_id, x=np.array([z[0], z[1], 0.0, 0.0]), P=P, born=stamp,
+                          birth_xy=z.copy(), last_detection=stamp)
+            self.next_id += 1
+            self.tracks.append(track)
+            track_of_det[j] = track.id
+            existing = np.vstack([existing, z[None]])
+            if self.p["confirm_hits"] <= 1 and self.require_travel <= 0:
+                track.state, track.ever_confirmed = "confirmed", True
+
+    def confidence(self, track: Track, stamp: float) -> float:
+        """Share of the recent scans that saw the track, fading while it coasts."""
+        window = max(self.p["confirm_window"], 1)
+        seen = bin(track.history).count("1") / window
+        fade = 1.0 if track.updated_now else max(0.0, 1.0 - (stamp - track.last_detection) / max(self.p["coast_time"], 1e-9))
+        return float(min(1.0, seen) * fade)
