@@ -35,3 +35,23 @@ def test_every_srs_command_shown_parses():
             continue
         args = parser.parse_args(argv)  # SystemExit (test failure) on an unknown command or option
         assert hasattr(args, "func"), f"`srs {' '.join(argv)}` does not name a runnable command"
+
+
+def _all_subparsers(parser, prefix=()):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield (*prefix, name), sub
+                yield from _all_subparsers(sub, (*prefix, name))
+
+
+def test_every_subcommand_explains_itself():
+    parser = build_parser()
+    subs = list(_all_subparsers(parser))
+    assert {path[0] for path, _ in subs} >= {"launch", "router", "status", "keys", "config", "map", "demo"}
+    for path, sub in subs:
+        text = sub.format_help()
+        assert sub.description and len(sub.description) > 20, f"`srs {' '.join(path)}` needs a description"
+        assert "usage:" in text
