@@ -1,0 +1,127 @@
+"""The simulator as a process on the bus: the run's clock source (``srs sim`` starts it).
+
+It builds `SimCore` from the map (``--map`` or ``[sim] world``) and drives it with its own loop,
+because the simulator *makes* time instead of following it: sim time advances at ``speed`` x wall
+time (re-anchored when the speed changes, after a pause, or when the loop falls behind by more
+than `MAX_LAG`: a slow machine runs slower, it never bursts), or, at speed 0 (lockstep), one
+physics step after another as fast as the machine allows. The plumbing is
+`common.runtime.node.NodeRunner`'s: Zenoh callbacks only enqueue, commands and queries are
+handled in the loop, latched keys get latest-value queryables. While time stands still (idle,
+paused) the Clock and EpisodeState are republished once a second for late joiners::
+
+    core = build_core(cfg, "plaza")
+    core.reset("A", seed=0)
+    run_sim(core, bus, keys)          # until SIGINT/SIGTERM or stop.set()
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+
+from common import codec
+from common.bus import Bus
+from common.clock import WallClock
+from common.keys import Keys
+from common.map_source import search_grid_for
+from common.maps import load_map
+from common.runtime.node import NodeRunner, install_stop_signals
+from services.sim.core import SimCore
+
+log = logging.getLogger("srs.sim")
+
+MAX_LAG = 0.25  # s of wall time behind schedule before the schedule is re-anchored
+HEARTBEAT_PERIOD = 1.0  # s of wall time between Clock/EpisodeState republications while time stands still
+IDLE_WAIT = 0.05  # s: loop period while time stands still
+
+
+def build_core(cfg: dict, map_spec: str | None = None) -> SimCore:
+    """The simulator core for a config, on ``map_spec`` (default ``[sim] world``)."""
+    from common.bus import keys_from_section
+
+    grid = load_map(map_spec or cfg["sim"]["world"])
+    search = search_grid_for(grid, cfg["search"])
+    return SimCore(grid, search, cfg["sim"], cfg["search"], keys_from_section(cfg["bus"]))
+
+
+class SimNode(NodeRunner):
+    """NodeRunner whose loop paces the core's physics instead of following a clock."""
+
+    def __init__(self, core: SimCore, bus: Bus, keys: Keys, stop: threading.Event | None = None):
+        super().__init__(core, bus, WallClock(), keys, stop, log)
+        self.sim = core
+        self.lag_resets = 0
+
+    def _drain(self) -> None:
+        items, queries = self.inbox.take()
+        for q, payload, future in queries:
+            self._answer(q, payload, future, self.sim.t)
+        for index, key, payload in items:
+            sub = self.core.subscriptions[index]
+            try:
+                msg = codec.decode(payload, sub.msg_type)
+            except codec.DecodeError as exc:
+                self.bus.bad.record(key, exc)
+                continue
+            self.core.on_message(key, msg, self.sim.t)
+
+    def run(self) -> None:
+        self._setup()
+        sim = self.sim
+        anchor_wall, anchor_sim, anchor_speed = time.monotonic(), sim.t, None
+        last_heartbeat = -math.inf
+        last_phase = sim.phase
+        while not self.stop.is_set():
+            self._drain()
+            if sim.phase != last_phase:
+                log.info("episode %s: %s (progress %.3f%s)", sim.episode_id, sim.phase, sim.progress,
+                         f", found by {sim.found_by} at {sim.found_time:.1f} s" if sim.found else "")
+                last_phase = sim.phase
+            now = time.monotonic()
+            if not sim.advancing:
+                self.publish(sim.flush())
+                if now - last_heartbeat >= HEARTBEAT_PERIOD:
+                    self.publish(sim.heartbeat())
+                    last_heartbeat = now
+                anchor_speed = None  # re-anchor when time runs again
+                self.inbox.wake.wait(IDLE_WAIT)
+                continue
+            if sim.speed == 0:
+                # One step per loop: commands and queries are drained between any two steps.
+                self.publish(sim.advance(1))
+                anchor_speed = None
+                continue
+            if anchor_speed != sim.speed:
+                anchor_wall, anchor_sim, anchor_speed = now, sim.t, sim.speed
+            behind = anchor_sim + (now - anchor_wall) * sim.speed - sim.t
+            due = int(math.floor(behind / sim.dt + 1e-9))
+            if behind > MAX_LAG * sim.speed:
+                self.lag_resets += 1
+                anchor_wall, anchor_sim = now, sim.t
+                due = 1
+            if due > 0:
+                self.publish(sim.advance(due))
+            else:
+                self.publish(sim.flush())  # e.g. what a control request queued
+            next_wall = anchor_wall + (sim.t + sim.dt - anchor_sim) / sim.speed
+            self.inbox.wake.wait(max(0.0, next_wall - time.monotonic()))
+
+    def summary(self) -> dict:
+        return {**self.sim.stats(), "published": self.published, "bad_messages": self.bus.bad.total,
+                "lag_resets": self.lag_resets}
+
+
+def run_sim(core: SimCore, bus: Bus, keys: Keys, stop: threading.Event | None = None) -> SimNode:
+    """Run the simulator node until stop is set (or a signal arrives); closes the bus at the end."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        install_stop_signals(stop)
+    node = SimNode(core, bus, keys, stop)
+    try:
+        node.run()
+    finally:
+        log.info("stopping: %s", node.summary())
+        bus.close()
+    return node
