@@ -1,0 +1,103 @@
+"""The detector and tracker on real laser data (../shared/laser/leg_tracker_bsd, skipped when absent).
+
+positive_1-4: every cluster inside a ±15° / 5 m wedge was auto-labelled as a leg (leg_tracker's
+training set), so recall counts every label and precision counts our legs inside that wedge.
+demo_stationary: people walk past a static laser; no map, so the learnt background must keep
+tracks off the walls and furniture, and people must keep one track while they cross the view.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.keys import Keys
+from common.messages import LaserScan, Pose2D
+from services.tracker import params as _params  # noqa: F401  (declares [tracker])
+from services.tracker.core import TrackerCore
+from services.tracker.detection import LegDetector
+from tests.shared_data import shared_path
+
+MATCH_M = 0.15
+WEDGE_RANGE_M = 5.0
+WEDGE_HALF_ANGLE = math.radians(15.0)
+
+
+def config() -> dict:
+    return load_config(None, [], sections=["tracker"])["tracker"]
+
+
+def npz_scans(name: str):
+    data = np.load(shared_path(f"laser/leg_tracker_bsd/npz/{name}.npz"))
+    prefix = [k[: -len("_ranges")] for k in data.files if k.endswith("_ranges")][0]
+    ranges = data[f"{prefix}_ranges"]
+    meta = {f: float(data[f"{prefix}_{f}"]) for f in ("angle_min", "angle_max", "angle_increment", "range_min", "range_max")}
+    scans = [LaserScan(stamp=float(s), ranges=r, **meta) for s, r in zip(data[f"{prefix}_stamp"], ranges)]
+    return scans, data
+
+
+def in_wedge(xy: np.ndarray) -> np.ndarray:
+    return (np.hypot(xy[:, 0], xy[:, 1]) <= WEDGE_RANGE_M) & (np.abs(np.arctan2(xy[:, 1], xy[:, 0])) <= WEDGE_HALF_ANGLE)
+
+
+def min_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    if len(b) == 0:
+        return np.full(len(a), np.inf)
+    return np.hypot(*(a[:, None, :] - b[None, :, :]).transpose(2, 0, 1)).min(axis=1)
+
+
+@pytest.mark.parametrize("name", [f"positive_{i}_extracted" for i in (1, 2, 3, 4)])
+def test_leg_recall_and_precision_on_labelled_real_scans(name):
+    scans, data = npz_scans(name)
+    labels, label_scan = data["legs_xy"], data["legs_scan_index"]
+    detector = LegDetector(config())
+    found = labelled = true_pos = in_wedge_dets = 0
+    for i, scan in enumerate(scans):
+        legs = detector.detect(scan).legs
+        truth = labels[label_scan == i]
+        labelled += len(truth)
+        found += int(np.sum(min_distances(truth, legs) <= MATCH_M))
+        wedge = legs[in_wedge(legs)] if len(legs) else legs
+        in_wedge_dets += len(wedge)
+        true_pos += int(np.sum(min_distances(wedge, truth) <= MATCH_M))
+    recall, precision = found / labelled, true_pos / in_wedge_dets
+    print(f"{name}: leg recall {recall:.3f} ({labelled} labels), precision in the wedge {precision:.3f}")
+    assert recall >= 0.90 and precision >= 0.80
+
+
+def test_stationary_demo_no_tracks_on_background_and_people_keep_their_tracks():
+    scans, data = npz_scans("demo_stationary_simple_environment")
+    core = TrackerCore(config(), Keys(), grid=None)
+    core.on_message(core.keys.robot_pose, Pose2D(stamp=0.0, x=0.0, y=0.0, theta=0.0, frame_id="laser"), 0.0)
+    # Static background, from the data itself: beams that return in ≥ 80 % of the scans, at their median range.
+    ranges = data["scan_ranges"]
+    returns = np.isfinite(ranges) & (ranges > 0)
+    steady = returns.mean(axis=0) >= 0.8
+    med = np.array([np.median(ranges[returns[:, j], j]) for j in np.flatnonzero(steady)])
+    ang = scans[0].angles()[steady]
+    background = np.stack([med * np.cos(ang), med * np.sin(ang)], axis=1)
+    t0 = scans[0].stamp
+    life: dict[int, list[float]] = {}
+    on_background: dict[int, int] = {}
+    confirmed_scans: dict[int, int] = {}
+    for scan in scans:
+        out = core.process_scan(scan)
+        for t in out.tracks:
+            if t.state == "tentative":
+                continue
+            span = life.setdefault(t.track_id, [scan.stamp, scan.stamp])
+            span[1] = scan.stamp
+            if scan.stamp - t0 > 5.0:
+                confirmed_scans[t.track_id] = confirmed_scans.get(t.track_id, 0) + 1
+                if min_distances(np.array([[t.x, t.y]]), background)[0] <= MATCH_M:
+                    on_background[t.track_id] = on_background.get(t.track_id, 0) + 1
+    lives = np.array([b - a for a, b in life.values()])
+    ghost = {k: n / confirmed_scans[k] for k, n in on_background.items() if n / confirmed_scans[k] > 0.5}
+    print(f"demo_stationary: {len(lives)} confirmed tracks, median life {np.median(lives):.1f} s, "
+          f"background share per track {sorted(round(n / confirmed_scans[k], 2) for k, n in on_background.items())}")
+    assert core.stats()["scans"] == len(scans)
+    assert not ghost, f"tracks sitting on static background: {ghost}"
+    assert np.median(lives) >= 2.0
