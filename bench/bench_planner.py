@@ -1,0 +1,159 @@
+"""Benchmark S-RRT* with the full source set on the campus world (DESIGN.md §6).
+
+    .venv/bin/python -m bench.bench_planner            # 2,000 and 5,000 nodes
+    .venv/bin/python -m bench.bench_planner --repeat 5
+
+The source set: the search reward R on the campus search grid (a smooth field, as the explorer's
+would be early in a search), obstacle proximity, 10 tracked people, 1 go-to, 2 pass-through and
+3 avoid places. A case times one whole plan: baking the generation sources, growing, selecting.
+When the optional ``ompl`` package is importable, OMPL's RRTstar runs on the same map, start and
+goal with a Python validity checker on the same clearance raster, for time and path length at
+equal node counts (and S-RRT* with only the length cost and the goal, for the like-for-like path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from bench.common import report, timeit
+from common.config import load_config
+from common.map_source import search_grid_for
+from common.maps import load_map
+from common.messages import Instruction, PeopleTracks, PersonTrack, Shape
+import common.params  # noqa: F401  (declares [search])
+import services.planner.params  # noqa: F401  (declares [planner])
+from services.planner import social
+from services.planner.sources import SourceBook
+from services.planner.srrt import SRRTStar, plan_and_select
+
+BUDGET_MS = {2000: 50.0, 5000: 150.0}
+START = "A"
+GOAL = (120.0, 100.0)
+
+
+def full_source_set(grid, p, search_params, rng) -> SourceBook:
+    book = SourceBook()
+    book.put(social.obstacle_source(grid, p))
+    sg = search_grid_for(grid, search_params)
+    # A smooth reward over the cells, in [0, log 2] like the explorer's R.
+    bumps = sg.centers[rng.choice(sg.n_cells, 12, replace=False)]
+    d2 = ((sg.centers[:, None, :] - bumps[None]) ** 2).sum(-1)
+    score = np.exp(-d2 / (2 * 15.0**2)).sum(1)
+    reward = np.log(score / score.max() + 1.0)
+    book.put(social.reward_source(sg.to_image(reward, fill=0.0), sg.origin, sg.cell, p))
+    free = np.argwhere(grid.clearance > 1.0)
+    people = grid.pixel_center(*free[rng.choice(len(free), 10, replace=False)].T)
+    tracks = PeopleTracks(stamp=0.0, tracks=[PersonTrack(track_id=i, x=float(x), y=float(y), vx=0.0, vy=0.0)
+                                              for i, (x, y) in enumerate(people)])
+    book.update_tracks(tracks, lambda tid: social.person_source(tid, p))
+    place = lambda k, x, y, r, kind: Instruction(f"{kind}{k}", "h1", kind, "add", Shape("circle", x=x, y=y, r=r))  # noqa: E731
+    book.put(social.go_to_source(place(0, *GOAL, 1.0, "go_to"), p))
+    for k, (x, y) in enumerate([(70.0, 60.0), (100.0, 30.0)]):
+        book.put(social.pass_through_source(place(k, x, y, 2.0, "pass_through"), p))
+    for k, (x, y) in enumerate([(60.0, 80.0), (90.0, 90.0), (30.0, 100.0)]):
+        book.put(social.avoid_source(place(k, x, y, 3.0, "avoid"), p))
+    return book
+
+
+def bench_srrt(grid, p, book, nodes: int, repeat: int) -> tuple[dict, float]:
+    planner = SRRTStar(grid, p)
+    start = grid.origins[START][:2]
+    roots = [start, GOAL]
+    seeds = iter(range(10**6))
+    lengths = []
+
+    def once():
+        result = plan_and_select(planner, book, roots, start, 0.0, nodes=nodes, seed=next(seeds))
+        if result.selection is not None:
+            lengths.append(result.selection.length_m)
+
+    samples = timeit(once, repeat=repeat, warmup=2)
+    out = report(f"srrt_full_sources_{nodes}", samples, unit="ms", budget=BUDGET_MS.get(nodes),
+                 sizes={"nodes": nodes, "map": grid.name, "map_px": list(grid.shape), "sources": len(book)},
+                 path_length_m=round(float(np.median(lengths)), 2) if lengths else None)
+    return out, float(np.median(lengths)) if lengths else float("nan")
+
+
+def bench_ompl(grid, p, nodes: int, repeat: int) -> None:
+    try:
+        from ompl import base as ob
+        from ompl import geometric as og
+    except ImportError:
+        print('{"name": "ompl_rrtstar", "skipped": "ompl not importable (optional: pip install ompl)"}')
+        return
+    r_safe = p["robot_radius"] + p["clearance_margin"]
+    clear = grid.clearance
+    ox, oy = grid.origin
+    res = grid.resolution
+    h, w = clear.shape
+
+    def valid(state) -> bool:
+        ix, iy = int((state[0] - ox) / res), int((state[1] - oy) / res)
+        return 0 <= ix < w and 0 <= iy < h and clear[iy, ix] >= r_safe
+
+    times, lengths = [], []
+    for rep in range(repeat):
+        space = ob.RealVectorStateSpace(2)
+        bounds = ob.RealVectorBounds(2)
+        x0, y0, x1, y1 = grid.bounds
+        bounds.setLow(0, x0); bounds.setHigh(0, x1); bounds.setLow(1, y0); bounds.setHigh(1, y1)  # noqa: E702
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+        ss.setStateValidityChecker(valid)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(res / max(x1 - x0, y1 - y0))
+        start, goal = ob.State(space), ob.State(space)
+        start[0], start[1] = grid.origins[START][:2]
+        goal[0], goal[1] = GOAL
+        ss.setStartAndGoalStates(start, goal)
+        planner = og.RRTstar(si)
+        planner.setRange(p["steer_step"])
+        ss.setPlanner(planner)
+        ss.setup()
+        t0 = time.perf_counter()
+        while True:
+            ss.solve(0.02)
+            data = ob.PlannerData(si)
+            planner.getPlannerData(data)
+            if data.numVertices() >= nodes or time.perf_counter() - t0 > 30:
+                break
+        times.append(time.perf_counter() - t0)
+        if ss.haveExactSolutionPath():
+            lengths.append(ss.getSolutionPath().length())
+        ss.clear()
+    report(f"ompl_rrtstar_{nodes}", times, unit="ms", sizes={"nodes": nodes, "map": grid.name},
+           path_length_m=round(float(np.median(lengths)), 2) if lengths else None, peer=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=15)
+    parser.add_argument("--nodes", type=int, nargs="*", default=[2000, 5000])
+    args = parser.parse_args()
+    cfg = load_config(None, [])
+    p = cfg["planner"]
+    grid = load_map("campus")
+    rng = np.random.default_rng(0)
+    book = full_source_set(grid, p, cfg["search"], rng)
+    length_only = SourceBook()
+    length_only.put(social.go_to_source(Instruction("g", "h1", "go_to", "add", Shape("circle", x=GOAL[0], y=GOAL[1], r=0.0)), p))
+    for nodes in args.nodes:
+        bench_srrt(grid, p, book, nodes, args.repeat)
+        planner = SRRTStar(grid, p)
+        start = grid.origins[START][:2]
+        plan_and_select(planner, length_only, [start, GOAL], start, 0.0, nodes=20, seed=0)
+        seeds = iter(range(10**6))
+        lengths = []
+        samples = timeit(lambda: lengths.append(plan_and_select(planner, length_only, [start, GOAL], start, 0.0, nodes=nodes,
+                                                                seed=next(seeds)).selection.length_m),
+                         repeat=max(3, args.repeat // 3), warmup=0)
+        report(f"srrt_length_only_{nodes}", samples, unit="ms", sizes={"nodes": nodes, "map": grid.name},
+               path_length_m=round(float(np.median(lengths)), 2))
+        bench_ompl(grid, p, nodes, max(3, args.repeat // 3))
+
+
+if __name__ == "__main__":
+    main()
