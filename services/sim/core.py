@@ -118,7 +118,8 @@ class SimCore(Core):
         self._seen_count = 0
         self._robot_cmd = (0.0, 0.0, -math.inf)  # v, w, sim time received
         self._human_cmd = (0.0, 0.0, -math.inf)  # vx, vy, sim time received
-        self._obs_memo: dict[str, tuple[int, np.ndarray]] = {}
+        self._obs_memo: dict[str, tuple] = {}  # agent -> (cell square, cell id, position) of the last observation
+        self._cell_corner = (search.origin[0] - search.cell / 2, search.origin[1] - search.cell / 2)
         self._pending: dict[str, Any] = {}
         self._state_changed = False
         self._noise_rng = np.random.default_rng(0)
@@ -302,15 +303,18 @@ class SimCore(Core):
 
     def _visible(self, agent: str, xy, radius: float) -> np.ndarray | None:
         """Cells seen from xy, or None when nothing new can be seen since the last call (same cell)."""
-        cell = int(self.search.cell_id(xy))
+        # The integer cell index in plain Python: this runs every step and NumPy on scalars is slow.
+        square = (math.floor((xy[0] - self._cell_corner[0]) / self.search.cell),
+                  math.floor((xy[1] - self._cell_corner[1]) / self.search.cell))
         memo = self._obs_memo.get(agent)
         if memo is not None:
-            last_cell, last_xy = memo
-            if cell >= 0 and cell == last_cell:
+            last_square, last_cell, last_xy = memo
+            if square == last_square and last_cell >= 0:
                 return None
-            if cell < 0 and last_cell < 0 and math.dist(last_xy, xy) < OFF_GRID_RECHECK:
+            if last_cell < 0 and math.dist(last_xy, xy) < OFF_GRID_RECHECK:
                 return None
-        self._obs_memo[agent] = (cell, np.array(xy, dtype=np.float64))
+        cell = int(self.search.cell_id(xy))
+        self._obs_memo[agent] = (square, cell, (float(xy[0]), float(xy[1])))
         return self.search.visible_from(xy, radius)
 
     def _observe(self, elapsed: float) -> None:

@@ -170,3 +170,50 @@ def circles_clear(free, clearance_px, centres_px, r):
     for k in range(n):
         out[k] = circle_clear(free, clearance_px, centres_px[k, 0], centres_px[k, 1], r)
     return out
+
+
+@njit(cache=True)
+def move_disc(free, clearance_px, x, y, dx, dy, r, robot_x, robot_y, robot_gap):
+    """Move a disc of radius r by (dx, dy), pixel units, in sub-steps of at most half a pixel.
+
+    Each sub-step tries the full move, then each axis alone (sliding along a wall); a candidate is
+    refused if the disc would overlap a blocked pixel, or come closer to the robot at (robot_x,
+    robot_y) while within robot_gap of it (robot_gap = 0: no robot). Returns (x, y, blocked):
+    blocked is True when a sub-step could not move at all (the disc then stays where it stopped).
+    """
+    n = max(1, int(math.ceil(math.hypot(dx, dy) / 0.5)))
+    sx = dx / n
+    sy = dy / n
+    for _ in range(n):
+        moved = False
+        for k in range(3):
+            cx = sx if k != 2 else 0.0
+            cy = sy if k != 1 else 0.0
+            if cx == 0.0 and cy == 0.0:
+                continue
+            tx = x + cx
+            ty = y + cy
+            if not circle_clear(free, clearance_px, tx, ty, r):
+                continue
+            if robot_gap > 0.0:
+                d_new = math.hypot(tx - robot_x, ty - robot_y)
+                if d_new < robot_gap and d_new < math.hypot(x - robot_x, y - robot_y):
+                    continue
+            x = tx
+            y = ty
+            moved = True
+            break
+        if not moved:
+            return x, y, True
+    return x, y, False
+
+
+@njit(cache=True)
+def move_discs(free, clearance_px, pos_px, delta_px, r, robot_x, robot_y, robot_gap, blocked):
+    """``move_disc`` for every row of pos_px [N, 2] (updated in place) by delta_px [N, 2]; blocked [N] out."""
+    for k in range(pos_px.shape[0]):
+        x, y, stuck = move_disc(free, clearance_px, pos_px[k, 0], pos_px[k, 1], delta_px[k, 0], delta_px[k, 1], r,
+                                robot_x, robot_y, robot_gap)
+        pos_px[k, 0] = x
+        pos_px[k, 1] = y
+        blocked[k] = stuck

@@ -82,7 +82,7 @@ class People:
         self.preferred = np.zeros(0)
         self.routes: list[np.ndarray] = []
         self.route_index: list[int] = []
-        self.since_progress: list[float] = []
+        self.since_progress = np.zeros(0)  # s since each walker last reached a waypoint
         self._graph: RouteGraph | None = None
         # Wall-force direction: the clearance gradient points away from the nearest wall.
         gy, gx = np.gradient(grid.clearance.astype(np.float64))
@@ -141,7 +141,7 @@ class People:
             self.preferred = np.append(self.preferred, float(np.clip(speed, 0.3 * self.walker_speed, 1.5 * self.walker_speed)))
             self.routes.append(np.zeros((0, 2)))
             self.route_index.append(0)
-            self.since_progress.append(0.0)
+            self.since_progress = np.append(self.since_progress, 0.0)
             self._new_goal(len(self.routes) - 1)
 
     def graph(self) -> "RouteGraph":
@@ -166,20 +166,19 @@ class People:
         p = (np.asarray(xy) - self.origin) / self.res
         return bool(kernels.circle_clear(self.free, self.clearance_px, float(p[0]), float(p[1]), self.radius / self.res))
 
-    def _move(self, i: int, delta: np.ndarray, robot_xy, robot_radius: float) -> bool:
-        """Move person i by delta, sliding along walls; False (and no move) if both axes are blocked."""
-        for candidate in (delta, np.array([delta[0], 0.0]), np.array([0.0, delta[1]])):
-            if not candidate.any():
-                continue
-            target = self.pos[i] + candidate
-            if not self._disc_clear(target):
-                continue
-            if robot_xy is not None and math.dist(target, robot_xy) < self.radius + robot_radius and \
-                    math.dist(target, robot_xy) < math.dist(self.pos[i], robot_xy):
-                continue
-            self.pos[i] = target
-            return True
-        return False
+    def _move_substeps(self, i: int, delta: np.ndarray, robot_xy, robot_radius: float) -> bool:
+        """Move person i by delta, sliding along walls, never into the robot; False if it got stuck."""
+        res = self.res
+        px, py = (self.pos[i] - self.origin) / res
+        if robot_xy is None:
+            rx, ry, gap = 0.0, 0.0, 0.0
+        else:
+            rx, ry = (np.asarray(robot_xy) - self.origin) / res
+            gap = (self.radius + robot_radius) / res
+        x, y, blocked = kernels.move_disc(self.free, self.clearance_px, float(px), float(py), float(delta[0] / res),
+                                          float(delta[1] / res), self.radius / res, float(rx), float(ry), gap)
+        self.pos[i] = (self.origin[0] + x * res, self.origin[1] + y * res)
+        return not blocked
 
     def step(self, dt: float, partner_velocity=(0.0, 0.0), robot_xy=None, robot_radius: float = 0.0) -> int:
         """Advance everybody by dt; returns how many people were stopped by the robot (contacts)."""
@@ -212,32 +211,21 @@ class People:
             return int(robot_xy is not None and math.dist(self.pos[0], robot_xy) < self.radius + robot_radius + 0.05)
         return 0
 
-    def _move_substeps(self, i: int, delta: np.ndarray, robot_xy, robot_radius: float) -> bool:
-        # Sub-steps of at most half a pixel: a body can never hop over a thin wall.
-        n = max(1, math.ceil(math.hypot(*delta) / (0.5 * self.res)))
-        for _ in range(n):
-            if not self._move(i, delta / n, robot_xy, robot_radius):
-                return False
-        return True
-
     def _step_walkers(self, dt: float, robot_xy, robot_radius: float) -> int:
         first = self.first_walker
         idx = np.arange(first, self.count)
         pos, vel = self.pos[idx], self.vel[idx]
-        targets = np.empty_like(pos)
-        for w in range(len(idx)):
-            route = self.routes[w]
-            self.since_progress[w] += dt
+        targets = self._targets()
+        reach = np.where(self._on_last_waypoint(), GOAL_REACHED, WAYPOINT_REACHED)
+        arrived = np.hypot(*(targets - pos).T) < reach
+        self.since_progress += dt
+        for w in np.flatnonzero(arrived | (self.since_progress > STUCK_AFTER)):
             k = self.route_index[w]
-            last = k == len(route) - 1
-            if math.dist(pos[w], route[k]) < (GOAL_REACHED if last else WAYPOINT_REACHED):
-                if last:
-                    self._new_goal(w)
-                else:
-                    self.route_index[w] = k + 1
-                    self.since_progress[w] = 0.0
-            elif self.since_progress[w] > STUCK_AFTER:
-                self._new_goal(w)
+            if arrived[w] and k < len(self.routes[w]) - 1:
+                self.route_index[w] = k + 1
+                self.since_progress[w] = 0.0
+            else:
+                self._new_goal(w)  # at the goal, or stuck on the way
             targets[w] = self.routes[w][self.route_index[w]]
         to_target = targets - pos
         dist = np.maximum(np.hypot(*to_target.T), 1e-9)
@@ -268,13 +256,28 @@ class People:
         too_fast = speed > cap
         vel[too_fast] *= (cap[too_fast] / speed[too_fast])[:, None]
         self.vel[idx] = vel
-        contacts = 0
-        for w, i in enumerate(idx):
-            if not self._move_substeps(i, vel[w] * dt, robot_xy, robot_radius):
-                self.vel[i] = 0.0
-                if robot_xy is not None and math.dist(self.pos[i], robot_xy) < self.radius + robot_radius + 0.05:
-                    contacts += 1
-        return contacts
+        res = self.res
+        moved_px = (pos - self.origin) / res
+        blocked = np.zeros(len(idx), dtype=np.bool_)
+        if robot_xy is None:
+            rx, ry, gap = 0.0, 0.0, 0.0
+        else:
+            rx, ry = (np.asarray(robot_xy) - self.origin) / res
+            gap = (self.radius + robot_radius) / res
+        kernels.move_discs(self.free, self.clearance_px, moved_px, vel * (dt / res), self.radius / res, float(rx),
+                           float(ry), gap, blocked)
+        self.pos[idx] = self.origin + moved_px * res
+        self.vel[idx[blocked]] = 0.0
+        if robot_xy is None or not blocked.any():
+            return 0
+        near_robot = np.hypot(*(self.pos[idx[blocked]] - np.asarray(robot_xy)).T) < self.radius + robot_radius + 0.05
+        return int(np.count_nonzero(near_robot))
+
+    def _targets(self) -> np.ndarray:
+        return np.array([route[k] for route, k in zip(self.routes, self.route_index)]).reshape(-1, 2)
+
+    def _on_last_waypoint(self) -> np.ndarray:
+        return np.array([k == len(route) - 1 for route, k in zip(self.routes, self.route_index)], dtype=bool)
 
     # ----- what the laser sees ------------------------------------------------------------------
     def legs(self) -> np.ndarray:
