@@ -1,0 +1,177 @@
+"""`srs track` on bags written here (ROS 1 and ROS 2, rosbags), and `srs tracker` as a process on Zenoh."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.bus import Bus
+from common.keys import Keys
+from common.maps import save_map_server
+from common.messages import PeopleTracks, Pose2D
+from services.tracker.synthetic import Room, synth_scan
+from tests.conftest import bus_overrides
+
+SRS = str(Path(sys.executable).with_name("srs"))
+ROOM = Room(bounds=(0.0, 0.0, 20.0, 15.0))
+DT = 0.05
+PERSON_START, PERSON_V = np.array([8.0, 4.0]), np.array([0.0, 0.6])
+T0 = 100.0  # bag stamps start here (seconds)
+
+
+def robot_pose(t: float) -> tuple[float, float, float]:
+    """The robot drives forward while turning gently (the odometry frame is the room's frame here)."""
+    return (2.0 + 0.3 * t, 7.0 + 0.05 * t, 0.1 * t - 0.3)
+
+
+def person(t: float) -> np.ndarray:
+    xy = PERSON_START + PERSON_V * t
+    return np.array([[xy[0], xy[1], math.pi / 2, 2 * math.pi * 0.9 * t]])
+
+
+def write_bag(path: Path, version: int, duration: float = 4.0) -> None:
+    """A bag with /scan (sensor_msgs/LaserScan) at 20 Hz and /odom (nav_msgs/Odometry) at 50 Hz."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC if version == 1 else Stores.ROS2_HUMBLE)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+
+    def header(t: float, frame: str):
+        stamp = Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+        return Header(seq=0, stamp=stamp, frame_id=frame) if version == 1 else Header(stamp=stamp, frame_id=frame)
+
+    def odom(t: float):  # t from the start; stamps are T0 + t
+        x, y, yaw = robot_pose(t)
+        pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                                           orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+        zero = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+        return T["nav_msgs/msg/Odometry"](
+            header=header(T0 + t, "odom"), child_frame_id="base_link",
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](linear=zero, angular=zero),
+                                                             covariance=np.zeros(36)))
+
+    rng = np.random.default_rng(0)
+    events = [(k * 0.02, "odom") for k in range(int(duration / 0.02) + 1)] + [(0.01 + k * DT, "scan") for k in range(int(duration / DT))]
+    events.sort()
+    if version == 1:
+        from rosbags.rosbag1 import Writer
+        writer = Writer(path)
+        serialize = ts.serialize_ros1
+    else:
+        from rosbags.rosbag2 import Writer
+        writer = Writer(path, version=9)
+        serialize = ts.serialize_cdr
+    with writer:
+        c_odom = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
+        c_scan = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ts)
+        for t, kind in events:
+            if kind == "odom":
+                writer.write(c_odom, int((T0 + t) * 1e9), serialize(odom(t), "nav_msgs/msg/Odometry"))
+            else:
+                s = synth_scan(ROOM, robot_pose(t), person(t), stamp=T0 + t, rng=rng)
+                msg = T["sensor_msgs/msg/LaserScan"](
+                    header=header(T0 + t, "laser"), angle_min=s.angle_min, angle_max=s.angle_max,
+                    angle_increment=s.angle_increment, time_increment=0.0, scan_time=DT, range_min=s.range_min,
+                    range_max=s.range_max, ranges=s.ranges, intensities=np.zeros(0, dtype=np.float32))
+                writer.write(c_scan, int((T0 + t) * 1e9), serialize(msg, "sensor_msgs/msg/LaserScan"))
+
+
+def read_csv(path: Path) -> tuple[list[str], list[dict]]:
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        return list(reader.fieldnames), list(reader)
+
+
+def srs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([SRS, *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_srs_track_round_trip_on_a_written_bag_in_the_odom_frame(tmp_path, version):
+    bag = tmp_path / ("run.bag" if version == 1 else "run_ros2")
+    write_bag(bag, version)
+    tracks, dets = tmp_path / "tracks.csv", tmp_path / "detections.csv"
+    done = srs("track", str(bag), "--scan-topic", "/scan", "--odom-topic", "/odom", "--out", str(tracks),
+               "--detections", str(dets))
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["scans"] == 80 and summary["tracked"] == 80 and summary["frame"] == "odom"
+    columns, rows = read_csv(tracks)
+    assert columns == ["stamp", "track_id", "x", "y", "vx", "vy", "partner"]
+    assert len(rows) > 40 and {r["track_id"] for r in rows} == {rows[0]["track_id"]}
+    for r in rows[-10:]:  # the person, in the odometry frame (= the room's), while the robot drives and turns
+        t = float(r["stamp"]) - T0
+        truth = PERSON_START + PERSON_V * t
+        assert math.hypot(float(r["x"]) - truth[0], float(r["y"]) - truth[1]) < 0.2
+        assert math.hypot(float(r["vx"]) - PERSON_V[0], float(r["vy"]) - PERSON_V[1]) < 0.3
+        assert r["partner"] in ("0", "1")
+    columns, det_rows = read_csv(dets)
+    assert columns == ["stamp", "kind", "x", "y"]
+    assert {r["kind"] for r in det_rows} == {"leg", "person"}
+
+
+def test_srs_track_without_odometry_is_in_the_laser_frame_and_bad_topics_are_errors(tmp_path):
+    bag = tmp_path / "run.bag"
+    write_bag(bag, 1, duration=3.0)
+    tracks = tmp_path / "tracks.csv"
+    done = srs("track", str(bag), "--scan-topic", "/scan", "--out", str(tracks))
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["frame"] == "laser"
+    _, rows = read_csv(tracks)
+    r = rows[-1]
+    t = float(r["stamp"]) - T0
+    x, y, yaw = robot_pose(t)
+    dx, dy = PERSON_START + PERSON_V * t - (x, y)
+    expected = (math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy)
+    assert math.hypot(float(r["x"]) - expected[0], float(r["y"]) - expected[1]) < 0.25
+    missing = srs("track", str(bag), "--scan-topic", "/nope", "--out", str(tracks))
+    assert missing.returncode == 1 and "no scan topic '/nope'" in missing.stderr and "/scan" in missing.stderr
+    absent = srs("track", str(tmp_path / "absent.bag"), "--scan-topic", "/scan", "--out", str(tracks))
+    assert absent.returncode == 1 and "no such bag" in absent.stderr
+
+
+def test_srs_tracker_node_tracks_over_zenoh(tmp_path, router_endpoint, bus_config):
+    map_yaml = tmp_path / "room.yaml"
+    save_map_server(ROOM.grid(resolution=0.05), map_yaml)
+    log = tmp_path / "tracker.log"
+    with log.open("w") as log_file:
+        node = subprocess.Popen([SRS, "tracker", "--map", str(map_yaml), *bus_overrides(router_endpoint),
+                                 "--set", "bus.use_sim_time=false"], stdout=subprocess.DEVNULL, stderr=log_file)
+    keys = Keys()
+    bus = Bus(bus_config, "test", "cli", keys)
+    got: list[PeopleTracks] = []
+    try:
+        bus.subscribe_decoded(keys.tracker_people, PeopleTracks, lambda k, m: got.append(m))
+        deadline = time.monotonic() + 20.0
+        while not any(k.endswith("/tracker/r1") for k in bus.alive(timeout=0.5)):
+            assert time.monotonic() < deadline and node.poll() is None, log.read_text()
+        rng = np.random.default_rng(0)
+        for k in range(30):
+            t = k * DT
+            bus.publish(keys.robot_pose, Pose2D(stamp=t, x=2.0, y=7.0, theta=0.0))
+            time.sleep(0.005)
+            bus.publish(keys.robot_scan, synth_scan(ROOM, (2.0, 7.0, 0.0), person(t), stamp=t, rng=rng))
+            time.sleep(0.03)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (got and any(tr.state == "confirmed" for tr in got[-1].tracks)):
+            time.sleep(0.05)
+    finally:
+        bus.close()
+        node.terminate()
+        node.wait(timeout=10)
+    assert node.returncode == 0, log.read_text()
+    assert "stopped" in log.read_text()
+    assert len(got) >= 20 and got[-1].frame_id == "map"
+    track = [tr for tr in got[-1].tracks if tr.state == "confirmed"][0]
+    truth = PERSON_START + PERSON_V * got[-1].stamp
+    assert math.hypot(track.x - truth[0], track.y - truth[1]) < 0.2
