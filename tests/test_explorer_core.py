@@ -22,7 +22,7 @@ from common.runtime.local import LocalRunner
 from common.search_grid import SearchGrid
 from services.explorer.core import INSTRUCTION_BIT, PARTNER_BIT, ROBOT_BIT, ExplorerCore
 from services.explorer.reward import search_fields, uniform_belief
-from services.explorer.state import StateStore
+from services.explorer.state import StateStore, default_state_path
 
 REPO = Path(__file__).resolve().parents[1]
 SRS = Path(sys.executable).parent / "srs"
@@ -296,3 +296,11 @@ def test_fields_command_writes_the_documented_arrays(search, tmp_path):
     bad = subprocess.run([*srs, "explorer", "fields", "plaza", "--origin", "7,7", "--out", str(out)], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "not in free space" in bad.stderr
+
+
+def test_state_path_follows_config_then_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("SRS_STATE_DIR", str(tmp_path / "env"))
+    assert default_state_path("r2") == tmp_path / "env" / "explorer" / "r2.npz"
+    assert default_state_path("r2", str(tmp_path / "cfg")) == tmp_path / "cfg" / "r2.npz"
+    monkeypatch.delenv("SRS_STATE_DIR")
+    assert default_state_path("r2") == Path.home() / ".cache" / "srs-search" / "explorer" / "r2.npz"
