@@ -4,16 +4,21 @@
     srs map show campus --out campus.png --show-cells  # also tint the explorable 0.5 m search cells
     srs map show ../shared/maps/tb3_world/map.yaml --out tb3.png --cell 0.25
     srs map info plaza                                 # the same facts as JSON
+    srs map from-mesh BRL_final.obj --res 0.1 --out maps/brl --seed 30,40   # 3-D model -> map_server map
 
 ``show`` prints a one-line summary (name, size, resolution, free area,
-explorable cells). The top-level CLI calls :func:`register`; each subcommand's
+explorable cells). ``from-mesh`` imports a Wavefront OBJ model (see
+:mod:`common.mesh_import`). The top-level CLI calls :func:`register`; each subcommand's
 ``func`` takes the parsed namespace and returns the exit code.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import sys
+import time
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -31,14 +36,14 @@ ORIGIN_MARKER_M = 0.6
 
 
 def register(subparsers) -> None:
-    """Add ``map show`` and ``map info`` to the top-level CLI's subparsers."""
+    """Add ``map show``, ``map info`` and ``map from-mesh`` to the top-level CLI's subparsers."""
     worlds = ", ".join(builtin_worlds())
     group = subparsers.add_parser(
         "map",
         help="inspect maps (built-in worlds, map_server .yaml, vector .toml)",
         description=f"Inspect a map: a built-in world ({worlds}), a ROS map_server .yaml, or a vector world .toml.",
     )
-    commands = group.add_subparsers(dest="map_command", required=True, metavar="{show,info}")
+    commands = group.add_subparsers(dest="map_command", required=True, metavar="{show,info,from-mesh}")
 
     show = commands.add_parser(
         "show",
@@ -60,6 +65,37 @@ def register(subparsers) -> None:
     info.add_argument("map", metavar="NAME|FILE", help=f"built-in world ({worlds}) or a .yaml / .toml file")
     info.add_argument("--cell", type=float, default=0.5, help="search cell size in metres (default: 0.5)")
     info.set_defaults(func=_info)
+
+    from_mesh = commands.add_parser(
+        "from-mesh",
+        help="turn a 3-D model (Wavefront OBJ) into a map_server map",
+        description="Turn a 3-D model (Wavefront OBJ, z up, metres) into a map_server map: walkable ground is the "
+        "lowest upward-facing surface per cell, walls are steep faces taller than --step whose bottom is less than "
+        "--head above the ground, free space is the flood fill from --seed (default: the largest walkable region) "
+        "across ground steps below --step. A flat base slab under the whole model is detected and dropped "
+        "(or give --drop-below). Writes OUT/NAME.pgm, OUT/NAME.yaml and OUT/ground_z.npy.",
+    )
+    from_mesh.add_argument("model", metavar="MODEL.obj", help="Wavefront OBJ file (v and f lines; polygons allowed)")
+    from_mesh.add_argument("--out", required=True, metavar="DIR", help="folder to write the map into (created)")
+    from_mesh.add_argument("--res", type=float, default=0.1, help="metres per pixel (default: 0.1)")
+    from_mesh.add_argument("--seed", type=_xy, metavar="X,Y", help="a walkable point (model frame) to flood from")
+    from_mesh.add_argument("--step", type=float, default=0.25, help="highest walkable step and lowest wall, m (default: 0.25)")
+    from_mesh.add_argument("--head", type=float, default=2.0,
+                           help="faces starting this far above the ground or more do not block, m (default: 2.0)")
+    from_mesh.add_argument("--drop-below", type=float, metavar="Z",
+                           help="drop flat faces lying wholly below this z instead of detecting a base slab")
+    from_mesh.add_argument("--name", help="map name: file stem of the .pgm/.yaml (default: the model's stem)")
+    from_mesh.set_defaults(func=_from_mesh)
+
+
+def _xy(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(value) for value in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y in metres, got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"expected finite X,Y, got {text!r}")
+    return x, y
 
 
 def map_facts(grid: OccupancyGrid, search: SearchGrid) -> dict:
@@ -131,4 +167,25 @@ def _info(args) -> int:
         print(f"srs map info: error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(map_facts(grid, search), indent=2))
+    return 0
+
+
+def _from_mesh(args) -> int:
+    from common.mesh_import import mesh_to_map, read_obj, write_map
+
+    started = time.perf_counter()
+    try:
+        mesh = read_obj(args.model)
+        result = mesh_to_map(mesh, resolution=args.res, seed=args.seed, step=args.step, head=args.head,
+                             drop_below=args.drop_below)
+    except MapError as exc:
+        print(f"srs map from-mesh: error: {exc}", file=sys.stderr)
+        return 2
+    yaml_path = write_map(result, args.out, args.name or mesh.name)
+    height, width = result.pixels.shape
+    print(
+        f"{mesh.name}: {len(mesh.triangles)} triangles -> {width}x{height} px at {result.resolution} m/px, origin "
+        f"({result.origin[0]:g}, {result.origin[1]:g}), free {result.free_area_m2:.0f} m², "
+        f"{result.dropped_slab_faces} base-slab faces dropped, {time.perf_counter() - started:.1f} s -> {yaml_path}"
+    )
     return 0
