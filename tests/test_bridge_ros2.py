@@ -208,7 +208,9 @@ def test_history_interpolates_on_the_short_arc_and_bounds_extrapolation():
     h.add(1.0, (1.0, 2.0, -3.0))  # crossing +-pi: the short way is through pi
     x, y, th = h.at(0.5)
     assert (x, y) == pytest.approx((0.5, 1.0)) and abs(abs(th) - math.pi) < 1e-9
-    assert h.at(1.1) == (1.0, 2.0, -3.0) and h.at(1.5) is None and h.at(1.5, hold=True) == (1.0, 2.0, -3.0)
+    x, y, th = h.at(1.1)  # extrapolated along the last motion
+    assert (x, y) == pytest.approx((1.1, 2.2)) and th == pytest.approx(-3.0 + (2 * math.pi - 6.0) * 0.1)
+    assert h.at(1.5) is None and h.at(1.5, hold=True) == (1.0, 2.0, -3.0) and h.at(-0.1) == (0.0, 0.0, 3.0)
     h.add(0.2, (9.0, 9.0, 0.0))  # time went backwards (a looping replay): start over
     assert len(h) == 1
 

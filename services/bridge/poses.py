@@ -68,18 +68,28 @@ class PoseHistory:
         return (self._t[-1], self._p[-1]) if self._t else None
 
     def at(self, t: float, hold: bool = False) -> tuple[float, float, float] | None:
-        """Pose at t: interpolated inside the history; past either end the nearest sample, if within
-        max_extrapolation (or always with hold=True, for slow localiser corrections)."""
+        """Pose at t: interpolated inside the history; up to max_extrapolation past the newest sample
+        extrapolated along the last motion, before the oldest held; with hold=True the nearest sample
+        at any distance (slow localiser corrections)."""
         if not self._t:
             return None
         ts = self._t
         if t >= ts[-1]:
-            return self._p[-1] if hold or t - ts[-1] <= self.max_extrapolation else None
+            if hold:
+                return self._p[-1]
+            if t - ts[-1] > self.max_extrapolation:
+                return None
+            if len(ts) < 2 or ts[-1] <= ts[-2]:
+                return self._p[-1]
+            # Carry the last motion forward: a scan usually arrives before the odometry after its stamp.
+            return self._lerp(ts[-2], self._p[-2], ts[-1], self._p[-1], t)
         if t <= ts[0]:
             return self._p[0] if hold or ts[0] - t <= self.max_extrapolation else None
         i = bisect.bisect_right(ts, t)
-        t0, t1 = ts[i - 1], ts[i]
-        p0, p1 = self._p[i - 1], self._p[i]
+        return self._lerp(ts[i - 1], self._p[i - 1], ts[i], self._p[i], t)
+
+    @staticmethod
+    def _lerp(t0: float, p0: tuple, t1: float, p1: tuple, t: float) -> tuple[float, float, float]:
         f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
         return (p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1]), wrap(p0[2] + f * wrap(p1[2] - p0[2])))
 
@@ -115,7 +125,8 @@ class PoseEstimator:
         correction = self.corrections.at(t, hold=True)
         if odom is not None and correction is not None:
             return compose(correction, odom)
-        if self.source == "amcl" and not len(self.odom):
-            # A localiser without odometry: hold its last estimate.
+        if self.source == "amcl" and correction is None:
+            # No odometry to carry the localiser's estimate forward (none at all, or none yet at its
+            # stamp): hold the estimate itself.
             return self._map_poses.at(t, hold=True)
         return None

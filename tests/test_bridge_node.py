@@ -1,0 +1,176 @@
+"""`srs bridge ros2` as a real process against a fake ROS 2 side: plain Zenoh publishers and subscribers
+speaking rmw_zenoh's key format with rosbags-encoded CDR, on a loopback router."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from common.bus import Bus
+from common.keys import Keys
+from common.messages import EStop, LaserScan, Odometry, Pose2D, Twist
+from common.runtime.node import wait_for
+from services.bridge import ros2
+from services.bridge.ros2 import Attachment, RosTypes
+from tests.conftest import bus_overrides
+
+SRS = str(Path(sys.executable).with_name("srs"))
+KEYS = Keys()
+ROS = RosTypes("jazzy")
+
+
+def key_of(topic: str, ros_type: str) -> str:
+    return ros2.topic_key(0, topic, ROS.dds_name(ros_type), ROS.type_hash(ros_type))
+
+
+class FakeRos:
+    """The robot's ROS 2 side as rmw_zenoh puts it on Zenoh: publishers with attachments, a cmd_vel listener."""
+
+    def __init__(self, endpoint: str):
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        self.session = zenoh.open(conf)
+        self.gid = ros2.gid_for("fake-ros")
+        self.seq = 0
+        self.cmd: list[tuple[float, Twist, bytes]] = []
+        self.lock = threading.Lock()
+        self.sub = self.session.declare_subscriber(key_of("/cmd_vel", ros2.TWIST), self._on_cmd)
+        # The ROS graph as rmw_zenoh's graph cache builds it: a liveliness subscriber with history
+        # (a one-off liveliness get between peers intermittently answers nothing).
+        self.tokens: set[str] = set()
+        self.graph = self.session.liveliness().declare_subscriber("@ros2_lv/0/**", self._on_token, history=True)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.tokens.add(str(sample.key_expr))
+            else:
+                self.tokens.discard(str(sample.key_expr))
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        twist = ros2.twist_from_ros(ROS.deserialize(sample.payload.to_bytes(), ros2.TWIST))
+        with self.lock:
+            self.cmd.append((time.monotonic(), twist, sample.attachment.to_bytes()))
+
+    def publish(self, topic: str, ros_type: str, msg) -> None:
+        self.seq += 1
+        self.session.put(key_of(topic, ros_type), ROS.serialize(msg, ros_type),
+                         attachment=Attachment(self.seq, time.time_ns(), self.gid).encode())
+
+    def commands(self) -> list[tuple[float, Twist, bytes]]:
+        with self.lock:
+            return list(self.cmd)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def bridge(router_endpoint, tmp_path):
+    log = tmp_path / "bridge.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([SRS, "bridge", "ros2", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
+                                 "--set", "bridge.laser_x=0.15"], stdout=out, stderr=subprocess.STDOUT, text=True)
+    proc.log = log
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(5)
+
+
+def collect(bus: Bus, key: str, cls) -> list:
+    got: list = []
+    bus.subscribe_decoded(key, cls, lambda _k, msg: got.append(msg))
+    return got
+
+
+def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
+    fake = FakeRos(router_endpoint)
+    bus = Bus(bus_config, "test", "t1", KEYS)
+    try:
+        # ROS tools see the bridge: its node, subscriptions and publishers as rmw_zenoh tokens.
+        def tokens():
+            with fake.lock:
+                return set(fake.tokens)
+
+        assert wait_for(lambda: len(tokens()) == 7, 15.0), (tokens(), bridge.log.read_text())  # node + 3 in + 3 out
+        parsed = [ros2.parse_liveliness_token(t) for t in tokens()]
+        assert {(p["kind"], p.get("topic", "")) for p in parsed} >= {
+            ("NN", ""), ("MS", "/scan"), ("MS", "/odom"), ("MS", "/amcl_pose"), ("MP", "/cmd_vel")}
+
+        scans, poses, odoms = collect(bus, KEYS.robot_scan, LaserScan), collect(bus, KEYS.robot_pose, Pose2D), \
+            collect(bus, KEYS.robot_odom, Odometry)
+        t0 = time.time()
+        ranges = np.linspace(0.5, 5.0, 181, dtype=np.float32)
+
+        def scans_in():
+            for i in range(3):  # driving along odom x at 1 m/s
+                fake.publish("/odom", ros2.ODOMETRY, ros2.odom_to_ros(ROS, Odometry(
+                    stamp=t0 + 0.1 * i, x=0.1 * i, y=0.0, theta=0.0, v=1.0, w=0.0)))
+            fake.publish("/amcl_pose", ros2.POSE_COV_STAMPED, ros2.pose_to_ros(ROS, Pose2D(stamp=t0, x=4.0, y=2.0, theta=0.0)))
+            for i in range(3):
+                fake.publish("/scan", ros2.LASER_SCAN, ros2.scan_to_ros(ROS, LaserScan(
+                    stamp=t0 + 0.05 + 0.1 * i, angle_min=-np.pi / 2, angle_max=np.pi / 2, angle_increment=np.pi / 180,
+                    range_min=0.1, range_max=30.0, ranges=ranges)))
+            return len(scans) >= 3 and len(odoms) >= 3 and any(abs(p.stamp - (t0 + 0.05)) < 1e-6 for p in poses[-3:])
+
+        # Zenoh delivers to subscribers it knows about: repeat until all of the bridge's subscriptions are routed.
+        assert wait_for(scans_in, 10.0, interval=0.2), (len(scans), len(odoms), len(poses))
+        scan = scans[-1]
+        np.testing.assert_array_equal(scan.ranges, ranges)
+        assert scan.mount_x == 0.15 and scan.consistency_error() == ""
+        assert odoms and odoms[0].v == 1.0
+        # The pose published with a scan is at the scan's stamp: amcl correction ∘ odometry interpolated.
+        pose = [p for p in poses if abs(p.stamp - (t0 + 0.05)) < 1e-6][-1]
+        assert (pose.x, pose.y) == pytest.approx((4.05, 2.0), abs=1e-6)
+
+        # cmd_vel: forwarded while fresh, with rmw_zenoh's attachment; zero within 0.3 s of the planner stopping.
+        last_sent = 0.0
+        for _ in range(15):
+            bus.publish(KEYS.robot_cmd_vel, Twist(stamp=time.time(), v=0.3, w=0.1))
+            last_sent = time.monotonic()
+            time.sleep(0.05)
+        assert wait_for(lambda: any(c[1].v == 0.0 for c in fake.commands()), 2.0)
+        cmds = fake.commands()
+        moving = [c for c in cmds if c[1].v == 0.3]
+        assert moving and moving[0][1].w == pytest.approx(0.1)
+        first_zero = next(c for c in cmds if c[1].v == 0.0)
+        assert first_zero[0] - last_sent <= 0.3, f"zero Twist {first_zero[0] - last_sent:.3f} s after the last command"
+        atts = [Attachment.decode(c[2]) for c in cmds]
+        assert all(len(c[2]) == 33 for c in cmds)
+        assert [a.sequence_number for a in atts] == list(range(1, len(atts) + 1))
+        assert len({a.gid for a in atts}) == 1 and abs(atts[-1].source_timestamp - time.time_ns()) < 5e9
+
+        # A latched e-stop blocks fresh commands until released.
+        bus.publish(KEYS.planner_estop, EStop(stamp=time.time(), latched=True, source="test"))
+        time.sleep(0.3)
+        n = len(fake.commands())
+        for _ in range(6):
+            bus.publish(KEYS.robot_cmd_vel, Twist(stamp=time.time(), v=0.3, w=0.0))
+            time.sleep(0.05)
+        assert all(c[1].v == 0.0 for c in fake.commands()[n:])
+
+        # Shutdown: zero Twists go out before the process exits.
+        bus.publish(KEYS.planner_estop, EStop(stamp=time.time(), latched=False))
+        time.sleep(0.1)
+        for _ in range(4):
+            bus.publish(KEYS.robot_cmd_vel, Twist(stamp=time.time(), v=0.2, w=0.0))
+            time.sleep(0.05)
+        assert wait_for(lambda: fake.commands()[-1][1].v == 0.2, 1.0)
+        bridge.send_signal(signal.SIGTERM)
+        assert bridge.wait(5) == 0, bridge.log.read_text()
+        assert wait_for(lambda: fake.commands()[-1][1].v == 0.0, 1.0)
+    finally:
+        bus.close()
+        fake.close()
