@@ -53,6 +53,8 @@ class SimNode(NodeRunner):
         super().__init__(core, bus, WallClock(), keys, stop, log)
         self.sim = core
         self.lag_resets = 0
+        self._rejected_seen = 0
+        self._rejected_logged_at = -math.inf
 
     def _drain(self) -> None:
         items, queries = self.inbox.take()
@@ -66,6 +68,15 @@ class SimNode(NodeRunner):
                 self.bus.bad.record(key, exc)
                 continue
             self.core.on_message(key, msg, self.sim.t)
+        self._log_rejections()
+
+    def _log_rejections(self) -> None:
+        counters = self.sim.counters
+        rejected = counters["bad_robot_commands"] + counters["bad_human_commands"]
+        now = time.monotonic()
+        if rejected > self._rejected_seen and now - self._rejected_logged_at >= 1.0:
+            log.warning("%s (%d rejected so far)", self.sim.last_refusal, rejected)
+            self._rejected_seen, self._rejected_logged_at = rejected, now
 
     def run(self) -> None:
         self._setup()

@@ -1,0 +1,51 @@
+"""`srs sim scan`: the one-shot laser, its file format and its errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.cli import main
+
+
+def test_scan_writes_laserscan_fields_and_sees_a_leg(tmp_path, capsys):
+    out = tmp_path / "scan.npz"
+    assert main(["sim", "scan", "plaza", "--pose", "13,16.5,0", "--leg", "15,16.5", "--leg", "13,18.5,0.08",
+                 "--noise", "0", "--out", str(out)]) == 0
+    with np.load(out) as scan:
+        ranges = scan["ranges"]
+        assert ranges.dtype == np.float32 and ranges.shape == (1081,)
+        angle_min, inc = float(scan["angle_min"]), float(scan["angle_increment"])
+        assert math.isclose(angle_min, -math.radians(135)) and math.isclose(inc, math.radians(270) / 1080)
+        assert float(scan["range_min"]) == 0.1 and float(scan["range_max"]) == 30.0
+    ahead = int(round(-angle_min / inc))  # beam 540 points along the heading
+    assert ranges[ahead] == np.float32(2.0 - 0.06)
+    left = int(round((math.pi / 2 - angle_min) / inc))
+    assert abs(ranges[left] - (2.0 - 0.08)) < 1e-5
+    assert "1081 beams" in capsys.readouterr().out
+
+
+def test_scan_options_and_noise(tmp_path):
+    out = tmp_path / "scan.npz"
+    assert main(["sim", "scan", "plaza", "--pose", "13,16.5,0", "--beams", "91", "--fov", "90", "--range-max", "2.5",
+                 "--out", str(out)]) == 0
+    with np.load(out) as scan:
+        ranges = scan["ranges"]
+    assert ranges.shape == (91,) and np.isposinf(ranges).any()
+    finite = ranges[np.isfinite(ranges)]
+    assert finite.size and finite.max() <= 2.5
+
+
+def test_scan_errors_name_the_problem(tmp_path, capsys):
+    out = tmp_path / "scan.npz"
+    assert main(["sim", "scan", "plaza", "--pose", "5,5,0", "--out", str(out)]) == 2
+    assert "inside an obstacle" in capsys.readouterr().err
+    assert main(["sim", "scan", "plaza", "--pose=-5,5,0", "--out", str(out)]) == 2
+    assert "outside map" in capsys.readouterr().err
+    missing = tmp_path / "nope.yaml"
+    assert main(["sim", "scan", str(missing), "--pose", "1,1,0", "--out", str(out)]) == 2
+    assert str(missing) in capsys.readouterr().err
+    assert main(["sim", "scan", "plaza", "--pose", "1,1", "--out", str(out)]) == 2
+    assert "--pose" in capsys.readouterr().err
+    assert not out.exists()

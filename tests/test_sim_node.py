@@ -1,0 +1,92 @@
+"""The simulator node over real Zenoh: `srs sim` as a subprocess against the test router."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from common.bus import Bus
+from common.keys import Keys
+from common.messages import Clock, ControlReply, ControlRequest, LaserScan, MapData, Twist
+from common.runtime.node import wait_for
+from tests.conftest import bus_overrides
+
+SRS = Path(sys.executable).with_name("srs")
+KEYS = Keys()
+
+
+@pytest.fixture
+def sim_process(router_endpoint):
+    proc = subprocess.Popen([str(SRS), "sim", "--map", "plaza", "--seed", "1", *bus_overrides(router_endpoint)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    yield proc
+    proc.terminate()
+    try:
+        proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+
+
+def test_node_publishes_scans_in_real_time_and_serves_map_and_control(sim_process, bus_config):
+    bus = Bus(bus_config, "test", "sim-node", KEYS)
+    stamps: list[tuple[float, float]] = []  # (wall, sim stamp)
+    lock = threading.Lock()
+
+    def on_scan(key: str, scan: LaserScan) -> None:
+        with lock:
+            stamps.append((time.monotonic(), scan.stamp))
+
+    bus.subscribe_decoded(KEYS.robot_scan, LaserScan, on_scan)
+    try:
+        assert wait_for(lambda: len(stamps) > 5 or sim_process.poll() is not None, timeout=30.0)
+        assert sim_process.poll() is None, sim_process.communicate()[1]
+        with lock:
+            stamps.clear()
+        time.sleep(2.0)
+        with lock:
+            window = list(stamps)
+        rate = (len(window) - 1) / (window[-1][0] - window[0][0])
+        assert 40 * 0.85 <= rate <= 40 * 1.15, rate
+        sim_rate = (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
+        assert sim_rate == pytest.approx(1.0, rel=0.15)  # real time
+
+        maps = bus.get(KEYS.map, MapData)
+        assert maps and maps[0].name == "plaza" and maps[0].free.shape == (240, 300)
+        clocks = bus.get(KEYS.sim_clock, Clock)  # latched: latest-value queryable
+        assert clocks and clocks[0].speed == 1.0
+
+        reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="reset", origin="Z"))
+        assert reply and not reply[0].ok and "unknown origin" in reply[0].message
+        reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="pause"))
+        assert reply and reply[0].ok and reply[0].state.phase == "paused"
+        reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="status"))
+        assert reply[0].state.phase == "paused" and reply[0].state.world == "plaza"
+        # A command while paused is taken; a NaN can't even be encoded on the wire, so send an absurd one.
+        bus.publish(KEYS.robot_cmd_vel, Twist(stamp=0.0, v=1e6, w=0.0))
+        reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="resume"))
+        assert reply[0].ok and reply[0].state.phase == "running"
+        assert math.isfinite(reply[0].state.elapsed)
+
+        reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="speed", speed=0.0))
+        assert reply[0].ok
+        with lock:
+            stamps.clear()
+        time.sleep(1.0)
+        with lock:
+            window = list(stamps)
+        lockstep_rate = (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
+        assert lockstep_rate > 2.0  # lockstep runs faster than real time
+    finally:
+        bus.close()
+    assert sim_process.poll() is None  # still running after everything above
+    sim_process.terminate()
+    _, stderr = sim_process.communicate(timeout=10)
+    assert "rejected" in stderr and "stopping" in stderr
