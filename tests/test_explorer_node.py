@@ -12,8 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from common import codec
 from common.bus import Bus
 from common.keys import Keys
+from common.map_source import map_to_message
 from common.maps import load_map
 from common.messages import (EpisodeState, ExplorationMap, Instruction, InstructionStatus, PeopleTracks, PersonTrack,
                              Pose2D, RewardField, Shape)
@@ -49,11 +51,12 @@ class Listener:
         return fresh[-1] if fresh else None
 
 
-def start_explorer(endpoint: str, state_dir: Path, log: Path) -> subprocess.Popen:
+def start_explorer(endpoint: str, state_dir: Path, log: Path, map_spec: str | None) -> subprocess.Popen:
     srs = [str(SRS)] if SRS.exists() else [sys.executable, "-m", "common.cli"]
+    map_args = ["--map", map_spec] if map_spec else []  # none: the explorer asks the srs/map queryable
     with open(log, "w") as stderr:  # the child keeps its own descriptor
         return subprocess.Popen(
-            [*srs, "explorer", "--map", "plaza", *bus_overrides(endpoint), "--set", "bus.use_sim_time=false",
+            [*srs, "explorer", *map_args, *bus_overrides(endpoint), "--set", "bus.use_sim_time=false",
              "--set", f'explorer.state_dir="{state_dir}"', "--log-level", "WARNING"],
             cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr)
 
@@ -68,7 +71,7 @@ def test_a_killed_explorer_restarts_with_exactly_its_map(bus_config, router_endp
     search = SearchGrid(load_map("plaza"), cell=0.5)
     bus = Bus(bus_config, "test", "explorer-test", KEYS)
     listener = Listener(bus)
-    explorer = start_explorer(router_endpoint, tmp_path, tmp_path / "first.log")
+    explorer = start_explorer(router_endpoint, tmp_path, tmp_path / "first.log", "plaza")
     try:
         assert wait_for(lambda: listener.last_map() is not None or explorer.poll() is not None, START_TIMEOUT), \
             "the explorer published no map"
@@ -104,7 +107,9 @@ def test_a_killed_explorer_restarts_with_exactly_its_map(bus_config, router_endp
         killed_at = time.time()
         stop(explorer)  # SIGKILL: no chance to save anything on the way out
 
-        explorer = start_explorer(router_endpoint, tmp_path, tmp_path / "second.log")
+        # The restart takes the map from the bus this time, as on a robot without map files: same grid, same state.
+        bus.serve(KEYS.map, lambda request: codec.encode(map_to_message(search.grid)))
+        explorer = start_explorer(router_endpoint, tmp_path, tmp_path / "second.log", None)
         assert wait_for(lambda: listener.last_map(since=killed_at) is not None or explorer.poll() is not None,
                         START_TIMEOUT), "the restarted explorer published no map"
         assert explorer.poll() is None, (tmp_path / "second.log").read_text()

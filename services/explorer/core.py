@@ -115,7 +115,8 @@ class ExplorerCore(Core):
                 out += self._release(kind, iid, "expired", "its time to live is over", now)
         out += self._after_change(now)
         # Half a tick early rather than a tick late: the heartbeat period must never exceed 1 / publish_hz.
-        if not out and _due(now, self._last_publish, 1.0 / self.params["publish_hz"] - 0.5 / self.tick_hz):
+        published = any(key == self.keys.explorer_map for key, _ in out)
+        if not published and _due(now, self._last_publish, 1.0 / self.params["publish_hz"] - 0.5 / self.tick_hz):
             if self._save_pending:
                 self._save()
             out += self._publication(now)
