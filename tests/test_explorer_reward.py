@@ -101,6 +101,14 @@ def test_incremental_update_undoes_exactly():
     reward.set_to_search(everything)  # a claim released: the cells come back
     np.testing.assert_array_equal(reward.seen_count, counts[0])
     np.testing.assert_array_equal(reward.neighbourhood_count, counts[1])
+    # A change too big for the incremental path (half the map) takes the full products, with the same result.
+    half = everything.copy()
+    half[: search.n_cells // 2] = False
+    full_before = reward.full_updates
+    reward.set_to_search(half)
+    assert reward.full_updates == full_before + 1
+    fresh = search_fields(search.obs(5.0), uniform_belief(half))
+    np.testing.assert_allclose(reward.fields().reward, fresh.reward, rtol=0, atol=1e-12)
 
 
 def tiny_corridor() -> SearchGrid:
