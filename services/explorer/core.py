@@ -68,8 +68,10 @@ class ExplorerCore(Core):
         # Ticks drive expiry and coalesced publications, so they run at the faster of the two rates.
         self.tick_hz = max(params["publish_hz"], params["max_publish_hz"])
         self.subscriptions = [
-            Subscription(keys.robot_pose, Pose2D, latest_only=True, fetch_latest=True),
-            Subscription(keys.tracker_people, PeopleTracks, latest_only=True),
+            # Every pose and every track message observes: skipping one would leave a gap in the swept area.
+            # Handling one is cheap (marks only; the reward is updated once per publication).
+            Subscription(keys.robot_pose, Pose2D, latest_only=False, fetch_latest=True),
+            Subscription(keys.tracker_people, PeopleTracks, latest_only=False),
             Subscription(keys.hmi_instructions, InstructionSet, latest_only=True, fetch_latest=True),
             Subscription(keys.hmi_instruction, Instruction, latest_only=False),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
