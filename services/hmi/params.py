@@ -36,8 +36,8 @@ HMI = declare("hmi", [
     Param("participant_clearance", 0.4, "m", (0.0, 2.0), "distance the participant keeps from walls"),
     Param("participant_cooperative", 0.5, "", (0.0, 1.0), "weight of staying away from the robot and its path "
           "(needs level >= 2 to see the path)"),
-    Param("participant_independent", 0.5, "", (0.0, 1.0), "weight of the participant's own information gain "
-          "against the travel time to get it"),
+    Param("participant_independent", 0.15, "", (0.0, 1.0), "stubbornness: a new target must score (1 + this) times "
+          "the current one before the participant changes its plan"),
     Param("participant_instruct_period", 15.0, "s", (1.0, 600.0), "the participant gives at most one instruction per period"),
     Param("participant_avoid_probability", 0.3, "", (0.0, 1.0), "chance an instruction is 'avoid my region' "
           "instead of 'I'm going to'"),

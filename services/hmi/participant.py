@@ -41,7 +41,7 @@ from services.hmi.instructions import InstructionLimits, InstructionManager
 from services.hmi.view import INSTRUCTION_LEVEL, View
 
 REPLAN_PERIOD = 1.0  # s: a person re-thinks their target about once a second
-TRAVEL_OFFSET = 2.0  # m (D0): a cell right here is not infinitely better than one two steps away
+TRAVEL_OFFSET = 3.0  # m (D0): a cell right here is not infinitely better than one a few steps away
 ARRIVAL_RADIUS = 0.4  # m: the target cell counts as reached
 LOOKAHEAD = 2.0  # m: steer at the furthest path point within this distance that is in line of sight
 SEGMENT_SAMPLE = 0.1  # m: spacing of the clearance checks along a shortcut

@@ -1,0 +1,312 @@
+// The HMI page: draws the server's View frames, sends the person's commands and instructions.
+// The server only ever sends what the communication level shows (services/hmi/view.py), so this
+// page hides nothing itself: a layer is drawn when its data is in the frame.
+"use strict";
+
+const COLOURS = { go_to: "#2e7d32", pass_through: "#1565c0", avoid: "#c62828", going_to: "#795548", been_here: "#6a1b9a" };
+const LABELS = { go_to: "Go to", pass_through: "Pass through", avoid: "Avoid", going_to: "I'm going to", been_here: "I've been here" };
+const CLICK_RADIUS = 1.5;   // m: a click without a drag places this radius
+const DRAG_THRESHOLD = 0.2; // m: less than this is a click
+const DEADZONE = 0.15;      // gamepad stick
+const ZERO_REPEATS = 3;     // a stop is sent a few times: one lost message must not leave the avatar walking
+
+const canvas = document.getElementById("map");
+const ctx = canvas.getContext("2d");
+const $ = (id) => document.getElementById(id);
+
+const state = {
+  ws: null, map: null, mapImage: null, cells: null, frame: null, config: { teleop_hz: 20, max_speed: 1.0 },
+  keys: new Set(), zerosLeft: 0, tool: null, drag: null, frames: 0, estop: false,
+};
+window.srs = state; // for tests and the curious: the last frame, the map, counters
+
+// --- geometry: map metres <-> canvas pixels (map y up, canvas y down) ---------------------------------
+function toCanvas(x, y) {
+  const m = state.map;
+  return [(x - m.origin[0]) / m.resolution * m.scale, (m.height_px - (y - m.origin[1]) / m.resolution) * m.scale];
+}
+function toWorld(px, py) {
+  const m = state.map;
+  return [px / m.scale * m.resolution + m.origin[0], (m.height_px - py / m.scale) * m.resolution + m.origin[1]];
+}
+function metres(r) { return r / state.map.resolution * state.map.scale; }
+
+function unpackBits(b64, n) {
+  const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+  const out = new Uint8Array(n);
+  for (let i = 0; i < n; i++) out[i] = (bytes[i >> 3] >> (7 - (i & 7))) & 1;
+  return out;
+}
+
+// --- the map and the cell layer -----------------------------------------------------------------------------
+function onMap(m) {
+  const fit = Math.min(900 / m.width_px, 700 / m.height_px);
+  m.scale = fit;
+  canvas.width = Math.round(m.width_px * fit);
+  canvas.height = Math.round(m.height_px * fit);
+  state.map = m;
+  const [ny, nx] = m.cells.shape;
+  const explorable = unpackBits(m.cells.explorable, ny * nx);
+  const flat = [];
+  explorable.forEach((v, i) => { if (v) flat.push(i); });
+  const layer = document.createElement("canvas");
+  layer.width = nx; layer.height = ny;
+  state.cells = { flat, nx, ny, layer, n: m.cells.n };
+  const image = new Image();
+  image.onload = () => { state.mapImage = image; canvas.dataset.loaded = "1"; draw(); };
+  image.src = "data:image/png;base64," + m.png;
+  const origin = $("origin");
+  origin.innerHTML = "";
+  for (const name of Object.keys(m.origins).sort()) origin.add(new Option(name, name));
+}
+
+function paintCells(b64, rgba) {
+  const c = state.cells;
+  const bits = unpackBits(b64, c.n);
+  const lctx = c.layer.getContext("2d");
+  const img = lctx.createImageData(c.nx, c.ny);
+  for (let i = 0; i < c.n; i++) {
+    if (!bits[i]) continue;
+    const f = c.flat[i], ix = f % c.nx, iy = Math.floor(f / c.nx);
+    const o = ((c.ny - 1 - iy) * c.nx + ix) * 4; // image row 0 is the top, cell row 0 the lowest y
+    img.data[o] = rgba[0]; img.data[o + 1] = rgba[1]; img.data[o + 2] = rgba[2]; img.data[o + 3] = rgba[3];
+  }
+  lctx.putImageData(img, 0, 0);
+  const m = state.map, cell = m.cells.cell;
+  const [left, top] = toCanvas(m.cells.origin[0] - cell / 2, m.cells.origin[1] - cell / 2 + c.ny * cell);
+  ctx.imageSmoothingEnabled = false;
+  ctx.drawImage(c.layer, left, top, metres(c.nx * cell), metres(c.ny * cell));
+}
+
+function drawShape(shape, colour, label) {
+  ctx.save();
+  ctx.strokeStyle = colour; ctx.fillStyle = colour; ctx.lineWidth = 2;
+  ctx.beginPath();
+  let cx, cy;
+  if (shape.kind === "circle") {
+    [cx, cy] = toCanvas(shape.x, shape.y);
+    ctx.arc(cx, cy, metres(shape.r), 0, 2 * Math.PI);
+  } else {
+    shape.points.forEach(([x, y], i) => { const [px, py] = toCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
+    ctx.closePath();
+    [cx, cy] = toCanvas(shape.points[0][0], shape.points[0][1]);
+  }
+  ctx.globalAlpha = 0.25; ctx.fill(); ctx.globalAlpha = 1; ctx.stroke();
+  if (label) { ctx.font = "bold 12px sans-serif"; ctx.fillText(label, cx + 4, cy - 4); }
+  ctx.restore();
+}
+
+function draw() {
+  if (!state.map || !state.mapImage) return;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  ctx.drawImage(state.mapImage, 0, 0, canvas.width, canvas.height);
+  const f = state.frame;
+  if (f) {
+    if (f.explored) paintCells(f.explored, [255, 213, 79, 170]);
+    if (f.robot_explored) paintCells(f.robot_explored, [33, 150, 243, 110]);
+    for (const ins of f.instructions || []) if (ins.active) drawShape(ins.shape, COLOURS[ins.kind], LABELS[ins.kind]);
+    if (f.path && f.path.length > 1) {
+      ctx.save(); ctx.strokeStyle = "#00bcd4"; ctx.lineWidth = 3; ctx.setLineDash([8, 5]); ctx.beginPath();
+      f.path.forEach(([x, y], i) => { const [px, py] = toCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
+      ctx.stroke(); ctx.restore();
+    }
+    if (f.robot) drawAgent(f.robot, "#212121", 0.3);
+    if (f.person) {
+      const [px, py] = toCanvas(f.person.x, f.person.y);
+      ctx.save(); ctx.strokeStyle = "#ff9800"; ctx.lineWidth = 2; ctx.setLineDash([4, 4]);
+      ctx.beginPath(); ctx.arc(px, py, metres(f.detection_radius), 0, 2 * Math.PI); ctx.stroke(); ctx.restore();
+      drawAgent(f.person, "#ff9800", 0.25);
+    }
+  }
+  if (state.drag) drawShape({ kind: "circle", x: state.drag.x, y: state.drag.y, r: state.drag.r }, COLOURS[state.tool]);
+}
+
+function drawAgent(a, colour, radius) {
+  const [px, py] = toCanvas(a.x, a.y);
+  const r = Math.max(metres(radius), 5);
+  ctx.save(); ctx.fillStyle = colour; ctx.strokeStyle = "#fff"; ctx.lineWidth = 2;
+  ctx.beginPath(); ctx.arc(px, py, r, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+  ctx.beginPath(); ctx.moveTo(px, py); ctx.lineTo(px + 2 * r * Math.cos(a.theta), py - 2 * r * Math.sin(a.theta)); ctx.stroke();
+  ctx.restore();
+}
+
+// --- frames -> the panels ---------------------------------------------------------------------------------
+function onView(f) {
+  state.frame = f; state.frames++;
+  $("level").textContent = f.level;
+  $("progress").textContent = (100 * f.progress).toFixed(1) + " %";
+  $("robot-progress-box").hidden = f.robot_progress === undefined;
+  if (f.robot_progress !== undefined) $("robot-progress").textContent = (100 * f.robot_progress).toFixed(1) + " %";
+  document.querySelectorAll("#legend .l2").forEach((li) => { li.hidden = f.level < 2; });
+  $("tools").hidden = !(f.tools && f.tools.length);
+  const e = f.episode;
+  $("elapsed").textContent = e ? e.elapsed.toFixed(1) + " s" : "–";
+  $("phase").textContent = e ? e.phase : "no simulator";
+  const banner = $("banner");
+  if (e && e.found) {
+    const who = e.found_by === "human" ? "you" : e.found_by === "robot" ? "the robot" : "someone";
+    banner.textContent = `Object found by ${who}` + (e.found_time !== null ? ` after ${e.found_time.toFixed(1)} s` : "");
+    banner.hidden = false;
+  } else if (e && e.phase === "finished") {
+    banner.textContent = "Episode finished"; banner.hidden = false;
+  } else banner.hidden = true;
+  renderInstructions(f.instructions || []);
+  draw();
+}
+
+function renderInstructions(list) {
+  const ul = $("instructions");
+  ul.innerHTML = "";
+  for (const ins of list) {
+    const li = document.createElement("li");
+    li.className = ins.active ? "active" : "inactive";
+    li.dataset.id = ins.id; li.dataset.kind = ins.kind;
+    const answers = Object.entries(ins.statuses).map(([who, s]) => `${who}: ${s.state}${s.reason ? " (" + s.reason + ")" : ""}`);
+    const text = document.createElement("span");
+    text.innerHTML = `<span class="kind" style="color:${COLOURS[ins.kind]}">${LABELS[ins.kind]}</span> `;
+    text.append(answers.length ? answers.join(", ") : "waiting for the robot…");
+    li.append(text);
+    if (ins.active) {
+      const b = document.createElement("button");
+      b.textContent = "cancel"; b.className = "cancel";
+      b.onclick = () => send({ type: "cancel", id: ins.id });
+      li.append(b);
+    }
+    ul.append(li);
+  }
+}
+
+// --- the socket --------------------------------------------------------------------------------------------
+function send(obj) { if (state.ws && state.ws.readyState === WebSocket.OPEN) state.ws.send(JSON.stringify(obj)); }
+
+function connect() {
+  const ws = new WebSocket(`ws://${location.host}/ws`);
+  state.ws = ws;
+  ws.onopen = () => { $("connection").textContent = "connected"; $("connection").className = "good"; };
+  ws.onclose = () => {
+    $("connection").textContent = "disconnected — retrying"; $("connection").className = "bad";
+    setTimeout(connect, 1000);
+  };
+  ws.onmessage = (event) => {
+    const msg = JSON.parse(event.data);
+    if (msg.type === "map") onMap(msg);
+    else if (msg.type === "config") onConfig(msg);
+    else if (msg.type === "view") onView(msg);
+    else if (msg.type === "result") onResult(msg);
+    else if (msg.type === "control") $("control-message").textContent = (msg.ok ? "" : "refused: ") + msg.message;
+  };
+}
+
+function onConfig(c) {
+  state.config = c;
+  applyRate();
+  const setup = $("setup");
+  setup.innerHTML = "";
+  for (const s of c.setups) setup.add(new Option(s, s));
+  setup.value = "collab_l3";
+}
+
+function onResult(r) {
+  $("error").textContent = r.ok ? "" : r.error;
+  if (r.request === "estop" && r.ok) {
+    state.estop = r.latched;
+    $("estop").classList.toggle("latched", r.latched);
+    $("estop").textContent = r.latched ? "E-STOP LATCHED" : "EMERGENCY STOP";
+  }
+}
+
+// --- teleoperation: keyboard and gamepad -> HumanCommand{vx, vy} (map frame) ----------------------------------
+const KEY_DIRECTIONS = {
+  KeyW: [0, 1], ArrowUp: [0, 1], KeyS: [0, -1], ArrowDown: [0, -1],
+  KeyA: [-1, 0], ArrowLeft: [-1, 0], KeyD: [1, 0], ArrowRight: [1, 0],
+};
+
+function command() {
+  let vx = 0, vy = 0;
+  for (const k of state.keys) { vx += KEY_DIRECTIONS[k][0]; vy += KEY_DIRECTIONS[k][1]; }
+  let norm = Math.hypot(vx, vy);
+  if (norm > 0) return [vx / norm * state.config.max_speed, vy / norm * state.config.max_speed];
+  const pads = navigator.getGamepads ? navigator.getGamepads() : [];
+  for (const pad of pads) {
+    if (!pad || pad.axes.length < 2) continue;
+    const sx = pad.axes[0], sy = -pad.axes[1]; // the stick's y grows downwards
+    norm = Math.hypot(sx, sy);
+    if (norm > DEADZONE) {
+      const scale = Math.min(norm, 1) * state.config.max_speed / norm;
+      return [sx * scale, sy * scale];
+    }
+  }
+  return [0, 0];
+}
+
+function teleopTick() {
+  const [vx, vy] = document.hasFocus() ? command() : [0, 0];
+  if (vx || vy) { send({ type: "cmd", vx, vy }); state.zerosLeft = ZERO_REPEATS; }
+  else if (state.zerosLeft > 0) { send({ type: "cmd", vx: 0, vy: 0 }); state.zerosLeft--; }
+}
+
+function stopNow() { state.keys.clear(); send({ type: "cmd", vx: 0, vy: 0 }); state.zerosLeft = ZERO_REPEATS; }
+
+window.addEventListener("keydown", (e) => {
+  if (!(e.code in KEY_DIRECTIONS) || ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName)) return;
+  e.preventDefault();
+  state.keys.add(e.code);
+});
+window.addEventListener("keyup", (e) => {
+  if (!(e.code in KEY_DIRECTIONS)) return;
+  state.keys.delete(e.code);
+  if (!state.keys.size) stopNow();
+});
+window.addEventListener("blur", stopNow);
+document.addEventListener("visibilitychange", () => { if (document.hidden) stopNow(); });
+window.addEventListener("pagehide", stopNow);
+
+// --- instruction tools: click to place, drag to set the radius ----------------------------------------------------
+document.querySelectorAll(".tool").forEach((b) => {
+  b.onclick = () => {
+    state.tool = state.tool === b.dataset.kind ? null : b.dataset.kind;
+    document.querySelectorAll(".tool").forEach((o) => o.classList.toggle("selected", o.dataset.kind === state.tool));
+  };
+});
+
+function eventWorld(e) {
+  const rect = canvas.getBoundingClientRect();
+  return toWorld((e.clientX - rect.left) * canvas.width / rect.width, (e.clientY - rect.top) * canvas.height / rect.height);
+}
+canvas.addEventListener("mousedown", (e) => {
+  canvas.focus();
+  if (!state.tool || !state.map) return;
+  const [x, y] = eventWorld(e);
+  state.drag = { x, y, r: 0 };
+});
+canvas.addEventListener("mousemove", (e) => {
+  if (!state.drag) return;
+  const [x, y] = eventWorld(e);
+  state.drag.r = Math.hypot(x - state.drag.x, y - state.drag.y);
+  draw();
+});
+canvas.addEventListener("mouseup", () => {
+  if (!state.drag) return;
+  const d = state.drag;
+  state.drag = null;
+  const r = d.r < DRAG_THRESHOLD ? CLICK_RADIUS : d.r;
+  send({ type: "place", kind: state.tool, shape: { kind: "circle", x: d.x, y: d.y, r } });
+  draw();
+});
+
+// --- episode control and safety -----------------------------------------------------------------------------------
+$("start").onclick = () => send({ type: "control", op: "reset", setup: $("setup").value, origin: $("origin").value,
+  seed: parseInt($("seed").value || "0", 10), mode: $("mode").value });
+$("pause").onclick = () => send({ type: "control", op: "pause" });
+$("resume").onclick = () => send({ type: "control", op: "resume" });
+$("estop").onclick = () => send({ type: "estop", latched: true });
+$("release").onclick = () => send({ type: "estop", latched: false });
+
+// The command goes out at the server's teleop rate (>= 10 Hz) while the person moves.
+let teleopTimer = null;
+function applyRate() {
+  if (teleopTimer) clearInterval(teleopTimer);
+  teleopTimer = setInterval(teleopTick, 1000 / state.config.teleop_hz);
+}
+applyRate();
+connect();
