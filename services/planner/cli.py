@@ -150,6 +150,5 @@ def register(subparsers) -> None:
                                           "planner.replan_hz, follows the path with cmd_vel at planner.control_hz, "
                                           "answers planner instructions, honours the e-stop.")
     p.add_argument("--map", help="map to use (default: fetch it from the bus's map queryable)")
-    p.add_argument("--use-sim-time", action="store_true", help="run on the simulator's clock (srs/sim/clock)")
     add_config_options(p)
     p.set_defaults(func=_cmd_planner)

@@ -207,12 +207,18 @@ class SRRTStar:
         return cost + values.final
 
     def select(self, tree: Tree, values: SelectionValues, robot_xy, previous_target=None) -> Selection | None:
-        """eval_rrt: the node of the robot's tree minimising C_sel, with hysteresis on the target."""
+        """eval_rrt: the node of the robot's tree minimising C_sel, with hysteresis on the target.
+
+        Ends within ``selection_min_distance`` of the robot are skipped, and so are ends no better
+        than staying put (C_sel of the root): with nothing to gain there is no plan (None).
+        """
         costs = self.selection_costs(tree, values)
         pts = tree.points
         robot = np.asarray(robot_xy, dtype=float)
         selectable = (tree.label[: tree.n] == 0) & np.isfinite(costs)
         selectable &= np.linalg.norm(pts - robot, axis=1) >= self.p["selection_min_distance"]
+        # Staying costs C_sel(robot's root): a path is only worth driving if its end beats that.
+        selectable &= costs < costs[0]
         if not selectable.any():
             return None
         masked = np.where(selectable, costs, np.inf)

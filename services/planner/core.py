@@ -1,0 +1,386 @@
+"""The planner core: owns the social reward sources, replans S-RRT*, follows the plan safely.
+
+Pure (no bus, no wall clock, no threads; DESIGN.md §3). Inputs: pose, scan, odometry, people
+tracks, the explorer's reward field, the HMI's instructions (the latest set and single events),
+the e-stop and the episode state. At the control rate (its tick) it
+
+1. drops expired instructions, completes a go-to the robot has stayed inside for ``go_to_dwell``
+   and a pass-through its driven trajectory has entered (each answered on its status key);
+2. replans when ``1 / replan_hz`` has passed or the source set changed: roots = the robot and
+   every go-to place (DESIGN.md §2.3 reading), C_gen to grow, C_sel with hysteresis to select;
+3. publishes cmd_vel: zero while the e-stop is latched (only ``EStop(latched=False)`` clears it),
+   while the pose or scan is older than ``stale_limit``, while the laser shows an obstacle within
+   ``safety_distance`` of the front, when there is no valid plan, or when the episode is not
+   running; otherwise pure pursuit (`services.planner.follower`).
+
+A scan with an obstacle ahead and an e-stop answer at once (``on_message``), not at the next tick.
+The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); without one
+(lockstep runs) only the node budget counts and ``plan_time_s`` is 0::
+
+    core = PlannerCore(grid, search, keys, cfg["planner"])
+    runner = LocalRunner([sim, explorer, core]); runner.run(until=60.0, dt=0.025)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from common.keys import Keys
+from common.maps import OccupancyGrid
+from common.messages import (PLANNER_INSTRUCTIONS, EpisodeState, EStop, Instruction, InstructionSet, InstructionStatus,
+                             LaserScan, Odometry, Path, PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Twist)
+from common.runtime.core import Core, Output, Subscription
+from services.planner import social
+from services.planner.follower import Follower, free_distance_ahead
+from services.planner.sources import SourceBook
+from services.planner.srrt import SRRTStar, plan_and_select
+
+log = logging.getLogger("srs.planner")
+
+CONSUMER = "planner"
+MIN_POLYGON_POINTS = 3
+
+
+@dataclass
+class Owned:
+    """An instruction the planner accepted, and the source it became."""
+
+    instruction: Instruction
+    sid: str
+    inside_since: float = math.nan  # go_to: when the robot entered the place
+
+
+class PlannerCore(Core):
+    name = "planner"
+
+    def __init__(self, grid: OccupancyGrid, search, keys: Keys, params: dict[str, Any],
+                 timer: Callable[[], float] | None = None):
+        self.grid = grid
+        self.search = search
+        self.keys = keys
+        self.p = dict(params)
+        self.timer = timer
+        self.tick_hz = float(params["control_hz"])
+        self.planner = SRRTStar(grid, self.p)
+        self.follower = Follower(self.p)
+        self.book = SourceBook()
+        self.book.put(social.obstacle_source(grid, self.p))
+        self.subscriptions = [
+            Subscription(keys.robot_pose, Pose2D, latest_only=True, fetch_latest=True),
+            Subscription(keys.robot_scan, LaserScan, latest_only=True),
+            Subscription(keys.robot_odom, Odometry, latest_only=True),
+            Subscription(keys.tracker_people, PeopleTracks, latest_only=True),
+            Subscription(keys.explorer_reward, RewardField, latest_only=True, fetch_latest=True),
+            Subscription(keys.hmi_instructions, InstructionSet, latest_only=True, fetch_latest=True),
+            Subscription(keys.hmi_instruction, Instruction, latest_only=False),
+            Subscription(keys.planner_estop, EStop, latest_only=True, fetch_latest=True),
+            Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
+        ]
+        self.pose: Pose2D | None = None
+        self.scan: LaserScan | None = None
+        self.gap = math.inf
+        self.people: list[tuple[float, float]] = []
+        self.estop: EStop | None = None
+        self.episode: EpisodeState | None = None
+        self.owned: dict[str, Owned] = {}
+        self.finished: set[str] = set()  # answered for good (refused, completed, expired, cancelled)
+        self.path: np.ndarray | None = None
+        self.target: np.ndarray | None = None
+        self.goal_kind = ""
+        self.last_plan = -math.inf
+        self.planned_version = -1
+        self.plans = 0
+        self.last_cmd_time = -math.inf
+        self.last_status = "starting"
+        self.counters: Counter = Counter()
+
+    def warm_up(self) -> None:
+        """Load the compiled kernels and build the static obstacle layer before the first real plan."""
+        if self.planner.sample_pool.size:
+            start = self.planner.sample(np.random.default_rng(0), 1)[0]
+            plan_and_select(self.planner, self.book, [start], start, 0.0, nodes=20, seed=0)
+
+    # ----- inputs -----------------------------------------------------------------------------------
+    def on_message(self, key: str, msg: Any, now: float) -> Output:
+        handler = self._handlers().get(key)
+        if handler is None:
+            return []
+        return handler(msg, now)
+
+    def _handlers(self) -> dict[str, Callable[[Any, float], Output]]:
+        k = self.keys
+        return {k.robot_pose: self._on_pose, k.robot_scan: self._on_scan, k.robot_odom: self._on_odom,
+                k.tracker_people: self._on_people, k.explorer_reward: self._on_reward,
+                k.hmi_instructions: self._on_instruction_set, k.hmi_instruction: self._on_instruction,
+                k.planner_estop: self._on_estop, k.episode_state: self._on_episode}
+
+    def _bad(self, what: str, why: str) -> Output:
+        self.counters[f"bad_{what}"] += 1
+        log.warning("planner: rejected %s: %s", what, why)
+        return []
+
+    def _on_pose(self, msg: Pose2D, now: float) -> Output:
+        if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.theta, msg.stamp)):
+            return self._bad("pose", "non-finite pose")
+        self.pose = msg
+        self.counters["poses"] += 1
+        return []
+
+    def _on_scan(self, msg: LaserScan, now: float) -> Output:
+        why = msg.consistency_error()
+        if why:
+            return self._bad("scan", why)
+        self.scan = msg
+        self.gap = free_distance_ahead(msg, self.p["robot_radius"])
+        self.counters["scans"] += 1
+        if self.gap <= self.p["safety_distance"] and self.follower.v > 0.0:
+            # Do not wait for the next tick: stop now.
+            return self._publish_stop(now, "stopped: obstacle ahead")
+        return []
+
+    def _on_odom(self, msg: Odometry, now: float) -> Output:
+        self.counters["odom"] += 1
+        return []
+
+    def _on_people(self, msg: PeopleTracks, now: float) -> Output:
+        good = [t for t in msg.tracks if math.isfinite(t.x) and math.isfinite(t.y)]
+        if len(good) != len(msg.tracks):
+            self._bad("tracks", "non-finite track position")
+        msg.tracks = good
+        self.people = [(t.x, t.y) for t in good]
+        self.book.update_tracks(msg, lambda tid: social.person_source(tid, self.p))
+        return []
+
+    def _on_reward(self, msg: RewardField, now: float) -> Output:
+        if msg.grid_hash != self.search.hash:
+            return self._bad("reward", f"grid hash {msg.grid_hash[:12]} is not this map's search grid {self.search.hash[:12]}")
+        if msg.reward.shape != (self.search.n_cells,) or not np.all(np.isfinite(msg.reward)):
+            return self._bad("reward", f"{msg.reward.shape} values, expected {self.search.n_cells} finite ones")
+        image = self.search.to_image(msg.reward, fill=0.0)
+        source = self.book.get(social.REWARD_SID)
+        if source is None:
+            self.book.put(social.reward_source(image, self.search.origin, self.search.cell, self.p, self.grid.bounds))
+        else:
+            # R changes with every observation; it is evaluated at each plan, no need to force one.
+            source.model.set_field(image, self.search.origin, self.search.cell)
+        self.counters["rewards"] += 1
+        return []
+
+    def _on_estop(self, msg: EStop, now: float) -> Output:
+        self.estop = msg
+        if msg.latched:
+            log.warning("planner: e-stop latched by %s (%s)", msg.source or "?", msg.reason or "no reason")
+            return self._publish_stop(now, "stopped: e-stop")
+        log.info("planner: e-stop released by %s", msg.source or "?")
+        return []
+
+    def _on_episode(self, msg: EpisodeState, now: float) -> Output:
+        if self.episode is not None and msg.episode_id != self.episode.episode_id:
+            self.path = self.target = None
+            self.follower.reset()
+            self.last_plan = -math.inf
+        self.episode = msg
+        return []
+
+    # ----- instructions ---------------------------------------------------------------------------
+    def _status(self, iid: str, state: str, now: float, reason: str = "") -> Output:
+        if state != "accepted":
+            self.finished.add(iid)
+        return [(self.keys.instruction_status_for(iid),
+                 InstructionStatus(stamp=now, instruction_id=iid, consumer=CONSUMER, state=state, reason=reason))]
+
+    def _place_error(self, instr: Instruction) -> str:
+        shape = instr.shape
+        if shape.kind == "circle":
+            if not (math.isfinite(shape.x) and math.isfinite(shape.y) and math.isfinite(shape.r) and shape.r >= 0):
+                return "circle needs finite x, y and r >= 0"
+        elif len(shape.points) < MIN_POLYGON_POINTS or not np.all(np.isfinite(shape.points)):
+            return f"polygon needs at least {MIN_POLYGON_POINTS} finite points"
+        centre = np.array(shape.centroid())
+        if not bool(self.grid.in_bounds(centre)):
+            return "the place is outside the map"
+        if instr.kind in social.TREE_ORIGIN_KINDS and self._reachable_point(instr) is None:
+            return "no free space the robot fits in inside the place"
+        return ""
+
+    def _reachable_point(self, instr: Instruction) -> np.ndarray | None:
+        """Where a go-to's tree grows from: its centre, or the place's pixel with the most clearance."""
+        shape = instr.shape
+        centre = np.array(shape.centroid())
+        if self.grid.clearance_at(centre) >= self.planner.r_safe:
+            return centre
+        x0, y0, x1, y1 = (shape.x - shape.r, shape.y - shape.r, shape.x + shape.r, shape.y + shape.r) if shape.kind == "circle" \
+            else (*shape.points.min(axis=0), *shape.points.max(axis=0))
+        xs = np.arange(x0, x1 + 1e-9, self.grid.resolution)
+        ys = np.arange(y0, y1 + 1e-9, self.grid.resolution)
+        if xs.size == 0 or ys.size == 0:
+            return None
+        pts = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+        pts = pts[shape.contains(pts)]
+        if pts.size == 0:
+            return None
+        clear = self.grid.clearance_at(pts)
+        best = int(np.argmax(clear))
+        return pts[best] if clear[best] >= self.planner.r_safe else None
+
+    def _add(self, instr: Instruction, now: float) -> Output:
+        if instr.kind not in PLANNER_INSTRUCTIONS:
+            return []  # the explorer's
+        if instr.id in self.owned or instr.id in self.finished:
+            return []
+        try:
+            self.keys.instruction_status_for(instr.id)
+        except ValueError as exc:
+            return self._bad("instruction", str(exc))
+        if instr.expired(now):
+            return self._status(instr.id, "expired", now)
+        why = self._place_error(instr)
+        if why:
+            return self._status(instr.id, "refused", now, why)
+        source = social.INSTRUCTION_SOURCES[instr.kind](instr, self.p)
+        self.book.put(source)
+        self.owned[instr.id] = Owned(instr, source.sid)
+        log.info("planner: accepted %s %s", instr.kind, instr.id)
+        return self._status(instr.id, "accepted", now)
+
+    def _drop(self, iid: str, state: str, now: float, reason: str = "") -> Output:
+        owned = self.owned.pop(iid, None)
+        if owned is None:
+            return []
+        self.book.remove(owned.sid)
+        return self._status(iid, state, now, reason)
+
+    def _on_instruction(self, msg: Instruction, now: float) -> Output:
+        if msg.op == "cancel":
+            return self._drop(msg.id, "cancelled", now)
+        return self._add(msg, now)
+
+    def _on_instruction_set(self, msg: InstructionSet, now: float) -> Output:
+        out: Output = []
+        active = {i.id for i in msg.instructions}
+        for instr in msg.instructions:
+            out += self._add(instr, now)
+        # The HMI's set is authoritative: what left it was cancelled there.
+        for iid in [iid for iid in self.owned if iid not in active]:
+            out += self._drop(iid, "cancelled", now)
+        return out
+
+    def _instruction_upkeep(self, now: float) -> Output:
+        out: Output = []
+        for iid, owned in list(self.owned.items()):
+            instr = owned.instruction
+            if instr.expired(now):
+                out += self._drop(iid, "expired", now)
+                continue
+            if self.pose is None:
+                continue
+            inside = bool(instr.shape.contains(np.array([self.pose.x, self.pose.y])))
+            if instr.kind == "pass_through" and inside:
+                out += self._drop(iid, "completed", now, "the robot passed through")
+            elif instr.kind == "go_to":
+                if not inside:
+                    owned.inside_since = math.nan
+                elif math.isnan(owned.inside_since):
+                    owned.inside_since = now
+                elif now - owned.inside_since >= self.p["go_to_dwell"]:
+                    out += self._drop(iid, "completed", now, "the robot reached the place")
+        return out
+
+    # ----- planning and control -------------------------------------------------------------------
+    def _episode_running(self) -> bool:
+        return self.episode is None or self.episode.phase == "running"
+
+    def _roots(self) -> list:
+        roots = [(self.pose.x, self.pose.y)]
+        for owned in self.owned.values():
+            if owned.instruction.kind in social.TREE_ORIGIN_KINDS:
+                point = self._reachable_point(owned.instruction)
+                if point is not None:
+                    roots.append(tuple(point))
+        return roots
+
+    def _replan(self, now: float) -> Output:
+        self.book.prune(now)
+        seed = self.p["seed"] + self.plans
+        self.plans += 1
+        robot = (self.pose.x, self.pose.y)
+        result = plan_and_select(self.planner, self.book, self._roots(), robot, now, nodes=self.p["nodes"], seed=seed,
+                                 previous_target=self.target, timer=self.timer,
+                                 time_budget=self.p["time_budget"] if self.timer is not None else None)
+        self.last_plan = now
+        self.planned_version = self.book.version
+        sel = result.selection
+        if sel is None:
+            self.path = self.target = None
+            self.goal_kind = ""
+            path_msg = Path(stamp=now, points=np.zeros((0, 2)), valid=False)
+            best = math.inf
+        else:
+            self.path = sel.path
+            self.target = sel.path[-1]
+            self.goal_kind = self._goal_kind(self.target)
+            path_msg = Path(stamp=now, points=sel.path, cost=sel.cost, length_m=sel.length_m, goal_kind=self.goal_kind)
+            best = sel.cost
+        nodes, parents = result.tree.decimated(self.p["tree_view_nodes"])
+        self.counters["plans"] += 1
+        stats = PlannerStats(stamp=now, nodes=int(result.tree.n), plan_time_s=float(result.time_s), best_cost=float(best),
+                             status="ok" if sel is not None else "no_plan", estop=self._estopped())
+        return [(self.keys.planner_path, path_msg), (self.keys.planner_tree, PlannerTree(stamp=now, nodes=nodes, parents=parents)),
+                (self.keys.planner_sources, self.book.to_message(now)), (self.keys.planner_stats, stats)]
+
+    def _goal_kind(self, point: np.ndarray) -> str:
+        for owned in self.owned.values():
+            if owned.instruction.kind == "go_to" and owned.instruction.shape.contains(point):
+                return "go_to"
+        return "search" if social.REWARD_SID in self.book else "explore"
+
+    def _estopped(self) -> bool:
+        return self.estop is not None and self.estop.latched
+
+    def stop_reason(self, now: float) -> str:
+        """Why the robot must stand still now ('' if it may move)."""
+        if self._estopped():
+            return "stopped: e-stop"
+        if self.pose is None or now - self.pose.stamp > self.p["stale_limit"]:
+            return "stopped: stale pose"
+        if self.scan is None or now - self.scan.stamp > self.p["stale_limit"]:
+            return "stopped: stale scan"
+        if not self._episode_running():
+            return f"stopped: episode {self.episode.phase}"
+        if self.path is None:
+            return "stopped: no plan"
+        if self.gap <= self.p["safety_distance"]:
+            return "stopped: obstacle ahead"
+        return ""
+
+    def _publish_stop(self, now: float, why: str) -> Output:
+        self.follower.stop()
+        self.last_status = why
+        self.counters["stops"] += 1
+        self.last_cmd_time = now
+        return [(self.keys.robot_cmd_vel, Twist(stamp=now, v=0.0, w=0.0))]
+
+    def tick(self, now: float) -> Output:
+        out = self._instruction_upkeep(now)
+        fresh_pose = self.pose is not None and now - self.pose.stamp <= self.p["stale_limit"]
+        due = now - self.last_plan >= 1.0 / self.p["replan_hz"] - 1e-9 or self.book.version != self.planned_version
+        if fresh_pose and self._episode_running() and due:
+            out += self._replan(now)
+        why = self.stop_reason(now)
+        dt = min(max(now - self.last_cmd_time, 0.0), 1.0 / self.tick_hz) if math.isfinite(self.last_cmd_time) else 1.0 / self.tick_hz
+        if why:
+            return out + self._publish_stop(now, why)
+        (v, w), self.last_status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), self.path, self.gap,
+                                                         self.people, dt)
+        self.last_cmd_time = now
+        return out + [(self.keys.robot_cmd_vel, Twist(stamp=now, v=v, w=w))]
+
+    def stats(self) -> dict[str, Any]:
+        return {"status": self.last_status, "plans": self.plans, "sources": len(self.book), "owned": len(self.owned),
+                **dict(self.counters)}

@@ -1,0 +1,235 @@
+"""The planner core stepped in-process: safety stops, instruction life cycle, inputs it rejects."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.keys import Keys
+from common.map_source import search_grid_for
+from common.maps import load_map
+from common.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, PeopleTracks, PersonTrack, Pose2D,
+                             RewardField, Shape)
+from common.runtime import LocalRunner
+import common.params  # noqa: F401
+import services.planner.params  # noqa: F401
+from services.planner.core import PlannerCore
+from services.planner.follower import Follower, free_distance_ahead
+
+CFG = load_config(None, [])
+KEYS = Keys()
+START = (6.0, 1.5, 0.0)  # the plaza's south strip, facing east along it
+DT = 0.05
+
+
+def scan(stamp, obstacle_at=None, beams=361):
+    ranges = np.full(beams, np.inf, dtype=np.float32)
+    if obstacle_at is not None:
+        ranges[beams // 2 - 3: beams // 2 + 4] = obstacle_at  # straight ahead
+    return LaserScan(stamp=stamp, angle_min=-math.pi, angle_max=math.pi, angle_increment=2 * math.pi / (beams - 1),
+                     range_min=0.05, range_max=30.0, ranges=ranges)
+
+
+class Rig:
+    """A planner core in a LocalRunner, fed a fixed pose and scans as a simulator would."""
+
+    def __init__(self, params=None):
+        grid = load_map("plaza")
+        self.search = search_grid_for(grid, CFG["search"])
+        self.core = PlannerCore(grid, self.search, KEYS, dict(CFG["planner"], **(params or {})))
+        self.runner = LocalRunner([self.core])
+        self.pose = START
+        self.obstacle = None
+        self.feed = True
+        self.cmds = []
+        self.statuses = []
+        self.runner.taps.append(self._tap)
+
+    def _tap(self, key, msg, now):
+        if key == KEYS.robot_cmd_vel:
+            self.cmds.append((now, msg.v, msg.w))
+        elif key.startswith(KEYS.instruction_status[:-1]):
+            self.statuses.append((msg.instruction_id, msg.state, msg.reason))
+
+    def run(self, seconds):
+        for _ in range(int(round(seconds / DT))):
+            now = self.runner.now + DT
+            if self.feed:
+                self.runner.publish(KEYS.robot_pose, Pose2D(stamp=now, x=self.pose[0], y=self.pose[1], theta=self.pose[2]))
+                self.runner.publish(KEYS.robot_scan, scan(now, self.obstacle))
+            self.runner.step(now)
+
+    def instruct(self, kind, x, y, r, iid, ttl=0.0):
+        self.runner.publish(KEYS.hmi_instruction, Instruction(iid, "h1", kind, "add", Shape("circle", x=x, y=y, r=r),
+                                                              ttl_s=ttl, stamp=self.runner.now))
+
+    @property
+    def v(self):
+        return self.cmds[-1][1]
+
+    def states(self, iid):
+        return [state for i, state, _ in self.statuses if i == iid]
+
+
+@pytest.fixture
+def moving():
+    """A rig whose robot is driving east towards a go-to 8 m ahead."""
+    rig = Rig()
+    rig.instruct("go_to", 14.0, 1.5, 0.5, "g1")
+    rig.run(1.5)
+    assert rig.states("g1") == ["accepted"] and rig.v > 0.3
+    return rig
+
+
+def test_drives_towards_a_go_to_within_the_limits(moving):
+    path = moving.runner.latest[KEYS.planner_path]
+    assert path.valid and path.goal_kind == "go_to" and np.linalg.norm(path.points[-1] - (14.0, 1.5)) <= 0.5
+    vs = np.array([v for _, v, _ in moving.cmds])
+    ws = np.array([w for _, _, w in moving.cmds])
+    assert vs.max() <= CFG["planner"]["max_v"] + 1e-9 and np.abs(ws).max() <= CFG["planner"]["max_w"] + 1e-9
+    assert np.all(np.diff(vs) <= CFG["planner"]["max_accel"] / CFG["planner"]["control_hz"] + 1e-9)  # smooth start
+    stats = moving.runner.latest[KEYS.planner_stats]
+    assert stats.status == "ok" and stats.nodes == CFG["planner"]["nodes"]
+    times = [t for t, _, _ in moving.cmds]
+    assert np.median(np.diff(times)) <= 1.0 / CFG["planner"]["control_hz"] + 1e-9
+    assert {s.sid.split("-")[0] for s in moving.runner.latest[KEYS.planner_sources].sources} == {"obstacles", "go_to"}
+
+
+def test_stops_at_once_for_an_obstacle_in_front(moving):
+    moving.obstacle = 0.3 + 0.1  # 0.1 m from the front
+    now = moving.runner.now + DT
+    moving.runner.publish(KEYS.robot_scan, scan(now, moving.obstacle))
+    moving.runner.step(now)
+    assert moving.cmds[-1][0] == pytest.approx(now) and moving.v == 0.0 and moving.cmds[-1][2] == 0.0
+    moving.run(1.0)
+    assert all(v == 0.0 for _, v, _ in moving.cmds[-10:]) and moving.core.last_status == "stopped: obstacle ahead"
+    moving.obstacle = None
+    moving.run(1.0)
+    assert moving.v > 0.0
+
+
+@pytest.mark.parametrize("stale", ["pose", "scan"])
+def test_stops_when_pose_or_scan_is_stale(moving, stale):
+    for _ in range(10):  # 0.5 s with only one of the two
+        now = moving.runner.now + DT
+        if stale == "pose":
+            moving.runner.publish(KEYS.robot_scan, scan(now))
+        else:
+            moving.runner.publish(KEYS.robot_pose, Pose2D(stamp=now, x=START[0], y=START[1], theta=0.0))
+        moving.runner.step(now)
+    assert moving.v == 0.0 and moving.core.last_status == f"stopped: stale {stale}"
+    moving.run(1.0)
+    assert moving.v > 0.0
+
+
+def test_a_latched_estop_holds_until_an_explicit_release(moving):
+    moving.runner.publish(KEYS.planner_estop, EStop(stamp=moving.runner.now, latched=True, source="test", reason="button"))
+    moving.run(2.0)
+    assert all(v == 0.0 and w == 0.0 for _, v, w in moving.cmds[-20:])
+    assert moving.runner.latest[KEYS.planner_stats].estop
+    moving.runner.publish(KEYS.planner_estop, EStop(stamp=moving.runner.now, latched=False, source="test"))
+    moving.run(1.0)
+    assert moving.v > 0.0
+
+
+def test_never_drives_into_the_partner(moving):
+    partner = PersonTrack(track_id=7, x=START[0] + 0.6, y=START[1], vx=0.0, vy=0.0, partner=True, state="confirmed")
+    for _ in range(20):
+        moving.runner.publish(KEYS.tracker_people, PeopleTracks(stamp=moving.runner.now, tracks=[partner], partner_id=7))
+        moving.run(DT)
+    assert moving.v == 0.0
+    assert "person-7" in {s.sid for s in moving.runner.latest[KEYS.planner_sources].sources}
+
+
+def test_stops_without_a_plan_and_while_the_episode_is_paused():
+    rig = Rig()
+    rig.run(1.0)  # no reward, no go-to: nothing is worth driving to
+    assert rig.v == 0.0 and rig.core.last_status == "stopped: no plan"
+    rig.instruct("go_to", 14.0, 1.5, 0.5, "g1")
+    rig.runner.publish(KEYS.episode_state, EpisodeState(stamp=rig.runner.now, episode_id="e1", phase="paused"))
+    rig.run(1.0)
+    assert rig.v == 0.0 and rig.core.last_status == "stopped: episode paused"
+
+
+def test_go_to_completes_after_the_robot_stays_inside():
+    rig = Rig()
+    rig.instruct("go_to", 14.0, 1.5, 1.0, "g1")
+    rig.run(0.5)
+    rig.pose = (14.2, 1.5, 0.0)
+    rig.run(1.5)
+    assert rig.states("g1") == ["accepted"]
+    rig.run(1.0)
+    assert rig.states("g1") == ["accepted", "completed"] and not rig.core.owned
+
+
+def test_pass_through_is_consumed_once_the_robot_enters_it_and_avoid_can_be_cancelled():
+    rig = Rig()
+    rig.instruct("pass_through", 9.0, 1.5, 1.0, "p1")
+    rig.instruct("avoid", 20.0, 1.5, 1.0, "a1")
+    rig.run(0.5)
+    assert rig.states("p1") == ["accepted"] and rig.states("a1") == ["accepted"]
+    rig.pose = (9.0, 1.0, 0.0)
+    rig.run(0.2)
+    assert rig.states("p1") == ["accepted", "completed"]
+    rig.runner.publish(KEYS.hmi_instruction, Instruction("a1", "h1", "avoid", "cancel", Shape("circle", x=20, y=1.5, r=1)))
+    rig.run(0.2)
+    assert rig.states("a1") == ["accepted", "cancelled"]
+    assert {s.sid for s in rig.core.book} == {"obstacles"}
+
+
+def test_instructions_expire_and_bad_places_are_refused_with_a_reason():
+    rig = Rig()
+    rig.instruct("avoid", 20.0, 1.5, 1.0, "a1", ttl=0.5)
+    rig.instruct("go_to", 7.0, 6.0, 0.5, "g-wall")  # inside the south-west block
+    rig.instruct("go_to", 100.0, 1.5, 0.5, "g-far")
+    rig.instruct("been_here", 9.0, 1.5, 1.0, "b1")  # the explorer's: not answered here
+    rig.run(1.0)
+    assert rig.states("a1") == ["accepted", "expired"]
+    assert rig.states("g-wall") == ["refused"] and "free space" in rig.statuses[[s[0] for s in rig.statuses].index("g-wall")][2]
+    assert rig.states("g-far") == ["refused"] and rig.states("b1") == []
+
+
+def test_the_instruction_set_restores_instructions_once_and_drops_what_left_it():
+    rig = Rig()
+    avoid = Instruction("a1", "h1", "avoid", "add", Shape("circle", x=20.0, y=1.5, r=1.0))
+    for _ in range(3):  # republished as a latest value: answered once
+        rig.runner.publish(KEYS.hmi_instructions, InstructionSet(stamp=rig.runner.now, hid="h1", instructions=[avoid]))
+        rig.run(0.2)
+    assert rig.states("a1") == ["accepted"]
+    rig.runner.publish(KEYS.hmi_instructions, InstructionSet(stamp=rig.runner.now, hid="h1", instructions=[]))
+    rig.run(0.2)
+    assert rig.states("a1") == ["accepted", "cancelled"] and "avoid-a1" not in rig.core.book
+
+
+def test_follows_the_reward_field_and_rejects_one_for_another_grid():
+    rig = Rig()
+    reward = np.zeros(rig.search.n_cells, dtype=np.float32)
+    target = rig.search.cell_id(np.array([12.0, 1.5]))
+    reward[target] = math.log(2)
+    rig.runner.publish(KEYS.explorer_reward, RewardField(stamp=0.0, grid_hash="0" * 64, reward=reward, observability=reward,
+                                                         isolation=reward))
+    rig.run(0.5)
+    assert rig.core.counters["bad_reward"] == 1 and rig.v == 0.0
+    rig.runner.publish(KEYS.explorer_reward, RewardField(stamp=0.0, grid_hash=rig.search.hash, reward=reward,
+                                                         observability=reward, isolation=reward))
+    rig.run(1.5)
+    path = rig.runner.latest[KEYS.planner_path]
+    assert path.goal_kind == "search" and np.linalg.norm(path.points[-1] - rig.search.centers[target]) <= 0.75
+    assert rig.v > 0.0
+
+
+def test_free_distance_ahead_only_counts_returns_inside_the_robot_width():
+    assert free_distance_ahead(scan(0.0, 1.3), 0.3) == pytest.approx(1.0, abs=0.01)  # beams fan out ±3°
+    side = scan(0.0)
+    side.ranges[90] = 0.4  # 90° to the right
+    assert free_distance_ahead(side, 0.3) == math.inf
+
+
+def test_pure_pursuit_turns_on_the_spot_for_a_target_behind():
+    follower = Follower(CFG["planner"])
+    path = np.array([[5.0, 5.0], [3.0, 5.0]])
+    (v, w), why = follower.command((5.0, 5.0, 0.0), path, math.inf, [], 0.1)
+    assert why == "turning" and v == 0.0 and w > 0.0
