@@ -79,7 +79,8 @@ def register(subparsers) -> None:
     from_mesh.add_argument("--out", required=True, metavar="DIR", help="folder to write the map into (created)")
     from_mesh.add_argument("--res", type=float, default=0.1, help="metres per pixel (default: 0.1)")
     from_mesh.add_argument("--seed", type=_xy, metavar="X,Y", help="a walkable point (model frame) to flood from")
-    from_mesh.add_argument("--step", type=float, default=0.25, help="highest walkable step and lowest wall, m (default: 0.25)")
+    from_mesh.add_argument("--step", type=float, default=0.25,
+                           help="highest walkable step and lowest wall, m (default: 0.25)")
     from_mesh.add_argument("--head", type=float, default=2.0,
                            help="faces starting this far above the ground or more do not block, m (default: 2.0)")
     from_mesh.add_argument("--drop-below", type=float, metavar="Z",
@@ -183,9 +184,15 @@ def _from_mesh(args) -> int:
         return 2
     yaml_path = write_map(result, args.out, args.name or mesh.name)
     height, width = result.pixels.shape
+    stats = result.stats
+    if stats["ground_z_range"] is None:
+        z_range = "no walkable ground"
+    else:
+        z_range = "ground z {:.2f}..{:.2f} m".format(*stats["ground_z_range"])
     print(
-        f"{mesh.name}: {len(mesh.triangles)} triangles -> {width}x{height} px at {result.resolution} m/px, origin "
-        f"({result.origin[0]:g}, {result.origin[1]:g}), free {result.free_area_m2:.0f} m², "
-        f"{result.dropped_slab_faces} base-slab faces dropped, {time.perf_counter() - started:.1f} s -> {yaml_path}"
+        f"{mesh.name}: {stats['triangles']} triangles ({stats['upward']} upward, {stats['walls']} wall, "
+        f"{stats['dropped_slab_faces']} base-slab dropped) -> {width}x{height} px at {result.resolution} m/px, origin "
+        f"({result.origin[0]:g}, {result.origin[1]:g}), free {result.free_area_m2:.0f} m², {z_range}, "
+        f"{time.perf_counter() - started:.1f} s -> {yaml_path}"
     )
     return 0

@@ -41,7 +41,7 @@ from PIL import Image
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from common.maps import DEFAULT_FREE_THRESH, DEFAULT_OCCUPIED_THRESH, MapError, OccupancyGrid
+from common.maps import DEFAULT_FREE_THRESH, DEFAULT_OCCUPIED_THRESH, MapError
 
 # map_server shades (trinary mode, negate 0): 254 -> p 0.004 free, 205 -> p 0.196 unknown
 # (not below free_thresh 0.196), 0 -> p 1 occupied.
@@ -92,7 +92,8 @@ class Mesh:
 @dataclass(frozen=True)
 class MeshMap:
     """The imported map: ``pixels`` uint8 (254/205/0) and ``ground_z`` float32 (NaN off the
-    free area), both with row 0 = LOWEST y like :class:`OccupancyGrid`."""
+    free area), both with row 0 = LOWEST y like :class:`common.maps.OccupancyGrid`; ``stats``
+    counts what the import found (faces by kind, free area, walkable z range)."""
 
     pixels: np.ndarray
     ground_z: np.ndarray
@@ -108,9 +109,6 @@ class MeshMap:
     @property
     def free_area_m2(self) -> float:
         return float(np.count_nonzero(self.free)) * self.resolution**2
-
-    def to_grid(self, name: str = "") -> OccupancyGrid:
-        return OccupancyGrid(free=self.free, resolution=self.resolution, origin=self.origin, name=name)
 
 
 # ===== OBJ reading ==========================================================
@@ -144,7 +142,9 @@ def read_obj(path) -> Mesh:
                 raise MeshError(f"{where}: a face needs at least 3 vertices, got {len(corners)}: {raw.strip()!r}")
             triangles.extend((corners[0], corners[i], corners[i + 1]) for i in range(1, len(corners) - 1))
         elif keyword not in _IGNORED_OBJ_STATEMENTS:
-            raise MeshError(f"{where}: unsupported OBJ statement {keyword!r} (expected v, f, vt, vn, o, g, s, usemtl, ...)")
+            raise MeshError(
+                f"{where}: unsupported OBJ statement {keyword!r} (expected v, f, vt, vn, o, g, s, usemtl, ...)"
+            )
     if not triangles:
         raise MeshError(f"{path}: no faces (f lines) in the file")
     return Mesh(
@@ -237,7 +237,8 @@ def mesh_to_map(
     _mark_walls(np.ascontiguousarray(cell_xyz[kept & steep & ~blocking]), ground, -np.inf, wall, modelled)
 
     walkable = has_ground & ~wall
-    free = _flood(walkable, np.where(has_ground, ground, 0.0), step, _seed_cell(seed, origin, resolution, walkable, mesh.name))
+    seed_cell = _seed_cell(seed, origin, resolution, walkable, mesh.name)
+    free = _flood(walkable, np.where(has_ground, ground, 0.0), step, seed_cell)
     pixels = np.where(free, PGM_FREE, np.where(modelled | has_ground, PGM_OCCUPIED, PGM_UNKNOWN)).astype(np.uint8)
     ground_z = np.where(free, ground, np.nan).astype(np.float32)
     stats = {
@@ -246,9 +247,12 @@ def mesh_to_map(
         "walls": int(np.count_nonzero(blocking)),
         "dropped_slab_faces": int(np.count_nonzero(dropped)),
         "free_m2": round(float(np.count_nonzero(free)) * resolution**2, 2),
-        "ground_z_range": [round(float(np.nanmin(ground_z)), 3), round(float(np.nanmax(ground_z)), 3)] if free.any() else None,
+        "ground_z_range": [round(float(np.nanmin(ground_z)), 3), round(float(np.nanmax(ground_z)), 3)]
+        if free.any()
+        else None,
     }
-    return MeshMap(pixels, ground_z, float(resolution), (float(origin[0]), float(origin[1])), int(np.count_nonzero(dropped)), stats)
+    origin_xy = (float(origin[0]), float(origin[1]))
+    return MeshMap(pixels, ground_z, float(resolution), origin_xy, int(np.count_nonzero(dropped)), stats)
 
 
 def _slab_faces(corners: np.ndarray, flat: np.ndarray, nz: np.ndarray, z_high: np.ndarray,

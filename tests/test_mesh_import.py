@@ -241,7 +241,8 @@ def brl_import():
 def on_common_canvas(first, second):
     """Both free masks (row 0 = lowest y) placed by their world origins on one canvas."""
     assert first.resolution == second.resolution
-    shift = [(np.array(grid.origin) - np.minimum(first.origin, second.origin)) / first.resolution for grid in (first, second)]
+    corner = np.minimum(first.origin, second.origin)
+    shift = [(np.array(grid.origin) - corner) / first.resolution for grid in (first, second)]
     assert all(np.allclose(s, np.round(s), atol=1e-6) for s in shift), "origins differ by a fraction of a pixel"
     shift = [np.round(s).astype(int) for s in shift]
     width = max(s[0] + g.shape[1] for s, g in zip(shift, (first, second)))
