@@ -126,7 +126,7 @@ def test_partner_is_the_person_beside_the_robot_and_survives_a_passer_by_crossin
     assert sum(t.partner for t in outs[-1].tracks) == 1
 
 
-def test_partner_is_reacquired_near_where_it_was_lost_but_never_a_passer_by_seen_meanwhile():
+def test_partner_is_reacquired_under_its_id_near_where_it_was_lost_but_never_a_passer_by_seen_meanwhile():
     core = make_core("tracker.coast_time=0.5")
     core.on_message(KEYS.episode_state, EpisodeState(stamp=0.0, episode_id="e1", phase="running"), 0.0)
     partner_path = ((3.0, 9.0), (0.6, 0.0))
@@ -138,7 +138,7 @@ def test_partner_is_reacquired_near_where_it_was_lost_but_never_a_passer_by_seen
     lost = outs[int(3.5 / DT)]
     assert lost.partner_id == -1 and not lost.partner_seen
     back = outs[-1]
-    assert back.partner_id not in (-1, first) and back.partner_seen
+    assert back.partner_id == first and back.partner_seen  # re-acquired under the partner's old id
     p = {t.track_id: t for t in back.tracks}[back.partner_id]
     assert math.hypot(p.x - person_at(partner_path, 8.0 - DT)[0], p.y - 9.0) < 0.3
     assert core.stats()["partner_reacquisitions"] == 1

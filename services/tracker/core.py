@@ -44,6 +44,7 @@ class TrackerCore(Core):
         self.tracker = MultiTracker(self.params, 
                                     require_travel=0.0 if self.grid is not None else params["unmapped_confirm_travel"])
         self.partner = PartnerIdentifier(self.params)
+        self.partner.tracker = self.tracker
         self.background = BackgroundModel(self.params) if self.grid is None and params["learn_background"] else None
         self.subscriptions = [
             Subscription(keys.robot_scan, LaserScan, latest_only=True),

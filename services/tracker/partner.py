@@ -14,7 +14,9 @@ Rules (all thresholds in ``[tracker]``):
   ``min(partner_reacquire_radius + partner_reacquire_speed * Δt, partner_reacquire_max_radius)``
   of the partner's last position extrapolated for ``min(Δt, partner_prediction_horizon)``, Δt being
   the time from the partner's last detection to the new track's birth. A passer-by whose track
-  already existed elsewhere while the partner was lost never qualifies.
+  already existed elsewhere while the partner was lost never qualifies. The re-acquired track
+  takes over the partner's track id (`MultiTracker.take_over`): one person, one id, for every
+  consumer of the tracks.
 
     partner = PartnerIdentifier(cfg["tracker"])
     partner.start_episode(stamp)
@@ -36,6 +38,7 @@ class PartnerIdentifier:
     def __init__(self, params: dict[str, Any]):
         self.p = dict(params)
         self.partner_id = -1
+        self.lost_id = -1
         self.seen = False
         self.episode_start: float | None = None
         self.requested_id: int | None = None
@@ -44,10 +47,12 @@ class PartnerIdentifier:
         self.last_seen_xy = np.zeros(2)
         self.last_seen_v = np.zeros(2)
         self.reacquisitions = 0
+        self.tracker = None  # the MultiTracker whose ids we rename on re-acquisition (set by the core)
 
     def start_episode(self, stamp: float | None) -> None:
         """Forget the partner; look for the person beside the robot from ``stamp`` on (None: next update)."""
         self.partner_id, self.seen, self.episode_start = -1, False, stamp
+        self.lost_id = -1  # the partner's last track id, kept after its track is deleted
         self.requested_id = None
         self.last_seen_stamp = None
 
@@ -64,12 +69,14 @@ class PartnerIdentifier:
             self.requested_id = None
         partner = by_id.get(self.partner_id)
         if partner is None and self.partner_id >= 0:
-            self.partner_id = -1  # its track was deleted; re-acquisition may still find the person
+            self.partner_id = -1  # its track was deleted; re-acquisition may still find the person (lost_id)
         if partner is not None and partner.updated_now:
             self._remember(partner)
         elif self.last_seen_stamp is not None:
             candidate = self._reacquire_candidate(stamp, tracks)
             if candidate is not None:
+                if self.partner_id >= 0 or self.lost_id >= 0:
+                    candidate = self._keep_id(candidate, by_id)
                 self._adopt(candidate)
                 self.reacquisitions += 1
         elif self.partner_id < 0 and stamp - self.episode_start <= self.p["partner_search_time"]:
@@ -77,8 +84,18 @@ class PartnerIdentifier:
         partner = by_id.get(self.partner_id)
         self.seen = partner is not None and partner.updated_now
 
+    def _keep_id(self, candidate: Track, by_id: dict[int, Track]) -> Track:
+        """The re-acquired track continues under the partner's old id (the old track, if coasting, goes)."""
+        old_id = self.partner_id if self.partner_id >= 0 else self.lost_id
+        if self.tracker is not None:
+            self.tracker.take_over(old_id, candidate)
+            by_id.pop(candidate.id, None)
+            by_id[old_id] = candidate
+        return candidate
+
     def _adopt(self, track: Track) -> None:
         self.partner_id = track.id
+        self.lost_id = track.id
         if track.updated_now:
             self._remember(track)
 

@@ -197,6 +197,11 @@ class MultiTracker:
             if self.p["confirm_hits"] <= 1 and self.require_travel <= 0:
                 track.state, track.ever_confirmed = "confirmed", True
 
+    def take_over(self, old_id: int, track: Track) -> None:
+        """``track`` continues the identity ``old_id`` (the partner re-acquired): any track still holding it goes."""
+        self.tracks = [t for t in self.tracks if t.id != old_id]
+        track.id = old_id
+
     def confidence(self, track: Track, stamp: float) -> float:
         """Share of the recent scans that saw the track, fading while it coasts."""
         window = max(self.p["confirm_window"], 1)

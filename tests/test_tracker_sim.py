@@ -1,0 +1,119 @@
+"""Acceptance: CLEAR-MOT of the tracker on a seeded simulator scene (plaza, partner + 8 passers-by).
+
+The robot drives a loop round the plaza's blocks while the partner follows it; eight passers-by
+walk their own routes, crossing, occluding each other and disappearing behind the blocks. The
+truth per scan is every person whose legs at least 3 beams hit (the scan's range equals the
+beam's distance to that person's leg); hypotheses are the tracker's confirmed tracks. Match gate
+0.5 m (motmetrics' norm2squared_matrix takes SQUARED metres: 0.25).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common import params as _search_params  # noqa: F401  (declares [search])
+from common.config import load_config
+from common.keys import Keys
+from common.map_source import search_grid_for
+from common.maps import load_map
+from services.tracker.core import TrackerCore
+
+mm = pytest.importorskip("motmetrics")
+from services.sim import params as _sim_params  # noqa: E402,F401  (declares [sim])
+from services.sim.core import SimCore  # noqa: E402
+from services.tracker import params as _tracker_params  # noqa: E402,F401  (declares [tracker])
+
+DURATION_S = 60.0
+SEED = 11
+GATE_M2 = 0.5 ** 2
+MIN_BEAMS = 3
+HIT_TOLERANCE_M = 0.05  # 5 sigma of the simulated range noise
+ROUTE = np.array([(13.0, 16.5), (13.0, 22.5), (28.0, 22.5), (28.0, 11.0), (17.0, 11.0), (13.0, 13.3), (13.0, 16.5)])
+ROBOT_SPEED = 0.5
+PARTNER_OFFSET = np.array([-0.6, 1.0])  # behind-left of the robot, in the robot frame
+
+
+def beams_per_person(ranges: np.ndarray, angles: np.ndarray, pose, legs: np.ndarray) -> np.ndarray:
+    """How many beams end on each person's legs (legs rows 2i, 2i+1 are person i's)."""
+    x, y, th = pose
+    dx, dy = np.cos(angles + th), np.sin(angles + th)
+    cx, cy, r = legs[:, 0] - x, legs[:, 1] - y, legs[:, 2]
+    proj = dx[:, None] * cx[None] + dy[:, None] * cy[None]
+    disc = proj ** 2 - (cx * cx + cy * cy - r * r)[None]
+    with np.errstate(invalid="ignore"):
+        t = np.where((disc >= 0) & (proj > 0), proj - np.sqrt(np.maximum(disc, 0)), np.inf)
+    nearest = np.argmin(t, axis=1)
+    t_min = t[np.arange(len(angles)), nearest]
+    hit = np.isfinite(t_min) & (np.abs(ranges - t_min) < HIT_TOLERANCE_M)
+    return np.bincount(nearest[hit] // 2, minlength=len(legs) // 2)
+
+
+def steer(pose, waypoint_index: int) -> tuple[float, float, int]:
+    """Pure pursuit along ROUTE: (v, w, next waypoint index)."""
+    x, y, th = pose
+    target = ROUTE[waypoint_index % len(ROUTE)]
+    if math.hypot(target[0] - x, target[1] - y) < 0.5:
+        waypoint_index += 1
+        target = ROUTE[waypoint_index % len(ROUTE)]
+    bearing = math.atan2(target[1] - y, target[0] - x)
+    err = (bearing - th + math.pi) % (2 * math.pi) - math.pi
+    v = ROBOT_SPEED if abs(err) < 0.6 else 0.05
+    return v, 2.0 * err, waypoint_index
+
+
+def test_clear_mot_on_a_sim_scene_with_the_partner_and_eight_passers_by():
+    cfg = load_config(None, ["sim.walkers=8", "sim.laser_hz=20.0", "sim.truth_hz=20.0"],
+                      sections=["search", "sim", "tracker"])
+    grid = load_map("plaza")
+    keys = Keys()
+    sim = SimCore(grid, search_grid_for(grid, cfg["search"]), cfg["sim"], cfg["search"], keys)
+    ok, why = sim.reset(origin="A", seed=SEED, setup="collab_l3", mode="coverage", timeout=DURATION_S + 10)
+    assert ok, why
+    tracker = TrackerCore(cfg["tracker"], keys, grid)
+    acc = mm.MOTAccumulator(auto_id=True)
+    waypoint = 1
+    partner_visible = partner_right = 0
+    frames = 0
+    while sim.elapsed < DURATION_S:
+        v, w, waypoint = steer(sim.robot.pose, waypoint)
+        sim.command_robot(v, w)
+        x, y, th = sim.robot.pose
+        c, s = math.cos(th), math.sin(th)
+        goal = np.array([x + c * PARTNER_OFFSET[0] - s * PARTNER_OFFSET[1], y + s * PARTNER_OFFSET[0] + c * PARTNER_OFFSET[1]])
+        vel = 1.5 * (goal - sim.people.pos[0])
+        speed = float(np.hypot(*vel))
+        if speed > 0.9:
+            vel *= 0.9 / speed
+        sim.command_human(float(vel[0]), float(vel[1]))
+        out = dict(sim.advance(1))
+        for key in (keys.episode_state, keys.robot_pose):
+            if key in out:
+                tracker.on_message(key, out[key], sim.t)
+        if keys.robot_scan not in out:
+            continue
+        scan = out[keys.robot_scan]
+        tracks = tracker.on_message(keys.robot_scan, scan, sim.t)[0][1]
+        frames += 1
+        counts = beams_per_person(scan.ranges, scan.angles(), sim.robot.pose, sim.people.legs())
+        visible = np.flatnonzero(counts >= MIN_BEAMS)
+        gt_xy = sim.people.pos[visible]
+        hyps = [t for t in tracks.tracks if t.state == "confirmed"]
+        hyp_xy = np.array([[t.x, t.y] for t in hyps]).reshape(-1, 2)
+        acc.update(list(visible), [t.track_id for t in hyps], mm.distances.norm2squared_matrix(gt_xy, hyp_xy, max_d2=GATE_M2))
+        if 0 in visible and sim.elapsed > 2.0:  # person 0 is the partner; give the tracker 2 s to find it
+            partner_visible += 1
+            ptrack = [t for t in tracks.tracks if t.track_id == tracks.partner_id]
+            partner_right += bool(ptrack) and math.hypot(ptrack[0].x - sim.people.pos[0, 0], ptrack[0].y - sim.people.pos[0, 1]) < 0.5
+    summary = mm.metrics.create().compute(acc, metrics=["mota", "idf1", "num_switches", "num_false_positives",
+                                                        "num_misses", "num_objects"], name="plaza")
+    row = summary.loc["plaza"]
+    partner_share = partner_right / max(partner_visible, 1)
+    print(f"plaza seed {SEED}, {frames} scans: MOTA {row.mota:.3f}, IDF1 {row.idf1:.3f}, switches {int(row.num_switches)}, "
+          f"FP {int(row.num_false_positives)}, misses {int(row.num_misses)} of {int(row.num_objects)}; "
+          f"partner correct {partner_share:.3f} of {partner_visible} visible scans; tracker {tracker.stats()}")
+    assert frames >= DURATION_S * 20 * 0.95
+    assert row.mota >= 0.85 and row.idf1 >= 0.80
+    assert partner_visible > 0.5 * frames and partner_share >= 0.95
