@@ -134,6 +134,12 @@ def _cmd_node(args: argparse.Namespace) -> int:
         if not ok:
             print(f"srs sim: error: cannot start the episode: {message}", file=sys.stderr)
             return 2
+    import logging
+
+    logging.getLogger("srs.sim").info(
+        "world %s (%d x %d px, %d search cells), %s, speed %s", core.grid.name, core.grid.shape[1], core.grid.shape[0],
+        core.search.n_cells, f"episode {core.episode_id}" if args.autostart else "idle until a reset",
+        "lockstep" if sim["speed"] == 0 else f"x{sim['speed']:g}")
     keys = keys_from_section(cfg["bus"])
     bus = Bus(BusConfig.from_section(cfg["bus"]), "sim", keys.rid, keys)
     run_sim(core, bus, keys)

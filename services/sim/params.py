@@ -12,7 +12,7 @@ from common.config import Param, declare
 SIM = declare("sim", [
     # --- world and time ---
     Param("world", "campus", "", None, "map: a built-in world name, a map_server .yaml or a vector .toml (--map overrides)"),
-    Param("physics_hz", 40.0, "Hz", (10.0, 1000.0), "physics rate; a whole multiple of laser_hz and truth_hz"),
+    Param("physics_hz", 40.0, "Hz", (10.0, 1000.0), "physics rate; a whole multiple of laser_hz (truth and episode state are decimated to the nearest step)"),
     Param("speed", 1.0, "", (0.0, 1000.0), "sim seconds per wall second; 0 = lockstep, as fast as possible"),
     # --- robot (Pioneer P3-DX with a luggage carrier) ---
     Param("robot_max_v", 0.7, "m/s", (0.01, 5.0), "robot top forward/backward speed (the paper's limit)"),
