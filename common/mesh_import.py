@@ -69,6 +69,8 @@ BOUNDARY_SNAP = 1e-6
 # crosses over at least half a cell gets a sample (a wall is an 8-connected chain of cells,
 # which a 4-connected flood fill cannot slip through).
 WALL_SAMPLE_CELLS = 0.5
+# Grids beyond this many cells (about 1.5 GB of working arrays) are refused rather than swapped.
+MAX_CELLS = 100_000_000
 # Faces with less area than this (m^2) have no reliable normal.
 DEGENERATE_AREA_M2 = 1e-12
 
@@ -204,22 +206,27 @@ def mesh_to_map(
     corners = vertices[mesh.triangles]  # [M, 3 corners, xyz]
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     double_area = np.linalg.norm(normal, axis=1)
-    solid = double_area > 2 * DEGENERATE_AREA_M2
+    proper = double_area > 2 * DEGENERATE_AREA_M2
     nz = np.zeros(len(corners))
-    nz[solid] = normal[solid, 2] / double_area[solid]
+    nz[proper] = normal[proper, 2] / double_area[proper]
     z_low = corners[:, :, 2].min(axis=1)
     z_high = corners[:, :, 2].max(axis=1)
-    flat = solid & (np.abs(nz) > FLAT_NZ)
-    steep = solid & (np.abs(nz) < FLAT_NZ)
+    flat = proper & (np.abs(nz) > FLAT_NZ)
+    steep = proper & (np.abs(nz) < FLAT_NZ)
 
     dropped = _slab_faces(corners, flat, nz, z_high, drop_below)
-    kept = solid & ~dropped
+    kept = proper & ~dropped
     footprint = corners[kept].reshape(-1, 3)
     if len(footprint) == 0:
         raise MeshError(f"{mesh.name}: no faces left after dropping the base slab")
     origin = np.floor(footprint[:, :2].min(axis=0)) - GRID_MARGIN_M
     margin_cells = round(GRID_MARGIN_M / resolution)
     width, height = (np.ceil((footprint[:, :2].max(axis=0) - origin) / resolution).astype(int) + margin_cells).tolist()
+    if width * height > MAX_CELLS:
+        raise MeshError(
+            f"{mesh.name}: a {width * resolution:.0f} x {height * resolution:.0f} m footprint at {resolution} m/px is "
+            f"{width * height:,} cells (limit {MAX_CELLS:,}): use a coarser --res"
+        )
 
     # Corners in cell units (x right, y up), so cell (iy, ix) has its centre at (ix + 0.5, iy + 0.5).
     cell_xyz = corners.copy()
@@ -234,6 +241,7 @@ def mesh_to_map(
     blocking = kept & steep & (z_high - z_low > step)
     wall = np.zeros_like(modelled)
     _mark_walls(np.ascontiguousarray(cell_xyz[blocking]), ground, head, wall, modelled)
+    # Steep faces no taller than a step never block (head -inf): they only mark their cells modelled.
     _mark_walls(np.ascontiguousarray(cell_xyz[kept & steep & ~blocking]), ground, -np.inf, wall, modelled)
 
     walkable = has_ground & ~wall

@@ -148,6 +148,8 @@ def test_bad_seeds_and_settings_are_refused(tmp_path):
         import_model(tmp_path, model, seed=(4.05, 5.0))
     with pytest.raises(MeshError, match="step must be a positive"):
         import_model(tmp_path, model, step=float("nan"))
+    with pytest.raises(MeshError, match="use a coarser --res"):
+        mesh_to_map(read_obj(model.write(tmp_path / "huge.obj")), resolution=0.0005)  # 24,000² cells
 
 
 # ----- OBJ reading -----------------------------------------------------------------
