@@ -1,0 +1,170 @@
+"""`srs record` / `srs replay` / `srs map serve` as real processes on a loopback router."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import codec
+from common.bus import Bus
+from common.keys import Keys
+from common.messages import Clock, LaserScan, MapData, Pose2D, Twist
+from common.runtime.node import wait_for
+from services.bridge.record import open_recording
+from tests.conftest import bus_overrides
+from tests.shared_data import shared_path
+
+SRS = str(Path(sys.executable).with_name("srs"))
+KEYS = Keys()
+DEMO_BAG = "laser/leg_tracker_bsd/bags/demo_stationary_simple_environment.bag"
+
+
+def start(args: list[str], endpoint: str, log: Path) -> subprocess.Popen:
+    with open(log, "w") as out:
+        proc = subprocess.Popen([SRS, *args, *bus_overrides(endpoint)], stdout=out, stderr=subprocess.STDOUT)
+    proc.log = log
+    return proc
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGINT) -> int:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+class Alive:
+    """Which services are up, from their liveliness tokens."""
+
+    def __init__(self, bus: Bus):
+        self.keys: set[str] = set()
+        self.lock = threading.Lock()
+        bus.watch_alive(self._on)
+
+    def _on(self, key: str, up: bool) -> None:
+        with self.lock:
+            (self.keys.add if up else self.keys.discard)(key)
+
+    def wait(self, service: str, timeout: float = 15.0) -> bool:
+        key = KEYS.alive(service, KEYS.rid)
+        # The token comes up with the session; give its subscriptions a moment to be routed too.
+        ok = wait_for(lambda: key in self.keys, timeout)
+        time.sleep(0.3)
+        return ok
+
+
+def sample_messages() -> list[tuple[str, object]]:
+    ranges = np.linspace(1.0, 3.0, 361, dtype=np.float32)
+    out: list[tuple[str, object]] = []
+    for i in range(8):
+        t = 100.0 + 0.1 * i
+        out.append((KEYS.sim_clock, Clock(stamp=t)))
+        out.append((KEYS.robot_pose, Pose2D(stamp=t, x=0.1 * i, y=1.0, theta=0.2)))
+        out.append((KEYS.robot_scan, LaserScan(stamp=t, angle_min=-np.pi, angle_max=np.pi, angle_increment=np.pi / 180,
+                                               range_min=0.1, range_max=30.0, ranges=ranges + i)))
+        out.append((KEYS.robot_cmd_vel, Twist(stamp=t, v=0.3, w=-0.1 * i)))
+    return out
+
+
+def read(path: Path) -> list[tuple[str, bytes, int]]:
+    with open_recording(path) as samples:
+        return [(s.key, s.payload, s.log_time_ns) for s in samples]
+
+
+def test_record_then_replay_is_byte_identical(router_endpoint, bus_config, tmp_path):
+    bus = Bus(bus_config, "test", "t1", KEYS)
+    alive = Alive(bus)
+    try:
+        recorder = start(["record", str(tmp_path / "run.mcap")], router_endpoint, tmp_path / "record.log")
+        assert alive.wait("record"), recorder.log.read_text()
+        sent = []
+        for key, msg in sample_messages():
+            payload = codec.encode(msg)
+            bus.publish_bytes(key, payload)
+            sent.append((key, payload))
+            time.sleep(0.01 if key != KEYS.robot_cmd_vel else 0.06)  # an uneven rhythm to reproduce
+        time.sleep(0.3)
+        assert stop(recorder) == 0, recorder.log.read_text()
+        recorded = read(tmp_path / "run.mcap")
+        assert [(k, p) for k, p, _ in recorded] == sent
+
+        replayed: list[tuple[str, bytes, int]] = []
+        bus.subscribe(f"{KEYS.namespace}/**", lambda k, p: replayed.append((k, p, time.time_ns())))
+        replay = start(["replay", str(tmp_path / "run.mcap"), "--start-delay", "0.3"], router_endpoint,
+                       tmp_path / "replay.log")
+        assert replay.wait(20) == 0, replay.log.read_text()
+        assert wait_for(lambda: len(replayed) >= len(sent), 2.0)
+        assert [(k, p) for k, p, _ in replayed] == sent  # byte for byte, in order
+        # ... and with the original rhythm (the gaps between messages within 40 ms).
+        gaps_recorded = np.diff([t for _, _, t in recorded]) * 1e-9
+        gaps_replayed = np.diff([t for _, _, t in replayed]) * 1e-9
+        assert np.max(np.abs(gaps_recorded - gaps_replayed)) < 0.04
+        assert abs(gaps_replayed.sum() - gaps_recorded.sum()) < 0.05
+    finally:
+        bus.close()
+
+
+def test_replay_of_a_ros1_bag_publishes_scans_pose_and_clock(router_endpoint, bus_config, tmp_path):
+    bag = shared_path(DEMO_BAG)
+    bus = Bus(bus_config, "test", "t1", KEYS)
+    got: dict[str, list] = {KEYS.robot_scan: [], KEYS.robot_pose: [], KEYS.sim_clock: []}
+    for key, cls in ((KEYS.robot_scan, LaserScan), (KEYS.robot_pose, Pose2D), (KEYS.sim_clock, Clock)):
+        bus.subscribe_decoded(key, cls, lambda k, m: got[k].append(m))
+    replay = start(["replay", str(bag), "--rate", "3", "--pose", "1,2,0.5", "--set", "bridge.laser_x=0.1"],
+                   router_endpoint, tmp_path / "replay.log")
+    try:
+        assert wait_for(lambda: len(got[KEYS.robot_scan]) >= 10, 20.0), replay.log.read_text()
+    finally:
+        stop(replay)
+        bus.close()
+    scans = got[KEYS.robot_scan]
+    assert all(s.consistency_error() == "" and s.mount_x == 0.1 and s.frame_id == "laser" for s in scans)
+    assert scans[0].stamp == pytest.approx(1403201183.698857, abs=0.2)  # the bag's own header stamps
+    stamps = np.array([s.stamp for s in scans])
+    assert np.all(np.diff(stamps) > 0) and np.median(np.diff(stamps)) == pytest.approx(0.1, abs=0.02)
+    pose = got[KEYS.robot_pose][0]
+    assert (pose.x, pose.y, pose.theta) == (1.0, 2.0, 0.5)  # the bag has no odometry: the fixed pose
+    assert {c.stamp for c in got[KEYS.sim_clock]} >= set(stamps[:5])  # the clock follows the bag
+
+
+def srs_has_map_serve() -> bool:
+    from common.cli import build_parser
+
+    try:
+        build_parser().parse_args(["map", "serve", "plaza"])
+    except SystemExit:
+        return False
+    return True
+
+
+def test_map_serve_answers_the_map_queryable(router_endpoint, bus_config, tmp_path):
+    # `srs map serve` once common.map_cli adds it; until then the same function behind a one-off parser.
+    has_serve = srs_has_map_serve()
+    runner = [] if has_serve else [
+        "-c", "import argparse, sys; from services.bridge.map_server import add_map_serve_parser; "
+              "p = argparse.ArgumentParser(); add_map_serve_parser(p.add_subparsers()); "
+              "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))"]
+    argv = ([SRS, "map"] if has_serve else [sys.executable, *runner]) + ["serve", "plaza", *bus_overrides(router_endpoint)]
+    with open(tmp_path / "map.log", "w") as out:
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=Path(__file__).resolve().parents[1])
+    bus = Bus(bus_config, "test", "t1", KEYS)
+    try:
+        assert wait_for(lambda: bool(bus.get(KEYS.map, MapData, timeout=0.5)), 20.0), (tmp_path / "map.log").read_text()
+        from common.map_source import map_from_message
+        from common.maps import load_map
+
+        grid = map_from_message(bus.get(KEYS.map, MapData)[0])
+        assert grid.content_hash == load_map("plaza").content_hash
+    finally:
+        bus.close()
+        assert stop(proc, signal.SIGTERM) == 0, (tmp_path / "map.log").read_text()
