@@ -133,3 +133,38 @@ def test_srs_status_lists_who_is_alive(bus_config, router_endpoint):
         assert '{"service": "planner", "instance": "r1"}' in out.stdout
     finally:
         bus.close()
+
+
+def test_a_core_that_raises_does_not_take_the_node_down(bus_config):
+    keys = Keys()
+
+    class Fragile(Core):
+        name = "fragile"
+        tick_hz = 0.0
+
+        def __init__(self):
+            self.subscriptions = [Subscription(keys.robot_pose, Pose2D, latest_only=False)]
+
+        def on_message(self, key, msg, now):
+            if msg.x < 0:
+                raise RuntimeError("negative x is a bug in this core")
+            return [(keys.robot_cmd_vel, Twist(stamp=msg.stamp, v=msg.x, w=0.0))]
+
+    node_bus = Bus(bus_config, "fragile", "r1", keys)
+    runner = NodeRunner(Fragile(), node_bus, WallClock(), keys)
+    thread = threading.Thread(target=runner.run, daemon=True)
+    thread.start()
+    client = Bus(bus_config, "test", "client", keys)
+    replies: list[Twist] = []
+    client.subscribe_decoded(keys.robot_cmd_vel, Twist, lambda k, m: replies.append(m))
+    try:
+        time.sleep(0.3)
+        client.publish(keys.robot_pose, Pose2D(stamp=1.0, x=-1.0, y=0.0, theta=0.0))
+        client.publish(keys.robot_pose, Pose2D(stamp=2.0, x=0.5, y=0.0, theta=0.0))
+        assert wait_for(lambda: len(replies) == 1, timeout=5)
+        assert runner.core_errors == 1 and thread.is_alive()
+    finally:
+        runner.stop.set()
+        thread.join(timeout=5)
+        node_bus.close()
+        client.close()

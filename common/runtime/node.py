@@ -76,6 +76,14 @@ class NodeRunner:
         self._latched = [k for k in KEY_TABLE if k.latched]
         self._served: set[str] = set()
         self.published = 0
+        self.core_errors = 0
+        self._last_tick_failure_log = -1e9
+
+    def _log_tick_failure(self) -> None:
+        # At most one traceback every 5 s: a tick that fails at 40 Hz would drown the log.
+        if time.monotonic() - self._last_tick_failure_log >= 5.0:
+            self._last_tick_failure_log = time.monotonic()
+            self.log.exception("core tick failed (%d core errors so far)", self.core_errors)
 
     def _is_latched(self, key: str) -> bool:
         return any(key_matches(self.keys._fill(info.pattern), key) for info in self._latched)
@@ -151,10 +159,19 @@ class NodeRunner:
                 except codec.DecodeError as exc:
                     self.bus.bad.record(key, exc)
                     continue
-                self.publish(self.core.on_message(key, msg, now))
+                try:
+                    self.publish(self.core.on_message(key, msg, now))
+                except Exception as exc:  # a core bug on one message must not take the service down
+                    self.core_errors += 1
+                    self.log.exception("core failed on a message from %s", key)
+                    self.bus.bad.record(key, exc)
             if self.clock.ready() and now >= next_tick:
                 next_tick = now + period if now - next_tick > period else next_tick + period
-                self.publish(self.core.tick(now))
+                try:
+                    self.publish(self.core.tick(now))
+                except Exception:
+                    self.core_errors += 1
+                    self._log_tick_failure()
             wait = 0.01 if period == math.inf else min(0.01, max(0.0, next_tick - self.clock.now()))
             self.inbox.wake.wait(wait)
 
