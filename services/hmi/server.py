@@ -84,7 +84,7 @@ class HmiServer:
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/api/view", self._api_view)
         app.router.add_get("/api/stats", self._api_stats)
-        app.router.add_get("/favicon.ico", lambda request: web.Response(status=204))
+        app.router.add_get("/favicon.ico", self._no_icon)
         app.router.add_static("/static/", STATIC, show_index=False)
         if self.study is not None:
             self.study.add_routes(app, self)
@@ -155,6 +155,9 @@ class HmiServer:
 
     async def _index(self, request: web.Request) -> web.Response:
         return web.FileResponse(STATIC / "index.html")
+
+    async def _no_icon(self, request: web.Request) -> web.Response:
+        return web.Response(status=204)
 
     async def _api_view(self, request: web.Request) -> web.Response:
         return web.json_response(self.last_frame or {})
