@@ -126,8 +126,12 @@ class SimCore(Core):
 
     # ----- episodes -----------------------------------------------------------------------------
     def reset(self, origin: str = "A", x: float = math.nan, y: float = math.nan, theta: float = 0.0, *,
-              seed: int = 0, setup: str = "collab_l3", mode: str = "task", timeout: float | None = None) -> tuple[bool, str]:
-        """Start a new episode; (False, why) and nothing changes if the request cannot be honoured."""
+              seed: int | None = None, setup: str | None = None, mode: str | None = None,
+              timeout: float | None = None) -> tuple[bool, str]:
+        """Start a new episode (unset arguments from [sim]); (False, why) and nothing changes if it cannot be honoured."""
+        seed = self.cfg["seed"] if seed is None else seed
+        setup = self.cfg["setup"] if setup is None else setup
+        mode = self.cfg["mode"] if mode is None else mode
         if setup not in SETUPS:
             return False, f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}"
         if mode not in MODES:
@@ -158,6 +162,8 @@ class SimCore(Core):
         rng_world = np.random.default_rng([seed, 1])
         robot = Robot(self.grid, self.clearance_px, self.limits, (x, y, theta)) if has_robot else None
         people = People(self.grid, self.clearance_px, self.cfg, rng_world)
+        if self.people is not None:
+            people.share_map_data(self.people)
         if robot is not None and not robot.fits(x, y, np.zeros((0, 2)), 0.0):
             return False, f"{where} is closer to an obstacle than the robot radius {self.limits.radius:.2f} m"
         if has_partner:

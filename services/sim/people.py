@@ -84,11 +84,20 @@ class People:
         self.route_index: list[int] = []
         self.since_progress = np.zeros(0)  # s since each walker last reached a waypoint
         self._graph: RouteGraph | None = None
-        # Wall-force direction: the clearance gradient points away from the nearest wall.
-        gy, gx = np.gradient(grid.clearance.astype(np.float64))
-        norm = np.hypot(gx, gy)
-        norm[norm == 0] = 1.0
-        self._wall_dir = np.stack([gx / norm, gy / norm], axis=-1)
+        self._wall_dir: np.ndarray | None = None
+
+    def share_map_data(self, other: "People") -> None:
+        """Reuse another People's map-derived data (route graph, wall directions): same map, no rebuild."""
+        self._graph, self._wall_dir = other._graph, other._wall_dir
+
+    def wall_direction(self) -> np.ndarray:
+        """Unit vectors away from the nearest wall per pixel (the clearance gradient), [H, W, 2]."""
+        if self._wall_dir is None:
+            gy, gx = np.gradient(self.grid.clearance.astype(np.float64))
+            norm = np.hypot(gx, gy)
+            norm[norm == 0] = 1.0
+            self._wall_dir = np.stack([gx / norm, gy / norm], axis=-1)
+        return self._wall_dir
 
     # ----- set-up -------------------------------------------------------------------------------
     @property
@@ -249,7 +258,7 @@ class People:
         iy = np.clip(iy, 0, self.free.shape[0] - 1)
         ix = np.clip(ix, 0, self.free.shape[1] - 1)
         wall_gap = self.clearance_px[iy, ix] * self.res - self.radius
-        force += (WALL_FORCE * np.exp(-wall_gap / WALL_RANGE))[:, None] * self._wall_dir[iy, ix]
+        force += (WALL_FORCE * np.exp(-wall_gap / WALL_RANGE))[:, None] * self.wall_direction()[iy, ix]
         vel = vel + force * dt
         speed = np.hypot(*vel.T)
         cap = MAX_SPEED_FACTOR * self.preferred
