@@ -115,6 +115,7 @@ class BackgroundModel:
         self.origin: np.ndarray | None = None
         self.streak_start = np.full((self.size, self.size), np.inf)
         self.last_hit = np.full((self.size, self.size), -np.inf)
+        self._neighbours = np.array([dy * self.size + dx for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
 
     def update(self, xy: np.ndarray, stamp: float) -> np.ndarray:
         """Record the returns xy [N, 2] of a scan at ``stamp``; True where a return is background."""
@@ -125,17 +126,14 @@ class BackgroundModel:
         ij = np.floor((xy - self.origin) / self.cell).astype(np.int64)
         inside = np.all((ij >= 1) & (ij < self.size - 1), axis=1)
         static = np.zeros(len(xy), dtype=bool)
-        ix, iy = ij[inside, 0], ij[inside, 1]
-        broken = stamp - self.last_hit[iy, ix] > self.gap
-        self.streak_start[iy[broken], ix[broken]] = stamp
-        self.last_hit[iy, ix] = stamp
-        near = np.zeros(len(ix), dtype=bool)
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                cy, cx = iy + dy, ix + dx
-                alive = stamp - self.last_hit[cy, cx] <= self.gap
-                near |= alive & (stamp - self.streak_start[cy, cx] >= self.hold)
-        static[inside] = near
+        flat = ij[inside, 1] * self.size + ij[inside, 0]
+        last_hit, streak_start = self.last_hit.ravel(), self.streak_start.ravel()
+        broken = stamp - last_hit[flat] > self.gap
+        streak_start[flat[broken]] = stamp
+        last_hit[flat] = stamp
+        around = flat[None, :] + self._neighbours[:, None]  # [9, n]: the cell and the 8 around it
+        near = (stamp - last_hit[around] <= self.gap) & (stamp - streak_start[around] >= self.hold)
+        static[inside] = near.any(axis=0)
         return static
 
 

@@ -31,8 +31,6 @@ from scipy.optimize import linear_sum_assignment
 
 # Cost given to gated-out pairs so the assignment never prefers them (any finite value > the gate works).
 FORBIDDEN = 1e6
-# Measurement model: detections see the position only.
-H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
 
 @dataclass
@@ -84,12 +82,15 @@ class MultiTracker:
         meas_var = np.where(np.asarray(single, dtype=bool), self.p["leg_meas_sigma"], self.p["person_meas_sigma"]) ** 2
         track_of_det = np.full(len(people), -1, dtype=np.int64)
         det_of_track = self._associate(people, meas_var)
+        matched = np.flatnonzero(det_of_track >= 0)
+        if matched.size:
+            self._update([self.tracks[i] for i in matched], people[det_of_track[matched]], meas_var[det_of_track[matched]])
+        window_mask = (1 << max(self.p["confirm_window"], 1)) - 1
         for ti, track in enumerate(self.tracks):
             dj = det_of_track[ti]
-            track.history = (track.history << 1) & ((1 << max(self.p["confirm_window"], 1)) - 1)
+            track.history = (track.history << 1) & window_mask
             track.updated_now = dj >= 0
             if dj >= 0:
-                self._update(track, people[dj], meas_var[dj])
                 track.history |= 1
                 track.misses = 0
                 track.last_detection = stamp
@@ -119,16 +120,24 @@ class MultiTracker:
         for t, x, cov in zip(self.tracks, X, P):
             t.x, t.P = x, cov
 
-    def _update(self, track: Track, z: np.ndarray, var: float) -> None:
-        S = track.P[:2, :2] + var * np.eye(2)
-        K = track.P[:, :2] @ np.linalg.inv(S)
-        track.x = track.x + K @ (z - track.x[:2])
-        track.P = (np.eye(4) - K @ H) @ track.P
-        track.P = 0.5 * (track.P + track.P.T)
-        speed = math.hypot(track.x[2], track.x[3])
-        if speed > self.p["max_speed"]:
-            track.x[2:] *= self.p["max_speed"] / speed
-        track.travelled = max(track.travelled, float(np.hypot(*(track.x[:2] - track.birth_xy))))
+    def _update(self, tracks: list[Track], z: np.ndarray, var: np.ndarray) -> None:
+        """Kalman update of several tracks at once, each with its detection z [K, 2] and noise var [K]."""
+        X = np.stack([t.x for t in tracks])  # [K, 4]
+        P = np.stack([t.P for t in tracks])  # [K, 4, 4]
+        S = P[:, :2, :2] + var[:, None, None] * np.eye(2)
+        a, b, c, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
+        det = a * d - b * c
+        S_inv = np.stack([np.stack([d, -b], axis=-1), np.stack([-c, a], axis=-1)], axis=-2) / det[:, None, None]
+        K = P[:, :, :2] @ S_inv  # [K, 4, 2]
+        X = X + np.einsum("kij,kj->ki", K, z - X[:, :2])
+        P = P - K @ P[:, :2, :]  # (I - K H) P
+        P = 0.5 * (P + P.transpose(0, 2, 1))
+        speed = np.hypot(X[:, 2], X[:, 3])
+        too_fast = speed > self.p["max_speed"]
+        X[too_fast, 2:] *= (self.p["max_speed"] / speed[too_fast])[:, None]
+        for t, x, cov in zip(tracks, X, P):
+            t.x, t.P = x, cov
+            t.travelled = max(t.travelled, math.hypot(x[0] - t.birth_xy[0], x[1] - t.birth_xy[1]))
 
     def _associate(self, people: np.ndarray, meas_var: np.ndarray) -> np.ndarray:
         """Detection index per track (-1 = none), globally optimal on gated Mahalanobis distances."""
