@@ -32,7 +32,7 @@ a line or a pixel of an image, and layers from different services line up.
 **The entity tree** (all spatial entities under ``world``, which the default blueprint shows in
 one Spatial2DView; everything is on the ``sim_time`` timeline, seconds from the message stamp):
 
-    world/map                 occupancy grid (PNG image, static)            set_map / MapData
+    world/map                 occupancy grid (grey image, static)            set_map / MapData
     world/robot/pose          heading arrow                                  Pose2D on robot_pose
     world/robot/footprint     footprint circle                               Pose2D on robot_pose
     world/robot/laser         scan end points in the map frame               LaserScan (+ latest pose, mount pose)
@@ -64,7 +64,6 @@ change are not logged again. Logging never raises into the caller: errors are co
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 import os
@@ -96,6 +95,14 @@ VIZ = declare("viz", [
 ])
 
 APP_ID = "srs-search"
+# The documented entity tree (module docstring), for tests and docs.
+ENTITY_PATHS = (
+    "world/map", "world/robot/pose", "world/robot/footprint", "world/robot/laser", "world/tracks", "world/tracks/velocity",
+    "world/truth/people", "world/truth/robot", "world/truth/object", "world/truth/explored", "world/belief/explored",
+    "world/belief/claimed", "world/reward", "world/planner/tree", "world/planner/path", "world/planner/sources",
+    "world/instructions", "plots/progress/truth", "plots/progress/belief", "plots/progress/robot", "plots/progress/human",
+    "plots/planner/plan_time_ms", "plots/planner/nodes", "events",
+)
 TIMELINE = "sim_time"
 ENV_URL = "SRS_RERUN_URL"
 ENV_RECORDING_ID = "SRS_RECORDING_ID"
@@ -148,13 +155,52 @@ TRUTH_PARTNER_COLOR = (255, 0, 170, 255)
 OBJECT_COLOR = (255, 215, 0, 255)
 PATH_COLOR = (255, 200, 0, 255)
 TREE_COLOR = (120, 120, 160, 110)
-# Belief bits (ExplorationMap.explored): bit 0 robot, bit 1 inferred from the partner, bit 2 instruction.
-BELIEF_BIT_COLORS = ((60, 120, 255, 90), (255, 150, 40, 90), (140, 140, 140, 90))
-TRUTH_EXPLORED_COLOR = (0, 200, 90, 80)
-CLAIMED_COLOR = (140, 90, 40, 110)
-# A perceptually ordered heat ramp (dark purple -> red -> yellow), alpha constant.
+# Per-cell layers are class-id images (1 byte a cell) with an AnnotationContext giving each id a
+# colour with alpha; id 0 is transparent. Belief ids are ExplorationMap.explored's bits (bit 0
+# robot, bit 1 inferred from the partner, bit 2 instruction), coloured by the highest bit set.
+_BELIEF_BITS = (("robot", (60, 120, 255, 130)), ("partner", (255, 150, 40, 130)), ("instruction", (140, 140, 140, 130)))
+# Truth ids are Truth.explored's bits: bit 0 seen by the robot, bit 1 by the person.
+_TRUTH_BITS = (("robot", (0, 190, 90, 120)), ("person", (190, 0, 190, 120)))
+TRANSPARENT = (0, 0, 0, 0)
+# A perceptually ordered heat ramp (dark purple -> red -> yellow) for the reward.
 _HEAT_ANCHORS = np.array([[40, 10, 90], [140, 30, 110], [220, 60, 60], [250, 150, 30], [250, 240, 120]], dtype=np.float64)
-HEAT_ALPHA = 150
+HEAT_LEVELS = 64  # reward classes 1..64; finer steps are invisible on a heat map
+HEAT_ALPHA = 160
+
+
+def _bit_classes(bits) -> list[tuple[int, str, tuple]]:
+    classes = [(0, "unexplored", TRANSPARENT)]
+    for code in range(1, 2 ** len(bits)):
+        names = [name for bit, (name, _) in enumerate(bits) if code >> bit & 1]
+        top = max(bit for bit in range(len(bits)) if code >> bit & 1)
+        classes.append((code, "+".join(names), bits[top][1]))
+    return classes
+
+
+def heat_palette(levels: int = HEAT_LEVELS) -> np.ndarray:
+    """RGBA uint8 [levels, 4] from low to high."""
+    position = np.linspace(0.0, len(_HEAT_ANCHORS) - 1, levels)
+    low = np.minimum(np.floor(position).astype(int), len(_HEAT_ANCHORS) - 2)
+    frac = (position - low)[:, None]
+    rgb = _HEAT_ANCHORS[low] * (1 - frac) + _HEAT_ANCHORS[low + 1] * frac
+    return np.concatenate([rgb, np.full((levels, 1), HEAT_ALPHA)], axis=1).astype(np.uint8)
+
+
+def heat_classes(values: np.ndarray, vmax: float, levels: int = HEAT_LEVELS) -> np.ndarray:
+    """Class ids uint8: 0 for NaN or values <= 0 (transparent), else 1..levels for (0, vmax]."""
+    values = np.nan_to_num(np.asarray(values, dtype=np.float64), nan=0.0)
+    ids = np.ceil(np.clip(values / vmax, 0.0, 1.0) * levels).astype(np.uint8)
+    return np.where(values > 0, np.maximum(ids, 1), 0).astype(np.uint8)
+
+
+# entity -> its classes (id, label, rgba), logged once as the entity's AnnotationContext.
+LAYER_CLASSES: dict[str, list[tuple[int, str, tuple]]] = {
+    "world/belief/explored": _bit_classes(_BELIEF_BITS),
+    "world/truth/explored": _bit_classes(_TRUTH_BITS),
+    "world/belief/claimed": [(0, "free", TRANSPARENT), (1, "claimed by the person", (140, 90, 40, 150))],
+    "world/reward": [(0, "no reward", TRANSPARENT)] + [(i + 1, f"R {i + 1}/{HEAT_LEVELS} of log 2", tuple(int(c) for c in rgba))
+                                                      for i, rgba in enumerate(heat_palette())],
+}
 # Draw order, back to front (Rerun draws higher values on top).
 DRAW_ORDER = {"map": -30.0, "reward": -25.0, "truth_explored": -22.0, "belief_explored": -21.0, "claimed": -20.0,
               "tree": 5.0, "shapes": 10.0, "path": 15.0, "laser": 20.0, "people": 25.0, "robot": 30.0}
@@ -164,18 +210,6 @@ HEADING_ARROW_M = 0.6
 CIRCLE_SEGMENTS = 48  # a circle outline of 48 segments looks round at any zoom a user needs
 
 
-def heat_colors(values: np.ndarray, vmax: float) -> np.ndarray:
-    """RGBA uint8 [..., 4] for values in [0, vmax]; NaN and values <= 0 are transparent."""
-    values = np.asarray(values, dtype=np.float64)
-    unit = np.clip(np.nan_to_num(values / vmax if vmax > 0 else values * 0, nan=0.0), 0.0, 1.0)
-    position = unit * (len(_HEAT_ANCHORS) - 1)
-    low = np.minimum(np.floor(position).astype(int), len(_HEAT_ANCHORS) - 2)
-    frac = (position - low)[..., None]
-    rgb = _HEAT_ANCHORS[low] * (1 - frac) + _HEAT_ANCHORS[low + 1] * frac
-    alpha = np.where(np.isfinite(values) & (values > 0), HEAT_ALPHA, 0)
-    return np.concatenate([rgb, alpha[..., None]], axis=-1).astype(np.uint8)
-
-
 def shape_outline(shape) -> np.ndarray:
     """A closed polyline [k, 2] (map frame) around a `Shape` (circle or polygon)."""
     if shape.kind == "circle":
@@ -183,16 +217,6 @@ def shape_outline(shape) -> np.ndarray:
         return np.stack([shape.x + shape.r * np.cos(angles), shape.y + shape.r * np.sin(angles)], axis=-1)
     points = np.asarray(shape.points, dtype=np.float64).reshape(-1, 2)
     return np.concatenate([points, points[:1]], axis=0) if len(points) else points
-
-
-def _png(rgba: np.ndarray) -> bytes:
-    # PNG keeps masks exact and makes them ~50x smaller than raw RGBA, so the server's buffer
-    # holds a long run; compression level 1 costs ~1 ms for a BRL-size cell image.
-    from PIL import Image as PILImage
-
-    buffer = io.BytesIO()
-    PILImage.fromarray(np.ascontiguousarray(rgba)).save(buffer, format="PNG", compress_level=1)
-    return buffer.getvalue()
 
 
 # --- handlers, registered by message class name ---------------------------------------------------
@@ -240,6 +264,7 @@ class VizLogger:
         self._last_digest: dict[str, int] = {}
         self._pending: dict[str, tuple[float, Callable[[], None], int | None]] = {}
         self._waiting_for_map: dict[str, tuple[str, Any, float]] = {}  # handler name -> (key, msg, stamp)
+        self._annotated: set[str] = set()
         self._episode: tuple = ()
         self._planner_status = ""
         self._started = time.perf_counter()
@@ -283,40 +308,46 @@ class VizLogger:
 
     def _log_map_image(self, grid) -> None:
         rr = self.rr
-        free = np.flipud(grid.free)
-        gray = np.where(free, 235, 70).astype(np.uint8)
-        rgba = np.stack([gray, gray, gray, np.full_like(gray, 255)], axis=-1)
+        # Raw RGB, logged once: drawn as soon as it arrives, with no decoding step that a quick
+        # screenshot could miss.
+        gray = np.where(np.flipud(grid.free), 235, 70).astype(np.uint8)
+        rgb = np.ascontiguousarray(np.repeat(gray[..., None], 3, axis=-1))
         translation, scale = image_transform(grid.origin, grid.shape[0], grid.resolution)
         self.recording.log("world/map", rr.Transform3D(translation=translation, scale=scale), static=True)
-        self.recording.log("world/map", rr.EncodedImage(contents=_png(rgba), media_type="image/png",
-                                                         draw_order=DRAW_ORDER["map"]), static=True)
+        self.recording.log("world/map", rr.Image(rgb, color_model="RGB", draw_order=DRAW_ORDER["map"]), static=True)
         self.counters["rerun_calls"] += 2
 
-    def cell_image(self, entity: str, rgba_cells: np.ndarray, draw_order: float) -> None:
-        """Log per-cell colours [n_cells, 4] as an image over the map (needs set_map)."""
-        sg = self.search_grid
+    def cell_image(self, entity: str, class_ids: np.ndarray, draw_order: float) -> None:
+        """Log per-cell class ids [n_cells] (see LAYER_CLASSES) as an image over the map (needs set_map)."""
+        rr, sg = self.rr, self.search_grid
+        if entity not in self._annotated:
+            self.recording.log(entity, rr.AnnotationContext(LAYER_CLASSES[entity]), static=True)
+            self._annotated.add(entity)
         ny, nx = sg.shape
-        image = np.zeros((ny * nx, 4), dtype=np.uint8)
-        image[sg.flat] = rgba_cells
-        image = np.flipud(image.reshape(ny, nx, 4))
+        image = np.zeros(ny * nx, dtype=np.uint8)
+        image[sg.flat] = class_ids
+        image = np.ascontiguousarray(np.flipud(image.reshape(ny, nx)))
         corner = (sg.origin[0] - sg.cell / 2, sg.origin[1] - sg.cell / 2)
         translation, scale = image_transform(corner, ny, sg.cell)
-        rr = self.rr
         self.recording.log(entity, rr.Transform3D(translation=translation, scale=scale))
-        self.recording.log(entity, rr.EncodedImage(contents=_png(image), media_type="image/png", draw_order=draw_order))
+        # Opacity 1: the colours' own alpha does the layering (Rerun would halve a stacked image's opacity).
+        self.recording.log(entity, rr.SegmentationImage(image, draw_order=draw_order, opacity=1.0))
         self.counters["rerun_calls"] += 2
 
-    def needs_grid(self, handler: str, key: str, msg, stamp: float, grid_hash: str) -> bool:
-        """True (and the message kept for later) when a per-cell message cannot be drawn yet or is for another grid."""
+    def needs_grid(self, handler: str, key: str, msg, stamp: float, grid_hash: str, *per_cell: np.ndarray) -> bool:
+        """True (and the message kept for later) when a per-cell message cannot be drawn yet; raises VizError
+        when it is for another grid or its arrays do not have one value per cell."""
         if self.search_grid is None:
             self._waiting_for_map[handler] = (key, msg, stamp)
             self.counters["waiting_for_map"] += 1
             return True
         if grid_hash != self.search_grid.hash:
             self.counters["wrong_grid"] += 1
-            self._report(handler, VizError(f"{key}: grid hash {grid_hash[:12]} is not this map's search grid "
-                                           f"{self.search_grid.hash[:12]} (different map or cell size)"))
-            return True
+            raise VizError(f"{key}: grid hash {grid_hash[:12]} is not this map's search grid "
+                           f"{self.search_grid.hash[:12]} (different map or cell size)")
+        for values in per_cell:
+            if values.shape != (self.search_grid.n_cells,):
+                raise VizError(f"{key}: {values.shape} values, the search grid has {self.search_grid.n_cells} cells")
         return False
 
     # ----- logging -----------------------------------------------------------------------------
@@ -342,9 +373,11 @@ class VizLogger:
     def emit(self, entity: str, stamp: float, rate_hz: float, fn: Callable[[], None], digest: int | None = None) -> None:
         """Log ``fn()`` for an entity at ``stamp``, at most ``rate_hz`` (wall clock); a digest equal to the
         last logged one means nothing changed. A too-early value waits as the entity's pending value."""
-        if digest is not None and self._last_digest.get(entity) == digest and entity not in self._pending:
-            self.counters["unchanged"] += 1
-            return
+        if digest is not None:
+            newest = self._pending[entity][2] if entity in self._pending else self._last_digest.get(entity)
+            if newest == digest:
+                self.counters["unchanged"] += 1
+                return
         now = time.monotonic()
         if now - self._last_logged.get(entity, -math.inf) < 1.0 / rate_hz:
             if entity in self._pending:
@@ -523,12 +556,12 @@ def _log_truth(viz: VizLogger, key: str, msg, stamp: float) -> None:
             digest=_digest(obj))
     for name, value in (("truth", msg.progress), ("robot", msg.robot_fraction), ("human", msg.human_fraction)):
         viz.scalar(f"plots/progress/{name}", stamp, value)
-    if viz.needs_grid("Truth", key, msg, stamp, msg.grid_hash):
-        return
     explored = np.asarray(msg.explored)
-    rgba = np.where((explored != 0)[:, None], TRUTH_EXPLORED_COLOR, (0, 0, 0, 0)).astype(np.uint8)
+    if viz.needs_grid("Truth", key, msg, stamp, msg.grid_hash, explored):
+        return
+    ids = (explored & 3).astype(np.uint8)
     viz.emit("world/truth/explored", stamp, viz.params["heavy_max_hz"],
-             lambda: viz.cell_image("world/truth/explored", rgba, DRAW_ORDER["truth_explored"]), digest=_digest(explored))
+             lambda: viz.cell_image("world/truth/explored", ids, DRAW_ORDER["truth_explored"]), digest=_digest(explored))
 
 
 @handles("EpisodeState")
@@ -550,30 +583,27 @@ def _log_episode(viz: VizLogger, key: str, msg, stamp: float) -> None:
 @handles("ExplorationMap")
 def _log_exploration(viz: VizLogger, key: str, msg, stamp: float) -> None:
     viz.scalar("plots/progress/belief", stamp, msg.progress)
-    if viz.needs_grid("ExplorationMap", key, msg, stamp, msg.grid_hash):
-        return
     explored, claimed = np.asarray(msg.explored), np.asarray(msg.claimed)
-    rgba = np.zeros((explored.size, 4), dtype=np.uint8)
-    # Later bits paint over earlier ones: instruction over partner over robot.
-    for bit, color in enumerate(BELIEF_BIT_COLORS):
-        rgba[(explored >> bit) & 1 == 1] = color
+    if viz.needs_grid("ExplorationMap", key, msg, stamp, msg.grid_hash, explored):
+        return
+    ids = (explored & 7).astype(np.uint8)
     heavy = viz.params["heavy_max_hz"]
     viz.emit("world/belief/explored", stamp, heavy,
-             lambda: viz.cell_image("world/belief/explored", rgba, DRAW_ORDER["belief_explored"]), digest=_digest(explored))
+             lambda: viz.cell_image("world/belief/explored", ids, DRAW_ORDER["belief_explored"]), digest=_digest(explored))
     if claimed.size == explored.size:
-        claimed_rgba = np.where((claimed != 0)[:, None], CLAIMED_COLOR, (0, 0, 0, 0)).astype(np.uint8)
+        claimed_ids = (claimed != 0).astype(np.uint8)
         viz.emit("world/belief/claimed", stamp, heavy,
-                 lambda: viz.cell_image("world/belief/claimed", claimed_rgba, DRAW_ORDER["claimed"]), digest=_digest(claimed))
+                 lambda: viz.cell_image("world/belief/claimed", claimed_ids, DRAW_ORDER["claimed"]), digest=_digest(claimed))
 
 
 @handles("RewardField")
 def _log_reward(viz: VizLogger, key: str, msg, stamp: float) -> None:
-    if viz.needs_grid("RewardField", key, msg, stamp, msg.grid_hash):
-        return
     reward = np.asarray(msg.reward)
-    rgba = heat_colors(reward, math.log(2.0))  # R is in [0, log 2] (DESIGN.md §2.4)
+    if viz.needs_grid("RewardField", key, msg, stamp, msg.grid_hash, reward):
+        return
+    ids = heat_classes(reward, math.log(2.0))  # R is in [0, log 2] (DESIGN.md §2.4)
     viz.emit("world/reward", stamp, viz.params["heavy_max_hz"],
-             lambda: viz.cell_image("world/reward", rgba, DRAW_ORDER["reward"]), digest=_digest(reward))
+             lambda: viz.cell_image("world/reward", ids, DRAW_ORDER["reward"]), digest=_digest(ids))
 
 
 # --- planning --------------------------------------------------------------------------------------
@@ -582,6 +612,8 @@ def _log_reward(viz: VizLogger, key: str, msg, stamp: float) -> None:
 def _log_tree(viz: VizLogger, key: str, msg, stamp: float) -> None:
     nodes = np.asarray(msg.nodes, dtype=np.float64).reshape(-1, 2)
     parents = np.asarray(msg.parents)
+    if parents.shape != (len(nodes),):
+        raise VizError(f"{key}: {len(nodes)} nodes but {parents.size} parent indices")
     child = np.flatnonzero((parents >= 0) & (parents < len(nodes)))
     limit = viz.params["tree_max_edges"]
     if child.size > limit:

@@ -1,0 +1,215 @@
+"""Rerun visualisation: one recording from several processes through one server, the frame, robustness.
+
+Real things only: a real `rerun` gRPC server, real logging processes, the saved file read back
+with Rerun's own reader and checked by `rerun rrd verify`.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import messages as m
+from common.keys import Keys
+from common.maps import load_map
+from common.map_source import search_grid_for
+from common.viz import (ENTITY_PATHS, ENV_RECORDING_ID, ENV_URL, VizLogger, free_port, grpc_url, image_transform,
+                        map_to_view, new_recording_id, start_server, stop_server, verify_rrd, viewer_setup)
+
+REPO = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+
+# Which process logs which messages in the two-process test: the simulator's own, and the rest.
+SIM_ENTITIES = {"world/robot/pose", "world/robot/footprint", "world/robot/laser", "world/truth/people", "world/truth/robot",
+                "world/truth/object", "world/truth/explored", "plots/progress/truth", "plots/progress/robot",
+                "plots/progress/human"}
+SERVICE_ENTITIES = set(ENTITY_PATHS) - SIM_ENTITIES - {"world/map", "events"}
+
+
+def log_samples(viz: VizLogger, keys: Keys, role: str, steps: int = 8) -> None:
+    """Log a short, plausible run on the plaza world: role 'sim' (pose, scan, truth, episode) or 'services'."""
+    grid = load_map("plaza")
+    sg = search_grid_for(grid, {"cell": 0.5})
+    viz.set_map(grid)
+    ox, oy, _ = grid.origins["A"]
+    for i in range(steps):
+        t = 0.5 * i
+        x, y = ox + 0.2 * t, oy
+        near = (np.linalg.norm(sg.centers - [x, y], axis=1) < 5).astype(np.uint8)
+        if role == "sim":
+            viz.log(keys.robot_pose, m.Pose2D(stamp=t, x=x, y=y, theta=0.0))
+            viz.log(keys.robot_scan, m.LaserScan(stamp=t, angle_min=-1.0, angle_max=1.0, angle_increment=0.01,
+                                                 range_min=0.1, range_max=10.0, ranges=np.full(201, 3.0, np.float32)))
+            viz.log(keys.sim_truth, m.Truth(stamp=t, robot=m.Pose2D(stamp=t, x=x, y=y, theta=0.0),
+                                            people=[m.PersonTruth(pid="partner", x=x + 2, y=y, theta=0, vx=0, vy=0, is_partner=True)],
+                                            grid_hash=sg.hash, explored=near, progress=float(near.mean()),
+                                            robot_fraction=float(near.mean()), human_fraction=0.0,
+                                            object_xy=np.array([ox + 8.0, oy - 4.0])))
+            viz.log(keys.episode_state, m.EpisodeState(stamp=t, episode_id="e1", phase="running", found=i == steps - 1,
+                                                       found_by="robot", found_time=t, world="plaza"))
+        else:
+            viz.log(keys.tracker_people, m.PeopleTracks(stamp=t, tracks=[
+                m.PersonTrack(track_id=1, x=x + 2, y=y, vx=0.3, vy=0.0, partner=True, state="confirmed"),
+                m.PersonTrack(track_id=4, x=x - 2, y=y + 1, vx=0.0, vy=-0.2)], partner_id=1, partner_seen=True))
+            viz.log(keys.explorer_map, m.ExplorationMap(stamp=t, grid_hash=sg.hash, explored=near, claimed=1 - near,
+                                                        progress=float(near.mean())))
+            reward = (0.5 * (1 - near)).astype(np.float32)
+            viz.log(keys.explorer_reward, m.RewardField(stamp=t, grid_hash=sg.hash, reward=reward, observability=reward,
+                                                        isolation=reward))
+            nodes = np.array([[x, y], [x + 1, y], [x + 1, y + 1], [x + 2, y + 0.5 * i]], dtype=np.float32)
+            viz.log(keys.planner_tree, m.PlannerTree(stamp=t, nodes=nodes, parents=np.array([-1, 0, 1, 1], np.int32)))
+            viz.log(keys.planner_path, m.Path(stamp=t, points=nodes[[0, 1, 3]].astype(float), goal_kind="search"))
+            viz.log(keys.planner_stats, m.PlannerStats(stamp=t, nodes=2000, plan_time_s=0.04, status="ok"))
+            goal = m.Shape(kind="circle", x=ox + 5, y=oy, r=1.0)
+            viz.log(keys.planner_sources, m.SourceSet(stamp=t, sources=[
+                m.SourceInfo(sid="go1", model="uniform", sign="attractive", policy="sel", nature="final", amplitude=1.0,
+                             shape=goal)]))
+            viz.log(keys.hmi_instructions, m.InstructionSet(stamp=t, hid="h1", instructions=[
+                m.Instruction(id="i1", hid="h1", kind="go_to", op="add", shape=goal)]))
+            if i == 1:
+                viz.log(keys.hmi_instruction, m.Instruction(id="i1", hid="h1", kind="go_to", op="add", shape=goal, stamp=t))
+
+
+def entity_rows(path: Path) -> dict[str, int]:
+    """Rows per entity path in the first recording of an .rrd (Rerun's own reader)."""
+    import rerun.chunk
+
+    rows: dict[str, int] = {}
+    for chunk in rerun.chunk.RrdReader(path).store().stream():
+        entity = chunk.entity_path.strip("/")
+        rows[entity] = rows.get(entity, 0) + chunk.num_rows
+    return rows
+
+
+def _logging_process(role: str, url: str, recording_id: str) -> subprocess.Popen:
+    code = ("import sys; from common.keys import Keys; from common.viz import VizLogger; "
+            "from tests.test_viz import log_samples; keys = Keys(); "
+            f"viz = VizLogger.from_env(keys, {role!r}); assert viz is not None; "
+            f"log_samples(viz, keys, {role!r}); viz.close(); print(viz.stats()['errors'] if 'errors' in viz.stats() else 0)")
+    env = {**os.environ, ENV_URL: url, ENV_RECORDING_ID: recording_id, "PYTHONPATH": str(REPO)}
+    return subprocess.Popen([PYTHON, "-c", code], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_two_processes_log_into_one_saved_recording(tmp_path):
+    target = tmp_path / "run.rrd"
+    server, url, finalize = viewer_setup("save", str(target), port=free_port(), log_dir=tmp_path / "logs")
+    try:
+        recording_id = new_recording_id()
+        procs = [_logging_process(role, url, recording_id) for role in ("sim", "services")]
+        for proc in procs:
+            out, err = proc.communicate(timeout=60)
+            assert proc.returncode == 0, err
+            assert out.strip() == "0", f"logging errors in a child: {out} {err}"
+    finally:
+        saved = finalize()
+    assert saved == target and target.is_file()
+    assert server.poll() is not None, "finalize must stop the server"
+    verify_rrd(target)  # raises unless `rerun rrd verify` accepts it
+    rows = entity_rows(target)
+    missing = [e for e in ENTITY_PATHS if rows.get(e, 0) == 0]
+    assert not missing, f"documented entities without data: {missing}; found {sorted(rows)}"
+    assert not list(tmp_path.glob("*.stream.rrd")), "the intermediate stream file is removed"
+    # Both processes logged into the same recording: the sim's and the services' entities, and events from both.
+    import rerun.chunk
+
+    recordings = rerun.chunk.RrdReader(target).recordings()
+    assert [r.recording_id for r in recordings] == [recording_id]
+    assert SIM_ENTITIES <= set(rows) and SERVICE_ENTITIES <= set(rows)
+    assert rows["events"] >= 3  # episode start and found (sim), instruction (services)
+
+
+def test_map_point_lands_at_documented_view_coordinates():
+    assert np.allclose(map_to_view([[3.0, 4.0], [-1.5, 0.0]]), [[3.0, -4.0], [-1.5, 0.0]])
+    # An image pixel holding a map point is drawn where the point is: grid -> flipped image -> transform.
+    grid = load_map("plaza")
+    translation, scale = image_transform(grid.origin, grid.shape[0], grid.resolution)
+    for xy in [(0.05, 0.05), (13.0, 16.5), (29.95, 23.95)]:
+        iy, ix = grid.world_to_pixel(np.array(xy))
+        row_in_image = grid.shape[0] - 1 - int(iy)  # images are top row first
+        centre_in_view = np.array(translation[:2]) + np.array(scale[:2]) * (np.array([int(ix), row_in_image]) + 0.5)
+        assert np.allclose(centre_in_view, map_to_view(grid.pixel_center(iy, ix)), atol=1e-5)
+
+
+def test_killing_the_server_does_not_raise_in_the_logging_process(tmp_path):
+    port = free_port()
+    server = start_server(port)
+    binary_pid = server.pid
+    viz = VizLogger(Keys(), recording_id=new_recording_id(), url=grpc_url(port))
+    pose = m.Pose2D(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    viz.log(Keys().robot_pose, pose)
+    stop_server(server)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(binary_pid, 0)  # the whole process group is gone, not only a wrapper
+    t0 = time.perf_counter()
+    for i in range(200):
+        viz.log(Keys().robot_pose, m.Pose2D(stamp=0.1 * i, x=1.0, y=2.0 + i, theta=0.0))
+    viz.close(timeout_s=2.0)
+    assert time.perf_counter() - t0 < 10.0
+    assert viz.stats()["calls"] == 201
+
+
+def test_bad_messages_are_counted_not_raised(tmp_path):
+    keys = Keys()
+    viz = VizLogger(keys, save_path=tmp_path / "bad.rrd")
+    grid = load_map("plaza")
+    viz.set_map(grid)
+    sg = viz.search_grid
+    viz.log(keys.planner_tree, m.PlannerTree(stamp=1.0, nodes=np.zeros((3, 2), np.float32), parents=np.zeros(5, np.int32)))
+    viz.log(keys.explorer_map, m.ExplorationMap(stamp=1.0, grid_hash="not-this-grid", explored=np.zeros(sg.n_cells, np.uint8),
+                                                claimed=np.zeros(sg.n_cells, np.uint8)))
+    viz.log(keys.explorer_map, m.ExplorationMap(stamp=1.0, grid_hash=sg.hash, explored=np.zeros(3, np.uint8),
+                                                claimed=np.zeros(3, np.uint8)))
+    viz.log(keys.robot_cmd_vel, m.Twist(stamp=1.0, v=0.1, w=0.0))
+    stats = viz.stats()
+    viz.close()
+    assert stats["errors"] == 3 and stats["wrong_grid"] == 1 and stats["ignored"] == 1
+
+
+def test_heavy_entities_are_rate_limited_and_the_last_value_is_kept(tmp_path):
+    keys = Keys()
+    path = tmp_path / "heavy.rrd"
+    viz = VizLogger(keys, save_path=path, params={"heavy_max_hz": 0.5})
+    for i in range(20):
+        nodes = np.array([[0, 0], [1, i]], dtype=np.float32)
+        viz.log(keys.planner_tree, m.PlannerTree(stamp=0.1 * i, nodes=nodes, parents=np.array([-1, 0], np.int32)))
+    viz.log(keys.planner_tree, m.PlannerTree(stamp=2.0, nodes=nodes, parents=np.array([-1, 0], np.int32)))  # unchanged
+    stats = viz.stats()
+    viz.close()
+    assert stats["superseded"] == 18 and stats["pending"] == 1 and stats["unchanged"] == 1
+    assert entity_rows(path)["world/planner/tree"] == 2  # the first, and the last one, written at close
+    verify_rrd(path)
+
+
+def test_from_env_needs_both_variables_and_respects_enabled(monkeypatch):
+    monkeypatch.delenv(ENV_URL, raising=False)
+    monkeypatch.setenv(ENV_RECORDING_ID, "r")
+    assert VizLogger.from_env(Keys(), "planner") is None
+    monkeypatch.setenv(ENV_URL, grpc_url(free_port()))
+    assert VizLogger.from_env(Keys(), "planner", {"viz": {"enabled": False}}) is None
+
+
+def test_screenshot_renders_a_view(tmp_path):
+    from common.screenshot_cli import render_views, vulkan_available
+
+    why = vulkan_available()
+    if why:
+        pytest.skip(f"headless rendering unavailable: {why}")
+    from PIL import Image
+
+    keys = Keys()
+    rrd = tmp_path / "shot.rrd"
+    viz = VizLogger(keys, save_path=rrd)
+    log_samples(viz, keys, "sim", steps=3)
+    viz.close()
+    [png] = render_views(rrd, tmp_path / "shots", views=["world"], size="1280x800")
+    pixels = np.asarray(Image.open(png).convert("RGB"))
+    assert pixels.shape[0] >= 800 and pixels.shape[1] >= 1280
+    # The map's free space (light grey, drawn under the layers) is on screen, not just an empty viewer.
+    light = (pixels.min(axis=-1) > 200).mean()
+    assert light > 0.05, f"only {light:.1%} light pixels: the map is not drawn"
