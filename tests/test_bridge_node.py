@@ -123,7 +123,12 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
                 fake.publish("/scan", ros2.LASER_SCAN, ros2.scan_to_ros(ROS, LaserScan(
                     stamp=t0 + 0.05 + 0.1 * i, angle_min=-np.pi / 2, angle_max=np.pi / 2, angle_increment=np.pi / 180,
                     range_min=0.1, range_max=30.0, ranges=ranges)))
-            return len(scans) >= 3 and len(odoms) >= 3 and any(abs(p.stamp - (t0 + 0.05)) < 1e-6 for p in poses[-3:])
+            return len(scans) >= 3 and len(odoms) >= 3 and bool(corrected_poses())
+
+        def corrected_poses():
+            # Until every subscription is routed a round may miss the odometry (the amcl estimate is then
+            # held as it is); once all arrive, the pose at the scan stamp is amcl ∘ odometry interpolated.
+            return [p for p in poses[-3:] if abs(p.stamp - (t0 + 0.05)) < 1e-6 and abs(p.x - 4.05) < 1e-6]
 
         # Zenoh delivers to subscribers it knows about: repeat until all of the bridge's subscriptions are routed.
         assert wait_for(scans_in, 10.0, interval=0.2), (len(scans), len(odoms), len(poses))
@@ -131,9 +136,8 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
         np.testing.assert_array_equal(scan.ranges, ranges)
         assert scan.mount_x == 0.15 and scan.consistency_error() == ""
         assert odoms and odoms[0].v == 1.0
-        # The pose published with a scan is at the scan's stamp: amcl correction ∘ odometry interpolated.
-        pose = [p for p in poses if abs(p.stamp - (t0 + 0.05)) < 1e-6][-1]
-        assert (pose.x, pose.y) == pytest.approx((4.05, 2.0), abs=1e-6)
+        pose = corrected_poses()[-1]
+        assert (pose.x, pose.y, pose.theta, pose.frame_id) == pytest.approx((4.05, 2.0, 0.0, "map"), abs=1e-6)
 
         # cmd_vel: forwarded while fresh, with rmw_zenoh's attachment; zero within 0.3 s of the planner stopping.
         last_sent = 0.0
@@ -174,3 +178,52 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
     finally:
         bus.close()
         fake.close()
+
+
+def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint, bus_config, tmp_path):
+    """A fake ROS robot's laser sees a person walk by; through the bridge our tracker tracks them in the map."""
+    pytest.importorskip("services.tracker.node", reason="the tracker service (services.tracker) is not in this checkout")
+    from common.messages import PeopleTracks
+    from services.tracker.synthetic import Room, synth_scan
+
+    with open(tmp_path / "tracker.log", "w") as out:
+        tracker = subprocess.Popen([SRS, "tracker", "--no-map", *bus_overrides(router_endpoint),
+                                    "--set", "bus.use_sim_time=false"], stdout=out, stderr=subprocess.STDOUT)
+    fake = FakeRos(router_endpoint)
+    bus = Bus(bus_config, "test", "t1", KEYS)
+    tracks: list[PeopleTracks] = []
+    bus.subscribe_decoded(KEYS.tracker_people, PeopleTracks, lambda _k, m: tracks.append(m))
+    room, rng = Room(bounds=(0.0, 0.0, 12.0, 8.0)), np.random.default_rng(3)
+    robot = (2.0, 4.0, 0.3)  # where amcl has the robot; the laser sits 0.15 m ahead on the base
+    laser = (robot[0] + 0.15 * np.cos(robot[2]), robot[1] + 0.15 * np.sin(robot[2]), robot[2])
+    truth: dict[float, tuple[float, float]] = {}
+    try:
+        t0, k = time.time(), 0
+
+        def walk() -> bool:
+            nonlocal k
+            t = t0 + 0.1 * k
+            person = (4.0 + 1.0 * 0.1 * (k % 40), 5.0, 0.0, 0.1 * k * 2 * np.pi)  # 1 m/s along +x, 4 m, repeat
+            truth[round(t, 6)] = person[:2]
+            fake.publish("/odom", ros2.ODOMETRY, ros2.odom_to_ros(ROS, Odometry(stamp=t, x=0.0, y=0.0, theta=0.0, v=0.0, w=0.0)))
+            fake.publish("/amcl_pose", ros2.POSE_COV_STAMPED, ros2.pose_to_ros(ROS, Pose2D(stamp=t, x=robot[0], y=robot[1], theta=robot[2])))
+            scan = synth_scan(room, laser, [person], stamp=t, beams=541, rng=rng)
+            fake.publish("/scan", ros2.LASER_SCAN, ros2.scan_to_ros(ROS, scan))
+            k += 1
+            return any(tr.state == "confirmed" for msg in tracks[-3:] for tr in msg.tracks)
+
+        assert wait_for(walk, 30.0, interval=0.1), (tmp_path / "tracker.log").read_text()
+        msg = next(m for m in reversed(tracks) if any(tr.state == "confirmed" for tr in m.tracks))
+        person = truth[round(msg.stamp, 6)]
+        best = min(msg.tracks, key=lambda tr: np.hypot(tr.x - person[0], tr.y - person[1]))
+        assert np.hypot(best.x - person[0], best.y - person[1]) < 0.3, (best, person)
+        assert msg.frame_id == "map"
+    finally:
+        bus.close()
+        fake.close()
+        tracker.send_signal(signal.SIGINT)
+        try:
+            tracker.wait(10)
+        finally:
+            if tracker.poll() is None:
+                tracker.kill()

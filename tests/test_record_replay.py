@@ -168,3 +168,29 @@ def test_map_serve_answers_the_map_queryable(router_endpoint, bus_config, tmp_pa
     finally:
         bus.close()
         assert stop(proc, signal.SIGTERM) == 0, (tmp_path / "map.log").read_text()
+
+
+def test_replayed_bag_through_the_tracker_yields_tracks(router_endpoint, bus_config, tmp_path):
+    pytest.importorskip("services.tracker.node", reason="the tracker service (services.tracker) is not in this checkout")
+    from common.messages import PeopleTracks
+
+    bag = shared_path(DEMO_BAG)
+    bus = Bus(bus_config, "test", "t1", KEYS)
+    alive = Alive(bus)
+    tracks: list[PeopleTracks] = []
+    bus.subscribe_decoded(KEYS.tracker_people, PeopleTracks, lambda _k, m: tracks.append(m))
+    tracker = start(["tracker", "--no-map"], router_endpoint, tmp_path / "tracker.log")  # on the replay's Clock
+    replay = None
+    try:
+        assert alive.wait("tracker"), tracker.log.read_text()
+        replay = start(["replay", str(bag), "--rate", "3"], router_endpoint, tmp_path / "replay.log")
+        assert wait_for(lambda: any(t.state == "confirmed" for m in tracks for t in m.tracks), 40.0), \
+            (tracker.log.read_text(), replay.log.read_text())
+    finally:
+        if replay is not None:
+            stop(replay)
+        stop(tracker)
+        bus.close()
+    assert tracks[0].stamp == pytest.approx(1403201183.7, abs=1.0)  # tracks carry the bag's stamps
+    confirmed = [t for m in tracks for t in m.tracks if t.state == "confirmed"]
+    assert all(np.hypot(t.x, t.y) < 30.0 for t in confirmed)  # in the laser's range around the fixed pose

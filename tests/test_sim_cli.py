@@ -49,3 +49,22 @@ def test_scan_errors_name_the_problem(tmp_path, capsys):
     assert main(["sim", "scan", "plaza", "--pose", "1,1", "--out", str(out)]) == 2
     assert "--pose" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_node_refuses_a_missing_or_malformed_map_naming_the_file(tmp_path, capsys):
+    missing = tmp_path / "missing.yaml"
+    assert main(["sim", "--map", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and "not found" in err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("image: x.pgm\nresolution: fast\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.2\n")
+    assert main(["sim", "--map", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "resolution" in err
+
+
+def test_node_refuses_inconsistent_rates_and_bad_origins(capsys):
+    assert main(["sim", "--map", "plaza", "--set", "sim.laser_hz=30.0"]) == 2
+    assert "laser_hz" in capsys.readouterr().err
+    assert main(["sim", "--map", "plaza", "--origin", "Q"]) == 2
+    assert "unknown origin 'Q'" in capsys.readouterr().err

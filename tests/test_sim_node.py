@@ -69,6 +69,8 @@ def test_node_publishes_scans_in_real_time_and_serves_map_and_control(sim_proces
         assert reply and reply[0].ok and reply[0].state.phase == "paused"
         reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="status"))
         assert reply[0].state.phase == "paused" and reply[0].state.world == "plaza"
+        paused_clock = lambda: [c for c in bus.get(KEYS.sim_clock, Clock) if c.paused and c.speed == 0.0]  # noqa: E731
+        assert wait_for(lambda: bool(paused_clock()), timeout=3.0)
         # A command while paused is taken; a NaN can't even be encoded on the wire, so send an absurd one.
         bus.publish(KEYS.robot_cmd_vel, Twist(stamp=0.0, v=1e6, w=0.0))
         reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="resume"))

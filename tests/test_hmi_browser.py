@@ -1,0 +1,233 @@
+"""The HMI page in a real browser, against the real simulator over a real Zenoh router.
+
+Processes: a router in this process, ``srs sim --map plaza`` and two ``srs hmi`` pages (level 3
+and level 1) as subprocesses; Debian's chromium driven by Playwright (no browser download). The
+test listens on the bus for what the page publishes. Without chromium the tests skip and say why
+(`.ci/run` installs it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.bus import Bus, BusConfig, open_router
+from common.keys import Keys
+from common.messages import ExplorationMap, HumanCommand, Instruction, Path as PlannedPath, Truth
+from common.runtime.node import wait_for
+from tests.conftest import bus_overrides, free_port
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+SRS = Path(sys.executable).with_name("srs")
+KEYS = Keys()
+# Free places on plaza for each instruction (the west, north, east strips and the south strip).
+PLACES = {"go_to": (1.5, 11.0), "pass_through": (13.0, 22.5), "avoid": (21.0, 11.0), "going_to": (28.5, 11.0),
+          "been_here": (13.0, 1.5)}
+INSIDE_A_BLOCK = (7.0, 6.0)
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is absent: browser tests skipped "
+                                "(apt-get install chromium; .ci/run does it)")
+
+
+class Listener:
+    """What appears on the bus, per key, with arrival times."""
+
+    def __init__(self, endpoint: str):
+        self.bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"]), "test", "browser", KEYS)
+        self.lock = threading.Lock()
+        self.got: dict[str, list[tuple[float, object]]] = {}
+        for key, cls in ((KEYS.hmi_instruction, Instruction), (KEYS.human_cmd_vel, HumanCommand), (KEYS.sim_truth, Truth)):
+            self.bus.subscribe_decoded(key, cls, self._add)
+
+    def _add(self, key: str, msg) -> None:
+        with self.lock:
+            self.got.setdefault(key, []).append((time.monotonic(), msg))
+
+    def messages(self, key: str, since: float = 0.0) -> list:
+        with self.lock:
+            return [m for t, m in self.got.get(key, []) if t >= since]
+
+    def partner(self) -> np.ndarray:
+        truth = self.messages(KEYS.sim_truth)[-1]
+        p = next(p for p in truth.people if p.is_partner)
+        return np.array([p.x, p.y])
+
+
+def _start(args: list[str], endpoint: str, log: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([str(SRS), *args, *bus_overrides(endpoint)], stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env)
+
+
+def _wait_serving(proc: subprocess.Popen, log: Path, timeout: float = 20.0) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in log.read_text().splitlines():
+            if "HMI serving on" in line:
+                return line.split("HMI serving on", 1)[1].strip()
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    raise AssertionError(f"srs hmi did not start:\n{log.read_text()}")
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    logs = tmp_path_factory.mktemp("hmi_browser")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([endpoint])
+    procs = []
+    try:
+        procs.append(_start(["sim", "--map", "plaza", "--setup", "collab_l3", "--mode", "coverage", "--timeout", "3600"],
+                            endpoint, logs / "sim.log"))
+        pages = {}
+        for level in (3, 1):
+            log = logs / f"hmi{level}.log"
+            # The level-1 page is another person's (h2): two pages must not both own h1's instructions.
+            hid = ["--set", "bus.human_id=h1" if level == 3 else "bus.human_id=h2"]
+            procs.append(_start(["hmi", "--map", "plaza", "--level", str(level), "--port", "0", *hid], endpoint, log))
+            pages[level] = log
+        urls = {level: _wait_serving(procs[-2 + i], log) for i, (level, log) in enumerate(pages.items())}
+        listener = Listener(endpoint)
+        assert wait_for(lambda: listener.messages(KEYS.sim_truth), 20.0), (logs / "sim.log").read_text()
+        # The robot's mind, as the planner and explorer would publish it: a path and a belief.
+        search_n = listener.messages(KEYS.sim_truth)[-1].explored.size
+        grid_hash = listener.messages(KEYS.sim_truth)[-1].grid_hash
+        listener.bus.publish(KEYS.planner_path, PlannedPath(stamp=0.0, points=np.array([[13.0, 16.5], [13.0, 11.0]])))
+        listener.bus.publish(KEYS.explorer_map, ExplorationMap(stamp=0.0, grid_hash=grid_hash, explored=np.ones(search_n, np.uint8),
+                                                               claimed=np.zeros(search_n, np.uint8), progress=1.0))
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+            yield {"urls": urls, "listener": listener, "browser": browser}
+            browser.close()
+        listener.bus.close()
+    finally:
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        router.close()
+
+
+def _open(system, level: int, frames: list | None = None):
+    page = system["browser"].new_page()
+    if frames is not None:
+        page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append(payload)))
+    page.goto(system["urls"][level])
+    page.wait_for_function("document.getElementById('map').dataset.loaded === '1' && window.srs.frames > 1", timeout=10000)
+    return page
+
+
+def _client_xy(page, x: float, y: float) -> tuple[float, float]:
+    return tuple(page.evaluate(
+        """([x, y]) => { const [px, py] = toCanvas(x, y); const c = document.getElementById('map');
+                         const r = c.getBoundingClientRect();
+                         return [r.left + px * r.width / c.width, r.top + py * r.height / c.height]; }""", [x, y]))
+
+
+def _place(page, kind: str, x: float, y: float, r: float) -> None:
+    page.click(f".tool[data-kind={kind}]")
+    cx, cy = _client_xy(page, x, y)
+    ex, _ = _client_xy(page, x + r, y)
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(ex, cy, steps=4)
+    page.mouse.up()
+
+
+def _hold(page, key: str, seconds: float) -> None:
+    page.click("#map")
+    page.keyboard.down(key)
+    time.sleep(seconds)
+
+
+def test_page_loads_with_the_map_the_avatar_and_the_robot(system):
+    page = _open(system, 3)
+    size = page.evaluate("[window.srs.mapImage.naturalWidth, window.srs.mapImage.naturalHeight, window.srs.cells.n]")
+    truth = system["listener"].messages(KEYS.sim_truth)[-1]
+    assert size == [300, 240, truth.explored.size]  # plaza: 30 x 24 m at 0.1 m, the same search cells as the simulator
+    frame = page.evaluate("window.srs.frame")
+    assert {"person", "robot", "explored", "path", "robot_explored"} <= set(frame) and frame["level"] == 3
+    assert page.is_visible("#tools") and page.inner_text("#level") == "3"
+    page.close()
+
+
+def test_held_keys_move_the_avatar_and_releasing_them_stops_it(system):
+    listener = system["listener"]
+    page = _open(system, 3)
+    start = listener.partner()
+    _hold(page, "KeyD", 1.2)  # east, along the passage north of the fountain
+    moved = listener.partner()
+    page.keyboard.up("KeyD")
+    commands = listener.messages(KEYS.human_cmd_vel, since=time.monotonic() - 1.0)
+    assert moved[0] - start[0] > 0.6, (start, moved)
+    assert commands and max(c.vx for c in commands) == pytest.approx(1.0) and all(abs(c.vy) < 1e-9 for c in commands)
+    time.sleep(0.6)  # deceleration: 1 m/s at 2 m/s² stops within 0.5 s
+    stopped = listener.partner()
+    time.sleep(0.5)
+    assert np.hypot(*(listener.partner() - stopped)) < 0.02
+    page.close()
+
+
+def test_each_instruction_publishes_its_message_and_an_invalid_one_shows_an_error(system):
+    listener = system["listener"]
+    page = _open(system, 3)
+    for kind, (x, y) in PLACES.items():
+        since = time.monotonic()
+        _place(page, kind, x, y, 2.0)
+        assert wait_for(lambda: listener.messages(KEYS.hmi_instruction, since), 3.0), kind
+        (event,) = listener.messages(KEYS.hmi_instruction, since)
+        assert (event.kind, event.op, event.shape.kind) == (kind, "add", "circle")
+        assert (event.shape.x, event.shape.y, event.shape.r) == pytest.approx((x, y, 2.0), abs=0.15)
+    page.wait_for_function("document.querySelectorAll('#instructions li.active').length === 5")
+    since = time.monotonic()
+    _place(page, "go_to", *INSIDE_A_BLOCK, 1.0)
+    page.wait_for_function("document.getElementById('error').textContent.includes('inside an obstacle')")
+    time.sleep(0.3)
+    assert listener.messages(KEYS.hmi_instruction, since) == []
+    since = time.monotonic()
+    page.click("#instructions li.active button.cancel")
+    assert wait_for(lambda: listener.messages(KEYS.hmi_instruction, since), 3.0)
+    assert listener.messages(KEYS.hmi_instruction, since)[0].op == "cancel"
+    page.close()
+
+
+def test_level_1_hides_the_path_the_belief_and_the_tools_even_on_the_wire(system):
+    frames: list = []
+    page = _open(system, 1, frames)
+    page.wait_for_function("window.srs.frames > 3")
+    assert page.is_hidden("#tools") and page.inner_text("#level") == "1"
+    views = [json.loads(f) for f in frames if isinstance(f, str) and '"type": "view"' in f]
+    assert len(views) >= 3
+    for view in views:
+        assert {"person", "robot", "explored"} <= set(view)
+        assert not {"path", "robot_explored", "robot_claimed", "instructions"} & set(view) and view["tools"] == []
+    assert not any('"path"' in f for f in frames if isinstance(f, str))
+    page.close()
+
+
+def test_closing_the_tab_stops_the_avatar(system):
+    listener = system["listener"]
+    page = _open(system, 3)
+    _hold(page, "KeyA", 0.8)  # west, back the way it came
+    closed_at = time.monotonic()
+    page.close()
+    assert wait_for(lambda: any(c.vx == 0 and c.vy == 0 for c in listener.messages(KEYS.human_cmd_vel, closed_at)), 1.0)
+    time.sleep(0.6)
+    stopped = listener.partner()
+    time.sleep(0.5)
+    assert np.hypot(*(listener.partner() - stopped)) < 0.02

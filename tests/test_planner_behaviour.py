@@ -1,0 +1,62 @@
+"""The behaviour the paper is about: the robot alone searches the plaza, sim + explorer + planner in one process.
+
+The robot must reach 90 % coverage within twice the sweep bound (A - A0) / (2 r v_max) (it can
+sweep at most a 2r-wide strip at top speed) and never stand still for more than 5 s while there is
+reward left to go for. Cores are stepped deterministically with `LocalRunner` on sim time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.config import load_config
+from common.keys import Keys
+from common.map_source import search_grid_for
+from common.maps import load_map
+from common.runtime import LocalRunner
+import common.params  # noqa: F401
+import services.explorer.params  # noqa: F401
+import services.planner.params  # noqa: F401
+import services.sim.params  # noqa: F401
+from services.explorer.core import ExplorerCore
+from services.planner.core import PlannerCore
+from services.sim.core import SimCore
+
+KEYS = Keys()
+DT = 0.05
+STILL_LIMIT_S = 5.0
+
+
+def test_robot_alone_covers_the_plaza_within_twice_the_sweep_bound():
+    cfg = load_config(None, ["sim.laser_hz=20.0", "sim.laser_beams=541", "explorer.persist=false"])
+    grid = load_map("plaza")
+    search = search_grid_for(grid, cfg["search"])
+    sim = SimCore(grid, search, cfg["sim"], cfg["search"], KEYS)
+    ok, why = sim.reset(origin="A", seed=0, setup="robot_only", mode="coverage", timeout=1000.0)
+    assert ok, why
+    explorer = ExplorerCore(search, KEYS, cfg["explorer"], cfg["search"])
+    planner = PlannerCore(grid, search, KEYS, cfg["planner"])
+    runner = LocalRunner([sim, explorer, planner])
+    runner.step(DT)
+    area = search.area_m2
+    seen0 = sim.progress * area
+    r, v_max = cfg["search"]["robot_detection_radius"], cfg["planner"]["max_v"]
+    bound = (area - seen0) / (2 * r * v_max)
+    still_since, longest_still = runner.now, 0.0
+    last = (sim.robot.x, sim.robot.y, sim.robot.theta)
+    while sim.progress < 0.90 and runner.now < 2 * bound:
+        runner.step(runner.now + DT)
+        pose = (sim.robot.x, sim.robot.y, sim.robot.theta)
+        moved = math.hypot(pose[0] - last[0], pose[1] - last[1]) > 0.01 * DT or abs(pose[2] - last[2]) > 0.02 * DT
+        last = pose
+        reward = runner.latest.get(KEYS.explorer_reward)
+        reward_left = reward is not None and float(np.max(reward.reward)) > 0.0
+        if moved or not reward_left:
+            still_since = runner.now
+        longest_still = max(longest_still, runner.now - still_since)
+    assert sim.progress >= 0.90, (f"{sim.progress:.1%} after {runner.now:.0f} s; bound {bound:.0f} s; "
+                                  f"planner {planner.stats()}")
+    assert longest_still <= STILL_LIMIT_S, f"stood still {longest_still:.1f} s with reward left"
+    assert sim.robot.collisions == 0
