@@ -160,14 +160,19 @@ class People:
 
     def _new_goal(self, w: int) -> None:
         graph = self.graph()
-        start = graph.node_at(self.pos[self.first_walker + w])
+        here = self.pos[self.first_walker + w]
+        start = graph.node_at(here)
         for _ in range(20):
             goal = int(self.rng.choice(graph.main_nodes))
-            route = graph.route(start, goal) if start >= 0 else graph.xy[[goal]]
+            route = graph.route(start, goal) if start >= 0 else np.zeros((0, 2))
             if len(route) >= 2:
                 break
+        else:
+            # Off the route graph (pushed into a corner): head straight for the goal; the stuck
+            # timer picks another one if that does not work out.
+            route = np.vstack([here, graph.xy[goal]])
         self.routes[w] = route
-        self.route_index[w] = min(1, len(route) - 1)
+        self.route_index[w] = 1
         self.since_progress[w] = 0.0
 
     # ----- motion -------------------------------------------------------------------------------
