@@ -65,7 +65,8 @@ class Listener:
 
 def _start(args: list[str], endpoint: str, log: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([str(SRS), *args, *bus_overrides(endpoint)], stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env)
+    with open(log, "w") as out:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen([str(SRS), *args, *bus_overrides(endpoint)], stdout=out, stderr=subprocess.STDOUT, env=env)
 
 
 def _wait_serving(proc: subprocess.Popen, log: Path, timeout: float = 20.0) -> str:

@@ -274,18 +274,19 @@ function eventWorld(e) {
   return toWorld((e.clientX - rect.left) * canvas.width / rect.width, (e.clientY - rect.top) * canvas.height / rect.height);
 }
 canvas.addEventListener("mousedown", (e) => {
-  canvas.focus();
+  canvas.focus({ preventScroll: true }); // a scroll now would move the map under the pointer
   if (!state.tool || !state.map) return;
   const [x, y] = eventWorld(e);
   state.drag = { x, y, r: 0 };
 });
-canvas.addEventListener("mousemove", (e) => {
+// Move and release are watched on the whole window: a drag may leave the map.
+window.addEventListener("mousemove", (e) => {
   if (!state.drag) return;
   const [x, y] = eventWorld(e);
   state.drag.r = Math.hypot(x - state.drag.x, y - state.drag.y);
   draw();
 });
-canvas.addEventListener("mouseup", () => {
+window.addEventListener("mouseup", () => {
   if (!state.drag) return;
   const d = state.drag;
   state.drag = null;
