@@ -244,6 +244,8 @@ def test_passers_by_never_enter_walls_over_a_long_run():
             last = core.people.pos.copy()
             gaps = np.hypot(core.people.pos[:, 0] - core.robot.x, core.people.pos[:, 1] - core.robot.y)
             assert gaps.min() >= 0.55 - 1e-9
+            between = np.hypot(*(core.people.pos[:, None] - core.people.pos[None]).transpose(2, 0, 1))
+            assert between[np.triu_indices(8, 1)].min() >= 0.5 - 1e-9  # nobody walks through anybody
     assert np.all(travelled > 30.0), travelled  # they walk, they do not stand stuck
 
 

@@ -173,47 +173,65 @@ def circles_clear(free, clearance_px, centres_px, r):
 
 
 @njit(cache=True)
-def move_disc(free, clearance_px, x, y, dx, dy, r, robot_x, robot_y, robot_gap):
-    """Move a disc of radius r by (dx, dy), pixel units, in sub-steps of at most half a pixel.
+def _refused(people_px, k, tx, ty, x, y, person_gap, robot_x, robot_y, robot_gap):
+    """A step of person k from (x, y) to (tx, ty) would go deeper into the robot's or someone's disc."""
+    if robot_gap > 0.0:
+        d_new = math.hypot(tx - robot_x, ty - robot_y)
+        if d_new < robot_gap and d_new < math.hypot(x - robot_x, y - robot_y):
+            return True
+    for j in range(people_px.shape[0]):
+        if j == k:
+            continue
+        d_new = math.hypot(tx - people_px[j, 0], ty - people_px[j, 1])
+        if d_new < person_gap and d_new < math.hypot(x - people_px[j, 0], y - people_px[j, 1]):
+            return True
+    return False
 
-    Each sub-step tries the full move, then each axis alone (sliding along a wall); a candidate is
-    refused if the disc would overlap a blocked pixel, or come closer to the robot at (robot_x,
-    robot_y) while within robot_gap of it (robot_gap = 0: no robot). Returns (x, y, blocked):
-    blocked is True when a sub-step could not move at all (the disc then stays where it stopped).
+
+@njit(cache=True)
+def move_disc(free, clearance_px, people_px, k, dx, dy, r, robot_x, robot_y, robot_gap):
+    """Move person k (a disc of radius r at people_px[k], updated in place) by (dx, dy), pixel units.
+
+    Sub-steps of at most half a pixel; each tries the full move, then each axis alone (sliding
+    along a wall). A candidate is refused if the disc would overlap a blocked pixel, or come closer
+    to another person while within 2 r of them, or to the robot at (robot_x, robot_y) while within
+    robot_gap of it (robot_gap = 0: no robot). Returns True if a sub-step could not move at all
+    (the person then stays where it stopped).
     """
+    x = people_px[k, 0]
+    y = people_px[k, 1]
     n = max(1, int(math.ceil(math.hypot(dx, dy) / 0.5)))
     sx = dx / n
     sy = dy / n
+    stuck = False
     for _ in range(n):
         moved = False
-        for k in range(3):
-            cx = sx if k != 2 else 0.0
-            cy = sy if k != 1 else 0.0
+        for option in range(3):
+            cx = sx if option != 2 else 0.0
+            cy = sy if option != 1 else 0.0
             if cx == 0.0 and cy == 0.0:
                 continue
             tx = x + cx
             ty = y + cy
             if not circle_clear(free, clearance_px, tx, ty, r):
                 continue
-            if robot_gap > 0.0:
-                d_new = math.hypot(tx - robot_x, ty - robot_y)
-                if d_new < robot_gap and d_new < math.hypot(x - robot_x, y - robot_y):
-                    continue
+            if _refused(people_px, k, tx, ty, x, y, 2.0 * r, robot_x, robot_y, robot_gap):
+                continue
             x = tx
             y = ty
             moved = True
             break
         if not moved:
-            return x, y, True
-    return x, y, False
+            stuck = True
+            break
+    people_px[k, 0] = x
+    people_px[k, 1] = y
+    return stuck
 
 
 @njit(cache=True)
-def move_discs(free, clearance_px, pos_px, delta_px, r, robot_x, robot_y, robot_gap, blocked):
-    """``move_disc`` for every row of pos_px [N, 2] (updated in place) by delta_px [N, 2]; blocked [N] out."""
-    for k in range(pos_px.shape[0]):
-        x, y, stuck = move_disc(free, clearance_px, pos_px[k, 0], pos_px[k, 1], delta_px[k, 0], delta_px[k, 1], r,
-                                robot_x, robot_y, robot_gap)
-        pos_px[k, 0] = x
-        pos_px[k, 1] = y
-        blocked[k] = stuck
+def move_people(free, clearance_px, people_px, indices, delta_px, r, robot_x, robot_y, robot_gap, blocked):
+    """``move_disc`` for each person in indices, in order, by the matching row of delta_px; blocked [len(indices)] out."""
+    for m in range(indices.shape[0]):
+        blocked[m] = move_disc(free, clearance_px, people_px, indices[m], delta_px[m, 0], delta_px[m, 1], r,
+                               robot_x, robot_y, robot_gap)

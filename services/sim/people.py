@@ -1,7 +1,8 @@
 """People in the simulator: the partner (driven by HumanCommand) and passers-by, with walking legs.
 
 Everybody is a disc of ``person_radius`` that never overlaps a blocked pixel (checked exactly by
-`kernels.circle_clear`) nor the robot; the laser sees each person as two leg circles.
+`kernels.circle_clear`), the robot or another person (`kernels.move_disc`); the laser sees each
+person as two leg circles.
 
 * The **partner** is holonomic: the commanded map-frame velocity (clipped to ``person_max_v``) is
   approached under ``person_max_acc``; against a wall it slides along it, else it stops at contact.
@@ -180,19 +181,21 @@ class People:
         p = (np.asarray(xy) - self.origin) / self.res
         return bool(kernels.circle_clear(self.free, self.clearance_px, float(p[0]), float(p[1]), self.radius / self.res))
 
-    def _move_substeps(self, i: int, delta: np.ndarray, robot_xy, robot_radius: float) -> bool:
-        """Move person i by delta, sliding along walls, never into the robot; False if it got stuck."""
+    def _move_people(self, indices: np.ndarray, deltas: np.ndarray, robot_xy, robot_radius: float) -> np.ndarray:
+        """Move people ``indices`` by ``deltas`` (m), sliding along walls, never into anyone; True where stuck."""
         res = self.res
-        px, py = (self.pos[i] - self.origin) / res
+        people_px = (self.pos - self.origin) / res
         if robot_xy is None:
             rx, ry, gap = 0.0, 0.0, 0.0
         else:
             rx, ry = (np.asarray(robot_xy) - self.origin) / res
             gap = (self.radius + robot_radius) / res
-        x, y, blocked = kernels.move_disc(self.free, self.clearance_px, float(px), float(py), float(delta[0] / res),
-                                          float(delta[1] / res), self.radius / res, float(rx), float(ry), gap)
-        self.pos[i] = (self.origin[0] + x * res, self.origin[1] + y * res)
-        return not blocked
+        blocked = np.zeros(len(indices), dtype=np.bool_)
+        kernels.move_people(self.free, self.clearance_px, people_px, indices.astype(np.int64),
+                            np.ascontiguousarray(deltas / res), self.radius / res, float(rx), float(ry), gap, blocked)
+        # Write back only the movers: the others keep their exact coordinates (no pixel round trip).
+        self.pos[indices] = self.origin + people_px[indices] * res
+        return blocked
 
     def step(self, dt: float, partner_velocity=(0.0, 0.0), robot_xy=None, robot_radius: float = 0.0) -> int:
         """Advance everybody by dt; returns how many people were stopped by the robot (contacts)."""
@@ -220,7 +223,7 @@ class People:
         if math.hypot(*change) > limit:
             change *= limit / math.hypot(*change)
         self.vel[0] += change
-        if not self._move_substeps(0, self.vel[0] * dt, robot_xy, robot_radius):
+        if self._move_people(np.array([0]), self.vel[:1] * dt, robot_xy, robot_radius)[0]:
             self.vel[0] = 0.0
             return int(robot_xy is not None and math.dist(self.pos[0], robot_xy) < self.radius + robot_radius + 0.05)
         return 0
@@ -270,17 +273,7 @@ class People:
         too_fast = speed > cap
         vel[too_fast] *= (cap[too_fast] / speed[too_fast])[:, None]
         self.vel[idx] = vel
-        res = self.res
-        moved_px = (pos - self.origin) / res
-        blocked = np.zeros(len(idx), dtype=np.bool_)
-        if robot_xy is None:
-            rx, ry, gap = 0.0, 0.0, 0.0
-        else:
-            rx, ry = (np.asarray(robot_xy) - self.origin) / res
-            gap = (self.radius + robot_radius) / res
-        kernels.move_discs(self.free, self.clearance_px, moved_px, vel * (dt / res), self.radius / res, float(rx),
-                           float(ry), gap, blocked)
-        self.pos[idx] = self.origin + moved_px * res
+        blocked = self._move_people(idx, vel * dt, robot_xy, robot_radius)
         self.vel[idx[blocked]] = 0.0
         if robot_xy is None or not blocked.any():
             return 0
