@@ -7,7 +7,8 @@ than `MAX_LAG`: a slow machine runs slower, it never bursts), or, at speed 0 (lo
 physics step after another as fast as the machine allows. The plumbing is
 `common.runtime.node.NodeRunner`'s: Zenoh callbacks only enqueue, commands and queries are
 handled in the loop, latched keys get latest-value queryables. While time stands still (idle,
-paused) the Clock and EpisodeState are republished once a second for late joiners::
+paused, or finished in lockstep) the Clock and EpisodeState are republished once a second for
+late joiners::
 
     core = build_core(cfg, "plaza")
     core.reset("A", seed=0)
@@ -91,7 +92,10 @@ class SimNode(NodeRunner):
                          f", found by {sim.found_by} at {sim.found_time:.1f} s" if sim.found else "")
                 last_phase = sim.phase
             now = time.monotonic()
-            if not sim.advancing:
+            # A finished episode in lockstep holds still: spinning the world at full speed for nobody
+            # would only take the CPU from the services that drive the next episode.
+            holding = sim.phase == "finished" and sim.speed == 0
+            if not sim.advancing or holding:
                 self.publish(sim.flush())
                 if now - last_heartbeat >= HEARTBEAT_PERIOD:
                     self.publish(sim.heartbeat())
