@@ -194,3 +194,25 @@ def test_replayed_bag_through_the_tracker_yields_tracks(router_endpoint, bus_con
     assert tracks[0].stamp == pytest.approx(1403201183.7, abs=1.0)  # tracks carry the bag's stamps
     confirmed = [t for m in tracks for t in m.tracks if t.state == "confirmed"]
     assert all(np.hypot(t.x, t.y) < 30.0 for t in confirmed)  # in the laser's range around the fixed pose
+
+
+def test_bag_samples_map_scans_and_shift_stamps_for_loops():
+    import itertools
+
+    from common.config import load_config
+    from services.bridge import params as _params  # noqa: F401  (declares [bridge])
+    from services.bridge.replay import bag_samples
+
+    bag = shared_path(DEMO_BAG)
+    bridge = load_config(None, ["bridge.laser_theta=0.5"], sections=["bridge"])["bridge"]
+
+    def first(offset: float) -> list:
+        return list(itertools.islice(bag_samples(bag, KEYS, bridge, "/scan", "/odom", (0.0, 0.0, 0.0), True, offset), 6))
+
+    plain, shifted = first(0.0), first(125.0)
+    assert [s.key for s in plain] == [KEYS.sim_clock, KEYS.robot_pose, KEYS.robot_scan] * 2
+    assert [s.t for s in plain] == [s.t for s in shifted]  # the pace is the bag's
+    scan, later = codec.decode(plain[2].payload, LaserScan), codec.decode(shifted[2].payload, LaserScan)
+    assert later.stamp - scan.stamp == pytest.approx(125.0) and scan.mount_theta == 0.5
+    assert codec.decode(shifted[0].payload, Clock).stamp == later.stamp
+    np.testing.assert_array_equal(scan.ranges, later.ranges)

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
+import numpy as np
+
 log = logging.getLogger("srs.replay")
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -59,8 +61,10 @@ def mcap_samples(path: Path) -> Iterator[TimedSample]:
 
 
 def bag_samples(path: Path, keys, bridge: dict, scan_topic: str, odom_topic: str,
-                fixed_pose: tuple[float, float, float], clock: bool) -> Iterator[TimedSample]:
-    """A ROS bag's scans and odometry as our messages, in the bag's order and time."""
+                fixed_pose: tuple[float, float, float], clock: bool, offset: float = 0.0) -> Iterator[TimedSample]:
+    """A ROS bag's scans and odometry as our messages, in the bag's order and time; every stamp is
+    shifted by ``offset`` seconds (a looping replay keeps time running forward, as the tracker and
+    the clock expect)."""
     from rosbags.highlevel import AnyReader
 
     from common import codec
@@ -83,10 +87,12 @@ def bag_samples(path: Path, keys, bridge: dict, scan_topic: str, odom_topic: str
             msg = reader.deserialize(raw, connection.msgtype)
             if connection.topic == odom_topic:
                 odom = ros2.odom_from_ros(msg)
+                odom.stamp += offset
                 poses.add_odom(odom.stamp, odom.x, odom.y, odom.theta)
                 yield TimedSample(t, keys.robot_odom, codec.encode(odom))
                 continue
             scan = ros2.scan_from_ros(msg, mount)
+            scan.stamp += offset
             if clock:
                 yield TimedSample(t, keys.sim_clock, codec.encode(Clock(stamp=scan.stamp)))
             pose = poses.pose_at(scan.stamp) if has_odom else fixed_pose
@@ -145,24 +151,34 @@ def replay_main(args) -> int:
     fixed_pose = _pose(args.pose)
     srs_recording = is_srs_recording(path)
 
-    def samples() -> Iterator[TimedSample]:
+    def samples(offset: float) -> Iterator[TimedSample]:
         if srs_recording:
-            return mcap_samples(path)
-        return bag_samples(path, keys, cfg["bridge"], args.scan_topic, args.odom_topic, fixed_pose, not args.no_clock)
+            return mcap_samples(path)  # byte for byte: a loop repeats the recorded stamps
+        return bag_samples(path, keys, cfg["bridge"], args.scan_topic, args.odom_topic, fixed_pose,
+                           not args.no_clock, offset)
 
     bus = Bus(BusConfig.from_section(cfg["bus"]), "replay", keys.rid, keys)
     stop = threading.Event()
     install_stop_signals(stop)
     # Give subscribers a moment to see our session before the first sample (Zenoh routes by interest).
     stop.wait(args.start_delay)
-    total = 0
+    total, offset = 0, 0.0
     try:
         while not stop.is_set():
-            n = play(samples(), bus.publish_bytes, args.rate, stop)
+            span: list[float] = []
+
+            def timed(samples: Iterator[TimedSample]) -> Iterator[TimedSample]:
+                for sample in samples:
+                    span.append(sample.t)
+                    yield sample
+
+            n = play(timed(samples(offset)), bus.publish_bytes, args.rate, stop)
             total += n
             log.info("replayed %d messages from %s", n, path.name)
             if not args.loop or n == 0:
                 break
+            # The next pass continues the bag's time: one median sample gap after this pass's end.
+            offset += span[-1] - span[0] + (float(np.median(np.diff(span))) if len(span) > 1 else 0.1)
     except ValueError as exc:
         log.error("%s", exc)
         return 2
