@@ -186,9 +186,14 @@ def test_bad_scans_are_dropped_and_counted_and_state_is_kept():
     # Through on_message too (what the node and the local runner call).
     assert core.on_message(KEYS.robot_scan, wrong_count, 1.0) == []
     assert core.stats()["dropped_inconsistent"] == 2
-    # No pose yet: dropped and counted.
+    # No pose yet: dropped and counted (process_scan), or dropped once a later scan comes first (on_message).
     fresh = TrackerCore(config(), KEYS, GRID)
     assert fresh.process_scan(good) is None and fresh.stats()["dropped_no_pose"] == 1
+    fresh = TrackerCore(config(), KEYS, GRID)
+    fresh.on_message(KEYS.robot_scan, good, 1.0)
+    later = LaserScan(stamp=1.1, angle_min=good.angle_min, angle_max=good.angle_max, angle_increment=good.angle_increment,
+                      range_min=0.1, range_max=30.0, ranges=good.ranges)
+    assert fresh.on_message(KEYS.robot_scan, later, 1.1) == [] and fresh.stats()["dropped_no_pose"] == 1
 
 
 @pytest.mark.parametrize("beams,fov", [(512, 180.0), (768, 270.0), (1081, 270.0)])
@@ -211,6 +216,33 @@ def test_any_consistent_beam_count_and_garbage_ranges_never_give_nan(beams, fov)
         back = codec.decode(codec.encode(out), PeopleTracks)
         assert all(np.all(np.isfinite([t.x, t.y, t.vx, t.vy])) for t in back.tracks)
     assert confirmed(out)
+
+
+def test_a_scan_waits_for_the_pose_of_its_stamp_and_poses_between_are_interpolated():
+    core = TrackerCore(config(), KEYS, GRID)
+    person = np.array([person_at(((6.0, 4.0), (0.0, 0.0)), 0.0)])
+    # The robot turned between the scans: the laser pose must be the one at each scan's stamp.
+    first = synth_scan(ROOM, (2.0, 7.5, 0.0), person, stamp=0.0)
+    assert core.on_message(KEYS.robot_scan, first, 0.0) == []  # held: its pose has not arrived
+    out = core.on_message(KEYS.robot_pose, Pose2D(stamp=0.0, x=2.0, y=7.5, theta=0.0), 0.0)
+    assert len(out) == 1 and out[0][0] == KEYS.tracker_people
+    core.on_message(KEYS.robot_pose, Pose2D(stamp=0.1, x=2.0, y=7.5, theta=0.4), 0.1)
+    mid = core.pose_at(0.05)
+    assert (mid.x, mid.y) == (2.0, 7.5) and mid.theta == pytest.approx(0.2)
+    for k, theta in ((1, 0.4), (2, 0.8), (3, 1.2)):
+        scan = synth_scan(ROOM, (2.0, 7.5, theta), person, stamp=0.1 * k)
+        out = core.on_message(KEYS.robot_scan, scan, 0.1 * k)
+        out += core.on_message(KEYS.robot_pose, Pose2D(stamp=0.1 * k + 0.1, x=2.0, y=7.5, theta=theta + 0.4), 0.1 * k)
+        assert len(out) == 1
+    det = core.last_detections.people
+    assert len(det) == 1 and np.hypot(*(det[0] - person[0, :2])) < 0.1
+    assert core.stats()["dropped_no_pose"] == 0
+    # A held scan is processed with the latest pose when the next scan comes first.
+    late = TrackerCore(config(), KEYS, GRID)
+    late.on_message(KEYS.robot_pose, Pose2D(stamp=0.0, x=2.0, y=7.5, theta=0.0), 0.0)
+    assert late.on_message(KEYS.robot_scan, synth_scan(ROOM, ROBOT, person, stamp=0.1), 0.1) == []
+    assert len(late.on_message(KEYS.robot_scan, synth_scan(ROOM, ROBOT, person, stamp=0.2), 0.2)) == 1
+    assert late.stats()["scans"] == 1 and late.pending_scan is not None
 
 
 def test_the_local_runner_path_publishes_one_message_per_scan():

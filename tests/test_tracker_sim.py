@@ -19,6 +19,7 @@ from common.config import load_config
 from common.keys import Keys
 from common.map_source import search_grid_for
 from common.maps import load_map
+from common.runtime import LocalRunner
 from services.tracker.core import TrackerCore
 
 mm = pytest.importorskip("motmetrics")
@@ -73,10 +74,33 @@ def test_clear_mot_on_a_sim_scene_with_the_partner_and_eight_passers_by():
     ok, why = sim.reset(origin="A", seed=SEED, setup="collab_l3", mode="coverage", timeout=DURATION_S + 10)
     assert ok, why
     tracker = TrackerCore(cfg["tracker"], keys, grid)
+    # The product's composition: the simulator and the tracker stepped together, messages routed by key.
+    runner = LocalRunner([sim, tracker])
     acc = mm.MOTAccumulator(auto_id=True)
+    truth_at_scan: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    frames = partner_visible = partner_right = 0
+
+    def tap(key, msg, now):
+        nonlocal frames, partner_visible, partner_right
+        if key == keys.robot_scan:  # the truth at the scan: who is hit by >= MIN_BEAMS beams, where
+            counts = beams_per_person(msg.ranges, msg.angles(), sim.robot.pose, sim.people.legs())
+            visible = np.flatnonzero(counts >= MIN_BEAMS)
+            truth_at_scan[msg.stamp] = (visible, sim.people.pos[visible].copy())
+        elif key == keys.tracker_people:
+            visible, gt_xy = truth_at_scan.pop(msg.stamp)
+            frames += 1
+            hyps = [t for t in msg.tracks if t.state == "confirmed"]
+            hyp_xy = np.array([[t.x, t.y] for t in hyps]).reshape(-1, 2)
+            acc.update(list(visible), [t.track_id for t in hyps], mm.distances.norm2squared_matrix(gt_xy, hyp_xy, max_d2=GATE_M2))
+            if 0 in visible and sim.elapsed > 2.0:  # person 0 is the partner; give the tracker 2 s to find it
+                partner_visible += 1
+                ptrack = [t for t in msg.tracks if t.track_id == msg.partner_id]
+                partner_xy = gt_xy[list(visible).index(0)]
+                partner_right += bool(ptrack) and math.hypot(ptrack[0].x - partner_xy[0], ptrack[0].y - partner_xy[1]) < 0.5
+
+    runner.taps.append(tap)
     waypoint = 1
-    partner_visible = partner_right = 0
-    frames = 0
+    dt = 1.0 / cfg["sim"]["physics_hz"]
     while sim.elapsed < DURATION_S:
         v, w, waypoint = steer(sim.robot.pose, waypoint)
         sim.command_robot(v, w)
@@ -88,25 +112,7 @@ def test_clear_mot_on_a_sim_scene_with_the_partner_and_eight_passers_by():
         if speed > 0.9:
             vel *= 0.9 / speed
         sim.command_human(float(vel[0]), float(vel[1]))
-        out = dict(sim.advance(1))
-        for key in (keys.episode_state, keys.robot_pose):
-            if key in out:
-                tracker.on_message(key, out[key], sim.t)
-        if keys.robot_scan not in out:
-            continue
-        scan = out[keys.robot_scan]
-        tracks = tracker.on_message(keys.robot_scan, scan, sim.t)[0][1]
-        frames += 1
-        counts = beams_per_person(scan.ranges, scan.angles(), sim.robot.pose, sim.people.legs())
-        visible = np.flatnonzero(counts >= MIN_BEAMS)
-        gt_xy = sim.people.pos[visible]
-        hyps = [t for t in tracks.tracks if t.state == "confirmed"]
-        hyp_xy = np.array([[t.x, t.y] for t in hyps]).reshape(-1, 2)
-        acc.update(list(visible), [t.track_id for t in hyps], mm.distances.norm2squared_matrix(gt_xy, hyp_xy, max_d2=GATE_M2))
-        if 0 in visible and sim.elapsed > 2.0:  # person 0 is the partner; give the tracker 2 s to find it
-            partner_visible += 1
-            ptrack = [t for t in tracks.tracks if t.track_id == tracks.partner_id]
-            partner_right += bool(ptrack) and math.hypot(ptrack[0].x - sim.people.pos[0, 0], ptrack[0].y - sim.people.pos[0, 1]) < 0.5
+        runner.step(runner.now + dt)
     summary = mm.metrics.create().compute(acc, metrics=["mota", "idf1", "num_switches", "num_false_positives",
                                                         "num_misses", "num_objects"], name="plaza")
     row = summary.loc["plaza"]

@@ -5,9 +5,10 @@
     core.set_partner(track_id)                                         # the HMI names the partner
 
 Per scan (published at scan rate on ``keys.tracker_people``, one PeopleTracks per processed scan):
-the laser's map pose is the latest robot pose composed with the scan's mount pose (the simulator
-stamps pose and scan alike); `LegDetector` finds people, `MultiTracker` updates the tracks,
-`PartnerIdentifier` says which one is the partner. A new ``episode_id`` on ``keys.episode_state``
+the laser's map pose is the robot pose at the scan's stamp composed with the scan's mount pose
+(the simulator stamps pose and scan alike; a scan that arrives before its pose waits for it, at
+most until the next scan; poses of a localiser at another rate are interpolated). `LegDetector`
+finds people, `MultiTracker` updates the tracks, `PartnerIdentifier` says which one is the partner. A new ``episode_id`` on ``keys.episode_state``
 resets the tracks and looks for the partner beside the robot again.
 
 Bad input never crashes the core and never leaks NaN: scans whose beam count disagrees with their
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -31,6 +33,11 @@ from services.tracker.partner import PartnerIdentifier
 from services.tracker.tracking import MultiTracker
 
 log = logging.getLogger("srs.tracker")
+
+# Poses kept to find the one at a scan's stamp: 2 s of a 50 Hz localiser.
+POSE_HISTORY = 100
+# A pose this much older than a scan still counts as the scan's own (clock rounding between publishers).
+POSE_STAMP_SLACK_S = 1e-6
 
 class TrackerCore(Core):
     name = "tracker"
@@ -51,27 +58,43 @@ class TrackerCore(Core):
             Subscription(keys.robot_pose, Pose2D, latest_only=True),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
         ]
-        self.pose: Pose2D | None = None
+        self.poses: deque[Pose2D] = deque(maxlen=POSE_HISTORY)
+        self.pending_scan: LaserScan | None = None
         self.episode_id: str | None = None
         self.last_scan_stamp: float | None = None
         self.last_detections = Detections()
         self.counters = {"scans": 0, "published": 0, "dropped_inconsistent": 0, "dropped_backwards": 0,
-                         "dropped_no_pose": 0, "tracks_nonfinite": 0, "episodes": 0}
+                         "dropped_no_pose": 0, "tracks_nonfinite": 0, "episodes": 0,
+                         "poses_backwards": 0}
 
     # --- Core interface ---------------------------------------------------------------------------
 
     def on_message(self, key: str, msg: Any, now: float) -> Output:
         if key == self.keys.robot_pose:
-            self.pose = msg
+            self._add_pose(msg)
+            if self.pending_scan is not None and msg.stamp >= self.pending_scan.stamp - POSE_STAMP_SLACK_S:
+                return self._publish(self._process(self._take_pending()))
             return []
         if key == self.keys.episode_state:
             if msg.episode_id != self.episode_id:
                 self.episode_id = msg.episode_id
-                self.reset(msg.stamp)
+                self.reset(msg.stamp - msg.elapsed)
             return []
         if key == self.keys.robot_scan:
-            out = self.process_scan(msg)
-            return [] if out is None else [(self.keys.tracker_people, out)]
+            if not self._accept(msg):
+                return []
+            out: Output = []
+            if self.pending_scan is not None:  # no newer pose came: the held scan goes with the latest one
+                held = self._take_pending()
+                if self.poses:
+                    out += self._publish(self._process(held))
+                else:
+                    self._drop("dropped_no_pose", f"scan at {held.stamp}: no robot pose yet")
+            if self.poses and self.poses[-1].stamp >= msg.stamp - POSE_STAMP_SLACK_S:
+                out += self._publish(self._process(msg))
+            else:
+                self.pending_scan = msg  # its pose (same stamp in the simulator) is on its way
+            return out
         return []
 
     def stats(self) -> dict[str, Any]:
@@ -93,17 +116,60 @@ class TrackerCore(Core):
         self.partner.set_partner(track_id)
 
     def process_scan(self, scan: LaserScan) -> PeopleTracks | None:
-        """Detect and track in one scan; None when the scan is dropped (counted in stats)."""
+        """Detect and track in one scan now, with the pose at its stamp as well as known so far.
+
+        None when the scan is dropped (counted in stats). ``on_message`` waits for the scan's pose
+        instead when it has not arrived yet.
+        """
+        if not self._accept(scan):
+            return None
+        if not self.poses:
+            return self._drop("dropped_no_pose", f"scan at {scan.stamp}: no robot pose yet")
+        return self._process(scan)
+
+    def pose_at(self, stamp: float) -> Pose2D:
+        """The robot pose at ``stamp``: interpolated between the poses around it, else the nearest one."""
+        poses = self.poses
+        after = next((i for i, p in enumerate(poses) if p.stamp >= stamp), None)
+        if after is None:
+            return poses[-1]
+        if after == 0 or poses[after].stamp == stamp:
+            return poses[after]
+        a, b = poses[after - 1], poses[after]
+        f = (stamp - a.stamp) / (b.stamp - a.stamp)
+        turn = (b.theta - a.theta + math.pi) % (2 * math.pi) - math.pi
+        return Pose2D(stamp=stamp, x=a.x + f * (b.x - a.x), y=a.y + f * (b.y - a.y), theta=a.theta + f * turn,
+                      frame_id=b.frame_id)
+
+    # --- helpers ----------------------------------------------------------------------------------
+
+    def _accept(self, scan: LaserScan) -> bool:
         problem = scan.consistency_error()
         if problem:
-            return self._drop("dropped_inconsistent", f"scan at {scan.stamp}: {problem}")
+            self._drop("dropped_inconsistent", f"scan at {scan.stamp}: {problem}")
+            return False
         if self.last_scan_stamp is not None and scan.stamp < self.last_scan_stamp:
-            return self._drop("dropped_backwards", f"scan at {scan.stamp} is older than the last one ({self.last_scan_stamp})")
-        if self.pose is None:
-            return self._drop("dropped_no_pose", f"scan at {scan.stamp}: no robot pose yet")
+            self._drop("dropped_backwards", f"scan at {scan.stamp} is older than the last one ({self.last_scan_stamp})")
+            return False
         self.last_scan_stamp = scan.stamp
+        return True
+
+    def _add_pose(self, pose: Pose2D) -> None:
+        if self.poses and pose.stamp < self.poses[-1].stamp:
+            self.counters["poses_backwards"] += 1  # a localiser restart: start the history over
+            self.poses.clear()
+        self.poses.append(pose)
+
+    def _take_pending(self) -> LaserScan:
+        scan, self.pending_scan = self.pending_scan, None
+        return scan
+
+    def _publish(self, tracks: PeopleTracks) -> Output:
+        return [(self.keys.tracker_people, tracks)]
+
+    def _process(self, scan: LaserScan) -> PeopleTracks:
         self.counters["scans"] += 1
-        pose = self.pose
+        pose = self.pose_at(scan.stamp)
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         laser_pose = (pose.x + c * scan.mount_x - s * scan.mount_y, pose.y + s * scan.mount_x + c * scan.mount_y,
                       pose.theta + scan.mount_theta)
@@ -114,8 +180,6 @@ class TrackerCore(Core):
         self.partner.update(scan.stamp, self.tracker.tracks, (pose.x, pose.y))
         self.counters["published"] += 1
         return self._message(scan.stamp, pose.frame_id)
-
-    # --- helpers ----------------------------------------------------------------------------------
 
     def _drop(self, counter: str, why: str) -> None:
         self.counters[counter] += 1
