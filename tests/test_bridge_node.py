@@ -227,3 +227,47 @@ def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint,
         finally:
             if tracker.poll() is None:
                 tracker.kill()
+
+
+def test_losing_the_router_stops_the_base(tmp_path):
+    """Peers also link directly (rmw_zenoh's topology: the router is for discovery), so when the router
+    goes, the bridge's zero Twists still reach the base over the peer-to-peer link."""
+    from common.bus import BusConfig, open_router
+    from tests.conftest import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([endpoint])
+    with open(tmp_path / "bridge.log", "w") as out:
+        proc = subprocess.Popen([SRS, "bridge", "ros2", *bus_overrides(endpoint), "--set", "bus.use_sim_time=false"],
+                                stdout=out, stderr=subprocess.STDOUT)
+    fake = FakeRos(endpoint)
+    bus = Bus(BusConfig(connect=[endpoint]), "test", "t1", KEYS)
+    try:
+        assert wait_for(lambda: len(fake.tokens) == 7, 15.0), (tmp_path / "bridge.log").read_text()
+
+        def drive() -> bool:
+            bus.publish(KEYS.robot_cmd_vel, Twist(stamp=time.time(), v=0.3, w=0.0))
+            return any(c[1].v == 0.3 for c in fake.commands())
+
+        assert wait_for(drive, 5.0, interval=0.05)
+        time.sleep(0.5)  # the peers find each other through the router's gossip
+        router.close()
+        lost = time.monotonic()
+        deadline = lost + 1.5
+        while time.monotonic() < deadline:  # the planner keeps commanding over the direct link
+            bus.publish(KEYS.robot_cmd_vel, Twist(stamp=time.time(), v=0.3, w=0.0))
+            time.sleep(0.05)
+        after = [c for c in fake.commands() if c[0] > lost]
+        zeros = [c for c in after if c[1].v == 0.0]
+        assert zeros and zeros[0][0] - lost < 0.5, [(round(c[0] - lost, 3), c[1].v) for c in after]
+        assert all(c[1].v == 0.0 for c in after if c[0] >= zeros[0][0])  # nothing forwarded without the router
+        assert "lost the Zenoh router" in (tmp_path / "bridge.log").read_text()
+    finally:
+        bus.close()
+        fake.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(5)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
