@@ -126,6 +126,21 @@ def test_partner_is_the_person_beside_the_robot_and_survives_a_passer_by_crossin
     assert sum(t.partner for t in outs[-1].tracks) == 1
 
 
+def test_a_passer_by_nearer_than_the_partner_at_the_start_does_not_become_the_partner():
+    core = make_core()
+    core.on_message(KEYS.episode_state, EpisodeState(stamp=0.0, episode_id="e1", phase="running"), 0.0)
+    partner_path = ((3.0, 8.7), (0.0, 0.0))  # 1.2 m from the robot, stays
+    passer_path = ((2.9, 6.7), (1.0, -0.4))  # 0.8 m from the robot at first, walks off
+    outs = run(core, [partner_path, passer_path], 6.0)
+    final = {t.track_id: t for t in outs[-1].tracks}
+    partner = final[outs[-1].partner_id]
+    assert math.hypot(partner.x - 3.0, partner.y - 8.7) < 0.2
+    early = outs[int(0.5 / DT)]
+    passer_early = nearest_track(early, person_at(passer_path, 0.5)[:2])[0]
+    assert early.partner_id == passer_early.track_id  # the nearest wins at first ...
+    assert all(o.partner_id == partner.track_id for o in outs[int(3.0 / DT):])  # ... the one who stays wins
+
+
 def test_partner_is_reacquired_under_its_id_near_where_it_was_lost_but_never_a_passer_by_seen_meanwhile():
     core = make_core("tracker.coast_time=0.5")
     core.on_message(KEYS.episode_state, EpisodeState(stamp=0.0, episode_id="e1", phase="running"), 0.0)

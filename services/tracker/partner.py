@@ -2,9 +2,11 @@
 
 Rules (all thresholds in ``[tracker]``):
 
-* **Start**: during the first `partner_search_time` seconds of an episode, the partner is the
-  nearest confirmed track within `partner_search_radius` of the robot (the person stands beside
-  the robot when the search begins). `set_partner(track_id)` names it instead (the HMI).
+* **Start**: the person stands beside the robot when the search begins. During the first
+  `partner_search_time` seconds of an episode, the partner is the confirmed track that has been
+  beside the robot most: within `partner_search_radius`, time weighted by nearness (the nearest at
+  the first scan; a passer-by who happens to be close at the start walks on and loses). After that
+  window the choice stands. `set_partner(track_id)` names it instead (the HMI).
 * **Keep**: identity rides on the track itself; the tracker's gating and global assignment on a
   constant-velocity prediction keep it through crossings (motion consistency, no appearance) and
   a coasting track keeps it through short occlusions.
@@ -37,24 +39,22 @@ from services.tracker.tracking import Track
 class PartnerIdentifier:
     def __init__(self, params: dict[str, Any]):
         self.p = dict(params)
-        self.partner_id = -1
-        self.lost_id = -1
-        self.seen = False
-        self.episode_start: float | None = None
-        self.requested_id: int | None = None
-        # The partner as last detected: stamp, position, velocity (for re-acquisition).
-        self.last_seen_stamp: float | None = None
+        # The partner as last detected: position and velocity (for re-acquisition); stamp in start_episode.
         self.last_seen_xy = np.zeros(2)
         self.last_seen_v = np.zeros(2)
         self.reacquisitions = 0
         self.tracker = None  # the MultiTracker whose ids we rename on re-acquisition (set by the core)
+        self.start_episode(None)
 
     def start_episode(self, stamp: float | None) -> None:
         """Forget the partner; look for the person beside the robot from ``stamp`` on (None: next update)."""
         self.partner_id, self.seen, self.episode_start = -1, False, stamp
+        self.requested_id: int | None = None
         self.lost_id = -1  # the partner's last track id, kept after its track is deleted
-        self.requested_id = None
-        self.last_seen_stamp = None
+        self.named = False  # set_partner() was applied: the start rule no longer decides
+        self.beside: dict[int, float] = {}  # track id -> time beside the robot since the start, weighted by nearness
+        self.last_update: float | None = None
+        self.last_seen_stamp: float | None = None
 
     def set_partner(self, track_id: int) -> None:
         """Name the partner's track (applied at the next update if that track exists)."""
@@ -67,6 +67,9 @@ class PartnerIdentifier:
         if self.requested_id is not None and self.requested_id in by_id:
             self._adopt(by_id[self.requested_id])
             self.requested_id = None
+            self.named = True
+        if not self.named and stamp - self.episode_start <= self.p["partner_search_time"]:
+            self._score_beside(stamp, tracks, np.asarray(robot_xy, dtype=float))
         partner = by_id.get(self.partner_id)
         if partner is None and self.partner_id >= 0:
             self.partner_id = -1  # its track was deleted; re-acquisition may still find the person (lost_id)
@@ -79,10 +82,9 @@ class PartnerIdentifier:
                     candidate = self._keep_id(candidate, by_id)
                 self._adopt(candidate)
                 self.reacquisitions += 1
-        elif self.partner_id < 0 and stamp - self.episode_start <= self.p["partner_search_time"]:
-            self._find_at_start(tracks, np.asarray(robot_xy, dtype=float))
         partner = by_id.get(self.partner_id)
         self.seen = partner is not None and partner.updated_now
+        self.last_update = stamp
 
     def _keep_id(self, candidate: Track, by_id: dict[int, Track]) -> Track:
         """The re-acquired track continues under the partner's old id (the old track, if coasting, goes)."""
@@ -104,14 +106,26 @@ class PartnerIdentifier:
         self.last_seen_xy = track.x[:2].copy()
         self.last_seen_v = track.x[2:].copy()
 
-    def _find_at_start(self, tracks: list[Track], robot_xy: np.ndarray) -> None:
-        confirmed = [t for t in tracks if t.state == "confirmed"]
-        if not confirmed:
-            return
-        d = np.array([math.hypot(*(t.x[:2] - robot_xy)) for t in confirmed])
-        best = int(np.argmin(d))
-        if d[best] <= self.p["partner_search_radius"]:
-            self._adopt(confirmed[best])
+    def _score_beside(self, stamp: float, tracks: list[Track], robot_xy: np.ndarray) -> None:
+        """Who has been beside the robot most since the start: the partner stays, a passer-by walks on.
+
+        Each confirmed or coasting track within partner_search_radius earns dt * (1 - d / radius) per
+        update; the best score so far is the partner (the nearest wins the first scan).
+        """
+        radius = self.p["partner_search_radius"]
+        dt = stamp - self.last_update if self.last_update is not None else 0.0
+        best, best_key = None, None
+        for t in tracks:
+            if t.state == "tentative":
+                continue
+            d = math.hypot(t.x[0] - robot_xy[0], t.x[1] - robot_xy[1])
+            if d <= radius:
+                self.beside[t.id] = self.beside.get(t.id, 0.0) + dt * (1.0 - d / radius)
+            key = (self.beside.get(t.id, -1.0), -d)
+            if (t.id in self.beside) and (best_key is None or key > best_key):
+                best, best_key = t, key
+        if best is not None and best.id != self.partner_id:
+            self._adopt(best)
 
     def _reacquire_candidate(self, stamp: float, tracks: list[Track]) -> Track | None:
         p = self.p
