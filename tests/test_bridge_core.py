@@ -118,12 +118,20 @@ def test_router_loss_and_shutdown_send_zeros():
     assert [decode_twist(core, p).v for _, p in core.shutdown(1.3)] == [0.0, 0.0, 0.0]
 
 
+def test_commands_beyond_the_base_limits_are_clamped():
+    core = make_core(max_v=0.7, max_w=1.0)
+    core.on_message(KEYS.robot_cmd_vel, Twist(stamp=0.0, v=2.0, w=-3.0), now=1.0)
+    twist = decode_twist(core, core.tick(1.0)[0][1])
+    assert (twist.v, twist.w) == pytest.approx((0.7, -1.0)) and core.counts["cmd_clamped"] == 1
+
+
 def test_twist_stamped_and_outputs_for_ros_tools():
     core = make_core(cmd_vel_stamped=True)
+    core.stamp_offset = 1.7e9  # the node's wall-minus-monotonic offset: header stamps are wall time
     core.on_message(KEYS.robot_cmd_vel, Twist(stamp=0.0, v=0.1, w=0.0), now=5.0)
     endpoint, payload = core.tick(5.0)[0]
     msg = core.ros.deserialize(payload, ros2.TWIST_STAMPED)
-    assert msg.header.frame_id == "base_link" and ros2.stamp_to_seconds(msg.header.stamp) == pytest.approx(5.0)
+    assert msg.header.frame_id == "base_link" and ros2.stamp_to_seconds(msg.header.stamp) == pytest.approx(1.7e9 + 5.0)
     (ep, data), = core.on_message(KEYS.planner_path, Path(stamp=1.0, points=np.zeros((2, 2))), now=5.0)
     assert ep.ros_type == ros2.PATH and len(core.ros.deserialize(data, ros2.PATH).poses) == 2
     (ep, data), = core.on_message(KEYS.tracker_people, PeopleTracks(stamp=1.0, tracks=[]), now=5.0)

@@ -21,7 +21,11 @@ zero Twists (the first at once or on the next tick), so the base stops within
     core.set_link(False, now)       # router lost -> zero Twists
     core.shutdown(now)              # zero Twists to send before closing
 
-``now`` is wall time in seconds: the gate guards real wheels, so it never runs on sim time.
+``now`` is a monotonic clock in seconds: the gate guards real wheels, so it never runs on sim time
+and never on a wall clock that NTP may step back (a step back would keep a stale command "fresh").
+Header stamps of what goes to ROS are ``now + stamp_offset``, the offset to wall time the node sets.
+Commands beyond ``max_v`` / ``max_w`` are clamped (counted as ``cmd_clamped``): a last guard on
+the base's limits, whatever the planner's configuration says.
 """
 
 from __future__ import annotations
@@ -108,6 +112,7 @@ class BridgeCore:
         self.counts: dict[str, int] = {}
         self.last_error = ""  # the latest bad ROS sample, for the node's log
         self.last_stop = ""  # why the gate last stopped the base: stale, estop, link
+        self.stamp_offset = 0.0  # wall time - now, set by the node; ROS header stamps are wall time
 
     # --- ROS -> ours ---------------------------------------------------------------------------
 
@@ -181,6 +186,11 @@ class BridgeCore:
 
     def on_message(self, key: str, msg: Any, now: float) -> list[tuple[RosEndpoint, bytes]]:
         if key == self.keys.robot_cmd_vel:
+            v = min(max(msg.v, -self.cfg["max_v"]), self.cfg["max_v"])
+            w = min(max(msg.w, -self.cfg["max_w"]), self.cfg["max_w"])
+            if (v, w) != (msg.v, msg.w):
+                self._count("cmd_clamped")
+                msg = Twist(stamp=msg.stamp, v=v, w=w)
             self._cmd, self._cmd_rx = msg, now
             self._count("cmd_in")
             return []
@@ -245,8 +255,9 @@ class BridgeCore:
         return [self._twist(0.0, 0.0, now)]
 
     def _twist(self, v: float, w: float, now: float) -> tuple[RosEndpoint, bytes]:
-        msg = ros2.twist_to_ros(self.ros, Twist(stamp=now, v=v, w=w), stamped=self.cfg["cmd_vel_stamped"],
-                                frame_id=self.cfg["base_frame"], stamp=now)
+        stamp = now + self.stamp_offset
+        msg = ros2.twist_to_ros(self.ros, Twist(stamp=stamp, v=v, w=w), stamped=self.cfg["cmd_vel_stamped"],
+                                frame_id=self.cfg["base_frame"], stamp=stamp)
         return self._out(self.cmd_out, msg)
 
     def _out(self, endpoint: RosEndpoint, msg: Any) -> tuple[RosEndpoint, bytes]:

@@ -84,6 +84,7 @@ class BridgeNode:
 
     def _setup(self) -> None:
         core, session = self.core, self.session
+        core.stamp_offset = time.time() - time.monotonic()
         tokens = core.liveliness_tokens(str(session.zid()))
         for token in tokens:
             self._declared.append(session.liveliness().declare_token(token))
@@ -101,7 +102,7 @@ class BridgeNode:
         for sub in core.subscriptions:
             if sub.fetch_latest:
                 for msg in self.bus.get(sub.key, sub.msg_type, timeout=1.0):
-                    self._send(core.on_message(sub.key, msg, time.time()))
+                    self._send(core.on_message(sub.key, msg, time.monotonic()))
 
     def _on_ros_sample(self, sample: zenoh.Sample) -> None:
         self.queue.put("ros", str(sample.key_expr), sample.payload.to_bytes())
@@ -122,12 +123,13 @@ class BridgeNode:
         core = self.core
         period = 1.0 / core.tick_hz
         link_period = 1.0 / core.cfg["router_check_hz"]
-        next_tick = next_link = next_stats = time.time()
+        next_tick = next_link = next_stats = time.monotonic()
         reported_bad = 0
         try:
             while not self.stop.is_set():
+                core.stamp_offset = time.time() - time.monotonic()
                 for side, key, payload in self.queue.take():
-                    now = time.time()
+                    now = time.monotonic()
                     if side == "ros":
                         self._publish(core.on_ros(key, payload, now))
                         continue
@@ -137,7 +139,7 @@ class BridgeNode:
                         self.bus.bad.record(key, exc)
                         continue
                     self._send(core.on_message(key, msg, now))
-                now = time.time()
+                now = time.monotonic()
                 if self._check_link and now >= next_link:
                     next_link = now + link_period
                     up = self._router_up()
@@ -154,9 +156,9 @@ class BridgeNode:
                 if now >= next_stats:
                     next_stats = now + STATS_EVERY_S
                     log.info("stats: %s (queue drops %d)", core.stats(), self.queue.dropped)
-                self.queue.wake.wait(max(0.0, min(next_tick, next_link if self._check_link else math.inf) - time.time()))
+                self.queue.wake.wait(max(0.0, min(next_tick, next_link if self._check_link else math.inf) - time.monotonic()))
         finally:
-            self._send(core.shutdown(time.time()))
+            self._send(core.shutdown(time.monotonic()))
             log.info("sent zero Twists on %s; closing", core.cmd_out.topic)
             for entity in self._declared:
                 try:

@@ -42,6 +42,8 @@ BRIDGE = declare("bridge", [
     Param("cmd_timeout", 0.2, "s", (0.05, 1.0), "a planner command older than this is not forwarded"),
     Param("cmd_rate_hz", 20.0, "Hz", (5.0, 100.0),
           "rate cmd_vel is re-sent while fresh (and the staleness check runs): stop within timeout + 1/rate"),
+    Param("max_v", 0.7, "m/s", (0.0, 5.0), "commands are clamped to this forward speed (the paper's Pioneer: 0.7)"),
+    Param("max_w", 1.5, "rad/s", (0.0, 10.0), "commands are clamped to this turn rate"),
     Param("zero_repeats", 3, "", (1, 50), "zero Twists sent on each stop (a lost sample must not leave the base moving)"),
     Param("router_check_hz", 5.0, "Hz", (0.5, 50.0), "how often the link to the Zenoh router is checked"),
 ])
