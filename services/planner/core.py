@@ -6,7 +6,8 @@ the e-stop and the episode state. At the control rate (its tick) it
 
 1. drops expired instructions, completes a go-to the robot has stayed inside for ``go_to_dwell``
    and a pass-through its driven trajectory has entered (each answered on its status key);
-2. replans when ``1 / replan_hz`` has passed or the source set changed: roots = the robot and
+2. replans when ``1 / replan_hz`` has passed, the source set changed, or the robot is about to
+   reach its target (so it picks the next one without stopping): roots = the robot and
    every go-to place (DESIGN.md §2.3 reading), C_gen to grow, C_sel with hysteresis to select;
 3. publishes cmd_vel: zero while the e-stop is latched (only ``EStop(latched=False)`` clears it),
    while the pose or scan is older than ``stale_limit``, while the laser shows an obstacle within
@@ -44,6 +45,9 @@ from services.planner.srrt import SRRTStar, plan_and_select
 log = logging.getLogger("srs.planner")
 
 CONSUMER = "planner"
+# Replanning early (the robot is about to reach its target) at most this often [s]: bounds the
+# planning load when every new end is close.
+EARLY_REPLAN_MIN_INTERVAL = 0.25
 MIN_POLYGON_POINTS = 3
 
 
@@ -370,6 +374,10 @@ class PlannerCore(Core):
         out = self._instruction_upkeep(now)
         fresh_pose = self.pose is not None and now - self.pose.stamp <= self.p["stale_limit"]
         due = now - self.last_plan >= 1.0 / self.p["replan_hz"] - 1e-9 or self.book.version != self.planned_version
+        if self.target is not None and fresh_pose and now - self.last_plan >= EARLY_REPLAN_MIN_INTERVAL:
+            # Nearly there: the end is about to become unselectable, pick the next one before braking.
+            near_end = math.hypot(self.target[0] - self.pose.x, self.target[1] - self.pose.y)
+            due |= near_end <= self.p["selection_min_distance"] + self.p["lookahead"]
         if fresh_pose and self._episode_running() and due:
             out += self._replan(now)
         why = self.stop_reason(now)

@@ -209,16 +209,19 @@ class SRRTStar:
     def select(self, tree: Tree, values: SelectionValues, robot_xy, previous_target=None) -> Selection | None:
         """eval_rrt: the node of the robot's tree minimising C_sel, with hysteresis on the target.
 
-        Ends within ``selection_min_distance`` of the robot are skipped, and so are ends no better
-        than staying put (C_sel of the root): with nothing to gain there is no plan (None).
+        Ends within ``selection_min_distance`` of the robot are skipped, and so are ends with nothing
+        to gain: no better than staying put (C_sel of the root) and no more final reward than the
+        robot's own place. With nothing to gain anywhere there is no plan (None).
         """
         costs = self.selection_costs(tree, values)
         pts = tree.points
         robot = np.asarray(robot_xy, dtype=float)
         selectable = (tree.label[: tree.n] == 0) & np.isfinite(costs)
         selectable &= np.linalg.norm(pts - robot, axis=1) >= self.p["selection_min_distance"]
-        # Staying costs C_sel(robot's root): a path is only worth driving if its end beats that.
-        selectable &= costs < costs[0]
+        # A path is worth driving if its end beats staying (C_sel of the robot's root), or if a
+        # final source rewards its end more than where the robot is: far reward that does not pay
+        # for the travel is still reward, and standing still would never collect it.
+        selectable &= (costs < costs[0]) | (values.final < values.final[0] - 1e-9)
         if not selectable.any():
             return None
         masked = np.where(selectable, costs, np.inf)
