@@ -86,7 +86,8 @@ log = logging.getLogger("srs.viz")
 VIZ = declare("viz", [
     Param("enabled", True, "", None, "log to Rerun when the launcher provides a server (SRS_RERUN_URL, SRS_RECORDING_ID)"),
     Param("heavy_max_hz", 2.0, "Hz", (0.05, 30.0), "max logging rate of heavy entities: tree, reward and explored images (wall clock)"),
-    Param("light_max_hz", 40.0, "Hz", (0.1, 1000.0), "max logging rate of poses, scans, tracks, paths, shapes (wall clock)"),
+    # 20 Hz looks smooth in the viewer and halves the cost of the 40 Hz sensor stream (bench/bench_viz.py).
+    Param("light_max_hz", 20.0, "Hz", (0.1, 1000.0), "max logging rate of poses, scans, tracks, paths, shapes (wall clock)"),
     Param("scalar_max_hz", 10.0, "Hz", (0.1, 1000.0), "max logging rate of each time-series plot (wall clock)"),
     Param("scan_decimation", 2, "", (1, 100), "log every n-th laser beam"),
     Param("tree_max_edges", 5000, "", (1, 1_000_000), "at most this many S-RRT* edges are drawn (evenly subsampled beyond)"),
@@ -210,11 +211,19 @@ HEADING_ARROW_M = 0.6
 CIRCLE_SEGMENTS = 48  # a circle outline of 48 segments looks round at any zoom a user needs
 
 
+def rgba32(colors) -> np.ndarray:
+    """Colours (r, g, b, a) as Rerun's packed 0xRRGGBBAA uint32 (its cheapest colour input)."""
+    c = np.asarray(colors, dtype=np.uint32).reshape(-1, 4)
+    return (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3]
+
+
+_CIRCLE = np.stack([np.cos(a := np.linspace(0.0, 2 * math.pi, CIRCLE_SEGMENTS + 1)), np.sin(a)], axis=-1)  # unit circle
+
+
 def shape_outline(shape) -> np.ndarray:
     """A closed polyline [k, 2] (map frame) around a `Shape` (circle or polygon)."""
     if shape.kind == "circle":
-        angles = np.linspace(0.0, 2 * math.pi, CIRCLE_SEGMENTS + 1)
-        return np.stack([shape.x + shape.r * np.cos(angles), shape.y + shape.r * np.sin(angles)], axis=-1)
+        return _CIRCLE * shape.r + [shape.x, shape.y]
     points = np.asarray(shape.points, dtype=np.float64).reshape(-1, 2)
     return np.concatenate([points, points[:1]], axis=0) if len(points) else points
 
@@ -265,10 +274,12 @@ class VizLogger:
         self._pending: dict[str, tuple[float, Callable[[], None], int | None]] = {}
         self._waiting_for_map: dict[str, tuple[str, Any, float]] = {}  # handler name -> (key, msg, stamp)
         self._annotated: set[str] = set()
+        self._styled: set[str] = set()
         self._episode: tuple = ()
         self._planner_status = ""
         self._started = time.perf_counter()
-        self._log_time = 0.0
+        self._log_time = 0.0  # wall seconds inside log()
+        self._log_cpu = 0.0  # CPU seconds of the calling thread inside log() (not inflated by a loaded machine)
         self.counters: Counter = Counter()
         self._reported: set[tuple[str, str]] = set()
         self._closed = False
@@ -320,19 +331,20 @@ class VizLogger:
     def cell_image(self, entity: str, class_ids: np.ndarray, draw_order: float) -> None:
         """Log per-cell class ids [n_cells] (see LAYER_CLASSES) as an image over the map (needs set_map)."""
         rr, sg = self.rr, self.search_grid
-        if entity not in self._annotated:
-            self.recording.log(entity, rr.AnnotationContext(LAYER_CLASSES[entity]), static=True)
-            self._annotated.add(entity)
         ny, nx = sg.shape
+        if entity not in self._annotated:
+            corner = (sg.origin[0] - sg.cell / 2, sg.origin[1] - sg.cell / 2)
+            translation, scale = image_transform(corner, ny, sg.cell)
+            self.recording.log(entity, rr.AnnotationContext(LAYER_CLASSES[entity]), static=True)
+            self.recording.log(entity, rr.Transform3D(translation=translation, scale=scale), static=True)
+            self._annotated.add(entity)
+            self.counters["rerun_calls"] += 2
         image = np.zeros(ny * nx, dtype=np.uint8)
         image[sg.flat] = class_ids
         image = np.ascontiguousarray(np.flipud(image.reshape(ny, nx)))
-        corner = (sg.origin[0] - sg.cell / 2, sg.origin[1] - sg.cell / 2)
-        translation, scale = image_transform(corner, ny, sg.cell)
-        self.recording.log(entity, rr.Transform3D(translation=translation, scale=scale))
         # Opacity 1: the colours' own alpha does the layering (Rerun would halve a stacked image's opacity).
         self.recording.log(entity, rr.SegmentationImage(image, draw_order=draw_order, opacity=1.0))
-        self.counters["rerun_calls"] += 2
+        self.counters["rerun_calls"] += 1
 
     def needs_grid(self, handler: str, key: str, msg, stamp: float, grid_hash: str, *per_cell: np.ndarray) -> bool:
         """True (and the message kept for later) when a per-cell message cannot be drawn yet; raises VizError
@@ -355,7 +367,7 @@ class VizLogger:
         """Log one bus message; never raises (errors are counted and reported once per kind)."""
         if self._closed:
             return
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.thread_time()
         name = type(msg).__name__
         try:
             self.counters["calls"] += 1
@@ -369,6 +381,7 @@ class VizLogger:
             self._report(name, exc)
         finally:
             self._log_time += time.perf_counter() - t0
+            self._log_cpu += time.thread_time() - cpu0
 
     def emit(self, entity: str, stamp: float, rate_hz: float, fn: Callable[[], None], digest: int | None = None) -> None:
         """Log ``fn()`` for an entity at ``stamp``, at most ``rate_hz`` (wall clock); a digest equal to the
@@ -416,6 +429,13 @@ class VizLogger:
         if math.isfinite(value):
             self.emit(entity, stamp, self.params["scalar_max_hz"], lambda: self._log(entity, self.rr.Scalars(value)))
 
+    def style(self, entity: str, make_style: Callable[[], Any]) -> None:
+        """Log an entity's constant components (colours, radii, draw order) once, statically."""
+        if entity not in self._styled:
+            self.recording.log(entity, make_style(), static=True)
+            self._styled.add(entity)
+            self.counters["rerun_calls"] += 1
+
     def _log(self, entity: str, archetype) -> None:
         self.recording.log(entity, archetype)
         self.counters["rerun_calls"] += 1
@@ -430,10 +450,12 @@ class VizLogger:
 
     # ----- lifecycle ---------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
-        """Time spent logging, and counters: calls, rerun_calls, errors, ignored, unchanged, superseded, ..."""
+        """Time spent logging (wall and CPU of the calling thread, and their fractions of the wall time since
+        the logger was made), and counters: calls, rerun_calls, errors, ignored, unchanged, superseded, ..."""
         elapsed = time.perf_counter() - self._started
-        return {"log_time_s": self._log_time, "elapsed_s": elapsed,
+        return {"log_time_s": self._log_time, "log_cpu_s": self._log_cpu, "elapsed_s": elapsed,
                 "fraction": self._log_time / elapsed if elapsed > 0 else 0.0,
+                "cpu_fraction": self._log_cpu / elapsed if elapsed > 0 else 0.0,
                 "pending": len(self._pending), **self.counters}
 
     def flush(self, timeout_s: float = 5.0) -> None:
@@ -463,6 +485,8 @@ def _digest(*arrays: np.ndarray) -> int:
 
 
 # --- the robot -----------------------------------------------------------------------------------
+# Styles (colours, radii, draw order) are logged once, statically; frames carry only geometry,
+# which is 3-8x cheaper per call than full archetypes (bench/bench_viz.py).
 
 @handles("Pose2D")
 def _log_pose(viz: VizLogger, key: str, msg, stamp: float) -> None:
@@ -471,20 +495,16 @@ def _log_pose(viz: VizLogger, key: str, msg, stamp: float) -> None:
         return
     viz._latest_pose = msg
     rr, rate = viz.rr, viz.params["light_max_hz"]
-    centre = np.array([[msg.x, msg.y]])
-    heading = HEADING_ARROW_M * np.array([[math.cos(msg.theta), math.sin(msg.theta)]])
-    outline = shape_outline(_circle(msg.x, msg.y, viz.params["footprint_radius"]))
-    viz.emit("world/robot/pose", stamp, rate, lambda: viz._log("world/robot/pose", rr.Arrows2D(
-        origins=map_to_view(centre), vectors=map_to_view(heading), colors=[ROBOT_COLOR], radii=LINE_RADIUS,
-        draw_order=DRAW_ORDER["robot"])))
-    viz.emit("world/robot/footprint", stamp, rate, lambda: viz._log("world/robot/footprint", rr.LineStrips2D(
-        [map_to_view(outline)], colors=[ROBOT_COLOR], radii=LINE_RADIUS, draw_order=DRAW_ORDER["robot"])))
-
-
-def _circle(x: float, y: float, r: float):
-    from common.messages import Shape
-
-    return Shape(kind="circle", x=x, y=y, r=r)
+    viz.style("world/robot/pose", lambda: rr.Arrows2D.from_fields(colors=rgba32([ROBOT_COLOR]), radii=LINE_RADIUS,
+                                                                  draw_order=DRAW_ORDER["robot"]))
+    viz.style("world/robot/footprint", lambda: rr.LineStrips2D.from_fields(colors=rgba32([ROBOT_COLOR]), radii=LINE_RADIUS,
+                                                                           draw_order=DRAW_ORDER["robot"]))
+    # Geometry is computed inside the closures: only when the entity is actually logged.
+    viz.emit("world/robot/pose", stamp, rate, lambda: viz._log("world/robot/pose", rr.Arrows2D.from_fields(
+        origins=map_to_view([[msg.x, msg.y]]),
+        vectors=map_to_view(HEADING_ARROW_M * np.array([[math.cos(msg.theta), math.sin(msg.theta)]])))))
+    viz.emit("world/robot/footprint", stamp, rate, lambda: viz._log("world/robot/footprint", rr.LineStrips2D.from_fields(
+        strips=[map_to_view(_CIRCLE * viz.params["footprint_radius"] + [msg.x, msg.y])])))
 
 
 @handles("LaserScan")
@@ -493,18 +513,23 @@ def _log_scan(viz: VizLogger, key: str, msg, stamp: float) -> None:
     if pose is None:
         viz.counters["scan_without_pose"] += 1
         return
-    step = viz.params["scan_decimation"]
-    ranges = np.asarray(msg.ranges[::step], dtype=np.float64)
-    angles = msg.angles()[::step]
-    hit = np.isfinite(ranges) & (ranges >= msg.range_min) & (ranges <= msg.range_max)
-    ranges, angles = ranges[hit], angles[hit]
-    # laser frame -> base frame (mount pose) -> map frame (robot pose)
-    lx = msg.mount_x + ranges * np.cos(angles + msg.mount_theta)
-    ly = msg.mount_y + ranges * np.sin(angles + msg.mount_theta)
-    c, s = math.cos(pose.theta), math.sin(pose.theta)
-    points = np.stack([pose.x + c * lx - s * ly, pose.y + s * lx + c * ly], axis=-1)
-    viz.emit("world/robot/laser", stamp, viz.params["light_max_hz"], lambda: viz._log("world/robot/laser", viz.rr.Points2D(
-        map_to_view(points), colors=[LASER_COLOR], radii=POINT_RADIUS, draw_order=DRAW_ORDER["laser"])))
+    rr = viz.rr
+    viz.style("world/robot/laser", lambda: rr.Points2D.from_fields(colors=rgba32([LASER_COLOR]), radii=POINT_RADIUS,
+                                                                   draw_order=DRAW_ORDER["laser"]))
+
+    def draw() -> None:
+        step = viz.params["scan_decimation"]
+        ranges = np.asarray(msg.ranges[::step], dtype=np.float64)
+        angles = msg.angles()[::step]
+        hit = np.isfinite(ranges) & (ranges >= msg.range_min) & (ranges <= msg.range_max)
+        ranges, angles = ranges[hit], angles[hit]
+        # laser frame -> base frame (mount pose) -> map frame (the robot pose when the scan arrived)
+        lx = msg.mount_x + ranges * np.cos(angles + msg.mount_theta)
+        ly = msg.mount_y + ranges * np.sin(angles + msg.mount_theta)
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        points = map_to_view(np.stack([pose.x + c * lx - s * ly, pose.y + s * lx + c * ly], axis=-1))
+        viz._log("world/robot/laser", rr.Points2D.from_fields(positions=points))
+    viz.emit("world/robot/laser", stamp, viz.params["light_max_hz"], draw)
 
 
 # --- people ----------------------------------------------------------------------------------------
@@ -515,20 +540,20 @@ def _log_tracks(viz: VizLogger, key: str, msg, stamp: float) -> None:
         viz.counters["tracks_not_in_map_frame"] += 1
         return
     rr = viz.rr
-    tracks = msg.tracks
-    xy = np.array([[t.x, t.y] for t in tracks], dtype=np.float64).reshape(-1, 2)
-    velocity = np.array([[t.vx, t.vy] for t in tracks], dtype=np.float64).reshape(-1, 2)
-    partner = np.array([t.partner or t.track_id == msg.partner_id for t in tracks], dtype=bool)
-    colors = np.where(partner[:, None], PARTNER_COLOR, TRACK_COLOR).astype(np.uint8)
-    labels = [f"{'partner ' if p else ''}#{t.track_id}{'' if t.state == 'confirmed' else ' ' + t.state}"
-              for t, p in zip(tracks, partner)]
-    radii = np.where(partner, PERSON_RADIUS * 1.3, PERSON_RADIUS)
+    viz.style("world/tracks", lambda: rr.Points2D.from_fields(draw_order=DRAW_ORDER["people"]))
+    viz.style("world/tracks/velocity", lambda: rr.Arrows2D.from_fields(radii=LINE_RADIUS, draw_order=DRAW_ORDER["people"]))
 
     def draw() -> None:
-        viz._log("world/tracks", rr.Points2D(map_to_view(xy), colors=colors, radii=radii, labels=labels,
-                                             draw_order=DRAW_ORDER["people"]))
-        viz._log("world/tracks/velocity", rr.Arrows2D(origins=map_to_view(xy), vectors=map_to_view(velocity),
-                                                      colors=colors, radii=LINE_RADIUS, draw_order=DRAW_ORDER["people"]))
+        tracks = msg.tracks
+        xy = map_to_view(np.array([[t.x, t.y] for t in tracks], dtype=np.float64).reshape(-1, 2))
+        velocity = map_to_view(np.array([[t.vx, t.vy] for t in tracks], dtype=np.float64).reshape(-1, 2))
+        partner = np.array([t.partner or t.track_id == msg.partner_id for t in tracks], dtype=bool)
+        colors = np.where(partner, rgba32([PARTNER_COLOR])[0], rgba32([TRACK_COLOR])[0]).astype(np.uint32)
+        labels = [f"{'partner ' if p else ''}#{t.track_id}{'' if t.state == 'confirmed' else ' ' + t.state}"
+                  for t, p in zip(tracks, partner)]
+        radii = np.where(partner, PERSON_RADIUS * 1.3, PERSON_RADIUS).astype(np.float32)
+        viz._log("world/tracks", rr.Points2D.from_fields(positions=xy, colors=colors, radii=radii, labels=labels))
+        viz._log("world/tracks/velocity", rr.Arrows2D.from_fields(origins=xy, vectors=velocity, colors=colors))
     viz.emit("world/tracks", stamp, viz.params["light_max_hz"], draw)
 
 
@@ -537,22 +562,26 @@ def _log_tracks(viz: VizLogger, key: str, msg, stamp: float) -> None:
 @handles("Truth")
 def _log_truth(viz: VizLogger, key: str, msg, stamp: float) -> None:
     rr, rate = viz.rr, viz.params["light_max_hz"]
-    people = msg.people
-    xy = np.array([[p.x, p.y] for p in people], dtype=np.float64).reshape(-1, 2)
-    colors = [TRUTH_PARTNER_COLOR if p.is_partner else TRUTH_PERSON_COLOR for p in people]
-    labels = [f"true {p.pid}" for p in people]
-    viz.emit("world/truth/people", stamp, rate, lambda: viz._log("world/truth/people", rr.Points2D(
-        map_to_view(xy), colors=colors, radii=PERSON_RADIUS * 0.6, labels=labels, draw_order=DRAW_ORDER["people"])))
+    viz.style("world/truth/people", lambda: rr.Points2D.from_fields(radii=PERSON_RADIUS * 0.6, draw_order=DRAW_ORDER["people"]))
+
+    def draw_people() -> None:
+        people = msg.people
+        viz._log("world/truth/people", rr.Points2D.from_fields(
+            positions=map_to_view(np.array([[p.x, p.y] for p in people], dtype=np.float64).reshape(-1, 2)),
+            colors=rgba32([TRUTH_PARTNER_COLOR if p.is_partner else TRUTH_PERSON_COLOR for p in people]),
+            labels=[f"true {p.pid}" for p in people]))
+    viz.emit("world/truth/people", stamp, rate, draw_people)
     if msg.robot is not None:
         robot = msg.robot
-        heading = HEADING_ARROW_M * np.array([[math.cos(robot.theta), math.sin(robot.theta)]])
-        viz.emit("world/truth/robot", stamp, rate, lambda: viz._log("world/truth/robot", rr.Arrows2D(
-            origins=map_to_view([[robot.x, robot.y]]), vectors=map_to_view(heading), colors=[TRUTH_PERSON_COLOR],
-            radii=LINE_RADIUS / 2, draw_order=DRAW_ORDER["robot"])))
+        viz.style("world/truth/robot", lambda: rr.Arrows2D.from_fields(colors=rgba32([TRUTH_PERSON_COLOR]),
+                                                                       radii=LINE_RADIUS / 2, draw_order=DRAW_ORDER["robot"]))
+        viz.emit("world/truth/robot", stamp, rate, lambda: viz._log("world/truth/robot", rr.Arrows2D.from_fields(
+            origins=map_to_view([[robot.x, robot.y]]),
+            vectors=map_to_view(HEADING_ARROW_M * np.array([[math.cos(robot.theta), math.sin(robot.theta)]])))))
     if msg.object_xy.size == 2:
-        obj = msg.object_xy.reshape(1, 2).copy()
+        obj = map_to_view(msg.object_xy.reshape(1, 2))
         viz.emit("world/truth/object", stamp, rate, lambda: viz._log("world/truth/object", rr.Points2D(
-            map_to_view(obj), colors=[OBJECT_COLOR], radii=0.4, labels=["object"], draw_order=DRAW_ORDER["robot"])),
+            obj, colors=rgba32([OBJECT_COLOR]), radii=0.4, labels=["object"], draw_order=DRAW_ORDER["robot"])),
             digest=_digest(obj))
     for name, value in (("truth", msg.progress), ("robot", msg.robot_fraction), ("human", msg.human_fraction)):
         viz.scalar(f"plots/progress/{name}", stamp, value)
@@ -614,34 +643,49 @@ def _log_tree(viz: VizLogger, key: str, msg, stamp: float) -> None:
     parents = np.asarray(msg.parents)
     if parents.shape != (len(nodes),):
         raise VizError(f"{key}: {len(nodes)} nodes but {parents.size} parent indices")
-    child = np.flatnonzero((parents >= 0) & (parents < len(nodes)))
-    limit = viz.params["tree_max_edges"]
-    if child.size > limit:
-        child = child[np.linspace(0, child.size - 1, limit).astype(np.int64)]
-    segments = np.stack([nodes[child], nodes[parents[child]]], axis=1)  # [edges, 2 points, xy]
-    viz.emit("world/planner/tree", stamp, viz.params["heavy_max_hz"], lambda: viz._log("world/planner/tree", viz.rr.LineStrips2D(
-        map_to_view(segments), colors=[TREE_COLOR], radii=TREE_RADIUS, draw_order=DRAW_ORDER["tree"])),
-        digest=_digest(msg.nodes, parents))
+    rr = viz.rr
+    viz.style("world/planner/tree", lambda: rr.LineStrips2D.from_fields(colors=rgba32([TREE_COLOR]), radii=TREE_RADIUS,
+                                                                        draw_order=DRAW_ORDER["tree"]))
+
+    def draw() -> None:
+        child = np.flatnonzero((parents >= 0) & (parents < len(nodes)))
+        limit = viz.params["tree_max_edges"]
+        if child.size > limit:
+            child = child[np.linspace(0, child.size - 1, limit).astype(np.int64)]
+        segments = map_to_view(np.stack([nodes[child], nodes[parents[child]]], axis=1))  # [edges, 2 points, xy]
+        viz._log("world/planner/tree", rr.LineStrips2D.from_fields(strips=segments))
+    viz.emit("world/planner/tree", stamp, viz.params["heavy_max_hz"], draw, digest=_digest(msg.nodes, parents))
 
 
 @handles("Path")
 def _log_path(viz: VizLogger, key: str, msg, stamp: float) -> None:
-    points = np.asarray(msg.points, dtype=np.float64).reshape(-1, 2)
+    points = map_to_view(np.asarray(msg.points, dtype=np.float64).reshape(-1, 2))
     label = f"{msg.goal_kind or 'path'} {msg.length_m:.1f} m" + ("" if msg.valid else " (invalid)")
-    viz.emit("world/planner/path", stamp, viz.params["light_max_hz"], lambda: viz._log("world/planner/path", viz.rr.LineStrips2D(
-        [map_to_view(points)], colors=[PATH_COLOR], radii=LINE_RADIUS * 1.5, labels=[label],
-        draw_order=DRAW_ORDER["path"])), digest=_digest(points, np.array([msg.valid])))
+    rr = viz.rr
+    viz.style("world/planner/path", lambda: rr.LineStrips2D.from_fields(colors=rgba32([PATH_COLOR]), radii=LINE_RADIUS * 1.5,
+                                                                        draw_order=DRAW_ORDER["path"]))
+    viz.emit("world/planner/path", stamp, viz.params["light_max_hz"],
+             lambda: viz._log("world/planner/path", rr.LineStrips2D.from_fields(strips=[points], labels=[label])),
+             digest=_digest(points, np.frombuffer(label.encode(), np.uint8)))
+
+
+def _shapes_digest(items) -> int:
+    return zlib.crc32(repr(items).encode())
 
 
 @handles("SourceSet")
 def _log_sources(viz: VizLogger, key: str, msg, stamp: float) -> None:
     # Grid fields (the search reward) cover the map and are drawn as world/reward instead.
     drawn = [s for s in msg.sources if s.model != "grid_field" and (s.shape.kind == "polygon" or s.shape.r > 0)]
-    strips = [map_to_view(shape_outline(s.shape)) for s in drawn]
-    colors = [SOURCE_COLORS.get((s.sign, s.nature), (200, 200, 200, 255)) for s in drawn]
+    outlines = [shape_outline(s.shape) for s in drawn]
+    strips = [map_to_view(o) for o in outlines]
+    colors = rgba32([SOURCE_COLORS.get((s.sign, s.nature), (200, 200, 200, 255)) for s in drawn])
     labels = [f"{s.sid} ({s.model}, {s.nature})" for s in drawn]
-    viz.emit("world/planner/sources", stamp, viz.params["light_max_hz"], lambda: viz._log("world/planner/sources", viz.rr.LineStrips2D(
-        strips, colors=colors, radii=LINE_RADIUS, labels=labels, draw_order=DRAW_ORDER["shapes"])))
+    rr = viz.rr
+    viz.style("world/planner/sources", lambda: rr.LineStrips2D.from_fields(radii=LINE_RADIUS, draw_order=DRAW_ORDER["shapes"]))
+    viz.emit("world/planner/sources", stamp, viz.params["light_max_hz"], lambda: viz._log(
+        "world/planner/sources", rr.LineStrips2D.from_fields(strips=strips, colors=colors, labels=labels)),
+        digest=_shapes_digest([(label, o.round(3).tolist()) for label, o in zip(labels, outlines)]))
 
 
 @handles("PlannerStats")
@@ -658,11 +702,15 @@ def _log_planner_stats(viz: VizLogger, key: str, msg, stamp: float) -> None:
 @handles("InstructionSet")
 def _log_instructions(viz: VizLogger, key: str, msg, stamp: float) -> None:
     active = msg.instructions
-    strips = [map_to_view(shape_outline(i.shape)) for i in active]
-    colors = [INSTRUCTION_COLORS.get(i.kind, (255, 255, 255, 255)) for i in active]
+    outlines = [shape_outline(i.shape) for i in active]
+    strips = [map_to_view(o) for o in outlines]
+    colors = rgba32([INSTRUCTION_COLORS.get(i.kind, (255, 255, 255, 255)) for i in active])
     labels = [f"{i.kind.replace('_', ' ')} ({i.id})" for i in active]
-    viz.emit("world/instructions", stamp, viz.params["light_max_hz"], lambda: viz._log("world/instructions", viz.rr.LineStrips2D(
-        strips, colors=colors, radii=LINE_RADIUS * 1.5, labels=labels, draw_order=DRAW_ORDER["shapes"])))
+    rr = viz.rr
+    viz.style("world/instructions", lambda: rr.LineStrips2D.from_fields(radii=LINE_RADIUS * 1.5, draw_order=DRAW_ORDER["shapes"]))
+    viz.emit("world/instructions", stamp, viz.params["light_max_hz"], lambda: viz._log(
+        "world/instructions", rr.LineStrips2D.from_fields(strips=strips, colors=colors, labels=labels)),
+        digest=_shapes_digest([(label, o.round(3).tolist()) for label, o in zip(labels, outlines)]))
 
 
 @handles("Instruction")

@@ -76,12 +76,15 @@ def log_samples(viz: VizLogger, keys: Keys, role: str, steps: int = 8) -> None:
                 viz.log(keys.hmi_instruction, m.Instruction(id="i1", hid="h1", kind="go_to", op="add", shape=goal, stamp=t))
 
 
-def entity_rows(path: Path) -> dict[str, int]:
-    """Rows per entity path in the first recording of an .rrd (Rerun's own reader)."""
+def entity_rows(path: Path, temporal_only: bool = False) -> dict[str, int]:
+    """Rows per entity path in the first recording of an .rrd (Rerun's own reader); static rows count
+    unless temporal_only (styles and the map are static, per-message data is on sim_time)."""
     import rerun.chunk
 
     rows: dict[str, int] = {}
     for chunk in rerun.chunk.RrdReader(path).store().stream():
+        if temporal_only and chunk.is_static:
+            continue
         entity = chunk.entity_path.strip("/")
         rows[entity] = rows.get(entity, 0) + chunk.num_rows
     return rows
@@ -112,7 +115,8 @@ def test_two_processes_log_into_one_saved_recording(tmp_path):
     assert server.poll() is not None, "finalize must stop the server"
     verify_rrd(target)  # raises unless `rerun rrd verify` accepts it
     rows = entity_rows(target)
-    missing = [e for e in ENTITY_PATHS if rows.get(e, 0) == 0]
+    temporal = entity_rows(target, temporal_only=True)
+    missing = [e for e in ENTITY_PATHS if (temporal if e != "world/map" else rows).get(e, 0) == 0]
     assert not missing, f"documented entities without data: {missing}; found {sorted(rows)}"
     assert not list(tmp_path.glob("*.stream.rrd")), "the intermediate stream file is removed"
     # Both processes logged into the same recording: the sim's and the services' entities, and events from both.
@@ -182,7 +186,7 @@ def test_heavy_entities_are_rate_limited_and_the_last_value_is_kept(tmp_path):
     stats = viz.stats()
     viz.close()
     assert stats["superseded"] == 18 and stats["pending"] == 1 and stats["unchanged"] == 1
-    assert entity_rows(path)["world/planner/tree"] == 2  # the first, and the last one, written at close
+    assert entity_rows(path, temporal_only=True)["world/planner/tree"] == 2  # the first, and the last one, written at close
     verify_rrd(path)
 
 
