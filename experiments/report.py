@@ -1,0 +1,389 @@
+"""`srs report RESULTS_DIR`: the Markdown report and PNG plots of an experiment folder (and a study folder).
+
+    from experiments.report import write_report
+    path = write_report(Path("results/quick"), study=Path("study"))   # -> results/quick/report.md
+
+Tables give mean, std and the 95 % confidence half-width (Student t) per setup × origin; plots
+(matplotlib, Agg backend, written beside the report):
+
+* ``progress_<origin>.png`` — mean explored fraction over time per setup, and below it the share
+  of collaborative episodes in which both agents are active at t (the paper's Fig. 5);
+* ``expected_time.png`` — E[T] bars per setup and origin with 95 % CIs and the physical limit;
+* ``fluency.png`` — robot idle, person idle, concurrent activity and functional delay per setup;
+* ``survey.png`` / ``instructions.png`` — with a study folder: the two 7-point answers per level
+  (the paper's Fig. 6) and where and which instructions participants used.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments import metrics
+from experiments.runner import SETUPS, read_results, read_series, write_results_csv
+
+PAPER_SPEEDS = {"robot": 0.53, "person": 0.83}  # m/s: the paper's measured mean speeds
+CURVE_STEP = 1.0  # s: resolution of the averaged progress curves
+INDIVIDUAL = ("robot_only", "person_only")
+COLLABORATIVE = ("collab_l1", "collab_l2", "collab_l3")
+TARGET_ORIGINS = ("A", "C")
+FRONTIER_RATIO_TARGET = 0.85
+FLUENCY = (("robot_idle", "robot idle"), ("person_idle", "person idle"), ("concurrent", "concurrent activity"),
+           ("functional_delay", "functional delay"))
+SURVEY_QUESTIONS = (("efficiency", "robot's plan perceived as efficient"),
+                    ("changed_plans", "changed my plans because of the robot"))
+
+
+def _fmt(value: float, digits: int = 1) -> str:
+    return "–" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _stat_cell(s: dict[str, float], digits: int = 1) -> str:
+    if s["n"] == 0:
+        return "–"
+    ci = f" ± {_fmt(s['ci95'], digits)}" if math.isfinite(s["ci95"]) else ""
+    return f"{_fmt(s['mean'], digits)}{ci} (sd {_fmt(s['std'], digits)})"
+
+
+def _ordered(names) -> list[str]:
+    order = list(SETUPS)
+    return sorted(set(names), key=lambda n: order.index(n) if n in order else len(order))
+
+
+def group(rows: list[dict], *fields: str) -> dict[tuple, list[dict]]:
+    out: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        out[tuple(r[f] for f in fields)].append(r)
+    return out
+
+
+def mean_curve(series_list: list[dict[str, np.ndarray]], column: str, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of a column over episodes on a common time grid; an ended episode keeps its last value."""
+    t = np.arange(0.0, horizon + CURVE_STEP / 2, CURVE_STEP)
+    curves = []
+    for s in series_list:
+        idx = np.clip(np.searchsorted(s["t"], t, side="right") - 1, 0, len(s["t"]) - 1)
+        curves.append(s[column][idx])
+    return t, np.mean(curves, axis=0) if curves else np.zeros_like(t)
+
+
+def concurrent_share(series_list: list[dict[str, np.ndarray]], horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """Share of episodes (still running at t) in which robot and person are both active at t."""
+    t = np.arange(0.0, horizon + CURVE_STEP / 2, CURVE_STEP)
+    both = np.zeros_like(t)
+    running = np.zeros_like(t)
+    for s in series_list:
+        idx = np.searchsorted(s["t"], t, side="right") - 1
+        live = (idx >= 0) & (t <= s["t"][-1])
+        flags = (s["robot_active"] > 0) & (s["person_active"] > 0)
+        both[live] += flags[idx[live]]
+        running[live] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return t, np.where(running > 0, both / np.maximum(running, 1), np.nan)
+
+
+# ----- targets ------------------------------------------------------------------------------------
+
+def target_checks(rows: list[dict]) -> list[str]:
+    """Sentences on the paper's claims and the project's targets that these results can speak to."""
+    by = {k: metrics.summary(r["expected_time"] for r in v)["mean"] for k, v in group(rows, "setup", "origin").items()}
+    lines = []
+    for origin in TARGET_ORIGINS:
+        individual = [by.get((s, origin), math.nan) for s in INDIVIDUAL]
+        if not all(math.isfinite(x) for x in individual):
+            continue
+        best_individual = min(individual)
+        for setup in COLLABORATIVE:
+            value = by.get((setup, origin), math.nan)
+            if math.isfinite(value):
+                verdict = "met" if value < best_individual else "NOT met"
+                lines.append(f"- origin {origin}: {setup} E[T] {value:.1f} s vs best individual {best_individual:.1f} s — {verdict}")
+    for origin in sorted({r["origin"] for r in rows}):
+        srs, frontier = by.get(("robot_only", origin), math.nan), by.get(("frontier", origin), math.nan)
+        if math.isfinite(srs) and math.isfinite(frontier) and frontier > 0:
+            ratio = srs / frontier
+            verdict = "met" if ratio <= FRONTIER_RATIO_TARGET else "NOT met"
+            lines.append(f"- origin {origin}: SRS robot-only / nearest frontier = {ratio:.2f} "
+                         f"(target ≤ {FRONTIER_RATIO_TARGET}) — {verdict}")
+    return lines
+
+
+# ----- plots --------------------------------------------------------------------------------------
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_progress(out: Path, rows: list[dict], series: dict[str, dict], origin: str) -> Path:
+    plt = _plt()
+    here = [r for r in rows if r["origin"] == origin]
+    horizon = max((r["duration"] for r in here), default=1.0)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
+    for setup in _ordered(r["setup"] for r in here):
+        chosen = [series[r["episode"]] for r in here if r["setup"] == setup and r["episode"] in series]
+        if not chosen:
+            continue
+        t, p = mean_curve(chosen, "progress", horizon)
+        top.plot(t, 100 * p, label=f"{setup} (n={len(chosen)})")
+        if SETUPS.get(setup) and SETUPS[setup].robot is not None and SETUPS[setup].level is not None:
+            tc, share = concurrent_share(chosen, horizon)
+            bottom.plot(tc, 100 * share, label=setup)
+    top.set_ylabel("explored area (%)")
+    top.set_ylim(0, 100)
+    top.set_title(f"Search progress, origin {origin}")
+    top.grid(alpha=0.3)
+    top.legend(loc="lower right", fontsize=8)
+    bottom.set_ylabel("both active (%)")
+    bottom.set_xlabel("time (s)")
+    bottom.set_ylim(0, 100)
+    bottom.grid(alpha=0.3)
+    if bottom.lines:
+        bottom.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path = out / f"progress_{origin}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_expected_time(out: Path, rows: list[dict]) -> Path:
+    plt = _plt()
+    setups = _ordered(r["setup"] for r in rows)
+    origins = sorted({r["origin"] for r in rows})
+    cells = group(rows, "setup", "origin")
+    width = 0.8 / max(len(origins), 1)
+    fig, ax = plt.subplots(figsize=(max(6, 1.4 * len(setups) + 2), 4.5))
+    x = np.arange(len(setups))
+    for j, origin in enumerate(origins):
+        stats = [metrics.summary(r["expected_time"] for r in cells.get((s, origin), [])) for s in setups]
+        limits = [metrics.summary(r["physical_limit"] for r in cells.get((s, origin), []))["mean"] for s in setups]
+        offset = x - 0.4 + width * (j + 0.5)
+        ax.bar(offset, [s["mean"] for s in stats], width, yerr=[0 if not math.isfinite(s["ci95"]) else s["ci95"] for s in stats],
+               capsize=3, label=f"origin {origin}")
+        ax.scatter(offset, limits, marker="_", s=300, color="black", zorder=3,
+                   label="physical limit (A − A₀)/(4 r Σv)" if j == 0 else None)
+    ax.set_xticks(x, setups, rotation=20, ha="right")
+    ax.set_ylabel("E[T] (s)")
+    ax.set_title("Expected time to find the object (95 % CI)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "expected_time.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_fluency(out: Path, rows: list[dict]) -> Path:
+    plt = _plt()
+    setups = _ordered(r["setup"] for r in rows)
+    cells = group(rows, "setup")
+    width = 0.8 / len(FLUENCY)
+    fig, ax = plt.subplots(figsize=(max(6, 1.4 * len(setups) + 2), 4.5))
+    x = np.arange(len(setups))
+    for j, (key, label) in enumerate(FLUENCY):
+        stats = [metrics.summary(r[key] for r in cells.get((s,), [])) for s in setups]
+        ax.bar(x - 0.4 + width * (j + 0.5), [0 if s["n"] == 0 else s["mean"] for s in stats], width,
+               yerr=[0 if not math.isfinite(s["ci95"]) else s["ci95"] for s in stats], capsize=2, label=label)
+    ax.set_xticks(x, setups, rotation=20, ha="right")
+    ax.set_ylabel("% of episode time")
+    ax.set_ylim(0, 100)
+    ax.set_title("Fluency (active = adding new explored area)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "fluency.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ----- the study folder ---------------------------------------------------------------------------
+
+def _level_of(record: dict) -> int | None:
+    level = record.get("level")
+    if isinstance(level, int) and 1 <= level <= 3:
+        return level
+    setup = str(record.get("setup", ""))
+    return int(setup[-1]) if setup.startswith("collab_l") and setup[-1] in "123" else None
+
+
+def read_study(folder: Path) -> dict[str, list[dict]]:
+    """Survey answers and instructions from the HMI's study records (JSON lines, see docs/experiments.md)."""
+    surveys, instructions = [], []
+    for path in sorted(folder.rglob("*.jsonl")):
+        for line in path.read_text().splitlines():
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if not isinstance(record, dict):
+                continue
+            kind = record.get("type") or record.get("event")
+            if kind == "survey" or "answers" in record:
+                answers = record.get("answers", {})
+                if isinstance(answers, dict):
+                    surveys.append({"level": _level_of(record), "participant": record.get("participant", ""),
+                                    **{q: answers.get(q) for q, _ in SURVEY_QUESTIONS}})
+            elif kind == "instruction":
+                inst = record.get("instruction", record)
+                shape = inst.get("shape", {}) if isinstance(inst.get("shape"), dict) else {}
+                instructions.append({"level": _level_of(record), "kind": inst.get("kind", ""),
+                                     "x": shape.get("x", inst.get("x")), "y": shape.get("y", inst.get("y")),
+                                     "participant": record.get("participant", "")})
+    return {"surveys": surveys, "instructions": instructions}
+
+
+def plot_survey(out: Path, surveys: list[dict]) -> Path:
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(SURVEY_QUESTIONS), figsize=(9, 3.8), sharey=True)
+    for ax, (key, label) in zip(np.atleast_1d(axes), SURVEY_QUESTIONS):
+        data = [[s[key] for s in surveys if s["level"] == lvl and isinstance(s[key], (int, float))] for lvl in (1, 2, 3)]
+        ax.boxplot([d if d else [math.nan] for d in data], tick_labels=["L1", "L2", "L3"])
+        ax.set_title(label, fontsize=9)
+        ax.set_ylim(0.5, 7.5)
+        ax.grid(axis="y", alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("answer (1-7)")
+    fig.tight_layout()
+    path = out / "survey.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_instructions(out: Path, instructions: list[dict], world: str | None) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 6))
+    if world:
+        from common.maps import load_map
+
+        grid = load_map(world)
+        x0, y0, x1, y1 = grid.bounds
+        ax.imshow(np.where(grid.free, 1.0, 0.35), cmap="gray", origin="lower", extent=(x0, x1, y0, y1), vmin=0, vmax=1)
+    kinds = sorted({i["kind"] for i in instructions})
+    for kind in kinds:
+        pts = np.array([[i["x"], i["y"]] for i in instructions if i["kind"] == kind and i["x"] is not None], dtype=float)
+        if pts.size:
+            ax.scatter(pts[:, 0], pts[:, 1], s=18, label=f"{kind} ({len(pts)})")
+    ax.set_title("Where participants placed instructions")
+    ax.set_aspect("equal")
+    if kinds:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "instructions.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ----- the report ---------------------------------------------------------------------------------
+
+def _table(rows: list[dict], fields: list[tuple[str, str, float, int]]) -> list[str]:
+    """One line per setup × origin; fields: (key, header, scale, digits)."""
+    lines = ["| setup | origin | n | " + " | ".join(h for _, h, _, _ in fields) + " |",
+             "|---|---|---|" + "---|" * len(fields)]
+    cells = group(rows, "setup", "origin")
+    for setup in _ordered(r["setup"] for r in rows):
+        for origin in sorted({r["origin"] for r in rows}):
+            chosen = cells.get((setup, origin))
+            if not chosen:
+                continue
+            parts = [_stat_cell(metrics.summary(scale * r[key] for r in chosen), digits) for key, _, scale, digits in fields]
+            lines.append(f"| {setup} | {origin} | {len(chosen)} | " + " | ".join(parts) + " |")
+    return lines
+
+
+def write_report(results: Path, study: Path | None = None) -> Path:
+    """report.md and the plots in ``results``; returns the report's path."""
+    results = Path(results)
+    if not (results / "episodes").is_dir():
+        raise FileNotFoundError(f"{results} has no episodes/ folder: run `srs experiment --out {results}` first")
+    write_results_csv(results)
+    rows = read_results(results)
+    if not rows:
+        raise FileNotFoundError(f"{results}/episodes holds no finished episode")
+    manifest = json.loads((results / "manifest.json").read_text()) if (results / "manifest.json").exists() else {}
+    series = {r["episode"]: read_series(results / "episodes" / f"{r['episode']}.csv") for r in rows
+              if (results / "episodes" / f"{r['episode']}.csv").exists()}
+    origins = sorted({r["origin"] for r in rows})
+    plots = [plot_progress(results, rows, series, o) for o in origins]
+    plots += [plot_expected_time(results, rows), plot_fluency(results, rows)]
+    world = rows[0]["world"]
+    lines = [f"# Experiment report: {results.name}", "",
+             f"World **{world}**, {len(rows)} episodes, setups {', '.join(_ordered(r['setup'] for r in rows))}, "
+             f"origins {', '.join(origins)}; coverage mode (DESIGN.md §2.6). "
+             f"Commit `{manifest.get('git_commit', '?')[:12]}`{' (dirty tree)' if manifest.get('git_dirty') else ''}"
+             f"{', live services' if manifest.get('live') else ', in-process'}. Cells: mean ± 95 % CI half-width (sd). "
+             "Definitions: docs/experiments.md.", ""]
+    checks = target_checks(rows)
+    if checks:
+        lines += ["## Claims and targets", "", *checks, ""]
+    lines += ["## Expected time to find and progress", "",
+              *_table(rows, [("expected_time", "E[T] (s)", 1, 1), ("physical_limit", "limit (s)", 1, 1),
+                             ("time_to_50", "t 50 % (s)", 1, 1), ("time_to_90", "t 90 % (s)", 1, 1),
+                             ("unexplored_end", "unexplored at end (%)", 100, 2), ("found_time", "object found (s)", 1, 1)]),
+              "", "![E[T]](expected_time.png)", ""]
+    for origin in origins:
+        lines += [f"![progress {origin}](progress_{origin}.png)", ""]
+    lines += ["## Contributions and fluency", "",
+              *_table(rows, [("robot_contribution", "robot first-seen (%)", 100, 1),
+                             ("person_contribution", "person first-seen (%)", 100, 1),
+                             *[(k, f"{h} (%)", 1, 1) for k, h in FLUENCY]]),
+              "", "![fluency](fluency.png)", "",
+              "## Safety, speeds and run time", "",
+              *_table(rows, [("collisions", "collisions", 1, 1), ("min_robot_person_distance", "min robot–person (m)", 1, 2),
+                             ("robot_speed", "robot speed (m/s)", 1, 2), ("person_speed", "person speed (m/s)", 1, 2),
+                             ("real_time_factor", "real-time factor", 1, 1)]),
+              ""]
+    for agent in ("robot", "person"):
+        s = metrics.summary(r[f"{agent}_speed"] for r in rows)
+        if s["n"]:
+            lines.append(f"- mean {agent} speed {s['mean']:.2f} m/s over the episode "
+                         f"(while moving {metrics.summary(r[f'{agent}_speed_moving'] for r in rows)['mean']:.2f} m/s); "
+                         f"the paper measured {PAPER_SPEEDS[agent]:.2f} m/s")
+    ins = metrics.summary(r["instructions_given"] for r in rows if r["setup"].startswith("collab_l3"))
+    if ins["n"]:
+        lines.append(f"- virtual participant at level 3: {ins['mean']:.1f} instructions per episode")
+    timings = manifest.get("timings", {})
+    if timings.get("wall_s"):
+        lines.append(f"- last invocation: {timings.get('ran', 0)} episodes in {timings['wall_s']:.0f} s wall "
+                     f"with {timings.get('jobs')} jobs ({timings.get('skipped', 0)} skipped as done)")
+    lines.append("")
+    if study is not None:
+        data = read_study(Path(study))
+        lines += [f"## Study: {Path(study).name}", ""]
+        if data["surveys"]:
+            plots.append(plot_survey(results, data["surveys"]))
+            lines += ["| level | n | " + " | ".join(label for _, label in SURVEY_QUESTIONS) + " |",
+                      "|---|---|" + "---|" * len(SURVEY_QUESTIONS)]
+            for level in (1, 2, 3):
+                chosen = [s for s in data["surveys"] if s["level"] == level]
+                parts = [_stat_cell(metrics.summary(s[q] for s in chosen if isinstance(s[q], (int, float))), 2)
+                         for q, _ in SURVEY_QUESTIONS]
+                lines.append(f"| L{level} | {len(chosen)} | " + " | ".join(parts) + " |")
+            lines += ["", "![survey](survey.png)", ""]
+        else:
+            lines += ["No survey answers found in the study folder.", ""]
+        if data["instructions"]:
+            plots.append(plot_instructions(results, data["instructions"], world))
+            counts: dict[str, int] = defaultdict(int)
+            for i in data["instructions"]:
+                counts[i["kind"]] += 1
+            lines += ["Instructions used: " + ", ".join(f"{k} × {v}" for k, v in sorted(counts.items())), "",
+                      "![instructions](instructions.png)", ""]
+    path = results / "report.md"
+    path.write_text("\n".join(lines))
+    return path
