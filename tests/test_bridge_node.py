@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+import zenoh.ext
 
 from common.bus import Bus
 from common.keys import Keys
@@ -40,6 +41,7 @@ class FakeRos:
         conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
         conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
         conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("timestamping/enabled", "true")  # as rmw_zenoh's session config: advanced publishers need it
         self.session = zenoh.open(conf)
         self.gid = ros2.gid_for("fake-ros")
         self.seq = 0
@@ -190,11 +192,17 @@ def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint,
         tracker = subprocess.Popen([SRS, "tracker", "--no-map", *bus_overrides(router_endpoint),
                                     "--set", "bus.use_sim_time=false"], stdout=out, stderr=subprocess.STDOUT)
     fake = FakeRos(router_endpoint)
+    robot = (2.0, 4.0, 0.3)  # where amcl has the robot; the laser sits 0.15 m ahead on the base
+    # amcl publishes once, transient-local, before the bridge is up (it only publishes again once the
+    # robot moves): the bridge must fetch it from the publisher's cache.
+    amcl = zenoh.ext.declare_advanced_publisher(fake.session, key_of("/amcl_pose", ros2.POSE_COV_STAMPED),
+                                                cache=zenoh.ext.CacheConfig(max_samples=1), publisher_detection=True)
+    amcl.put(ROS.serialize(ros2.pose_to_ros(ROS, Pose2D(stamp=time.time(), x=robot[0], y=robot[1], theta=robot[2])),
+                           ros2.POSE_COV_STAMPED), attachment=Attachment(1, time.time_ns(), fake.gid).encode())
     bus = Bus(bus_config, "test", "t1", KEYS)
     tracks: list[PeopleTracks] = []
     bus.subscribe_decoded(KEYS.tracker_people, PeopleTracks, lambda _k, m: tracks.append(m))
     room, rng = Room(bounds=(0.0, 0.0, 12.0, 8.0)), np.random.default_rng(3)
-    robot = (2.0, 4.0, 0.3)  # where amcl has the robot; the laser sits 0.15 m ahead on the base
     laser = (robot[0] + 0.15 * np.cos(robot[2]), robot[1] + 0.15 * np.sin(robot[2]), robot[2])
     truth: dict[float, tuple[float, float]] = {}
     try:
@@ -206,7 +214,6 @@ def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint,
             person = (4.0 + 1.0 * 0.1 * (k % 40), 5.0, 0.0, 0.1 * k * 2 * np.pi)  # 1 m/s along +x, 4 m, repeat
             truth[round(t, 6)] = person[:2]
             fake.publish("/odom", ros2.ODOMETRY, ros2.odom_to_ros(ROS, Odometry(stamp=t, x=0.0, y=0.0, theta=0.0, v=0.0, w=0.0)))
-            fake.publish("/amcl_pose", ros2.POSE_COV_STAMPED, ros2.pose_to_ros(ROS, Pose2D(stamp=t, x=robot[0], y=robot[1], theta=robot[2])))
             scan = synth_scan(room, laser, [person], stamp=t, beams=541, rng=rng)
             fake.publish("/scan", ros2.LASER_SCAN, ros2.scan_to_ros(ROS, scan))
             k += 1
@@ -220,6 +227,7 @@ def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint,
         assert msg.frame_id == "map"
     finally:
         bus.close()
+        amcl.undeclare()
         fake.close()
         tracker.send_signal(signal.SIGINT)
         try:

@@ -58,6 +58,11 @@ class RosEndpoint:
     def key(self, ros: RosTypes, domain_id: int) -> str:
         return ros2.topic_key(domain_id, self.topic, ros.dds_name(self.ros_type), ros.type_hash(self.ros_type))
 
+    @property
+    def transient_local(self) -> bool:
+        """Late joiners get the publisher's cached samples (rmw_zenoh: Zenoh advanced pub/sub with history)."""
+        return self.qos.durability == "transient_local"
+
     def key_pattern(self, ros: RosTypes, domain_id: int) -> str:
         return ros2.topic_key_any_hash(domain_id, self.topic, ros.dds_name(self.ros_type))
 
@@ -72,10 +77,13 @@ class BridgeCore:
         self.domain_id = section["domain_id"]
         sensor = QoS(reliability=section["sensor_reliability"], depth=section["qos_depth"])
         command = QoS(reliability="reliable", depth=section["qos_depth"])
+        # amcl publishes its pose transient-local and only after the robot moved: a bridge started
+        # next to a robot standing still gets the last estimate from the publisher's cache.
+        latched = QoS(reliability="reliable", durability="transient_local", depth=1)
         inputs = [RosEndpoint("scan", section["scan_topic"], ros2.LASER_SCAN, sensor, "in"),
                   RosEndpoint("odom", section["odom_topic"], ros2.ODOMETRY, sensor, "in")]
         if section["pose_source"] == "amcl":
-            inputs.append(RosEndpoint("amcl", section["amcl_topic"], ros2.POSE_COV_STAMPED, command, "in"))
+            inputs.append(RosEndpoint("amcl", section["amcl_topic"], ros2.POSE_COV_STAMPED, latched, "in"))
         elif section["pose_source"] == "tf":
             inputs.append(RosEndpoint("tf", section["tf_topic"], ros2.TF_MESSAGE, command, "in"))
         cmd_type = ros2.TWIST_STAMPED if section["cmd_vel_stamped"] else ros2.TWIST

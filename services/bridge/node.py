@@ -22,6 +22,7 @@ from collections import deque
 from typing import Any
 
 import zenoh
+import zenoh.ext
 
 from common import codec
 from common.bus import Bus, BusConfig, keys_from_section
@@ -95,8 +96,15 @@ class BridgeNode:
                 self._publishers[endpoint] = _RosPublisher(session, key, token_of[endpoint])
                 log.info("ROS out: %s -> %s", endpoint.topic, key)
         for endpoint, pattern in core.ros_subscriptions:
-            self._declared.append(session.declare_subscriber(pattern, self._on_ros_sample))
-            log.info("ROS in: %s <- %s", endpoint.topic, pattern)
+            if endpoint.transient_local:
+                # rmw_zenoh's TRANSIENT_LOCAL publishers keep a cache; an advanced subscriber with
+                # history fetches it now and from publishers that appear later.
+                subscriber = zenoh.ext.declare_advanced_subscriber(
+                    session, pattern, self._on_ros_sample, history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+            else:
+                subscriber = session.declare_subscriber(pattern, self._on_ros_sample)
+            self._declared.append(subscriber)
+            log.info("ROS in: %s <- %s%s", endpoint.topic, pattern, " (with history)" if endpoint.transient_local else "")
         for sub in core.subscriptions:
             self.bus.subscribe(sub.key, lambda key, payload: self.queue.put("ours", key, payload))
         for sub in core.subscriptions:
