@@ -216,3 +216,38 @@ def test_bag_samples_map_scans_and_shift_stamps_for_loops():
     assert later.stamp - scan.stamp == pytest.approx(125.0) and scan.mount_theta == 0.5
     assert codec.decode(shifted[0].payload, Clock).stamp == later.stamp
     np.testing.assert_array_equal(scan.ranges, later.ranges)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_ros2_bag_with_odometry_gives_the_pose_at_each_scan_stamp(tmp_path, storage):
+    """A ROS 2 bag (written here with rosbags) with /scan and /odom: the pose comes from odometry."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from common.config import load_config
+    from common.messages import Odometry
+    from services.bridge import params as _params  # noqa: F401  (declares [bridge])
+    from services.bridge import ros2
+    from services.bridge.replay import bag_samples
+
+    ros = ros2.RosTypes("jazzy")
+    bag = tmp_path / "run"
+    with Writer(bag, version=9, storage_plugin=getattr(StoragePlugin, storage.upper())) as writer:
+        scan_c = writer.add_connection("/scan", ros2.LASER_SCAN, typestore=ros.store)
+        odom_c = writer.add_connection("/odom", ros2.ODOMETRY, typestore=ros.store)
+        for i in range(20):  # odometry at 20 Hz, driving +x at 0.5 m/s; scans at 10 Hz between odom stamps
+            t = 50.0 + 0.05 * i
+            odom = Odometry(stamp=t, x=0.5 * (t - 50.0), y=0.0, theta=0.0, v=0.5, w=0.0)
+            writer.write(odom_c, int(t * 1e9), ros.serialize(ros2.odom_to_ros(ros, odom), ros2.ODOMETRY))
+            if i % 2 == 1:
+                scan = LaserScan(stamp=t - 0.025, angle_min=-1.0, angle_max=1.0, angle_increment=0.5, range_min=0.1,
+                                 range_max=10.0, ranges=np.full(5, 2.0, np.float32))
+                writer.write(scan_c, int(t * 1e9), ros.serialize(ros2.scan_to_ros(ros, scan), ros2.LASER_SCAN))
+    bridge = load_config(None, [], sections=["bridge"])["bridge"]
+    samples = list(bag_samples(bag, KEYS, bridge, "/scan", "/odom", (9.0, 9.0, 0.0), False))
+    assert KEYS.sim_clock not in {s.key for s in samples}  # clock=False
+    poses = [codec.decode(s.payload, Pose2D) for s in samples if s.key == KEYS.robot_pose]
+    scans = [codec.decode(s.payload, LaserScan) for s in samples if s.key == KEYS.robot_scan]
+    assert len(scans) == len(poses) == 10 and len([s for s in samples if s.key == KEYS.robot_odom]) == 20
+    for pose, scan in zip(poses, scans):
+        assert pose.stamp == scan.stamp
+        assert pose.x == pytest.approx(0.5 * (scan.stamp - 50.0), abs=1e-6)  # interpolated, not the fixed pose
