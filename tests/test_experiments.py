@@ -1,0 +1,109 @@
+"""The experiment runner end to end on the plaza world: protocol -> records -> report; resume; determinism; baselines.
+
+Episodes are short (coverage mode with a timeout of a few tens of sim seconds) so the whole file
+stays within a few seconds of CPU per episode; `srs experiment` / `srs report` are driven through
+their own `register(subparsers)` in process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from experiments import cli
+from experiments.runner import RESULT_FIELDS, SERIES_FIELDS, SETUPS, EpisodeSpec, read_series, run_episode
+
+TIMEOUT = 30.0
+
+
+def srs(*argv: str) -> int:
+    parser = argparse.ArgumentParser(prog="srs")
+    cli.register(parser.add_subparsers())
+    args = parser.parse_args(list(argv))
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def protocol(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    code = srs("experiment", "--world", "plaza", "--setups", "robot_only,collab_l3", "--origins", "A",
+               "--episodes", "2", "--timeout", str(TIMEOUT), "--out", str(out), "--jobs", "2")
+    assert code == 0
+    return out
+
+
+def test_tiny_protocol_writes_records_and_the_report(protocol):
+    out = protocol
+    with open(out / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["episode"] for r in rows] == ["collab_l3__A__s0", "collab_l3__A__s1", "robot_only__A__s0", "robot_only__A__s1"]
+    assert set(RESULT_FIELDS) <= set(rows[0])
+    for r in rows:
+        assert 0.0 < float(r["p0"]) < float(r["p_end"]) <= 1.0
+        assert 0.0 < float(r["expected_time"]) <= TIMEOUT
+        assert r["end"] in ("coverage", "timeout")
+        if r["end"] == "coverage":  # a censored E[T] (timeout) may lie below the bound for full coverage
+            assert float(r["expected_time"]) >= float(r["physical_limit"])
+        assert r["found_by"] in ("robot", "person", "both", "")
+    collab = [r for r in rows if r["setup"] == "collab_l3"]
+    assert all(float(r["person_contribution"]) > 0 and float(r["robot_contribution"]) > 0 for r in collab)
+    assert all(math.isfinite(float(r["concurrent"])) for r in collab)
+    series = read_series(out / "episodes" / "collab_l3__A__s0.csv")
+    assert tuple(series) == SERIES_FIELDS
+    assert np.allclose(np.diff(series["t"])[:-1], 0.1, atol=0.03)  # 10 Hz
+    assert np.all(np.diff(series["progress"]) >= 0)
+    assert np.isfinite(series["person_x"]).all() and np.isfinite(series["robot_x"]).all()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["experiment"]["world"] == "plaza" and len(manifest["episodes"]) == 4
+    assert manifest["git_commit"] and "numpy" in manifest["versions"]
+
+    assert srs("report", str(out)) == 0
+    report = (out / "report.md").read_text()
+    assert "| collab_l3 | A | 2 |" in report and "E[T]" in report
+    for png in ("progress_A.png", "expected_time.png", "fluency.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_resume_skips_done_episodes(protocol, capsys):
+    out = protocol
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "episodes").iterdir()}
+    assert srs("experiment", "--world", "plaza", "--setups", "robot_only,collab_l3", "--origins", "A",
+               "--episodes", "2", "--timeout", str(TIMEOUT), "--out", str(out), "--jobs", "2") == 0
+    assert "0 episodes run, 4 skipped" in capsys.readouterr().out
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "episodes").iterdir()} == before
+    # Another config in the same folder is refused, not mixed in.
+    assert srs("experiment", "--world", "plaza", "--setups", "robot_only", "--origins", "A", "--episodes", "1",
+               "--timeout", str(TIMEOUT), "--out", str(out), "--set", "explorer.w_i=0.5") == 2
+    assert "explorer.w_i" in capsys.readouterr().err
+
+
+def test_same_seed_same_results_in_process():
+    spec = EpisodeSpec("plaza", "collab_l3", "B", 3, 20.0)
+    a, series_a, extras_a = run_episode(spec)
+    b, series_b, extras_b = run_episode(spec)
+    timing = {"wall_s", "real_time_factor"}
+    assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
+    for name in SERIES_FIELDS:
+        assert np.array_equal(series_a[name], series_b[name]), name
+    assert extras_a["instructions"] == extras_b["instructions"]
+
+
+@pytest.mark.parametrize("setup", ["frontier", "nbv"])
+def test_baselines_drive_the_robot_and_explore(setup):
+    row, series, extras = run_episode(EpisodeSpec("plaza", setup, "A", 0, 25.0))
+    assert row["p_end"] > row["p0"] + 0.1
+    assert row["robot_speed"] > 0.3 and row["collisions"] == 0
+    assert extras["stats"]["robot"]["goals"] >= 1
+
+
+def test_ablation_without_partner_inference_keeps_the_explorer_deaf_to_the_tracks():
+    with_inference = run_episode(EpisodeSpec("plaza", "collab_l1", "A", 0, 10.0))[2]["stats"]
+    without = run_episode(EpisodeSpec("plaza", "collab_l1_no_inference", "A", 0, 10.0))[2]["stats"]
+    assert with_inference["explorer"].get("received.people", 0) > 0
+    assert without["explorer"].get("received.people", 0) == 0
+    assert without["robot"]["plans"] >= 1  # the planner still plans (and sees the tracks for personal space)
