@@ -246,8 +246,8 @@ def test_losing_the_router_stops_the_base(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router([endpoint])
     with open(tmp_path / "bridge.log", "w") as out:
-        proc = subprocess.Popen([SRS, "bridge", "ros2", *bus_overrides(endpoint), "--set", "bus.use_sim_time=false"],
-                                stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([SRS, "bridge", "ros2", *bus_overrides(endpoint), "--set", "bus.use_sim_time=false",
+                                 "--set", "bridge.silent_input_hint=1.0"], stdout=out, stderr=subprocess.STDOUT)
     fake = FakeRos(endpoint)
     bus = Bus(BusConfig(connect=[endpoint]), "test", "t1", KEYS)
     try:
@@ -269,7 +269,9 @@ def test_losing_the_router_stops_the_base(tmp_path):
         zeros = [c for c in after if c[1].v == 0.0]
         assert zeros and zeros[0][0] - lost < 0.5, [(round(c[0] - lost, 3), c[1].v) for c in after]
         assert all(c[1].v == 0.0 for c in after if c[0] >= zeros[0][0])  # nothing forwarded without the router
-        assert "lost the Zenoh router" in (tmp_path / "bridge.log").read_text()
+        log = (tmp_path / "bridge.log").read_text()
+        assert "lost the Zenoh router" in log
+        assert "nothing on /scan" in log and "RMW_IMPLEMENTATION=rmw_zenoh_cpp" in log  # no laser here: a hint
     finally:
         bus.close()
         fake.close()

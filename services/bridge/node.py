@@ -123,6 +123,13 @@ class BridgeNode:
         for key, msg in outputs:
             self.bus.publish(key, msg)
 
+    def _warn_silent_inputs(self) -> None:
+        for endpoint, pattern in self.core.ros_subscriptions:
+            if not self.core.counts.get(f"{endpoint.role}_in") and not self.core.counts.get(f"{endpoint.role}_bad"):
+                log.warning("nothing on %s (%s) after %.0f s: is its node running with RMW_IMPLEMENTATION=rmw_zenoh_cpp, "
+                            "ROS_DOMAIN_ID=%d and connected to this router? (`ros2 topic info -v %s` on the robot)",
+                            endpoint.topic, pattern, self.core.cfg["silent_input_hint"], self.core.domain_id, endpoint.topic)
+
     def _router_up(self) -> bool:
         return any(True for _ in self.session.info.routers_zid())
 
@@ -132,6 +139,7 @@ class BridgeNode:
         period = 1.0 / core.tick_hz
         link_period = 1.0 / core.cfg["router_check_hz"]
         next_tick = next_link = next_stats = time.monotonic()
+        check_silent_at = next_tick + core.cfg["silent_input_hint"]
         reported_bad = 0
         try:
             while not self.stop.is_set():
@@ -161,6 +169,9 @@ class BridgeNode:
                 if bad > reported_bad:
                     log.warning("bad ROS samples (%d so far): %s", bad, core.last_error)
                     reported_bad = bad
+                if check_silent_at and now >= check_silent_at:
+                    check_silent_at = 0.0
+                    self._warn_silent_inputs()
                 if now >= next_stats:
                     next_stats = now + STATS_EVERY_S
                     log.info("stats: %s (queue drops %d)", core.stats(), self.queue.dropped)

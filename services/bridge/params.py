@@ -45,5 +45,6 @@ BRIDGE = declare("bridge", [
     Param("max_v", 0.7, "m/s", (0.0, 5.0), "commands are clamped to this forward speed (the paper's Pioneer: 0.7)"),
     Param("max_w", 1.5, "rad/s", (0.0, 10.0), "commands are clamped to this turn rate"),
     Param("zero_repeats", 3, "", (1, 50), "zero Twists sent on each stop (a lost sample must not leave the base moving)"),
+    Param("silent_input_hint", 5.0, "s", (0.5, 600.0), "an input with no sample this long after start gets a hint in the log"),
     Param("router_check_hz", 5.0, "Hz", (0.5, 50.0), "how often the link to the Zenoh router is checked"),
 ])
