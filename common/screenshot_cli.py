@@ -1,33 +1,34 @@
-"""`srs screenshot FILE.rrd --out DIR`: render views of a recording to PNG, headless.
+"""`srs screenshot FILE.rrd --out DIR`: render a recording's views to PNG, headless.
 
-    srs screenshot run.rrd --out docs/img                 # overview.png, world.png, progress.png, events.png
-    srs screenshot run.rrd --out /tmp/shots --views world --size 1920x1080
+    srs screenshot run.rrd --out docs/img                 # overview.png, world.png, progress.png, plan_time.png, nodes.png, events.png
+    srs screenshot run.rrd --out /tmp/shots --views world,overview --size 1920x1080
 
-Each view is a layout from `common.viz_blueprint.SCREENSHOT_VIEWS`, merged as a blueprint into a
-temporary copy of the recording and rendered by ``rerun --headless --screenshot-to`` (one frame,
-time cursor at the end of the recording). The viewer decodes the PNG cell layers asynchronously,
-so on a slow machine a frame can occasionally miss one; render again if it does. Needs a Vulkan driver: on Debian
-``apt-get install mesa-vulkan-drivers libvulkan1`` (software rendering, ~2 s a view).
+A headless Rerun viewer (``rerun --headless``) loads the recording — with the default layout of
+`common.viz_blueprint` merged in when the file has none — and is driven through Rerun's
+ViewerClient: wait until everything is loaded, put the time cursor at the end of ``sim_time``,
+then capture the whole window (``overview``) and each view of the layout by name
+(`common.viz_blueprint.VIEW_NAMES`). Waiting for the load matters: ``--screenshot-to`` alone can
+capture a viewer that has not read the file yet. Needs a Vulkan driver: on Debian
+``apt-get install mesa-vulkan-drivers libvulkan1`` (software rendering, a few seconds a recording).
 """
 
 from __future__ import annotations
 
 import argparse
 import glob
-import os
-import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 # Debian's software Vulkan driver (llvmpipe) registers itself here; without any ICD, rerun cannot render.
 VULKAN_ICD_GLOBS = ("/usr/share/vulkan/icd.d/*.json", "/etc/vulkan/icd.d/*.json")
+LIBRARY_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64", "/usr/lib")
+OVERVIEW = "overview"  # the whole viewer window with the default layout
 
 
 def vulkan_available() -> str:
     """'' when a Vulkan loader and driver are installed, else why not (for errors and test skips)."""
-    loader = any(Path(d, "libvulkan.so.1").exists() for d in ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu",
-                                                               "/usr/lib64", "/usr/lib"))
-    if not loader:
+    if not any(Path(d, "libvulkan.so.1").exists() for d in LIBRARY_DIRS):
         return "no Vulkan loader (libvulkan.so.1): apt-get install libvulkan1 mesa-vulkan-drivers"
     if not any(glob.glob(pattern) for pattern in VULKAN_ICD_GLOBS):
         return "no Vulkan driver (ICD) installed: apt-get install mesa-vulkan-drivers"
@@ -35,56 +36,89 @@ def vulkan_available() -> str:
 
 
 def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None = None, size: str = "1280x800",
-                 timeout_s: float = 120.0) -> list[Path]:
-    """Render each named view of the recording to ``out_dir/<view>.png``; returns the files written."""
+                 timeout_s: float = 60.0) -> list[Path]:
+    """Render the named views (default: overview and every view of the layout) to ``out_dir/<view>.png``."""
     import rerun.chunk
+    from rerun.experimental import ViewerClient
 
-    from common.viz import VizError, rerun_binary
-    from common.viz_blueprint import SCREENSHOT_VIEWS, save_blueprint
+    from common.viz import VizError, _start, _wait_for_port, free_port, grpc_url, rerun_binary, stop_server
+    from common.viz_blueprint import VIEW_NAMES, default_blueprint, save_blueprint
 
     rrd = Path(rrd)
     if not rrd.is_file():
         raise VizError(f"{rrd}: no such recording")
-    views = views or list(SCREENSHOT_VIEWS)
-    unknown = [v for v in views if v not in SCREENSHOT_VIEWS]
+    known = [OVERVIEW, *VIEW_NAMES]
+    views = views or known
+    unknown = [v for v in views if v not in known]
     if unknown:
-        raise VizError(f"unknown view(s) {', '.join(unknown)}; known: {', '.join(SCREENSHOT_VIEWS)}")
+        raise VizError(f"unknown view(s) {', '.join(unknown)}; known: {', '.join(known)}")
     why = vulkan_available()
     if why:
         raise VizError(f"cannot render headless: {why}")
-    recordings = rerun.chunk.RrdReader(rrd).recordings()
+    reader = rerun.chunk.RrdReader(rrd)
+    recordings = reader.recordings()
     if not recordings:
         raise VizError(f"{rrd}: holds no recording")
-    app_id = recordings[0].application_id  # a blueprint applies to recordings of its application id
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    # Only errors: the viewer otherwise shows its log lines as notifications over the picture.
-    env = {**os.environ, "RUST_LOG": "error"}
     with tempfile.TemporaryDirectory(prefix="srs-shot-") as tmp:
-        for view in views:
-            layout = Path(tmp, f"{view}.rbl")
-            save_blueprint(layout, SCREENSHOT_VIEWS[view](), app_id=app_id)
-            # A layout merged into the file wins over the recording's own; one loaded beside it may not.
-            merged = Path(tmp, f"{view}.rrd")
-            _run([rerun_binary(), "rrd", "merge", str(rrd), str(layout), "-o", str(merged)], env, timeout_s, f"merge {view}")
-            target = out_dir / f"{view}.png"
-            target.unlink(missing_ok=True)
-            result = _run([rerun_binary(), "--headless", "--window-size", size, "--screenshot-to", str(target), str(merged)],
-                          env, timeout_s, f"render {view}")
-            if not target.is_file():
-                raise VizError(f"rerun wrote no screenshot for view {view!r}:\n{(result.stdout + result.stderr)[-2000:]}")
-            written.append(target)
+        source = rrd
+        if not reader.blueprints():
+            # A blueprint applies to recordings of its application id; merged into a copy, it is the layout.
+            layout = Path(tmp, "layout.rbl")
+            save_blueprint(layout, default_blueprint(), app_id=recordings[0].application_id)
+            source = Path(tmp, "with_layout.rrd")
+            _rerun_checked([rerun_binary(), "rrd", "merge", str(rrd), str(layout), "-o", str(source)], timeout_s)
+        port = free_port()
+        viewer = _start(["--headless", "--window-size", size, "--bind", "127.0.0.1", "--port", str(port),
+                         "--hide-welcome-screen", str(source)], Path(tmp, "viewer.log"),
+                        # Only errors: the viewer shows its log lines as notifications over the picture.
+                        env={"RUST_LOG": "error"})
+        try:
+            _wait_for_port(viewer, port, timeout_s, "headless rerun viewer", Path(tmp, "viewer.log"))
+            client = ViewerClient.connect(grpc_url(port))
+            state = _wait_loaded(client, timeout_s, rrd)
+            timeline = next((t for r in state.recordings for t in r.timelines if t.name == "sim_time"), None)
+            if timeline is not None:
+                client.set_time("sim_time", duration=timeline.end / 1e9, play_state="paused")
+            view_ids = {view.name: view.view_id for view in state.views}
+            # The first frames after a time jump can still miss lazily computed views (plots): paint once first.
+            client.take_screenshot(None, max_size=64)
+            written = []
+            for view in views:
+                view_id = None if view == OVERVIEW else view_ids.get(VIEW_NAMES[view])
+                if view != OVERVIEW and view_id is None:
+                    raise VizError(f"{rrd}: its layout has no view named {VIEW_NAMES[view]!r} (views: {sorted(view_ids)})")
+                target = out_dir / f"{view}.png"
+                target.write_bytes(client.take_screenshot(view_id))
+                written.append(target)
+        finally:
+            stop_server(viewer)
     return written
 
 
-def _run(args: list[str], env: dict, timeout_s: float, what: str) -> subprocess.CompletedProcess:
+def _wait_loaded(client, timeout_s: float, rrd: Path):
     from common.viz import VizError
 
-    result = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s, env=env)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = client.get_state()
+        # A recording with no timelines yet is still arriving (ViewerClient.get_state's documentation).
+        if not state.loading and state.recordings and all(r.timelines for r in state.recordings) and state.views:
+            return state
+        if time.monotonic() > deadline:
+            raise VizError(f"the headless viewer did not finish loading {rrd} within {timeout_s:.0f} s")
+        time.sleep(0.1)
+
+
+def _rerun_checked(args: list[str], timeout_s: float) -> None:
+    import subprocess
+
+    from common.viz import VizError
+
+    result = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
     if result.returncode != 0:
-        raise VizError(f"rerun could not {what} (exit {result.returncode}):\n{(result.stdout + result.stderr)[-2000:]}")
-    return result
+        raise VizError(f"{' '.join(args[1:3])} failed (exit {result.returncode}):\n{(result.stdout + result.stderr)[-2000:]}")
 
 
 def _cmd_screenshot(args: argparse.Namespace) -> int:
@@ -103,11 +137,11 @@ def _cmd_screenshot(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "screenshot", help="render views of a Rerun recording to PNG (headless)",
-        description="Render views of a recording (.rrd) to PNG files without a display: the default layout "
-                    "(overview) and single views (world, progress, events), at the end of the recording. "
+        description="Render a recording (.rrd) to PNG files without a display: the whole default layout (overview) "
+                    "and each of its views (world, progress, plan_time, nodes, events), at the end of the recording. "
                     "Needs a Vulkan driver (Debian: mesa-vulkan-drivers libvulkan1).")
     p.add_argument("rrd", metavar="FILE.rrd", help="recording to render (e.g. saved by `srs demo` or --viewer save)")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for <view>.png")
-    p.add_argument("--views", metavar="LIST", help="comma-separated views (default: overview,world,progress,events)")
+    p.add_argument("--views", metavar="LIST", help="comma-separated views (default: overview,world,progress,plan_time,nodes,events)")
     p.add_argument("--size", default="1280x800", metavar="WxH", help="window size in logical points (default 1280x800)")
     p.set_defaults(func=_cmd_screenshot)

@@ -29,10 +29,14 @@ row-0-is-lowest-y arrays) and placed with a ``Transform3D`` from `image_transfor
 pixel size in metres. So a point at map ``(x, y)`` is drawn at ``(x, -y)`` whether it is a point,
 a line or a pixel of an image, and layers from different services line up.
 
+**Per-cell layers** (explored, claimed, reward) are class-id images, one byte a search cell, with
+an ``AnnotationContext`` per entity giving each id its colour and alpha (`LAYER_CLASSES`; id 0 is
+transparent), so toggling layers in the viewer shows belief and truth separately over the map.
+
 **The entity tree** (all spatial entities under ``world``, which the default blueprint shows in
 one Spatial2DView; everything is on the ``sim_time`` timeline, seconds from the message stamp):
 
-    world/map                 occupancy grid (grey image, static)            set_map / MapData
+    world/map                 occupancy grid (class-id image, static)            set_map / MapData
     world/robot/pose          heading arrow                                  Pose2D on robot_pose
     world/robot/footprint     footprint circle                               Pose2D on robot_pose
     world/robot/laser         scan end points in the map frame               LaserScan (+ latest pose, mount pose)
@@ -196,6 +200,7 @@ def heat_classes(values: np.ndarray, vmax: float, levels: int = HEAT_LEVELS) -> 
 
 # entity -> its classes (id, label, rgba), logged once as the entity's AnnotationContext.
 LAYER_CLASSES: dict[str, list[tuple[int, str, tuple]]] = {
+    "world/map": [(0, "blocked", (70, 70, 70, 255)), (1, "free", (235, 235, 235, 255))],
     "world/belief/explored": _bit_classes(_BELIEF_BITS),
     "world/truth/explored": _bit_classes(_TRUTH_BITS),
     "world/belief/claimed": [(0, "free", TRANSPARENT), (1, "claimed by the person", (140, 90, 40, 150))],
@@ -303,7 +308,9 @@ class VizLogger:
 
     # ----- the map ---------------------------------------------------------------------------
     def set_map(self, grid, log_image: bool = True) -> None:
-        """Know the map: the SearchGrid for per-cell layers, and (once) the occupancy image at world/map."""
+        """Know the map: the SearchGrid for per-cell layers, and (once) the occupancy image at world/map.
+        Every process logging the same static image is harmless but redundant: one (the simulator, or
+        the launcher) is enough, the others can pass log_image=False."""
         try:
             from common.map_source import search_grid_for
 
@@ -319,14 +326,13 @@ class VizLogger:
 
     def _log_map_image(self, grid) -> None:
         rr = self.rr
-        # Raw RGB, logged once: drawn as soon as it arrives, with no decoding step that a quick
-        # screenshot could miss.
-        gray = np.where(np.flipud(grid.free), 235, 70).astype(np.uint8)
-        rgb = np.ascontiguousarray(np.repeat(gray[..., None], 3, axis=-1))
+        # A class-id image (1 byte a pixel: 1.7 MB for the campus at 0.1 m), logged once, statically.
+        free = np.ascontiguousarray(np.flipud(grid.free).astype(np.uint8))
         translation, scale = image_transform(grid.origin, grid.shape[0], grid.resolution)
+        self.recording.log("world/map", rr.AnnotationContext(LAYER_CLASSES["world/map"]), static=True)
         self.recording.log("world/map", rr.Transform3D(translation=translation, scale=scale), static=True)
-        self.recording.log("world/map", rr.Image(rgb, color_model="RGB", draw_order=DRAW_ORDER["map"]), static=True)
-        self.counters["rerun_calls"] += 2
+        self.recording.log("world/map", rr.SegmentationImage(free, draw_order=DRAW_ORDER["map"], opacity=1.0), static=True)
+        self.counters["rerun_calls"] += 3
 
     def cell_image(self, entity: str, class_ids: np.ndarray, draw_order: float) -> None:
         """Log per-cell class ids [n_cells] (see LAYER_CLASSES) as an image over the map (needs set_map)."""
@@ -784,12 +790,12 @@ def _wait_for_port(proc: subprocess.Popen, port: int, timeout: float, what: str,
     raise VizError(f"{what} did not listen on port {port} within {timeout:.0f} s")
 
 
-def _start(args: list[str], log_path: Path | None) -> subprocess.Popen:
+def _start(args: list[str], log_path: Path | None, env: dict[str, str] | None = None) -> subprocess.Popen:
     # Its own session (process group), so stop_server can signal it and anything it starts.
     out = open(log_path, "ab") if log_path else subprocess.DEVNULL
     try:
         return subprocess.Popen([rerun_binary(), *args], stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                start_new_session=True, env={**os.environ, **(env or {})})
     finally:
         if log_path:
             out.close()
@@ -946,7 +952,7 @@ def viewer_setup(mode: str, arg: str | None = None, port: int = 9876, *, save_pa
         stop_server(server)
         raise
     if mode == "web":
-        log.info("Rerun web viewer: http://127.0.0.1:%d/?url=%s", web_viewer_port, url)
+        log.info("Rerun web viewer: %s", web_viewer_url(web_viewer_port, url))
     if viewer is not None:
         log.info("Rerun viewer started (pid %d); closing it does not affect the run", viewer.pid)
 
@@ -956,6 +962,13 @@ def viewer_setup(mode: str, arg: str | None = None, port: int = 9876, *, save_pa
         finally:
             stop_server(server)
     return server, url, finalize
+
+
+def web_viewer_url(web_viewer_port: int, url: str) -> str:
+    """The page to open for --viewer web (the web viewer, pointed at the run's gRPC server)."""
+    from urllib.parse import quote
+
+    return f"http://127.0.0.1:{web_viewer_port}/?url={quote(url, safe='')}"
 
 
 def publish_blueprint(url: str, recording_id: str, app_id: str = APP_ID) -> None:
@@ -979,4 +992,4 @@ def new_recording_id() -> str:
 
 __all__ = ["VIZ", "APP_ID", "TIMELINE", "VizLogger", "VizError", "map_to_view", "image_transform", "HANDLERS", "handles",
            "start_server", "stop_server", "viewer_setup", "publish_blueprint", "default_viewer_mode", "new_recording_id",
-           "optimize_rrd", "verify_rrd", "grpc_url", "VIEWER_MODES"]
+           "optimize_rrd", "verify_rrd", "grpc_url", "web_viewer_url", "VIEWER_MODES"]

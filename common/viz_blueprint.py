@@ -8,8 +8,9 @@ RecordingStream can send it::
     default_blueprint().save("srs-search", "layout.rbl")
 
 Layout: a big Spatial2DView of ``world/**`` on the left; on the right, progress curves
-(``plots/progress/**``), planner timings (``plots/planner/**``) and the ``events`` text log.
-`SCREENSHOT_VIEWS` are the single-view layouts `srs screenshot` renders besides the full one.
+(``plots/progress/**``), planning time and tree size (``plots/planner/*``) and the ``events``
+text log; the time panel follows the newest data.
+`VIEW_NAMES` names each view (`srs screenshot` renders the whole layout and each view by name).
 """
 
 from __future__ import annotations
@@ -19,20 +20,30 @@ import rerun.blueprint as rrb
 from common.viz import APP_ID
 
 
-def world_view(name: str = "World (map frame, y up)") -> rrb.Spatial2DView:
-    return rrb.Spatial2DView(name=name, origin="/world", contents="$origin/**")
+# short name -> the view's title in the default layout
+VIEW_NAMES = {"world": "World (map frame, y up)", "progress": "Search progress", "plan_time": "Planning time (ms)",
+              "nodes": "S-RRT* nodes", "events": "Events"}
+
+
+def world_view() -> rrb.Spatial2DView:
+    return rrb.Spatial2DView(name=VIEW_NAMES["world"], origin="/world", contents="$origin/**")
 
 
 def progress_view() -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(name="Search progress", origin="/plots/progress", contents="$origin/**")
+    return rrb.TimeSeriesView(name=VIEW_NAMES["progress"], origin="/plots/progress", contents="$origin/**")
 
 
-def planner_view() -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(name="Planner", origin="/plots/planner", contents="$origin/**")
+def plan_time_view() -> rrb.TimeSeriesView:
+    # Its own plot: milliseconds and node counts differ by orders of magnitude.
+    return rrb.TimeSeriesView(name=VIEW_NAMES["plan_time"], origin="/plots/planner/plan_time_ms", contents="$origin/**")
+
+
+def nodes_view() -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(name=VIEW_NAMES["nodes"], origin="/plots/planner/nodes", contents="$origin/**")
 
 
 def events_view() -> rrb.TextLogView:
-    return rrb.TextLogView(name="Events", origin="/events", contents="$origin/**")
+    return rrb.TextLogView(name=VIEW_NAMES["events"], origin="/events", contents="$origin/**")
 
 
 def time_panel() -> rrb.TimePanel:
@@ -46,21 +57,12 @@ def default_blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             world_view(),
-            rrb.Vertical(progress_view(), planner_view(), events_view(), row_shares=[2, 2, 1]),
+            rrb.Vertical(progress_view(), plan_time_view(), nodes_view(), events_view(), row_shares=[3, 2, 2, 2]),
             column_shares=[2, 1],
         ),
         time_panel(),
         collapse_panels=True,
     )
-
-
-# name -> blueprint factory, for `srs screenshot` (one PNG each).
-SCREENSHOT_VIEWS = {
-    "overview": default_blueprint,
-    "world": lambda: rrb.Blueprint(world_view(), time_panel(), collapse_panels=True),
-    "progress": lambda: rrb.Blueprint(rrb.Vertical(progress_view(), planner_view()), time_panel(), collapse_panels=True),
-    "events": lambda: rrb.Blueprint(events_view(), time_panel(), collapse_panels=True),
-}
 
 
 def send_blueprint(recording, blueprint: rrb.Blueprint | None = None) -> None:

@@ -211,9 +211,56 @@ def test_screenshot_renders_a_view(tmp_path):
     viz = VizLogger(keys, save_path=rrd)
     log_samples(viz, keys, "sim", steps=3)
     viz.close()
-    [png] = render_views(rrd, tmp_path / "shots", views=["world"], size="1280x800")
-    pixels = np.asarray(Image.open(png).convert("RGB"))
-    assert pixels.shape[0] >= 800 and pixels.shape[1] >= 1280
-    # The map's free space (light grey, drawn under the layers) is on screen, not just an empty viewer.
+    overview, world = render_views(rrd, tmp_path / "shots", views=["overview", "world"], size="1280x800")
+    assert overview.name == "overview.png" and world.name == "world.png"
+    full = np.asarray(Image.open(overview).convert("RGB"))
+    pixels = np.asarray(Image.open(world).convert("RGB"))
+    assert full.shape[:2] == (1600, 2560) or full.shape[:2] == (800, 1280)  # logical points, at HiDPI scale 2 or 1
+    assert pixels.shape[0] < full.shape[0] and pixels.shape[1] < full.shape[1]  # one view, cropped from the layout
+    # The map's free space (light grey, drawn under the layers) fills much of the world view.
     light = (pixels.min(axis=-1) > 200).mean()
-    assert light > 0.05, f"only {light:.1%} light pixels: the map is not drawn"
+    assert light > 0.2, f"only {light:.1%} light pixels: the map is not drawn"
+
+
+def test_viewer_modes_without_a_local_recording(tmp_path, monkeypatch):
+    import urllib.request
+
+    from common.viz import VizError, web_viewer_url
+
+    assert viewer_setup("none")[:2] == (None, None)
+    assert viewer_setup("connect", "9999")[:2] == (None, grpc_url(9999))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(VizError, match="display"):
+        viewer_setup("spawn", port=free_port())
+    with pytest.raises(VizError, match="expected one of"):
+        viewer_setup("browser")
+    web_port = free_port()
+    server, url, finalize = viewer_setup("web", port=free_port(), web_viewer_port=web_port)
+    try:
+        page = web_viewer_url(web_port, url)
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                with urllib.request.urlopen(page, timeout=1) as response:
+                    assert response.status == 200
+                    break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+    finally:
+        assert finalize() is None
+    assert server.poll() is not None
+
+
+def test_screenshot_command_is_registered():
+    import argparse
+
+    from common.screenshot_cli import register
+
+    parser = argparse.ArgumentParser(prog="srs")
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["screenshot", "run.rrd", "--out", "shots", "--views", "world"])
+    assert args.rrd == "run.rrd" and args.out == "shots" and args.views == "world" and callable(args.func)
+    assert args.func(parser.parse_args(["screenshot", "/nonexistent.rrd", "--out", "shots"])) == 1
