@@ -12,6 +12,9 @@ Cost bookkeeping (DESIGN.md §2.2), per node n with parent p:
     cost[n]    = cm[n] + Σ_k csign[k] * cbest[n,k]          csign = +1 repulsive, -1 attractive
 
 A rewire or merge changes a node's path, so ``propagate`` recomputes its whole subtree.
+Neighbour queries use one grid of spatial bins per tree (linked lists through ``node_next``), so
+growth costs about linear time in the node count instead of quadratic.
+
 Clearance: a node needs ``clearance >= r_safe``; an edge is checked by sphere tracing on the
 clearance raster (clearance is 1-Lipschitz, so the stretch of ``c - limit`` ahead of a point with
 clearance ``c`` is clear; steps never exceed half a pixel once within that of the limit).
@@ -123,9 +126,77 @@ def reroot(parent, first_child, next_sib, prev_sib, b, a):
 
 
 @njit(cache=True)
+def bin_of(x, y, bx0, by0, bin_size, nbx, nby):
+    """(ix, iy) of the spatial bin holding (x, y), clamped to the grid of bins."""
+    ix = min(max(int(math.floor((x - bx0) / bin_size)), 0), nbx - 1)
+    iy = min(max(int(math.floor((y - by0) / bin_size)), 0), nby - 1)
+    return ix, iy
+
+
+@njit(cache=True)
+def bin_insert(bin_head, node_next, lab, node, x, y, bx0, by0, bin_size):
+    """Push a node on its tree's list of its spatial bin (one grid of bins per tree label)."""
+    ix, iy = bin_of(x, y, bx0, by0, bin_size, bin_head.shape[2], bin_head.shape[1])
+    node_next[node] = bin_head[lab, iy, ix]
+    bin_head[lab, iy, ix] = node
+
+
+@njit(cache=True)
+def bin_splice(bin_head, node_next, absorbed, survivor):
+    """Move every node of tree ``absorbed`` onto the bin lists of tree ``survivor``."""
+    for iy in range(bin_head.shape[1]):
+        for ix in range(bin_head.shape[2]):
+            head = bin_head[absorbed, iy, ix]
+            if head < 0:
+                continue
+            tail = head
+            while node_next[tail] >= 0:
+                tail = node_next[tail]
+            node_next[tail] = bin_head[survivor, iy, ix]
+            bin_head[survivor, iy, ix] = head
+            bin_head[absorbed, iy, ix] = -1
+
+
+@njit(cache=True)
+def nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, bx0, by0, bin_size):
+    """Nearest node of tree ``lab`` to (qx, qy) by rings of bins: (index or -1, squared distance)."""
+    nby = bin_head.shape[1]
+    nbx = bin_head.shape[2]
+    cx, cy = bin_of(qx, qy, bx0, by0, bin_size, nbx, nby)
+    best = -1
+    best_d2 = math.inf
+    for ring in range(max(nbx, nby) + 1):
+        for iy in range(cy - ring, cy + ring + 1):
+            if iy < 0 or iy >= nby:
+                continue
+            edge = iy == cy - ring or iy == cy + ring
+            step = 1 if edge else 2 * ring
+            ix = cx - ring
+            while ix <= cx + ring:
+                if 0 <= ix < nbx:
+                    node = bin_head[lab, iy, ix]
+                    while node >= 0:
+                        dx = xy[node, 0] - qx
+                        dy = xy[node, 1] - qy
+                        d2 = dx * dx + dy * dy
+                        if d2 < best_d2:
+                            best_d2 = d2
+                            best = node
+                        node = node_next[node]
+                if step == 0:
+                    break
+                ix += step
+        # Every node in a further ring is at least ring * bin_size away.
+        if best >= 0 and best_d2 <= (ring * bin_size) ** 2:
+            break
+    return best, best_d2
+
+
+@njit(cache=True)
 def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_child, next_sib, prev_sib,
          label_alive, samples, n, n_max, clear, density, cons, ox, oy, res, r_safe, step, r_max, gamma,
-         max_neighbours, min_factor, scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark):
+         max_neighbours, min_factor, scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark,
+         bin_head, node_next, bx0, by0, bin_size):
     """Grow the trees with ``samples`` [S, 2] until n_max nodes; returns (n, samples used, merges).
 
     For each sample and each live tree (label): steer from the tree's nearest node, choose the
@@ -148,14 +219,8 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
         for t in range(n_labels):
             best_i[t] = -1
             best_d[t] = math.inf
-        for i in range(n):
-            dx = xy[i, 0] - qx
-            dy = xy[i, 1] - qy
-            d2 = dx * dx + dy * dy
-            lab = label[i]
-            if d2 < best_d[lab]:
-                best_d[lab] = d2
-                best_i[lab] = i
+            if label_alive[t]:
+                best_i[t], best_d[t] = nearest_in_tree(bin_head, node_next, xy, t, qx, qy, bx0, by0, bin_size)
         for t in range(n_labels):
             if n >= n_max:
                 break
@@ -176,14 +241,25 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
             radius = min(r_max, max(step, gamma * math.sqrt(math.log(n + 1.0) / (n + 1.0))))
             r2 = radius * radius
             m = 0
-            for i in range(n):
-                dx = xy[i, 0] - nx
-                dy = xy[i, 1] - ny
-                d2 = dx * dx + dy * dy
-                if d2 <= r2:
-                    scratch_idx[m] = i
-                    scratch_d[m] = math.sqrt(d2)
-                    m += 1
+            nby = bin_head.shape[1]
+            nbx = bin_head.shape[2]
+            lo_x, lo_y = bin_of(nx - radius, ny - radius, bx0, by0, bin_size, nbx, nby)
+            hi_x, hi_y = bin_of(nx + radius, ny + radius, bx0, by0, bin_size, nbx, nby)
+            for u in range(n_labels):
+                if not label_alive[u]:
+                    continue
+                for iy in range(lo_y, hi_y + 1):
+                    for ix in range(lo_x, hi_x + 1):
+                        i = bin_head[u, iy, ix]
+                        while i >= 0:
+                            dx = xy[i, 0] - nx
+                            dy = xy[i, 1] - ny
+                            d2 = dx * dx + dy * dy
+                            if d2 <= r2:
+                                scratch_idx[m] = i
+                                scratch_d[m] = math.sqrt(d2)
+                                m += 1
+                            i = node_next[i]
             if m > max_neighbours:
                 order = np.argsort(scratch_d[:m])[:max_neighbours]
                 keep_i = scratch_idx[:m][order].copy()
@@ -230,6 +306,7 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
             first_child[new] = -1
             add_child(first_child, next_sib, prev_sib, chosen, new)
             set_from_parent(xy, parent, factor, cval, csign, cm, cbest, cost, new)
+            bin_insert(bin_head, node_next, t, new, nx, ny, bx0, by0, bin_size)
             n += 1
             # Rewire: a neighbour of this tree gets the new node as parent if that is cheaper.
             # Ancestors of the new node are skipped (consumables make costs non-monotone along a
@@ -280,6 +357,7 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
                 for i in range(n):
                     if label[i] == absorbed:
                         label[i] = survivor
+                bin_splice(bin_head, node_next, absorbed, survivor)
                 label_alive[absorbed] = False
                 propagate(xy, parent, first_child, next_sib, factor, cval, csign, cm, cbest, cost, start, stack)
                 merges += 1

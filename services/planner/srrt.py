@@ -53,6 +53,8 @@ class Tree:
     next_sib: np.ndarray
     prev_sib: np.ndarray
     label_alive: np.ndarray
+    bin_head: np.ndarray  # [labels, bins y, bins x]: first node of each tree in each spatial bin
+    node_next: np.ndarray  # next node in the same bin list
     n: int
     roots: np.ndarray
     samples_used: int = 0
@@ -102,13 +104,14 @@ class Selection:
     costs: np.ndarray = field(default=None, repr=False)  # C_sel of every node (inf where not selectable)
 
 
-def _empty_tree(capacity: int, n_cons: int, n_roots: int) -> Tree:
+def _empty_tree(capacity: int, n_cons: int, n_roots: int, bins: tuple[int, int]) -> Tree:
     return Tree(
         xy=np.zeros((capacity, 2)), parent=np.full(capacity, -1, dtype=np.int64), label=np.zeros(capacity, dtype=np.int64),
         limit=np.zeros(capacity), factor=np.ones(capacity), cval=np.zeros((capacity, n_cons)), csign=np.zeros(n_cons),
         cm=np.zeros(capacity), cbest=np.zeros((capacity, n_cons)), cost=np.zeros(capacity),
         first_child=np.full(capacity, -1, dtype=np.int64), next_sib=np.full(capacity, -1, dtype=np.int64),
-        prev_sib=np.full(capacity, -1, dtype=np.int64), label_alive=np.ones(n_roots, dtype=np.bool_), n=0,
+        prev_sib=np.full(capacity, -1, dtype=np.int64), label_alive=np.ones(n_roots, dtype=np.bool_),
+        bin_head=np.full((n_roots,) + bins, -1, dtype=np.int64), node_next=np.full(capacity, -1, dtype=np.int64), n=0,
         roots=np.arange(n_roots, dtype=np.int64))
 
 
@@ -125,6 +128,9 @@ class SRRTStar:
         free_area = max(pool.size * grid.resolution**2, 1.0)
         # Karaman & Frazzoli's gamma*_RRT* for d = 2, scaled like OMPL's rewire factor.
         self.gamma = params["rewire_factor"] * 2.0 * math.sqrt(1.5 * free_area / math.pi)
+        # Spatial bins for neighbour queries: half the largest radius keeps a query to ~5 x 5 bins.
+        self.bin_size = max(0.5 * float(params["neighbour_radius"]), grid.resolution)
+        self.bins = (max(1, math.ceil(grid.height_m / self.bin_size)), max(1, math.ceil(grid.width_m / self.bin_size)))
 
     def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """Uniform points over the pixels whose clearance admits the robot."""
@@ -148,7 +154,7 @@ class SRRTStar:
         roots = np.asarray(roots, dtype=np.float64).reshape(-1, 2)
         n_roots = len(roots)
         capacity = max(int(nodes), n_roots)
-        tree = _empty_tree(capacity, fields.consumables.shape[0], n_roots)
+        tree = _empty_tree(capacity, fields.consumables.shape[0], n_roots, self.bins)
         ox, oy = self.grid.origin
         res = self.grid.resolution
         tree.csign[:] = fields.signs
@@ -163,6 +169,7 @@ class SRRTStar:
                 tree.cval[r, k] = kernels.raster_at(fields.consumables[k], ox, oy, res, x, y)
             tree.cbest[r] = tree.cval[r]
             tree.cost[r] = float(np.sum(tree.csign * tree.cbest[r]))
+            kernels.bin_insert(tree.bin_head, tree.node_next, r, r, x, y, ox, oy, self.bin_size)
         tree.n = n_roots
         rng = np.random.default_rng(seed)
         scratch_idx = np.zeros(capacity, dtype=np.int64)
@@ -189,7 +196,8 @@ class SRRTStar:
                 tree.cost, tree.first_child, tree.next_sib, tree.prev_sib, tree.label_alive, samples, tree.n, capacity,
                 self.clear, fields.density, fields.consumables, ox, oy, res, self.r_safe, float(self.p["steer_step"]),
                 float(self.p["neighbour_radius"]), self.gamma, int(self.p["max_neighbours"]), float(self.p["min_edge_factor"]),
-                scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark)
+                scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark, tree.bin_head, tree.node_next, ox, oy,
+                self.bin_size)
             tree.n = int(n)
             tree.samples_used += int(used)
             tree.merges += int(merges)
