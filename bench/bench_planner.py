@@ -81,6 +81,7 @@ def bench_ompl(grid, p, nodes: int, repeat: int) -> None:
     try:
         from ompl import base as ob
         from ompl import geometric as og
+        from ompl import util as ou
     except ImportError:
         print('{"name": "ompl_rrtstar", "skipped": "ompl not importable (optional: pip install ompl)"}')
         return
@@ -92,9 +93,10 @@ def bench_ompl(grid, p, nodes: int, repeat: int) -> None:
 
     def valid(state) -> bool:
         ix, iy = int((state[0] - ox) / res), int((state[1] - oy) / res)
-        return 0 <= ix < w and 0 <= iy < h and clear[iy, ix] >= r_safe
+        return bool(0 <= ix < w and 0 <= iy < h and clear[iy, ix] >= r_safe)  # a numpy bool is a bad_cast in C++
 
-    times, lengths = [], []
+    ou.setLogLevel(ou.LOG_WARN)
+    times, lengths, vertices = [], [], []
     for rep in range(repeat):
         space = ob.RealVectorStateSpace(2)
         bounds = ob.RealVectorBounds(2)
@@ -104,8 +106,9 @@ def bench_ompl(grid, p, nodes: int, repeat: int) -> None:
         ss = og.SimpleSetup(space)
         ss.setStateValidityChecker(valid)
         si = ss.getSpaceInformation()
+        # Motion checks every map pixel (the fraction is of the space's extent), like our sphere tracing.
         si.setStateValidityCheckingResolution(res / max(x1 - x0, y1 - y0))
-        start, goal = ob.State(space), ob.State(space)
+        start, goal = space.allocState(), space.allocState()
         start[0], start[1] = grid.origins[START][:2]
         goal[0], goal[1] = GOAL
         ss.setStartAndGoalStates(start, goal)
@@ -115,17 +118,19 @@ def bench_ompl(grid, p, nodes: int, repeat: int) -> None:
         ss.setup()
         t0 = time.perf_counter()
         while True:
-            ss.solve(0.02)
+            ss.solve(0.01)  # RRTstar keeps its tree between calls: poll the vertex count
             data = ob.PlannerData(si)
             planner.getPlannerData(data)
             if data.numVertices() >= nodes or time.perf_counter() - t0 > 30:
                 break
         times.append(time.perf_counter() - t0)
+        vertices.append(data.numVertices())
         if ss.haveExactSolutionPath():
             lengths.append(ss.getSolutionPath().length())
         ss.clear()
-    report(f"ompl_rrtstar_{nodes}", times, unit="ms", sizes={"nodes": nodes, "map": grid.name},
-           path_length_m=round(float(np.median(lengths)), 2) if lengths else None, peer=True)
+    report(f"ompl_rrtstar_{nodes}", times, unit="ms", sizes={"nodes": nodes, "map": grid.name, "vertices": int(np.median(vertices))},
+           path_length_m=round(float(np.median(lengths)), 2) if lengths else None, peer=True,
+           note="OMPL RRTstar, length objective, Python validity checker on the same clearance raster, polled every 10 ms")
 
 
 def main() -> None:
