@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -77,6 +78,8 @@ class NodeRunner:
         self._served: set[str] = set()
         self.published = 0
         self.core_errors = 0
+        self.viz = None  # VizLogger when the launcher hosts a Rerun server (SRS_RERUN_URL)
+        self._next_map_try = 0.0
         self._last_tick_failure_log = -1e9
 
     def _log_tick_failure(self) -> None:
@@ -95,6 +98,8 @@ class NodeRunner:
                 self._served.add(key)
             self.bus.publish(key, msg)
             self.published += 1
+            if self.viz is not None:
+                self.viz.log(key, msg, getattr(msg, "stamp", None))
 
     def _setup(self) -> None:
         subs = self.core.subscriptions
@@ -142,7 +147,36 @@ class NodeRunner:
             self.log.exception("query on %s failed", q.key)
             future.set_exception(exc)
 
+    def _start_viz(self) -> None:
+        if os.environ.get("SRS_RERUN_URL"):
+            from common.viz import VizLogger
+
+            self.viz = VizLogger.from_env(self.keys, self.core.name)
+
+    def _viz_map(self, now: float) -> None:
+        """Give the visualiser the map once it is known: per-cell layers need the search grid."""
+        if self.viz is None or self.viz.grid is not None or time.monotonic() < self._next_map_try:
+            return
+        self._next_map_try = time.monotonic() + 2.0
+        from common.map_source import map_from_message
+        from common.messages import MapData
+
+        own = [q for q in self.core.queryables if q.key == self.keys.map]
+        if own:  # the map server itself: asking the bus would wait on our own loop
+            msg = own[0].handler(None, now)
+            self.viz.set_map(map_from_message(msg), log_image=True)
+            return
+        replies = self.bus.get(self.keys.map, MapData, timeout=0.3)
+        if replies:
+            self.viz.set_map(map_from_message(replies[0]), log_image=False)
+
+    def close_viz(self) -> None:
+        if self.viz is not None:
+            self.viz.close()
+            self.viz = None
+
     def run(self) -> None:
+        self._start_viz()
         self._setup()
         subs = self.core.subscriptions
         period = 1.0 / self.core.tick_hz if self.core.tick_hz > 0 else math.inf
@@ -172,6 +206,7 @@ class NodeRunner:
                 except Exception:
                     self.core_errors += 1
                     self._log_tick_failure()
+            self._viz_map(now)
             wait = 0.01 if period == math.inf else min(0.01, max(0.0, next_tick - self.clock.now()))
             self.inbox.wake.wait(wait)
 
@@ -191,6 +226,7 @@ def run_core(core: Core, bus: Bus, clock: WallClock | SimClock, keys: Keys, stop
     try:
         runner.run()
     finally:
+        runner.close_viz()
         bus.close()
     return runner
 
