@@ -294,10 +294,15 @@ class VizLogger:
     @classmethod
     def from_env(cls, keys, service: str, cfg: dict | None = None, grid=None) -> "VizLogger | None":
         """A logger into the launcher's recording, or None when SRS_RERUN_URL / SRS_RECORDING_ID are unset,
-        [viz] enabled is false, or the connection cannot be made (reported, never raised)."""
+        [viz] enabled is false, or the server does not answer (reported, never raised)."""
         url, recording_id = os.environ.get(ENV_URL), os.environ.get(ENV_RECORDING_ID)
         params = (cfg or {}).get("viz")
         if not url or not recording_id or not {**defaults("viz"), **(params or {})}["enabled"]:
+            return None
+        why = server_unreachable(url)
+        if why:
+            # The SDK would buffer everything in memory while it keeps trying to connect.
+            log.warning("%s: Rerun logging disabled: %s", service, why)
             return None
         try:
             return cls(keys, recording_id=recording_id, url=url, grid=grid, params=params,
@@ -767,6 +772,20 @@ def rerun_binary() -> str:
 
 def grpc_url(port: int, host: str = "127.0.0.1") -> str:
     return f"rerun+http://{host}:{port}/proxy"
+
+
+def server_unreachable(url: str, timeout: float = 2.0) -> str:
+    """'' if a TCP connection to the host:port of a rerun+http(s):// URL succeeds, else why not."""
+    from urllib.parse import urlparse
+
+    parsed = urlparse(url.replace("rerun+", "", 1))
+    if not parsed.hostname or not parsed.port:
+        return f"{url!r} is not a rerun+http://HOST:PORT/proxy URL"
+    try:
+        with socket.create_connection((parsed.hostname, parsed.port), timeout=timeout):
+            return ""
+    except OSError as exc:
+        return f"no Rerun server at {parsed.hostname}:{parsed.port} ({exc.strerror or exc})"
 
 
 def free_port() -> int:

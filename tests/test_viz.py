@@ -194,8 +194,17 @@ def test_from_env_needs_both_variables_and_respects_enabled(monkeypatch):
     monkeypatch.delenv(ENV_URL, raising=False)
     monkeypatch.setenv(ENV_RECORDING_ID, "r")
     assert VizLogger.from_env(Keys(), "planner") is None
-    monkeypatch.setenv(ENV_URL, grpc_url(free_port()))
-    assert VizLogger.from_env(Keys(), "planner", {"viz": {"enabled": False}}) is None
+    port = free_port()
+    monkeypatch.setenv(ENV_URL, grpc_url(port))
+    assert VizLogger.from_env(Keys(), "planner") is None  # nobody listens there: no logger buffering forever
+    server = start_server(port)
+    try:
+        assert VizLogger.from_env(Keys(), "planner", {"viz": {"enabled": False}}) is None
+        viz = VizLogger.from_env(Keys(), "planner", {"viz": {"enabled": True}})
+        assert viz is not None and viz.service == "planner"
+        viz.close()
+    finally:
+        stop_server(server)
 
 
 def test_screenshot_renders_a_view(tmp_path):
