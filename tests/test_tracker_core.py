@@ -82,8 +82,8 @@ def test_a_walking_person_is_confirmed_after_n_of_m_and_tracked_with_velocity():
 
 def test_two_people_crossing_keep_their_ids():
     core = make_core()
-    # They cross at (10, 11) at t = 5 s, one going right, the other going down.
-    paths = [((6.0, 11.0), (0.8, 0.0)), ((10.0, 14.5 - 0.3), (0.0, -0.64))]
+    # Their paths cross at (11.2, 11); they pass 0.75 m apart at t = 5.9 s, the nearer hiding the other.
+    paths = [((6.0, 11.0), (0.8, 0.0)), ((11.2, 14.2), (0.0, -0.64))]
     outs = run(core, paths, 10.0)
     ids = []
     for t_check in (2.0, 8.0):

@@ -98,7 +98,7 @@ class TrackerCore(Core):
         return []
 
     def stats(self) -> dict[str, Any]:
-        return dict(self.counters, tracks=len(self.tracker.tracks), partner_id=self.partner.partner_id,
+        return dict(self.counters, tracks=len(self.tracker.tracks), merges=self.tracker.merges, partner_id=self.partner.partner_id,
                     partner_reacquisitions=self.partner.reacquisitions)
 
     # --- API --------------------------------------------------------------------------------------
@@ -173,8 +173,10 @@ class TrackerCore(Core):
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         laser_pose = (pose.x + c * scan.mount_x - s * scan.mount_y, pose.y + s * scan.mount_x + c * scan.mount_y,
                       pose.theta + scan.mount_theta)
-        det = self.detector.detect(scan, laser_pose, self.grid, self.background)
+        det = self.detector.detect(scan, laser_pose, self.grid, self.background,
+                                   anchors=self.tracker.predicted_positions(scan.stamp))
         self.last_detections = det
+        self.tracker.protected_id = self.partner.partner_id
         self.tracker.step(scan.stamp, det.people, det.single)
         self._drop_nonfinite_tracks()
         self.partner.update(scan.stamp, self.tracker.tracks, (pose.x, pose.y))

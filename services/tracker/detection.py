@@ -12,7 +12,8 @@ The pipeline, all vectorised NumPy over the scan's returns (no Python loop over 
     features  point count, width (first to last), fitted-circle radius, curvature, occluded edges
     legs      hand-tuned thresholds on those features (`LEG_RULES`, each a named rule)
     people    legs closer than `leg_pair_distance` pair greedily (nearest first) into a person at
-              their midpoint; unpaired legs stay single-leg detections (the other leg is occluded)
+              their midpoint, except legs nearest to two different predicted tracks (people side by
+              side); unpaired legs stay single-leg detections (the other leg is occluded)
 
     detector = LegDetector(cfg["tracker"])
     det = detector.detect(scan, laser_pose=(x, y, theta), grid=grid)   # grid=None: no static removal
@@ -144,10 +145,11 @@ class LegDetector:
         self.params = dict(params)
 
     def detect(self, scan: LaserScan, laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0), grid=None,
-               background: BackgroundModel | None = None) -> Detections:
+               background: BackgroundModel | None = None, anchors: np.ndarray | None = None) -> Detections:
         """Detect legs and people; positions in the frame laser_pose is given in.
 
-        grid: the map for static removal; background: a learnt background used instead (no map).
+        grid: the map for static removal; background: a learnt background used instead (no map);
+        anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired.
         """
         p = self.params
         ranges = np.asarray(scan.ranges, dtype=np.float64)
@@ -183,7 +185,12 @@ class LegDetector:
         for rule in LEG_RULES.values():
             is_leg &= rule(segments, p)
         legs = segments.centroid[is_leg]
-        people, single = pair_legs(legs, p["leg_pair_distance"])
+        owner = None
+        if anchors is not None and len(anchors) and len(legs):
+            d = np.hypot(legs[:, None, 0] - anchors[None, :, 0], legs[:, None, 1] - anchors[None, :, 1])
+            nearest = np.argmin(d, axis=1)
+            owner = np.where(d[np.arange(len(legs)), nearest] <= p["leg_owner_radius"], nearest, -1)
+        people, single = pair_legs(legs, p["leg_pair_distance"], owner)
         result.legs, result.people, result.single, result.segments = legs, people, single, segments
         return result
 
@@ -232,14 +239,20 @@ class LegDetector:
                         radius=radius, curvature=curvature, occluded_edges=occluded, expected_points=expected)
 
 
-def pair_legs(legs: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pair legs greedily, nearest pair first, if ≤ max_distance apart; returns (people [P, 2], single [P])."""
+def pair_legs(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pair legs greedily, nearest pair first, if ≤ max_distance apart; returns (people [P, 2], single [P]).
+
+    owner [L]: the track each leg is nearest to (-1: none); legs of two different tracks never pair,
+    which keeps people walking side by side apart.
+    """
     n = len(legs)
     if n == 0:
         return np.zeros((0, 2)), np.zeros(0, dtype=bool)
     d = np.hypot(legs[:, None, 0] - legs[None, :, 0], legs[:, None, 1] - legs[None, :, 1])
     iu, ju = np.triu_indices(n, k=1)
     close = d[iu, ju] <= max_distance
+    if owner is not None:
+        close &= (owner[iu] == owner[ju]) | (owner[iu] < 0) | (owner[ju] < 0)
     iu, ju = iu[close], ju[close]
     order = np.argsort(d[iu, ju], kind="stable")
     used = np.zeros(n, dtype=bool)

@@ -3,7 +3,7 @@
 Each track's state is ``[x, y, vx, vy]`` in one fixed frame (the map frame online, odom or laser
 offline). Per scan::
 
-    predict   x ← F x, P ← F P Fᵀ + Q  (white-noise acceleration `process_accel`)
+    predict   x ← F x, P ← F P Fᵀ + Q  (continuous white-noise acceleration, density `process_noise`)
     gate      d² = νᵀ S⁻¹ ν ≤ gate_chi2 and |ν| ≤ gate_max_distance, with S = H P Hᵀ + R(detection)
     assign    scipy.optimize.linear_sum_assignment on d² (one detection per track, globally best)
     update    Kalman update with the detection's noise (paired legs are sharper than a single leg)
@@ -67,9 +67,13 @@ class MultiTracker:
         self.next_id = 1
         self.last_stamp: float | None = None
         self.deleted: list[Track] = []  # tracks deleted in the latest step (for the partner logic)
+        self.protected_id = -1  # a merge keeps this id (the partner's) on the surviving track
+        self._close_since: dict[tuple[int, int], float] = {}  # track id pair -> since when they overlap
+        self.merges = 0
 
     def reset(self) -> None:
         self.tracks, self.next_id, self.last_stamp, self.deleted = [], 1, None, []
+        self.protected_id, self._close_since = -1, {}
 
     # --- one scan ---------------------------------------------------------------------------------
 
@@ -98,6 +102,7 @@ class MultiTracker:
             else:
                 track.misses += 1
         self._advance_states(stamp)
+        self._merge_duplicates(stamp)
         self._birth(stamp, people, meas_var, track_of_det)
         return track_of_det
 
@@ -108,8 +113,9 @@ class MultiTracker:
             return
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
-        g = np.array([0.5 * dt * dt, dt])
-        q1 = self.p["process_accel"] ** 2 * np.outer(g, g)
+        # Continuous white-noise acceleration (spectral density q): the same motion model at any scan rate.
+        q = self.p["process_noise"]
+        q1 = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
         Q = np.zeros((4, 4))
         Q[np.ix_([0, 2], [0, 2])] = q1
         Q[np.ix_([1, 3], [1, 3])] = q1
@@ -185,6 +191,33 @@ class MultiTracker:
             keep.append(t)
         self.tracks = keep
 
+    def _merge_duplicates(self, stamp: float) -> None:
+        """Two tracks on one person (split detections) take turns at its detections and never die:
+        once they have overlapped for merge_time, the younger goes (its id survives if protected)."""
+        if len(self.tracks) < 2 or self.p["merge_distance"] <= 0:
+            self._close_since.clear()
+            return
+        X = np.stack([t.x[:2] for t in self.tracks])
+        d = np.hypot(X[:, None, 0] - X[None, :, 0], X[:, None, 1] - X[None, :, 1])
+        close = {(self.tracks[i].id, self.tracks[j].id) for i, j in zip(*np.nonzero(np.triu(d < self.p["merge_distance"], 1)))}
+        self._close_since = {pair: self._close_since.get(pair, stamp) for pair in close}
+        by_id = {t.id: t for t in self.tracks}
+        removed: list[Track] = []
+        touched: set[int] = set()
+        for (a, b), since in sorted(self._close_since.items()):
+            if stamp - since < self.p["merge_time"] or a in touched or b in touched:
+                continue
+            old, young = sorted((by_id[a], by_id[b]), key=lambda t: (t.born, t.id))
+            touched.update((a, b))
+            if young.id == self.protected_id:
+                old.id = young.id  # the survivor carries the protected identity on
+            removed.append(young)
+        if removed:
+            self.merges += len(removed)
+            self.deleted.extend(removed)
+            self.tracks = [t for t in self.tracks if not any(t is r for r in removed)]
+            self._close_since = {k: v for k, v in self._close_since.items() if k[0] not in touched and k[1] not in touched}
+
     def _birth(self, stamp: float, people: np.ndarray, meas_var: np.ndarray, track_of_det: np.ndarray) -> None:
         free = np.flatnonzero(track_of_det < 0)
         if free.size == 0:
@@ -205,6 +238,14 @@ class MultiTracker:
             existing = np.vstack([existing, z[None]])
             if self.p["confirm_hits"] <= 1 and self.require_travel <= 0:
                 track.state, track.ever_confirmed = "confirmed", True
+
+    def predicted_positions(self, stamp: float) -> np.ndarray:
+        """Where the tracks will be at ``stamp`` [T, 2] (constant velocity), without changing them."""
+        if not self.tracks:
+            return np.zeros((0, 2))
+        dt = 0.0 if self.last_stamp is None else max(0.0, stamp - self.last_stamp)
+        X = np.stack([t.x for t in self.tracks])
+        return X[:, :2] + dt * X[:, 2:]
 
     def take_over(self, old_id: int, track: Track) -> None:
         """``track`` continues the identity ``old_id`` (the partner re-acquired): any track still holding it goes."""
