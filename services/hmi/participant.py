@@ -14,14 +14,15 @@ see it clear. Deterministic with a seed.
 
 Target choice (every `REPLAN_PERIOD` s, or when the target is reached or cleared): for every
 walkable cell c, gain(c) = unexplored cells visible from c (the shared observability graph times
-the unexplored mask the view shows), travel d(c) = walking distance (Dijkstra on the 8-connected
-walkable cells), and
+the unexplored mask the view shows), d(c) = walking distance (Dijkstra on the 8-connected walkable
+cells), near(c) = exp(-dist(c, robot and path)² / 2σ²) with σ the detection radius, and
 
-    score(c) = gain(c) / (d(c) + D0) · 1 / (1 + cooperative · near_robot(c))
+    quick(c) = gain(c) / (d(c) + D0) / (1 + cooperative · near(c))
 
-with near_robot(c) = exp(-dist(c, robot and path)² / 2σ²), σ = the detection radius. The current
-target is kept unless a new one scores (1 + independent) times better: an independent person sticks
-to their plan, a cooperative one steers clear of the robot.
+The best `ROUTE_CANDIDATES` cells by ``quick`` are then scored by what the whole walk there
+reveals (the unexplored cells seen from its cells, not only from its end), over the same
+denominator. The current target keeps a (1 + independent) bonus: an independent person sticks to
+their plan, a cooperative one steers clear of the robot.
 """
 
 from __future__ import annotations
@@ -41,7 +42,9 @@ from services.hmi.instructions import InstructionLimits, InstructionManager
 from services.hmi.view import INSTRUCTION_LEVEL, View
 
 REPLAN_PERIOD = 1.0  # s: a person re-thinks their target about once a second
-TRAVEL_OFFSET = 3.0  # m (D0): a cell right here is not infinitely better than one a few steps away
+TRAVEL_OFFSET = 1.0  # m (D0): a cell right here is not infinitely better than one a step away
+ROUTE_CANDIDATES = 10  # best targets by the quick score whose whole walk is then evaluated
+ROUTE_SAMPLE = 2  # every other cell of a walk is enough to know what it reveals (cells are 0.5 m, vision 5 m)
 ARRIVAL_RADIUS = 0.4  # m: the target cell counts as reached
 LOOKAHEAD = 2.0  # m: steer at the furthest path point within this distance that is in line of sight
 SEGMENT_SAMPLE = 0.1  # m: spacing of the clearance checks along a shortcut
@@ -51,6 +54,7 @@ STUCK_DISTANCE = 0.2  # m walked in STUCK_WINDOW below which the participant is 
 SLOW_DOWN = 0.5  # m: approach the final waypoint gently instead of overshooting it
 MIN_GAIN_CELLS = 1  # a target must still show at least this many unexplored cells
 BEEN_HERE_MIN_CELLS = 24  # ~6 m² with 0.5 m cells: smaller unseen clearings are not worth telling
+BEEN_HERE_SPREAD_PERCENTILE = 80  # the circle covers most of the clearing, not its stray cells
 GOING_TO_TTL = 60.0  # s: a claim lasts about as long as the walk to it
 
 
@@ -140,6 +144,7 @@ class ParticipantBehaviour:
         self.cleared_unseen = np.zeros(self.search.n_cells, dtype=bool)  # cleared by me, not in the robot's belief
         self.announced_target: int | None = None
         self.claim_id: str | None = None
+        self.last_said = ""
         self.replans = 0
         self.progress_mark: tuple[float, np.ndarray] | None = None
         self.careful_until = -math.inf
@@ -162,22 +167,36 @@ class ParticipantBehaviour:
         unexplored = ~view.joint_explored
         gain = self.obs @ unexplored.astype(np.float64)
         dist, pred = self.walker.from_cell(here)
-        score = gain / (dist + TRAVEL_OFFSET)
-        score /= 1.0 + self.cooperative * self._near_robot(view)
+        away = 1.0 / (1.0 + self.cooperative * self._near_robot(view))
+        quick = gain / (dist + TRAVEL_OFFSET) * away
         # A hair of seeded noise breaks ties the same way in every run with this seed.
-        score *= 1.0 + 1e-6 * self.rng.random(score.size)
-        score[~self.walker.walkable | ~np.isfinite(dist) | (gain < MIN_GAIN_CELLS)] = 0.0
-        best = int(np.argmax(score))
-        if score[best] <= 0:
+        quick *= 1.0 + 1e-6 * self.rng.random(quick.size)
+        quick[~self.walker.walkable | ~np.isfinite(dist) | (gain < MIN_GAIN_CELLS)] = 0.0
+        candidates = [int(c) for c in np.argsort(-quick)[:ROUTE_CANDIDATES] if quick[c] > 0]
+        if self.target is not None and quick[self.target] > 0 and self.target not in candidates:
+            candidates.append(self.target)
+        if not candidates:
             self.target, self.route = None, None
             return
-        keep = (self.target is not None and score[self.target] > 0
-                and score[best] < (1.0 + self.independent) * score[self.target])
-        target = self.target if keep else best
-        self.replans += 0 if keep else 1
-        self.target = target
-        self.target_score = float(score[target])
-        self.route = self.search.centers[Walker.route(pred, target)]
+        best, best_score, best_route = None, -1.0, None
+        for cell in candidates:
+            route = Walker.route(pred, cell)
+            score = self._route_gain(route, unexplored) / (dist[cell] + TRAVEL_OFFSET) * away[cell]
+            if cell == self.target:
+                score *= 1.0 + self.independent  # sticking to one's plan
+            if score > best_score:
+                best, best_score, best_route = cell, score, route
+        self.replans += best != self.target
+        self.target = best
+        self.target_score = float(best_score)
+        self.route = self.search.centers[best_route]
+
+    def _route_gain(self, route: list[int], unexplored: np.ndarray) -> int:
+        """Unexplored cells seen along the walk to a target, not only from it: a walk down an unseen passage pays."""
+        rows = route[::ROUTE_SAMPLE] + [route[-1]]
+        obs = self.obs
+        seen = np.concatenate([obs.indices[obs.indptr[r]:obs.indptr[r + 1]] for r in rows])
+        return int(np.count_nonzero(unexplored[np.unique(seen)]))
 
     # --- walking ---------------------------------------------------------------------------------------
 
@@ -246,34 +265,53 @@ class ParticipantBehaviour:
             self.cleared_unseen &= ~view.robot_explored
 
     def instructions(self, view: View, now: float, manager: InstructionManager) -> Output:
-        """At most one instruction per period, the way a participant talks to the robot."""
+        """At most one instruction per period, the way a participant talks to the robot.
+
+        Two things are worth saying: where I am heading (a new target: "I'm going to" it, or "avoid"
+        it so the robot searches elsewhere) and where I have been unseen ("I've been here"). When
+        both are due they take turns.
+        """
         if view.level < INSTRUCTION_LEVEL or now < self.next_instruction or view.person is None:
             return []
-        outputs: Output = []
-        radius = float(np.clip(self.radius, self.min_radius, self.max_radius))
-        if view.robot_explored is not None and np.count_nonzero(self.cleared_unseen) >= BEEN_HERE_MIN_CELLS:
-            cells = self.search.centers[self.cleared_unseen]
-            centre = cells.mean(axis=0)
-            spread = float(np.percentile(np.linalg.norm(cells - centre, axis=1), 80))
-            shape = Shape("circle", x=float(centre[0]), y=float(centre[1]),
-                          r=float(np.clip(spread, self.min_radius, self.max_radius)))
-            result = manager.add("been_here", shape, now, view.level)
-            if result.ok:
-                self.cleared_unseen[shape.contains(self.search.centers)] = False
-                self.next_instruction = now + self.instruct_period
-                return list(result.outputs)
+        due = []
         if self.target is not None and self.target != self.announced_target:
-            if self.claim_id is not None and self.claim_id in {e.instruction.id for e in manager.active()}:
-                outputs += manager.cancel(self.claim_id, now).outputs
-            x, y = (float(v) for v in self.search.centers[self.target])
-            kind = "avoid" if self.rng.random() < self.avoid_probability else "going_to"
-            result = manager.add(kind, Shape("circle", x=x, y=y, r=radius), now, view.level, ttl_s=GOING_TO_TTL)
-            if result.ok:
-                self.claim_id = result.instruction.id
-                self.announced_target = self.target
+            due.append(self._claim)
+        if view.robot_explored is not None and np.count_nonzero(self.cleared_unseen) >= BEEN_HERE_MIN_CELLS:
+            due.append(self._been_here)
+        if len(due) == 2 and self.last_said == due[0].__name__:
+            due.reverse()
+        for say in due:
+            outputs = say(view, now, manager)
+            if outputs:
+                self.last_said = say.__name__
                 self.next_instruction = now + self.instruct_period
-                outputs += list(result.outputs)
-        return outputs
+                return outputs
+        return []
+
+    def _claim(self, view: View, now: float, manager: InstructionManager) -> Output:
+        outputs: Output = []
+        if self.claim_id is not None and self.claim_id in {e.instruction.id for e in manager.active()}:
+            outputs += manager.cancel(self.claim_id, now).outputs  # the old target is no longer mine
+        x, y = (float(v) for v in self.search.centers[self.target])
+        kind = "avoid" if self.rng.random() < self.avoid_probability else "going_to"
+        radius = float(np.clip(self.radius, self.min_radius, self.max_radius))
+        result = manager.add(kind, Shape("circle", x=x, y=y, r=radius), now, view.level, ttl_s=GOING_TO_TTL)
+        if not result.ok:
+            return outputs
+        self.claim_id = result.instruction.id
+        self.announced_target = self.target
+        return outputs + list(result.outputs)
+
+    def _been_here(self, view: View, now: float, manager: InstructionManager) -> Output:
+        cells = self.search.centers[self.cleared_unseen]
+        centre = cells.mean(axis=0)
+        spread = float(np.percentile(np.linalg.norm(cells - centre, axis=1), BEEN_HERE_SPREAD_PERCENTILE))
+        shape = Shape("circle", x=float(centre[0]), y=float(centre[1]), r=float(np.clip(spread, self.min_radius, self.max_radius)))
+        result = manager.add("been_here", shape, now, view.level)
+        if not result.ok:
+            return []
+        self.cleared_unseen[shape.contains(self.search.centers)] = False
+        return list(result.outputs)
 
 
 class ParticipantCore(Core):

@@ -1,0 +1,173 @@
+"""The virtual participant: in-process with the real SimCore (LocalRunner), and as a process over Zenoh."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import common.params  # noqa: F401  (declares [search])
+import services.hmi.params  # noqa: F401  (declares [hmi])
+import services.sim.params  # noqa: F401  (declares [sim])
+from common.bus import Bus
+from common.config import load_config
+from common.keys import Keys
+from common.map_source import search_grid_for
+from common.maps import load_map
+from common.messages import ExplorationMap, HumanCommand, Instruction, InstructionSet, Path as PlannedPath, Truth
+from common.runtime import LocalRunner
+from common.runtime.node import wait_for
+from services.hmi.participant import ParticipantCore
+from services.sim.core import SimCore
+from tests.conftest import bus_overrides
+
+KEYS = Keys()
+DT = 0.05
+# The sweep bound: an agent seeing r metres around it at speed v clears at most 2·r·v m² per second.
+SWEEP_FACTOR = 2.0  # the participant alone reaches 90 % within twice the sweep bound
+SRS = Path(sys.executable).with_name("srs")
+
+
+@pytest.fixture(scope="module")
+def world():
+    grid = load_map("plaza")
+    # Scans are not needed here and cost most of a sim step: one a second is enough.
+    cfg = load_config(None, ["sim.laser_hz=1.0", "sim.physics_hz=40.0"], sections=["search", "hmi", "sim"])
+    return grid, search_grid_for(grid, cfg["search"]), cfg
+
+
+def episode(world, setup: str, origin: str = "A", seed: int = 0):
+    grid, search, cfg = world
+    sim = SimCore(grid, search, cfg["sim"], cfg["search"], KEYS)
+    ok, why = sim.reset(origin=origin, seed=seed, setup=setup, mode="coverage", timeout=3600.0)
+    assert ok, why
+    return sim
+
+
+def participant(world, level: int, seed: int = 0, **hmi) -> ParticipantCore:
+    grid, search, cfg = world
+    return ParticipantCore(grid, search, KEYS, dict(cfg["hmi"], **hmi), level=level, seed=seed,
+                           detection_radius=cfg["search"]["human_detection_radius"])
+
+
+@pytest.mark.parametrize("origin", [
+    "A",
+    "B",
+    pytest.param("C", marks=pytest.mark.xfail(strict=True, reason="measured 2.10x the sweep bound from C: plaza's 3-4 m "
+                                              "passages cap the sweep rate well below 2·r·v (docs/hmi.md)")),
+])
+def test_alone_it_explores_plaza_to_90_percent_within_twice_the_sweep_bound(world, origin):
+    grid, search, cfg = world
+    sim = episode(world, "person_only", origin)
+    area_left = search.area_m2 * (1.0 - sim.progress_at_start)
+    bound = area_left / (2 * cfg["search"]["human_detection_radius"] * cfg["hmi"]["participant_speed"])
+    person = participant(world, level=1)
+    runner = LocalRunner([sim, person])
+    runner.run(until=SWEEP_FACTOR * bound, dt=DT, stop=lambda: sim.progress >= 0.9)
+    assert sim.progress >= 0.9, f"{sim.progress:.3f} explored after {runner.now:.0f} s = {runner.now / bound:.2f}x the bound"
+    assert sim.counters["person_contacts"] == 0 and person.stats()["stuck"] == 0
+
+
+def test_it_never_walks_faster_than_its_speed_and_stays_deterministic(world):
+    def run(seed):
+        sim = episode(world, "collab_l3", "A")
+        runner = LocalRunner([sim, participant(world, level=3, seed=seed)])
+        commands, events = [], []
+        runner.taps.append(lambda k, m, t: commands.append((m.vx, m.vy)) if k == KEYS.human_cmd_vel else None)
+        runner.taps.append(lambda k, m, t: events.append((m.kind, m.op, m.shape.x, m.shape.y)) if k == KEYS.hmi_instruction else None)
+        runner.run(until=20.0, dt=DT)
+        return commands, events
+
+    first, second = run(3), run(3)
+    assert first == second
+    speeds = np.hypot(*np.array(first[0]).T)
+    assert speeds.max() <= 1.0 + 1e-9 and (speeds > 0.9).mean() > 0.8  # it walks, at full speed
+
+
+def test_at_level_1_it_sees_no_path_and_gives_no_instructions(world):
+    sim = episode(world, "collab_l1", "A")
+    person = participant(world, level=1)
+    runner = LocalRunner([sim, person])
+    runner.publish(KEYS.planner_path, PlannedPath(stamp=0.0, points=np.array([[13.0, 16.5], [13.0, 11.0]])))
+    events = []
+    runner.taps.append(lambda k, m, t: events.append(m) if k in (KEYS.hmi_instruction, KEYS.hmi_instructions) else None)
+    runner.run(until=10.0, dt=DT)
+    assert person.last_view.path is None and person.last_view.robot_explored is None and person.last_view.tools == ()
+    assert events == []
+
+
+def test_from_level_2_it_chooses_a_target_away_from_the_robots_path(world):
+    grid, search, _ = world
+
+    def first_target(level, path=None):
+        sim = episode(world, "collab_l2", "A")
+        person = participant(world, level=level, participant_cooperative=1.0)
+        runner = LocalRunner([sim, person])
+        if path is not None:
+            runner.publish(KEYS.planner_path, path)
+        runner.run(until=0.3, dt=DT)
+        return person.behaviour
+
+    blind = first_target(1)
+    # The robot announces it will walk exactly the way the person wanted to go.
+    path = PlannedPath(stamp=0.0, points=blind.route.copy())
+    seeing = first_target(2, path)
+    target = search.centers[seeing.target]
+    assert np.min(np.linalg.norm(path.points - target, axis=1)) > np.min(np.linalg.norm(path.points - search.centers[blind.target], axis=1)) + 2.0
+
+
+def test_at_level_3_it_tells_where_it_goes_and_what_it_cleared_unseen(world):
+    grid, search, _ = world
+    sim = episode(world, "collab_l3", "A")
+    person = participant(world, level=3, seed=1, participant_instruct_period=5.0)
+    runner = LocalRunner([sim, person])
+    # The robot (no planner here, it stands still) believes nothing explored: all the person clears is unseen by it.
+    runner.publish(KEYS.explorer_map, ExplorationMap(stamp=0.0, grid_hash=search.hash,
+                                                     explored=np.zeros(search.n_cells, np.uint8),
+                                                     claimed=np.zeros(search.n_cells, np.uint8)))
+    events: list[Instruction] = []
+    runner.taps.append(lambda k, m, t: events.append(m) if k == KEYS.hmi_instruction else None)
+    runner.run(until=40.0, dt=DT)
+    added = [e for e in events if e.op == "add"]
+    kinds = {e.kind for e in added}
+    assert "been_here" in kinds and kinds & {"going_to", "avoid"}, kinds
+    assert kinds <= {"been_here", "going_to", "avoid"}
+    assert len(added) <= 40.0 / 5.0 + 1  # at most one per period
+    claims = [e for e in added if e.kind != "been_here"]
+    cancelled = {e.id for e in events if e.op == "cancel"}
+    assert {c.id for c in claims[:-1]} <= cancelled  # a new target replaces the old claim
+    latest = runner.latest[KEYS.hmi_instructions]
+    assert isinstance(latest, InstructionSet) and claims[-1].id in {i.id for i in latest.instructions}
+
+
+def test_as_a_process_it_drives_the_avatar_of_the_simulator(tmp_path, router_endpoint, bus_config):
+    procs = []
+    bus = Bus(bus_config, "test", "participant", KEYS)
+    try:
+        for args, name in ((["sim", "--map", "plaza", "--setup", "person_only", "--mode", "coverage"], "sim"),
+                           (["participant", "--level", "1", "--seed", "0", "--map", "plaza"], "participant")):
+            with open(tmp_path / f"{name}.log", "w") as log:
+                procs.append(subprocess.Popen([str(SRS), *args, *bus_overrides(router_endpoint)], stdout=log,
+                                              stderr=subprocess.STDOUT))
+        truths: list[Truth] = []
+        commands: list[HumanCommand] = []
+        bus.subscribe_decoded(KEYS.sim_truth, Truth, lambda k, m: truths.append(m))
+        bus.subscribe_decoded(KEYS.human_cmd_vel, HumanCommand, lambda k, m: commands.append(m))
+        logs = lambda: "\n".join(p.read_text() for p in tmp_path.glob("*.log"))  # noqa: E731
+        assert wait_for(lambda: truths and commands, 20.0), logs()
+        start = truths[-1]
+        time.sleep(3.0)
+        end = truths[-1]
+        walked = np.hypot(end.people[0].x - start.people[0].x, end.people[0].y - start.people[0].y)
+        assert walked > 2.0 and end.progress > start.progress, logs()
+        assert any(np.hypot(c.vx, c.vy) > 0.9 for c in commands)
+    finally:
+        bus.close()
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.wait(timeout=5)
