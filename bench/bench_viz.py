@@ -3,8 +3,8 @@
     .venv/bin/python bench/bench_viz.py            # one JSON object per case
     .venv/bin/python bench/bench_viz.py --seconds 20
 
-Cases: the full cost of one log() per message type with rate limits lifted (what a call costs
-when it does log), then the realistic mix one process would log if it published everything —
+Cases: the full cost (CPU time of the calling thread) of one log() per message type with rate
+limits lifted (what a call costs when it does log), then the realistic mix one process would log if it published everything —
 40 Hz scans (1081 beams), poses and tracks (10 people), 10 Hz truth, 2 Hz S-RRT* tree (5,000
 nodes), 1 Hz exploration map and reward field — paced in real time with the default [viz]
 limits. The mix reports ``fraction``: the share of wall time spent inside VizLogger.log (budget
@@ -85,10 +85,10 @@ def per_message_cost(url: str, grid, sg, repeat: int) -> None:
             # Every message differs (new arrays), so no "unchanged" shortcut; the rate limits are lifted,
             # but a log within 1 ms of the previous one would wait: space them.
             time.sleep(0.0012)
-            t0 = time.perf_counter()
+            t0 = time.thread_time()  # CPU time: a loaded 2-core machine would inflate wall time
             viz.log(key, msg)
-            samples.append(time.perf_counter() - t0)
-        report(f"viz_log_{name}", samples, unit="ms", sizes=sizes)
+            samples.append(time.thread_time() - t0)
+        report(f"viz_log_{name}", samples, unit="ms", sizes=sizes, clock="thread CPU time")
     viz.close()
 
 
