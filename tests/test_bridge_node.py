@@ -130,7 +130,7 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
         def corrected_poses():
             # Until every subscription is routed a round may miss the odometry (the amcl estimate is then
             # held as it is); once all arrive, the pose at the scan stamp is amcl ∘ odometry interpolated.
-            return [p for p in poses[-3:] if abs(p.stamp - (t0 + 0.05)) < 1e-6 and abs(p.x - 4.05) < 1e-6]
+            return [p for p in poses if abs(p.stamp - (t0 + 0.05)) < 1e-6 and abs(p.x - 4.05) < 1e-6]
 
         # Zenoh delivers to subscribers it knows about: repeat until all of the bridge's subscriptions are routed.
         assert wait_for(scans_in, 10.0, interval=0.2), (len(scans), len(odoms), len(poses))
@@ -138,6 +138,7 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
         np.testing.assert_array_equal(scan.ranges, ranges)
         assert scan.mount_x == 0.15 and scan.consistency_error() == ""
         assert odoms and odoms[0].v == 1.0
+        fake.session.put(key_of("/scan", ros2.LASER_SCAN), b"\x00\x01\x00\x00\x07")  # truncated CDR: dropped, logged
         pose = corrected_poses()[-1]
         assert (pose.x, pose.y, pose.theta, pose.frame_id) == pytest.approx((4.05, 2.0, 0.0, "map"), abs=1e-6)
 
@@ -177,6 +178,7 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
         bridge.send_signal(signal.SIGTERM)
         assert bridge.wait(5) == 0, bridge.log.read_text()
         assert wait_for(lambda: fake.commands()[-1][1].v == 0.0, 1.0)
+        assert "bad ROS samples (1 so far): /scan: " in bridge.log.read_text()
     finally:
         bus.close()
         fake.close()

@@ -34,6 +34,7 @@ log = logging.getLogger("srs.bridge")
 
 QUEUE_LIMIT = 2000  # samples waiting for the loop before the oldest are dropped (and counted)
 STATS_EVERY_S = 30.0
+BAD_LOG_INTERVAL_S = 1.0  # a stream of bad samples is logged once a second, with the count
 
 
 class _Queue:
@@ -139,8 +140,8 @@ class BridgeNode:
         period = 1.0 / core.tick_hz
         link_period = 1.0 / core.cfg["router_check_hz"]
         next_tick = next_link = next_stats = time.monotonic()
-        check_silent_at = next_tick + core.cfg["silent_input_hint"]
-        reported_bad = 0
+        check_silent_at: float | None = next_tick + core.cfg["silent_input_hint"]
+        reported_bad, bad_logged_at = 0, -math.inf
         try:
             while not self.stop.is_set():
                 core.stamp_offset = time.time() - time.monotonic()
@@ -158,19 +159,20 @@ class BridgeNode:
                 now = time.monotonic()
                 if self._check_link and now >= next_link:
                     next_link = now + link_period
-                    up = self._router_up()
-                    if not up and core.stats()["link_up"]:
-                        log.warning("lost the Zenoh router: stopping the base")
+                    up, was_up = self._router_up(), core.stats()["link_up"]
+                    if up != was_up:
+                        log.warning("lost the Zenoh router: stopping the base" if was_up else
+                                    "the Zenoh router is back: fresh commands are forwarded again")
                     self._send(core.set_link(up, now))
                 if now >= next_tick:
                     next_tick = next_tick + period if now - next_tick < period else now + period
                     self._send(core.tick(now))
                 bad = sum(v for k, v in core.counts.items() if k.endswith("_bad"))
-                if bad > reported_bad:
+                if bad > reported_bad and now - bad_logged_at >= BAD_LOG_INTERVAL_S:
                     log.warning("bad ROS samples (%d so far): %s", bad, core.last_error)
-                    reported_bad = bad
-                if check_silent_at and now >= check_silent_at:
-                    check_silent_at = 0.0
+                    reported_bad, bad_logged_at = bad, now
+                if check_silent_at is not None and now >= check_silent_at:
+                    check_silent_at = None
                     self._warn_silent_inputs()
                 if now >= next_stats:
                     next_stats = now + STATS_EVERY_S
