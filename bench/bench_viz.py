@@ -34,6 +34,7 @@ from common.viz import VizLogger, free_port, grpc_url, new_recording_id, start_s
 
 BEAMS, PEOPLE, TREE_NODES = 1081, 10, 5000
 FRACTION_BUDGET = 0.05
+WARMUP = 20
 
 
 def make_messages(grid, sg, rng, t: float) -> dict[str, tuple[str, object]]:
@@ -78,8 +79,7 @@ def per_message_cost(url: str, grid, sg, repeat: int) -> None:
     sizes = {"beams": BEAMS, "people": PEOPLE, "tree_nodes": TREE_NODES, "cells": sg.n_cells, "grid": list(sg.shape)}
     viz.log(*make_messages(grid, sg, rng, 0.0)["pose"])  # scans are placed with the latest pose
     for name in MIX_RATES:
-        batches = [make_messages(grid, sg, rng, 0.01 * i)[name] for i in range(repeat)]
-        viz.log(*batches[0])  # warm-up (first-call setup: annotation contexts, transforms)
+        batches = [make_messages(grid, sg, rng, 0.01 * i)[name] for i in range(repeat + WARMUP)]
         samples = []
         for key, msg in batches:
             # Every message differs (new arrays), so no "unchanged" shortcut; the rate limits are lifted,
@@ -88,6 +88,7 @@ def per_message_cost(url: str, grid, sg, repeat: int) -> None:
             t0 = time.thread_time()  # CPU time: a loaded 2-core machine would inflate wall time
             viz.log(key, msg)
             samples.append(time.thread_time() - t0)
+        samples = samples[WARMUP:]  # first calls pay one-time setup (pyarrow, annotation contexts, styles)
         report(f"viz_log_{name}", samples, unit="ms", sizes=sizes, clock="thread CPU time")
     viz.close()
 
@@ -153,7 +154,7 @@ def mix(url: str, grid, sg, seconds: float) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="wall seconds of the realistic mix")
-    parser.add_argument("--repeat", type=int, default=40, help="calls per message type")
+    parser.add_argument("--repeat", type=int, default=150, help="calls per message type")
     args = parser.parse_args()
     grid = load_map("campus")
     sg = search_grid_for(grid, {"cell": 0.5})
