@@ -19,11 +19,13 @@ Websocket protocol (JSON objects with a "type"):
 | cancel | id |
 | estop | latched (bool) |
 | control | op (reset, pause, resume, status), setup, origin, seed, mode, timeout |
+| study | action (begin: participant, age, knowledge; start; answer: efficiency, changed_plans; state) |
 
 The server sends "map" once per connection, "view" frames (`services.hmi.view.to_frame`) at
-view_hz, "result" after each place/cancel/estop (ok, error) and "control" after each control
-request. A tab that closes, or stops sending commands for teleop_timeout while moving, gets a
-zero command published in its name (the simulator's 0.5 s watchdog backs this up).
+view_hz, "result" after each place/cancel/estop (ok, error), "control" after each control
+request and "study" (the session's state, `services.hmi.study`) after each study request. A tab
+that closes, or stops sending commands for teleop_timeout while moving, gets a zero command
+published in its name (the simulator's 0.5 s watchdog backs this up).
 """
 
 from __future__ import annotations
@@ -86,8 +88,6 @@ class HmiServer:
         app.router.add_get("/api/stats", self._api_stats)
         app.router.add_get("/favicon.ico", self._no_icon)
         app.router.add_static("/static/", STATIC, show_index=False)
-        if self.study is not None:
-            self.study.add_routes(app, self)
         return app
 
     async def start(self) -> str:
@@ -226,6 +226,15 @@ class HmiServer:
                 return {"type": "result", "request": "estop", "ok": True, "error": "", "latched": latched}
             if kind == "control":
                 return await self.run_control(control_request(request))
+            if kind == "study":
+                if self.study is None:
+                    return {"type": "result", "request": "study", "ok": False, "error": "study mode is off (srs hmi --study)"}
+                state, control = self.study.handle(request, now)
+                if control is not None:
+                    reply = await asyncio.get_running_loop().run_in_executor(None, self.control, control)
+                    self.study.on_control_reply(reply)
+                    state = self.study.state()
+                return state
         except (KeyError, TypeError, ValueError) as exc:
             self.counters["bad_requests"] += 1
             return {"type": "result", "request": kind, "ok": False, "error": f"bad {kind} request: {exc}"}

@@ -194,6 +194,7 @@ function connect() {
     else if (msg.type === "view") onView(msg);
     else if (msg.type === "result") onResult(msg);
     else if (msg.type === "control") $("control-message").textContent = (msg.ok ? "" : "refused: ") + msg.message;
+    else if (msg.type === "study") onStudy(msg);
   };
 }
 
@@ -204,6 +205,8 @@ function onConfig(c) {
   setup.innerHTML = "";
   for (const s of c.setups) setup.add(new Option(s, s));
   setup.value = "collab_l3";
+  $("study").hidden = !c.study;
+  if (c.study) send({ type: "study", action: "state" });
 }
 
 function onResult(r) {
@@ -294,6 +297,44 @@ window.addEventListener("mouseup", () => {
   send({ type: "place", kind: state.tool, shape: { kind: "circle", x: d.x, y: d.y, r } });
   draw();
 });
+
+// --- study mode: demographics, the counterbalanced episodes, the two 7-point questions -----------------------------
+function onStudy(s) {
+  $("study-message").textContent = s.message || "";
+  $("study-begin").hidden = s.active && !s.done;
+  $("study-progress").hidden = !s.active || s.done || s.awaiting_survey;
+  if (s.active && !s.done)
+    $("study-where").textContent = `${s.participant}: setup ${s.setup_number}/${s.setups} (${s.setup}), ` +
+      `episode ${s.episode_number}/${s.episodes} from ${s.origin}` + (s.running ? " — running" : "");
+  if (s.active && s.done) $("study-message").textContent = "The study is complete. Thank you!";
+  $("study-start").disabled = !!s.running;
+  const survey = $("study-survey");
+  survey.hidden = !(s.active && s.awaiting_survey);
+  if (!survey.hidden && !survey.dataset.setup) {
+    survey.dataset.setup = s.setup;
+    survey.innerHTML = s.questions.map(([key, text]) => `<fieldset data-key="${key}"><legend>${text}</legend>` +
+      [1, 2, 3, 4, 5, 6, 7].map((v) => `<label class="likert"><input type="radio" name="${key}" value="${v}" required>${v}</label>`).join("") +
+      "</fieldset>").join("") + '<button type="submit">Submit</button>';
+  }
+  if (survey.hidden) delete survey.dataset.setup;
+}
+$("study-begin").onsubmit = (e) => {
+  e.preventDefault();
+  send({ type: "study", action: "begin", participant: $("study-participant").value,
+    age: parseInt($("study-age").value, 10), knowledge: parseInt($("study-knowledge").value, 10) });
+};
+$("study-start").onclick = () => send({ type: "study", action: "start" });
+$("study-survey").onsubmit = (e) => {
+  e.preventDefault();
+  const answer = { type: "study", action: "answer" };
+  e.target.querySelectorAll("fieldset").forEach((fs) => {
+    const checked = fs.querySelector("input:checked");
+    answer[fs.dataset.key] = checked ? parseInt(checked.value, 10) : null;
+  });
+  send(answer);
+};
+// Refresh the study panel while an episode runs, so its end shows without a click.
+setInterval(() => { if (state.config.study) send({ type: "study", action: "state" }); }, 1000);
 
 // --- episode control and safety -----------------------------------------------------------------------------------
 $("start").onclick = () => send({ type: "control", op: "reset", setup: $("setup").value, origin: $("origin").value,
