@@ -61,8 +61,8 @@ TRACKER = declare("tracker", [
     Param("merge_time", 0.5, "s", (0.0, 60.0), "... for this long are one person: the younger goes (people keep ~0.5 m apart)"),
     Param("min_track_separation", 0.35, "m", (0.0, 2.0), "a new track is not started this close to an existing one"),
     # --- partner --------------------------------------------------------------------------------------
-    Param("partner_search_radius", 2.0, "m", (0.2, 10.0), "at episode start the partner is the nearest confirmed track within this of the robot"),
-    Param("partner_search_time", 5.0, "s", (0.1, 120.0), "how long after the episode start the partner is looked for"),
+    Param("partner_search_radius", 2.0, "m", (0.2, 10.0), "at episode start the partner is the track within this of the robot the longest (nearness-weighted)"),
+    Param("partner_search_time", 5.0, "s", (0.1, 120.0), "how long after the episode start the partner is chosen by that rule (then the choice stands)"),
     Param("partner_reacquire_time", 15.0, "s", (0.0, 600.0), "how long after losing the partner a new track may be adopted"),
     Param("partner_reacquire_radius", 1.0, "m", (0.1, 10.0), "a new track must appear this close to where the lost partner is predicted"),
     Param("partner_reacquire_speed", 0.5, "m/s", (0.0, 5.0), "the reacquire radius grows at this speed with the time since the loss"),

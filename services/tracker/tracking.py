@@ -249,7 +249,7 @@ class MultiTracker:
 
     def take_over(self, old_id: int, track: Track) -> None:
         """``track`` continues the identity ``old_id`` (the partner re-acquired): any track still holding it goes."""
-        self.tracks = [t for t in self.tracks if t.id != old_id]
+        self.tracks = [t for t in self.tracks if t.id != old_id or t is track]
         track.id = old_id
 
     def confidence(self, track: Track, stamp: float) -> float:
