@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from common.cli import add_config_options, effective_config, setup_logging
+from common.cli import add_config_options, effective_config
 
 
 def _point(text: str, sizes=(2, 3), what="x,y") -> tuple[float, ...]:
