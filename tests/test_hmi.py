@@ -128,7 +128,8 @@ def test_a_grid_mismatch_shows_no_exploration_and_says_why(plaza):
 def test_the_setup_chooses_the_level_unless_fixed():
     assert level_for("collab_l1", 3) == 1
     assert level_for("collab_l2", 1) == 2
-    assert level_for("person_only", 2) == 2
+    assert level_for("person_only", 3) == 1  # alone: no robot to see or instruct
+    assert level_for("robot_only", 2) == 2
     assert level_for("collab_l1", 3, follow_setup=False) == 3
     with pytest.raises(ValueError):
         level_for(None, 4)
@@ -335,3 +336,13 @@ def test_level_3_socket_places_cancels_stops_and_zeroes_on_close(plaza):
     assert [m.latched for k, m in published if k == KEYS.planner_estop] == [True]
     views = [f for f in frames if f["type"] == "view"]
     assert views[-1]["tools"] == list(INSTRUCTION_KINDS) and "path" in views[-1] and "robot_explored" in views[-1]
+
+
+def test_the_episode_clock_runs_between_state_messages_and_stops_when_paused(plaza):
+    _, search, _ = plaza
+    running = EpisodeState(stamp=10.0, episode_id="ep1", phase="running", elapsed=5.0, timeout=6.0)
+    frame = to_frame(build_view(level=1, search=search, truth=truth_for(search), episode=running, now=10.5))
+    assert frame["episode"]["elapsed"] == pytest.approx(5.5)
+    assert to_frame(build_view(level=1, search=search, truth=None, episode=running, now=20.0))["episode"]["elapsed"] == 6.0
+    paused = EpisodeState(stamp=10.0, episode_id="ep1", phase="paused", elapsed=5.0)
+    assert to_frame(build_view(level=1, search=search, truth=None, episode=paused, now=20.0))["episode"]["elapsed"] == 5.0

@@ -44,9 +44,10 @@ from common.messages import (
 )
 
 LEVELS = (1, 2, 3)
-# The level each collaborative setup means (the paper's L1-L3); the other setups have no partner
-# interface, so the configured level applies.
+# The level each collaborative setup means (the paper's L1-L3). A person alone has no robot to
+# see or instruct: level 1. Robot only has nobody at the screen: the configured level applies.
 SETUP_LEVELS = {"collab_l1": 1, "collab_l2": 2, "collab_l3": 3}
+ALONE_LEVEL = {"person_only": 1}
 # Level from which each layer is shown.
 ROBOT_BELIEF_LEVEL = 2
 ROBOT_PATH_LEVEL = 2
@@ -59,6 +60,8 @@ def level_for(setup: str | None, configured: int, follow_setup: bool = True) -> 
         raise ValueError(f"communication level {configured!r}: expected one of {LEVELS}")
     if follow_setup and setup in SETUP_LEVELS:
         return SETUP_LEVELS[setup]
+    if follow_setup and setup in ALONE_LEVEL:
+        return ALONE_LEVEL[setup]
     return configured
 
 
@@ -165,6 +168,13 @@ def _shape_json(shape) -> dict:
     return {"kind": "polygon", "points": np.asarray(shape.points, dtype=float).tolist()}
 
 
+def _elapsed(episode: EpisodeState, now: float) -> float:
+    """Episode time now: the state is published about once a second, so a running clock is carried forward."""
+    if episode.phase != "running":
+        return float(episode.elapsed)
+    return float(min(max(episode.elapsed, episode.elapsed + now - episode.stamp), episode.timeout))
+
+
 def to_frame(view: View) -> dict:
     """The JSON-ready frame the page draws; keys of hidden layers are absent, not empty."""
     frame: dict = {"type": "view", "stamp": view.stamp, "level": view.level, "progress": view.progress,
@@ -179,7 +189,7 @@ def to_frame(view: View) -> dict:
         e = view.episode
         frame["episode"] = {"id": e.episode_id, "phase": e.phase, "mode": e.mode, "setup": e.setup, "origin": e.origin,
                             "found": e.found, "found_by": e.found_by, "found_time": _finite(e.found_time),
-                            "elapsed": e.elapsed, "timeout": e.timeout, "world": e.world, "seed": e.seed}
+                            "elapsed": _elapsed(e, view.stamp), "timeout": e.timeout, "world": e.world, "seed": e.seed}
     if view.robot_explored is not None:
         frame["robot_explored"] = pack_bits(view.robot_explored)
         frame["robot_progress"] = view.robot_progress
