@@ -9,6 +9,7 @@ import pytest
 
 import common.params  # noqa: F401  (declares [search])
 import services.sim.params  # noqa: F401  (declares [sim])
+from common import codec
 from common.config import load_config
 from common.keys import Keys
 from common.map_source import search_grid_for
@@ -293,7 +294,9 @@ def test_control_refuses_bad_requests_with_a_reason():
     assert core.t == t  # paused: time stands still
     reply = ask(op="step", steps=5)
     assert reply.ok and core.t == pytest.approx(t + 5 * core.dt) and reply.state.phase == "paused"
-    assert ask(op="resume").ok and ask(op="speed", speed=0.0).ok and core.clock_message().speed == math.inf
+    assert ask(op="resume").ok and ask(op="speed", speed=0.0).ok
+    clock = core.clock_message()
+    assert clock.speed == 0.0 and not clock.paused  # lockstep: no extrapolation between Clock messages
     reply = ask(op="status")
     assert reply.ok and reply.state.episode_id == episode and reply.state.world == "plaza"
     assert runner.query(KEYS.map).name == "plaza"
@@ -322,3 +325,5 @@ def test_person_only_publishes_nothing_robot_related():
     out = dict(core.advance(40))
     assert KEYS.robot_scan not in out and KEYS.robot_pose not in out and KEYS.robot_odom not in out
     assert out[KEYS.sim_truth].robot is None
+    for key, msg in out.items():  # everything survives the wire codec
+        assert codec.decode(codec.encode(msg), type(msg)) is not None, key

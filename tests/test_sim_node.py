@@ -45,6 +45,7 @@ def test_node_publishes_scans_in_real_time_and_serves_map_and_control(sim_proces
             stamps.append((time.monotonic(), scan.stamp))
 
     bus.subscribe_decoded(KEYS.robot_scan, LaserScan, on_scan)
+    bus.subscribe_decoded(KEYS.sim_clock, Clock, lambda key, clock: None)  # decode errors land in bus.bad
     try:
         assert wait_for(lambda: len(stamps) > 5 or sim_process.poll() is not None, timeout=30.0)
         assert sim_process.poll() is None, sim_process.communicate()[1]
@@ -77,15 +78,21 @@ def test_node_publishes_scans_in_real_time_and_serves_map_and_control(sim_proces
         assert reply[0].ok and reply[0].state.phase == "running"
         assert math.isfinite(reply[0].state.elapsed)
 
-        reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="speed", speed=0.0))
-        assert reply[0].ok
-        with lock:
-            stamps.clear()
-        time.sleep(1.0)
-        with lock:
-            window = list(stamps)
-        lockstep_rate = (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
-        assert lockstep_rate > 2.0  # lockstep runs faster than real time
+        def sim_rate_at(speed: float) -> float:
+            assert bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="speed", speed=speed))[0].ok
+            time.sleep(0.2)
+            with lock:
+                stamps.clear()
+            time.sleep(1.0)
+            with lock:
+                window = list(stamps)
+            return (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
+
+        assert sim_rate_at(3.0) == pytest.approx(3.0, rel=0.15)
+        assert sim_rate_at(0.0) > 4.0  # lockstep runs as fast as it can
+        clocks = bus.get(KEYS.sim_clock, Clock)
+        assert clocks and clocks[0].speed == 0.0 and not clocks[0].paused
+        assert bus.bad.total == 0  # every message the simulator sent decoded
     finally:
         bus.close()
     assert sim_process.poll() is None  # still running after everything above

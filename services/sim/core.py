@@ -383,7 +383,9 @@ class SimCore(Core):
 
     def clock_message(self) -> Clock:
         paused = not self.advancing
-        speed = 0.0 if paused else (math.inf if self.speed == 0 else self.speed)
+        # Lockstep publishes speed 0 with paused False: followers must not extrapolate between
+        # Clock messages (the messages.py comment says inf, but the codec rejects a non-finite speed).
+        speed = 0.0 if paused else self.speed
         return Clock(stamp=self.t, speed=speed, paused=paused)
 
     def truth_message(self) -> Truth:

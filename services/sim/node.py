@@ -36,6 +36,9 @@ log = logging.getLogger("srs.sim")
 MAX_LAG = 0.25  # s of wall time behind schedule before the schedule is re-anchored
 HEARTBEAT_PERIOD = 1.0  # s of wall time between Clock/EpisodeState republications while time stands still
 IDLE_WAIT = 0.05  # s: loop period while time stands still
+# Physics steps per loop turn at most: commands and queries are drained at least every ~10 steps
+# (a few ms), however high the speed factor.
+MAX_STEPS_PER_TURN = 10
 
 
 def build_core(cfg: dict, map_spec: str | None = None) -> SimCore:
@@ -117,7 +120,7 @@ class SimNode(NodeRunner):
                 anchor_wall, anchor_sim = now, sim.t
                 due = 1
             if due > 0:
-                self.publish(sim.advance(due))
+                self.publish(sim.advance(min(due, MAX_STEPS_PER_TURN)))
             else:
                 self.publish(sim.flush())  # e.g. what a control request queued
             next_wall = anchor_wall + (sim.t + sim.dt - anchor_sim) / sim.speed
