@@ -151,6 +151,9 @@ SOURCE_COLORS: dict[tuple[str, str], tuple[int, int, int, int]] = {
     ("repulsive", "consumable"): (200, 60, 120, 255),
     ("repulsive", "final"): (150, 20, 20, 255),
 }
+# Source models defined over the whole map: their shape is the map's outline, which says nothing
+# (the search reward is drawn as world/reward, obstacle proximity is the map itself).
+MAP_WIDE_MODELS = ("grid_field", "obstacle_proximity")
 ROBOT_COLOR = (40, 110, 255, 255)
 LASER_COLOR = (255, 60, 60, 255)
 TRACK_COLOR = (0, 190, 220, 255)
@@ -170,7 +173,7 @@ TRANSPARENT = (0, 0, 0, 0)
 # A perceptually ordered heat ramp (dark purple -> red -> yellow) for the reward.
 _HEAT_ANCHORS = np.array([[40, 10, 90], [140, 30, 110], [220, 60, 60], [250, 150, 30], [250, 240, 120]], dtype=np.float64)
 HEAT_LEVELS = 64  # reward classes 1..64; finer steps are invisible on a heat map
-HEAT_ALPHA = 160
+HEAT_ALPHA = 110  # the map's walls and the belief layers stay readable through it
 
 
 def _bit_classes(bits) -> list[tuple[int, str, tuple]]:
@@ -686,8 +689,7 @@ def _shapes_digest(items) -> int:
 
 @handles("SourceSet")
 def _log_sources(viz: VizLogger, key: str, msg, stamp: float) -> None:
-    # Grid fields (the search reward) cover the map and are drawn as world/reward instead.
-    drawn = [s for s in msg.sources if s.model != "grid_field" and (s.shape.kind == "polygon" or s.shape.r > 0)]
+    drawn = [s for s in msg.sources if s.model not in MAP_WIDE_MODELS and (s.shape.kind == "polygon" or s.shape.r > 0)]
     outlines = [shape_outline(s.shape) for s in drawn]
     strips = [map_to_view(o) for o in outlines]
     colors = rgba32([SOURCE_COLORS.get((s.sign, s.nature), (200, 200, 200, 255)) for s in drawn])
