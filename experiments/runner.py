@@ -178,6 +178,23 @@ def object_cell(first_seen_time: np.ndarray, seed: int) -> int:
     return int(np.random.default_rng([seed, 0]).choice(hidden))
 
 
+@dataclass
+class EpisodeTruth:
+    """What the evaluator takes from the simulator at the end of an episode."""
+
+    first_seen_time: np.ndarray  # per search cell, seconds from the start (+inf: never seen)
+    first_seen_by: np.ndarray  # per search cell, ROBOT_BIT | PERSON_BIT of the agents that saw it first
+    collisions: int = 0
+    person_contacts: int = 0
+    min_robot_person_distance: float = math.inf
+
+    @classmethod
+    def of(cls, sim) -> "EpisodeTruth":
+        return cls(sim.first_seen_time.copy(), sim.first_seen_by.copy(),
+                   int(sim.robot.collisions) if sim.robot is not None else 0,
+                   int(sim.counters.get("person_contacts", 0)), float(sim.min_robot_person_distance))
+
+
 class SeriesRecorder:
     """Samples the simulator's truth at a fixed rate; contributions and progress are filled in exactly at the end."""
 
@@ -192,16 +209,24 @@ class SeriesRecorder:
         return elapsed >= self.next_t - 1e-9
 
     def sample(self, elapsed: float, sim, active_instructions: int) -> None:
+        """Sample an in-process `SimCore`."""
         n = max(1, sim.search.n_cells)
+        robot = sim.robot.pose if sim.robot is not None else None
+        person = None
+        if sim.people is not None and sim.people.has_partner:
+            person = (float(sim.people.pos[0, 0]), float(sim.people.pos[0, 1]), float(sim.people.heading[0]))
+        self.append(elapsed, np.count_nonzero(sim.explored & ROBOT_BIT) / n, np.count_nonzero(sim.explored & PERSON_BIT) / n,
+                    robot, person, active_instructions)
+
+    def append(self, elapsed: float, robot_explored: float, person_explored: float, robot_pose, person_pose,
+               active_instructions: int) -> None:
+        """One sample: each agent's own explored fraction, poses (x, y, theta) or None when absent."""
         r = self.rows
         r["t"].append(elapsed)
-        r["robot_explored"].append(np.count_nonzero(sim.explored & ROBOT_BIT) / n)
-        r["person_explored"].append(np.count_nonzero(sim.explored & PERSON_BIT) / n)
-        r["robot"].append(sim.robot.pose if sim.robot is not None else (math.nan,) * 3)
-        if sim.people is not None and sim.people.has_partner:
-            r["person"].append((float(sim.people.pos[0, 0]), float(sim.people.pos[0, 1]), float(sim.people.heading[0])))
-        else:
-            r["person"].append((math.nan,) * 3)
+        r["robot_explored"].append(robot_explored)
+        r["person_explored"].append(person_explored)
+        r["robot"].append(tuple(robot_pose) if robot_pose is not None else (math.nan,) * 3)
+        r["person"].append(tuple(person_pose) if person_pose is not None else (math.nan,) * 3)
         r["instructions_active"].append(active_instructions)
         r["instructions"].append(";".join(self.pending_instructions))
         self.pending_instructions = []
@@ -264,17 +289,17 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
             recorder.sample(sim.elapsed, sim, active_instructions())
     wall = time.perf_counter() - started
     series = recorder.arrays()
-    row = summarise(spec, cfg, sim, series, search, instructions, wall)
+    row = summarise(spec, cfg, EpisodeTruth.of(sim), series, search, instructions, wall)
     stats = {name: core.stats() for name, core in cores.items()}
     return row, series, {"instructions": instructions, "stats": stats}
 
 
-def summarise(spec: EpisodeSpec, cfg: dict, sim, series: dict[str, np.ndarray], search, instructions: list,
+def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeTruth, series: dict[str, np.ndarray], search, instructions: list,
               wall: float, live: bool = False) -> dict[str, Any]:
-    """The result row from the simulator's per-cell first-seen times and the sampled series (adds exact curves to series)."""
+    """The result row from the per-cell first-seen times and the sampled series (adds the exact curves to series)."""
     exp = cfg["experiment"]
     setup = SETUPS[spec.setup]
-    first, by = sim.first_seen_time, sim.first_seen_by
+    first, by = truth.first_seen_time, truth.first_seen_by
     t = series["t"]
     duration = float(t[-1]) if t.size else 0.0
     series["progress"] = metrics.progress_at(first, t)
@@ -312,9 +337,8 @@ def summarise(spec: EpisodeSpec, cfg: dict, sim, series: dict[str, np.ndarray], 
         "time_to_50": metrics.time_to(t, series["progress"], 0.5), "time_to_90": metrics.time_to(t, series["progress"], 0.9),
         "object_cell": cell, "found_time": found_time, "found_by": found_by,
         "robot_contribution": float(np.mean((by & ROBOT_BIT) != 0)), "person_contribution": float(np.mean((by & PERSON_BIT) != 0)),
-        "collisions": int(sim.robot.collisions) if sim.robot is not None else 0,
-        "person_contacts": int(sim.counters.get("person_contacts", 0)),
-        "min_robot_person_distance": float(sim.min_robot_person_distance) if has_robot and has_person else math.nan,
+        "collisions": truth.collisions, "person_contacts": truth.person_contacts,
+        "min_robot_person_distance": truth.min_robot_person_distance if has_robot and has_person else math.nan,
         **flu, "robot_speed": rs, "robot_speed_moving": rsm, "person_speed": ps, "person_speed_moving": psm,
         "instructions_given": sum(1 for i in instructions if i["op"] == "add"),
         "wall_s": wall, "real_time_factor": duration / wall if wall > 0 else math.nan, "live": live,
@@ -509,6 +533,11 @@ def run_plan(plan: ExperimentPlan, cfg: dict, out: Path, jobs: int = 0, base_con
              base_overrides: list[str] | None = None, live: bool = False,
              progress_stream=None) -> dict[str, Any]:
     """Run every episode of the plan not yet in ``out``; returns {"ran", "skipped", "wall_s", "failed"}."""
+    if live:
+        from experiments.live import check_live
+
+        for name in plan.setups:
+            check_live(name)
     out.mkdir(parents=True, exist_ok=True)
     write_manifest(out, cfg, plan, live, {})
     # Seed-major order: an interrupted or partial run has every setup × origin at least once first.

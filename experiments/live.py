@@ -1,0 +1,222 @@
+"""`srs experiment --live`: the same episodes through the real services over Zenoh.
+
+For each episode the launcher (`deploy.launch.Launcher`) hosts a router and starts the setup's
+services as processes — sim (idle until reset), tracker, explorer, planner, and the virtual
+participant at the setup's level — with the run's overrides plus the episode's seeds. The
+episode is started with a reset on the simulator's control queryable (coverage mode) and
+recorded from the bus: the Truth stream (``[sim] truth_hz``, 10 Hz by default) gives the poses,
+each agent's explored bits and, by difference between consecutive messages, every cell's
+first-seen time (to one Truth period) and who saw it; the instructions come from
+``keys.hmi_instruction``. The episode ends when the EpisodeState says finished; then the
+services are stopped and the same result row and series as in process are written::
+
+    run_live_episodes([EpisodeSpec("plaza", "collab_l3", "A", 0, 60.0)], cfg, Path("results/live"))
+
+Baselines (no service exists for them) and the no-inference ablation (it changes the explorer's
+wiring, not its config) run in process only; asking for them live is refused.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.runner import (PERSON_BIT, REPO, ROBOT_BIT, SETUPS, EpisodeSpec, EpisodeTruth, SeriesRecorder,
+                                episode_config, summarise, write_episode)
+
+log = logging.getLogger("srs.experiment")
+
+STATE_POLL = 0.05  # s of wall time between checks of the episode's phase
+RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
+
+
+def check_live(setup_name: str) -> None:
+    """Raise ValueError for a setup that has no service form."""
+    setup = SETUPS[setup_name]
+    if setup.robot not in (None, "srrt") or not setup.partner_inference:
+        raise ValueError(f"setup {setup_name!r} runs in process only (no service implements it): drop --live")
+
+
+def live_plan(spec: EpisodeSpec, endpoint: str):
+    """The episode's launch plan: one host, the setup's services, each its own process."""
+    from deploy.launch import HostSpec, LaunchPlan, ServiceSpec
+
+    check_live(spec.setup)
+    setup = SETUPS[spec.setup]
+
+    def srs(*argv: str) -> list[str]:
+        return [sys.executable, "-m", "common.cli", *argv]
+
+    services = [ServiceSpec("sim", "local", srs("sim", "--no-autostart"), True)]
+    if setup.robot is not None:
+        services += [ServiceSpec(name, "local", srs(name), True) for name in ("tracker", "explorer", "planner")]
+    if setup.level is not None:
+        services.append(ServiceSpec("participant", "local",
+                                    srs("participant", "--level", str(setup.level), "--seed", str(spec.seed)), True))
+    return LaunchPlan(f"experiment-{spec.episode_id}", {"local": HostSpec("local", [endpoint])}, services,
+                      REPO / "experiments" / "live.py")
+
+
+class BusRecorder:
+    """Turns the Truth stream of one episode into first-seen times, the 10 Hz series and the instructions."""
+
+    def __init__(self, search, record_hz: float):
+        self.search = search
+        self.lock = threading.Lock()
+        self.episode_id = ""
+        self.t_start = math.nan
+        self.first_seen_time = np.full(search.n_cells, np.inf)
+        self.first_seen_by = np.zeros(search.n_cells, dtype=np.uint8)
+        self.seen = np.zeros(search.n_cells, dtype=bool)
+        self.recorder = SeriesRecorder(1.0 / record_hz)
+        self.instructions: list[dict[str, Any]] = []
+        self.active_instructions: dict[str, bool] = {}
+        self.last_truth = None
+        self.state = None
+        self.end_stamp = math.inf  # the sim time the episode finished (the world stays live after it)
+        self.bad_truths = 0
+
+    def on_state(self, key: str, msg) -> None:
+        with self.lock:
+            self.state = msg
+            if msg.episode_id == self.episode_id and msg.phase == "finished":
+                self.end_stamp = min(self.end_stamp, self.t_start + msg.elapsed)
+
+    def on_instruction(self, key: str, msg) -> None:
+        with self.lock:
+            if not math.isfinite(self.t_start):
+                return
+            self.recorder.pending_instructions.append(f"{msg.kind}:{msg.op}")
+            if msg.op == "add":
+                self.active_instructions[msg.id] = True
+            else:
+                self.active_instructions.pop(msg.id, None)
+            s = msg.shape
+            self.instructions.append({"t": msg.stamp - self.t_start, "id": msg.id, "kind": msg.kind, "op": msg.op,
+                                      "shape": s.kind, "x": s.x, "y": s.y, "r": s.r, "ttl_s": msg.ttl_s})
+
+    def on_truth(self, key: str, msg) -> None:
+        with self.lock:
+            if not math.isfinite(self.t_start) or not self.t_start - 1e-9 <= msg.stamp <= self.end_stamp + 1e-9:
+                return
+            if msg.grid_hash != self.search.hash or msg.explored.shape != (self.search.n_cells,):
+                self.bad_truths += 1
+                return
+            elapsed = max(0.0, msg.stamp - self.t_start)
+            explored = msg.explored
+            new = (explored != 0) & ~self.seen
+            self.first_seen_time[new] = elapsed
+            self.first_seen_by[new] = explored[new] & (ROBOT_BIT | PERSON_BIT)
+            self.seen |= new
+            self.last_truth = msg
+            if self.recorder.due(elapsed):
+                n = max(1, self.search.n_cells)
+                robot = (msg.robot.x, msg.robot.y, msg.robot.theta) if msg.robot is not None else None
+                partner = next(((p.x, p.y, p.theta) for p in msg.people if p.is_partner), None)
+                self.recorder.append(elapsed, np.count_nonzero(explored & ROBOT_BIT) / n,
+                                     np.count_nonzero(explored & PERSON_BIT) / n, robot, partner,
+                                     len(self.active_instructions))
+
+    def truth(self) -> EpisodeTruth:
+        last = self.last_truth
+        return EpisodeTruth(self.first_seen_time.copy(), self.first_seen_by.copy(),
+                            int(last.collisions) if last is not None else 0, 0,
+                            float(last.min_robot_person_distance) if last is not None else math.inf)
+
+
+def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, base_overrides: list[str]
+                     ) -> tuple[dict, dict, dict]:
+    from common.bus import Bus, BusConfig, free_tcp_port
+    from common.keys import Keys
+    from common.map_source import search_grid_for
+    from common.maps import load_map
+    from common.messages import ControlReply, ControlRequest, EpisodeState, Instruction, Truth
+    from deploy.launch import Launcher
+
+    cfg = episode_config(base_config, base_overrides, spec)
+    exp = cfg["experiment"]
+    setup = SETUPS[spec.setup]
+    grid = load_map(spec.world)
+    search = search_grid_for(grid, cfg["search"])
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    # [experiment] is the runner's own section: the services neither need nor (before it is registered) know it.
+    service_overrides = [o for o in base_overrides if not o.strip().startswith("experiment.")]
+    overrides = [*service_overrides, *setup.overrides, "explorer.persist=false", f"planner.seed={spec.seed}",
+                 f"sim.world={spec.world}", f"sim.speed={exp['live_speed']}"]
+    launcher = Launcher(live_plan(spec, endpoint), overrides=overrides, out=sys.stderr)
+    keys = Keys()
+    wanted = {s.name for s in launcher.plan.services}
+    launcher.start()
+    bus = None
+    try:
+        bus = Bus(BusConfig(connect=[endpoint]), "experiment", "live", keys)
+        deadline = time.monotonic() + exp["live_startup_timeout"]
+        prefix = keys.alive_all[:-2]
+        while True:
+            launcher.supervise_once()
+            alive = {k[len(prefix):].split("/", 1)[0] for k in bus.alive(timeout=0.5)}
+            if wanted <= alive:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"services not up after {exp['live_startup_timeout']:.0f} s: "
+                                   f"{', '.join(sorted(wanted - alive))}")
+            time.sleep(0.2)
+        rec = BusRecorder(search, exp["record_hz"])
+        bus.subscribe_decoded(keys.episode_state, EpisodeState, rec.on_state)
+        bus.subscribe_decoded(keys.sim_truth, Truth, rec.on_truth)
+        bus.subscribe_decoded(keys.hmi_instruction, Instruction, rec.on_instruction)
+        request = ControlRequest(op="reset", origin=spec.origin, seed=spec.seed, setup=setup.sim_setup, mode="coverage",
+                                 timeout=spec.timeout)
+        replies = bus.get(keys.sim_control, ControlReply, request=request, timeout=RESET_TIMEOUT)
+        if not replies or not replies[0].ok:
+            raise RuntimeError(f"the simulator refused the reset: {replies[0].message if replies else 'no answer'}")
+        with rec.lock:
+            rec.episode_id = replies[0].state.episode_id
+            rec.t_start = replies[0].state.stamp - replies[0].state.elapsed
+        started = time.perf_counter()
+        # Wall-time guard: the sim runs at live_speed, so the episode needs timeout / speed plus slack.
+        limit = spec.timeout / exp["live_speed"] * 3 + 30.0
+        while True:
+            launcher.supervise_once()
+            state = rec.state
+            if state is not None and state.episode_id == rec.episode_id and state.phase == "finished":
+                time.sleep(2.0 / cfg["sim"]["truth_hz"])  # the last Truth of the episode
+                break
+            if time.perf_counter() - started > limit:
+                raise RuntimeError(f"episode {spec.episode_id} not finished after {limit:.0f} s of wall time")
+            time.sleep(STATE_POLL)
+        wall = time.perf_counter() - started
+        with rec.lock:
+            series = rec.recorder.arrays()
+            truth = rec.truth()
+            instructions = list(rec.instructions)
+        row = summarise(spec, cfg, truth, series, search, instructions, wall, live=True)
+        return row, series, {"instructions": instructions, "stats": {"bad_truths": rec.bad_truths}}
+    finally:
+        if bus is not None:
+            bus.close()
+        launcher.shutdown()
+        _close_pipes(launcher)
+
+
+def _close_pipes(launcher) -> None:
+    """Close the services' output pipes once their readers drained them (Launcher.shutdown leaves them open)."""
+    for p in launcher.procs:
+        if p.proc is not None and p.proc.stdout is not None:
+            if p._reader is not None:
+                p._reader.join(timeout=2.0)
+            p.proc.stdout.close()
+
+
+def run_live_episodes(specs: list[EpisodeSpec], cfg: dict, out: Path, base_config: str | None = None,
+                      base_overrides: list[str] | None = None) -> None:
+    for spec in specs:
+        row, series, extras = run_live_episode(spec, cfg, base_config, list(base_overrides or []))
+        write_episode(out, spec, row, series, extras)
