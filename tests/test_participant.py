@@ -57,7 +57,7 @@ def participant(world, level: int, seed: int = 0, **hmi) -> ParticipantCore:
 @pytest.mark.parametrize("origin", [
     "A",
     "B",
-    pytest.param("C", marks=pytest.mark.xfail(strict=True, reason="measured 2.10x the sweep bound from C: plaza's 3-4 m "
+    pytest.param("C", marks=pytest.mark.xfail(strict=True, reason="measured 2.11x the sweep bound from C: plaza's 3-4 m "
                                               "passages cap the sweep rate well below 2·r·v (docs/hmi.md)")),
 ])
 def test_alone_it_explores_plaza_to_90_percent_within_twice_the_sweep_bound(world, origin):
