@@ -171,7 +171,10 @@ def test_pass_through_is_consumed_once_the_robot_enters_it_and_avoid_can_be_canc
     rig.instruct("avoid", 20.0, 1.5, 1.0, "a1")
     rig.run(0.5)
     assert rig.states("p1") == ["accepted"] and rig.states("a1") == ["accepted"]
-    rig.pose = (9.0, 1.0, 0.0)
+    rig.pose = (7.0, 1.5, 0.0)
+    rig.run(0.2)
+    assert rig.states("p1") == ["accepted"]
+    rig.pose = (11.0, 1.5, 0.0)  # outside again, but drove through the place since the last tick
     rig.run(0.2)
     assert rig.states("p1") == ["accepted", "completed"]
     rig.runner.publish(KEYS.hmi_instruction, Instruction("a1", "h1", "avoid", "cancel", Shape("circle", x=20, y=1.5, r=1)))

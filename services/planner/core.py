@@ -48,6 +48,8 @@ CONSUMER = "planner"
 # Replanning early (the robot is about to reach its target) at most this often [s]: bounds the
 # planning load when every new end is close.
 EARLY_REPLAN_MIN_INTERVAL = 0.25
+# The driven trajectory between two ticks is checked against pass-through places this finely [m].
+TRAJECTORY_STEP = 0.05
 MIN_POLYGON_POINTS = 3
 
 
@@ -101,6 +103,7 @@ class PlannerCore(Core):
         self.planned_version = -1
         self.plans = 0
         self.last_cmd_time = -math.inf
+        self._last_xy: np.ndarray | None = None
         self.last_status = "starting"
         self.counters: Counter = Counter()
 
@@ -275,6 +278,12 @@ class PlannerCore(Core):
             out += self._drop(iid, "cancelled", now)
         return out
 
+    def _driven_since_last_tick(self, here: np.ndarray) -> np.ndarray:
+        """Points along the straight drive from the previous tick's pose (a small place is not skipped)."""
+        last = self._last_xy if self._last_xy is not None else here
+        steps = max(1, int(np.ceil(np.linalg.norm(here - last) / TRAJECTORY_STEP)))
+        return last + (here - last) * np.linspace(0.0, 1.0, steps + 1)[:, None]
+
     def _instruction_upkeep(self, now: float) -> Output:
         out: Output = []
         for iid, owned in list(self.owned.items()):
@@ -284,8 +293,9 @@ class PlannerCore(Core):
                 continue
             if self.pose is None:
                 continue
-            inside = bool(instr.shape.contains(np.array([self.pose.x, self.pose.y])))
-            if instr.kind == "pass_through" and inside:
+            here = np.array([self.pose.x, self.pose.y])
+            inside = bool(instr.shape.contains(here))
+            if instr.kind == "pass_through" and (inside or bool(instr.shape.contains(self._driven_since_last_tick(here)).any())):
                 out += self._drop(iid, "completed", now, "the robot passed through")
             elif instr.kind == "go_to":
                 if not inside:
@@ -294,6 +304,8 @@ class PlannerCore(Core):
                     owned.inside_since = now
                 elif now - owned.inside_since >= self.p["go_to_dwell"]:
                     out += self._drop(iid, "completed", now, "the robot reached the place")
+        if self.pose is not None:
+            self._last_xy = np.array([self.pose.x, self.pose.y])
         return out
 
     # ----- planning and control -------------------------------------------------------------------
