@@ -380,3 +380,48 @@ def test_srs_plan_follows_the_reward_in_fields_npz(tmp_path):
 def test_srs_plan_rejects_a_start_inside_an_obstacle():
     proc = run_srs("plan", "plaza", "--start", "5,5", "--goal", "21,16")
     assert proc.returncode == 2 and "not in free space" in proc.stderr
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), count=st.integers(1, 300), bin_size=st.floats(0.3, 6.0))
+def test_binned_nearest_and_neighbours_match_a_brute_force_search(seed, count, bin_size):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform([0.0, 0.0], [20.0, 12.0], size=(count, 2))
+    labels = rng.integers(0, 2, size=count)
+    nbx, nby = math.ceil(20.0 / bin_size), math.ceil(12.0 / bin_size)
+    bin_head = np.full((2, nby, nbx), -1, dtype=np.int64)
+    node_next = np.full(count, -1, dtype=np.int64)
+    for i in range(count):
+        kernels.bin_insert(bin_head, node_next, labels[i], i, xy[i, 0], xy[i, 1], 0.0, 0.0, bin_size)
+    for qx, qy in rng.uniform([-2.0, -2.0], [22.0, 14.0], size=(10, 2)):
+        d2 = ((xy - (qx, qy)) ** 2).sum(axis=1)
+        for lab in (0, 1):
+            best, best_d2 = kernels.nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, 0.0, 0.0, bin_size)
+            mine = d2[labels == lab]
+            if mine.size == 0:
+                assert best == -1
+            else:
+                assert best_d2 == pytest.approx(mine.min()) and labels[best] == lab
+    kernels.bin_splice(bin_head, node_next, 1, 0)
+    listed = []
+    for head in bin_head[0].ravel():
+        while head >= 0:
+            listed.append(int(head))
+            head = node_next[head]
+    assert sorted(listed) == list(range(count)) and np.all(bin_head[1] == -1)
+
+
+def test_segment_check_agrees_with_dense_sampling_of_the_clearance():
+    grid = load_map("plaza")
+    clear = grid.clearance.astype(np.float32)
+    rng = np.random.default_rng(11)
+    limit = 0.55
+    disagreements = 0
+    for a, b in rng.uniform([0.0, 0.0], [30.0, 24.0], size=(400, 2, 2)):
+        fast = kernels.segment_free(clear, 0.0, 0.0, grid.resolution, *a, *b, limit)
+        dense = bool(grid.clearance_at(densified(np.array([a, b]), step=0.01)).min() >= limit)
+        if fast and not dense:
+            # Sphere tracing may step over a sliver of pixels below the limit, never deeper than a pixel.
+            assert grid.clearance_at(densified(np.array([a, b]), step=0.01)).min() >= limit - grid.resolution
+        disagreements += fast != dense
+    assert disagreements <= 8  # of 400: only grazing segments
