@@ -184,6 +184,19 @@ def test_held_keys_move_the_avatar_and_releasing_them_stops_it(system):
     page.close()
 
 
+def test_losing_focus_stops_the_avatar_while_a_key_is_still_held(system):
+    listener = system["listener"]
+    page = _open(system, 3)
+    _hold(page, "KeyW", 0.5)  # north, up the passage
+    blurred_at = time.monotonic()
+    page.evaluate("window.dispatchEvent(new Event('blur'))")
+    assert wait_for(lambda: any(c.vx == 0 and c.vy == 0 for c in listener.messages(KEYS.human_cmd_vel, blurred_at)), 1.0)
+    time.sleep(0.3)
+    assert all(c.vx == 0 and c.vy == 0 for c in listener.messages(KEYS.human_cmd_vel, time.monotonic() - 0.2))
+    page.keyboard.up("KeyW")
+    page.close()
+
+
 def test_each_instruction_publishes_its_message_and_an_invalid_one_shows_an_error(system):
     listener = system["listener"]
     page = _open(system, 3)

@@ -165,6 +165,10 @@ def test_as_a_process_it_drives_the_avatar_of_the_simulator(tmp_path, router_end
         walked = np.hypot(end.people[0].x - start.people[0].x, end.people[0].y - start.people[0].y)
         assert walked > 2.0 and end.progress > start.progress, logs()
         assert any(np.hypot(c.vx, c.vy) > 0.9 for c in commands)
+        stopped_at = len(commands)
+        procs[1].terminate()  # leaving, it stops the avatar itself
+        assert procs[1].wait(timeout=5) == 0
+        assert [(c.vx, c.vy) for c in commands[stopped_at:]][-1:] == [(0.0, 0.0)], logs()
     finally:
         bus.close()
         for proc in procs:

@@ -3,7 +3,8 @@
 This is the only module of the service that touches Zenoh. `run_hmi` opens the bus, gets the map
 (``[hmi] world`` / ``--map``, else the map queryable), feeds every subscribed topic into the
 server's inbox, and hands the server a publish function and the simulator's control queryable;
-`run_participant` runs `ParticipantCore` with the standard node loop (`common.runtime.node`).
+`run_participant` runs `ParticipantCore` with the standard node loop (`common.runtime.node`)
+and stops the avatar when it leaves.
 
     run_hmi(cfg, map_spec=None)            # serves http://127.0.0.1:8080/ until SIGINT/SIGTERM
     run_participant(cfg, level=3, seed=7)
@@ -14,14 +15,15 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
+import threading
 import time
 
 from common.bus import Bus, BusConfig, keys_from_section
 from common.clock import SimClock, make_clock
 from common.map_source import fetch_map, search_grid_for
 from common.maps import load_map
-from common.messages import Clock, ControlReply, ControlRequest
-from common.runtime.node import run_core
+from common.messages import Clock, ControlReply, ControlRequest, HumanCommand
+from common.runtime.node import NodeRunner, install_stop_signals
 from services.hmi.core import HmiCore
 from services.hmi.participant import ParticipantCore
 from services.hmi.server import HmiServer
@@ -108,7 +110,14 @@ def run_participant(cfg: dict, level: int, seed: int, map_spec: str | None = Non
                            detection_radius=cfg["search"]["human_detection_radius"],
                            id_prefix=f"{keys.hid}-p{seed}-{int(time.time()) % 10**8}")
     log.info("virtual participant at level %d, seed %d, on %s", level, seed, grid.name)
-    # On stop the simulator's 0.5 s watchdog halts the avatar: the bus is closed by then.
-    run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys)
+    clock = make_clock(cfg["bus"]["use_sim_time"])
+    stop = threading.Event()
+    install_stop_signals(stop)
+    try:
+        NodeRunner(core, bus, clock, keys, stop).run()
+    finally:
+        # Leaving: the avatar stops now, not after the simulator's watchdog.
+        bus.publish(keys.human_cmd_vel, HumanCommand(stamp=clock.now(), vx=0.0, vy=0.0))
+        bus.close()
     log.info("participant stopped: %s", core.stats())
     return 0
