@@ -424,4 +424,4 @@ def test_segment_check_agrees_with_dense_sampling_of_the_clearance():
             # Sphere tracing may step over a sliver of pixels below the limit, never deeper than a pixel.
             assert grid.clearance_at(densified(np.array([a, b]), step=0.01)).min() >= limit - grid.resolution
         disagreements += fast != dense
-    assert disagreements <= 8  # of 400: only grazing segments
+    assert disagreements <= 2  # of 400 (0 measured): only grazing segments could
