@@ -50,6 +50,15 @@ def _stat_cell(s: dict[str, float], digits: int = 1) -> str:
     return f"{_fmt(s['mean'], digits)}{ci} (sd {_fmt(s['std'], digits)})"
 
 
+def _colour(setup: str) -> str:
+    """One colour per setup in every plot (tab20's strong shades first, then its light ones, in SETUPS order)."""
+    import matplotlib
+
+    order = list(SETUPS)
+    index = order.index(setup) if setup in order else len(order)
+    return matplotlib.colormaps["tab20"]((2 * index) % 20 + (2 * index // 20) % 2)
+
+
 def _ordered(names) -> list[str]:
     order = list(SETUPS)
     return sorted(set(names), key=lambda n: order.index(n) if n in order else len(order))
@@ -134,10 +143,10 @@ def plot_progress(out: Path, rows: list[dict], series: dict[str, dict], origin: 
         if not chosen:
             continue
         t, p = mean_curve(chosen, "progress", horizon)
-        top.plot(t, 100 * p, label=f"{setup} (n={len(chosen)})")
+        top.plot(t, 100 * p, label=f"{setup} (n={len(chosen)})", color=_colour(setup))
         if SETUPS.get(setup) and SETUPS[setup].robot is not None and SETUPS[setup].level is not None:
             tc, share = concurrent_share(chosen, horizon)
-            bottom.plot(tc, 100 * share, label=setup)
+            bottom.plot(tc, 100 * share, label=setup, color=_colour(setup))
     top.set_ylabel("explored area (%)")
     top.set_ylim(0, 100)
     top.set_title(f"Search progress, origin {origin}")

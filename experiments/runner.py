@@ -456,6 +456,8 @@ def versions() -> dict[str, str]:
 
 
 # Config that may change between invocations on the same folder without changing any result.
+HEARTBEAT_S = 2.0  # s between redraws of the progress bar while episodes run
+LOG_LINE_PERIOD_S = 60.0  # s between "still running" lines when stderr is not a terminal
 RUN_ONLY_KEYS = {("experiment", k) for k in ("setups", "origins", "episodes", "jobs", "live_startup_timeout")}
 
 
@@ -505,6 +507,7 @@ class Progress:
         self.stream = stream or sys.stderr
         self.started = time.monotonic()
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.last_line = self.started
 
     def text(self, note: str = "") -> str:
         elapsed = time.monotonic() - self.started
@@ -514,8 +517,21 @@ class Progress:
         return (f"[{'#' * filled}{'-' * (self.width - filled)}] {self.done}/{self.total} episodes  "
                 f"elapsed {_clock(elapsed)}  ETA {eta_text}  {note}")
 
+    def heartbeat(self) -> None:
+        """Redraw with the elapsed time while nothing finished (a terminal only; logs get a line a minute)."""
+        now = time.monotonic()
+        if self.tty:
+            self.stream.write("\r" + self.text("running ..."))
+        elif now - self.last_line >= LOG_LINE_PERIOD_S:
+            self.stream.write(self.text("running ...") + "\n")
+            self.last_line = now
+        else:
+            return
+        self.stream.flush()
+
     def update(self, note: str = "") -> None:
         self.done += 1
+        self.last_line = time.monotonic()
         self.stream.write(("\r" if self.tty else "") + self.text(note) + ("" if self.tty else "\n"))
         if self.tty and self.done == self.total:
             self.stream.write("\n")
@@ -561,25 +577,24 @@ def run_plan(plan: ExperimentPlan, cfg: dict, out: Path, jobs: int = 0, base_con
             except Exception as exc:  # noqa: BLE001 - one bad episode is reported, the others still run
                 log.error("episode %s failed: %s", spec.episode_id, exc)
                 failed.append(spec.episode_id)
-    elif jobs == 1 or len(todo) <= 1:
-        for spec in todo:
-            try:
-                eid, sim_s, wall = _work(spec, base_config, overrides, str(out))
-                bar.update(f"{eid} ({sim_s:.0f} s sim, x{sim_s / max(wall, 1e-9):.0f})")
-            except Exception as exc:  # noqa: BLE001
-                log.exception("episode %s failed: %s", spec.episode_id, exc)
-                failed.append(spec.episode_id)
-    else:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
+    elif todo:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
             futures = {pool.submit(_work, spec, base_config, overrides, str(out)): spec for spec in todo}
-            for future in concurrent.futures.as_completed(futures):
-                spec = futures[future]
-                try:
-                    eid, sim_s, wall = future.result()
-                    bar.update(f"{eid} ({sim_s:.0f} s sim, x{sim_s / max(wall, 1e-9):.0f})")
-                except Exception as exc:  # noqa: BLE001
-                    log.error("episode %s failed: %s", spec.episode_id, exc)
-                    failed.append(spec.episode_id)
+            pending = set(futures)
+            while pending:
+                done, pending = concurrent.futures.wait(pending, timeout=HEARTBEAT_S,
+                                                        return_when=concurrent.futures.FIRST_COMPLETED)
+                if not done:
+                    bar.heartbeat()
+                for future in done:
+                    spec = futures[future]
+                    try:
+                        eid, sim_s, wall = future.result()
+                        bar.update(f"{eid} ({sim_s:.0f} s sim, x{sim_s / max(wall, 1e-9):.0f})")
+                    except Exception as exc:  # noqa: BLE001 - one bad episode is reported, the others still run
+                        log.error("episode %s failed: %s", spec.episode_id, exc)
+                        failed.append(spec.episode_id)
+                        bar.update(f"{spec.episode_id} FAILED")
     wall = time.monotonic() - started
     write_results_csv(out)
     timings = {"ran": len(todo) - len(failed), "skipped": skipped, "failed": failed, "wall_s": wall, "jobs": jobs}
