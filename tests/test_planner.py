@@ -425,3 +425,20 @@ def test_segment_check_agrees_with_dense_sampling_of_the_clearance():
             assert grid.clearance_at(densified(np.array([a, b]), step=0.01)).min() >= limit - grid.resolution
         disagreements += fast != dense
     assert disagreements <= 2  # of 400 (0 measured): only grazing segments could
+
+
+def test_plans_across_the_real_brl_map():
+    from tests.shared_data import shared_path
+
+    grid = load_map(shared_path("maps/brl_upc_campus_nord/brl_upc_campus_nord.yaml"))
+    planner = SRRTStar(grid, P)
+    open_space = np.argwhere(grid.largest_free_region() & (grid.clearance >= 1.0))
+    start = grid.pixel_center(*open_space[len(open_space) // 10])
+    goal = grid.pixel_center(*open_space[-len(open_space) // 10])
+    book = goal_book(*goal)
+    book.put(social.obstacle_source(grid, P))
+    result = plan_and_select(planner, book, [start, goal], start, 0.0, nodes=5000, seed=0)
+    path = result.selection.path
+    assert result.tree.merges >= 1 and np.allclose(path[-1], goal)
+    assert planner.path_clearance_ok(path) and grid.line_of_sight_many(path[:-1], path[1:]).all()
+    assert np.linalg.norm(goal - start) <= result.selection.length_m <= 1.5 * np.linalg.norm(goal - start)
