@@ -50,7 +50,7 @@ class Clock:
     """Simulated time, published by the simulator (like ROS /clock with use_sim_time)."""
 
     stamp: float
-    speed: float = 1.0  # sim seconds per wall second; 0 while paused, inf in lockstep
+    speed: float = 1.0  # sim seconds per wall second; 0 while paused or in lockstep: do not extrapolate
     paused: bool = False
 
 
@@ -387,9 +387,10 @@ class ControlRequest:
     """A request to the simulator's control queryable."""
 
     op: ControlOp
-    origin: str = ""  # "A", "B", "C" or "" with x, y
+    origin: str = ""  # "A", "B", "C" or "" with x, y, theta
     x: float = nonfinite()
     y: float = nonfinite()
+    theta: float = 0.0
     seed: int = 0
     setup: Setup = "collab_l3"
     mode: EpisodeMode = "task"

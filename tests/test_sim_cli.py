@@ -68,3 +68,30 @@ def test_node_refuses_inconsistent_rates_and_bad_origins(capsys):
     assert "laser_hz" in capsys.readouterr().err
     assert main(["sim", "--map", "plaza", "--origin", "Q"]) == 2
     assert "unknown origin 'Q'" in capsys.readouterr().err
+
+
+def test_sim_starts_at_a_pose_on_a_map_without_origins(tmp_path):
+    """An imported map has no named origins: --origin x,y[,theta] starts the episode there."""
+    import subprocess
+    import sys
+
+    from common.maps import load_map, save_map_server
+
+    grid = load_map("plaza")
+    unlabelled = type(grid)(free=grid.free, resolution=grid.resolution, origin=grid.origin, name="plain")
+    save_map_server(unlabelled, tmp_path / "plain.yaml")
+    x, y, _ = grid.origins["A"]
+    bad = subprocess.run([sys.executable, "-m", "common.cli", "sim", "--map", str(tmp_path / "plain.yaml"),
+                          "--origin", "1,2,3,4"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--origin '1,2,3,4': expected 2 or 3" in bad.stderr
+    refused = subprocess.run([sys.executable, "-m", "common.cli", "sim", "--map", str(tmp_path / "plain.yaml")],
+                             capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "unknown origin 'A'" in refused.stderr
+    from services.sim.node import build_core
+    from common.cli import import_param_modules
+    from common.config import load_config
+
+    import_param_modules()
+    core = build_core(load_config(), str(tmp_path / "plain.yaml"))
+    ok, why = core.reset("", x, y, 1.0)
+    assert ok, why

@@ -327,3 +327,11 @@ def test_person_only_publishes_nothing_robot_related():
     assert out[KEYS.sim_truth].robot is None
     for key, msg in out.items():  # everything survives the wire codec
         assert codec.decode(codec.encode(msg), type(msg)) is not None, key
+
+
+def test_control_reset_at_a_pose_takes_its_heading():
+    core = make_core(load_map("plaza"))
+    x, y, _ = core.grid.origins["A"]
+    reply = LocalRunner([core]).query(KEYS.sim_control, ControlRequest(op="reset", origin="", x=x, y=y, theta=1.25))
+    assert reply.ok, reply.message
+    assert (core.robot.x, core.robot.y, core.robot.theta) == pytest.approx((x, y, 1.25))

@@ -27,7 +27,8 @@ def register(subparsers) -> None:
                     "truth and the episode state, takes robot and human velocity commands, answers the map and the "
                     "control queryables. By default it starts an episode at origin A in real time.")
     p.add_argument("--map", metavar="NAME|FILE", help="built-in world, map_server .yaml or vector .toml (default: [sim] world)")
-    p.add_argument("--origin", help="start origin label (default: [sim] origin)")
+    p.add_argument("--origin", metavar="LABEL|X,Y[,THETA]",
+                   help="start origin: a label of the map (A, B, C) or a pose in metres/radians (default: [sim] origin)")
     p.add_argument("--setup", choices=SETUP_CHOICES, help="who takes part (default: [sim] setup)")
     p.add_argument("--mode", choices=("task", "coverage"), help="episode mode (default: [sim] mode)")
     p.add_argument("--seed", type=int, help="episode seed (default: [sim] seed)")
@@ -118,6 +119,14 @@ def _cmd_node(args: argparse.Namespace) -> int:
     from services.sim.node import build_core, run_sim
 
     setup_logging(args.log_level, "sim")
+    start_pose = None
+    if args.origin and "," in args.origin:  # a pose instead of a label: maps without named origins
+        try:
+            start_pose = _numbers(args.origin, (2, 3), "--origin")
+        except ValueError as exc:
+            print(f"srs sim: error: {exc}", file=sys.stderr)
+            return 2
+        args.origin = None
     options = {"origin": args.origin, "setup": args.setup, "mode": args.mode, "seed": args.seed, "speed": args.speed,
                "timeout": args.timeout}
     args.overrides = list(args.overrides) + [f"sim.{k}={v!r}" if not isinstance(v, str) else f'sim.{k}="{v}"'
@@ -130,7 +139,8 @@ def _cmd_node(args: argparse.Namespace) -> int:
         return 2
     sim = cfg["sim"]
     if args.autostart:
-        ok, message = core.reset(sim["origin"], seed=sim["seed"], setup=sim["setup"], mode=sim["mode"], timeout=sim["timeout"])
+        where = ("", *start_pose, 0.0)[:4] if start_pose else (sim["origin"],)
+        ok, message = core.reset(*where, seed=sim["seed"], setup=sim["setup"], mode=sim["mode"], timeout=sim["timeout"])
         if not ok:
             print(f"srs sim: error: cannot start the episode: {message}", file=sys.stderr)
             return 2

@@ -429,7 +429,7 @@ class SimCore(Core):
         return self.control(request)
 
     def _op_reset(self, r: ControlRequest) -> tuple[bool, str]:
-        return self.reset(r.origin, r.x, r.y, seed=r.seed, setup=r.setup, mode=r.mode, timeout=r.timeout)
+        return self.reset(r.origin, r.x, r.y, r.theta, seed=r.seed, setup=r.setup, mode=r.mode, timeout=r.timeout)
 
     def _op_pause(self, r: ControlRequest) -> tuple[bool, str]:
         if self.phase != "running":

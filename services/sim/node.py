@@ -71,7 +71,12 @@ class SimNode(NodeRunner):
             except codec.DecodeError as exc:
                 self.bus.bad.record(key, exc)
                 continue
-            self.core.on_message(key, msg, self.sim.t)
+            try:
+                self.core.on_message(key, msg, self.sim.t)
+            except Exception as exc:  # a bug on one message must not stop the world
+                self.core_errors += 1
+                log.exception("simulator failed on a message from %s", key)
+                self.bus.bad.record(key, exc)
         self._log_rejections()
 
     def _log_rejections(self) -> None:
@@ -83,7 +88,9 @@ class SimNode(NodeRunner):
             self._rejected_seen, self._rejected_logged_at = rejected, now
 
     def run(self) -> None:
+        self._start_viz()
         self._setup()
+        self._viz_map(self.sim.t)
         sim = self.sim
         anchor_wall, anchor_sim, anchor_speed = time.monotonic(), sim.t, None
         last_heartbeat = -math.inf
@@ -141,5 +148,6 @@ def run_sim(core: SimCore, bus: Bus, keys: Keys, stop: threading.Event | None = 
         node.run()
     finally:
         log.info("stopping: %s", node.summary())
+        node.close_viz()
         bus.close()
     return node
