@@ -3,8 +3,8 @@
     srs screenshot run.rrd --out docs/img                 # overview.png, world.png, progress.png, plan_time.png, nodes.png, events.png
     srs screenshot run.rrd --out /tmp/shots --views world,overview --size 1920x1080
 
-A headless Rerun viewer (``rerun --headless``) loads the recording — with the default layout of
-`common.viz_blueprint` merged in when the file has none — and is driven through Rerun's
+A headless Rerun viewer (``rerun --headless``) loads an optimized copy of the recording — with
+the default layout of `common.viz_blueprint` merged in when the file has none — and is driven through Rerun's
 ViewerClient: wait until everything is loaded, put the time cursor at the end of ``sim_time``,
 then capture the whole window (``overview``) and each view of the layout by name
 (`common.viz_blueprint.VIEW_NAMES`). Waiting for the load matters: ``--screenshot-to`` alone can
@@ -62,13 +62,16 @@ def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None =
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="srs-shot-") as tmp:
-        source = rrd
+        inputs = [str(rrd)]
         if not reader.blueprints():
-            # A blueprint applies to recordings of its application id; merged into a copy, it is the layout.
+            # A blueprint applies to recordings of its application id; merged into the copy, it is the layout.
             layout = Path(tmp, "layout.rbl")
             save_blueprint(layout, default_blueprint(), app_id=recordings[0].application_id)
-            source = Path(tmp, "with_layout.rrd")
-            _rerun_checked([rerun_binary(), "rrd", "merge", str(rrd), str(layout), "-o", str(source)], timeout_s)
+            inputs.append(str(layout))
+        # An optimized copy: the viewer drew none of the per-cell images of a file written by rr.save
+        # with thousands of small chunks, and draws them all once the chunks are compacted.
+        source = Path(tmp, "view.rrd")
+        _rerun_checked([rerun_binary(), "rrd", "optimize", *inputs, "-o", str(source)], timeout_s)
         port = free_port()
         viewer = _start(["--headless", "--window-size", size, "--bind", "127.0.0.1", "--port", str(port),
                          "--hide-welcome-screen", str(source)], Path(tmp, "viewer.log"),
@@ -82,8 +85,7 @@ def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None =
             if timeline is not None:
                 client.set_time("sim_time", duration=timeline.end / 1e9, play_state="paused")
             view_ids = {view.name: view.view_id for view in state.views}
-            # The first frames after a time jump can still miss lazily computed views (plots): paint once first.
-            client.take_screenshot(None, max_size=64)
+            _wait_until_painted(client)
             written = []
             for view in views:
                 view_id = None if view == OVERVIEW else view_ids.get(VIEW_NAMES[view])
@@ -95,6 +97,19 @@ def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None =
         finally:
             stop_server(viewer)
     return written
+
+
+SETTLE_FRAMES = 12  # plots are filled in over several frames after a load or a time jump
+
+
+def _wait_until_painted(client) -> None:
+    """Paint small frames until two in a row are identical (or SETTLE_FRAMES), so every view is complete."""
+    previous = None
+    for _ in range(SETTLE_FRAMES):
+        frame = client.take_screenshot(None, max_size=400)
+        if frame == previous:
+            return
+        previous = frame
 
 
 def _wait_loaded(client, timeout_s: float, rrd: Path):
