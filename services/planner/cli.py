@@ -126,7 +126,7 @@ def _cmd_planner(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("plan", help="plan once with S-RRT* offline and write plan.json",
-                              description="Grow S-RRT* once on a map with a goal (go-to source and tree origin) and/or the "
+                              description="Grow S-RRT* once on a map with a goal (go-to source and tree origin) or the "
                                           "explorer's search reward (fields.npz from `srs explorer fields`), optional pass-"
                                           "through and avoid places, and write the selected path as JSON. Exit 1 if no path.")
     p.add_argument("map", help="built-in world (campus, plaza), map_server .yaml or vector .toml")
