@@ -15,7 +15,8 @@ import pytest
 
 from common.bus import Bus
 from common.keys import Keys
-from common.maps import save_map_server
+from common import codec
+from common.map_source import map_to_message
 from common.messages import PeopleTracks, Pose2D
 from services.tracker.synthetic import Room, synth_scan
 from tests.conftest import bus_overrides
@@ -140,14 +141,16 @@ def test_srs_track_without_odometry_is_in_the_laser_frame_and_bad_topics_are_err
     assert absent.returncode == 1 and "no such bag" in absent.stderr
 
 
-def test_srs_tracker_node_tracks_over_zenoh(tmp_path, router_endpoint, bus_config):
-    map_yaml = tmp_path / "room.yaml"
-    save_map_server(ROOM.grid(resolution=0.05), map_yaml)
+def test_srs_tracker_node_fetches_the_map_and_tracks_over_zenoh(tmp_path, router_endpoint, bus_config):
+    keys = Keys()
+    # The map server's part (the simulator's, or `srs map serve`): answer the map queryable.
+    map_server = Bus(bus_config, "map", "test", keys)
+    map_bytes = codec.encode(map_to_message(ROOM.grid(resolution=0.05)))
+    map_server.serve(keys.map, lambda payload: map_bytes)
     log = tmp_path / "tracker.log"
     with log.open("w") as log_file:
-        node = subprocess.Popen([SRS, "tracker", "--map", str(map_yaml), *bus_overrides(router_endpoint),
-                                 "--set", "bus.use_sim_time=false"], stdout=subprocess.DEVNULL, stderr=log_file)
-    keys = Keys()
+        node = subprocess.Popen([SRS, "tracker", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false"],
+                                stdout=subprocess.DEVNULL, stderr=log_file)
     bus = Bus(bus_config, "test", "cli", keys)
     got: list[PeopleTracks] = []
     try:
@@ -167,10 +170,11 @@ def test_srs_tracker_node_tracks_over_zenoh(tmp_path, router_endpoint, bus_confi
             time.sleep(0.05)
     finally:
         bus.close()
+        map_server.close()
         node.terminate()
         node.wait(timeout=10)
     assert node.returncode == 0, log.read_text()
-    assert "stopped" in log.read_text()
+    assert "map synthetic_room" in log.read_text() and "stopped" in log.read_text()
     assert len(got) >= 20 and got[-1].frame_id == "map"
     track = [tr for tr in got[-1].tracks if tr.state == "confirmed"][0]
     truth = PERSON_START + PERSON_V * got[-1].stamp
