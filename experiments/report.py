@@ -250,8 +250,10 @@ def read_study(folder: Path) -> dict[str, list[dict]]:
             elif kind == "instruction":
                 inst = record.get("instruction", record)
                 shape = inst.get("shape", {}) if isinstance(inst.get("shape"), dict) else {}
-                instructions.append({"level": _level_of(record), "kind": inst.get("kind", ""),
-                                     "x": shape.get("x", inst.get("x")), "y": shape.get("y", inst.get("y")),
+                x, y = shape.get("x", inst.get("x")), shape.get("y", inst.get("y"))
+                if shape.get("kind") == "polygon" and shape.get("points"):
+                    x, y = (float(v) for v in np.mean(np.asarray(shape["points"], dtype=float), axis=0))
+                instructions.append({"level": _level_of(record), "kind": inst.get("kind", ""), "x": x, "y": y,
                                      "participant": record.get("participant", "")})
     return {"surveys": surveys, "instructions": instructions}
 

@@ -62,10 +62,25 @@ def test_tiny_protocol_writes_records_and_the_report(protocol):
     assert manifest["config"]["experiment"]["world"] == "plaza" and len(manifest["episodes"]) == 4
     assert manifest["git_commit"] and "numpy" in manifest["versions"]
 
-    assert srs("report", str(out)) == 0
+    study = out.parent / "study" / "p01-20261212T100000Z"
+    study.mkdir(parents=True)
+    records = [{"type": "survey", "participant": "p01", "setup": f"collab_l{k}", "level": k,
+                "answers": {"efficiency": 2 + k, "changed_plans": 5 - k}} for k in (1, 2, 3)]
+    records += [{"type": "survey", "participant": "p01", "setup": "person_only", "level": None,
+                 "answers": {"efficiency": 1, "changed_plans": 1}},
+                {"type": "episode", "participant": "p01", "setup": "collab_l3", "level": 3, "p_end": 0.5},
+                {"type": "instruction", "participant": "p01", "setup": "collab_l3", "level": 3,
+                 "instruction": {"id": "i1", "kind": "avoid", "shape": {"kind": "circle", "x": 10.0, "y": 8.0, "r": 2.0}}},
+                {"type": "instruction", "participant": "p01", "setup": "collab_l3", "level": 3,
+                 "instruction": {"id": "i2", "kind": "been_here",
+                                 "shape": {"kind": "polygon", "x": 0, "y": 0, "r": 0, "points": [[4, 4], [8, 4], [8, 8]]}}}]
+    (study / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert srs("report", str(out), "--study", str(out.parent / "study")) == 0
     report = (out / "report.md").read_text()
     assert "| collab_l3 | A | 2 |" in report and "E[T]" in report
-    for png in ("progress_A.png", "expected_time.png", "fluency.png"):
+    assert "| L2 | 1 | 4.00 (sd 0.00) | 3.00 (sd 0.00) |" in report
+    assert "avoid × 1" in report and "been_here × 1" in report
+    for png in ("progress_A.png", "expected_time.png", "fluency.png", "survey.png", "instructions.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
