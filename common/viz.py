@@ -14,11 +14,11 @@ them. The node runner calls ``VizLogger.log(key, msg, stamp)`` for every message
 
 The launcher side::
 
-    server, url, finalize = viewer_setup("save", "run.rrd", port=9876)
-    ... start the services with SRS_RERUN_URL=url, SRS_RECORDING_ID=<uuid> ...
-    publish_blueprint(url, recording_id)             # the default layout (common.viz_blueprint)
+    recording_id = new_recording_id()
+    server, url, finalize = viewer_setup("save", "run.rrd", port=9876, recording_id=recording_id)
+    ... start the services with SRS_RERUN_URL=url, SRS_RECORDING_ID=recording_id ...
     ... stop the services (their loggers flush on exit) ...
-    path = finalize()                                # "run.rrd", verified by `rerun rrd verify`
+    path = finalize()                                # "run.rrd" with the default layout, verified by `rerun rrd verify`
 
 **The frame.** The map frame is REP-103 (x right/forward, y up, metres). Rerun's 2D views draw
 with y down, like an image. Everything is logged in metres through one function,
@@ -932,7 +932,7 @@ VIEWER_MODES = ("spawn", "connect", "web", "save", "none")
 
 
 def viewer_setup(mode: str, arg: str | None = None, port: int = 9876, *, save_path: str | Path | None = None,
-                 log_dir: str | Path | None = None, web_viewer_port: int = 9090
+                 log_dir: str | Path | None = None, web_viewer_port: int = 9090, recording_id: str | None = None
                  ) -> tuple[subprocess.Popen | None, str | None, Callable[[], Path | None]]:
     """Host the run's Rerun server for a viewer mode; returns (server process, URL for SRS_RERUN_URL, finalize).
 
@@ -942,7 +942,9 @@ def viewer_setup(mode: str, arg: str | None = None, port: int = 9876, *, save_pa
     * ``save FILE``: headless server, everything saved to FILE;
     * ``none``: no visualisation (URL None: do not set SRS_RERUN_URL).
 
-    ``save_path`` additionally saves the recording in spawn or web mode. ``finalize()``, called
+    ``save_path`` additionally saves the recording in spawn or web mode. With ``recording_id``, the
+    default blueprint is sent into that recording once the server runs (`publish_blueprint`).
+    ``finalize()``, called
     after the services have stopped, stops the server (a spawned viewer stays open with its
     data), finalises the saved file so that ``rerun rrd verify`` accepts it, and returns its path
     (or None when nothing is saved).
@@ -959,6 +961,8 @@ def viewer_setup(mode: str, arg: str | None = None, port: int = 9876, *, save_pa
         if not arg:
             raise VizError("--viewer connect needs a URL, e.g. rerun+http://192.168.1.10:9876/proxy")
         url = grpc_url(int(arg)) if arg.isdigit() else arg
+        if recording_id:
+            publish_blueprint(url, recording_id)
         return None, url, lambda: None
     if mode == "save":
         if not arg:
@@ -969,6 +973,8 @@ def viewer_setup(mode: str, arg: str | None = None, port: int = 9876, *, save_pa
     try:
         viewer = _spawn_viewer(url, logs("rerun_viewer.log")) if mode == "spawn" else None
         saver = _Saver(url, Path(save_path), logs("rerun_saver.log")) if save_path else None
+        if recording_id:
+            publish_blueprint(url, recording_id)
     except Exception:
         stop_server(server)
         raise

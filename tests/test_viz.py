@@ -101,9 +101,10 @@ def _logging_process(role: str, url: str, recording_id: str) -> subprocess.Popen
 
 def test_two_processes_log_into_one_saved_recording(tmp_path):
     target = tmp_path / "run.rrd"
-    server, url, finalize = viewer_setup("save", str(target), port=free_port(), log_dir=tmp_path / "logs")
+    recording_id = new_recording_id()
+    server, url, finalize = viewer_setup("save", str(target), port=free_port(), log_dir=tmp_path / "logs",
+                                         recording_id=recording_id)
     try:
-        recording_id = new_recording_id()
         procs = [_logging_process(role, url, recording_id) for role in ("sim", "services")]
         for proc in procs:
             out, err = proc.communicate(timeout=60)
@@ -122,8 +123,9 @@ def test_two_processes_log_into_one_saved_recording(tmp_path):
     # Both processes logged into the same recording: the sim's and the services' entities, and events from both.
     import rerun.chunk
 
-    recordings = rerun.chunk.RrdReader(target).recordings()
-    assert [r.recording_id for r in recordings] == [recording_id]
+    reader = rerun.chunk.RrdReader(target)
+    assert [r.recording_id for r in reader.recordings()] == [recording_id]
+    assert [b.application_id for b in reader.blueprints()] == ["srs-search"]  # the default layout travels with it
     assert SIM_ENTITIES <= set(rows) and SERVICE_ENTITIES <= set(rows)
     assert rows["events"] >= 3  # episode start and found (sim), instruction (services)
 
