@@ -204,6 +204,15 @@ def test_cancel_expiry_and_the_periodic_republication(plaza):
     assert [e.statuses["hmi"][0] for e in m.entries()] == ["cancelled", "expired"]  # shown in the order given
 
 
+def test_a_manager_that_never_instructed_stays_silent(plaza):
+    grid, _, _ = plaza
+    m = manager(grid)
+    assert m.tick(0.0) == [] and m.tick(10.0) == [] and m.clear(11.0) == []
+    m.add("avoid", Shape("circle", x=13.0, y=11.0, r=2.0), now=12.0, level=3)
+    assert [k for k, _ in m.clear(13.0)] == [KEYS.hmi_instruction, KEYS.hmi_instructions]
+    assert [k for k, _ in m.tick(14.5)] == [KEYS.hmi_instructions]  # from now on it owns the set
+
+
 def test_consumer_answers_are_shown_and_end_the_instruction_when_final(plaza):
     grid, _, _ = plaza
     m = manager(grid)
@@ -316,6 +325,9 @@ def test_level_1_frames_carry_no_path_and_no_belief_and_refuse_instructions(plaz
     result = next(f for f in frames if f["type"] == "result")
     assert not result["ok"] and "level 1" in result["error"]
     assert not [m for _, m in published if isinstance(m, Instruction)]
+    # A page that neither drove nor instructed publishes nothing, not even on closing: it may be a
+    # spectator beside the person (or the virtual participant) who owns h1's avatar and instructions.
+    assert published == []
 
 
 def test_level_3_socket_places_cancels_stops_and_zeroes_on_close(plaza):

@@ -189,13 +189,15 @@ class InstructionManager:
         return []
 
     def tick(self, now: float) -> Output:
-        """Expire instructions whose time is up and republish the set every republish_period."""
+        """Expire instructions whose time is up and republish the set every republish_period (once any was given)."""
         outputs: Output = []
         for entry in self.active():
             if entry.instruction.expired(now):
                 self.counters["expired"] += 1
                 outputs += self._retire(entry, "expired", now, republish=False)
-        if outputs or now >= self._next_republish:
+        # Only a manager that has given instructions speaks for the person: a spectator page (or a
+        # participant that never instructs) must not overwrite another client's set with an empty one.
+        if outputs or (self._counter > 0 and now >= self._next_republish):
             outputs.append(self._set_output(now))
         return outputs
 
@@ -209,7 +211,7 @@ class InstructionManager:
         outputs: Output = []
         for entry in self.active():
             outputs += self._retire(entry, "cancelled", now, republish=False)
-        return outputs + [self._set_output(now)]
+        return outputs + [self._set_output(now)] if self._counter > 0 else outputs
 
     # --- what the view shows -------------------------------------------------------------------
 

@@ -8,7 +8,7 @@ loop, so the core is only ever touched by one thread.
     server = HmiServer(core, grid, search, clock, publish, control, cfg["hmi"])
     await server.start()            # http://host:port/ ; server.url
     server.inbox.put((key, msg))    # from the bus callbacks (any thread)
-    await server.stop()             # sends a zero command first: nobody is left driving
+    await server.stop()             # sends a zero command first if a page drove: nobody is left driving
 
 Websocket protocol (JSON objects with a "type"):
 
@@ -76,6 +76,7 @@ class HmiServer:
         self._pump_task: asyncio.Task | None = None
         self.url = ""
         self.last_frame: dict | None = None
+        self.drove = False  # some tab sent a command: this server speaks for the avatar
         self.counters = {"frames": 0, "bad_requests": 0, "zeroed": 0}
 
     # --- lifecycle --------------------------------------------------------------------------------
@@ -101,7 +102,8 @@ class HmiServer:
         return self.url
 
     async def stop(self) -> None:
-        self.publish(self.core.stop(self.clock.now()))
+        if self.drove:  # a page that drove leaves the avatar stopped
+            self.publish(self.core.stop(self.clock.now()))
         if self._pump_task is not None:
             self._pump_task.cancel()
         for tab in list(self.tabs):
@@ -186,8 +188,9 @@ class HmiServer:
                     await ws.send_str(json.dumps(reply))
         finally:
             self.tabs.discard(tab)
-            # The tab is gone: whatever it was doing, the avatar stops now.
-            self.publish(self.core.stop(self.clock.now()))
+            # The tab is gone: if it ever drove, the avatar stops now (a spectator's tab leaves it alone).
+            if tab.last_cmd > -math.inf:
+                self.publish(self.core.stop(self.clock.now()))
         return ws
 
     async def _handle(self, tab: _Tab, text: str) -> dict | None:
@@ -203,6 +206,7 @@ class HmiServer:
                 vx, vy = float(request["vx"]), float(request["vy"])
                 tab.moving = bool(vx or vy)
                 tab.last_cmd = time.monotonic()
+                self.drove = True
                 self.publish(self.core.command(vx, vy, now))
                 return None
             if kind == "place":
