@@ -225,7 +225,8 @@ def rgba32(colors) -> np.ndarray:
     return (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3]
 
 
-_CIRCLE = np.stack([np.cos(a := np.linspace(0.0, 2 * math.pi, CIRCLE_SEGMENTS + 1)), np.sin(a)], axis=-1)  # unit circle
+_CIRCLE_ANGLES = np.linspace(0.0, 2 * math.pi, CIRCLE_SEGMENTS + 1)
+_CIRCLE = np.stack([np.cos(_CIRCLE_ANGLES), np.sin(_CIRCLE_ANGLES)], axis=-1)  # closed unit circle
 
 
 def shape_outline(shape) -> np.ndarray:
@@ -322,8 +323,10 @@ class VizLogger:
         try:
             from common.map_source import search_grid_for
 
-            self.grid = grid
-            self.search_grid = search_grid_for(grid, self.search_params)
+            search_grid = search_grid_for(grid, self.search_params)
+            if self.search_grid is not None and search_grid.hash != self.search_grid.hash:
+                self._annotated.clear()  # another map: the layers' static placement is logged again
+            self.grid, self.search_grid = grid, search_grid
             if log_image:
                 self._log_map_image(grid)
             waiting, self._waiting_for_map = self._waiting_for_map, {}
