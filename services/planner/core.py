@@ -159,9 +159,11 @@ class PlannerCore(Core):
         good = [t for t in msg.tracks if math.isfinite(t.x) and math.isfinite(t.y)]
         if len(good) != len(msg.tracks):
             self._bad("tracks", "non-finite track position")
-        msg.tracks = good
+        # A copy: in one process the same message object reaches the other cores too.
+        tracks = PeopleTracks(stamp=msg.stamp, tracks=good, frame_id=msg.frame_id, partner_id=msg.partner_id,
+                              partner_seen=msg.partner_seen)
         self.people = [(t.x, t.y) for t in good]
-        self.book.update_tracks(msg, lambda tid: social.person_source(tid, self.p))
+        self.book.update_tracks(tracks, lambda tid: social.person_source(tid, self.p))
         return []
 
     def _on_reward(self, msg: RewardField, now: float) -> Output:
