@@ -129,7 +129,8 @@ def test_a_latched_estop_holds_until_an_explicit_release(moving):
     moving.runner.publish(KEYS.planner_estop, EStop(stamp=moving.runner.now, latched=True, source="test", reason="button"))
     moving.run(2.0)
     assert all(v == 0.0 and w == 0.0 for _, v, w in moving.cmds[-20:])
-    assert moving.runner.latest[KEYS.planner_stats].estop
+    stats = moving.runner.latest[KEYS.planner_stats]
+    assert stats.estop and stats.status == "stopped: e-stop"
     moving.runner.publish(KEYS.planner_estop, EStop(stamp=moving.runner.now, latched=False, source="test"))
     moving.run(1.0)
     assert moving.v > 0.0

@@ -348,9 +348,16 @@ class PlannerCore(Core):
         nodes, parents = result.tree.decimated(self.p["tree_view_nodes"])
         self.counters["plans"] += 1
         stats = PlannerStats(stamp=now, nodes=int(result.tree.n), plan_time_s=float(result.time_s), best_cost=float(best),
-                             status="ok" if sel is not None else "no_plan", estop=self._estopped())
+                             status=self._plan_status(now, sel is not None), estop=self._estopped())
         return [(self.keys.planner_path, path_msg), (self.keys.planner_tree, PlannerTree(stamp=now, nodes=nodes, parents=parents)),
                 (self.keys.planner_sources, self.book.to_message(now)), (self.keys.planner_stats, stats)]
+
+    def _plan_status(self, now: float, have_plan: bool) -> str:
+        """'ok', 'no_plan', or why the robot stands still although there is a plan ('stopped: ...')."""
+        if not have_plan:
+            return "no_plan"
+        why = self.stop_reason(now)
+        return why or "ok"
 
     def _goal_kind(self, point: np.ndarray) -> str:
         for owned in self.owned.values():
