@@ -888,7 +888,7 @@ class _Saver:
         # The puller also listens for SDKs (a rerun viewer always does): keep it on loopback, on a free port.
         self.proc = _start(["--save", str(self.stream), "--bind", "127.0.0.1", "--port", str(free_port()), url], log_path)
 
-    def finalize(self, settle_s: float = 0.6, timeout_s: float = 30.0) -> Path:
+    def finalize(self, settle_s: float = 1.0, timeout_s: float = 30.0) -> Path:
         # Everything logged has reached the server by now (the loggers flushed on close); wait until
         # the stream file stops growing, which is when the puller has written all of it.
         deadline = time.monotonic() + timeout_s
