@@ -176,7 +176,8 @@ def test_held_keys_move_the_avatar_and_releasing_them_stops_it(system):
     page.keyboard.up("KeyD")
     commands = listener.messages(KEYS.human_cmd_vel, since=time.monotonic() - 1.0)
     assert moved[0] - start[0] > 0.6, (start, moved)
-    assert commands and max(c.vx for c in commands) == pytest.approx(1.0) and all(abs(c.vy) < 1e-9 for c in commands)
+    assert len(commands) >= 10  # >= 10 Hz while a key is held
+    assert max(c.vx for c in commands) == pytest.approx(1.0) and all(abs(c.vy) < 1e-9 for c in commands)
     time.sleep(0.6)  # deceleration: 1 m/s at 2 m/s² stops within 0.5 s
     stopped = listener.partner()
     time.sleep(0.5)
