@@ -30,7 +30,6 @@ from common.messages import (
     ExplorationMap,
     HumanCommand,
     Instruction,
-    InstructionSet,
     InstructionStatus,
     Path,
     PersonTruth,

@@ -46,7 +46,7 @@ TRAVEL_OFFSET = 1.0  # m (D0): a cell right here is not infinitely better than o
 ROUTE_CANDIDATES = 10  # best targets by the quick score whose whole walk is then evaluated
 ROUTE_SAMPLE = 2  # every other cell of a walk is enough to know what it reveals (cells are 0.5 m, vision 5 m)
 ARRIVAL_RADIUS = 0.4  # m: the target cell counts as reached
-LOOKAHEAD = 2.0  # m: steer at the furthest path point within this distance that is in line of sight
+LOOKAHEAD = 2.0  # m: steer at the furthest route point within this distance that a straight walk reaches
 SEGMENT_SAMPLE = 0.1  # m: spacing of the clearance checks along a shortcut
 BODY_SHARE = 0.8  # of the walking clearance a shortcut must keep
 STUCK_WINDOW = 1.0  # s
@@ -137,7 +137,6 @@ class ParticipantBehaviour:
 
     def reset(self) -> None:
         self.target: int | None = None
-        self.target_score = 0.0
         self.route: np.ndarray | None = None  # [k, 2] waypoints
         self.next_replan = -math.inf
         self.next_instruction = -math.inf
@@ -188,7 +187,6 @@ class ParticipantBehaviour:
                 best, best_score, best_route = cell, score, route
         self.replans += best != self.target
         self.target = best
-        self.target_score = float(best_score)
         self.route = self.search.centers[best_route]
 
     def _route_gain(self, route: list[int], unexplored: np.ndarray) -> int:
