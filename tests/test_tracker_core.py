@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common import codec
 from common.config import load_config
@@ -272,3 +274,31 @@ def test_the_local_runner_path_publishes_one_message_per_scan():
         runner.publish(KEYS.robot_scan, synth_scan(ROOM, ROBOT, np.array([person_at(((5, 4), (0.5, 0)), t)]), stamp=t, rng=rng))
         runner.step(t)
     assert len(got) == 20 and confirmed(got[-1]) and got[-1].frame_id == "map"
+
+
+@settings(max_examples=40, deadline=None)
+@given(beams=st.integers(2, 1500), angle_min=st.floats(-3.2, 3.2), span=st.floats(-6.3, 6.3).filter(lambda v: abs(v) > 1e-3),
+       range_max=st.floats(0.5, 1e6), seed=st.integers(0, 2**32 - 1))
+def test_random_scans_never_crash_the_core_nor_leak_nan(beams, angle_min, span, range_max, seed):
+    core = make_core()
+    rng = np.random.default_rng(seed)
+    specials = np.array([np.nan, np.inf, -np.inf, 0.0, -1.0, 1e30, 3.4e38], dtype=np.float32)
+    for k in range(3):
+        ranges = rng.uniform(0.0, 40.0, beams).astype(np.float32)
+        pick = rng.random(beams) < rng.random()
+        ranges[pick] = rng.choice(specials, size=int(pick.sum()))
+        scan = LaserScan(stamp=0.1 * k, angle_min=angle_min, angle_max=angle_min + span, angle_increment=span / (beams - 1),
+                         range_min=0.05, range_max=range_max, ranges=ranges)
+        out = core.process_scan(scan)
+        assert out is not None
+        codec.decode(codec.encode(out), PeopleTracks)  # validates: every number finite
+
+
+def test_the_partner_message_survives_the_wire():
+    """partner_seen and ids must be plain Python types (msgpack refuses numpy scalars)."""
+    core = make_core()
+    core.on_message(KEYS.episode_state, EpisodeState(stamp=0.0, episode_id="e1", phase="running"), 0.0)
+    outs = run(core, [((3.0, 8.5), (0.0, 0.0))], 1.0)
+    assert outs[-1].partner_seen is True and type(outs[-1].partner_id) is int
+    back = codec.decode(codec.encode(outs[-1]), PeopleTracks)
+    assert back.partner_seen and back.tracks[0].partner and back.partner_id == back.tracks[0].track_id

@@ -154,7 +154,8 @@ class LegDetector:
         p = self.params
         ranges = np.asarray(scan.ranges, dtype=np.float64)
         valid = valid_returns(scan)
-        beams = np.flatnonzero(valid)
+        # Returns beyond leg range cannot be legs; dropping them also keeps map lookups in range.
+        beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
         if beams.size == 0:
             return Detections()
         angles = scan.angle_min + scan.angle_increment * beams

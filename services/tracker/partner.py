@@ -83,7 +83,7 @@ class PartnerIdentifier:
                 self._adopt(candidate)
                 self.reacquisitions += 1
         partner = by_id.get(self.partner_id)
-        self.seen = partner is not None and partner.updated_now
+        self.seen = bool(partner is not None and partner.updated_now)
         self.last_update = stamp
 
     def _keep_id(self, candidate: Track, by_id: dict[int, Track]) -> Track:

@@ -93,7 +93,7 @@ class MultiTracker:
         for ti, track in enumerate(self.tracks):
             dj = det_of_track[ti]
             track.history = (track.history << 1) & window_mask
-            track.updated_now = dj >= 0
+            track.updated_now = bool(dj >= 0)
             if dj >= 0:
                 track.history |= 1
                 track.misses = 0
