@@ -116,21 +116,31 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
         t0 = time.time()
         ranges = np.linspace(0.5, 5.0, 181, dtype=np.float32)
 
+        rounds = [0]
+
         def scans_in():
-            for i in range(3):  # driving along odom x at 1 m/s
+            # The robot drives along x at 1 m/s; amcl has it at (4, 2) at t0, so at any stamp s its map pose
+            # is (4 + s - t0, 2). Each round continues the time, so the pose is exact whether odometry
+            # after a scan's stamp arrives before it (interpolated) or not yet (extrapolated).
+            base = t0 + 0.3 * rounds[0]
+            rounds[0] += 1
+            for i in range(3):
+                t = base + 0.1 * i
                 fake.publish("/odom", ros2.ODOMETRY, ros2.odom_to_ros(ROS, Odometry(
-                    stamp=t0 + 0.1 * i, x=0.1 * i, y=0.0, theta=0.0, v=1.0, w=0.0)))
-            fake.publish("/amcl_pose", ros2.POSE_COV_STAMPED, ros2.pose_to_ros(ROS, Pose2D(stamp=t0, x=4.0, y=2.0, theta=0.0)))
+                    stamp=t, x=t - t0, y=0.0, theta=0.0, v=1.0, w=0.0)))
+            fake.publish("/amcl_pose", ros2.POSE_COV_STAMPED,
+                         ros2.pose_to_ros(ROS, Pose2D(stamp=base, x=4.0 + base - t0, y=2.0, theta=0.0)))
             for i in range(3):
                 fake.publish("/scan", ros2.LASER_SCAN, ros2.scan_to_ros(ROS, LaserScan(
-                    stamp=t0 + 0.05 + 0.1 * i, angle_min=-np.pi / 2, angle_max=np.pi / 2, angle_increment=np.pi / 180,
-                    range_min=0.1, range_max=30.0, ranges=ranges)))
+                    stamp=base + 0.05 + 0.1 * i, angle_min=-np.pi / 2, angle_max=np.pi / 2,
+                    angle_increment=np.pi / 180, range_min=0.1, range_max=30.0, ranges=ranges)))
             return len(scans) >= 3 and len(odoms) >= 3 and bool(corrected_poses())
 
         def corrected_poses():
             # Until every subscription is routed a round may miss the odometry (the amcl estimate is then
-            # held as it is); once all arrive, the pose at the scan stamp is amcl ∘ odometry interpolated.
-            return [p for p in poses if abs(p.stamp - (t0 + 0.05)) < 1e-6 and abs(p.x - 4.05) < 1e-6]
+            # held as it is); once all arrive, the pose at each scan's stamp is amcl ∘ odometry.
+            scan_stamps = {round(sc.stamp, 6) for sc in scans}
+            return [p for p in poses if round(p.stamp, 6) in scan_stamps and abs(p.x - (4.0 + p.stamp - t0)) < 1e-6]
 
         # Zenoh delivers to subscribers it knows about: repeat until all of the bridge's subscriptions are routed.
         assert wait_for(scans_in, 10.0, interval=0.2), (len(scans), len(odoms), len(poses))
@@ -138,9 +148,9 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
         np.testing.assert_array_equal(scan.ranges, ranges)
         assert scan.mount_x == 0.15 and scan.consistency_error() == ""
         assert odoms and odoms[0].v == 1.0
-        fake.session.put(key_of("/scan", ros2.LASER_SCAN), b"\x00\x01\x00\x00\x07")  # truncated CDR: dropped, logged
         pose = corrected_poses()[-1]
-        assert (pose.x, pose.y, pose.theta, pose.frame_id) == pytest.approx((4.05, 2.0, 0.0, "map"), abs=1e-6)
+        assert (pose.y, pose.theta, pose.frame_id) == pytest.approx((2.0, 0.0, "map"), abs=1e-6)
+        fake.session.put(key_of("/scan", ros2.LASER_SCAN), b"\x00\x01\x00\x00\x07")  # truncated CDR: dropped, logged
 
         # cmd_vel: forwarded while fresh, with rmw_zenoh's attachment; zero within 0.3 s of the planner stopping.
         last_sent = 0.0
