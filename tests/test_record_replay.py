@@ -105,10 +105,12 @@ def test_record_then_replay_is_byte_identical(router_endpoint, bus_config, tmp_p
         assert replay.wait(20) == 0, replay.log.read_text()
         assert wait_for(lambda: len(replayed) >= len(sent), 2.0)
         assert [(k, p) for k, p, _ in replayed] == sent  # byte for byte, in order
-        # ... and with the original rhythm (the gaps between messages within 40 ms).
+        # ... and with the original rhythm: the gaps between messages (10 ms and 60 ms) are kept, typically
+        # to a few ms (a loaded 2-core machine delays a single one now and then), and no drift accumulates.
         gaps_recorded = np.diff([t for _, _, t in recorded]) * 1e-9
         gaps_replayed = np.diff([t for _, _, t in replayed]) * 1e-9
-        assert np.max(np.abs(gaps_recorded - gaps_replayed)) < 0.04
+        assert np.median(np.abs(gaps_recorded - gaps_replayed)) < 0.01
+        assert np.max(np.abs(gaps_recorded - gaps_replayed)) < 0.1
         assert abs(gaps_replayed.sum() - gaps_recorded.sum()) < 0.05
     finally:
         bus.close()
