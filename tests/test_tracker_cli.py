@@ -38,8 +38,11 @@ def person(t: float) -> np.ndarray:
     return np.array([[xy[0], xy[1], math.pi / 2, 2 * math.pi * 0.9 * t]])
 
 
-def write_bag(path: Path, version: int, duration: float = 4.0) -> None:
-    """A bag with /scan (sensor_msgs/LaserScan) at 20 Hz and /odom (nav_msgs/Odometry) at 50 Hz."""
+def write_bag(path: Path, version: int, duration: float = 4.0, storage: str = "sqlite3") -> None:
+    """A bag with /scan (sensor_msgs/LaserScan) at 20 Hz and /odom (nav_msgs/Odometry) at 50 Hz.
+
+    version 1: a ROS 1 .bag file; version 2: a ROS 2 bag folder with ``storage`` sqlite3 or mcap.
+    """
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC if version == 1 else Stores.ROS2_HUMBLE)
@@ -69,8 +72,8 @@ def write_bag(path: Path, version: int, duration: float = 4.0) -> None:
         writer = Writer(path)
         serialize = ts.serialize_ros1
     else:
-        from rosbags.rosbag2 import Writer
-        writer = Writer(path, version=9)
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
         serialize = ts.serialize_cdr
     with writer:
         c_odom = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
@@ -97,10 +100,16 @@ def srs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     return subprocess.run([SRS, *args], capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("version", [1, 2])
-def test_srs_track_round_trip_on_a_written_bag_in_the_odom_frame(tmp_path, version):
-    bag = tmp_path / ("run.bag" if version == 1 else "run_ros2")
-    write_bag(bag, version)
+@pytest.mark.parametrize("kind", ["ros1", "ros2_sqlite3", "ros2_mcap_file"])
+def test_srs_track_round_trip_on_a_written_bag_in_the_odom_frame(tmp_path, kind):
+    if kind == "ros1":
+        bag = tmp_path / "run.bag"
+        write_bag(bag, 1)
+    else:
+        write_bag(tmp_path / "run_ros2", 2, storage=kind.split("_")[1])
+        bag = tmp_path / "run_ros2"
+        if kind == "ros2_mcap_file":
+            bag = next(bag.glob("*.mcap"))  # a bare .mcap file reads too
     tracks, dets = tmp_path / "tracks.csv", tmp_path / "detections.csv"
     done = srs("track", str(bag), "--scan-topic", "/scan", "--odom-topic", "/odom", "--out", str(tracks),
                "--detections", str(dets))
