@@ -1,9 +1,10 @@
 """Benchmark: a scan showing an obstacle inside the safety distance -> a zero cmd_vel, over Zenoh.
 
-    .venv/bin/python -m bench.bench_planner_latency            # 60 stops, p99 budget 50 ms
+    .venv/bin/python -m bench.bench_planner_latency                 # plaza, 60 stops, p99 budget 50 ms
+    .venv/bin/python -m bench.bench_planner_latency --map campus    # plans take longer there
 
-Hosts a router on loopback, starts `srs planner --map plaza` as its own process (wall clock),
-feeds it a pose and clear scans at 20 Hz and a go-to 8 m ahead until it drives, then publishes one
+Hosts a router on loopback, starts `srs planner --map MAP` as its own process (wall clock),
+feeds it a pose (see START_BY_MAP) and clear scans at 20 Hz and a go-to 8 m ahead until it drives, then publishes one
 scan with a return 0.1 m in front of the robot and times the first Twist with v = 0 after it
 (publish to receive, both stamps on this process's clock). Clear scans resume, the robot starts
 again, and the next stop is timed.
@@ -25,11 +26,14 @@ import numpy as np
 from bench.common import report
 from common.bus import Bus, BusConfig, open_router
 from common.keys import Keys
+from common.maps import load_map
 from common.messages import Instruction, LaserScan, Pose2D, Shape, Twist
 
 REPO = Path(__file__).resolve().parents[1]
-START = (6.0, 1.5, 0.0)
 BEAMS = 541
+# The pose is held still, so the go-to must lie straight ahead on free ground: the plaza's origin A
+# faces a wall, its south strip does not. Other maps start at their origin A.
+START_BY_MAP = {"plaza": (6.0, 1.5, 0.0)}
 
 
 def free_port() -> int:
@@ -49,11 +53,16 @@ def scan(stamp: float, obstacle: bool) -> LaserScan:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stops", type=int, default=60)
+    parser.add_argument("--map", default="plaza", help="built-in world (the robot starts at its origin A, on the plaza "
+                                                        "in the south strip)")
     args = parser.parse_args()
+    x, y, theta = START_BY_MAP.get(args.map) or load_map(args.map).origins["A"]
+    start = (x, y, theta)
+    goal_xy = (x + 8.0 * math.cos(theta), y + 8.0 * math.sin(theta))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router([endpoint])
     keys = Keys()
-    proc = subprocess.Popen([str(REPO / ".venv" / "bin" / "srs"), "planner", "--map", "plaza", "--log-level", "WARNING",
+    proc = subprocess.Popen([str(REPO / ".venv" / "bin" / "srs"), "planner", "--map", args.map, "--log-level", "WARNING",
                              "--set", f'bus.connect=["{endpoint}"]', "--set", "bus.use_sim_time=false"])
     bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"]), "bench", "latency", keys)
     lock = threading.Lock()
@@ -70,7 +79,7 @@ def main() -> int:
     def feed() -> None:
         while not stop.is_set():
             now = time.time()
-            bus.publish(keys.robot_pose, Pose2D(stamp=now, x=START[0], y=START[1], theta=START[2]))
+            bus.publish(keys.robot_pose, Pose2D(stamp=now, x=start[0], y=start[1], theta=start[2]))
             if not obstacle.is_set():
                 bus.publish(keys.robot_scan, scan(now, False))
             time.sleep(0.05)
@@ -80,7 +89,7 @@ def main() -> int:
     latencies = []
     try:
         deadline = time.monotonic() + 60.0
-        goal = Instruction("bench-goal", "h1", "go_to", "add", Shape("circle", x=14.0, y=1.5, r=0.5), stamp=time.time())
+        goal = Instruction("bench-goal", "h1", "go_to", "add", Shape("circle", x=goal_xy[0], y=goal_xy[1], r=0.5), stamp=time.time())
         while time.monotonic() < deadline:
             bus.publish(keys.hmi_instruction, goal)
             time.sleep(0.5)
@@ -120,7 +129,7 @@ def main() -> int:
         bus.close()
         router.close()
     report("planner_obstacle_to_zero_cmd_vel", latencies, unit="ms", budget=50.0,
-           sizes={"stops": len(latencies), "beams": BEAMS, "map": "plaza", "transport": "zenoh tcp loopback"},
+           sizes={"stops": len(latencies), "beams": BEAMS, "map": args.map, "transport": "zenoh tcp loopback"},
            budget_is="p99")
     return 0
 

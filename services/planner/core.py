@@ -342,7 +342,7 @@ class PlannerCore(Core):
         else:
             self.path = sel.path
             self.target = sel.path[-1]
-            self.goal_kind = self._goal_kind(self.target)
+            self.goal_kind = self._goal_kind(self.target, now)
             path_msg = Path(stamp=now, points=sel.path, cost=sel.cost, length_m=sel.length_m, goal_kind=self.goal_kind)
             best = sel.cost
         nodes, parents = result.tree.decimated(self.p["tree_view_nodes"])
@@ -359,11 +359,14 @@ class PlannerCore(Core):
         why = self.stop_reason(now)
         return why or "ok"
 
-    def _goal_kind(self, point: np.ndarray) -> str:
-        for owned in self.owned.values():
-            if owned.instruction.kind == "go_to" and owned.instruction.shape.contains(point):
-                return "go_to"
-        return "search" if social.REWARD_SID in self.book else "explore"
+    def _goal_kind(self, point: np.ndarray, now: float) -> str:
+        """What the end node is for: the final source that rewards it most ('go_to', 'search'; '' if none)."""
+        best, kind = 0.0, ""
+        for source in self.book.select("sel", "final"):
+            value = float(source.value(np.asarray(point, dtype=float).reshape(1, 2), now)[0])
+            if value < best:
+                best, kind = value, ("search" if source.sid == social.REWARD_SID else source.sid.split("-", 1)[0])
+        return kind
 
     def _estopped(self) -> bool:
         return self.estop is not None and self.estop.latched
