@@ -144,10 +144,24 @@ def test_srs_track_without_odometry_is_in_the_laser_frame_and_bad_topics_are_err
     dx, dy = PERSON_START + PERSON_V * t - (x, y)
     expected = (math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy)
     assert math.hypot(float(r["x"]) - expected[0], float(r["y"]) - expected[1]) < 0.25
-    missing = srs("track", str(bag), "--scan-topic", "/nope", "--out", str(tracks))
-    assert missing.returncode == 1 and "no scan topic '/nope'" in missing.stderr and "/scan" in missing.stderr
-    absent = srs("track", str(tmp_path / "absent.bag"), "--scan-topic", "/scan", "--out", str(tracks))
-    assert absent.returncode == 1 and "no such bag" in absent.stderr
+
+
+
+def test_srs_track_names_what_is_wrong_with_the_bag(tmp_path, capsys):
+    from common.cli import main  # in-process: the same command, without a process start per error
+
+    bag = tmp_path / "run.bag"
+    write_bag(bag, 1, duration=0.5)
+    tracks = tmp_path / "tracks.csv"
+    assert main(["track", str(bag), "--scan-topic", "/nope", "--out", str(tracks)]) == 1
+    err = capsys.readouterr().err
+    assert "no scan topic '/nope'" in err and "/scan (sensor_msgs/msg/LaserScan)" in err
+    assert main(["track", str(bag), "--scan-topic", "/scan", "--odom-topic", "/scan", "--out", str(tracks)]) == 1
+    assert "not nav_msgs/Odometry" in capsys.readouterr().err
+    assert main(["track", str(tmp_path / "absent.bag"), "--scan-topic", "/scan", "--out", str(tracks)]) == 1
+    assert "no such bag" in capsys.readouterr().err
+    assert main(["track", str(bag), "--scan-topic", "/scan", "--out", str(tracks), "--laser-mount", "1,2"]) == 2
+    assert "expected X,Y,THETA" in capsys.readouterr().err
 
 
 def test_srs_tracker_node_fetches_the_map_and_tracks_over_zenoh(tmp_path, router_endpoint, bus_config):

@@ -87,11 +87,18 @@ class OdomTrack:
                 float(np.interp(stamp, self.t, self.yaw)))
 
 
+# The message type each topic kind must carry.
+MSGTYPES = {"scan": "sensor_msgs/msg/LaserScan", "odometry": "nav_msgs/msg/Odometry"}
+
+
 def _connections(reader, topic: str, kind: str):
     conns = [c for c in reader.connections if c.topic == topic]
+    topics = ", ".join(sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})) or "none"
     if not conns:
-        topics = ", ".join(sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})) or "none"
         raise BagError(f"no {kind} topic {topic!r} in the bag; it has: {topics}")
+    wrong = sorted({c.msgtype for c in conns if c.msgtype != MSGTYPES[kind]})
+    if wrong:
+        raise BagError(f"{kind} topic {topic!r} carries {', '.join(wrong)}, not {MSGTYPES[kind].replace('/msg/', '/')}")
     return conns
 
 
