@@ -14,6 +14,8 @@ offline). Per scan::
               confirmed → coasting on a miss; coasting → confirmed on a hit; deleted after
               `coast_time` without detection or when its position sigma exceeds `max_position_sigma`;
               a tentative track missed `tentative_max_misses` scans in a row is deleted.
+    merge     two tracks within `merge_distance` for `merge_time` are one person whose detections
+              split: the younger goes (`protected_id`, the partner's, lives on in the survivor)
 
     tracker = MultiTracker(cfg["tracker"])
     assigned = tracker.step(stamp, people_xy, single_leg_mask)   # track id per detection, -1 = none
@@ -23,7 +25,7 @@ offline). Per scan::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -46,7 +48,6 @@ class Track:
     misses: int = 0  # scans in a row without a detection
     travelled: float = 0.0  # farthest distance from the birth position [m]
     updated_now: bool = True  # a detection updated it in the latest scan
-    ever_confirmed: bool = False
 
     @property
     def xy(self) -> np.ndarray:
@@ -66,13 +67,12 @@ class MultiTracker:
         self.tracks: list[Track] = []
         self.next_id = 1
         self.last_stamp: float | None = None
-        self.deleted: list[Track] = []  # tracks deleted in the latest step (for the partner logic)
         self.protected_id = -1  # a merge keeps this id (the partner's) on the surviving track
         self._close_since: dict[tuple[int, int], float] = {}  # track id pair -> since when they overlap
         self.merges = 0
 
     def reset(self) -> None:
-        self.tracks, self.next_id, self.last_stamp, self.deleted = [], 1, None, []
+        self.tracks, self.next_id, self.last_stamp = [], 1, None
         self.protected_id, self._close_since = -1, {}
 
     # --- one scan ---------------------------------------------------------------------------------
@@ -171,22 +171,18 @@ class MultiTracker:
     def _advance_states(self, stamp: float) -> None:
         p = self.p
         keep: list[Track] = []
-        self.deleted = []
         for t in self.tracks:
             hits = bin(t.history).count("1")
             if t.state == "tentative":
                 if t.misses > p["tentative_max_misses"]:
-                    self.deleted.append(t)
                     continue
                 if hits >= p["confirm_hits"] and t.travelled >= self.require_travel:
                     t.state = "confirmed"
-                    t.ever_confirmed = True
             elif t.updated_now:
                 t.state = "confirmed"
             else:
                 t.state = "coasting"
                 if stamp - t.last_detection > p["coast_time"] or t.position_sigma > p["max_position_sigma"]:
-                    self.deleted.append(t)
                     continue
             keep.append(t)
         self.tracks = keep
@@ -214,7 +210,6 @@ class MultiTracker:
             removed.append(young)
         if removed:
             self.merges += len(removed)
-            self.deleted.extend(removed)
             self.tracks = [t for t in self.tracks if not any(t is r for r in removed)]
             self._close_since = {k: v for k, v in self._close_since.items() if k[0] not in touched and k[1] not in touched}
 
@@ -237,7 +232,7 @@ class MultiTracker:
             track_of_det[j] = track.id
             existing = np.vstack([existing, z[None]])
             if self.p["confirm_hits"] <= 1 and self.require_travel <= 0:
-                track.state, track.ever_confirmed = "confirmed", True
+                track.state = "confirmed"
 
     def predicted_positions(self, stamp: float) -> np.ndarray:
         """Where the tracks will be at ``stamp`` [T, 2] (constant velocity), without changing them."""
