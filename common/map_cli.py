@@ -20,11 +20,16 @@ import math
 import sys
 import time
 
-import numpy as np
-from PIL import Image, ImageDraw
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-from common.maps import MapError, OccupancyGrid, builtin_worlds, load_map
-from common.search_grid import SearchGrid
+if TYPE_CHECKING:  # the map modules pull in numba and scipy: import them only when a command runs
+    from PIL import Image
+
+    from common.maps import OccupancyGrid
+    from common.search_grid import SearchGrid
+
+WORLDS_DIR = Path(__file__).resolve().parent / "worlds"  # the built-in worlds (see common.maps.builtin_worlds)
 
 FREE_RGB = (255, 255, 255)
 BLOCKED_RGB = (48, 48, 48)
@@ -37,13 +42,13 @@ ORIGIN_MARKER_M = 0.6
 
 def register(subparsers) -> None:
     """Add ``map show``, ``map info`` and ``map from-mesh`` to the top-level CLI's subparsers."""
-    worlds = ", ".join(builtin_worlds())
+    worlds = ", ".join(sorted(p.stem for p in WORLDS_DIR.glob("*.toml")))
     group = subparsers.add_parser(
         "map",
         help="inspect maps (built-in worlds, map_server .yaml, vector .toml)",
         description=f"Inspect a map: a built-in world ({worlds}), a ROS map_server .yaml, or a vector world .toml.",
     )
-    commands = group.add_subparsers(dest="map_command", required=True, metavar="{show,info,from-mesh}")
+    commands = group.add_subparsers(dest="map_command", required=True, metavar="{show,info,from-mesh,serve}")
 
     show = commands.add_parser(
         "show",
@@ -88,6 +93,10 @@ def register(subparsers) -> None:
     from_mesh.add_argument("--name", help="map name: file stem of the .pgm/.yaml (default: the model's stem)")
     from_mesh.set_defaults(func=_from_mesh)
 
+    from services.bridge.map_server import add_map_serve_parser  # `srs map serve MAP` (docs/real_robot.md)
+
+    add_map_serve_parser(commands)
+
 
 def _xy(text: str) -> tuple[float, float]:
     try:
@@ -101,6 +110,8 @@ def _xy(text: str) -> tuple[float, float]:
 
 def map_facts(grid: OccupancyGrid, search: SearchGrid) -> dict:
     """The facts ``srs map info`` prints (and ``show`` summarises)."""
+    import numpy as np
+
     return {
         "name": grid.name,
         "width_px": grid.shape[1],
@@ -121,6 +132,9 @@ def map_facts(grid: OccupancyGrid, search: SearchGrid) -> dict:
 
 
 def render(grid: OccupancyGrid, search: SearchGrid | None = None) -> Image.Image:
+    import numpy as np
+    from PIL import Image, ImageDraw
+
     """The map as an RGB image, one image pixel per map pixel, north (max y) up."""
     rgb = np.where(grid.free[..., None], np.array(FREE_RGB, np.uint8), np.array(BLOCKED_RGB, np.uint8))
     if search is not None:
@@ -140,11 +154,16 @@ def render(grid: OccupancyGrid, search: SearchGrid | None = None) -> Image.Image
 
 
 def _load(args) -> tuple[OccupancyGrid, SearchGrid]:
+    from common.maps import load_map
+    from common.search_grid import SearchGrid
+
     grid = load_map(args.map)
     return grid, SearchGrid(grid, cell=args.cell)
 
 
 def _show(args) -> int:
+    from common.maps import MapError
+
     try:
         grid, search = _load(args)
     except MapError as exc:
@@ -162,6 +181,8 @@ def _show(args) -> int:
 
 
 def _info(args) -> int:
+    from common.maps import MapError
+
     try:
         grid, search = _load(args)
     except MapError as exc:
@@ -172,6 +193,7 @@ def _info(args) -> int:
 
 
 def _from_mesh(args) -> int:
+    from common.maps import MapError
     from common.mesh_import import mesh_to_map, read_obj, write_map
 
     started = time.perf_counter()
