@@ -8,8 +8,9 @@ Per scan (published at scan rate on ``keys.tracker_people``, one PeopleTracks pe
 the laser's map pose is the robot pose at the scan's stamp composed with the scan's mount pose
 (the simulator stamps pose and scan alike; a scan that arrives before its pose waits for it, at
 most until the next scan; poses of a localiser at another rate are interpolated). `LegDetector`
-finds people, `MultiTracker` updates the tracks, `PartnerIdentifier` says which one is the partner. A new ``episode_id`` on ``keys.episode_state``
-resets the tracks and looks for the partner beside the robot again.
+finds people, `MultiTracker` updates the tracks, `PartnerIdentifier` says which one is the
+partner. A new ``episode_id`` on ``keys.episode_state`` resets the tracks and looks for the
+partner beside the robot again.
 
 Bad input never crashes the core and never leaks NaN: scans whose beam count disagrees with their
 angles, scans whose stamp goes backwards and scans before any pose are dropped and counted in
@@ -39,6 +40,7 @@ POSE_HISTORY = 100
 # A pose this much older than a scan still counts as the scan's own (clock rounding between publishers).
 POSE_STAMP_SLACK_S = 1e-6
 
+
 class TrackerCore(Core):
     name = "tracker"
     tick_hz = 0.0  # publishes once per processed scan
@@ -48,8 +50,9 @@ class TrackerCore(Core):
         self.keys = keys
         self.grid = grid if params["static_removal"] else None
         self.detector = LegDetector(self.params)
-        self.tracker = MultiTracker(self.params, 
-                                    require_travel=0.0 if self.grid is not None else params["unmapped_confirm_travel"])
+        # Without a map, motion is what tells people from leg-like background.
+        travel = 0.0 if self.grid is not None else params["unmapped_confirm_travel"]
+        self.tracker = MultiTracker(self.params, require_travel=travel)
         self.partner = PartnerIdentifier(self.params)
         self.partner.tracker = self.tracker
         self.background = BackgroundModel(self.params) if self.grid is None and params["learn_background"] else None
@@ -98,8 +101,8 @@ class TrackerCore(Core):
         return []
 
     def stats(self) -> dict[str, Any]:
-        return dict(self.counters, tracks=len(self.tracker.tracks), merges=self.tracker.merges, partner_id=self.partner.partner_id,
-                    partner_reacquisitions=self.partner.reacquisitions)
+        return dict(self.counters, tracks=len(self.tracker.tracks), merges=self.tracker.merges,
+                    partner_id=self.partner.partner_id, partner_reacquisitions=self.partner.reacquisitions)
 
     # --- API --------------------------------------------------------------------------------------
 
@@ -110,6 +113,7 @@ class TrackerCore(Core):
         if self.background is not None:
             self.background = BackgroundModel(self.params)
         self.last_scan_stamp = None
+        self.pending_scan = None  # a scan of the old episode is not tracked into the new one
         self.counters["episodes"] += 1
 
     def set_partner(self, track_id: int) -> None:
