@@ -193,7 +193,8 @@ def register(subparsers) -> None:
     p.add_argument("--viewer", default="auto", choices=["auto", "spawn", "connect", "web", "save", "none"],
                    help="auto: the native viewer with a display, else save the recording")
     p.add_argument("--viewer-arg", default="", help="URL for connect, FILE for save")
-    p.add_argument("--hmi-port", type=int, default=8080, help="also serve the person's page here (0: no HMI)")
+    p.add_argument("--hmi-port", type=int, default=0,
+                   help="also serve the person's page on this port, to watch (default 0: no page; the participant drives)")
     p.add_argument("--out", help="folder for result.json and the recording (default out/demo-<time>)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
     p.add_argument("--rerun-port", type=int, default=0, help="Rerun server port (default: a free one)")

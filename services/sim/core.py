@@ -63,7 +63,11 @@ def _decimation(physics_hz: float, rate_hz: float, name: str) -> int:
 class SimCore(Core):
     name = "sim"
 
-    def __init__(self, grid: OccupancyGrid, search, sim: dict[str, Any], search_params: dict[str, Any], keys: Keys):
+    def __init__(self, grid: OccupancyGrid, search, sim: dict[str, Any], search_params: dict[str, Any], keys: Keys,
+                 run_id: str = ""):
+        # run_id makes episode ids unique across simulator runs (the node passes a random one), so a
+        # service restoring its state from disk never mistakes an old run's episode for the current one.
+        self.run_id = run_id
         self.grid = grid
         self.search = search
         self.cfg = dict(sim)
@@ -179,7 +183,7 @@ class SimCore(Core):
         self.robot, self.people = robot, people
         self.episode_number += 1
         self.counters["resets"] += 1
-        self.episode_id = f"ep{self.episode_number}-{setup}-{origin or 'xy'}-s{seed}"
+        self.episode_id = f"{self.run_id + '-' if self.run_id else ''}ep{self.episode_number}-{setup}-{origin or 'xy'}-s{seed}"
         self.mode, self.setup, self.origin_label, self.seed, self.timeout = mode, setup, origin, seed, timeout
         self.t_start = self.t
         self.found, self.found_by, self.found_time = False, "", math.nan

@@ -21,6 +21,7 @@ import logging
 import math
 import threading
 import time
+import uuid
 
 from common import codec
 from common.bus import Bus
@@ -47,7 +48,7 @@ def build_core(cfg: dict, map_spec: str | None = None) -> SimCore:
 
     grid = load_map(map_spec or cfg["sim"]["world"])
     search = search_grid_for(grid, cfg["search"])
-    return SimCore(grid, search, cfg["sim"], cfg["search"], keys_from_section(cfg["bus"]))
+    return SimCore(grid, search, cfg["sim"], cfg["search"], keys_from_section(cfg["bus"]), run_id=uuid.uuid4().hex[:8])
 
 
 class SimNode(NodeRunner):
