@@ -47,6 +47,10 @@ def _experiment(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"srs experiment: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"\nsrs experiment: interrupted; finished episodes are kept in {args.out}: "
+              "run the same command again to resume", file=sys.stderr)
+        return 130
     print(f"{timings['ran']} episodes run, {timings['skipped']} skipped (done), {len(timings['failed'])} failed, "
           f"{timings['wall_s']:.0f} s; results in {args.out}/results.csv (srs report {args.out})")
     return 1 if timings["failed"] else 0
