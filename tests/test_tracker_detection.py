@@ -10,7 +10,7 @@ import pytest
 from common.config import load_config
 from common.messages import LaserScan
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
-from services.tracker.detection import BackgroundModel, LegDetector, pair_legs, valid_returns
+from services.tracker.detection import BackgroundModel, LegDetector, _clearance_at, pair_legs, valid_returns
 from services.tracker.synthetic import LEG_SPREAD, Room, legs_of, synth_scan
 
 ROOM = Room(bounds=(0.0, 0.0, 20.0, 15.0), pillars=[(9.0, 6.0, 10.0, 7.0)])
@@ -108,3 +108,8 @@ def test_garbage_ranges_never_make_nan_detections(cfg, grid):
     for g in (grid, None):
         det = LegDetector(cfg).detect(scan, (2.0, 7.5, 0.3), g)
         assert np.all(np.isfinite(det.people)) and np.all(np.isfinite(det.legs))
+
+
+def test_the_fast_clearance_lookup_matches_the_map_s(grid):
+    xy = np.random.default_rng(2).uniform(-3.0, 23.0, (2000, 2))  # inside and outside the map
+    assert np.array_equal(_clearance_at(grid, xy), grid.clearance_at(xy))
