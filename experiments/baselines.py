@@ -161,7 +161,8 @@ class GridExplorerCore(Core):
             return self._zero(now)
         xy = np.array([self.pose.x, self.pose.y])
         unexplored = ~self.explored
-        reached = self.goal is not None and float(np.hypot(*(self.search.centers[self.goal] - xy))) <= self.p["goal_tolerance"]
+        reached = self.goal is not None and \
+            float(np.hypot(*(self.search.centers[self.goal] - xy))) <= self.p["goal_tolerance"]
         stale = self.goal is not None and not self.worth(unexplored, self.goal)
         if self.goal is None or reached or stale or now >= self.next_choice or self._stuck(xy, now):
             if reached:
@@ -176,9 +177,9 @@ class GridExplorerCore(Core):
         if self.gap <= self.p["safety_distance"]:
             return self._zero(now) + [(self.keys.planner_path, Path(stamp=float(now), points=path, goal_kind=self.kind))]
         (v, w), _ = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), path, self.gap, [], dt)
+        length = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
         return [(self.keys.robot_cmd_vel, Twist(stamp=float(now), v=v, w=w)),
-                (self.keys.planner_path, Path(stamp=float(now), points=path, length_m=float(np.sum(np.hypot(*np.diff(path, axis=0).T))),
-                                              goal_kind=self.kind))]
+                (self.keys.planner_path, Path(stamp=float(now), points=path, length_m=length, goal_kind=self.kind))]
 
     def _stuck(self, xy: np.ndarray, now: float) -> bool:
         if self.stuck_mark is None or self.goal is None:

@@ -63,16 +63,19 @@ def time_to(t: np.ndarray, p: np.ndarray, level: float) -> float:
     return float(np.asarray(t)[reached[0]]) if reached.size else math.nan
 
 
-def physical_limit(area_m2: float, area0_m2: float, radius: float, speeds: Iterable[float]) -> float:
-    """The lower bound E[T] ≥ (A − A₀) / (4·r·Σv).
+def physical_limit(area_m2: float, area0_m2: float, radius, speeds: Iterable[float]) -> float:
+    """The lower bound E[T] ≥ (A − A₀) / (4·Σ rᵢ·vᵢ) (with one radius r for all: (A − A₀) / (4·r·Σv)).
 
-    Agents sweep at most 2·r·Σv m²/s, so the hidden area is cleared no sooner than (A − A₀)/(2·r·Σv)
+    Agents sweep at most 2·Σ rᵢvᵢ m²/s, so the hidden area is cleared no sooner than (A − A₀)/(2·Σ rᵢvᵢ)
     and, with p rising at most linearly, E[T] (the area under 1 − p, normalised) is at least half that.
+    ``radius`` is one radius or one per agent (as many as speeds).
     """
-    total_speed = float(sum(speeds))
-    if total_speed <= 0 or radius <= 0:
+    v = np.asarray(list(speeds), dtype=np.float64)
+    r = np.broadcast_to(np.asarray(radius, dtype=np.float64), v.shape)
+    sweep = float(np.sum(r * v))
+    if sweep <= 0:
         return math.inf
-    return max(area_m2 - area0_m2, 0.0) / (4.0 * radius * total_speed)
+    return max(area_m2 - area0_m2, 0.0) / (4.0 * sweep)
 
 
 def activity(t: np.ndarray, contribution: np.ndarray, window: float) -> np.ndarray:

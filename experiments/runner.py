@@ -45,6 +45,7 @@ log = logging.getLogger("srs.experiment")
 
 REPO = Path(__file__).resolve().parents[1]
 ROBOT_BIT, PERSON_BIT = 1, 2  # the simulator's first-seen / explored bits (services.sim.core)
+FINDERS = {0: "", ROBOT_BIT: "robot", PERSON_BIT: "person", ROBOT_BIT | PERSON_BIT: "both"}  # by first-seen bits
 
 
 @dataclass(frozen=True)
@@ -316,30 +317,30 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeTruth, series: dict[st
     p_end = float(np.mean(np.isfinite(first))) if first.size else 1.0
     cell = object_cell(first, spec.seed)
     found_time = float(first[cell]) if cell >= 0 and math.isfinite(first[cell]) else math.nan
-    found_by = {0: "", ROBOT_BIT: "robot", PERSON_BIT: "person", ROBOT_BIT | PERSON_BIT: "both"}[int(by[cell])] if cell >= 0 else ""
-    speeds_max, radii = [], []
-    if has_robot:
-        speeds_max.append(cfg["planner"]["max_v"])
-        radii.append(cfg["search"]["robot_detection_radius"])
-    if has_person:
-        speeds_max.append(cfg["hmi"]["participant_speed"])
-        radii.append(cfg["search"]["human_detection_radius"])
-    # Σ r_i v_i: with equal radii this is the DESIGN's r·Σv.
-    limit = metrics.physical_limit(search.area_m2, p0 * search.area_m2, 1.0, [r * v for r, v in zip(radii, speeds_max)])
-    rs, rsm = metrics.speeds(t, np.stack([series["robot_x"], series["robot_y"]], 1), exp["moving_speed"]) if has_robot else (math.nan, math.nan)
-    ps, psm = metrics.speeds(t, np.stack([series["person_x"], series["person_y"]], 1), exp["moving_speed"]) if has_person else (math.nan, math.nan)
+    found_by = FINDERS[int(by[cell])] if cell >= 0 else ""
+    agents = ([("robot", cfg["planner"]["max_v"], cfg["search"]["robot_detection_radius"])] if has_robot else []) + \
+        ([("person", cfg["hmi"]["participant_speed"], cfg["search"]["human_detection_radius"])] if has_person else [])
+    limit = metrics.physical_limit(search.area_m2, p0 * search.area_m2, [r for _, _, r in agents], [v for _, v, _ in agents])
+    speed = {}
+    for agent in ("robot", "person"):
+        present = any(name == agent for name, _, _ in agents)
+        xy = np.stack([series[f"{agent}_x"], series[f"{agent}_y"]], 1)
+        speed[agent] = metrics.speeds(t, xy, exp["moving_speed"]) if present else (math.nan, math.nan)
     coverage_end = p_end >= cfg["sim"]["coverage_target"] - 1e-12
     return {
         "episode": spec.episode_id, "world": spec.world, "setup": spec.setup, "origin": spec.origin, "seed": spec.seed,
         "mode": "coverage", "end": "coverage" if coverage_end else "timeout", "duration": duration,
         "timeout": spec.timeout, "p0": p0, "p_end": p_end, "unexplored_end": 1.0 - p_end,
         "expected_time": metrics.expected_time_exact(first, duration), "physical_limit": limit,
-        "time_to_50": metrics.time_to(t, series["progress"], 0.5), "time_to_90": metrics.time_to(t, series["progress"], 0.9),
+        "time_to_50": metrics.time_to(t, series["progress"], 0.5),
+        "time_to_90": metrics.time_to(t, series["progress"], 0.9),
         "object_cell": cell, "found_time": found_time, "found_by": found_by,
-        "robot_contribution": float(np.mean((by & ROBOT_BIT) != 0)), "person_contribution": float(np.mean((by & PERSON_BIT) != 0)),
+        "robot_contribution": float(np.mean((by & ROBOT_BIT) != 0)),
+        "person_contribution": float(np.mean((by & PERSON_BIT) != 0)),
         "collisions": truth.collisions, "person_contacts": truth.person_contacts,
         "min_robot_person_distance": truth.min_robot_person_distance if has_robot and has_person else math.nan,
-        **flu, "robot_speed": rs, "robot_speed_moving": rsm, "person_speed": ps, "person_speed_moving": psm,
+        **flu, "robot_speed": speed["robot"][0], "robot_speed_moving": speed["robot"][1],
+        "person_speed": speed["person"][0], "person_speed_moving": speed["person"][1],
         "instructions_given": sum(1 for i in instructions if i["op"] == "add"),
         "wall_s": wall, "real_time_factor": duration / wall if wall > 0 else math.nan, "live": live,
     }

@@ -60,6 +60,8 @@ def test_physical_limit():
     assert metrics.physical_limit(1100.0, 100.0, 5.0, [0.7, 1.0]) == pytest.approx(1000.0 / 34.0)
     assert metrics.physical_limit(100.0, 100.0, 5.0, [1.0]) == 0.0
     assert metrics.physical_limit(100.0, 0.0, 5.0, []) == math.inf
+    # One radius per agent: robot r = 5 m at 0.7 m/s, person r = 3 m at 1 m/s -> 4 * (3.5 + 3) = 26.
+    assert metrics.physical_limit(1100.0, 100.0, [5.0, 3.0], [0.7, 1.0]) == pytest.approx(1000.0 / 26.0)
 
 
 def test_activity_means_new_area_within_the_window():
