@@ -5,6 +5,10 @@ walk their own routes, crossing, occluding each other and disappearing behind th
 truth per scan is every person whose legs at least 3 beams hit (the scan's range equals the
 beam's distance to that person's leg); hypotheses are the tracker's confirmed tracks. Match gate
 0.5 m (motmetrics' norm2squared_matrix takes SQUARED metres: 0.25).
+
+docs/tracker.md lists this seed beside eight others: MOTA and the partner criterion hold on all
+nine, IDF1 ≥ 0.80 on seven (the other two have passers-by gone from view for 4-30 s, who come back
+as new tracks: no appearance model joins those).
 """
 
 from __future__ import annotations
