@@ -3,8 +3,9 @@
     .venv/bin/python -m bench.bench_experiments                       # campus, origin A, 120 s per setup
     .venv/bin/python -m bench.bench_experiments --world plaza --sim-seconds 60 --setups robot_only,frontier
 
-One JSON object per setup: median_s = wall seconds per sim second of one episode (build excluded),
-budget_s = 1/20, plus the real-time factor and the explored fraction reached.
+One JSON object per setup: median_s = CPU seconds per sim second of one episode (build excluded;
+CPU time, so other load on the machine does not count), budget_s = 1/20, plus the real-time factors
+(wall and CPU) and the explored fraction reached.
 """
 
 from __future__ import annotations
@@ -26,9 +27,10 @@ def main() -> None:
     args = parser.parse_args()
     for setup in args.setups.split(","):
         row, _, _ = run_episode(EpisodeSpec(args.world, setup, args.origin, 0, args.sim_seconds))
-        report(f"experiment_episode_{setup}", [row["wall_s"] / row["duration"]], unit="s", budget=1.0 / RTF_GOAL,
+        report(f"experiment_episode_{setup}", [row["cpu_s"] / row["duration"]], unit="s", budget=1.0 / RTF_GOAL,
                sizes={"world": args.world, "origin": args.origin, "sim_s": round(row["duration"], 1)},
-               real_time_factor=round(row["real_time_factor"], 2), progress=round(row["p_end"], 4))
+               real_time_factor_cpu=round(row["real_time_factor_cpu"], 2),
+               real_time_factor_wall=round(row["real_time_factor"], 2), progress=round(row["p_end"], 4))
 
 
 if __name__ == "__main__":

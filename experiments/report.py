@@ -357,7 +357,8 @@ def write_report(results: Path, study: Path | None = None) -> Path:
               "## Safety, speeds and run time", "",
               *_table(rows, [("collisions", "collisions", 1, 1), ("min_robot_person_distance", "min robot–person (m)", 1, 2),
                              ("robot_speed", "robot speed (m/s)", 1, 2), ("person_speed", "person speed (m/s)", 1, 2),
-                             ("real_time_factor", "real-time factor", 1, 1)]),
+                             ("real_time_factor", "real-time factor", 1, 1),
+                             ("real_time_factor_cpu", "per CPU s", 1, 1)]),
               ""]
     for agent in ("robot", "person"):
         s = metrics.summary(r[f"{agent}_speed"] for r in rows)

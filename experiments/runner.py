@@ -87,7 +87,8 @@ RESULT_FIELDS = ("episode", "world", "setup", "origin", "seed", "mode", "end", "
                  "object_cell", "found_time", "found_by", "robot_contribution", "person_contribution",
                  "collisions", "person_contacts", "min_robot_person_distance", "robot_idle", "person_idle",
                  "concurrent", "functional_delay", "robot_speed", "robot_speed_moving", "person_speed",
-                 "person_speed_moving", "instructions_given", "wall_s", "real_time_factor", "live")
+                 "person_speed_moving", "instructions_given", "wall_s", "real_time_factor", "cpu_s",
+                 "real_time_factor_cpu", "live")
 
 
 @dataclass(frozen=True)
@@ -282,21 +283,21 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
         return len(person.manager.active()) if person is not None and SETUPS[spec.setup].level == 3 else 0
 
     dt = 1.0 / cfg["sim"]["physics_hz"]
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     recorder.sample(0.0, sim, active_instructions())
     while sim.phase == "running":
         runner.step(runner.now + dt)
         if recorder.due(sim.elapsed) or sim.phase != "running":
             recorder.sample(sim.elapsed, sim, active_instructions())
-    wall = time.perf_counter() - started
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     series = recorder.arrays()
-    row = summarise(spec, cfg, EpisodeTruth.of(sim), series, search, instructions, wall)
+    row = summarise(spec, cfg, EpisodeTruth.of(sim), series, search, instructions, wall, cpu=cpu)
     stats = {name: core.stats() for name, core in cores.items()}
     return row, series, {"instructions": instructions, "stats": stats}
 
 
 def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeTruth, series: dict[str, np.ndarray], search, instructions: list,
-              wall: float, live: bool = False) -> dict[str, Any]:
+              wall: float, live: bool = False, cpu: float = math.nan) -> dict[str, Any]:
     """The result row from the per-cell first-seen times and the sampled series (adds the exact curves to series)."""
     exp = cfg["experiment"]
     setup = SETUPS[spec.setup]
@@ -342,7 +343,9 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeTruth, series: dict[st
         **flu, "robot_speed": speed["robot"][0], "robot_speed_moving": speed["robot"][1],
         "person_speed": speed["person"][0], "person_speed_moving": speed["person"][1],
         "instructions_given": sum(1 for i in instructions if i["op"] == "add"),
-        "wall_s": wall, "real_time_factor": duration / wall if wall > 0 else math.nan, "live": live,
+        "wall_s": wall, "real_time_factor": duration / wall if wall > 0 else math.nan,
+        # Per CPU second of this process: what the machine can do when the episode has a core to itself.
+        "cpu_s": cpu, "real_time_factor_cpu": duration / cpu if cpu > 0 else math.nan, "live": live,
     }
 
 
@@ -355,7 +358,9 @@ def episode_paths(out: Path, spec: EpisodeSpec) -> tuple[Path, Path]:
 
 def _cell(value: Any) -> Any:
     if isinstance(value, (float, np.floating)):
-        return repr(float(value)) if math.isfinite(value) else ("inf" if value > 0 else "-inf") if math.isinf(value) else "nan"
+        if math.isfinite(value):
+            return repr(float(value))
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     if isinstance(value, (bool, np.bool_)):
         return int(value)
     return value
@@ -420,7 +425,9 @@ def read_results(out: Path) -> list[dict[str, Any]]:
     rows = []
     for path in sorted((out / "episodes").glob("*.json")):
         row = json.loads(path.read_text())["result"]
-        rows.append({k: (math.nan if v is None else float(v) if v in ("inf", "-inf") else v) for k, v in row.items()})
+        row = {k: (math.nan if v is None else float(v) if v in ("inf", "-inf") else v) for k, v in row.items()}
+        # A field this version records and an older run did not: unknown, not an error.
+        rows.append({**{k: math.nan for k in RESULT_FIELDS}, **row})
     return rows
 
 

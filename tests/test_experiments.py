@@ -101,7 +101,7 @@ def test_same_seed_same_results_in_process():
     spec = EpisodeSpec("plaza", "collab_l3", "B", 3, 20.0)
     a, series_a, extras_a = run_episode(spec)
     b, series_b, extras_b = run_episode(spec)
-    timing = {"wall_s", "real_time_factor"}
+    timing = {"wall_s", "real_time_factor", "cpu_s", "real_time_factor_cpu"}
     assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
     for name in SERIES_FIELDS:
         assert np.array_equal(series_a[name], series_b[name]), name
