@@ -75,6 +75,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import threading
 import time
 import zlib
 from collections import Counter
@@ -257,11 +258,8 @@ class VizLogger:
     def __init__(self, keys, app_id: str = APP_ID, recording_id: str | None = None, url: str | None = None,
                  save_path: str | Path | None = None, grid=None, params: dict | None = None,
                  search: dict | None = None, service: str = ""):
-        import rerun as rr
-
         if (url is None) == (save_path is None):
             raise VizError("VizLogger needs exactly one sink: url= (a running Rerun gRPC server) or save_path=")
-        self.rr = rr
         self.keys = keys
         self.service = service
         self.params = {**defaults("viz"), **(params or {})}
@@ -270,11 +268,8 @@ class VizLogger:
 
             search = defaults("search")
         self.search_params = search
-        self.recording = rr.RecordingStream(app_id, recording_id=recording_id)
-        if url is not None:
-            self.recording.connect_grpc(url)
-        else:
-            self.recording.save(save_path)
+        self.rr: Any = None  # the rerun module and the stream, once the background start has finished
+        self.recording: Any = None
         self.grid = None
         self.search_grid = None
         self._latest_pose = None  # the robot's latest Pose2D, for placing scans in the map frame
@@ -292,8 +287,32 @@ class VizLogger:
         self.counters: Counter = Counter()
         self._reported: set[tuple[str, str]] = set()
         self._closed = False
+        # Messages logged before the start has finished: the latest per (key, type), in order.
+        self._early: dict[tuple[str, str], tuple[str, Any, float | None]] = {}
+        self._map_image_due = None  # a grid whose image waits for the start
+        # The start (importing rerun, ~1 s; pyarrow importing pandas on its first list conversion,
+        # ~1 s more) runs in the background: a service's loop must not stall on it, it answers queries.
+        self._ready = threading.Event()
+        self._background: list[threading.Thread] = []
+        self._in_background(lambda: self._start(app_id, recording_id, url, save_path), "start")
         if grid is not None:
             self.set_map(grid)
+
+    def _start(self, app_id: str, recording_id: str | None, url: str | None, save_path) -> None:
+        import rerun as rr
+
+        recording = rr.RecordingStream(app_id, recording_id=recording_id)
+        if url is not None:
+            recording.connect_grpc(url)
+        else:
+            recording.save(save_path)
+        rr.AnnotationContext([(0, "warm-up", TRANSPARENT)])  # pays pyarrow's pandas import here
+        self.rr, self.recording = rr, recording
+        self._ready.set()
+
+    def wait_ready(self, timeout: float = 30.0) -> bool:
+        """Wait until the background start has finished (tests, tools); False if it has not (or failed)."""
+        return self._ready.wait(timeout)
 
     @classmethod
     def from_env(cls, keys, service: str, cfg: dict | None = None, grid=None) -> "VizLogger | None":
@@ -328,12 +347,25 @@ class VizLogger:
                 self._annotated.clear()  # another map: the layers' static placement is logged again
             self.grid, self.search_grid = grid, search_grid
             if log_image:
-                self._log_map_image(grid)
+                if self._ready.is_set():
+                    self._in_background(lambda: self._log_map_image(grid), "map image")
+                else:
+                    self._map_image_due = grid
             waiting, self._waiting_for_map = self._waiting_for_map, {}
             for key, msg, stamp in waiting.values():
                 self.log(key, msg, stamp)
         except Exception as exc:
             self._report("set_map", exc)
+
+    def _in_background(self, fn: Callable[[], None], what: str) -> None:
+        def run() -> None:
+            try:
+                fn()
+            except Exception as exc:
+                self._report(what, exc)
+        thread = threading.Thread(target=run, name=f"viz-{what}", daemon=True)
+        thread.start()
+        self._background.append(thread)
 
     def _log_map_image(self, grid) -> None:
         rr = self.rr
@@ -388,6 +420,14 @@ class VizLogger:
         name = type(msg).__name__
         try:
             self.counters["calls"] += 1
+            if not self._ready.is_set():
+                if (key, name) in self._early:
+                    self.counters["early_superseded"] += 1
+                self._early.pop((key, name), None)
+                self._early[(key, name)] = (key, msg, stamp)  # re-inserted: stays in arrival order
+                return
+            if self._early or self._map_image_due is not None:
+                self._catch_up()
             self._run_due_pending()
             handler = HANDLERS.get(name)
             if handler is None:
@@ -399,6 +439,22 @@ class VizLogger:
         finally:
             self._log_time += time.perf_counter() - t0
             self._log_cpu += time.thread_time() - cpu0
+
+    def _catch_up(self) -> None:
+        """Once started: the map image and the messages that arrived during the start (caller's thread)."""
+        grid, self._map_image_due = self._map_image_due, None
+        if grid is not None:
+            self._log_map_image(grid)
+        early, self._early = self._early, {}
+        for key, msg, stamp in early.values():
+            try:
+                handler = HANDLERS.get(type(msg).__name__)
+                if handler is None:
+                    self.counters["ignored"] += 1
+                else:
+                    handler(self, key, msg, float(msg.stamp if stamp is None else stamp))
+            except Exception as exc:
+                self._report(type(msg).__name__, exc)
 
     def emit(self, entity: str, stamp: float, rate_hz: float, fn: Callable[[], None], digest: int | None = None) -> None:
         """Log ``fn()`` for an entity at ``stamp``, at most ``rate_hz`` (wall clock); a digest equal to the
@@ -473,25 +529,39 @@ class VizLogger:
         return {"log_time_s": self._log_time, "log_cpu_s": self._log_cpu, "elapsed_s": elapsed,
                 "fraction": self._log_time / elapsed if elapsed > 0 else 0.0,
                 "cpu_fraction": self._log_cpu / elapsed if elapsed > 0 else 0.0,
-                "pending": len(self._pending), **self.counters}
+                "pending": len(self._pending), "ready": self._ready.is_set(), **self.counters}
 
     def flush(self, timeout_s: float = 5.0) -> None:
         """Log every pending value and wait (bounded) until the data has left the process."""
         try:
+            deadline = time.monotonic() + timeout_s
+            # A short-lived process may close while the start still runs: wait for it (bounded).
+            for thread in self._background:
+                thread.join(max(0.0, deadline - time.monotonic()))
+            if not self._ready.is_set():
+                return  # the start failed (reported) or did not finish in time: nothing to flush
+            self._catch_up()
             self._run_due_pending(force=True)
-            self.recording.flush(timeout_sec=timeout_s)
+            self.recording.flush(timeout_sec=max(0.1, deadline - time.monotonic()))
         except Exception as exc:  # a dead server makes flush fail; that is not the caller's problem
             self._report("flush", exc)
 
     def close(self, timeout_s: float = 5.0) -> None:
+        """Flush (bounded by timeout_s) and disconnect; reports the logging cost in the process log."""
         if self._closed:
             return
+        t0 = time.perf_counter()
         self.flush(timeout_s)
         self._closed = True
-        try:
-            self.recording.disconnect()
-        except Exception as exc:
-            self._report("close", exc)
+        if self.recording is not None:
+            try:
+                self.recording.disconnect()
+            except Exception as exc:
+                self._report("close", exc)
+        stats = self.stats()
+        log.info("%s: Rerun logging closed in %.2f s: %d messages, %d Rerun calls, %.1f %% CPU of the wall time, %d errors",
+                 self.service or "viz", time.perf_counter() - t0, stats.get("calls", 0), stats.get("rerun_calls", 0),
+                 100 * stats["cpu_fraction"], stats.get("errors", 0))
 
 
 def _digest(*arrays: np.ndarray) -> int:
@@ -759,6 +829,17 @@ def _log_map_data(viz: VizLogger, key: str, msg, stamp: float) -> None:
 
 # --- the server and the viewer modes (for the launcher) ---------------------------------------------
 
+def preload() -> None:
+    """Import rerun and pay pyarrow's first-conversion imports now (~1-3 s, holding the GIL).
+
+    Call it before a service opens the bus when SRS_RERUN_URL is set: a VizLogger made afterwards
+    then starts in milliseconds, instead of importing in its background thread while the service
+    is already answering queries (imports hold the GIL, so the service's loop would stall)."""
+    import rerun as rr
+
+    rr.AnnotationContext([(0, "warm-up", TRANSPARENT)])
+
+
 def rerun_binary() -> str:
     """The real Rerun executable (not the .venv/bin/rerun Python wrapper, which would leave it orphaned)."""
     try:
@@ -1022,4 +1103,4 @@ def new_recording_id() -> str:
 
 __all__ = ["VIZ", "APP_ID", "TIMELINE", "VizLogger", "VizError", "map_to_view", "image_transform", "HANDLERS", "handles",
            "start_server", "stop_server", "viewer_setup", "publish_blueprint", "default_viewer_mode", "new_recording_id",
-           "optimize_rrd", "verify_rrd", "grpc_url", "web_viewer_url", "VIEWER_MODES"]
+           "optimize_rrd", "verify_rrd", "grpc_url", "web_viewer_url", "VIEWER_MODES", "preload"]

@@ -147,6 +147,7 @@ def test_killing_the_server_does_not_raise_in_the_logging_process(tmp_path):
     server = start_server(port)
     binary_pid = server.pid
     viz = VizLogger(Keys(), recording_id=new_recording_id(), url=grpc_url(port))
+    assert viz.wait_ready()
     pose = m.Pose2D(stamp=0.0, x=1.0, y=2.0, theta=0.0)
     viz.log(Keys().robot_pose, pose)
     stop_server(server)
@@ -163,6 +164,7 @@ def test_killing_the_server_does_not_raise_in_the_logging_process(tmp_path):
 def test_bad_messages_are_counted_not_raised(tmp_path):
     keys = Keys()
     viz = VizLogger(keys, save_path=tmp_path / "bad.rrd")
+    assert viz.wait_ready()
     grid = load_map("plaza")
     viz.set_map(grid)
     sg = viz.search_grid
@@ -181,6 +183,7 @@ def test_heavy_entities_are_rate_limited_and_the_last_value_is_kept(tmp_path):
     keys = Keys()
     path = tmp_path / "heavy.rrd"
     viz = VizLogger(keys, save_path=path, params={"heavy_max_hz": 0.5})
+    assert viz.wait_ready()
     for i in range(20):
         nodes = np.array([[0, 0], [1, i]], dtype=np.float32)
         viz.log(keys.planner_tree, m.PlannerTree(stamp=0.1 * i, nodes=nodes, parents=np.array([-1, 0], np.int32)))
@@ -190,6 +193,20 @@ def test_heavy_entities_are_rate_limited_and_the_last_value_is_kept(tmp_path):
     assert stats["superseded"] == 18 and stats["pending"] == 1 and stats["unchanged"] == 1
     assert entity_rows(path, temporal_only=True)["world/planner/tree"] == 2  # the first, and the last one, written at close
     verify_rrd(path)
+
+
+def test_messages_before_the_background_start_are_kept_latest_first(tmp_path):
+    keys = Keys()
+    path = tmp_path / "early.rrd"
+    viz = VizLogger(keys, save_path=path)  # returns at once: rerun starts in the background
+    for i in range(5):
+        viz.log(keys.planner_path, m.Path(stamp=float(i), points=np.array([[0.0, 0.0], [1.0, float(i)]])))
+    early = viz.stats()
+    viz.close()
+    if early["ready"]:
+        pytest.skip("the background start finished before the first message (a fast machine): nothing to check")
+    assert early["early_superseded"] == 4  # the latest path per key waits, older ones are superseded
+    assert entity_rows(path, temporal_only=True)["world/planner/path"] == 1
 
 
 def test_from_env_needs_both_variables_and_respects_enabled(monkeypatch):
