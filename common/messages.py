@@ -179,6 +179,15 @@ class PeopleTracks:
     partner_seen: bool = False  # the partner's track was updated by a detection in this scan
 
 
+@message(1)
+class PartnerChoice:
+    """An operator names which track is the partner (the tracker adopts it if the track exists)."""
+
+    stamp: float
+    track_id: int
+    source: str = ""
+
+
 # --- exploration -------------------------------------------------------------------------------
 
 @message(1)

@@ -35,6 +35,7 @@ def sample_messages() -> list:
         messages.HumanCommand(stamp=1.0, vx=0.5, vy=0.5),
         messages.EStop(stamp=1.0, latched=True, source="hmi", reason="button"),
         messages.PeopleTracks(stamp=1.0, tracks=[track], partner_id=3, partner_seen=True),
+        messages.PartnerChoice(stamp=1.0, track_id=3, source="hmi"),
         messages.ExplorationMap(stamp=1.0, grid_hash="abc", explored=np.array([0, 1, 3], np.uint8),
                                 claimed=np.zeros(3, np.uint8), progress=0.5, contributions={"robot": 0.3}),
         messages.RewardField(stamp=1.0, grid_hash="abc", reward=np.ones(3, np.float32),
@@ -57,6 +58,10 @@ def sample_messages() -> list:
         messages.MapData(stamp=0.0, name="m", resolution=0.1, origin_x=0.0, origin_y=0.0,
                          free=np.ones((3, 4), np.uint8), origins={"A": [1.0, 1.0, 0.0]}),
     ]
+
+
+def sample(cls):
+    return next(m for m in sample_messages() if type(m) is cls)
 
 
 def test_every_message_type_has_a_sample():
@@ -106,7 +111,7 @@ def test_nan_and_inf_rejected_where_finite():
 
 
 def test_nonfinite_allowed_where_declared():
-    scan = sample_messages()[1]
+    scan = sample(messages.LaserScan)
     back = codec.decode(codec.encode(scan), messages.LaserScan)
     assert np.isinf(back.ranges[3]) and np.isnan(back.ranges[11])
 
@@ -135,7 +140,7 @@ def test_wrong_dtype_and_byte_count_rejected():
 
 
 def test_unknown_enum_rejected():
-    instr = sample_messages()[14]
+    instr = sample(messages.Instruction)
     raw = _wire(instr)
     raw["kind"] = "teleport"
     with pytest.raises(DecodeError, match=r"Instruction\.kind: 'teleport' is not one of 'go_to'"):
@@ -143,7 +148,7 @@ def test_unknown_enum_rejected():
 
 
 def test_nested_errors_name_the_path():
-    tracks = sample_messages()[7]
+    tracks = sample(messages.PeopleTracks)
     raw = _wire(tracks)
     raw["tracks"][0]["x"] = math.nan
     with pytest.raises(DecodeError, match=r"PeopleTracks\.tracks\[0\]\.x"):
@@ -167,7 +172,7 @@ def test_schema_version_mismatch_rejected():
 
 
 def test_truncated_bytes_rejected():
-    data = codec.encode(sample_messages()[1])
+    data = codec.encode(sample(messages.LaserScan))
     for cut in (1, 10, len(data) // 2, len(data) - 1):
         with pytest.raises(DecodeError):
             codec.decode(data[:cut], messages.LaserScan)
@@ -182,7 +187,7 @@ def test_random_bytes_never_escape_as_another_error():
 
 
 def test_scan_consistency_check():
-    scan = sample_messages()[1]
+    scan = sample(messages.LaserScan)
     assert scan.consistency_error() == ""
     bad = dataclasses.replace(scan, ranges=scan.ranges[:500])
     assert "500 beams" in bad.consistency_error()

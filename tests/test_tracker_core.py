@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from common import codec
 from common.config import load_config
 from common.keys import Keys
-from common.messages import EpisodeState, LaserScan, PeopleTracks, Pose2D
+from common.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, Pose2D
 from common.runtime import LocalRunner
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
 from services.tracker.core import TrackerCore
@@ -183,6 +183,18 @@ def test_set_partner_names_a_track_and_a_new_episode_starts_over():
     beside = nearest_track(outs[-1], (3.0, 8.3))[0]
     assert outs[-1].partner_id == beside.track_id
     assert core.stats()["episodes"] == 1
+
+
+def test_an_operator_names_the_partner_over_the_partner_key():
+    core = make_core()
+    paths = [((3.0, 8.3), (0.0, 0.0)), ((12.0, 4.0), (0.3, 0.3))]
+    outs = run(core, paths, 2.0)
+    far = nearest_track(outs[-1], (12.6, 4.6))[0]
+    assert core.on_message(KEYS.tracker_partner, PartnerChoice(stamp=2.0, track_id=-4), 2.0) == []
+    assert core.stats()["bad_partner_choice"] == 1
+    core.on_message(KEYS.tracker_partner, PartnerChoice(stamp=2.0, track_id=far.track_id, source="hmi"), 2.0)
+    outs = run(core, paths, 1.0, start=2.0)
+    assert outs[-1].partner_id == far.track_id
 
 
 def test_bad_scans_are_dropped_and_counted_and_state_is_kept():

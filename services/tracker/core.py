@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from common.keys import Keys
-from common.messages import EpisodeState, LaserScan, PeopleTracks, PersonTrack, Pose2D
+from common.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, PersonTrack, Pose2D
 from common.runtime.core import Core, Output, Subscription
 from services.tracker.detection import BackgroundModel, Detections, LegDetector
 from services.tracker.partner import PartnerIdentifier
@@ -60,6 +60,7 @@ class TrackerCore(Core):
             Subscription(keys.robot_scan, LaserScan, latest_only=True),
             Subscription(keys.robot_pose, Pose2D, latest_only=True),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
+            Subscription(keys.tracker_partner, PartnerChoice, latest_only=True),
         ]
         self.poses: deque[Pose2D] = deque(maxlen=POSE_HISTORY)
         self.pending_scan: LaserScan | None = None
@@ -68,7 +69,7 @@ class TrackerCore(Core):
         self.last_detections = Detections()
         self.counters = {"scans": 0, "published": 0, "dropped_inconsistent": 0, "dropped_backwards": 0,
                          "dropped_no_pose": 0, "tracks_nonfinite": 0, "episodes": 0,
-                         "poses_backwards": 0}
+                         "poses_backwards": 0, "bad_partner_choice": 0}
 
     # --- Core interface ---------------------------------------------------------------------------
 
@@ -77,6 +78,12 @@ class TrackerCore(Core):
             self._add_pose(msg)
             if self.pending_scan is not None and msg.stamp >= self.pending_scan.stamp - POSE_STAMP_SLACK_S:
                 return self._publish(self._process(self._take_pending()))
+            return []
+        if key == self.keys.tracker_partner:
+            if msg.track_id < 0:
+                self._drop("bad_partner_choice", f"partner choice {msg.track_id}: track ids are >= 0")
+            else:
+                self.set_partner(msg.track_id)
             return []
         if key == self.keys.episode_state:
             if msg.episode_id != self.episode_id:
