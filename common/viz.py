@@ -5,11 +5,12 @@ by ONE headless gRPC server (the launcher starts it, see `viewer_setup`); each p
 own ``rr.RecordingStream`` with the run's application id and recording id, so the viewer merges
 them. The node runner calls ``VizLogger.log(key, msg, stamp)`` for every message it publishes::
 
+    preload()                                        # optional, before opening the bus: pay the imports now
     viz = VizLogger.from_env(keys, "planner", cfg)   # None unless SRS_RERUN_URL and SRS_RECORDING_ID are set
     if viz is not None:
         viz.set_map(grid)                            # the map image, and the SearchGrid for per-cell layers
         viz.log(keys.planner_tree, tree_msg, tree_msg.stamp)
-        viz.stats()                                  # {"calls", "log_time_s", "fraction", ...}
+        viz.stats()                                  # {"calls", "log_cpu_s", "cpu_fraction", ...}
         viz.close()
 
 The launcher side::
