@@ -1,17 +1,20 @@
-"""The behaviour the paper is about: the robot alone searches the plaza, sim + explorer + planner in one process.
+"""The behaviour the paper is about: the robot alone searches, sim + explorer + planner in one process.
 
+`robot_alone` is the harness (also used by `tests/test_courtyard.py`, where the issue's 2x
+requirement is checked on an open world). Here it runs on the plaza as the narrow-passage check.
 The sweep bound (A - A0) / (2 r v_max) assumes a 2r = 10 m wide strip seen per metre driven; the
 plaza is made of 3-4 m wide passages: its outer ring alone is ~96 m (~137 s at 0.7 m/s) against a
 bound of ~65 s, so twice the bound leaves almost no room for any tour. Measured with the default
 parameters (docs/planner.md), S-RRT* reaches 90 % at 2.25-2.33 times the bound from origins A, B
-and C, so the test asks for 2.5 times (the issue asked for 2) and that the robot is never still
-for more than 5 s while reward is left, and never collides. A planner that wanders, dithers or
-stalls fails it. Cores are stepped deterministically with `LocalRunner`.
+and C, so the plaza test asks for 2.5 times and that the robot is never still for more than 5 s
+while reward is left, and never collides. A planner that wanders, dithers or stalls fails it.
+Cores are stepped deterministically with `LocalRunner`.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,15 +34,43 @@ from services.sim.core import SimCore
 KEYS = Keys()
 DT = 0.05
 STILL_LIMIT_S = 5.0
-BOUND_FACTOR = 2.5  # see the module docstring: 2 leaves almost no room for any tour of the plaza
+COVERAGE = 0.90
+PLAZA_BOUND_FACTOR = 2.5  # see the module docstring: 2 leaves almost no room for any tour of the plaza
 
 
-def test_robot_alone_covers_the_plaza_within_a_small_multiple_of_the_sweep_bound():
+@dataclass
+class RobotRun:
+    """What one robot-alone episode did, in the terms of the requirement."""
+    progress: float  # explored share when the run stopped
+    time_s: float  # sim time when it stopped (reached COVERAGE or ran out of time)
+    bound_s: float  # the sweep bound (A - A0) / (2 r v_max)
+    longest_still_s: float  # longest stand-still while the explorer still offered reward
+    collisions: int
+    planner_stats: dict
+
+    @property
+    def ratio(self) -> float:
+        return self.time_s / self.bound_s
+
+    def failure(self, bound_factor: float) -> str | None:
+        """Why the run misses the requirement at `bound_factor` times the bound, or None."""
+        if self.progress < COVERAGE:
+            return (f"{self.progress:.1%} after {self.time_s:.0f} s = {self.ratio:.2f}x the sweep bound "
+                    f"{self.bound_s:.0f} s (allowed {bound_factor}x); planner {self.planner_stats}")
+        if self.longest_still_s > STILL_LIMIT_S:
+            return f"stood still {self.longest_still_s:.1f} s with reward left"
+        if self.collisions:
+            return f"{self.collisions} collisions"
+        return None
+
+
+def robot_alone(world: str, origin: str, bound_factor: float) -> RobotRun:
+    """Run the robot alone on `world` from `origin` until COVERAGE or `bound_factor` times the bound."""
     cfg = load_config(None, ["sim.laser_hz=20.0", "sim.laser_beams=541", "explorer.persist=false"])
-    grid = load_map("plaza")
+    grid = load_map(world)
     search = search_grid_for(grid, cfg["search"])
     sim = SimCore(grid, search, cfg["sim"], cfg["search"], KEYS)
-    ok, why = sim.reset(origin="A", seed=0, setup="robot_only", mode="coverage", timeout=1000.0)
+    ok, why = sim.reset(origin=origin, seed=0, setup="robot_only", mode="coverage", timeout=1000.0)
     assert ok, why
     explorer = ExplorerCore(search, KEYS, cfg["explorer"], cfg["search"])
     planner = PlannerCore(grid, search, KEYS, cfg["planner"])
@@ -51,7 +82,7 @@ def test_robot_alone_covers_the_plaza_within_a_small_multiple_of_the_sweep_bound
     bound = (area - seen0) / (2 * r * v_max)
     still_since, longest_still = runner.now, 0.0
     last = (sim.robot.x, sim.robot.y, sim.robot.theta)
-    while sim.progress < 0.90 and runner.now < BOUND_FACTOR * bound:
+    while sim.progress < COVERAGE and runner.now < bound_factor * bound:
         runner.step(runner.now + DT)
         pose = (sim.robot.x, sim.robot.y, sim.robot.theta)
         moved = math.hypot(pose[0] - last[0], pose[1] - last[1]) > 0.01 * DT or abs(pose[2] - last[2]) > 0.02 * DT
@@ -61,7 +92,9 @@ def test_robot_alone_covers_the_plaza_within_a_small_multiple_of_the_sweep_bound
         if moved or not reward_left:
             still_since = runner.now
         longest_still = max(longest_still, runner.now - still_since)
-    assert sim.progress >= 0.90, (f"{sim.progress:.1%} after {runner.now:.0f} s; sweep bound {bound:.0f} s; "
-                                  f"planner {planner.stats()}")
-    assert longest_still <= STILL_LIMIT_S, f"stood still {longest_still:.1f} s with reward left"
-    assert sim.robot.collisions == 0
+    return RobotRun(sim.progress, runner.now, bound, longest_still, sim.robot.collisions, planner.stats())
+
+
+def test_robot_alone_covers_the_plaza_within_a_small_multiple_of_the_sweep_bound():
+    run = robot_alone("plaza", "A", PLAZA_BOUND_FACTOR)
+    assert run.failure(PLAZA_BOUND_FACTOR) is None, run.failure(PLAZA_BOUND_FACTOR)
