@@ -17,6 +17,7 @@ import argparse
 import importlib
 import json
 import logging
+import os
 import sys
 import threading
 import time
@@ -192,6 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     if not hasattr(args, "func"):
         parser.print_help()
         return 2
+    if os.environ.get("SRS_RERUN_URL"):
+        # A service launched with a Rerun server logs into it: import rerun before the bus opens,
+        # so the import does not stall the service's loop once it is answering queries.
+        from common.viz import preload
+
+        preload()
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
