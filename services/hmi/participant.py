@@ -51,6 +51,7 @@ SEGMENT_SAMPLE = 0.1  # m: spacing of the clearance checks along a shortcut
 BODY_SHARE = 0.8  # of the walking clearance a shortcut must keep
 STUCK_WINDOW = 1.0  # s
 STUCK_DISTANCE = 0.2  # m walked in STUCK_WINDOW below which the participant is stuck
+TURN_ROUND = 1.2  # s: reversing from 1 m/s at the simulator's 2 m/s² takes 1 s and nets no distance
 SLOW_DOWN = 0.5  # m: approach the final waypoint gently instead of overshooting it
 MIN_GAIN_CELLS = 1  # a target must still show at least this many unexplored cells
 BEEN_HERE_MIN_CELLS = 24  # ~6 m² with 0.5 m cells: smaller unseen clearings are not worth telling
@@ -145,7 +146,8 @@ class ParticipantBehaviour:
         self.claim_id: str | None = None
         self.last_said = ""
         self.replans = 0
-        self.progress_mark: tuple[float, np.ndarray] | None = None
+        self.progress_mark: tuple[float, np.ndarray] | None = None  # (from when, where) progress is measured
+        self.target_changed = False
         self.careful_until = -math.inf
         self.stuck_events = 0
 
@@ -185,7 +187,9 @@ class ParticipantBehaviour:
                 score *= 1.0 + self.independent  # sticking to one's plan
             if score > best_score:
                 best, best_score, best_route = cell, score, route
-        self.replans += best != self.target
+        if best != self.target:
+            self.replans += 1
+            self.target_changed = True
         self.target = best
         self.route = self.search.centers[best_route]
 
@@ -219,8 +223,17 @@ class ParticipantBehaviour:
 
     def _check_progress(self, here_xy: np.ndarray, now: float) -> None:
         """Walked less than STUCK_DISTANCE in STUCK_WINDOW (a wall's corner held us): walk cell by cell for a while."""
-        if self.progress_mark is None or now < self.progress_mark[0]:
+        if self.target_changed:
+            # A new target may lie behind: braking and walking back nets no distance for about
+            # TURN_ROUND, so progress is measured towards the new target after that.
+            self.target_changed = False
+            self.progress_mark = (now + TURN_ROUND, here_xy)
+            return
+        if self.progress_mark is None or now < self.progress_mark[0] - TURN_ROUND:  # first tick, or a new clock
             self.progress_mark = (now, here_xy)
+            return
+        if now <= self.progress_mark[0]:
+            self.progress_mark = (self.progress_mark[0], here_xy)
             return
         if now - self.progress_mark[0] >= STUCK_WINDOW:
             if np.hypot(*(here_xy - self.progress_mark[1])) < STUCK_DISTANCE:
