@@ -34,7 +34,9 @@ COMMAND_MODULES = [
     "services.planner.cli",
     "services.hmi.cli",
     "services.bridge.cli",
+    "experiments.cli",
     "common.map_cli",
+    "common.screenshot_cli",
 ]
 # Modules that declare configuration sections (imported for `srs config --show`).
 PARAM_MODULES = [
@@ -46,6 +48,7 @@ PARAM_MODULES = [
     "services.planner.params",
     "services.hmi.params",
     "services.bridge.params",
+    "experiments.params",
     "common.viz",
 ]
 
@@ -60,7 +63,7 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
 
 def import_param_modules() -> None:
     for name in PARAM_MODULES:
-        _import_if_present(name)
+        importlib.import_module(name)
 
 
 def effective_config(args: argparse.Namespace) -> dict:
@@ -71,17 +74,6 @@ def effective_config(args: argparse.Namespace) -> dict:
 def setup_logging(level: str, name: str) -> None:
     logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S", stream=sys.stderr)
-
-
-def _import_if_present(name: str):
-    # A service package that is not part of this checkout is skipped, anything else that fails
-    # to import is a real error and propagates.
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name and name.startswith(exc.name):
-            return None
-        raise
 
 
 def _cmd_keys(args: argparse.Namespace) -> int:
@@ -179,9 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_status)
 
     for name in COMMAND_MODULES:
-        module = _import_if_present(name)
-        if module is not None:
-            module.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 
@@ -200,12 +190,20 @@ def main(argv: list[str] | None = None) -> int:
 
         preload()
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
     except ConfigError as exc:
         print(f"srs: config error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
     except KeyboardInterrupt:
-        return 130
+        code = 130
+    if os.environ.get("SRS_RERUN_URL"):
+        # The Rerun SDK's native threads can hold a finished process after atexit for seconds
+        # (the launcher then has to kill it); our loggers are flushed and closed by now.
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":

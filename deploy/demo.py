@@ -79,7 +79,8 @@ def run_demo(args: argparse.Namespace) -> int:
     if viewer_mode == "auto":
         viewer_mode = "spawn" if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") else "save"
     viewer_arg = args.viewer_arg or (str(out_dir / "demo.rrd") if viewer_mode == "save" else "")
-    server, rerun_url, finalize = viewer_setup(viewer_mode, viewer_arg, args.rerun_port or free_port())
+    server, rerun_url, finalize = viewer_setup(viewer_mode, viewer_arg, args.rerun_port or free_port(),
+                                               log_dir=out_dir, recording_id=recording_id)
     env = {"SRS_RECORDING_ID": recording_id}
     if rerun_url:
         env["SRS_RERUN_URL"] = rerun_url
@@ -122,7 +123,10 @@ def run_demo(args: argparse.Namespace) -> int:
         bus.subscribe_decoded(keys.episode_state, EpisodeState, on_state)
         request = ControlRequest(op="reset", origin=args.origin, seed=args.seed, setup=f"collab_l{args.level}",
                                  mode="task", timeout=args.timeout)
-        replies = bus.get(keys.sim_control, ControlReply, request=request, timeout=10.0)
+        # Liveliness comes up before the queryables: ask until the simulator answers.
+        replies: list[ControlReply] = []
+        while not replies and time.monotonic() < deadline and not stop.is_set():
+            replies = bus.get(keys.sim_control, ControlReply, request=request, timeout=2.0)
         if not replies or not replies[0].ok:
             log.error("the simulator refused the episode: %s", replies[0].message if replies else "no answer")
             return 1

@@ -69,8 +69,9 @@ class NodeRunner:
     """Drives one core over a Bus until stop is set."""
 
     def __init__(self, core: Core, bus: Bus, clock: WallClock | SimClock, keys: Keys,
-                 stop: threading.Event | None = None, log: logging.Logger | None = None):
+                 stop: threading.Event | None = None, log: logging.Logger | None = None, cfg: dict | None = None):
         self.core, self.bus, self.clock, self.keys = core, bus, clock, keys
+        self.cfg = cfg  # the service's effective config (the visualiser needs its [search] and [viz])
         self.stop = stop or threading.Event()
         self.log = log or logging.getLogger(f"srs.{core.name}")
         self.inbox = _Inbox()
@@ -151,7 +152,7 @@ class NodeRunner:
         if os.environ.get("SRS_RERUN_URL"):
             from common.viz import VizLogger
 
-            self.viz = VizLogger.from_env(self.keys, self.core.name)
+            self.viz = VizLogger.from_env(self.keys, self.core.name, self.cfg)
 
     def _viz_map(self, now: float) -> None:
         """Give the visualiser the map once it is known: per-cell layers need the search grid."""
@@ -217,12 +218,13 @@ def install_stop_signals(stop: threading.Event) -> None:
         signal.signal(sig, lambda *_: stop.set())
 
 
-def run_core(core: Core, bus: Bus, clock: WallClock | SimClock, keys: Keys, stop: threading.Event | None = None) -> NodeRunner:
+def run_core(core: Core, bus: Bus, clock: WallClock | SimClock, keys: Keys, stop: threading.Event | None = None,
+             cfg: dict | None = None) -> NodeRunner:
     """Run a core until stop is set (or a signal arrives); closes the bus at the end."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         install_stop_signals(stop)
-    runner = NodeRunner(core, bus, clock, keys, stop)
+    runner = NodeRunner(core, bus, clock, keys, stop, cfg=cfg)
     try:
         runner.run()
     finally:

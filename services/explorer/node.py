@@ -37,6 +37,6 @@ def run(cfg: dict, map_spec: str | None = None, stop: threading.Event | None = N
         raise
     log.info("explorer on %s: %d cells of %.1f m (%s), state %s", grid.name, search.n_cells, search.cell,
              search.hash[:12], store.path if store else "not kept")
-    runner = run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys, stop)
+    runner = run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys, stop, cfg=cfg)
     log.info("explorer stopped: %s", runner.core.stats())
     return 0

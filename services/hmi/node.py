@@ -113,9 +113,11 @@ def run_participant(cfg: dict, level: int, seed: int, map_spec: str | None = Non
     clock = make_clock(cfg["bus"]["use_sim_time"])
     stop = threading.Event()
     install_stop_signals(stop)
+    runner = NodeRunner(core, bus, clock, keys, stop, cfg=cfg)
     try:
-        NodeRunner(core, bus, clock, keys, stop).run()
+        runner.run()
     finally:
+        runner.close_viz()
         # Leaving: the avatar stops now, not after the simulator's watchdog.
         bus.publish(keys.human_cmd_vel, HumanCommand(stamp=clock.now(), vx=0.0, vy=0.0))
         bus.close()

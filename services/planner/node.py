@@ -39,7 +39,7 @@ def run(cfg: dict, map_spec: str | None = None, stop: threading.Event | None = N
     log.info("planner on %s: %d nodes per plan at %.1f Hz, cmd_vel at %.0f Hz", grid.name, cfg["planner"]["nodes"],
              cfg["planner"]["replan_hz"], cfg["planner"]["control_hz"])
     clock = make_clock(cfg["bus"]["use_sim_time"])
-    runner = run_core(core, bus, clock, keys, stop)
+    runner = run_core(core, bus, clock, keys, stop, cfg=cfg)
     log.info("planner stopped: %s", runner.core.stats())
     return 0
 

@@ -152,5 +152,5 @@ def _cmd_node(args: argparse.Namespace) -> int:
         "lockstep" if sim["speed"] == 0 else f"x{sim['speed']:g}")
     keys = keys_from_section(cfg["bus"])
     bus = Bus(BusConfig.from_section(cfg["bus"]), "sim", keys.rid, keys)
-    run_sim(core, bus, keys)
+    run_sim(core, bus, keys, cfg=cfg)
     return 0

@@ -54,8 +54,8 @@ def build_core(cfg: dict, map_spec: str | None = None) -> SimCore:
 class SimNode(NodeRunner):
     """NodeRunner whose loop paces the core's physics instead of following a clock."""
 
-    def __init__(self, core: SimCore, bus: Bus, keys: Keys, stop: threading.Event | None = None):
-        super().__init__(core, bus, WallClock(), keys, stop, log)
+    def __init__(self, core: SimCore, bus: Bus, keys: Keys, stop: threading.Event | None = None, cfg: dict | None = None):
+        super().__init__(core, bus, WallClock(), keys, stop, log, cfg=cfg)
         self.sim = core
         self.lag_resets = 0
         self._rejected_seen = 0
@@ -139,12 +139,12 @@ class SimNode(NodeRunner):
                 "lag_resets": self.lag_resets}
 
 
-def run_sim(core: SimCore, bus: Bus, keys: Keys, stop: threading.Event | None = None) -> SimNode:
+def run_sim(core: SimCore, bus: Bus, keys: Keys, stop: threading.Event | None = None, cfg: dict | None = None) -> SimNode:
     """Run the simulator node until stop is set (or a signal arrives); closes the bus at the end."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         install_stop_signals(stop)
-    node = SimNode(core, bus, keys, stop)
+    node = SimNode(core, bus, keys, stop, cfg=cfg)
     try:
         node.run()
     finally:

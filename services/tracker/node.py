@@ -37,6 +37,6 @@ def run_node(cfg: dict, map_spec: str | None = None, use_map: bool = True, map_t
     else:
         log.info("map %s (%d x %d px at %.2f m) for static removal", grid.name, grid.shape[1], grid.shape[0], grid.resolution)
     core = TrackerCore(cfg["tracker"], keys, grid)
-    runner = run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys)
+    runner = run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys, cfg=cfg)
     log.info("stopped: %s", core.stats() | {"published_messages": runner.published})
     return 0
