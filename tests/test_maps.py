@@ -341,7 +341,7 @@ def zone_area_after_cutting(grid: OccupancyGrid, cut: tuple[float, float, float,
 
 
 def test_builtin_worlds_are_listed_and_load_by_name():
-    assert builtin_worlds() == ["campus", "plaza"]
+    assert builtin_worlds() == ["campus", "courtyard", "plaza"]
     assert load_map("plaza").name == "plaza"
 
 
