@@ -122,3 +122,25 @@ def test_ablation_without_partner_inference_keeps_the_explorer_deaf_to_the_track
     assert with_inference["explorer"].get("received.people", 0) > 0
     assert without["explorer"].get("received.people", 0) == 0
     assert without["robot"]["plans"] >= 1  # the planner still plans (and sees the tracks for personal space)
+
+
+def test_frontier_cells_are_unexplored_cells_next_to_explored_ones():
+    from common.config import load_config
+    from common.keys import Keys
+    from common.map_source import search_grid_for
+    from common.maps import load_map
+    from experiments.baselines import FrontierCore
+    import common.params  # noqa: F401
+    import services.planner.params  # noqa: F401
+
+    cfg = load_config(None, [])
+    grid = load_map("plaza")
+    search = search_grid_for(grid, cfg["search"])
+    core = FrontierCore(grid, search, Keys(), cfg["planner"], cfg["search"])
+    explored = np.zeros(search.n_cells, dtype=bool)
+    centre = int(np.argmin(np.linalg.norm(search.centers - search.centers.mean(axis=0), axis=1)))
+    explored[centre] = True
+    front = core.frontier(~explored)
+    neighbours = np.flatnonzero(np.max(np.abs(search.centers - search.centers[centre]), axis=1) <= search.cell * 1.01)
+    assert set(np.flatnonzero(front)) == set(neighbours) - {centre}
+    assert not core.frontier(np.zeros(search.n_cells, dtype=bool)).any()  # all explored: no frontier
