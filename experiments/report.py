@@ -29,6 +29,7 @@ from experiments.runner import SETUPS, read_results, read_series, write_results_
 
 PAPER_SPEEDS = {"robot": 0.53, "person": 0.83}  # m/s: the paper's measured mean speeds
 CURVE_STEP = 1.0  # s: resolution of the averaged progress curves
+CONCURRENT_SMOOTH_S = 30.0  # s: moving-mean window of the concurrent-activity curve
 INDIVIDUAL = ("robot_only", "person_only")
 COLLABORATIVE = ("collab_l1", "collab_l2", "collab_l3")
 TARGET_ORIGINS = ("A", "C")
@@ -82,7 +83,7 @@ def mean_curve(series_list: list[dict[str, np.ndarray]], column: str, horizon: f
 
 
 def concurrent_share(series_list: list[dict[str, np.ndarray]], horizon: float) -> tuple[np.ndarray, np.ndarray]:
-    """Share of episodes (still running at t) in which robot and person are both active at t."""
+    """Share of episode time around t (still-running episodes) in which robot and person are both active."""
     t = np.arange(0.0, horizon + CURVE_STEP / 2, CURVE_STEP)
     both = np.zeros_like(t)
     running = np.zeros_like(t)
@@ -92,8 +93,11 @@ def concurrent_share(series_list: list[dict[str, np.ndarray]], horizon: float) -
         flags = (s["robot_active"] > 0) & (s["person_active"] > 0)
         both[live] += flags[idx[live]]
         running[live] += 1
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return t, np.where(running > 0, both / np.maximum(running, 1), np.nan)
+    # A moving mean over CONCURRENT_SMOOTH_S: one episode's flags are 0/1 and would draw a barcode.
+    box = np.ones(max(1, int(round(CONCURRENT_SMOOTH_S / CURVE_STEP))))
+    both_s = np.convolve(both, box, mode="same")
+    running_s = np.convolve(running, box, mode="same")
+    return t, np.where(running > 0, both_s / np.maximum(running_s, 1e-12), np.nan)
 
 
 # ----- targets ------------------------------------------------------------------------------------
@@ -152,7 +156,7 @@ def plot_progress(out: Path, rows: list[dict], series: dict[str, dict], origin: 
     top.set_title(f"Search progress, origin {origin}")
     top.grid(alpha=0.3)
     top.legend(loc="lower right", fontsize=8)
-    bottom.set_ylabel("both active (%)")
+    bottom.set_ylabel(f"both active (%,\n{CONCURRENT_SMOOTH_S:.0f} s mean)")
     bottom.set_xlabel("time (s)")
     bottom.set_ylim(0, 100)
     bottom.grid(alpha=0.3)
