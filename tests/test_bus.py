@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import textwrap
@@ -38,6 +39,26 @@ PEER = textwrap.dedent("""
         time.sleep(60)
     bus.close()
 """)
+
+
+@contextlib.contextmanager
+def running_node(core: Core, bus_config, keys: Keys):
+    """Run a core's node loop in a thread; yield (runner, client bus collecting Twists on cmd_vel)."""
+    node_bus = Bus(bus_config, core.name, "r1", keys)
+    runner = NodeRunner(core, node_bus, WallClock(), keys)
+    thread = threading.Thread(target=runner.run, daemon=True)
+    thread.start()
+    client = Bus(bus_config, "test", "client", keys)
+    replies: list[Twist] = []
+    client.subscribe_decoded(keys.robot_cmd_vel, Twist, lambda k, m: replies.append(m))
+    try:
+        time.sleep(0.3)
+        yield runner, client, replies, thread
+    finally:
+        runner.stop.set()
+        thread.join(timeout=5)
+        node_bus.close()
+        client.close()
 
 
 def _peer(endpoint: str, mode: str) -> subprocess.Popen:
@@ -100,27 +121,14 @@ def test_bad_payloads_are_counted_and_the_node_keeps_running(bus_config):
             return [(keys.robot_cmd_vel, Twist(stamp=msg.stamp, v=msg.x, w=0.0))]
 
     core = Echo()
-    node_bus = Bus(bus_config, "echo", "r1", keys)
-    runner = NodeRunner(core, node_bus, WallClock(), keys)
-    thread = threading.Thread(target=runner.run, daemon=True)
-    thread.start()
-    client = Bus(bus_config, "test", "client", keys)
-    replies: list[Twist] = []
-    client.subscribe_decoded(keys.robot_cmd_vel, Twist, lambda k, m: replies.append(m))
-    try:
-        time.sleep(0.3)
+    with running_node(core, bus_config, keys) as (runner, client, replies, thread):
         client.publish_bytes(keys.robot_pose, b"\x00garbage")
         client.publish_bytes(keys.robot_pose, codec.encode(Twist(stamp=0.0, v=0.0, w=0.0)))  # wrong type
         client.publish(keys.robot_pose, Pose2D(stamp=1.0, x=0.25, y=0.0, theta=0.0))
         assert wait_for(lambda: len(replies) == 1, timeout=5)
         assert replies[0].v == pytest.approx(0.25)
-        assert node_bus.bad.counts == {keys.robot_pose: 2}
+        assert runner.bus.bad.counts == {keys.robot_pose: 2}
         assert thread.is_alive()
-    finally:
-        runner.stop.set()
-        thread.join(timeout=5)
-        node_bus.close()
-        client.close()
 
 
 def test_srs_status_lists_who_is_alive(bus_config, router_endpoint):
@@ -150,21 +158,28 @@ def test_a_core_that_raises_does_not_take_the_node_down(bus_config):
                 raise RuntimeError("negative x is a bug in this core")
             return [(keys.robot_cmd_vel, Twist(stamp=msg.stamp, v=msg.x, w=0.0))]
 
-    node_bus = Bus(bus_config, "fragile", "r1", keys)
-    runner = NodeRunner(Fragile(), node_bus, WallClock(), keys)
-    thread = threading.Thread(target=runner.run, daemon=True)
-    thread.start()
-    client = Bus(bus_config, "test", "client", keys)
-    replies: list[Twist] = []
-    client.subscribe_decoded(keys.robot_cmd_vel, Twist, lambda k, m: replies.append(m))
-    try:
-        time.sleep(0.3)
+    with running_node(Fragile(), bus_config, keys) as (runner, client, replies, thread):
         client.publish(keys.robot_pose, Pose2D(stamp=1.0, x=-1.0, y=0.0, theta=0.0))
         client.publish(keys.robot_pose, Pose2D(stamp=2.0, x=0.5, y=0.0, theta=0.0))
         assert wait_for(lambda: len(replies) == 1, timeout=5)
         assert runner.core_errors == 1 and thread.is_alive()
-    finally:
+
+
+def test_a_stopping_node_publishes_the_core_s_last_words(bus_config):
+    keys = Keys()
+
+    class Driver(Core):
+        name = "driver"
+        tick_hz = 20.0
+
+        def tick(self, now):
+            return [(keys.robot_cmd_vel, Twist(stamp=now, v=0.3, w=0.0))]
+
+        def on_stop(self, now):
+            return [(keys.robot_cmd_vel, Twist(stamp=now, v=0.0, w=0.0))]
+
+    with running_node(Driver(), bus_config, keys) as (runner, client, replies, thread):
+        assert wait_for(lambda: len(replies) >= 3, timeout=5)
         runner.stop.set()
         thread.join(timeout=5)
-        node_bus.close()
-        client.close()
+        assert wait_for(lambda: replies[-1].v == 0.0, timeout=2), "the last command is a stop"

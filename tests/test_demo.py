@@ -32,6 +32,14 @@ def _demo(tmp_path: Path, *extra: str) -> subprocess.Popen:
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+def _finish(proc: subprocess.Popen, pump: threading.Thread) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    pump.join(timeout=5)
+    proc.stdout.close()
+
+
 def _collect(proc: subprocess.Popen) -> tuple[list[str], threading.Thread]:
     lines: list[str] = []
 
@@ -50,11 +58,7 @@ def test_demo_finds_the_object_with_every_service_in_its_own_process(tmp_path):
     try:
         assert proc.wait(timeout=170) == 0, "\n".join(lines[-60:])
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        pump.join(timeout=5)
-        proc.stdout.close()
+        _finish(proc, pump)
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["found"] and result["found_by"] in ("robot", "human")
     assert 0 < result["found_time_s"] < 240 and 0 < result["progress"] <= 1
@@ -90,10 +94,6 @@ def test_killing_the_viewer_does_not_stop_the_system(tmp_path):
             os.kill(pid, signal.SIGKILL)
         assert proc.wait(timeout=170) == 0, "\n".join(lines[-60:])
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        pump.join(timeout=5)
-        proc.stdout.close()
+        _finish(proc, pump)
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["found"], "the search went on without the viewer"

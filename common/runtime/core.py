@@ -47,6 +47,10 @@ class Core:
     def tick(self, now: float) -> Output:
         return []
 
+    def on_stop(self, now: float) -> Output:
+        """Last messages when the service stops (e.g. a zero velocity command)."""
+        return []
+
     def stats(self) -> dict[str, Any]:
         """Counters worth logging (messages handled, errors, timings)."""
         return {}

@@ -179,27 +179,11 @@ class NodeRunner:
     def run(self) -> None:
         self._start_viz()
         self._setup()
-        subs = self.core.subscriptions
         period = 1.0 / self.core.tick_hz if self.core.tick_hz > 0 else math.inf
         next_tick = -math.inf
         while not self.stop.is_set():
-            items, queries = self.inbox.take()
             now = self.clock.now()
-            for q, payload, future in queries:
-                self._answer(q, payload, future, now)
-            for index, key, payload in items:
-                sub = subs[index]
-                try:
-                    msg = codec.decode(payload, sub.msg_type)
-                except codec.DecodeError as exc:
-                    self.bus.bad.record(key, exc)
-                    continue
-                try:
-                    self.publish(self.core.on_message(key, msg, now))
-                except Exception as exc:  # a core bug on one message must not take the service down
-                    self.core_errors += 1
-                    self.log.exception("core failed on a message from %s", key)
-                    self.bus.bad.record(key, exc)
+            self.deliver(now)
             if self.clock.ready() and now >= next_tick:
                 next_tick = now + period if now - next_tick > period else next_tick + period
                 try:
@@ -210,6 +194,32 @@ class NodeRunner:
             self._viz_map(now)
             wait = 0.01 if period == math.inf else min(0.01, max(0.0, next_tick - self.clock.now()))
             self.inbox.wake.wait(wait)
+        self.say_goodbye(self.clock.now())
+
+    def deliver(self, now: float) -> None:
+        """Answer pending queries, then decode and hand every pending sample to the core."""
+        items, queries = self.inbox.take()
+        for q, payload, future in queries:
+            self._answer(q, payload, future, now)
+        for index, key, payload in items:
+            try:
+                msg = codec.decode(payload, self.core.subscriptions[index].msg_type)
+            except codec.DecodeError as exc:
+                self.bus.bad.record(key, exc)
+                continue
+            try:
+                self.publish(self.core.on_message(key, msg, now))
+            except Exception as exc:  # a core bug on one message must not take the service down
+                self.core_errors += 1
+                self.log.exception("core failed on a message from %s", key)
+                self.bus.bad.record(key, exc)
+
+    def say_goodbye(self, now: float) -> None:
+        """Publish the core's last messages (a zero command, ...) before the bus closes."""
+        try:
+            self.publish(self.core.on_stop(now))
+        except Exception:
+            self.log.exception("core failed while stopping")
 
 
 def install_stop_signals(stop: threading.Event) -> None:

@@ -15,15 +15,14 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
-import threading
 import time
 
 from common.bus import Bus, BusConfig, keys_from_section
 from common.clock import SimClock, make_clock
 from common.map_source import fetch_map, search_grid_for
 from common.maps import load_map
-from common.messages import Clock, ControlReply, ControlRequest, HumanCommand
-from common.runtime.node import NodeRunner, install_stop_signals
+from common.messages import Clock, ControlReply, ControlRequest
+from common.runtime.node import run_core
 from services.hmi.core import HmiCore
 from services.hmi.participant import ParticipantCore
 from services.hmi.server import HmiServer
@@ -110,16 +109,6 @@ def run_participant(cfg: dict, level: int, seed: int, map_spec: str | None = Non
                            detection_radius=cfg["search"]["human_detection_radius"],
                            id_prefix=f"{keys.hid}-p{seed}-{int(time.time()) % 10**8}")
     log.info("virtual participant at level %d, seed %d, on %s", level, seed, grid.name)
-    clock = make_clock(cfg["bus"]["use_sim_time"])
-    stop = threading.Event()
-    install_stop_signals(stop)
-    runner = NodeRunner(core, bus, clock, keys, stop, cfg=cfg)
-    try:
-        runner.run()
-    finally:
-        runner.close_viz()
-        # Leaving: the avatar stops now, not after the simulator's watchdog.
-        bus.publish(keys.human_cmd_vel, HumanCommand(stamp=clock.now(), vx=0.0, vy=0.0))
-        bus.close()
+    run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys, cfg=cfg)
     log.info("participant stopped: %s", core.stats())
     return 0

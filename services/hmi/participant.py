@@ -363,6 +363,10 @@ class ParticipantCore(Core):
         episode = self.inputs.episode
         return episode is None or episode.phase == "running"
 
+    def on_stop(self, now: float) -> Output:
+        """Leaving: the avatar stops now, not after the simulator's watchdog."""
+        return [(self.keys.human_cmd_vel, HumanCommand(stamp=float(now), vx=0.0, vy=0.0))]
+
     def tick(self, now: float) -> Output:
         self.counters["ticks"] += 1
         view = self.inputs.view(self.level, self.search, self.manager.entries(), self.detection_radius, now)

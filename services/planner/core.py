@@ -394,6 +394,10 @@ class PlannerCore(Core):
         self.last_cmd_time = now
         return [(self.keys.robot_cmd_vel, Twist(stamp=now, v=0.0, w=0.0))]
 
+    def on_stop(self, now: float) -> Output:
+        """A stopping planner leaves the robot standing, not coasting until a watchdog notices."""
+        return self._publish_stop(now, "stopped: planner shut down")
+
     def tick(self, now: float) -> Output:
         out = self._instruction_upkeep(now)
         fresh_pose = self.pose is not None and now - self.pose.stamp <= self.p["stale_limit"]

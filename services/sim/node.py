@@ -23,7 +23,6 @@ import threading
 import time
 import uuid
 
-from common import codec
 from common.bus import Bus
 from common.clock import WallClock
 from common.keys import Keys
@@ -62,22 +61,7 @@ class SimNode(NodeRunner):
         self._rejected_logged_at = -math.inf
 
     def _drain(self) -> None:
-        items, queries = self.inbox.take()
-        for q, payload, future in queries:
-            self._answer(q, payload, future, self.sim.t)
-        for index, key, payload in items:
-            sub = self.core.subscriptions[index]
-            try:
-                msg = codec.decode(payload, sub.msg_type)
-            except codec.DecodeError as exc:
-                self.bus.bad.record(key, exc)
-                continue
-            try:
-                self.core.on_message(key, msg, self.sim.t)
-            except Exception as exc:  # a bug on one message must not stop the world
-                self.core_errors += 1
-                log.exception("simulator failed on a message from %s", key)
-                self.bus.bad.record(key, exc)
+        self.deliver(self.sim.t)
         self._log_rejections()
 
     def _log_rejections(self) -> None:
