@@ -463,10 +463,11 @@ def versions() -> dict[str, str]:
             "numba": numba.__version__, "platform": platform.platform(), "cpus": str(os.cpu_count())}
 
 
-# Config that may change between invocations on the same folder without changing any result.
 HEARTBEAT_S = 2.0  # s between redraws of the progress bar while episodes run
 LOG_LINE_PERIOD_S = 60.0  # s between "still running" lines when stderr is not a terminal
-RUN_ONLY_KEYS = {("experiment", k) for k in ("setups", "origins", "episodes", "jobs", "live_startup_timeout")}
+# Config that may change between invocations on the same folder without changing any result: it only
+# selects which episodes run (their ids carry setup, origin and seed) or how.
+RUN_ONLY_KEYS = {("experiment", k) for k in ("setups", "origins", "episodes", "seed", "jobs", "live_startup_timeout")}
 
 
 def _comparable(config: dict) -> dict:
