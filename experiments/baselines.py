@@ -14,8 +14,8 @@ difference in E[T] comes from where they choose to go::
   new observable cells = |obs(c) ∩ unexplored| with the robot's detection radius.
 
 A goal is chosen again when it is reached, when it stops being worth going to (the frontier cell
-got explored, the view has nothing new), when the robot is stuck, and at most every
-`REPLAN_PERIOD` s otherwise (NBV keeps its goal unless a new one is `SWITCH_GAIN` times better,
+got explored, the view has nothing new), when the robot is stuck (then that goal is given up),
+and at most every `REPLAN_PERIOD` s otherwise (NBV keeps its goal unless a new one is `SWITCH_GAIN` times better,
 like the planner's selection hysteresis). The route is the Dijkstra path over walkable cells
 (8-connected, no corner cutting: `services.hmi.participant.Walker`), with straight shortcuts where
 the robot's body fits.
@@ -74,9 +74,10 @@ class GridExplorerCore(Core):
 
     def _reset_goal(self) -> None:
         self.goal: int | None = None
-        # Goals reached stay out of the choice: standing at one and seeing it still score (its view is
-        # taken from the robot's exact position, not the cell centre) must not hold the robot there.
-        self.reached = np.zeros(self.search.n_cells, dtype=bool)
+        # Goals reached or given up (stuck on the way) stay out of the choice: standing at one and seeing
+        # it still score (its view is taken from the robot's exact position, not the cell centre), or
+        # pushing into the same corner again, must not hold the robot there.
+        self.excluded = np.zeros(self.search.n_cells, dtype=bool)
         self.route: np.ndarray | None = None
         self.next_choice = -math.inf
         self.last_tick = math.nan
@@ -117,7 +118,7 @@ class GridExplorerCore(Core):
     def _choose(self, here: int, unexplored: np.ndarray) -> None:
         dist, pred = self.walker.from_cell(here)
         scores = self.score(unexplored, dist)
-        scores[~self.walker.walkable | ~np.isfinite(dist) | self.reached] = 0.0
+        scores[~self.walker.walkable | ~np.isfinite(dist) | self.excluded] = 0.0
         best = int(np.argmax(scores))
         if scores[best] <= 0:
             self.goal, self.route = None, None
@@ -164,18 +165,19 @@ class GridExplorerCore(Core):
         reached = self.goal is not None and \
             float(np.hypot(*(self.search.centers[self.goal] - xy))) <= self.p["goal_tolerance"]
         stale = self.goal is not None and not self.worth(unexplored, self.goal)
-        if self.goal is None or reached or stale or now >= self.next_choice or self._stuck(xy, now):
-            if reached:
-                self.reached[self.goal] = True
-            if reached or stale:
+        stuck = self._stuck(xy, now)
+        if self.goal is None or reached or stale or stuck or now >= self.next_choice:
+            if reached or stuck:
+                self.excluded[self.goal] = True
+            if reached or stale or stuck:
                 self.goal = None
             self._choose(self.walker.nearest_walkable(xy), unexplored)
             self.next_choice = now + REPLAN_PERIOD
         if self.route is None:
             return self._zero(now)
         path = self._path_from(xy)
-        if self.gap <= self.p["safety_distance"]:
-            return self._zero(now) + [(self.keys.planner_path, Path(stamp=float(now), points=path, goal_kind=self.kind))]
+        # An obstacle inside the safety distance stops forward motion (the follower brakes to
+        # sqrt(2 a (gap - safety)) = 0) but not turning on the spot, so the robot can face a way out.
         (v, w), _ = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), path, self.gap, [], dt)
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
         return [(self.keys.robot_cmd_vel, Twist(stamp=float(now), v=v, w=w)),
