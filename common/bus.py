@@ -210,9 +210,28 @@ class Bus:
     # --- liveliness ---------------------------------------------------------------------------
 
     def alive(self, timeout: float = 1.0) -> list[str]:
-        """Keys of the liveliness tokens currently declared (who is alive)."""
-        replies = self.session.liveliness().get(self.keys.alive_all, timeout=timeout)
-        return sorted({str(r.ok.key_expr) for r in replies if r.ok is not None})
+        """Keys of the liveliness tokens currently declared (who is alive).
+
+        A liveliness `get` alone can miss tokens that reached the router moments ago; a
+        subscriber with history hears them too, so the answer is the union of both.
+        """
+        heard: dict[str, bool] = {}
+        lock = threading.Lock()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with lock:
+                heard[str(sample.key_expr)] = sample.kind == zenoh.SampleKind.PUT
+
+        watcher = self.session.liveliness().declare_subscriber(self.keys.alive_all, on_sample, history=True)
+        try:
+            replies = self.session.liveliness().get(self.keys.alive_all, timeout=timeout)
+            found = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+        finally:
+            watcher.undeclare()
+        with lock:
+            found |= {k for k, up in heard.items() if up}
+            found -= {k for k, up in heard.items() if not up}
+        return sorted(found)
 
     def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
         """callback(token key, alive) on every token appearing (True) or vanishing (False)."""

@@ -193,7 +193,8 @@ def register(subparsers) -> None:
     p.add_argument("--level", type=int, default=3, choices=[1, 2, 3], help="communication level of the participant")
     p.add_argument("--seed", type=int, default=1, help="episode seed (object placement, participant)")
     p.add_argument("--speed", type=float, default=1.0, help="sim speed factor (1 = real time)")
-    p.add_argument("--timeout", type=float, default=900.0, help="episode timeout in sim seconds")
+    p.add_argument("--timeout", type=float, default=1800.0,
+                   help="episode timeout in sim seconds (default 1800: the campus takes two agents 10-20 min to clear)")
     p.add_argument("--viewer", default="auto", choices=["auto", "spawn", "connect", "web", "save", "none"],
                    help="auto: the native viewer with a display, else save the recording")
     p.add_argument("--viewer-arg", default="", help="URL for connect, FILE for save")

@@ -92,7 +92,7 @@ def test_latest_value_queryable_and_liveliness_across_processes(bus_config, rout
         assert proc.stdout.readline().strip() == "ready"
         replies = bus.get(keys.robot_cmd_vel, Twist)
         assert [r.stamp for r in replies] == [8.0], "a late joiner gets the latest value only"
-        assert keys.alive("peer", "p1") in bus.alive()
+        assert wait_for(lambda: keys.alive("peer", "p1") in bus.alive(), timeout=5)
         proc.kill()  # liveliness must vanish when the process dies
         proc.wait()
         assert wait_for(lambda: (keys.alive("peer", "p1"), False) in events, timeout=5)
