@@ -17,12 +17,10 @@ import argparse
 import json
 import logging
 import math
-import os
 import signal
 import sys
 import threading
 import time
-import uuid
 from pathlib import Path
 
 log = logging.getLogger("srs.demo")
@@ -65,25 +63,21 @@ def run_demo(args: argparse.Namespace) -> int:
     from common.bus import Bus, BusConfig
     from common.keys import Keys
     from common.messages import ControlReply, ControlRequest, EpisodeState, Truth
-    from common.viz import viewer_setup
     from common.bus import free_tcp_port as free_port
-    from deploy.launch import Launcher
+    from common.viz import has_display
+    from deploy.launch import Launcher, viewer_env
 
     port = args.port or free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    recording_id = str(uuid.uuid4())
     out_dir = Path(args.out or REPO / "out" / time.strftime("demo-%Y%m%d-%H%M%S"))
     out_dir.mkdir(parents=True, exist_ok=True)
 
+    # The demo ends by itself, so without a display its recording is saved beside the result.
     viewer_mode = args.viewer
     if viewer_mode == "auto":
-        viewer_mode = "spawn" if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") else "save"
+        viewer_mode = "spawn" if has_display() else "save"
     viewer_arg = args.viewer_arg or (str(out_dir / "demo.rrd") if viewer_mode == "save" else "")
-    server, rerun_url, finalize = viewer_setup(viewer_mode, viewer_arg, args.rerun_port or free_port(),
-                                               log_dir=out_dir, recording_id=recording_id)
-    env = {"SRS_RECORDING_ID": recording_id}
-    if rerun_url:
-        env["SRS_RERUN_URL"] = rerun_url
+    env, finalize = viewer_env(viewer_mode, viewer_arg, args.rerun_port or free_port(), log_dir=out_dir)
 
     overrides = [f"sim.world={args.world}", f"sim.speed={args.speed}", *args.overrides]
     launcher = Launcher(demo_plan(args, endpoint), overrides=overrides, env=env)
@@ -185,6 +179,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
+    from deploy.launch import add_viewer_options
+
     p = subparsers.add_parser("demo", help="run the whole system until the object is found",
                               description="Launch every service as its own process, run one collaborative search "
                                           "episode with the virtual participant, print the result and exit.")
@@ -195,14 +191,11 @@ def register(subparsers) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="sim speed factor (1 = real time)")
     p.add_argument("--timeout", type=float, default=1800.0,
                    help="episode timeout in sim seconds (default 1800: the campus takes two agents 10-20 min to clear)")
-    p.add_argument("--viewer", default="auto", choices=["auto", "spawn", "connect", "web", "save", "none"],
-                   help="auto: the native viewer with a display, else save the recording")
-    p.add_argument("--viewer-arg", default="", help="URL for connect, FILE for save")
+    add_viewer_options(p, "save")
     p.add_argument("--hmi-port", type=int, default=0,
                    help="also serve the person's page on this port, to watch (default 0: no page; the participant drives)")
     p.add_argument("--out", help="folder for result.json and the recording (default out/demo-<time>)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
-    p.add_argument("--rerun-port", type=int, default=0, help="Rerun server port (default: a free one)")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for every service")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="config override passed to every service")

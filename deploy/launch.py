@@ -322,14 +322,46 @@ def _client_endpoint(listen: str) -> str:
     return listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
 
 
+def viewer_env(mode: str, arg: str, port: int, log_dir: Path | None = None):
+    """Host the run's Rerun server for a viewer mode (common.viz.viewer_setup).
+
+    Returns (environment for the services, finalize) — the services log into one recording
+    through SRS_RERUN_URL and SRS_RECORDING_ID; finalize() stops the server after them and returns
+    the saved recording's path, if any.
+    """
+    from common.viz import new_recording_id, viewer_setup
+
+    recording_id = new_recording_id()
+    _server, url, finalize = viewer_setup(mode, arg or None, port, log_dir=log_dir, recording_id=recording_id)
+    env = {"SRS_RECORDING_ID": recording_id}
+    if url:
+        env["SRS_RERUN_URL"] = url
+    return env, finalize
+
+
+def add_viewer_options(parser: argparse.ArgumentParser, headless: str) -> None:
+    """--viewer, --viewer-arg, --rerun-port; `auto` means spawn with a display, `headless` without."""
+    parser.add_argument("--viewer", default="auto", choices=["auto", "spawn", "connect", "web", "save", "none"],
+                        help=f"Rerun viewer: auto (default: spawn with a display, else {headless}), spawn (native "
+                             "viewer), connect (send to --viewer-arg URL), web (serve the web viewer), save "
+                             "(--viewer-arg FILE.rrd), none")
+    parser.add_argument("--viewer-arg", default="", help="URL for connect, FILE.rrd for save")
+    parser.add_argument("--rerun-port", type=int, default=0, help="port of the run's Rerun server (default: a free one)")
+
+
 def _cmd_launch(args: argparse.Namespace) -> int:
+    from common.bus import free_tcp_port
     from common.cli import setup_logging
+    from common.viz import VizError, has_display
 
     setup_logging(args.log_level, "launch")
+    # A launch runs until stopped: without a display nothing is recorded unless asked (save FILE).
+    viewer = ("spawn" if has_display() else "none") if args.viewer == "auto" else args.viewer
     try:
         plan = read_launch_file(args.file)
-        launcher = Launcher(plan, host=args.host, overrides=args.overrides)
-    except LaunchError as exc:
+        env, finalize = viewer_env(viewer, args.viewer_arg, args.rerun_port or free_tcp_port())
+        launcher = Launcher(plan, host=args.host, overrides=args.overrides, env=env)
+    except (LaunchError, VizError) as exc:
         print(f"srs launch: {exc}", file=sys.stderr)
         return 2
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -337,8 +369,11 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     launcher.start()
     names = ", ".join(p.spec.name for p in launcher.procs) or "no services"
     log.info("launched %s (%s); Ctrl-C stops everything", plan.name, names)
-    launcher.run(until=time.monotonic() + args.duration if args.duration else None)
-    log.info("stopped")
+    try:
+        launcher.run(until=time.monotonic() + args.duration if args.duration else None)
+    finally:
+        recording = finalize()
+    log.info("stopped%s", f"; recording: {recording}" if recording else "")
     return 0
 
 
@@ -350,6 +385,7 @@ def register(subparsers) -> None:
                    help="launch file (default: deploy/local.toml)")
     p.add_argument("--host", help="start only the services assigned to this host (multi-machine launch files)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    add_viewer_options(p, "none")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="config override passed to every srs service")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])

@@ -45,3 +45,30 @@ def test_local_launch_file_runs_every_service_and_stops_clean(tmp_path):
             proc.kill()
             proc.wait()
         proc.stdout.close()
+
+
+def test_launch_hosts_one_rerun_server_and_every_service_logs_into_one_recording(tmp_path):
+    from tests.test_viz import entity_rows
+
+    port, hmi_port = free_tcp_port(), free_tcp_port()
+    text = (REPO / "deploy" / "local.toml").read_text().replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}")
+    launch_file = tmp_path / "local.toml"
+    launch_file.write_text(text)
+    recording = tmp_path / "run.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "launch", str(launch_file), "--viewer", "save",
+                             "--viewer-arg", str(recording), "--duration", "25", "--set", f"hmi.port={hmi_port}",
+                             "--set", "sim.world=plaza"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    out = _Lines(proc)
+    try:
+        assert proc.wait(timeout=120) == 0, "\n".join(out.lines[-40:])
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+    assert any(f"recording: {recording}" in line for line in out.lines), "\n".join(out.lines[-20:])
+    rows = entity_rows(recording, temporal_only=True)
+    # One entity per publishing service: the simulator, tracker, explorer and planner all logged.
+    for entity in ("world/robot/laser", "world/tracks", "world/belief/explored", "world/planner/tree"):
+        assert rows.get(entity, 0) > 0, f"{entity} missing; present: {sorted(rows)}"
