@@ -103,26 +103,40 @@ def concurrent_share(series_list: list[dict[str, np.ndarray]], horizon: float) -
 # ----- targets ------------------------------------------------------------------------------------
 
 def target_checks(rows: list[dict]) -> list[str]:
-    """Sentences on the paper's claims and the project's targets that these results can speak to."""
-    by = {k: metrics.summary(r["expected_time"] for r in v)["mean"] for k, v in group(rows, "setup", "origin").items()}
+    """Sentences on the paper's claims and the project's targets that these results can speak to.
+
+    A cell any of whose episodes timed out has a censored (lower-bound) E[T]; such comparisons are
+    marked, with the explored fraction reached, since a censored E[T] understates the slower setup.
+    """
+    cells = group(rows, "setup", "origin")
+    by = {k: metrics.summary(r["expected_time"] for r in v)["mean"] for k, v in cells.items()}
+
+    def note(key) -> str:
+        chosen = cells.get(key, [])
+        if any(r["end"] == "timeout" for r in chosen):
+            reached = metrics.summary(100 * r["p_end"] for r in chosen)["mean"]
+            return f" [censored: {reached:.0f} % explored at the timeout]"
+        return ""
+
     lines = []
     for origin in TARGET_ORIGINS:
-        individual = [by.get((s, origin), math.nan) for s in INDIVIDUAL]
-        if not all(math.isfinite(x) for x in individual):
+        individual = {s: by.get((s, origin), math.nan) for s in INDIVIDUAL}
+        if not all(math.isfinite(x) for x in individual.values()):
             continue
-        best_individual = min(individual)
+        best = min(individual, key=individual.get)
         for setup in COLLABORATIVE:
             value = by.get((setup, origin), math.nan)
             if math.isfinite(value):
-                verdict = "met" if value < best_individual else "NOT met"
-                lines.append(f"- origin {origin}: {setup} E[T] {value:.1f} s vs best individual {best_individual:.1f} s — {verdict}")
+                verdict = "met" if value < individual[best] else "NOT met"
+                lines.append(f"- origin {origin}: {setup} E[T] {value:.1f} s{note((setup, origin))} vs best individual "
+                             f"({best}) {individual[best]:.1f} s{note((best, origin))} — {verdict}")
     for origin in sorted({r["origin"] for r in rows}):
         srs, frontier = by.get(("robot_only", origin), math.nan), by.get(("frontier", origin), math.nan)
         if math.isfinite(srs) and math.isfinite(frontier) and frontier > 0:
             ratio = srs / frontier
             verdict = "met" if ratio <= FRONTIER_RATIO_TARGET else "NOT met"
-            lines.append(f"- origin {origin}: SRS robot-only / nearest frontier = {ratio:.2f} "
-                         f"(target ≤ {FRONTIER_RATIO_TARGET}) — {verdict}")
+            lines.append(f"- origin {origin}: SRS robot-only{note(('robot_only', origin))} / nearest frontier"
+                         f"{note(('frontier', origin))} E[T] = {ratio:.2f} (target ≤ {FRONTIER_RATIO_TARGET}) — {verdict}")
     return lines
 
 
