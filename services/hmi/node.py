@@ -4,7 +4,9 @@ This is the only module of the service that touches Zenoh. `run_hmi` opens the b
 (``[hmi] world`` / ``--map``, else the map queryable), feeds every subscribed topic into the
 server's inbox, and hands the server a publish function and the simulator's control queryable;
 `run_participant` runs `ParticipantCore` with the standard node loop (`common.runtime.node`)
-and stops the avatar when it leaves.
+and stops the avatar when it leaves. In study mode the node also records every episode into the
+session's folder (`EpisodeRecording`: a subscription to the whole namespace whose callback only
+enqueues, drained by a thread that does nothing but feed a `common.viz_recorder.EpisodeRecorder`).
 
     run_hmi(cfg, map_spec=None)            # serves http://127.0.0.1:8080/ until SIGINT/SIGTERM
     run_participant(cfg, level=3, seed=7)
@@ -14,14 +16,16 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import queue
 import signal
+import threading
 import time
 
 from common.bus import Bus, BusConfig, keys_from_section
 from common.clock import SimClock, make_clock
 from common.map_source import fetch_map, search_grid_for
 from common.maps import load_map
-from common.messages import Clock, ControlReply, ControlRequest
+from common.messages import Clock, ControlReply, ControlRequest, EpisodeState
 from common.runtime.node import run_core
 from services.hmi.core import HmiCore
 from services.hmi.participant import ParticipantCore
@@ -50,10 +54,76 @@ def _publisher(bus: Bus, keys):
     return publish
 
 
+class EpisodeRecording:
+    """Study mode's recordings: every sample of the namespace, queued by the Zenoh callback and fed to an
+    `EpisodeRecorder` by a thread of its own, so that Rerun logging never runs in Zenoh's thread or the page's loop."""
+
+    # A minute or more of the simulator's output (scans, poses, truth, belief; < 100 MB): a recorder stalled longer
+    # than that (a full disk) drops samples, counted, instead of growing without bound.
+    MAX_QUEUED = 20_000
+    POLL_S = 0.2  # how often the thread looks at the stop flag while nothing arrives
+
+    def __init__(self, bus: Bus, keys, study, grid, cfg: dict):
+        from common.viz import preload
+        from common.viz_recorder import EpisodeRecorder
+
+        # rerun's import (1-3 s) now, before the page serves: the thread then keeps up from the first sample,
+        # so the session folder it asks for at an episode's start is the one of that moment.
+        preload()
+        self.recorder = EpisodeRecorder(keys, study.recording_folder, cfg)
+        self.recorder.set_map(grid)
+        self.inbox: queue.Queue = queue.Queue(maxsize=self.MAX_QUEUED)
+        self.dropped = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hmi-episode-recorder", daemon=True)
+        self._thread.start()
+        # Every key of the namespace: the recorder decodes by the key registry and skips what it does not draw.
+        bus.subscribe(f"{keys.namespace}/**", self._enqueue)
+        # The episode already running (published only a few times a second): an episode that began before
+        # the participant's session is known as such and not recorded into it.
+        for state in bus.get(keys.episode_state, EpisodeState, timeout=0.5):
+            self._enqueue(keys.episode_state, state)
+
+    def _enqueue(self, key: str, payload) -> None:
+        """A raw sample (bytes) or a decoded message."""
+        try:
+            self.inbox.put_nowait((key, payload))
+        except queue.Full:
+            self.dropped += 1
+
+    def _feed(self, key: str, payload) -> None:
+        if isinstance(payload, bytes):
+            self.recorder.feed_payload(key, payload)
+        else:
+            self.recorder.feed(key, payload)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                key, payload = self.inbox.get(timeout=self.POLL_S)
+            except queue.Empty:
+                continue
+            self._feed(key, payload)
+        # Stopping: what was queued until now, not what keeps arriving; then the last file is finalised
+        # (here, so the recorder is only ever touched by this thread).
+        for _ in range(self.inbox.qsize()):
+            self._feed(*self.inbox.get_nowait())
+        self.recorder.close()
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Record what is queued, then finalise the open recording (bounded by timeout_s)."""
+        self._stop.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            log.warning("episode recorder did not finish in %.0f s: the last recording may lack its footer", timeout_s)
+        log.info("episode recordings: %s, %d samples dropped", self.recorder.stats(), self.dropped)
+
+
 def run_hmi(cfg: dict, map_spec: str | None = None, study_folder: str | None = None) -> int:
     keys = keys_from_section(cfg["bus"])
     hmi = cfg["hmi"]
     bus = Bus(BusConfig.from_section(cfg["bus"]), "hmi", keys.hid, keys)
+    recording = None
     try:
         grid = _map(bus, keys, map_spec or hmi["world"] or None)
         search = search_grid_for(grid, cfg["search"])
@@ -66,6 +136,7 @@ def run_hmi(cfg: dict, map_spec: str | None = None, study_folder: str | None = N
             from services.hmi.study import Study
 
             study = Study(study_folder, grid, search)
+            recording = EpisodeRecording(bus, keys, study, grid, cfg)
         publish = _publisher(bus, keys)
 
         def control(request: ControlRequest) -> ControlReply | None:
@@ -82,6 +153,8 @@ def run_hmi(cfg: dict, map_spec: str | None = None, study_folder: str | None = N
                     server.inbox.put((sub.key, msg))
         asyncio.run(_serve(server))
     finally:
+        if recording is not None:
+            recording.close()
         bus.close()
     return 0
 

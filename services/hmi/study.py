@@ -18,6 +18,7 @@ exclusively and only appended to, so nothing is ever overwritten):
     records.jsonl         {"type": "episode" | "survey" | "instruction", "participant", "setup", "level", ...}
     episodes.csv          one row per episode (`EPISODE_FIELDS`, named as the experiments' results.csv)
     surveys.csv           one row per setup: efficiency, changed_plans (1-7)
+    episode-<id>.rrd      one Rerun recording per episode (the node's `common.viz_recorder.EpisodeRecorder`)
 
 The survey keys match `experiments.report.SURVEY_QUESTIONS`, so ``srs report`` reads study folders.
 """
@@ -162,6 +163,12 @@ class Study:
                             "instruction": {"id": instruction.id, "kind": instruction.kind, "ttl_s": instruction.ttl_s,
                                             "shape": {"kind": shape.kind, "x": shape.x, "y": shape.y, "r": shape.r,
                                                       "points": shape.points.tolist()}}})
+
+    def recording_folder(self) -> Path | None:
+        """Where the episode recordings go: the folder of the session in progress, None before a participant has
+        begun and once the study is complete (read from the node's recording thread; an attribute read is atomic)."""
+        plan = self.plan
+        return self.session if plan is not None and not plan.done else None
 
     def state(self) -> dict:
         out = {"type": "study", "active": self.plan is not None, "message": self.message, "questions": QUESTIONS}
