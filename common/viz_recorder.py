@@ -41,9 +41,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, Callable
 
-import common.messages  # noqa: F401  (fills codec.MESSAGE_TYPES)
 from common import codec
-from common.messages import EpisodeState
+from common.messages import EpisodeState  # importing common.messages also fills codec.MESSAGE_TYPES
 from common.viz import HANDLERS, VizLogger, new_recording_id
 
 log = logging.getLogger("srs.viz.recorder")
