@@ -56,6 +56,8 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("map", "{ns}/map", "MapData", "query", "sim or map serve", "all", False, "the occupancy grid (queryable)"),
     KeyInfo("sim_control", "{ns}/sim/control", "ControlRequest", "query", "sim", "hmi, launcher, experiments", False, "reset / pause / resume / step / speed (queryable, replies ControlReply)"),
     KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
+    # Last: `Keys.info` returns the first entry that matches, and this one matches every key.
+    KeyInfo("everything", "{ns}/**", "", "wildcard", "every service", "srs record, hmi --study", False, "every key of the namespace"),
 )
 
 
@@ -115,6 +117,7 @@ class Keys:
     map: str
     sim_control: str
     alive_all: str
+    everything: str
 
 
 def key_matches(pattern: str, key: str) -> bool:

@@ -90,7 +90,7 @@ def record_main(args) -> int:
     setup_logging(args.log_level, "record")
     cfg = effective_config(args)
     keys = keys_from_section(cfg["bus"])
-    pattern = args.key or f"{keys.namespace}/**"
+    pattern = args.key or keys.everything
 
     def message_type_of(key: str) -> str:
         info = keys.info(key)

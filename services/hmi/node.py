@@ -78,7 +78,7 @@ class EpisodeRecording:
         self._thread = threading.Thread(target=self._run, name="hmi-episode-recorder", daemon=True)
         self._thread.start()
         # Every key of the namespace: the recorder decodes by the key registry and skips what it does not draw.
-        bus.subscribe(f"{keys.namespace}/**", self._enqueue)
+        bus.subscribe(keys.everything, self._enqueue)
         # The episode already running (published only a few times a second): an episode that began before
         # the participant's session is known as such and not recorded into it.
         for state in bus.get(keys.episode_state, EpisodeState, timeout=0.5):
