@@ -39,11 +39,15 @@ def timeit(fn: Callable[[], Any], repeat: int = 100, warmup: int = 3) -> np.ndar
     return samples
 
 
-def report(name: str, samples_s, *, unit: str = "ms", budget: float | None = None,
+def report(name: str, samples_s, *, unit: str = "ms", budget: float | None = None, budget_is: str = "median",
            sizes: dict[str, Any] | None = None, **extra: Any) -> dict[str, Any]:
-    """Print and return one JSON object summarising samples given in seconds."""
+    """Print and return one JSON object summarising samples given in seconds.
+
+    budget_is names the statistic the budget applies to: "median" (default), "p90" or "p99".
+    """
     scale = _SCALE[unit]
     samples = np.asarray(samples_s, dtype=float) * scale
+    judged = {"median": 50, "p90": 90, "p99": 99}[budget_is]
     out = {
         "name": name,
         f"median_{unit}": round(float(np.median(samples)), 4),
@@ -52,7 +56,8 @@ def report(name: str, samples_s, *, unit: str = "ms", budget: float | None = Non
         "n": int(samples.size),
         "sizes": sizes or {},
         f"budget_{unit}": budget,
-        "within_budget": None if budget is None else bool(np.median(samples) <= budget),
+        "budget_is": budget_is,
+        "within_budget": None if budget is None else bool(np.percentile(samples, judged) <= budget),
         "machine": machine(),
     }
     out.update(extra)
