@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import socket
 import subprocess
 import sys
 import threading
@@ -25,6 +24,7 @@ import numpy as np
 
 from bench.common import report
 from common.bus import Bus, BusConfig, open_router
+from common.net import free_tcp_port
 from common.keys import Keys
 from common.maps import load_map
 from common.messages import Instruction, LaserScan, Pose2D, Shape, Twist
@@ -34,12 +34,6 @@ BEAMS = 541
 # The pose is held still, so the go-to must lie straight ahead on free ground: the plaza's origin A
 # faces a wall, its south strip does not. Other maps start at their origin A.
 START_BY_MAP = {"plaza": (6.0, 1.5, 0.0)}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def scan(stamp: float, obstacle: bool) -> LaserScan:
@@ -59,7 +53,7 @@ def main() -> int:
     x, y, theta = START_BY_MAP.get(args.map) or load_map(args.map).origins["A"]
     start = (x, y, theta)
     goal_xy = (x + 8.0 * math.cos(theta), y + 8.0 * math.sin(theta))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = open_router([endpoint])
     keys = Keys()
     proc = subprocess.Popen([str(REPO / ".venv" / "bin" / "srs"), "planner", "--map", args.map, "--log-level", "WARNING",

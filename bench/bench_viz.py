@@ -30,7 +30,8 @@ from common import messages as m  # noqa: E402
 from common.keys import Keys  # noqa: E402
 from common.map_source import search_grid_for  # noqa: E402
 from common.maps import load_map  # noqa: E402
-from common.viz import VizLogger, free_port, grpc_url, new_recording_id, start_server, stop_server  # noqa: E402
+from common.net import free_tcp_port as free_port  # noqa: E402
+from common.viz import VizLogger, grpc_url, new_recording_id, start_server, stop_server  # noqa: E402
 
 BEAMS, PEOPLE, TREE_NODES = 1081, 10, 5000
 FRACTION_BUDGET = 0.05

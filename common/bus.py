@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -249,13 +248,6 @@ class Bus:
                 pass  # already gone with the session
         self._token.undeclare()
         self.session.close()
-
-
-def free_tcp_port() -> int:
-    """A TCP port free on loopback right now (for routers and servers started on demand)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def open_router(listen: list[str], zenoh_config: str = "", connect: list[str] | None = None) -> zenoh.Session:

@@ -41,7 +41,8 @@ def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None =
     import rerun.chunk
     from rerun.experimental import ViewerClient
 
-    from common.viz import VizError, _start, _wait_for_port, free_port, grpc_url, rerun_binary, stop_server
+    from common.net import free_tcp_port as free_port
+    from common.viz import VizError, _start, _wait_for_port, grpc_url, rerun_binary, stop_server
     from common.viz_blueprint import VIEW_NAMES, default_blueprint, save_blueprint
 
     rrd = Path(rrd)

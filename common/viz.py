@@ -85,6 +85,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common.net import free_tcp_port
 from common.config import Param, declare, defaults
 
 log = logging.getLogger("srs.viz")
@@ -875,12 +876,6 @@ def server_unreachable(url: str, timeout: float = 2.0) -> str:
         return f"no Rerun server at {parsed.hostname}:{parsed.port} ({exc.strerror or exc})"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _wait_for_port(proc: subprocess.Popen, port: int, timeout: float, what: str, log_path: Path | None) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -968,7 +963,7 @@ class _Saver:
         self.stream.unlink(missing_ok=True)
         self.log_path = log_path
         # The puller also listens for SDKs (a rerun viewer always does): keep it on loopback, on a free port.
-        self.proc = _start(["--save", str(self.stream), "--bind", "127.0.0.1", "--port", str(free_port()), url], log_path)
+        self.proc = _start(["--save", str(self.stream), "--bind", "127.0.0.1", "--port", str(free_tcp_port()), url], log_path)
 
     def finalize(self, settle_s: float = 1.0, timeout_s: float = 30.0) -> Path:
         # Everything logged has reached the server by now (the loggers flushed on close); wait until
@@ -1010,7 +1005,7 @@ def _spawn_viewer(url: str, log_path: Path | None) -> subprocess.Popen:
     if not has_display():
         raise VizError("--viewer spawn needs a display (DISPLAY or WAYLAND_DISPLAY); use --viewer save FILE or web")
     # The native viewer connects to the run's server; closing it never affects the run.
-    return _start(["--connect", url, "--port", str(free_port()), "--bind", "127.0.0.1"], log_path)
+    return _start(["--connect", url, "--port", str(free_tcp_port()), "--bind", "127.0.0.1"], log_path)
 
 
 VIEWER_MODES = ("spawn", "connect", "web", "save", "none")

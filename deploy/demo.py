@@ -63,7 +63,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from common.bus import Bus, BusConfig
     from common.keys import Keys
     from common.messages import ControlReply, ControlRequest, EpisodeState, Truth
-    from common.bus import free_tcp_port as free_port
+    from common.net import free_tcp_port as free_port
     from common.viz import has_display
     from deploy.launch import Launcher, viewer_env
 

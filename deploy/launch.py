@@ -350,7 +350,7 @@ def add_viewer_options(parser: argparse.ArgumentParser, headless: str) -> None:
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
-    from common.bus import free_tcp_port
+    from common.net import free_tcp_port
     from common.cli import setup_logging
     from common.viz import VizError, has_display
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from common.bus import BusConfig, open_router
-from common.bus import free_tcp_port as free_port
+from common.net import free_tcp_port as free_port
 
 
 @pytest.fixture

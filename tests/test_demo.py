@@ -12,9 +12,8 @@ import threading
 import time
 from pathlib import Path
 
-import pytest
 
-from common.bus import free_tcp_port
+from common.net import free_tcp_port
 from tests.test_viz import entity_rows
 
 REPO = Path(__file__).resolve().parents[1]

@@ -8,9 +8,8 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-from common.bus import free_tcp_port
+from common.net import free_tcp_port
 from tests.test_launch import REPO, _alive, _Lines
 
 

@@ -19,7 +19,8 @@ from common import messages as m
 from common.keys import Keys
 from common.maps import load_map
 from common.map_source import search_grid_for
-from common.viz import (ENTITY_PATHS, ENV_RECORDING_ID, ENV_URL, VizLogger, free_port, grpc_url, image_transform,
+from common.net import free_tcp_port as free_port
+from common.viz import (ENTITY_PATHS, ENV_RECORDING_ID, ENV_URL, VizLogger, grpc_url, image_transform,
                         map_to_view, new_recording_id, start_server, stop_server, verify_rrd, viewer_setup)
 
 REPO = Path(__file__).resolve().parents[1]
