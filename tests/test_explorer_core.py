@@ -16,7 +16,8 @@ import services.explorer.params  # noqa: F401  (declares [explorer])
 from common.config import load_config
 from common.keys import Keys
 from common.maps import load_map
-from common.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus, PeopleTracks, PersonTrack, Pose2D, Shape)
+from common.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
+                             PeopleTracks, PersonTrack, Pose2D, Shape)
 from common.runtime.local import LocalRunner
 from common.search_grid import SearchGrid
 from services.explorer.core import INSTRUCTION_BIT, PARTNER_BIT, ROBOT_BIT, ExplorerCore
