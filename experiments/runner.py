@@ -6,7 +6,7 @@ processes; an episode whose result file exists is skipped, so an interrupted run
 
     plan = ExperimentPlan.from_config(cfg)                    # setups × origins × episodes, seeded
     run_plan(plan, cfg, Path("results/quick"), jobs=2)        # writes the folder below
-    row = run_episode(plan.episodes[0], cfg)                  # one episode -> (result row, series)
+    row, series, extras = run_episode(EpisodeSpec("plaza", "collab_l3", "A", 0, 60.0))   # one episode
 
 The results folder::
 
