@@ -98,6 +98,18 @@ def test_drives_towards_a_go_to_within_the_limits(moving):
     assert {s.sid.split("-")[0] for s in moving.runner.latest[KEYS.planner_sources].sources} == {"obstacles", "go_to"}
 
 
+def test_with_an_obstacle_in_front_it_may_still_turn_on_the_spot_towards_a_path_behind():
+    """A robot that stopped facing a wall must not stay latched: turning sweeps nothing for a round base."""
+    rig = Rig()
+    rig.obstacle = 0.3 + 0.1
+    rig.instruct("go_to", START[0] - 4.0, START[1], 0.5, "behind")
+    rig.run(2.0)
+    assert rig.states("behind") == ["accepted"] and rig.core.last_status == "stopped: obstacle ahead"
+    recent = rig.cmds[-10:]
+    assert all(v == 0.0 for _, v, _ in recent), "no forward motion into the obstacle"
+    assert abs(recent[-1][2]) > 0.5, "it turns (ramping up) towards the path behind it"
+
+
 def test_stops_at_once_for_an_obstacle_in_front(moving):
     moving.obstacle = 0.3 + 0.1  # 0.1 m from the front
     now = moving.runner.now + DT

@@ -10,9 +10,11 @@ the e-stop and the episode state. At the control rate (its tick) it
    reach its target (so it picks the next one without stopping): roots = the robot and
    every go-to place (DESIGN.md §2.3 reading), C_gen to grow, C_sel with hysteresis to select;
 3. publishes cmd_vel: zero while the e-stop is latched (only ``EStop(latched=False)`` clears it),
-   while the pose or scan is older than ``stale_limit``, while the laser shows an obstacle within
-   ``safety_distance`` of the front, when there is no valid plan, or when the episode is not
-   running; otherwise pure pursuit (`services.planner.follower`).
+   while the pose or scan is older than ``stale_limit``, when there is no valid plan, or when the
+   episode is not running; no forward motion while the laser shows an obstacle within
+   ``safety_distance`` of the front (turning on the spot towards the path stays allowed, so a
+   robot that stopped facing a wall can face its next path); otherwise pure pursuit
+   (`services.planner.follower`).
 
 A scan with an obstacle ahead and an e-stop answer at once (``on_message``), not at the next tick.
 The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); without one
@@ -45,6 +47,7 @@ from services.planner.srrt import SRRTStar, plan_and_select
 log = logging.getLogger("srs.planner")
 
 CONSUMER = "planner"
+OBSTACLE_AHEAD = "stopped: obstacle ahead"  # the status (and stop reason) while the laser blocks the front
 # Replanning early (the robot is about to reach its target) at most this often [s]: bounds the
 # planning load when every new end is close.
 EARLY_REPLAN_MIN_INTERVAL = 0.25
@@ -148,7 +151,7 @@ class PlannerCore(Core):
         self.counters["scans"] += 1
         if self.gap <= self.p["safety_distance"] and self.follower.v > 0.0:
             # Do not wait for the next tick: stop now.
-            return self._publish_stop(now, "stopped: obstacle ahead")
+            return self._publish_stop(now, OBSTACLE_AHEAD)
         return []
 
     def _on_odom(self, msg: Odometry, now: float) -> Output:
@@ -384,7 +387,7 @@ class PlannerCore(Core):
         if self.path is None:
             return "stopped: no plan"
         if self.gap <= self.p["safety_distance"]:
-            return "stopped: obstacle ahead"
+            return OBSTACLE_AHEAD
         return ""
 
     def _publish_stop(self, now: float, why: str) -> Output:
@@ -410,10 +413,17 @@ class PlannerCore(Core):
             out += self._replan(now)
         why = self.stop_reason(now)
         dt = min(max(now - self.last_cmd_time, 0.0), 1.0 / self.tick_hz) if math.isfinite(self.last_cmd_time) else 1.0 / self.tick_hz
-        if why:
+        if why and why != OBSTACLE_AHEAD:
             return out + self._publish_stop(now, why)
-        (v, w), self.last_status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), self.path, self.gap,
-                                                         self.people, dt)
+        (v, w), status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), self.path, self.gap,
+                                               self.people, dt)
+        if why == OBSTACLE_AHEAD:
+            # No forward motion, but turning on the spot stays allowed: a round base sweeps nothing
+            # when it turns, and a robot that stopped facing a wall must be able to face its new path.
+            if status != "turning":
+                return out + self._publish_stop(now, why)
+            self.follower.v, v, status = 0.0, 0.0, why
+        self.last_status = status
         self.last_cmd_time = now
         return out + [(self.keys.robot_cmd_vel, Twist(stamp=now, v=v, w=w))]
 
