@@ -133,10 +133,11 @@ class BusRecorder:
 
 def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, base_overrides: list[str]
                      ) -> tuple[dict, dict, dict]:
-    from common.bus import Bus, BusConfig, free_tcp_port
+    from common.bus import Bus, BusConfig
     from common.keys import Keys
     from common.map_source import search_grid_for
     from common.maps import load_map
+    from common.net import free_tcp_port
     from common.messages import ControlReply, ControlRequest, EpisodeState, Instruction, Truth
     from deploy.launch import Launcher
 
