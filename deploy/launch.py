@@ -204,6 +204,7 @@ class Supervised:
             code = self.proc.returncode
             ran = now - self.started_at
             _kill_group(self.proc.pid)  # what the dead service left running in its group goes with it
+            self.close_output()
             self.proc = None
             if not self.spec.restart:
                 log.warning("%s exited with code %s; not restarting (restart = false)", self.spec.name, code)
@@ -226,6 +227,13 @@ class Supervised:
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    def close_output(self) -> None:
+        """Close the output pipe once its reader has passed on what the process wrote."""
+        if self._reader is not None:
+            self._reader.join(timeout=2.0)
+        if self.proc is not None and self.proc.stdout is not None:
+            self.proc.stdout.close()
 
 
 class Launcher:
@@ -305,6 +313,7 @@ class Launcher:
             if p.proc is not None:
                 _kill_group(p.proc.pid)
                 p.proc.wait()
+                p.close_output()
         if self._router_session is not None:
             self._router_session.close()
             self._router_session = None

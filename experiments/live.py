@@ -204,16 +204,6 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
         if bus is not None:
             bus.close()
         launcher.shutdown()
-        _close_pipes(launcher)
-
-
-def _close_pipes(launcher) -> None:
-    """Close the services' output pipes once their readers drained them (Launcher.shutdown leaves them open)."""
-    for p in launcher.procs:
-        if p.proc is not None and p.proc.stdout is not None:
-            if p._reader is not None:
-                p._reader.join(timeout=2.0)
-            p.proc.stdout.close()
 
 
 def run_live_episodes(specs: list[EpisodeSpec], cfg: dict, out: Path, base_config: str | None = None,

@@ -404,7 +404,9 @@ class PlannerCore(Core):
     def tick(self, now: float) -> Output:
         out = self._instruction_upkeep(now)
         fresh_pose = self.pose is not None and now - self.pose.stamp <= self.p["stale_limit"]
-        due = now - self.last_plan >= 1.0 / self.p["replan_hz"] - 1e-9 or self.book.version != self.planned_version
+        since = now - self.last_plan
+        due = since >= 1.0 / self.p["replan_hz"] - 1e-9 or (
+            self.book.version != self.planned_version and since >= self.p["min_replan_interval"] - 1e-9)
         if self.target is not None and fresh_pose and now - self.last_plan >= EARLY_REPLAN_MIN_INTERVAL:
             # Nearly there: the end is about to become unselectable, pick the next one before braking.
             near_end = math.hypot(self.target[0] - self.pose.x, self.target[1] - self.pose.y)

@@ -47,7 +47,9 @@ PLANNER = declare("planner", [
     Param("obstacle_k", 2.0, "", (0.1, 10.0), "obstacle-proximity power-decay exponent"),
     Param("obstacle_reach", 3.0, "m", (0.0, 100.0), "obstacle proximity is zero beyond this distance past the clearance limit"),
     # --- execution --------------------------------------------------------------------------------
-    Param("replan_hz", 1.0, "Hz", (1.0, 50.0), "replanning rate (also replans at once when the sources change)"),
+    Param("replan_hz", 1.0, "Hz", (1.0, 50.0), "replanning rate (also replans when the sources change)"),
+    Param("min_replan_interval", 0.5, "s", (0.0, 10.0),
+          "a change of the sources replans at most this often (tracks appearing and leaving would replan every scan)"),
     Param("control_hz", 10.0, "Hz", (10.0, 200.0), "cmd_vel rate"),
     Param("lookahead", 0.8, "m", (0.1, 10.0), "pure-pursuit lookahead distance"),
     Param("max_v", 0.7, "m/s", (0.0, 3.0), "forward speed limit (the paper's Pioneer with a luggage carrier)"),
