@@ -220,10 +220,7 @@ class Supervised:
 
     def signal(self, sig: int) -> None:
         if self.proc is not None and self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
+            _signal_group(self.proc.pid, sig)
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -319,11 +316,15 @@ class Launcher:
             self._router_session = None
 
 
-def _kill_group(pgid: int) -> None:
+def _signal_group(pgid: int, sig: int) -> None:
     try:
-        os.killpg(pgid, signal.SIGKILL)
+        os.killpg(pgid, sig)
     except ProcessLookupError:
-        pass
+        pass  # the whole group is already gone
+
+
+def _kill_group(pgid: int) -> None:
+    _signal_group(pgid, signal.SIGKILL)
 
 
 def _client_endpoint(listen: str) -> str:

@@ -20,7 +20,6 @@ import json
 import math
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -151,6 +150,14 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """Lay out, write and close a figure (PNG at the report's resolution)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_progress(out: Path, rows: list[dict], series: dict[str, dict], origin: str) -> Path:
     plt = _plt()
     here = [r for r in rows if r["origin"] == origin]
@@ -176,11 +183,7 @@ def plot_progress(out: Path, rows: list[dict], series: dict[str, dict], origin: 
     bottom.grid(alpha=0.3)
     if bottom.lines:
         bottom.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    path = out / f"progress_{origin}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / f"progress_{origin}.png")
 
 
 def plot_expected_time(out: Path, rows: list[dict]) -> Path:
@@ -204,11 +207,7 @@ def plot_expected_time(out: Path, rows: list[dict]) -> Path:
     ax.set_title("Expected time to find the object (95 % CI)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "expected_time.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "expected_time.png")
 
 
 def plot_fluency(out: Path, rows: list[dict]) -> Path:
@@ -228,11 +227,7 @@ def plot_fluency(out: Path, rows: list[dict]) -> Path:
     ax.set_title("Fluency (active = adding new explored area)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "fluency.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "fluency.png")
 
 
 # ----- the study folder ---------------------------------------------------------------------------
@@ -286,11 +281,7 @@ def plot_survey(out: Path, surveys: list[dict]) -> Path:
         ax.set_ylim(0.5, 7.5)
         ax.grid(axis="y", alpha=0.3)
     np.atleast_1d(axes)[0].set_ylabel("answer (1-7)")
-    fig.tight_layout()
-    path = out / "survey.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "survey.png")
 
 
 def plot_instructions(out: Path, instructions: list[dict], world: str | None) -> Path:
@@ -311,11 +302,7 @@ def plot_instructions(out: Path, instructions: list[dict], world: str | None) ->
     ax.set_aspect("equal")
     if kinds:
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "instructions.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / "instructions.png")
 
 
 # ----- the report ---------------------------------------------------------------------------------
