@@ -380,19 +380,8 @@ def path_costs(xy, parent, first_child, next_sib, roots, factor, cval, csign, n,
             cbest[r, k] = cval[r, k]
             total += csign[k] * cval[r, k]
         cost[r] = total
-        top = 0
         c = first_child[r]
         while c >= 0:
-            stack[top] = c
-            top += 1
+            propagate(xy, parent, first_child, next_sib, factor, cval, csign, cm, cbest, cost, c, stack)
             c = next_sib[c]
-        while top > 0:
-            top -= 1
-            node = stack[top]
-            set_from_parent(xy, parent, factor, cval, csign, cm, cbest, cost, node)
-            c = first_child[node]
-            while c >= 0:
-                stack[top] = c
-                top += 1
-                c = next_sib[c]
     return cm, cost
