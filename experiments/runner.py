@@ -248,6 +248,13 @@ class SeriesRecorder:
 def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
                 ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any]]:
     """Run one episode in process: (result row, time series, extras: instructions and core stats)."""
+    row, series, extras, _ = simulate_episode(spec, base_config, base_overrides)
+    return row, series, extras
+
+
+def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
+                     ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], "EpisodeTruth"]:
+    """`run_episode`, plus the simulator's per-cell truth it was summarised from (first-seen times and agents)."""
     from common.keys import Keys
     from common.map_source import search_grid_for
     from common.maps import load_map
@@ -291,9 +298,10 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
             recorder.sample(sim.elapsed, sim, active_instructions())
     wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     series = recorder.arrays()
-    row = summarise(spec, cfg, EpisodeTruth.of(sim), series, search, instructions, wall, cpu=cpu)
+    truth = EpisodeTruth.of(sim)
+    row = summarise(spec, cfg, truth, series, search, instructions, wall, cpu=cpu)
     stats = {name: core.stats() for name, core in cores.items()}
-    return row, series, {"instructions": instructions, "stats": stats}
+    return row, series, {"instructions": instructions, "stats": stats}, truth
 
 
 def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeTruth, series: dict[str, np.ndarray], search, instructions: list,
