@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from bench.common import report, timeit
-from common.config import load_config
-from common.keys import Keys
-from common.messages import LaserScan, Odometry, PeopleTracks, PersonTrack, Pose2D, Twist
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import LaserScan, Odometry, PeopleTracks, PersonTrack, Pose2D, Twist
 from services.bridge import params as _params  # noqa: F401  (declares [bridge])
 from services.bridge import ros2
 from services.bridge.core import BridgeCore

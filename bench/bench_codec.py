@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from bench.common import report, timeit
-from common import codec
-from common.messages import LaserScan, PeopleTracks, PersonTrack
+from common.contract import codec
+from common.contract.messages import LaserScan, PeopleTracks, PersonTrack
 
 
 def main() -> None:

@@ -24,14 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-import common.params  # noqa: F401  (declares [search])
+import common.contract.params  # noqa: F401  (declares [search])
 import services.explorer.params  # noqa: F401  (declares [explorer])
 from bench.common import machine, report
-from common.config import load_config
-from common.keys import Keys
-from common.maps import load_map
-from common.messages import Pose2D
-from common.search_grid import SearchGrid
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import Pose2D
+from common.world.maps import load_map
+from common.world.search_grid import SearchGrid
 from services.explorer.core import ExplorerCore
 from services.explorer.reward import SearchReward, search_fields, uniform_belief
 from services.explorer.state import StateStore

@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import report
-from common.bus import Bus, BusConfig, open_router
-from common.net import free_tcp_port
-from common.keys import Keys
-from common.maps import load_map
-from common.messages import Instruction, LaserScan, Pose2D, Shape, Twist
+from common.contract.keys import Keys
+from common.contract.messages import Instruction, LaserScan, Pose2D, Shape, Twist
+from common.transport.bus import Bus, BusConfig, open_router
+from common.transport.net import free_tcp_port
+from common.world.maps import load_map
 
 REPO = Path(__file__).resolve().parents[1]
 BEAMS = 541

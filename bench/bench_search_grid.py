@@ -19,9 +19,9 @@ import time
 from pathlib import Path
 
 from bench.common import report
-from common import search_grid
-from common.maps import load_map
-from common.search_grid import SearchGrid
+from common.world import search_grid
+from common.world.maps import load_map
+from common.world.search_grid import SearchGrid
 
 CELL = 0.5
 RADIUS = 5.0

@@ -18,13 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-import common.params  # noqa: F401  (declares [search])
+import common.contract.params  # noqa: F401  (declares [search])
 import services.sim.params  # noqa: F401  (declares [sim])
 from bench.common import report, timeit
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
 from services.sim.core import SimCore
 from services.sim.laser import Laser, LaserSpec
 

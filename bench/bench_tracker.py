@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from bench.common import report, timeit
-from common.config import load_config
-from common.keys import Keys
-from common.messages import Pose2D
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import Pose2D
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
 from services.tracker.core import TrackerCore
 from services.tracker.synthetic import Room, synth_scan

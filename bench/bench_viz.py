@@ -1,4 +1,4 @@
-"""Cost of Rerun logging (common.viz) against a real headless server, on the campus (BRL-size) world.
+"""Cost of Rerun logging (common.viz.logger) against a real headless server, on the campus (BRL-size) world.
 
     .venv/bin/python bench/bench_viz.py            # one JSON object per case
     .venv/bin/python bench/bench_viz.py --seconds 20
@@ -26,12 +26,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import machine, report  # noqa: E402
-from common import messages as m  # noqa: E402
-from common.keys import Keys  # noqa: E402
-from common.map_source import search_grid_for  # noqa: E402
-from common.maps import load_map  # noqa: E402
-from common.net import free_tcp_port as free_port  # noqa: E402
-from common.viz import VizLogger, grpc_url, new_recording_id, start_server, stop_server  # noqa: E402
+from common.contract import messages as m  # noqa: E402
+from common.contract.keys import Keys  # noqa: E402
+from common.transport.net import free_tcp_port as free_port  # noqa: E402
+from common.viz.logger import VizLogger, grpc_url, new_recording_id, start_server, stop_server  # noqa: E402
+from common.world.map_source import search_grid_for  # noqa: E402
+from common.world.maps import load_map  # noqa: E402
 
 BEAMS, PEOPLE, TREE_NODES = 1081, 10, 5000
 FRACTION_BUDGET = 0.05

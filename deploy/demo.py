@@ -34,7 +34,7 @@ def demo_plan(args: argparse.Namespace, endpoint: str):
     from deploy.launch import HostSpec, LaunchPlan, ServiceSpec
 
     def srs(*argv: str) -> list[str]:
-        return [sys.executable, "-m", "common.cli", *argv]
+        return [sys.executable, "-m", "app.cli", *argv]
 
     # srs commands: the launcher appends the router endpoint and the overrides.
     services = [
@@ -60,11 +60,11 @@ def expected_time(times: list[float], progress: list[float]) -> float:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from common.bus import Bus, BusConfig
-    from common.keys import Keys
-    from common.messages import ControlReply, ControlRequest, EpisodeState, Truth
-    from common.net import free_tcp_port as free_port
-    from common.viz import has_display
+    from common.contract.keys import Keys
+    from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Truth
+    from common.transport.bus import Bus, BusConfig
+    from common.transport.net import free_tcp_port as free_port
+    from common.viz.logger import has_display
     from deploy.launch import Launcher, viewer_env
 
     port = args.port or free_port()
@@ -202,7 +202,7 @@ def register(subparsers) -> None:
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
     def main(args: argparse.Namespace) -> int:
-        from common.cli import setup_logging
+        from app.cli import setup_logging
 
         setup_logging(args.log_level, "demo")
         return run_demo(args)

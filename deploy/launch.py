@@ -145,7 +145,7 @@ def read_launch_file(path: str | Path) -> LaunchPlan:
             raise LaunchError(f"{where} ({sname}): command/exec must be a non-empty list of strings")
         is_srs = "command" in s
         args = [_expand(a, where) for a in args]
-        argv = [sys.executable, "-m", "common.cli", *args] if is_srs else list(args)
+        argv = [sys.executable, "-m", "app.cli", *args] if is_srs else list(args)
         env = s.get("env", {})
         if not isinstance(env, dict):
             raise LaunchError(f"{where} ({sname}): env must be a table")
@@ -256,7 +256,7 @@ class Launcher:
     def start(self) -> None:
         hosts = [self.host] if self.host else list(self.plan.hosts)
         if self._want_router:
-            from common.bus import open_router
+            from common.transport.bus import open_router
 
             # One router per host; on a single machine running every host's part, one router
             # listening on all the hosts' endpoints stands in for them.
@@ -333,13 +333,13 @@ def _client_endpoint(listen: str) -> str:
 
 
 def viewer_env(mode: str, arg: str, port: int, log_dir: Path | None = None):
-    """Host the run's Rerun server for a viewer mode (common.viz.viewer_setup).
+    """Host the run's Rerun server for a viewer mode (common.viz.logger.viewer_setup).
 
     Returns (environment for the services, finalize) — the services log into one recording
     through SRS_RERUN_URL and SRS_RECORDING_ID; finalize() stops the server after them and returns
     the saved recording's path, if any.
     """
-    from common.viz import new_recording_id, viewer_setup
+    from common.viz.logger import new_recording_id, viewer_setup
 
     recording_id = new_recording_id()
     _server, url, finalize = viewer_setup(mode, arg or None, port, log_dir=log_dir, recording_id=recording_id)
@@ -360,9 +360,9 @@ def add_viewer_options(parser: argparse.ArgumentParser, headless: str) -> None:
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
-    from common.net import free_tcp_port
-    from common.cli import setup_logging
-    from common.viz import VizError, has_display
+    from app.cli import setup_logging
+    from common.transport.net import free_tcp_port
+    from common.viz.logger import VizError, has_display
 
     setup_logging(args.log_level, "launch")
     # A launch runs until stopped: without a display nothing is recorded unless asked (save FILE).

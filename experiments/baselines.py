@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from common.keys import Keys
-from common.messages import EpisodeState, ExplorationMap, LaserScan, Path, Pose2D, Twist
+from common.contract.keys import Keys
+from common.contract.messages import EpisodeState, ExplorationMap, LaserScan, Path, Pose2D, Twist
 from common.runtime import Core, Output, Subscription
 from services.hmi.participant import Walker
 from services.planner.follower import Follower, free_distance_ahead

@@ -12,7 +12,7 @@ import argparse
 import json
 import sys
 
-from common.cli import add_config_options, effective_config, setup_logging
+from app.cli import add_config_options, effective_config, setup_logging
 
 
 def _experiment(args: argparse.Namespace) -> int:

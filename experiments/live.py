@@ -52,7 +52,7 @@ def live_plan(spec: EpisodeSpec, endpoint: str):
     setup = SETUPS[spec.setup]
 
     def srs(*argv: str) -> list[str]:
-        return [sys.executable, "-m", "common.cli", *argv]
+        return [sys.executable, "-m", "app.cli", *argv]
 
     services = [ServiceSpec("sim", "local", srs("sim", "--no-autostart"), True)]
     if setup.robot is not None:
@@ -133,12 +133,12 @@ class BusRecorder:
 
 def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, base_overrides: list[str]
                      ) -> tuple[dict, dict, dict]:
-    from common.bus import Bus, BusConfig
-    from common.keys import Keys
-    from common.map_source import search_grid_for
-    from common.maps import load_map
-    from common.net import free_tcp_port
-    from common.messages import ControlReply, ControlRequest, EpisodeState, Instruction, Truth
+    from common.contract.keys import Keys
+    from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Instruction, Truth
+    from common.transport.bus import Bus, BusConfig
+    from common.transport.net import free_tcp_port
+    from common.world.map_source import search_grid_for
+    from common.world.maps import load_map
     from deploy.launch import Launcher
 
     cfg = episode_config(base_config, base_overrides, spec)

@@ -9,7 +9,7 @@ change a live run::
     cfg = load_config(None, ["experiment.episodes=10"])["experiment"]
 """
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 EXPERIMENT = declare("experiment", [
     Param("world", "campus", "", None, "map: a built-in world name, a map_server .yaml or a vector .toml"),

@@ -288,7 +288,7 @@ def plot_instructions(out: Path, instructions: list[dict], world: str | None) ->
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 6))
     if world:
-        from common.maps import load_map
+        from common.world.maps import load_map
 
         grid = load_map(world)
         x0, y0, x1, y1 = grid.bounds

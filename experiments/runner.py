@@ -131,8 +131,8 @@ def episode_config(base_config: str | None, base_overrides: list[str], spec: Epi
     """The effective config of an episode: the run's config, then the setup's overrides and the per-episode seeds."""
     import argparse
 
-    import experiments.params  # noqa: F401 - declares [experiment] (also listed in common.cli PARAM_MODULES)
-    from common.cli import effective_config
+    import experiments.params  # noqa: F401 - declares [experiment] (also listed in app.cli PARAM_MODULES)
+    from app.cli import effective_config
 
     setup = SETUPS[spec.setup]
     overrides = [*base_overrides, *setup.overrides, "explorer.persist=false", f"planner.seed={spec.seed}",
@@ -255,11 +255,11 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
 def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
                      ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], "EpisodeTruth"]:
     """`run_episode`, plus the simulator's per-cell truth it was summarised from (first-seen times and agents)."""
-    from common.keys import Keys
-    from common.map_source import search_grid_for
-    from common.maps import load_map
-    from common.messages import Instruction
+    from common.contract.keys import Keys
+    from common.contract.messages import Instruction
     from common.runtime import LocalRunner
+    from common.world.map_source import search_grid_for
+    from common.world.maps import load_map
 
     cfg = episode_config(base_config, base_overrides or [], spec)
     exp = cfg["experiment"]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from common.bus import BusConfig, open_router
-from common.net import free_tcp_port as free_port
+from common.transport.bus import BusConfig, open_router
+from common.transport.net import free_tcp_port as free_port
 
 
 @pytest.fixture

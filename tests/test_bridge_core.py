@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from common.config import load_config
-from common.keys import Keys
-from common.messages import EStop, LaserScan, Odometry, Path, PeopleTracks, Pose2D, Twist
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import EStop, LaserScan, Odometry, Path, PeopleTracks, Pose2D, Twist
 from services.bridge import params as _params  # noqa: F401  (declares [bridge])
 from services.bridge import ros2
 from services.bridge.core import BridgeCore

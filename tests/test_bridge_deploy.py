@@ -23,13 +23,13 @@ def test_robot_launch_file_places_services_and_parses(monkeypatch):
                       "hmi": "operator"}
     assert "sim" not in placed
 
-    from common.cli import build_parser, effective_config
+    from app.cli import build_parser, effective_config
 
     parser = build_parser()
     map_parser = argparse.ArgumentParser(prog="srs map")
     add_map_serve_parser(map_parser.add_subparsers())
     for service in plan.services:
-        args = service.argv[service.argv.index("common.cli") + 1:]
+        args = service.argv[service.argv.index("app.cli") + 1:]
         assert "--set" in args and "bus.use_sim_time=false" in args  # no simulator clock on a robot
         if args[:2] == ["map", "serve"]:  # the `srs map` group adds `serve` from services.bridge.map_server
             parsed = map_parser.parse_args(args[1:])

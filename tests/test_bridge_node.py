@@ -15,10 +15,10 @@ import pytest
 import zenoh
 import zenoh.ext
 
-from common.bus import Bus
-from common.keys import Keys
-from common.messages import EStop, LaserScan, Odometry, Pose2D, Twist
+from common.contract.keys import Keys
+from common.contract.messages import EStop, LaserScan, Odometry, Pose2D, Twist
 from common.runtime.node import wait_for
+from common.transport.bus import Bus
 from services.bridge import ros2
 from services.bridge.ros2 import Attachment, RosTypes
 from tests.conftest import bus_overrides
@@ -197,7 +197,7 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
 def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint, bus_config, tmp_path):
     """A fake ROS robot's laser sees a person walk by; through the bridge our tracker tracks them in the map."""
     pytest.importorskip("services.tracker.node", reason="the tracker service (services.tracker) is not in this checkout")
-    from common.messages import PeopleTracks
+    from common.contract.messages import PeopleTracks
     from services.tracker.synthetic import Room, synth_scan
 
     with open(tmp_path / "tracker.log", "w") as out:
@@ -252,7 +252,7 @@ def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint,
 def test_losing_the_router_stops_the_base(tmp_path):
     """Peers also link directly (rmw_zenoh's topology: the router is for discovery), so when the router
     goes, the bridge's zero Twists still reach the base over the peer-to-peer link."""
-    from common.bus import BusConfig, open_router
+    from common.transport.bus import BusConfig, open_router
     from tests.conftest import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -12,7 +12,7 @@ import struct
 import numpy as np
 import pytest
 
-from common.messages import LaserScan, Odometry, Path, PeopleTracks, PersonTrack, Pose2D, Twist
+from common.contract.messages import LaserScan, Odometry, Path, PeopleTracks, PersonTrack, Pose2D, Twist
 from services.bridge import ros2
 from services.bridge.poses import PoseEstimator, PoseHistory, compose, inverse
 from services.bridge.ros2 import Attachment, QoS, RosTypes, RosWireError

@@ -11,19 +11,19 @@ import time
 
 import pytest
 
-from common import codec
-from common.bus import Bus
-from common.clock import WallClock
-from common.keys import Keys
-from common.messages import Pose2D, Twist
+from common.contract import codec
+from common.contract.clock import WallClock
+from common.contract.keys import Keys
+from common.contract.messages import Pose2D, Twist
 from common.runtime import Core, Subscription
 from common.runtime.node import NodeRunner, wait_for
+from common.transport.bus import Bus
 
 PEER = textwrap.dedent("""
     import sys, time, signal
-    from common.bus import Bus, BusConfig
-    from common.keys import Keys
-    from common.messages import Twist
+    from common.contract.keys import Keys
+    from common.contract.messages import Twist
+    from common.transport.bus import Bus, BusConfig
     endpoint, mode = sys.argv[1], sys.argv[2]
     keys = Keys()
     bus = Bus(BusConfig(connect=[endpoint]), "peer", "p1", keys)
@@ -135,7 +135,7 @@ def test_srs_status_lists_who_is_alive(bus_config, router_endpoint):
     keys = Keys()
     bus = Bus(bus_config, "planner", "r1", keys)
     try:
-        out = subprocess.run([sys.executable, "-m", "common.cli", "status", "--json", "--set",
+        out = subprocess.run([sys.executable, "-m", "app.cli", "status", "--json", "--set",
                               f'bus.connect=["{router_endpoint}"]'], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr
         assert '{"service": "planner", "instance": "r1"}' in out.stdout

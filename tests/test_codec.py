@@ -9,8 +9,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from common import codec, messages
-from common.codec import DecodeError
+from common.contract import codec
+
+from common.contract import messages
+from common.contract.codec import DecodeError
 
 
 def sample_messages() -> list:

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from common.config import REGISTRY, ConfigError, Param, declare, load_config, parse_override, to_toml
+from common.contract.config import REGISTRY, ConfigError, Param, declare, load_config, parse_override, to_toml
 
 
 @pytest.fixture
@@ -72,11 +72,11 @@ def test_toml_output_describes_and_reloads(toy_section, tmp_path):
 
 
 def test_srs_config_show_cli():
-    out = subprocess.run([sys.executable, "-m", "common.cli", "config", "--show", "--set", "bus.mode=client"],
+    out = subprocess.run([sys.executable, "-m", "app.cli", "config", "--show", "--set", "bus.mode=client"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert 'mode = "client"' in out.stdout and "[search]" in out.stdout
-    bad = subprocess.run([sys.executable, "-m", "common.cli", "config", "--set", "bus.mode=teleport"],
+    bad = subprocess.run([sys.executable, "-m", "app.cli", "config", "--set", "bus.mode=teleport"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2
     assert "bus.mode" in bad.stderr and "'peer', 'client', 'router'" in bad.stderr

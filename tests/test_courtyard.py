@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from common.config import load_config
-from common.map_source import search_grid_for
-from common.maps import load_map
-import common.params  # noqa: F401  (declares [search])
+from common.contract.config import load_config
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
+import common.contract.params  # noqa: F401  (declares [search])
 from tests.test_participant import assert_alone_it_explores, participant_world
 from tests.test_planner_behaviour import robot_alone
 

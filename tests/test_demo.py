@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 
-from common.net import free_tcp_port
+from common.transport.net import free_tcp_port
 from tests.test_viz import entity_rows
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,7 +27,7 @@ ENTITIES = [
 
 
 def _demo(tmp_path: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "common.cli", "demo", *DEMO_ARGS, "--out", str(tmp_path), *extra],
+    return subprocess.Popen([sys.executable, "-m", "app.cli", "demo", *DEMO_ARGS, "--out", str(tmp_path), *extra],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -125,12 +125,12 @@ def test_ablation_without_partner_inference_keeps_the_explorer_deaf_to_the_track
 
 
 def test_frontier_cells_are_unexplored_cells_next_to_explored_ones():
-    from common.config import load_config
-    from common.keys import Keys
-    from common.map_source import search_grid_for
-    from common.maps import load_map
+    from common.contract.config import load_config
+    from common.contract.keys import Keys
+    import common.contract.params  # noqa: F401
+    from common.world.map_source import search_grid_for
+    from common.world.maps import load_map
     from experiments.baselines import FrontierCore
-    import common.params  # noqa: F401
     import services.planner.params  # noqa: F401
 
     cfg = load_config(None, [])

@@ -11,15 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import common.params  # noqa: F401  (declares [search])
+import common.contract.params  # noqa: F401  (declares [search])
 import services.explorer.params  # noqa: F401  (declares [explorer])
-from common.config import load_config
-from common.keys import Keys
-from common.maps import load_map
-from common.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.world.maps import load_map
+from common.contract.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
                              PeopleTracks, PersonTrack, Pose2D, Shape)
 from common.runtime.local import LocalRunner
-from common.search_grid import SearchGrid
+from common.world.search_grid import SearchGrid
 from services.explorer.core import INSTRUCTION_BIT, PARTNER_BIT, ROBOT_BIT, ExplorerCore
 from services.explorer.reward import search_fields, uniform_belief
 from services.explorer.state import StateStore, default_state_path
@@ -274,7 +274,7 @@ def test_fields_command_writes_the_documented_arrays(search, tmp_path):
     disc = np.hypot(search.centers[:, 0] - 5.0, search.centers[:, 1] - 6.0) <= 4.0
     mask[iy[disc], ix[disc]] = True
     np.save(tmp_path / "mask.npy", mask)
-    srs = [str(SRS)] if SRS.exists() else [sys.executable, "-m", "common.cli"]
+    srs = [str(SRS)] if SRS.exists() else [sys.executable, "-m", "app.cli"]
     # The same explored cells given both ways; the PNG is drawn once (matplotlib is slow to import).
     for explored in (["--explored", str(tmp_path / "mask.npy"), "--png", str(png)], ["--explored-disc", "5,6,4"]):
         done = subprocess.run([*srs, "explorer", "fields", "plaza", *explored, "--cell", "0.5", "--radius", "5",

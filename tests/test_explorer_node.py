@@ -12,15 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from common import codec
-from common.bus import Bus
-from common.keys import Keys
-from common.map_source import map_to_message
-from common.maps import load_map
-from common.messages import (EpisodeState, ExplorationMap, Instruction, InstructionStatus, PeopleTracks, PersonTrack,
+from common.contract import codec
+from common.contract.keys import Keys
+from common.transport.bus import Bus
+from common.world.map_source import map_to_message
+from common.world.maps import load_map
+from common.contract.messages import (EpisodeState, ExplorationMap, Instruction, InstructionStatus, PeopleTracks, PersonTrack,
                              Pose2D, RewardField, Shape)
 from common.runtime.node import wait_for
-from common.search_grid import SearchGrid
+from common.world.search_grid import SearchGrid
 from tests.conftest import bus_overrides
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,7 +52,7 @@ class Listener:
 
 
 def start_explorer(endpoint: str, state_dir: Path, log: Path, map_spec: str | None) -> subprocess.Popen:
-    srs = [str(SRS)] if SRS.exists() else [sys.executable, "-m", "common.cli"]
+    srs = [str(SRS)] if SRS.exists() else [sys.executable, "-m", "app.cli"]
     map_args = ["--map", map_spec] if map_spec else []  # none: the explorer asks the srs/map queryable
     with open(log, "w") as stderr:  # the child keeps its own descriptor
         return subprocess.Popen(

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from common.maps import OccupancyGrid, load_map
-from common.search_grid import SearchGrid
+from common.world.maps import OccupancyGrid, load_map
+from common.world.search_grid import SearchGrid
 from services.explorer.reward import REWARD_MAX, SearchReward, search_fields, uniform_belief
 from tests.shared_data import shared_path
 

@@ -17,14 +17,14 @@ import pytest
 from aiohttp import ClientSession
 from PIL import Image
 
-import common.params  # noqa: F401  (declares [search])
+import common.contract.params  # noqa: F401  (declares [search])
 import services.hmi.params  # noqa: F401  (declares [hmi])
-from common import codec
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
-from common.messages import (
+from common.contract import codec
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
+from common.contract.messages import (
     INSTRUCTION_KINDS,
     EpisodeState,
     ExplorationMap,

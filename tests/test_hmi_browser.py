@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.bus import Bus, BusConfig, open_router
-from common.keys import Keys
-from common.messages import ExplorationMap, HumanCommand, Instruction, Path as PlannedPath, Truth
+from common.contract.keys import Keys
+from common.contract.messages import ExplorationMap, HumanCommand, Instruction, Path as PlannedPath, Truth
 from common.runtime.node import wait_for
+from common.transport.bus import Bus, BusConfig, open_router
 from tests.conftest import bus_overrides, free_port
 
 CHROMIUM = Path("/usr/bin/chromium")

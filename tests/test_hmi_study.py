@@ -7,15 +7,15 @@ import json
 
 import pytest
 
-import common.params  # noqa: F401  (declares [search])
+import common.contract.params  # noqa: F401  (declares [search])
 import services.hmi.params  # noqa: F401  (declares [hmi])
 import services.sim.params  # noqa: F401  (declares [sim])
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
-from common.messages import EpisodeState, Instruction, Shape
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import EpisodeState, Instruction, Shape
 from common.runtime import LocalRunner
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
 from services.hmi.participant import ParticipantCore
 from services.hmi.study import SEED_BASE, STUDY_ORIGINS, STUDY_SETUPS, Study, StudyPlan, williams_square
 from services.sim.core import SimCore

@@ -80,7 +80,7 @@ class _Lines:
 
 def test_launch_restarts_a_killed_service_and_stops_clean(tmp_path):
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "launch", str(_launch_file(tmp_path, port))],
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "launch", str(_launch_file(tmp_path, port))],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     out = _Lines(proc)
     try:

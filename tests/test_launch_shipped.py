@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 
-from common.net import free_tcp_port
+from common.transport.net import free_tcp_port
 from tests.test_launch import REPO, _alive, _Lines
 
 
@@ -18,7 +18,7 @@ def test_local_launch_file_runs_every_service_and_stops_clean(tmp_path):
     text = (REPO / "deploy" / "local.toml").read_text().replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}")
     launch_file = tmp_path / "local.toml"
     launch_file.write_text(text)
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "launch", str(launch_file), "--set", f"hmi.port={hmi_port}",
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "launch", str(launch_file), "--set", f"hmi.port={hmi_port}",
                              "--set", "sim.world=plaza"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out = _Lines(proc)
     try:
@@ -26,7 +26,7 @@ def test_local_launch_file_runs_every_service_and_stops_clean(tmp_path):
         deadline = time.monotonic() + 90
         services: set[str] = set()
         while time.monotonic() < deadline and services != {"sim", "tracker", "explorer", "planner", "hmi"}:
-            status = subprocess.run([sys.executable, "-m", "common.cli", "status", "--json", "--set", endpoint],
+            status = subprocess.run([sys.executable, "-m", "app.cli", "status", "--json", "--set", endpoint],
                                     capture_output=True, text=True, timeout=60)
             services = {entry["service"] for entry in json.loads(status.stdout or "[]")}
         assert services == {"sim", "tracker", "explorer", "planner", "hmi"}, "\n".join(out.lines[-40:])
@@ -54,7 +54,7 @@ def test_launch_hosts_one_rerun_server_and_every_service_logs_into_one_recording
     launch_file = tmp_path / "local.toml"
     launch_file.write_text(text)
     recording = tmp_path / "run.rrd"
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "launch", str(launch_file), "--viewer", "save",
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "launch", str(launch_file), "--viewer", "save",
                              "--viewer-arg", str(recording), "--duration", "25", "--set", f"hmi.port={hmi_port}",
                              "--set", "sim.world=plaza"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)

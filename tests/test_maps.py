@@ -1,4 +1,4 @@
-"""Tests for common.maps (loading, geometry, LOS), the built-in worlds' facts, and `srs map`."""
+"""Tests for common.world.maps (loading, geometry, LOS), the built-in worlds' facts, and `srs map`."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 from PIL import Image
 from scipy import ndimage
 
-from common import map_cli
-from common.maps import (
+from app import map_cli
+from common.world.maps import (
     FOUR_CONNECTED,
     MapError,
     OccupancyGrid,

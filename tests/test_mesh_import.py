@@ -1,4 +1,4 @@
-"""Tests for common.mesh_import and `srs map from-mesh`: small OBJ models written here, and the
+"""Tests for common.world.mesh_import and `srs map from-mesh`: small OBJ models written here, and the
 BRL CAD model of ../shared against the map shipped beside it (skipped when ../shared is absent)."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import argparse
 import numpy as np
 import pytest
 
-from common import map_cli
-from common.maps import load_map
-from common.mesh_import import PGM_FREE, PGM_OCCUPIED, PGM_UNKNOWN, MeshError, mesh_to_map, read_obj, write_map
+from app import map_cli
+from common.world.maps import load_map
+from common.world.mesh_import import PGM_FREE, PGM_OCCUPIED, PGM_UNKNOWN, MeshError, mesh_to_map, read_obj, write_map
 from tests.shared_data import shared_path
 
 RES = 0.1

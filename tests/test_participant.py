@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import common.params  # noqa: F401  (declares [search])
+import common.contract.params  # noqa: F401  (declares [search])
 import services.hmi.params  # noqa: F401  (declares [hmi])
 import services.sim.params  # noqa: F401  (declares [sim])
-from common.bus import Bus
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
-from common.messages import ExplorationMap, HumanCommand, Instruction, InstructionSet, Path as PlannedPath, Truth
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import ExplorationMap, HumanCommand, Instruction, InstructionSet, Path as PlannedPath, Truth
 from common.runtime import LocalRunner
 from common.runtime.node import wait_for
+from common.transport.bus import Bus
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
 from services.hmi.participant import ParticipantCore
 from services.sim.core import SimCore
 from tests.conftest import bus_overrides

@@ -14,13 +14,13 @@ from hypothesis import strategies as st
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from common import codec
-from common.config import load_config
-from common.maps import OccupancyGrid, load_map
-from common.messages import Instruction, PeopleTracks, PersonTrack, Shape, SourceSet
-import services.planner.params  # noqa: F401
+from common.contract import codec
+from common.contract.config import load_config
+from common.contract.messages import Instruction, PeopleTracks, PersonTrack, Shape, SourceSet
+from common.world.maps import OccupancyGrid, load_map
 from services.planner import kernels, social
 from services.planner.costs import GenFields, bake, path_cost, selection_values
+import services.planner.params  # noqa: F401
 from services.planner.sources import MODELS, Dynamics, Source, SourceBook, SourceError, make_model
 from services.planner.srrt import SRRTStar, plan_and_select, recompute_costs_reference
 

@@ -18,18 +18,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
+from common.contract.config import load_config
+from common.contract.keys import Keys
+import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
-import common.params  # noqa: F401
-import services.explorer.params  # noqa: F401
-import services.planner.params  # noqa: F401
-import services.sim.params  # noqa: F401
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
 from services.explorer.core import ExplorerCore
+import services.explorer.params  # noqa: F401
 from services.planner.core import PlannerCore
+import services.planner.params  # noqa: F401
 from services.sim.core import SimCore
+import services.sim.params  # noqa: F401
 
 KEYS = Keys()
 DT = 0.05

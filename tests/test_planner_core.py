@@ -7,17 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
-from common.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, PeopleTracks, PersonTrack, Pose2D,
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
+from common.contract.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, PeopleTracks, PersonTrack, Pose2D,
                              RewardField, Shape)
+import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
-import common.params  # noqa: F401
-import services.planner.params  # noqa: F401
 from services.planner.core import PlannerCore
 from services.planner.follower import Follower, free_distance_ahead
+import services.planner.params  # noqa: F401
 
 CFG = load_config(None, [])
 KEYS = Keys()

@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from common import codec
-from common.bus import Bus
-from common.keys import Keys
-from common.map_source import map_to_message
-from common.maps import load_map
-from common.messages import EStop, Instruction, InstructionStatus, LaserScan, Path as PathMsg, Pose2D, Shape, Twist
+from common.contract import codec
+from common.contract.keys import Keys
+from common.contract.messages import EStop, Instruction, InstructionStatus, LaserScan, Path as PathMsg, Pose2D, Shape, Twist
 from common.runtime.node import wait_for
+from common.transport.bus import Bus
+from common.world.map_source import map_to_message
+from common.world.maps import load_map
 from tests.conftest import bus_overrides
 
 SRS = Path(sys.executable).parent / "srs"

@@ -6,8 +6,8 @@ import re
 import shlex
 from pathlib import Path
 
-from common.cli import build_parser
-from common.keys import key_table_markdown
+from app.cli import build_parser
+from common.contract.keys import key_table_markdown
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 

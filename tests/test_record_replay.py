@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import codec
-from common.bus import Bus
-from common.keys import Keys
-from common.messages import Clock, LaserScan, MapData, Pose2D, Twist
+from common.contract import codec
+from common.contract.keys import Keys
+from common.contract.messages import Clock, LaserScan, MapData, Pose2D, Twist
 from common.runtime.node import wait_for
+from common.transport.bus import Bus
 from services.bridge.record import open_recording
 from tests.conftest import bus_overrides
 from tests.shared_data import shared_path
@@ -140,7 +140,7 @@ def test_replay_of_a_ros1_bag_publishes_scans_pose_and_clock(router_endpoint, bu
 
 
 def srs_has_map_serve() -> bool:
-    from common.cli import build_parser
+    from app.cli import build_parser
 
     try:
         build_parser().parse_args(["map", "serve", "plaza"])
@@ -150,7 +150,7 @@ def srs_has_map_serve() -> bool:
 
 
 def test_map_serve_answers_the_map_queryable(router_endpoint, bus_config, tmp_path):
-    # `srs map serve` once common.map_cli adds it; until then the same function behind a one-off parser.
+    # `srs map serve` once app.map_cli adds it; until then the same function behind a one-off parser.
     has_serve = srs_has_map_serve()
     runner = [] if has_serve else [
         "-c", "import argparse, sys; from services.bridge.map_server import add_map_serve_parser; "
@@ -162,8 +162,8 @@ def test_map_serve_answers_the_map_queryable(router_endpoint, bus_config, tmp_pa
     bus = Bus(bus_config, "test", "t1", KEYS)
     try:
         assert wait_for(lambda: bool(bus.get(KEYS.map, MapData, timeout=0.5)), 20.0), (tmp_path / "map.log").read_text()
-        from common.map_source import map_from_message
-        from common.maps import load_map
+        from common.world.map_source import map_from_message
+        from common.world.maps import load_map
 
         grid = map_from_message(bus.get(KEYS.map, MapData)[0])
         assert grid.content_hash == load_map("plaza").content_hash
@@ -174,7 +174,7 @@ def test_map_serve_answers_the_map_queryable(router_endpoint, bus_config, tmp_pa
 
 def test_replayed_bag_through_the_tracker_yields_tracks(router_endpoint, bus_config, tmp_path):
     pytest.importorskip("services.tracker.node", reason="the tracker service (services.tracker) is not in this checkout")
-    from common.messages import PeopleTracks
+    from common.contract.messages import PeopleTracks
 
     bag = shared_path(DEMO_BAG)
     bus = Bus(bus_config, "test", "t1", KEYS)
@@ -201,7 +201,7 @@ def test_replayed_bag_through_the_tracker_yields_tracks(router_endpoint, bus_con
 def test_bag_samples_map_scans_and_shift_stamps_for_loops():
     import itertools
 
-    from common.config import load_config
+    from common.contract.config import load_config
     from services.bridge import params as _params  # noqa: F401  (declares [bridge])
     from services.bridge.replay import bag_samples
 
@@ -225,8 +225,8 @@ def test_ros2_bag_with_odometry_gives_the_pose_at_each_scan_stamp(tmp_path, stor
     """A ROS 2 bag (written here with rosbags) with /scan and /odom: the pose comes from odometry."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from common.config import load_config
-    from common.messages import Odometry
+    from common.contract.config import load_config
+    from common.contract.messages import Odometry
     from services.bridge import params as _params  # noqa: F401  (declares [bridge])
     from services.bridge import ros2
     from services.bridge.replay import bag_samples

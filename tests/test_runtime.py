@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from common.clock import SimClock
-from common.keys import KEY_TABLE, Keys, key_matches, key_table_markdown
-from common.messages import Clock, Pose2D, Twist
+from common.contract.clock import SimClock
+from common.contract.keys import KEY_TABLE, Keys, key_matches, key_table_markdown
+from common.contract.messages import Clock, Pose2D, Twist
 from common.runtime import Core, LocalRunner, Subscription
 
 

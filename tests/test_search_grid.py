@@ -1,4 +1,4 @@
-"""Tests for common.search_grid: explorable cells, the observability graph and its disk cache."""
+"""Tests for common.world.search_grid: explorable cells, the observability graph and its disk cache."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from common import search_grid
-from common.maps import MapError, OccupancyGrid, load_map
-from common.search_grid import SearchGrid
+from common.world import search_grid
+from common.world.maps import MapError, OccupancyGrid, load_map
+from common.world.search_grid import SearchGrid
 
 
 @pytest.fixture(autouse=True)

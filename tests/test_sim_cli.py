@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from common.cli import main
+from app.cli import main
 
 
 def test_scan_writes_laserscan_fields_and_sees_a_leg(tmp_path, capsys):
@@ -75,21 +75,21 @@ def test_sim_starts_at_a_pose_on_a_map_without_origins(tmp_path):
     import subprocess
     import sys
 
-    from common.maps import load_map, save_map_server
+    from common.world.maps import load_map, save_map_server
 
     grid = load_map("plaza")
     unlabelled = type(grid)(free=grid.free, resolution=grid.resolution, origin=grid.origin, name="plain")
     save_map_server(unlabelled, tmp_path / "plain.yaml")
     x, y, _ = grid.origins["A"]
-    bad = subprocess.run([sys.executable, "-m", "common.cli", "sim", "--map", str(tmp_path / "plain.yaml"),
+    bad = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--map", str(tmp_path / "plain.yaml"),
                           "--origin", "1,2,3,4"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--origin '1,2,3,4': expected 2 or 3" in bad.stderr
-    refused = subprocess.run([sys.executable, "-m", "common.cli", "sim", "--map", str(tmp_path / "plain.yaml")],
+    refused = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--map", str(tmp_path / "plain.yaml")],
                              capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "unknown origin 'A'" in refused.stderr
+    from app.cli import import_param_modules
+    from common.contract.config import load_config
     from services.sim.node import build_core
-    from common.cli import import_param_modules
-    from common.config import load_config
 
     import_param_modules()
     core = build_core(load_config(), str(tmp_path / "plain.yaml"))

@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-import common.params  # noqa: F401  (declares [search])
+import common.contract.params  # noqa: F401  (declares [search])
 import services.sim.params  # noqa: F401  (declares [sim])
-from common import codec
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import OccupancyGrid, load_map
-from common.messages import ControlRequest, HumanCommand, LaserScan, Twist
+from common.contract import codec
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import ControlRequest, HumanCommand, LaserScan, Twist
 from common.runtime import LocalRunner
+from common.world.map_source import search_grid_for
+from common.world.maps import OccupancyGrid, load_map
 from services.sim.core import SimCore
 
 KEYS = Keys()

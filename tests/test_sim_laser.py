@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from common.maps import OccupancyGrid, load_map
+from common.world.maps import OccupancyGrid, load_map
 from services.sim.laser import Laser, LaserSpec, scan_reference
 
 RES = 0.1
@@ -154,7 +154,7 @@ def test_kernel_equals_numpy_reference(fov, beams):
 
 def test_beam_through_a_pixel_corner_is_stopped_by_a_diagonal_wall():
     # Two blocked pixels meeting only at the corner (10, 11): a ray squeezing through that corner
-    # touches both, so the "staircase" stops it there (as line of sight does in common.kernels_grid).
+    # touches both, so the "staircase" stops it there (as line of sight does in common.world.kernels_grid).
     free = np.ones((20, 20), dtype=bool)
     free[11, 10] = False  # x 10..11, y 11..12
     free[10, 9] = False  # x 9..10, y 10..11

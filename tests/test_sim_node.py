@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from common.bus import Bus
-from common.keys import Keys
-from common.messages import Clock, ControlReply, ControlRequest, LaserScan, MapData, Twist
+from common.contract.keys import Keys
+from common.contract.messages import Clock, ControlReply, ControlRequest, LaserScan, MapData, Twist
 from common.runtime.node import wait_for
+from common.transport.bus import Bus
 from tests.conftest import bus_overrides
 
 SRS = Path(sys.executable).with_name("srs")

@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.bus import Bus
-from common.keys import Keys
-from common import codec
-from common.map_source import map_to_message
-from common.messages import PeopleTracks, Pose2D
+from common.contract import codec
+from common.contract.keys import Keys
+from common.contract.messages import PeopleTracks, Pose2D
+from common.transport.bus import Bus
+from common.world.map_source import map_to_message
 from services.tracker.synthetic import Room, synth_scan
 from tests.conftest import bus_overrides
 
@@ -148,7 +148,7 @@ def test_srs_track_without_odometry_is_in_the_laser_frame_and_bad_topics_are_err
 
 
 def test_srs_track_names_what_is_wrong_with_the_bag(tmp_path, capsys):
-    from common.cli import main  # in-process: the same command, without a process start per error
+    from app.cli import main  # in-process: the same command, without a process start per error
 
     bag = tmp_path / "run.bag"
     write_bag(bag, 1, duration=0.5)

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common import codec
-from common.config import load_config
-from common.keys import Keys
-from common.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, Pose2D
+from common.contract import codec
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, Pose2D
 from common.runtime import LocalRunner
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
 from services.tracker.core import TrackerCore

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from common.config import load_config
-from common.messages import LaserScan
+from common.contract.config import load_config
+from common.contract.messages import LaserScan
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
 from services.tracker.detection import BackgroundModel, LegDetector, _clearance_at, pair_legs, valid_returns
 from services.tracker.synthetic import LEG_SPREAD, Room, legs_of, synth_scan

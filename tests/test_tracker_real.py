@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from common.config import load_config
-from common.keys import Keys
-from common.messages import LaserScan, Pose2D
+from common.contract.config import load_config
+from common.contract.keys import Keys
+from common.contract.messages import LaserScan, Pose2D
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
 from services.tracker.core import TrackerCore
 from services.tracker.detection import LegDetector

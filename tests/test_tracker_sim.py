@@ -18,12 +18,12 @@ import math
 import numpy as np
 import pytest
 
-from common import params as _search_params  # noqa: F401  (declares [search])
-from common.config import load_config
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
+from common.contract import params as _search_params  # noqa: F401  (declares [search])
+from common.contract.config import load_config
+from common.contract.keys import Keys
 from common.runtime import LocalRunner
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
 from services.tracker.core import TrackerCore
 
 mm = pytest.importorskip("motmetrics")

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import messages as m
-from common.keys import Keys
-from common.maps import load_map
-from common.map_source import search_grid_for
-from common.net import free_tcp_port as free_port
-from common.viz import (ENTITY_PATHS, ENV_RECORDING_ID, ENV_URL, VizLogger, grpc_url, image_transform,
+from common.contract import messages as m
+from common.contract.keys import Keys
+from common.transport.net import free_tcp_port as free_port
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
+from common.viz.logger import (ENTITY_PATHS, ENV_RECORDING_ID, ENV_URL, VizLogger, grpc_url, image_transform,
                         map_to_view, new_recording_id, start_server, stop_server, verify_rrd, viewer_setup)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -92,7 +92,7 @@ def entity_rows(path: Path, temporal_only: bool = False) -> dict[str, int]:
 
 
 def _logging_process(role: str, url: str, recording_id: str) -> subprocess.Popen:
-    code = ("import sys; from common.keys import Keys; from common.viz import VizLogger; "
+    code = ("import sys; from common.contract.keys import Keys; from common.viz.logger import VizLogger; "
             "from tests.test_viz import log_samples; keys = Keys(); "
             f"viz = VizLogger.from_env(keys, {role!r}); assert viz is not None; "
             f"log_samples(viz, keys, {role!r}); viz.close(); print(viz.stats()['errors'] if 'errors' in viz.stats() else 0)")
@@ -228,7 +228,7 @@ def test_from_env_needs_both_variables_and_respects_enabled(monkeypatch):
 
 
 def test_screenshot_renders_a_view(tmp_path):
-    from common.screenshot_cli import render_views, vulkan_available
+    from app.screenshot_cli import render_views, vulkan_available
 
     why = vulkan_available()
     if why:
@@ -254,7 +254,7 @@ def test_screenshot_renders_a_view(tmp_path):
 def test_viewer_modes_without_a_local_recording(tmp_path, monkeypatch):
     import urllib.request
 
-    from common.viz import VizError, web_viewer_url
+    from common.viz.logger import VizError, web_viewer_url
 
     assert viewer_setup("none")[:2] == (None, None)
     assert viewer_setup("connect", "9999")[:2] == (None, grpc_url(9999))
@@ -286,7 +286,7 @@ def test_viewer_modes_without_a_local_recording(tmp_path, monkeypatch):
 def test_screenshot_command_is_registered():
     import argparse
 
-    from common.screenshot_cli import register
+    from app.screenshot_cli import register
 
     parser = argparse.ArgumentParser(prog="srs")
     register(parser.add_subparsers(dest="command"))

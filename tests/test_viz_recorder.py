@@ -1,4 +1,4 @@
-"""One Rerun recording per episode: `common.viz_recorder.EpisodeRecorder` in-process, and in `srs hmi --study`.
+"""One Rerun recording per episode: `common.viz.recorder.EpisodeRecorder` in-process, and in `srs hmi --study`.
 
 The in-process tests feed two synthetic episodes and read the files back with Rerun's own reader
 (`rerun.chunk.RrdReader`) and `rerun rrd verify`. The bus test runs ``srs sim --map plaza`` and
@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-import common.messages as m
-from common.bus import Bus
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
-from common.viz import verify_rrd
-from common.viz_recorder import EpisodeRecorder, recording_name
+from common.contract.keys import Keys
+import common.contract.messages as m
+from common.transport.bus import Bus
+from common.viz.logger import verify_rrd
+from common.viz.recorder import EpisodeRecorder, recording_name
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
 from tests.conftest import bus_overrides, free_port
 
 KEYS = Keys()
@@ -103,7 +103,7 @@ def test_two_episodes_give_two_verified_recordings_each_with_only_its_data(tmp_p
 
 
 def test_payloads_are_decoded_by_the_key_registry_and_bad_input_is_counted(tmp_path):
-    from common import codec
+    from common.contract import codec
 
     recorder = EpisodeRecorder(KEYS, tmp_path, {})
     recorder.feed_payload(KEYS.episode_state, codec.encode(m.EpisodeState(stamp=1.0, episode_id="e/1", phase="running")))

@@ -15,8 +15,8 @@ import math
 from collections import deque
 from typing import Any, Callable
 
-from common import codec
-from common.keys import key_matches
+from common.contract import codec
+from common.contract.keys import key_matches
 from common.runtime.core import Core, Output
 
 

@@ -7,7 +7,7 @@ Zenoh callbacks only put raw payloads in the core's inbox (latest-only slots for
 a bounded FIFO for events) and wake the loop; the loop decodes, calls ``on_message`` and
 ``tick`` at the core's rate on the run's clock, and publishes what the core returns. Queries are
 handed to the loop too, so core state is only ever touched by one thread. Keys marked latched in
-`common.keys` get a latest-value queryable the first time the core publishes on them.
+`common.contract.keys` get a latest-value queryable the first time the core publishes on them.
 """
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ from collections import deque
 from concurrent.futures import Future
 from typing import Any
 
-from common import codec
-from common.bus import Bus
-from common.clock import SimClock, WallClock
-from common.keys import KEY_TABLE, Keys, key_matches
-from common.messages import Clock
+from common.contract import codec
+from common.contract.clock import SimClock, WallClock
+from common.contract.keys import KEY_TABLE, Keys, key_matches
+from common.contract.messages import Clock
 from common.runtime.core import Core, Output
+from common.transport.bus import Bus
 
 FIFO_LIMIT = 1000  # events kept per key before the oldest are dropped (and counted)
 
@@ -150,7 +150,7 @@ class NodeRunner:
 
     def _start_viz(self) -> None:
         if os.environ.get("SRS_RERUN_URL"):
-            from common.viz import VizLogger
+            from common.viz.logger import VizLogger
 
             self.viz = VizLogger.from_env(self.keys, self.core.name, self.cfg)
 
@@ -159,8 +159,8 @@ class NodeRunner:
         if self.viz is None or self.viz.grid is not None or time.monotonic() < self._next_map_try:
             return
         self._next_map_try = time.monotonic() + 2.0
-        from common.map_source import map_from_message
-        from common.messages import MapData
+        from common.contract.messages import MapData
+        from common.world.map_source import map_from_message
 
         own = [q for q in self.core.queryables if q.key == self.keys.map]
         if own:  # the map server itself: asking the bus would wait on our own loop

@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from common.cli import add_config_options
+from app.cli import add_config_options
 
 
 def register(subparsers) -> None:

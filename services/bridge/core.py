@@ -34,8 +34,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from common.keys import Keys
-from common.messages import EStop, Odometry, Path, PeopleTracks, Pose2D, Twist
+from common.contract.keys import Keys
+from common.contract.messages import EStop, Odometry, Path, PeopleTracks, Pose2D, Twist
 from common.runtime.core import Subscription
 from services.bridge import ros2
 from services.bridge.poses import PoseEstimator

@@ -1,12 +1,12 @@
 """`srs map serve MAP`: answer the map queryable when no simulator runs (a real robot, a replay).
 
-Any map `common.maps.load_map` reads — a built-in world, a ROS map_server .yaml (the map the robot's
+Any map `common.world.maps.load_map` reads — a built-in world, a ROS map_server .yaml (the map the robot's
 localiser uses) or a vector .toml — is encoded once and served on `keys.map`, so every service's
 `fetch_map` gets it::
 
     srs map serve ~/maps/lab.yaml --set bus.connect='["tcp/192.168.1.10:7447"]'
 
-The ``srs map`` group belongs to `common.map_cli`; it adds this subcommand with
+The ``srs map`` group belongs to `app.map_cli`; it adds this subcommand with
 ``add_map_serve_parser(commands)``.
 """
 
@@ -21,7 +21,7 @@ log = logging.getLogger("srs.map_serve")
 
 def add_map_serve_parser(map_subparsers) -> argparse.ArgumentParser:
     """Add ``serve`` to the ``srs map`` subcommands."""
-    from common.cli import add_config_options
+    from app.cli import add_config_options
 
     p = map_subparsers.add_parser(
         "serve", help="serve a map on the map queryable (no simulator needed)",
@@ -34,12 +34,12 @@ def add_map_serve_parser(map_subparsers) -> argparse.ArgumentParser:
 
 
 def serve_map_main(args: argparse.Namespace) -> int:
-    from common import codec
-    from common.bus import Bus, BusConfig, keys_from_section
-    from common.cli import effective_config, setup_logging
-    from common.map_source import map_to_message
-    from common.maps import MapError, load_map
+    from app.cli import effective_config, setup_logging
+    from common.contract import codec
     from common.runtime.node import install_stop_signals
+    from common.transport.bus import Bus, BusConfig, keys_from_section
+    from common.world.map_source import map_to_message
+    from common.world.maps import MapError, load_map
 
     setup_logging(args.log_level, "map")
     cfg = effective_config(args)

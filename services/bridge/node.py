@@ -24,9 +24,9 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from common import codec
-from common.bus import Bus, BusConfig, keys_from_section
+from common.contract import codec
 from common.runtime.node import install_stop_signals
+from common.transport.bus import Bus, BusConfig, keys_from_section
 from services.bridge.core import BridgeCore, RosEndpoint
 from services.bridge.ros2 import Attachment, gid_for
 
@@ -190,7 +190,7 @@ class BridgeNode:
 
 
 def main(args) -> int:
-    from common.cli import effective_config, setup_logging
+    from app.cli import effective_config, setup_logging
 
     setup_logging(args.log_level, "bridge")
     cfg = effective_config(args)

@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 from services.bridge.poses import POSE_SOURCES
 from services.bridge.ros2 import DISTROS

@@ -83,9 +83,9 @@ def open_recording(path: str | Path) -> Iterator[Iterator[RecordedSample]]:
 
 
 def record_main(args) -> int:
-    from common.bus import Bus, BusConfig, keys_from_section
-    from common.cli import effective_config, setup_logging
+    from app.cli import effective_config, setup_logging
     from common.runtime.node import install_stop_signals
+    from common.transport.bus import Bus, BusConfig, keys_from_section
 
     setup_logging(args.log_level, "record")
     cfg = effective_config(args)

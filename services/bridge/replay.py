@@ -67,8 +67,8 @@ def bag_samples(path: Path, keys, bridge: dict, scan_topic: str, odom_topic: str
     the clock expect)."""
     from rosbags.highlevel import AnyReader
 
-    from common import codec
-    from common.messages import Clock, Pose2D
+    from common.contract import codec
+    from common.contract.messages import Clock, Pose2D
     from services.bridge import ros2
     from services.bridge.poses import PoseEstimator
 
@@ -134,9 +134,9 @@ def _pose(text: str) -> tuple[float, float, float]:
 
 
 def replay_main(args) -> int:
-    from common.bus import Bus, BusConfig, keys_from_section
-    from common.cli import effective_config, setup_logging
+    from app.cli import effective_config, setup_logging
     from common.runtime.node import install_stop_signals
+    from common.transport.bus import Bus, BusConfig, keys_from_section
 
     setup_logging(args.log_level, "replay")
     cfg = effective_config(args)

@@ -297,7 +297,7 @@ def header(ros: RosTypes, t: float, frame_id: str) -> Any:
 
 def scan_from_ros(msg: Any, mount: tuple[float, float, float] = (0.0, 0.0, 0.0)):
     """sensor_msgs/LaserScan (ROS 1 or 2) -> our LaserScan, with the laser's mounting pose on the base."""
-    from common.messages import LaserScan
+    from common.contract.messages import LaserScan
 
     return LaserScan(stamp=stamp_to_seconds(msg.header.stamp), angle_min=float(msg.angle_min),
                      angle_max=float(msg.angle_max), angle_increment=float(msg.angle_increment),
@@ -317,7 +317,7 @@ def scan_to_ros(ros: RosTypes, scan) -> Any:
 
 def odom_from_ros(msg: Any):
     """nav_msgs/Odometry -> our Odometry (planar: x, y, yaw; forward speed and turn rate)."""
-    from common.messages import Odometry
+    from common.contract.messages import Odometry
 
     p = msg.pose.pose
     return Odometry(stamp=stamp_to_seconds(msg.header.stamp), x=float(p.position.x), y=float(p.position.y),
@@ -341,7 +341,7 @@ _PLANAR = np.array([0, 1, 5])
 
 def pose_from_ros(msg: Any):
     """geometry_msgs/PoseWithCovarianceStamped (amcl_pose) -> our Pose2D with the x, y, yaw covariance."""
-    from common.messages import Pose2D
+    from common.contract.messages import Pose2D
 
     p = msg.pose.pose
     cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)[np.ix_(_PLANAR, _PLANAR)]
@@ -403,7 +403,7 @@ def twist_to_ros(ros: RosTypes, cmd, *, stamped: bool, frame_id: str, stamp: flo
 
 def twist_from_ros(msg: Any):
     """geometry_msgs/Twist or TwistStamped -> our Twist (tests and recordings of a ROS teleop)."""
-    from common.messages import Twist
+    from common.contract.messages import Twist
 
     stamped = hasattr(msg, "header")
     twist = msg.twist if stamped else msg

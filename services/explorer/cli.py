@@ -17,7 +17,7 @@ import argparse
 import json
 import sys
 
-from common.cli import add_config_options, effective_config, setup_logging
+from app.cli import add_config_options, effective_config, setup_logging
 
 
 def register(subparsers) -> None:
@@ -73,8 +73,8 @@ def _numbers(text: str, count: int, option: str) -> tuple[float, ...]:
 def _run_fields(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from common.maps import MapError, load_map
-    from common.search_grid import SearchGrid
+    from common.world.maps import MapError, load_map
+    from common.world.search_grid import SearchGrid
     from services.explorer.reward import search_fields, uniform_belief
 
     cfg = effective_config(args)

@@ -34,11 +34,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.keys import Keys
-from common.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
+from common.contract.keys import Keys
+from common.contract.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
                              PeopleTracks, Pose2D, RewardField, Shape)
 from common.runtime.core import Core, Output, Subscription
-from common.search_grid import SearchGrid
+from common.world.search_grid import SearchGrid
 from services.explorer.reward import SearchFields, SearchReward
 from services.explorer.state import ExplorerState, StateStore
 

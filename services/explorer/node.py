@@ -13,11 +13,11 @@ from __future__ import annotations
 import logging
 import threading
 
-from common.bus import Bus, BusConfig, keys_from_section
-from common.clock import make_clock
-from common.map_source import fetch_map, search_grid_for
-from common.maps import load_map
+from common.contract.clock import make_clock
 from common.runtime.node import run_core
+from common.transport.bus import Bus, BusConfig, keys_from_section
+from common.world.map_source import fetch_map, search_grid_for
+from common.world.maps import load_map
 from services.explorer.core import ExplorerCore
 from services.explorer.state import StateStore, default_state_path
 

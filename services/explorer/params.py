@@ -1,13 +1,13 @@
-"""The explorer's parameters, declared once (section ``[explorer]``; see `common.config`).
+"""The explorer's parameters, declared once (section ``[explorer]``; see `common.contract.config`).
 
 Detection radii and the cell size are not here: the search grid is shared, so they live in the
-``[search]`` section (`common.params`) and every service counts the same cells.
+``[search]`` section (`common.contract.params`) and every service counts the same cells.
 
     srs config --section explorer
     srs explorer --map campus --set explorer.w_i=0.3
 """
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 EXPLORER = declare("explorer", [
     Param("w_o", 0.8, "", (0.0, 1.0), "weight of the normalised observability O in the search score S (paper's best)"),

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import codec
-from common.messages import Instruction, InstructionSet
+from common.contract import codec
+from common.contract.messages import Instruction, InstructionSet
 
 log = logging.getLogger("srs.explorer.state")
 

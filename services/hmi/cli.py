@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from common.cli import add_config_options, effective_config, setup_logging
+from app.cli import add_config_options, effective_config, setup_logging
 
 
 def register(subparsers) -> None:

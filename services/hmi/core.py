@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 
-from common.keys import Keys
-from common.messages import (
+from common.contract.keys import Keys
+from common.contract.messages import (
     EpisodeState,
     ExplorationMap,
     HumanCommand,

@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.keys import Keys
-from common.maps import OccupancyGrid
-from common.messages import (
+from common.contract.keys import Keys
+from common.world.maps import OccupancyGrid
+from common.contract.messages import (
     INSTRUCTION_KINDS,
     PLANNER_INSTRUCTIONS,
     EStop,

@@ -6,7 +6,7 @@ server's inbox, and hands the server a publish function and the simulator's cont
 `run_participant` runs `ParticipantCore` with the standard node loop (`common.runtime.node`)
 and stops the avatar when it leaves. In study mode the node also records every episode into the
 session's folder (`EpisodeRecording`: a subscription to the whole namespace whose callback only
-enqueues, drained by a thread that does nothing but feed a `common.viz_recorder.EpisodeRecorder`).
+enqueues, drained by a thread that does nothing but feed a `common.viz.recorder.EpisodeRecorder`).
 
     run_hmi(cfg, map_spec=None)            # serves http://127.0.0.1:8080/ until SIGINT/SIGTERM
     run_participant(cfg, level=3, seed=7)
@@ -21,12 +21,12 @@ import signal
 import threading
 import time
 
-from common.bus import Bus, BusConfig, keys_from_section
-from common.clock import SimClock, make_clock
-from common.map_source import fetch_map, search_grid_for
-from common.maps import load_map
-from common.messages import Clock, ControlReply, ControlRequest, EpisodeState
+from common.contract.clock import SimClock, make_clock
+from common.contract.messages import Clock, ControlReply, ControlRequest, EpisodeState
 from common.runtime.node import run_core
+from common.transport.bus import Bus, BusConfig, keys_from_section
+from common.world.map_source import fetch_map, search_grid_for
+from common.world.maps import load_map
 from services.hmi.core import HmiCore
 from services.hmi.participant import ParticipantCore
 from services.hmi.server import HmiServer
@@ -64,8 +64,8 @@ class EpisodeRecording:
     POLL_S = 0.2  # how often the thread looks at the stop flag while nothing arrives
 
     def __init__(self, bus: Bus, keys, study, grid, cfg: dict):
-        from common.viz import preload
-        from common.viz_recorder import EpisodeRecorder
+        from common.viz.logger import preload
+        from common.viz.recorder import EpisodeRecorder
 
         # rerun's import (1-3 s) now, before the page serves: the thread then keeps up from the first sample,
         # so the session folder it asks for at an episode's start is the one of that moment.

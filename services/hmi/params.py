@@ -9,7 +9,7 @@ both see the world through `services.hmi.view` at a communication level, and bot
 instructions through `services.hmi.instructions`, so their limits are the same numbers.
 """
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 HMI = declare("hmi", [
     Param("host", "127.0.0.1", "", None, "address the web page is served on (loopback: nothing exposed by default)"),

@@ -34,8 +34,8 @@ from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from common.keys import Keys
-from common.messages import EpisodeState, HumanCommand, InstructionStatus, Shape
+from common.contract.keys import Keys
+from common.contract.messages import EpisodeState, HumanCommand, InstructionStatus, Shape
 from common.runtime import Core, Output, Subscription
 from services.hmi.core import ViewInputs
 from services.hmi.instructions import InstructionLimits, InstructionManager

@@ -42,7 +42,7 @@ from typing import Any, Callable
 import numpy as np
 from aiohttp import WSMsgType, web
 
-from common.messages import SETUPS, ControlReply, ControlRequest, Shape
+from common.contract.messages import SETUPS, ControlReply, ControlRequest, Shape
 from common.runtime import Output
 from services.hmi.core import HmiCore
 from services.hmi.view import map_frame, to_frame

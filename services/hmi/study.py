@@ -18,7 +18,7 @@ exclusively and only appended to, so nothing is ever overwritten):
     records.jsonl         {"type": "episode" | "survey" | "instruction", "participant", "setup", "level", ...}
     episodes.csv          one row per episode (`EPISODE_FIELDS`, named as the experiments' results.csv)
     surveys.csv           one row per setup: efficiency, changed_plans (1-7)
-    episode-<id>.rrd      one Rerun recording per episode (the node's `common.viz_recorder.EpisodeRecorder`)
+    episode-<id>.rrd      one Rerun recording per episode (the node's `common.viz.recorder.EpisodeRecorder`)
 
 The survey keys match `experiments.report.SURVEY_QUESTIONS`, so ``srs report`` reads study folders.
 """
@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.messages import ControlReply, ControlRequest, EpisodeState, Instruction
+from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Instruction
 from services.hmi.view import SETUP_LEVELS
 
 # The setups a participant takes part in (robot_only needs nobody at the screen).

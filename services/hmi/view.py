@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from PIL import Image
 
-from common.maps import OccupancyGrid
-from common.messages import (
+from common.world.maps import OccupancyGrid
+from common.contract.messages import (
     INSTRUCTION_KINDS,
     EpisodeState,
     ExplorationMap,

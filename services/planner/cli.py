@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from common.cli import add_config_options, effective_config
+from app.cli import add_config_options, effective_config
 
 
 def _point(text: str, sizes=(2, 3), what="x,y") -> tuple[float, ...]:
@@ -35,8 +35,8 @@ def _circle(text: str) -> tuple[float, ...]:
 def _cmd_plan(args: argparse.Namespace) -> int:
     import time
 
-    from common.maps import MapError, load_map
-    from common.messages import Instruction, Shape
+    from common.contract.messages import Instruction, Shape
+    from common.world.maps import MapError, load_map
     from services.planner import social
     from services.planner.sources import SourceBook
     from services.planner.srrt import SRRTStar, plan_and_select

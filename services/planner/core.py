@@ -34,9 +34,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.keys import Keys
-from common.maps import OccupancyGrid
-from common.messages import (PLANNER_INSTRUCTIONS, EpisodeState, EStop, Instruction, InstructionSet, InstructionStatus,
+from common.contract.keys import Keys
+from common.world.maps import OccupancyGrid
+from common.contract.messages import (PLANNER_INSTRUCTIONS, EpisodeState, EStop, Instruction, InstructionSet, InstructionStatus,
                              LaserScan, Odometry, Path, PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Twist)
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.maps import OccupancyGrid
+from common.world.maps import OccupancyGrid
 from services.planner.sources import Source, SourceBook
 
 

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from common.messages import LaserScan
+from common.contract.messages import LaserScan
 
 
 def scan_points(scan: LaserScan) -> np.ndarray:

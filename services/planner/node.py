@@ -15,11 +15,11 @@ import logging
 import threading
 import time
 
-from common.bus import Bus, BusConfig, keys_from_section
-from common.clock import make_clock
-from common.map_source import fetch_map, search_grid_for
-from common.maps import load_map
+from common.contract.clock import make_clock
 from common.runtime.node import run_core
+from common.transport.bus import Bus, BusConfig, keys_from_section
+from common.world.map_source import fetch_map, search_grid_for
+from common.world.maps import load_map
 from services.planner.core import PlannerCore
 
 log = logging.getLogger("srs.planner")
@@ -45,7 +45,7 @@ def run(cfg: dict, map_spec: str | None = None, stop: threading.Event | None = N
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.cli import effective_config, setup_logging
+    from app.cli import effective_config, setup_logging
 
     cfg = effective_config(args)
     setup_logging(args.log_level, "planner")

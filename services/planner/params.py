@@ -3,7 +3,7 @@
 Every number the planner uses lives here, so ``srs config --show --section planner`` documents the
 whole service and ``--set planner.nodes=5000`` tunes it::
 
-    from common.config import load_config
+    from common.contract.config import load_config
     import services.planner.params  # declares [planner]
     cfg = load_config(None, ["planner.nodes=5000"])["planner"]
 
@@ -13,7 +13,7 @@ worth that many metres of detour. The search reward R lies in [0, log 2], so ``w
 best cell worth ~35 m of travel, and a go-to (500) beats any search reward.
 """
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 PLANNER = declare("planner", [
     # --- S-RRT* growth ------------------------------------------------------------------------

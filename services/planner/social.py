@@ -22,8 +22,8 @@ from typing import Callable
 
 import numpy as np
 
-from common.maps import OccupancyGrid
-from common.messages import Instruction, Shape
+from common.contract.messages import Instruction, Shape
+from common.world.maps import OccupancyGrid
 from services.planner.sources import Dynamics, Source, make_model, rectangle
 
 REWARD_SID = "search-reward"
@@ -70,7 +70,7 @@ def avoid_source(instruction: Instruction, p: dict) -> Source:
                   p["avoid_amplitude"], instruction.shape, _ttl(instruction), origin=instruction.id)
 
 
-# The planner's instructions (common.messages.PLANNER_INSTRUCTIONS) and the source each becomes.
+# The planner's instructions (common.contract.messages.PLANNER_INSTRUCTIONS) and the source each becomes.
 INSTRUCTION_SOURCES: dict[str, Callable[[Instruction, dict], Source]] = {
     "go_to": go_to_source,
     "pass_through": pass_through_source,

@@ -6,7 +6,7 @@ with its *dynamics*, plus three labels: sign (attractive = reward, repulsive = c
 (``cumulative`` density integrated along the path, ``consumable`` collected once, ``final`` at the
 end node only). Values are evaluated vectorised over many points::
 
-    from common.messages import Shape
+    from common.contract.messages import Shape
     from services.planner.sources import Source, make_model, Dynamics
     avoid = Source("avoid-1", make_model("uniform"), "repulsive", "both", "cumulative", 5.0,
                    Shape("circle", x=10, y=5, r=1.5))
@@ -28,7 +28,7 @@ from typing import Callable, ClassVar
 
 import numpy as np
 
-from common.messages import PeopleTracks, Shape, SourceInfo, SourceSet
+from common.contract.messages import PeopleTracks, Shape, SourceInfo, SourceSet
 
 SIGNS = ("attractive", "repulsive")
 POLICIES = ("gen", "sel", "both")

@@ -11,8 +11,8 @@ merge (the robot's tree absorbs the other, re-rooted at the meeting node). Growt
 either budget is spent; without a wall clock (lockstep runs) only the node budget counts.
 ``select`` is eval_rrt: the node of the robot's tree minimising C_sel, and the path to it::
 
-    from services.planner.srrt import SRRTStar
     from services.planner.costs import bake, selection_values
+    from services.planner.srrt import SRRTStar
     planner = SRRTStar(grid, cfg["planner"])
     tree = planner.plan([(x, y)], bake(book, grid, now), nodes=2000, seed=0)
     choice = planner.select(tree, selection_values(book, tree.points, now, 0.05), robot_xy=(x, y))
@@ -30,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from common.maps import OccupancyGrid
+from common.world.maps import OccupancyGrid
 from services.planner import kernels
 from services.planner.costs import GenFields, SelectionValues
 

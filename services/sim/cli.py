@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from common.cli import add_config_options, effective_config, setup_logging
+from app.cli import add_config_options, effective_config, setup_logging
 
 SETUP_CHOICES = ("robot_only", "person_only", "collab_l1", "collab_l2", "collab_l3")
 
@@ -74,7 +74,7 @@ def _cmd_scan(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from common.maps import MapError, load_map
+    from common.world.maps import MapError, load_map
     from services.sim.laser import Laser, LaserSpec
 
     setup_logging(args.log_level, "sim")
@@ -114,8 +114,8 @@ def _cmd_scan(args: argparse.Namespace) -> int:
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
-    from common.bus import Bus, BusConfig, keys_from_section
-    from common.maps import MapError
+    from common.transport.bus import Bus, BusConfig, keys_from_section
+    from common.world.maps import MapError
     from services.sim.node import build_core, run_sim
 
     setup_logging(args.log_level, "sim")

@@ -32,11 +32,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.config import ConfigError
-from common.keys import Keys
-from common.map_source import map_to_message
-from common.maps import OccupancyGrid
-from common.messages import (
+from common.contract.config import ConfigError
+from common.contract.keys import Keys
+from common.world.map_source import map_to_message
+from common.world.maps import OccupancyGrid
+from common.contract.messages import (
     SETUPS, Clock, ControlReply, ControlRequest, EpisodeState, HumanCommand, Odometry, PersonTruth, Pose2D, Truth, Twist,
 )
 from common.runtime import Core, Output, Queryable, Subscription

@@ -1,7 +1,7 @@
 """Numba kernels of the simulator: the laser ray cast and the footprint contact test.
 
 All work in *pixel units* of an `OccupancyGrid` (a point (x, y) lies in pixel row ``floor(y)``,
-column ``floor(x)``; row 0 is the lowest y), like `common.kernels_grid`. Pixels outside the grid
+column ``floor(x)``; row 0 is the lowest y), like `common.world.kernels_grid`. Pixels outside the grid
 are blocked. `services.sim.laser` holds the pure NumPy reference the tests compare against.
 
 Ray cast (`cast_scan`): for every beam, the exact distance to the first blocked pixel along the
@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-# Two crossing parameters closer than this count as one corner crossing (as in common.kernels_grid).
+# Two crossing parameters closer than this count as one corner crossing (as in common.world.kernels_grid).
 CORNER_TOLERANCE = 1e-9
 # A jump from a pixel of clearance c is safe up to c - sqrt(2) (centre-to-centre distance minus
 # half a diagonal on either side); 1.5 keeps a margin for rounding.

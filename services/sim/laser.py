@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from common.maps import OccupancyGrid
-from common.messages import LaserScan
+from common.contract.messages import LaserScan
+from common.world.maps import OccupancyGrid
 from services.sim import kernels
 
 NO_LEGS = np.zeros((0, 3))

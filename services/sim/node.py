@@ -23,12 +23,12 @@ import threading
 import time
 import uuid
 
-from common.bus import Bus
-from common.clock import WallClock
-from common.keys import Keys
-from common.map_source import search_grid_for
-from common.maps import load_map
+from common.contract.clock import WallClock
+from common.contract.keys import Keys
 from common.runtime.node import NodeRunner, install_stop_signals
+from common.transport.bus import Bus
+from common.world.map_source import search_grid_for
+from common.world.maps import load_map
 from services.sim.core import SimCore
 
 log = logging.getLogger("srs.sim")
@@ -43,7 +43,7 @@ MAX_STEPS_PER_TURN = 10
 
 def build_core(cfg: dict, map_spec: str | None = None) -> SimCore:
     """The simulator core for a config, on ``map_spec`` (default ``[sim] world``)."""
-    from common.bus import keys_from_section
+    from common.transport.bus import keys_from_section
 
     grid = load_map(map_spec or cfg["sim"]["world"])
     search = search_grid_for(grid, cfg["search"])

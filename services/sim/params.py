@@ -7,7 +7,7 @@ laser, a partner driven at up to 1 m/s from a gamepad, no passers-by::
     cfg = load_config(None, ["sim.walkers=8", "sim.speed=0"])   # 8 passers-by, lockstep
 """
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 SIM = declare("sim", [
     # --- world and time ---

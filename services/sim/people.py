@@ -33,7 +33,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from common.maps import OccupancyGrid
+from common.world.maps import OccupancyGrid
 from services.sim import kernels
 
 ROUTE_CELL = 0.5  # m: coarse enough for a quick Dijkstra on a campus, fine enough for 4 m passages

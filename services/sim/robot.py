@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from common.maps import OccupancyGrid
+from common.world.maps import OccupancyGrid
 from services.sim import kernels
 
 SUBSTEP_PIXELS = 0.25  # longest sub-step, in pixels: far below any wall thickness

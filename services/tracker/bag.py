@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from common.keys import Keys
-from common.messages import LaserScan, Pose2D
+from common.contract.keys import Keys
+from common.contract.messages import LaserScan, Pose2D
 from services.tracker.core import TrackerCore
 
 TRACK_COLUMNS = ("stamp", "track_id", "x", "y", "vx", "vy", "partner")

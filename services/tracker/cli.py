@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import sys
 
-from common.cli import add_config_options, effective_config, setup_logging
+from app.cli import add_config_options, effective_config, setup_logging
 
 
 def register(subparsers) -> None:

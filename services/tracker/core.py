@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from common.keys import Keys
-from common.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, PersonTrack, Pose2D
+from common.contract.keys import Keys
+from common.contract.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, PersonTrack, Pose2D
 from common.runtime.core import Core, Output, Subscription
 from services.tracker.detection import BackgroundModel, Detections, LegDetector
 from services.tracker.partner import PartnerIdentifier

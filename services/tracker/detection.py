@@ -31,7 +31,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.messages import LaserScan
+from common.contract.messages import LaserScan
 
 # Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
 RANGE_NOISE_M = 0.005

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import logging
 
-from common.bus import Bus, BusConfig, keys_from_section
-from common.clock import make_clock
-from common.map_source import fetch_map
-from common.maps import MapError, load_map
+from common.contract.clock import make_clock
 from common.runtime.node import run_core
+from common.transport.bus import Bus, BusConfig, keys_from_section
+from common.world.map_source import fetch_map
+from common.world.maps import MapError, load_map
 from services.tracker.core import TrackerCore
 
 log = logging.getLogger("srs.tracker")

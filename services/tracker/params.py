@@ -8,7 +8,7 @@ walking people (≤ 1.5 m/s) seen at 10-40 Hz.
     cfg = load_config(None, ["tracker.leg_pair_distance=0.7"])["tracker"]
 """
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 TRACKER = declare("tracker", [
     # --- static background (needs the map and the robot pose) -------------------------------------

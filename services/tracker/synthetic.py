@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.maps import OccupancyGrid
-from common.messages import LaserScan
+from common.contract.messages import LaserScan
+from common.world.maps import OccupancyGrid
 
 LEG_RADIUS = 0.06  # an adult's lower leg, metres
 LEG_SPREAD = 0.22  # between the legs' centres, across the heading

@@ -1,9 +1,9 @@
 """The default Rerun layout for a run: the map with every layer, the curves, the event log.
 
-The launcher sends it once into the run's recording (``common.viz.publish_blueprint``), or any
+The launcher sends it once into the run's recording (``common.viz.logger.publish_blueprint``), or any
 RecordingStream can send it::
 
-    from common.viz_blueprint import send_blueprint, default_blueprint
+    from common.viz.blueprint import send_blueprint, default_blueprint
     send_blueprint(recording)                     # make it the active and default layout
     default_blueprint().save("srs-search", "layout.rbl")
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from common.viz import APP_ID
+from common.viz.logger import APP_ID
 
 
 # short name -> the view's title in the default layout

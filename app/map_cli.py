@@ -8,7 +8,7 @@
 
 ``show`` prints a one-line summary (name, size, resolution, free area,
 explorable cells). ``from-mesh`` imports a Wavefront OBJ model (see
-:mod:`common.mesh_import`). The top-level CLI calls :func:`register`; each subcommand's
+:mod:`common.world.mesh_import`). The top-level CLI calls :func:`register`; each subcommand's
 ``func`` takes the parsed namespace and returns the exit code.
 """
 
@@ -26,10 +26,10 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # the map modules pull in numba and scipy: import them only when a command runs
     from PIL import Image
 
-    from common.maps import OccupancyGrid
-    from common.search_grid import SearchGrid
+    from common.world.maps import OccupancyGrid
+    from common.world.search_grid import SearchGrid
 
-WORLDS_DIR = Path(__file__).resolve().parent / "worlds"  # the built-in worlds (see common.maps.builtin_worlds)
+WORLDS_DIR = Path(__file__).resolve().parent / "worlds"  # the built-in worlds (see common.world.maps.builtin_worlds)
 
 FREE_RGB = (255, 255, 255)
 BLOCKED_RGB = (48, 48, 48)
@@ -154,15 +154,15 @@ def render(grid: OccupancyGrid, search: SearchGrid | None = None) -> Image.Image
 
 
 def _load(args) -> tuple[OccupancyGrid, SearchGrid]:
-    from common.maps import load_map
-    from common.search_grid import SearchGrid
+    from common.world.maps import load_map
+    from common.world.search_grid import SearchGrid
 
     grid = load_map(args.map)
     return grid, SearchGrid(grid, cell=args.cell)
 
 
 def _show(args) -> int:
-    from common.maps import MapError
+    from common.world.maps import MapError
 
     try:
         grid, search = _load(args)
@@ -181,7 +181,7 @@ def _show(args) -> int:
 
 
 def _info(args) -> int:
-    from common.maps import MapError
+    from common.world.maps import MapError
 
     try:
         grid, search = _load(args)
@@ -193,8 +193,8 @@ def _info(args) -> int:
 
 
 def _from_mesh(args) -> int:
-    from common.maps import MapError
-    from common.mesh_import import mesh_to_map, read_obj, write_map
+    from common.world.maps import MapError
+    from common.world.mesh_import import mesh_to_map, read_obj, write_map
 
     started = time.perf_counter()
     try:

@@ -16,7 +16,7 @@ Conventions (DESIGN.md §4):
 
 Usage::
 
-    from common.maps import load_map
+    from common.world.maps import load_map
     grid = load_map("campus")                      # built-in vector world
     grid = load_map("/path/to/map.yaml")           # any ROS map_server map
     grid.is_free([[10.0, 20.0]])                   # -> array([ True])
@@ -32,7 +32,7 @@ trinary mode the opacity is averaged in with the colour channels; in scale mode
 a pixel that is not fully opaque is unknown; in raw mode v is the occupancy in
 percent (negate ignored) and the pixel is free iff v <= 100 and v/100 < free_thresh.
 
-Vector world TOML (the format of the maps the project ships, ``common/worlds``)::
+Vector world TOML (the format of the maps the project ships, ``common/world/worlds``)::
 
     name = "campus"
     resolution = 0.1                   # metres per pixel when rasterised
@@ -75,7 +75,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
 
-from common import kernels_grid
+from common.world import kernels_grid
 
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
 
@@ -590,7 +590,7 @@ def load_vector_world(toml_path) -> OccupancyGrid:
 
 
 def builtin_worlds() -> list[str]:
-    """Names of the vector worlds shipped in ``common/worlds``."""
+    """Names of the vector worlds shipped in ``common/world/worlds``."""
     return sorted(p.stem for p in WORLDS_DIR.glob("*.toml"))
 
 

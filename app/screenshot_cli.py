@@ -4,10 +4,10 @@
     srs screenshot run.rrd --out /tmp/shots --views world,overview --size 1920x1080
 
 A headless Rerun viewer (``rerun --headless``) loads an optimized copy of the recording — with
-the default layout of `common.viz_blueprint` merged in when the file has none — and is driven through Rerun's
+the default layout of `common.viz.blueprint` merged in when the file has none — and is driven through Rerun's
 ViewerClient: wait until everything is loaded, put the time cursor at the end of ``sim_time``,
 then capture the whole window (``overview``) and each view of the layout by name
-(`common.viz_blueprint.VIEW_NAMES`). Waiting for the load matters: ``--screenshot-to`` alone can
+(`common.viz.blueprint.VIEW_NAMES`). Waiting for the load matters: ``--screenshot-to`` alone can
 capture a viewer that has not read the file yet. Needs a Vulkan driver: on Debian
 ``apt-get install mesa-vulkan-drivers libvulkan1`` (software rendering, a few seconds a recording).
 """
@@ -41,9 +41,9 @@ def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None =
     import rerun.chunk
     from rerun.experimental import ViewerClient
 
-    from common.net import free_tcp_port as free_port
-    from common.viz import VizError, _start, _wait_for_port, grpc_url, rerun_binary, stop_server
-    from common.viz_blueprint import VIEW_NAMES, default_blueprint, save_blueprint
+    from common.transport.net import free_tcp_port as free_port
+    from common.viz.blueprint import VIEW_NAMES, default_blueprint, save_blueprint
+    from common.viz.logger import VizError, _start, _wait_for_port, grpc_url, rerun_binary, stop_server
 
     rrd = Path(rrd)
     if not rrd.is_file():
@@ -114,7 +114,7 @@ def _wait_until_painted(client) -> None:
 
 
 def _wait_loaded(client, timeout_s: float, rrd: Path):
-    from common.viz import VizError
+    from common.viz.logger import VizError
 
     deadline = time.monotonic() + timeout_s
     while True:
@@ -130,7 +130,7 @@ def _wait_loaded(client, timeout_s: float, rrd: Path):
 def _rerun_checked(args: list[str], timeout_s: float) -> None:
     import subprocess
 
-    from common.viz import VizError
+    from common.viz.logger import VizError
 
     result = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
     if result.returncode != 0:
@@ -138,7 +138,7 @@ def _rerun_checked(args: list[str], timeout_s: float) -> None:
 
 
 def _cmd_screenshot(args: argparse.Namespace) -> int:
-    from common.viz import VizError
+    from common.viz.logger import VizError
 
     try:
         files = render_views(args.rrd, args.out, args.views.split(",") if args.views else None, args.size)

@@ -24,7 +24,7 @@ _ID = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
 class KeyInfo:
     attr: str  # attribute on Keys
     pattern: str  # with {ns}, {rid}, {hid}
-    message: str  # message class in common.messages ('' for liveliness)
+    message: str  # message class in common.contract.messages ('' for liveliness)
     kind: str  # "pub" (latest value also queryable when latched), "query", "liveliness"
     publisher: str
     subscribers: str

@@ -29,9 +29,9 @@ from typing import Any, Callable
 
 import zenoh
 
-from common import codec
-from common.config import Param, declare
-from common.keys import Keys
+from common.contract import codec
+from common.contract.config import Param, declare
+from common.contract.keys import Keys
 
 log = logging.getLogger("srs.bus")
 

@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 
-from common.config import ConfigError, load_config, to_toml
+from common.contract.config import ConfigError, load_config, to_toml
 
 # Modules that add subcommands, in the order `srs --help` lists them.
 COMMAND_MODULES = [
@@ -35,13 +35,13 @@ COMMAND_MODULES = [
     "services.hmi.cli",
     "services.bridge.cli",
     "experiments.cli",
-    "common.map_cli",
-    "common.screenshot_cli",
+    "app.map_cli",
+    "app.screenshot_cli",
 ]
 # Modules that declare configuration sections (imported for `srs config --show`).
 PARAM_MODULES = [
-    "common.bus",
-    "common.params",
+    "common.transport.bus",
+    "common.contract.params",
     "services.sim.params",
     "services.tracker.params",
     "services.explorer.params",
@@ -49,7 +49,7 @@ PARAM_MODULES = [
     "services.hmi.params",
     "services.bridge.params",
     "experiments.params",
-    "common.viz",
+    "common.viz.logger",
 ]
 
 
@@ -77,7 +77,7 @@ def setup_logging(level: str, name: str) -> None:
 
 
 def _cmd_keys(args: argparse.Namespace) -> int:
-    from common.keys import Keys, key_table_markdown
+    from common.contract.keys import Keys, key_table_markdown
 
     print(key_table_markdown(Keys(args.namespace, args.robot_id, args.human_id)))
     return 0
@@ -94,7 +94,7 @@ def _cmd_config(args: argparse.Namespace) -> int:
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    from common.bus import open_router
+    from common.transport.bus import open_router
 
     setup_logging(args.log_level, "router")
     session = open_router(args.listen, args.zenoh_config or "", args.connect)
@@ -109,7 +109,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from common.bus import Bus, BusConfig, keys_from_section
+    from common.transport.bus import Bus, BusConfig, keys_from_section
 
     cfg = effective_config(args)
     keys = keys_from_section(cfg["bus"])
@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     if os.environ.get("SRS_RERUN_URL"):
         # A service launched with a Rerun server logs into it: import rerun before the bus opens,
         # so the import does not stall the service's loop once it is answering queries.
-        from common.viz import preload
+        from common.viz.logger import preload
 
         preload()
     try:

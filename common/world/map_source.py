@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from common.maps import MapError, OccupancyGrid
-from common.messages import MapData
+from common.contract.messages import MapData
+from common.world.maps import MapError, OccupancyGrid
 
 
 def map_to_message(grid: OccupancyGrid, stamp: float = 0.0) -> MapData:
@@ -56,7 +56,7 @@ def fetch_map(bus: Any, keys: Any, timeout: float = 30.0, log=None) -> Occupancy
 
 def search_grid_for(grid: OccupancyGrid, search_params: dict[str, Any]):
     """The shared SearchGrid for a map (cell size from the [search] section; cached per process)."""
-    from common.search_grid import SearchGrid
+    from common.world.search_grid import SearchGrid
 
     key = (grid.content_hash, search_params["cell"])
     cached = _SEARCH_GRIDS.get(key)

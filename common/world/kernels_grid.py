@@ -14,7 +14,7 @@ only meet at corners therefore blocks sight. Pixels outside the grid are blocked
 
 Usage::
 
-    from common.kernels_grid import segments_clear
+    from common.world.kernels_grid import segments_clear
     clear = segments_clear(grid.free, starts_px, ends_px)   # float64 [N, 2] each, (x, y) in pixels
 """
 

@@ -85,8 +85,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.net import free_tcp_port
-from common.config import Param, declare, defaults
+from common.contract.config import Param, declare, defaults
+from common.transport.net import free_tcp_port
 
 log = logging.getLogger("srs.viz")
 
@@ -266,7 +266,7 @@ class VizLogger:
         self.service = service
         self.params = {**defaults("viz"), **(params or {})}
         if search is None:
-            import common.params  # noqa: F401  (declares [search])
+            import common.contract.params  # noqa: F401  (declares [search])
 
             search = defaults("search")
         self.search_params = search
@@ -342,7 +342,7 @@ class VizLogger:
         Every process logging the same static image is harmless but redundant: one (the simulator, or
         the launcher) is enough, the others can pass log_image=False."""
         try:
-            from common.map_source import search_grid_for
+            from common.world.map_source import search_grid_for
 
             search_grid = search_grid_for(grid, self.search_params)
             if self.search_grid is not None and search_grid.hash != self.search_grid.hash:
@@ -823,7 +823,7 @@ def _log_estop(viz: VizLogger, key: str, msg, stamp: float) -> None:
 
 @handles("MapData")
 def _log_map_data(viz: VizLogger, key: str, msg, stamp: float) -> None:
-    from common.map_source import map_from_message
+    from common.world.map_source import map_from_message
 
     if viz.grid is None:
         viz.set_map(map_from_message(msg))
@@ -1079,10 +1079,10 @@ def web_viewer_url(web_viewer_port: int, url: str) -> str:
 
 
 def publish_blueprint(url: str, recording_id: str, app_id: str = APP_ID) -> None:
-    """Send the default blueprint (common.viz_blueprint) into the run's recording once."""
+    """Send the default blueprint (common.viz.blueprint) into the run's recording once."""
     import rerun as rr
 
-    from common.viz_blueprint import send_blueprint
+    from common.viz.blueprint import send_blueprint
 
     recording = rr.RecordingStream(app_id, recording_id=recording_id)
     recording.connect_grpc(url)

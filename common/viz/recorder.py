@@ -1,9 +1,9 @@
 """One Rerun recording per episode, from the bus: what a study keeps next to its JSON lines and CSV.
 
 `EpisodeRecorder` is fed bus messages (decoded, or raw payloads it decodes by the key registry)
-and logs them through `common.viz.VizLogger` into ``<out_dir>/episode-<episode id>.rrd``, one
+and logs them through `common.viz.logger.VizLogger` into ``<out_dir>/episode-<episode id>.rrd``, one
 file and one recording id per episode, each with the default blueprint
-(`common.viz_blueprint.send_blueprint`), so a finished file opens in the viewer with the usual
+(`common.viz.blueprint.send_blueprint`), so a finished file opens in the viewer with the usual
 layout and ``rerun rrd verify`` accepts it::
 
     recorder = EpisodeRecorder(keys, "study/p07-20261212T101500Z", cfg)   # cfg: [viz] and [search] sections
@@ -29,7 +29,7 @@ Types without a Rerun handler (Clock, Twist, Odometry, ...) are skipped before d
 raises into the caller: bad payloads, unknown keys and failed files are counted in `stats()` and
 reported once per kind in the process log. Opening a recording waits (bounded) for the logger's
 background start, so a new episode's first messages are kept rather than superseded; only the
-first opening in a process pays rerun's import (~1-2 s; `common.viz.preload()` pays it earlier).
+first opening in a process pays rerun's import (~1-2 s; `common.viz.logger.preload()` pays it earlier).
 The HMI node runs one in study mode (`srs hmi --study FOLDER`, docs/hmi.md), in a thread of its own.
 """
 
@@ -41,9 +41,9 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, Callable
 
-from common import codec
-from common.messages import EpisodeState  # importing common.messages also fills codec.MESSAGE_TYPES
-from common.viz import HANDLERS, VizLogger, new_recording_id
+from common.contract import codec
+from common.contract.messages import EpisodeState  # importing common.contract.messages also fills codec.MESSAGE_TYPES
+from common.viz.logger import HANDLERS, VizLogger, new_recording_id
 
 log = logging.getLogger("srs.viz.recorder")
 
@@ -173,7 +173,7 @@ class EpisodeRecorder:
             if not viz.wait_ready(START_WAIT_S):
                 self._report("open", TimeoutError(f"the Rerun logger for {path} did not start in {START_WAIT_S:.0f} s"))
             else:
-                from common.viz_blueprint import send_blueprint
+                from common.viz.blueprint import send_blueprint
 
                 send_blueprint(viz.recording)
             if self.grid is not None:

@@ -15,15 +15,15 @@ size, and messages about cells carry ``SearchGrid.hash``.
 * ``obs(radius)``: the observability graph, a symmetric sparse boolean matrix;
   (i, j) is set iff the centres are at most ``radius`` apart and the segment
   between them crosses no blocked fine pixel (exact traversal, see
-  ``common.kernels_grid``). The diagonal is set. It is built once per
+  ``common.world.kernels_grid``). The diagonal is set. It is built once per
   (grid hash, radius), kept in memory for the process, and cached on disk in
   ``$SRS_CACHE_DIR`` (default ``~/.cache/srs-search/obs``); a stale or corrupt
   file is rebuilt and replaced atomically.
 
 Usage::
 
-    from common.maps import load_map
-    from common.search_grid import SearchGrid
+    from common.world.maps import load_map
+    from common.world.search_grid import SearchGrid
     grid = SearchGrid(load_map("campus"), cell=0.5)
     seen = grid.visible_from((12.0, 7.5), radius=5.0)      # compact ids
     obs = grid.obs(5.0)                                     # csr_matrix, n_cells x n_cells
@@ -46,8 +46,8 @@ from pathlib import Path
 import numpy as np
 from scipy import sparse
 
-from common import kernels_grid
-from common.maps import MapError, OccupancyGrid
+from common.world import kernels_grid
+from common.world.maps import MapError, OccupancyGrid
 
 log = logging.getLogger(__name__)
 

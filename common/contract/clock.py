@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 
-from common.messages import Clock
+from common.contract.messages import Clock
 
 
 class WallClock:

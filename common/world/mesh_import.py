@@ -3,7 +3,7 @@
     srs map from-mesh BRL_final.obj --res 0.1 --out maps/brl --seed 30,40
     # -> maps/brl/BRL_final.pgm, maps/brl/BRL_final.yaml, maps/brl/ground_z.npy
 
-    from common.mesh_import import read_obj, mesh_to_map, write_map
+    from common.world.mesh_import import read_obj, mesh_to_map, write_map
     mesh = read_obj("site.obj")
     result = mesh_to_map(mesh, resolution=0.1, seed=(30.0, 40.0))
     yaml_path = write_map(result, "out_dir", "site")
@@ -41,7 +41,7 @@ from PIL import Image
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from common.maps import DEFAULT_FREE_THRESH, DEFAULT_OCCUPIED_THRESH, MapError
+from common.world.maps import DEFAULT_FREE_THRESH, DEFAULT_OCCUPIED_THRESH, MapError
 
 # map_server shades (trinary mode, negate 0): 254 -> p 0.004 free, 205 -> p 0.196 unknown
 # (not below free_thresh 0.196), 0 -> p 1 occupied.
@@ -94,7 +94,7 @@ class Mesh:
 @dataclass(frozen=True)
 class MeshMap:
     """The imported map: ``pixels`` uint8 (254/205/0) and ``ground_z`` float32 (NaN off the
-    free area), both with row 0 = LOWEST y like :class:`common.maps.OccupancyGrid`; ``stats``
+    free area), both with row 0 = LOWEST y like :class:`common.world.maps.OccupancyGrid`; ``stats``
     counts what the import found (faces by kind, free area, walkable z range)."""
 
     pixels: np.ndarray

@@ -4,7 +4,7 @@ The simulator (truth), the explorer (belief), the HMI and the metrics must discr
 same way, so the search grid's parameters live here and not in any one service.
 """
 
-from common.config import Param, declare
+from common.contract.config import Param, declare
 
 SEARCH = declare("search", [
     Param("cell", 0.5, "m", (0.1, 5.0), "search-grid cell size"),

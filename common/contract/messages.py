@@ -2,11 +2,11 @@
 
 SI units, map frame (REP-103/105: x forward, y left, theta counter-clockwise) unless a
 ``frame_id`` says otherwise. Each message carries ``stamp`` (seconds on the run's clock, see
-`common.clock`) and a schema version (`SCHEMA_VERSION`, set by ``@message``). Encode and decode
-with `common.codec`::
+`common.contract.clock`) and a schema version (`SCHEMA_VERSION`, set by ``@message``). Encode and decode
+with `common.contract.codec`::
 
-    from common import codec
-    from common.messages import Twist
+    from common.contract import codec
+    from common.contract.messages import Twist
     data = codec.encode(Twist(stamp=1.0, v=0.3, w=0.0))
     cmd = codec.decode(data, Twist)
 
@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from common.codec import array, message, nonfinite
+from common.contract.codec import array, message, nonfinite
 
 # --- enums -----------------------------------------------------------------------------------
 

@@ -1,6 +1,6 @@
 """The wire codec: message dataclasses <-> msgpack bytes, with validation on decode.
 
-Every message in `common.messages` is a dataclass registered here with `@message(version)`.
+Every message in `common.contract.messages` is a dataclass registered here with `@message(version)`.
 A message travels as a msgpack map ``{"_t": type name, "_v": schema version, field: value, ...}``;
 numpy arrays travel as ``[dtype, shape, raw bytes]`` (no per-element conversion: ~1 µs for a
 1081-beam scan instead of ~30 µs for ``tolist()``).

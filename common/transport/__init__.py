@@ -1,0 +1,1 @@
+"""Transport: the Zenoh bus (the only module that imports zenoh) and network helpers."""
