@@ -49,7 +49,7 @@ PARAM_MODULES = [
     "services.hmi.params",
     "services.bridge.params",
     "experiments.params",
-    "common.viz.logger",
+    "common.viz.params",
 ]
 
 

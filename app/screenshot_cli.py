@@ -43,7 +43,8 @@ def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None =
 
     from common.transport.net import free_tcp_port as free_port
     from common.viz.blueprint import VIEW_NAMES, default_blueprint, save_blueprint
-    from common.viz.logger import VizError, _start, _wait_for_port, grpc_url, rerun_binary, stop_server
+    from common.viz import VizError
+    from common.viz.server import grpc_url, rerun_binary, start_rerun, stop_server, wait_for_port
 
     rrd = Path(rrd)
     if not rrd.is_file():
@@ -74,12 +75,12 @@ def render_views(rrd: str | Path, out_dir: str | Path, views: list[str] | None =
         source = Path(tmp, "view.rrd")
         _rerun_checked([rerun_binary(), "rrd", "optimize", *inputs, "-o", str(source)], timeout_s)
         port = free_port()
-        viewer = _start(["--headless", "--window-size", size, "--bind", "127.0.0.1", "--port", str(port),
+        viewer = start_rerun(["--headless", "--window-size", size, "--bind", "127.0.0.1", "--port", str(port),
                          "--hide-welcome-screen", str(source)], Path(tmp, "viewer.log"),
                         # Only errors: the viewer shows its log lines as notifications over the picture.
                         env={"RUST_LOG": "error"})
         try:
-            _wait_for_port(viewer, port, timeout_s, "headless rerun viewer", Path(tmp, "viewer.log"))
+            wait_for_port(viewer, port, timeout_s, "headless rerun viewer", Path(tmp, "viewer.log"))
             client = ViewerClient.connect(grpc_url(port))
             state = _wait_loaded(client, timeout_s, rrd)
             timeline = next((t for r in state.recordings for t in r.timelines if t.name == "sim_time"), None)
@@ -114,7 +115,7 @@ def _wait_until_painted(client) -> None:
 
 
 def _wait_loaded(client, timeout_s: float, rrd: Path):
-    from common.viz.logger import VizError
+    from common.viz import VizError
 
     deadline = time.monotonic() + timeout_s
     while True:
@@ -130,7 +131,7 @@ def _wait_loaded(client, timeout_s: float, rrd: Path):
 def _rerun_checked(args: list[str], timeout_s: float) -> None:
     import subprocess
 
-    from common.viz.logger import VizError
+    from common.viz import VizError
 
     result = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
     if result.returncode != 0:
@@ -138,7 +139,7 @@ def _rerun_checked(args: list[str], timeout_s: float) -> None:
 
 
 def _cmd_screenshot(args: argparse.Namespace) -> int:
-    from common.viz.logger import VizError
+    from common.viz import VizError
 
     try:
         files = render_views(args.rrd, args.out, args.views.split(",") if args.views else None, args.size)

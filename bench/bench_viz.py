@@ -29,7 +29,8 @@ from bench.common import machine, report  # noqa: E402
 from common.contract import messages as m  # noqa: E402
 from common.contract.keys import Keys  # noqa: E402
 from common.transport.net import free_tcp_port as free_port  # noqa: E402
-from common.viz.logger import VizLogger, grpc_url, new_recording_id, start_server, stop_server  # noqa: E402
+from common.viz.logger import VizLogger, new_recording_id  # noqa: E402
+from common.viz.server import grpc_url, start_server, stop_server  # noqa: E402
 from common.world.map_source import search_grid_for  # noqa: E402
 from common.world.maps import load_map  # noqa: E402
 

@@ -64,7 +64,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Truth
     from common.transport.bus import Bus, BusConfig
     from common.transport.net import free_tcp_port as free_port
-    from common.viz.logger import has_display
+    from common.viz.server import default_viewer_mode
     from deploy.launch import Launcher, viewer_env
 
     port = args.port or free_port()
@@ -75,7 +75,7 @@ def run_demo(args: argparse.Namespace) -> int:
     # The demo ends by itself, so without a display its recording is saved beside the result.
     viewer_mode = args.viewer
     if viewer_mode == "auto":
-        viewer_mode = "spawn" if has_display() else "save"
+        viewer_mode = default_viewer_mode()
     viewer_arg = args.viewer_arg or (str(out_dir / "demo.rrd") if viewer_mode == "save" else "")
     env, finalize = viewer_env(viewer_mode, viewer_arg, args.rerun_port or free_port(), log_dir=out_dir)
 

@@ -333,13 +333,14 @@ def _client_endpoint(listen: str) -> str:
 
 
 def viewer_env(mode: str, arg: str, port: int, log_dir: Path | None = None):
-    """Host the run's Rerun server for a viewer mode (common.viz.logger.viewer_setup).
+    """Host the run's Rerun server for a viewer mode (common.viz.server.viewer_setup).
 
     Returns (environment for the services, finalize) — the services log into one recording
     through SRS_RERUN_URL and SRS_RECORDING_ID; finalize() stops the server after them and returns
     the saved recording's path, if any.
     """
-    from common.viz.logger import new_recording_id, viewer_setup
+    from common.viz.logger import new_recording_id
+    from common.viz.server import viewer_setup
 
     recording_id = new_recording_id()
     _server, url, finalize = viewer_setup(mode, arg or None, port, log_dir=log_dir, recording_id=recording_id)
@@ -362,7 +363,8 @@ def add_viewer_options(parser: argparse.ArgumentParser, headless: str) -> None:
 def _cmd_launch(args: argparse.Namespace) -> int:
     from app.cli import setup_logging
     from common.transport.net import free_tcp_port
-    from common.viz.logger import VizError, has_display
+    from common.viz import VizError
+    from common.viz.server import has_display
 
     setup_logging(args.log_level, "launch")
     # A launch runs until stopped: without a display nothing is recorded unless asked (save FILE).

@@ -20,8 +20,9 @@ from common.contract.keys import Keys
 from common.transport.net import free_tcp_port as free_port
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-from common.viz.logger import (ENTITY_PATHS, ENV_RECORDING_ID, ENV_URL, VizLogger, grpc_url, image_transform,
-                        map_to_view, new_recording_id, start_server, stop_server, verify_rrd, viewer_setup)
+from common.viz.frame import ENTITY_PATHS, image_transform, map_to_view
+from common.viz.logger import ENV_RECORDING_ID, ENV_URL, VizLogger, new_recording_id
+from common.viz.server import grpc_url, start_server, stop_server, verify_rrd, viewer_setup
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -254,7 +255,8 @@ def test_screenshot_renders_a_view(tmp_path):
 def test_viewer_modes_without_a_local_recording(tmp_path, monkeypatch):
     import urllib.request
 
-    from common.viz.logger import VizError, web_viewer_url
+    from common.viz import VizError
+    from common.viz.server import web_viewer_url
 
     assert viewer_setup("none")[:2] == (None, None)
     assert viewer_setup("connect", "9999")[:2] == (None, grpc_url(9999))

@@ -22,7 +22,7 @@ import numpy as np
 from common.contract.keys import Keys
 import common.contract.messages as m
 from common.transport.bus import Bus
-from common.viz.logger import verify_rrd
+from common.viz.server import verify_rrd
 from common.viz.recorder import EpisodeRecorder, recording_name
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map

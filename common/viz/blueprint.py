@@ -1,10 +1,11 @@
 """The default Rerun layout for a run: the map with every layer, the curves, the event log.
 
-The launcher sends it once into the run's recording (``common.viz.logger.publish_blueprint``), or any
-RecordingStream can send it::
+The launcher sends it once into the run's recording (`publish_blueprint`, which
+`common.viz.server.viewer_setup` calls), or any RecordingStream can send it::
 
-    from common.viz.blueprint import send_blueprint, default_blueprint
-    send_blueprint(recording)                     # make it the active and default layout
+    from common.viz.blueprint import publish_blueprint, send_blueprint, default_blueprint
+    publish_blueprint(url, recording_id)          # into the run's recording on the server at url
+    send_blueprint(recording)                     # make it the active and default layout of a stream
     default_blueprint().save("srs-search", "layout.rbl")
 
 Layout: a big Spatial2DView of ``world/**`` on the left; on the right, progress curves
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from common.viz.logger import APP_ID
+from common.viz.frame import APP_ID, TIMELINE
 
 
 # short name -> the view's title in the default layout
@@ -49,7 +50,7 @@ def events_view() -> rrb.TextLogView:
 def time_panel() -> rrb.TimePanel:
     # "following" keeps the cursor on the newest data: live it shows the present, and a viewer
     # opening a finished recording (or `srs screenshot`) shows its end.
-    return rrb.TimePanel(timeline="sim_time", play_state="following", state="collapsed")
+    return rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed")
 
 
 def default_blueprint() -> rrb.Blueprint:
@@ -73,3 +74,14 @@ def send_blueprint(recording, blueprint: rrb.Blueprint | None = None) -> None:
 def save_blueprint(path, blueprint: rrb.Blueprint | None = None, app_id: str = APP_ID) -> None:
     """Write a .rbl file (a viewer loading it with a recording of ``app_id`` uses that layout)."""
     (blueprint or default_blueprint()).save(app_id, str(path))
+
+
+def publish_blueprint(url: str, recording_id: str, app_id: str = APP_ID) -> None:
+    """Send the default blueprint into the run's recording once, through the Rerun server at url."""
+    import rerun as rr
+
+    recording = rr.RecordingStream(app_id, recording_id=recording_id)
+    recording.connect_grpc(url)
+    send_blueprint(recording)
+    recording.flush(timeout_sec=5.0)
+    recording.disconnect()

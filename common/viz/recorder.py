@@ -43,7 +43,8 @@ from typing import Any, Callable
 
 from common.contract import codec
 from common.contract.messages import EpisodeState  # importing common.contract.messages also fills codec.MESSAGE_TYPES
-from common.viz.logger import HANDLERS, VizLogger, new_recording_id
+from common.viz.handlers import HANDLERS
+from common.viz.logger import VizLogger, new_recording_id
 
 log = logging.getLogger("srs.viz.recorder")
 
