@@ -1,6 +1,7 @@
 """The Zenoh bus: one session per process, typed publish/subscribe, latest values, liveliness.
 
-This module (and each service's ``node.py`` through it) is the only code that touches Zenoh.
+This is the only module that imports zenoh (tests/test_architecture.py checks it); services reach
+the bus through `common.runtime.service.run_service`, tools (record, replay, status) through `Bus`.
 
     bus = Bus(BusConfig.from_section(cfg["bus"]), service="planner", instance="r1")
     bus.publish(keys.robot_cmd_vel, Twist(stamp=t, v=0.2, w=0.0))
@@ -9,6 +10,12 @@ This module (and each service's ``node.py`` through it) is the only code that to
     maps = bus.get(keys.map, MapData)            # queryable -> list of replies
     bus.serve_latest(keys.explorer_map)          # late joiners can `get` the last value we published
     bus.close()
+
+Another middleware on the same session (the ROS 2 bridge speaks rmw_zenoh's keys) gets what it needs
+without zenoh of its own: ``subscribe(pattern, cb, history=True)`` (an advanced subscriber that
+fetches the caches of transient-local publishers, also of those that appear later),
+``foreign_publisher(key, attachment)`` (bytes as they are, an attachment made for each sample),
+``declare_token(key)`` (extra liveliness tokens), ``zid`` and ``router_connected()``.
 
 Topology (DESIGN.md §4): a router per host, services connect to it as peers; multicast scouting
 off; loopback by default. TLS, user/password and access control come from a Zenoh json5 file given
@@ -28,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import zenoh
+import zenoh.ext
 
 from common.contract import codec
 from common.contract.config import Param, declare
@@ -121,6 +129,16 @@ class Bus:
         self._declared: list[Any] = []
         self._lock = threading.Lock()
         self._token = self.session.liveliness().declare_token(self.keys.alive(service, instance))
+        self._tokens: list[Any] = []
+
+    @property
+    def zid(self) -> str:
+        """This session's Zenoh id (hex), e.g. for another middleware's graph tokens."""
+        return str(self.session.zid())
+
+    def router_connected(self) -> bool:
+        """True while the session has a link to at least one router."""
+        return any(True for _ in self.session.info.routers_zid())
 
     # --- publishing ---------------------------------------------------------------------------
 
@@ -151,10 +169,25 @@ class Bus:
 
         self._declared.append(self.session.declare_queryable(key, answer))
 
+    def foreign_publisher(self, key: str, attachment: Callable[[], bytes] | None = None) -> Callable[[bytes], None]:
+        """put(payload) on another middleware's key: the bytes as they are (no encoding of ours), with
+        ``attachment()`` made for each sample (rmw_zenoh's sequence number, time and GID)."""
+        publisher = self.session.declare_publisher(key)
+        self._declared.append(publisher)
+
+        def put(payload: bytes) -> None:
+            publisher.put(payload, attachment=attachment() if attachment is not None else None)
+
+        return put
+
     # --- receiving ----------------------------------------------------------------------------
 
-    def subscribe(self, key: str, on_payload: Callable[[str, bytes], None]) -> None:
-        """Call on_payload(key, bytes) for every sample; it runs in Zenoh's thread: keep it tiny."""
+    def subscribe(self, key: str, on_payload: Callable[[str, bytes], None], history: bool = False) -> None:
+        """Call on_payload(key, bytes) for every sample; it runs in Zenoh's thread: keep it tiny.
+
+        history: an advanced subscriber that also gets the cached samples of publishers with a cache
+        (ROS 2's transient-local durability), now and from publishers that appear later.
+        """
 
         def callback(sample: zenoh.Sample) -> None:
             try:
@@ -162,7 +195,12 @@ class Bus:
             except Exception as exc:  # never raise into Zenoh
                 self.bad.record(str(sample.key_expr), exc)
 
-        self._declared.append(self.session.declare_subscriber(key, callback))
+        if history:
+            subscriber = zenoh.ext.declare_advanced_subscriber(
+                self.session, key, callback, history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+        else:
+            subscriber = self.session.declare_subscriber(key, callback)
+        self._declared.append(subscriber)
 
     def subscribe_decoded(self, key: str, cls: type, on_msg: Callable[[str, Any], None]) -> None:
         """Decode in the callback and call on_msg(key, msg); bad payloads are counted and dropped."""
@@ -179,17 +217,18 @@ class Bus:
 
     def get(self, key: str, cls: type, request: Any = None, timeout: float | None = None) -> list[Any]:
         """Query key; return the decoded replies (bad ones are counted and skipped)."""
-        payload = codec.encode(request) if request is not None else None
-        replies = self.session.get(key, payload=payload, timeout=timeout or self.config.query_timeout)
         out = []
-        for reply in replies:
-            if reply.ok is None:
-                continue
+        for reply_key, payload in self.get_raw(key, codec.encode(request) if request is not None else None, timeout):
             try:
-                out.append(codec.decode(reply.ok.payload.to_bytes(), cls))
+                out.append(codec.decode(payload, cls))
             except codec.DecodeError as exc:
-                self.bad.record(str(reply.ok.key_expr), exc)
+                self.bad.record(reply_key, exc)
         return out
+
+    def get_raw(self, key: str, request: bytes | None = None, timeout: float | None = None) -> list[tuple[str, bytes]]:
+        """Query key; return the (key, payload) of every good reply, undecoded (a node decodes in its loop)."""
+        replies = self.session.get(key, payload=request, timeout=timeout or self.config.query_timeout)
+        return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
 
     def serve(self, key: str, handler: Callable[[bytes | None], bytes | None]) -> None:
         """Answer queries on key with handler(request payload or None) -> reply payload (None: no reply)."""
@@ -207,6 +246,10 @@ class Bus:
         self._declared.append(self.session.declare_queryable(key, answer))
 
     # --- liveliness ---------------------------------------------------------------------------
+
+    def declare_token(self, key: str) -> None:
+        """Declare one more liveliness token (e.g. another middleware's graph entry); gone at close."""
+        self._tokens.append(self.session.liveliness().declare_token(key))
 
     def alive(self, timeout: float = 1.0) -> list[str]:
         """Keys of the liveliness tokens currently declared (who is alive).
@@ -246,7 +289,8 @@ class Bus:
                 entity.undeclare()
             except zenoh.ZError:
                 pass  # already gone with the session
-        self._token.undeclare()
+        for token in [*self._tokens, self._token]:
+            token.undeclare()
         self.session.close()
 
 
