@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections import Counter
 from typing import Any, Callable
 
@@ -58,8 +57,9 @@ class ExplorerCore(Core):
     name = "explorer"
 
     def __init__(self, search: SearchGrid, keys: Keys, params: dict[str, Any], search_params: dict[str, Any],
-                 store: StateStore | None = None):
+                 store: StateStore | None = None, timer: Callable[[], float] | None = None):
         self.search = search
+        self.timer = timer  # the node injects time.perf_counter to measure reward updates (stats only)
         self.keys = keys
         self.params = dict(params)
         self.robot_radius = float(search_params["robot_detection_radius"])
@@ -308,10 +308,11 @@ class ExplorerCore(Core):
 
     # ----- publication --------------------------------------------------------------------------------
     def _update_reward(self) -> SearchFields:
-        started = time.perf_counter()
+        started = self.timer() if self.timer is not None else 0.0
         if self.reward.set_to_search((self.explored == 0) & ~self.claimed) or self.fields is None:
             self.fields = self.reward.fields()
-            self.last_update_ms = (time.perf_counter() - started) * 1e3
+            if self.timer is not None:
+                self.last_update_ms = (self.timer() - started) * 1e3
         return self.fields
 
     def _publication(self, now: float) -> Output:

@@ -3,7 +3,8 @@
     srs explorer --map campus                 # map from a built-in world or a file
     srs explorer                              # map from the srs/map queryable (sim or `srs map serve`)
 
-The only file of the service that touches Zenoh. The map and reward keys are latched: the node
+The only file of the service that touches Zenoh. It injects the wall-clock timer that measures
+the reward update (``last_update_ms`` in the stats). The map and reward keys are latched: the node
 runner serves their latest values to late joiners. The state file is ``[explorer] state_dir`` /
 ``<robot id>.npz`` (see `services.explorer.state`).
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 from common.contract.clock import make_clock
 from common.runtime.node import run_core
@@ -31,7 +33,7 @@ def run(cfg: dict, map_spec: str | None = None, stop: threading.Event | None = N
         grid = load_map(map_spec) if map_spec else fetch_map(bus, keys, log=log)
         search = search_grid_for(grid, cfg["search"])
         store = StateStore(default_state_path(keys.rid, cfg["explorer"]["state_dir"])) if cfg["explorer"]["persist"] else None
-        core = ExplorerCore(search, keys, cfg["explorer"], cfg["search"], store=store)
+        core = ExplorerCore(search, keys, cfg["explorer"], cfg["search"], store=store, timer=time.perf_counter)
     except BaseException:
         bus.close()
         raise
