@@ -115,7 +115,7 @@ def test_router_loss_and_shutdown_send_zeros():
     core.set_link(True, 1.2)
     core.on_message(KEYS.robot_cmd_vel, Twist(stamp=0.0, v=0.2, w=0.0), now=1.2)
     assert decode_twist(core, core.tick(1.25)[0][1]).v == pytest.approx(0.2)
-    assert [decode_twist(core, p).v for _, p in core.shutdown(1.3)] == [0.0, 0.0, 0.0]
+    assert [decode_twist(core, p).v for _, p in core.on_stop(1.3)] == [0.0, 0.0, 0.0]
 
 
 def test_commands_beyond_the_base_limits_are_clamped():

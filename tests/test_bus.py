@@ -16,7 +16,8 @@ from common.contract.clock import WallClock
 from common.contract.keys import Keys
 from common.contract.messages import Pose2D, Twist
 from common.runtime import Core, Subscription
-from common.runtime.node import NodeRunner, wait_for
+from common.runtime.node import ServiceLoop, wait_for
+from common.runtime.pacing import FollowClock
 from common.transport.bus import Bus
 
 PEER = textwrap.dedent("""
@@ -43,9 +44,9 @@ PEER = textwrap.dedent("""
 
 @contextlib.contextmanager
 def running_node(core: Core, bus_config, keys: Keys):
-    """Run a core's node loop in a thread; yield (runner, client bus collecting Twists on cmd_vel)."""
+    """Run a core's service loop in a thread; yield (runner, client bus collecting Twists on cmd_vel)."""
     node_bus = Bus(bus_config, core.name, "r1", keys)
-    runner = NodeRunner(core, node_bus, WallClock(), keys)
+    runner = ServiceLoop(core, node_bus, keys, FollowClock(WallClock()))
     thread = threading.Thread(target=runner.run, daemon=True)
     thread.start()
     client = Bus(bus_config, "test", "client", keys)

@@ -1,7 +1,8 @@
 """The HMI's pure parts: View by level, the instruction manager, teleop limits, and the server's websocket.
 
-The websocket test runs the real aiohttp server in-process (no bus): it feeds the topics into the
-server's inbox and reads the frames a page would get.
+The websocket test runs the real aiohttp server in-process as the adapter of the HMI core's service
+loop on a real bus (the test router): the topics come from a peer's latest values, the frames are
+what a page would get, and the loop's tap records everything the HMI publishes.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import base64
 import io
 import json
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -20,8 +22,12 @@ from PIL import Image
 import common.contract.params  # noqa: F401  (declares [search])
 import services.hmi.params  # noqa: F401  (declares [hmi])
 from common.contract import codec
+from common.contract.clock import WallClock
 from common.contract.config import load_config
 from common.contract.keys import Keys
+from common.runtime.node import ServiceLoop, wait_for
+from common.runtime.pacing import FollowClock
+from common.transport.bus import Bus
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from common.contract.messages import (
@@ -274,14 +280,6 @@ def test_page_requests_are_parsed_or_refused_with_the_reason():
 # --- the server's websocket, in-process --------------------------------------------------------------------
 
 
-class _Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self):
-        return self.t
-
-
 async def _session_frames(server: HmiServer, requests: list[dict], wait_views: int = 3) -> list[dict]:
     got = []
     async with ClientSession() as session:
@@ -294,28 +292,36 @@ async def _session_frames(server: HmiServer, requests: list[dict], wait_views: i
     return got
 
 
-def _serve(plaza, level: int, requests: list[dict]):
+def _serve(plaza, bus_config, level: int, requests: list[dict]):
     grid, search, cfg = plaza
     hmi = dict(cfg["hmi"], port=0, level=level, level_from_setup=False, view_hz=20.0)
-    core = HmiCore(grid, search, KEYS, hmi, id_prefix="h1-ws")
-    published: list = []
-    server = HmiServer(core, grid, search, _Clock(), published.extend, lambda request: None, hmi)
+    # The view's topics as their publishers' latest values: the HMI fetches them before its first frame.
+    peer = Bus(bus_config, "test", "inputs", KEYS)
     for key, msg in ((KEYS.sim_truth, truth_for(search, [3, 4])), (KEYS.explorer_map, belief_for(search)),
                      (KEYS.planner_path, PATH), (KEYS.episode_state, EpisodeState(1.0, "ep1", "running", setup="collab_l1"))):
-        server.inbox.put((key, msg))
+        peer.serve_latest(key)
+        peer.publish(key, msg)
+    core = HmiCore(grid, search, KEYS, hmi, id_prefix="h1-ws")
+    server = HmiServer(core, grid, search, hmi)
+    loop = ServiceLoop(core, Bus(bus_config, "hmi", "h1", KEYS), KEYS, FollowClock(WallClock()), adapters=[server])
+    published: list = []
+    loop.taps.append(lambda key, msg: published.append((key, msg)))
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        assert wait_for(lambda: server.url, 10.0), "the page is not served"
+        frames = asyncio.run(_session_frames(server, requests))
+    finally:
+        loop.stop.set()
+        thread.join(10.0)
+        loop.bus.close()
+        peer.close()
+    assert not thread.is_alive()
+    return frames, published
 
-    async def main():
-        await server.start()
-        try:
-            return await _session_frames(server, requests)
-        finally:
-            await server.stop()
 
-    return asyncio.run(main()), published
-
-
-def test_level_1_frames_carry_no_path_and_no_belief_and_refuse_instructions(plaza):
-    frames, published = _serve(plaza, 1, [{"type": "place", "kind": "go_to", "shape": {"kind": "circle", "x": 1.5, "y": 1.5, "r": 1}}])
+def test_level_1_frames_carry_no_path_and_no_belief_and_refuse_instructions(plaza, bus_config):
+    frames, published = _serve(plaza, bus_config, 1, [{"type": "place", "kind": "go_to", "shape": {"kind": "circle", "x": 1.5, "y": 1.5, "r": 1}}])
     kinds = [f["type"] for f in frames]
     assert kinds[:2] == ["map", "config"]
     views = [f for f in frames if f["type"] == "view"]
@@ -329,14 +335,14 @@ def test_level_1_frames_carry_no_path_and_no_belief_and_refuse_instructions(plaz
     assert published == []
 
 
-def test_level_3_socket_places_cancels_stops_and_zeroes_on_close(plaza):
+def test_level_3_socket_places_cancels_stops_and_zeroes_on_close(plaza, bus_config):
     requests = [{"type": "cmd", "vx": 3.0, "vy": 4.0},
                 {"type": "place", "kind": "avoid", "shape": {"kind": "circle", "x": 13.0, "y": 11.0, "r": 2.0}},
                 {"type": "cancel", "id": "h1-ws-1"},
                 {"type": "estop", "latched": True},
                 {"type": "place", "kind": "avoid", "shape": {"kind": "circle", "x": 13.0, "y": 11.0, "r": 99.0}},
                 {"type": "nonsense"}]
-    frames, published = _serve(plaza, 3, requests)
+    frames, published = _serve(plaza, bus_config, 3, requests)
     results = [(f.get("request"), f["ok"]) for f in frames if f["type"] == "result"]
     assert results == [("place", True), ("cancel", True), ("estop", True), ("place", False), (None, False)]
     commands = [m for k, m in published if k == KEYS.human_cmd_vel]

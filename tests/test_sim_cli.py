@@ -89,9 +89,13 @@ def test_sim_starts_at_a_pose_on_a_map_without_origins(tmp_path):
     assert refused.returncode == 2 and "unknown origin 'A'" in refused.stderr
     from app.cli import import_param_modules
     from common.contract.config import load_config
-    from services.sim.node import build_core
+    from common.contract.keys import Keys
+    from common.world.map_source import search_grid_for
+    from services.sim.core import SimCore
 
     import_param_modules()
-    core = build_core(load_config(), str(tmp_path / "plain.yaml"))
+    cfg = load_config()
+    plain = load_map(str(tmp_path / "plain.yaml"))
+    core = SimCore(plain, search_grid_for(plain, cfg["search"]), cfg["sim"], cfg["search"], Keys())
     ok, why = core.reset("", x, y, 1.0)
     assert ok, why

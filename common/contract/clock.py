@@ -4,6 +4,7 @@ Every stamp a node puts on a message comes from its clock; cores never read the 
 themselves, they are handed ``now``::
 
     clock = WallClock()            # seconds since the epoch
+    clock = MonotonicClock()       # seconds that never step back (a safety gate guarding real wheels)
     clock = SimClock()             # follows Clock messages from srs/sim/clock
     clock.update(msg)              # the node feeds it each Clock message
     clock.now()                    # latest sim time, extrapolated at the published speed
@@ -27,6 +28,18 @@ class WallClock:
 
     def now(self) -> float:
         return time.time()
+
+    def ready(self) -> bool:
+        return True
+
+
+class MonotonicClock:
+    """time.monotonic: for timing that NTP must not step back (the ROS bridge's cmd_vel gate)."""
+
+    is_sim = False
+
+    def now(self) -> float:
+        return time.monotonic()
 
     def ready(self) -> bool:
         return True

@@ -13,8 +13,10 @@ Zenoh, never reads the wall clock and never starts threads (DESIGN.md §3)::
         def tick(self, now):
             return []
 
-The same core runs (a) as its own process over Zenoh with `common.runtime.node.run_core`, and
-(b) with other cores in one process, stepped deterministically on sim time, with `LocalRunner`.
+The same core runs (a) as its own process over Zenoh — `common.runtime.service.run_service` owns
+the bus, the map, the clock, signals, the visualisation tap and the goodbye, around the one loop of
+`common.runtime.node` — and (b) with other cores in one process, stepped deterministically on sim
+time, with `LocalRunner`. Cores import this package, which loads no Zenoh (`.node` and `.service` do).
 """
 
 from common.runtime.core import Core, Output, Queryable, Subscription

@@ -1,52 +1,96 @@
-"""Run one core as a process over Zenoh (the product path; see `common.runtime`).
+"""The one loop that runs a core as a process over Zenoh (the product path; see `common.runtime`).
 
-    core = PlannerCore(...)
-    run_core(core, bus, clock, keys, stop_event)
+`common.runtime.service.run_service` builds it for every service; a node.py writes no loop of its own::
 
-Zenoh callbacks only put raw payloads in the core's inbox (latest-only slots for state topics,
-a bounded FIFO for events) and wake the loop; the loop decodes, calls ``on_message`` and
-``tick`` at the core's rate on the run's clock, and publishes what the core returns. Queries are
-handed to the loop too, so core state is only ever touched by one thread. Keys marked latched in
-`common.contract.keys` get a latest-value queryable the first time the core publishes on them.
+    loop = ServiceLoop(core, bus, keys, FollowClock(clock), adapters=[server])
+    loop.run()          # until loop.stop is set; then the core's goodbye, then the adapters stop
+
+Zenoh callbacks only put raw payloads in the inbox (latest-only slots for state topics, a bounded
+FIFO for events) and wake the loop. Each turn, in the loop's one thread:
+
+1. ``deliver``: every pending sample, decoded, to the core's ``on_message`` (or, raw, to the
+   handler an adapter subscribed with ``subscribe``), then what other threads asked for: queries on
+   the core's queryables, and ``call(fn)`` from an adapter (the HMI's web server asks for its
+   frames and hands in the page's requests this way);
+2. each adapter's ``turn`` (the bridge checks its router link, the simulator logs episode phases);
+3. the pacing runs what time has made due — ``tick`` at the core's rate on the run's clock
+   (`FollowClock`) or the simulator's physics steps (`SourcePacing`) — and says how long to sleep.
+
+So core state is touched by one thread only. Everything a core returns goes through ``publish``:
+to a route a node declared for another middleware (the bridge's ROS topics), or to the bus — keys
+marked latched in `common.contract.keys` get a latest-value queryable the first time — and then to
+the taps (the visualisation). A payload that fails to decode is counted per key (``bus.bad``) and
+dropped; a core that raises is counted (``core_errors``), logged and keeps running.
 """
 
 from __future__ import annotations
 
 import logging
-import math
-import os
 import signal
 import threading
 import time
 from collections import deque
 from concurrent.futures import Future
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Callable
 
 from common.contract import codec
-from common.contract.clock import SimClock, WallClock
 from common.contract.keys import KEY_TABLE, Keys, key_matches
-from common.contract.messages import Clock
 from common.runtime.core import Core, Output
 from common.transport.bus import Bus
 
-FIFO_LIMIT = 1000  # events kept per key before the oldest are dropped (and counted)
+if TYPE_CHECKING:
+    from common.runtime.pacing import Pacing
+
+FIFO_LIMIT = 1000  # events kept before the oldest are dropped (and counted)
+TICK_FAILURE_LOG_S = 5.0  # at most one traceback this often: a tick that fails at 40 Hz would drown the log
+
+
+class ServiceStopped(RuntimeError):
+    """What a ``call`` gets when the loop has stopped before running it."""
+
+
+class StartError(Exception):
+    """A service that cannot start (an episode that cannot begin, a port in use): the text says why."""
+
+
+class Adapter:
+    """Node-side company of a core in its loop (the HMI's web server, the bridge's ROS side, the
+    visualisation tap). Every method runs in the loop's thread; all are optional."""
+
+    def start(self, loop: "ServiceLoop") -> None:
+        """Once, after the core's subscriptions are declared and before the first turn."""
+
+    def turn(self, now: float) -> None:
+        """Every turn of the loop, after the pending samples were delivered."""
+
+    def stop(self) -> None:
+        """Once, after the core's goodbye was published and before the bus closes."""
+
+
+@dataclass(frozen=True)
+class _Input:
+    msg_type: type | None  # None: the handler takes the raw payload
+    handle: Callable[[str, Any, float], Output]
+    latest_only: bool
 
 
 class _Inbox:
-    """Thread-safe inbox: latest-only slots per key and FIFO queues, with a wake-up event."""
+    """Thread-safe inbox: latest-only slots and a FIFO of samples, calls to run, a wake-up event."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.wake = threading.Event()
-        self.latest: dict[str, tuple[int, bytes]] = {}  # key -> (subscription index, payload)
+        self.latest: dict[tuple[int, str], bytes] = {}  # (input index, key) -> payload
         self.fifo: deque[tuple[int, str, bytes]] = deque()
-        self.queries: deque[tuple[Any, bytes | None, Future]] = deque()
+        self.calls: deque[tuple[Callable[[float], Any], Future]] = deque()
         self.dropped = 0
+        self.closed = False
 
     def put(self, index: int, key: str, payload: bytes, latest_only: bool) -> None:
         with self.lock:
             if latest_only:
-                self.latest[key] = (index, payload)
+                self.latest[(index, key)] = payload
             else:
                 if len(self.fifo) >= FIFO_LIMIT:
                     self.fifo.popleft()
@@ -54,165 +98,164 @@ class _Inbox:
                 self.fifo.append((index, key, payload))
         self.wake.set()
 
-    def take(self) -> tuple[list[tuple[int, str, bytes]], list]:
+    def call(self, fn: Callable[[float], Any]) -> Future:
+        future: Future = Future()
         with self.lock:
-            items = list(self.fifo) + [(i, k, p) for k, (i, p) in self.latest.items()]
+            if self.closed:
+                future.set_exception(ServiceStopped("the service has stopped"))
+                return future
+            self.calls.append((fn, future))
+        self.wake.set()
+        return future
+
+    def take(self) -> tuple[list[tuple[int, str, bytes]], list[tuple[Callable[[float], Any], Future]]]:
+        with self.lock:
+            items = list(self.fifo) + [(i, k, p) for (i, k), p in self.latest.items()]
             self.fifo.clear()
             self.latest.clear()
-            queries = list(self.queries)
-            self.queries.clear()
+            calls = list(self.calls)
+            self.calls.clear()
             self.wake.clear()
-        return items, queries
+        return items, calls
+
+    def close(self) -> None:
+        """Refuse calls from now on, and fail those still waiting."""
+        with self.lock:
+            self.closed = True
+            calls = list(self.calls)
+            self.calls.clear()
+        for _, future in calls:
+            if future.set_running_or_notify_cancel():  # a caller that gave up has cancelled it
+                future.set_exception(ServiceStopped("the service stopped before answering"))
 
 
-class NodeRunner:
-    """Drives one core over a Bus until stop is set."""
+class ServiceLoop:
+    """Drives one core over a Bus until stop is set (see the module docstring)."""
 
-    def __init__(self, core: Core, bus: Bus, clock: WallClock | SimClock, keys: Keys,
-                 stop: threading.Event | None = None, log: logging.Logger | None = None, cfg: dict | None = None):
-        self.core, self.bus, self.clock, self.keys = core, bus, clock, keys
-        self.cfg = cfg  # the service's effective config (the visualiser needs its [search] and [viz])
+    def __init__(self, core: Core, bus: Bus, keys: Keys, pacing: "Pacing", *, stop: threading.Event | None = None,
+                 adapters: list[Adapter] | tuple[Adapter, ...] = (), log: logging.Logger | None = None):
+        self.core, self.bus, self.keys, self.pacing = core, bus, keys, pacing
         self.stop = stop or threading.Event()
+        self.adapters = list(adapters)
         self.log = log or logging.getLogger(f"srs.{core.name}")
         self.inbox = _Inbox()
-        self._latched = [k for k in KEY_TABLE if k.latched]
-        self._served: set[str] = set()
+        # Outputs whose key a node routed elsewhere (the bridge's ROS endpoints): sender(message).
+        self.routes: dict[Any, Callable[[Any], None]] = {}
+        # Called with (key, message) for everything published on the bus, in the loop's thread.
+        self.taps: list[Callable[[str, Any], None]] = []
         self.published = 0
         self.core_errors = 0
-        self.viz = None  # VizLogger when the launcher hosts a Rerun server (SRS_RERUN_URL)
-        self._next_map_try = 0.0
+        self._inputs: list[_Input] = []
+        self._latched = [k for k in KEY_TABLE if k.latched]
+        self._served: set[str] = set()
         self._last_tick_failure_log = -1e9
 
-    def _log_tick_failure(self) -> None:
-        # At most one traceback every 5 s: a tick that fails at 40 Hz would drown the log.
-        if time.monotonic() - self._last_tick_failure_log >= 5.0:
-            self._last_tick_failure_log = time.monotonic()
-            self.log.exception("core tick failed (%d core errors so far)", self.core_errors)
+    # --- what other threads and adapters use ----------------------------------------------------
 
-    def _is_latched(self, key: str) -> bool:
-        return any(key_matches(self.keys._fill(info.pattern), key) for info in self._latched)
+    def call(self, fn: Callable[[float], Any]) -> Future:
+        """Run fn(now) in the loop's thread at its next turn; the future gets its result (thread-safe).
+        fn may publish (``self.publish``) and touch the core. After the loop stopped: ServiceStopped."""
+        return self.inbox.call(fn)
+
+    def query(self, key: str, cls: type, request: Any = None, timeout: float | None = None) -> list[Any]:
+        """Ask another service's queryable (thread-safe; blocks: not for the loop's own thread)."""
+        return self.bus.get(key, cls, request, timeout)
+
+    def subscribe(self, key: str, msg_type: type | None, handle: Callable[[str, Any, float], Output], *,
+                  latest_only: bool = True, history: bool = False) -> int:
+        """Deliver samples on key to handle(key, message, now) in the loop; msg_type None hands over the
+        raw payload (another middleware's bytes). Returns the input's index in the inbox."""
+        index = len(self._inputs)
+        self._inputs.append(_Input(msg_type, handle, latest_only))
+        self.bus.subscribe(key, lambda k, p: self.inbox.put(index, k, p, latest_only), history=history)
+        return index
 
     def publish(self, outputs: Output) -> None:
+        """Send what a core returned (in the loop's thread only)."""
         for key, msg in outputs:
+            route = self.routes.get(key)
+            if route is not None:
+                route(msg)
+                self.published += 1
+                continue
             if key not in self._served and self._is_latched(key):
                 self.bus.serve_latest(key)
                 self._served.add(key)
             self.bus.publish(key, msg)
             self.published += 1
-            if self.viz is not None:
-                self.viz.log(key, msg, getattr(msg, "stamp", None))
+            for tap in self.taps:
+                tap(key, msg)
 
-    def _setup(self) -> None:
-        subs = self.core.subscriptions
-        for index, sub in enumerate(subs):
-            self.bus.subscribe(sub.key, lambda k, p, i=index, lo=sub.latest_only: self.inbox.put(i, k, p, lo))
-        if isinstance(self.clock, SimClock):
-            def on_clock(key: str, payload: bytes) -> None:
-                try:
-                    self.clock.update(codec.decode(payload, Clock))
-                except codec.DecodeError as exc:
-                    self.bus.bad.record(key, exc)
-                self.inbox.wake.set()
-            self.bus.subscribe(self.keys.sim_clock, on_clock)
-        for q in self.core.queryables:
-            self.bus.serve(q.key, lambda payload, q=q: self._query_via_loop(q, payload))
-        # Late joiner: fetch the latched values we need before the first tick.
-        for index, sub in enumerate(subs):
-            if sub.fetch_latest:
-                for reply in self.bus.session.get(sub.key, timeout=self.bus.config.query_timeout):
-                    if reply.ok is not None:
-                        self.inbox.put(index, str(reply.ok.key_expr), reply.ok.payload.to_bytes(), sub.latest_only)
-
-    def _query_via_loop(self, q: Any, payload: bytes | None) -> bytes | None:
-        future: Future = Future()
-        with self.inbox.lock:
-            self.inbox.queries.append((q, payload, future))
-        self.inbox.wake.set()
+    def tick(self, now: float) -> None:
+        """The core's tick, published; a tick that raises is counted and logged (for the pacing)."""
         try:
-            return future.result(timeout=self.bus.config.query_timeout)
-        except TimeoutError:
-            self.log.warning("query on %s timed out in the core loop", q.key)
-            return None
+            self.publish(self.core.tick(now))
+        except Exception:
+            self.core_errors += 1
+            if time.monotonic() - self._last_tick_failure_log >= TICK_FAILURE_LOG_S:
+                self._last_tick_failure_log = time.monotonic()
+                self.log.exception("core tick failed (%d core errors so far)", self.core_errors)
 
-    def _answer(self, q: Any, payload: bytes | None, future: Future, now: float) -> None:
-        try:
-            request = None
-            if q.request_type is not None and payload:
-                request = codec.decode(payload, q.request_type)
-            reply = q.handler(request, now)
-            future.set_result(codec.encode(reply) if reply is not None else None)
-        except codec.DecodeError as exc:
-            self.bus.bad.record(q.key, exc)
-            future.set_result(None)
-        except Exception as exc:  # a query must not take the node down
-            self.log.exception("query on %s failed", q.key)
-            future.set_exception(exc)
-
-    def _start_viz(self) -> None:
-        if os.environ.get("SRS_RERUN_URL"):
-            from common.viz.logger import VizLogger
-
-            self.viz = VizLogger.from_env(self.keys, self.core.name, self.cfg)
-
-    def _viz_map(self, now: float) -> None:
-        """Give the visualiser the map once it is known: per-cell layers need the search grid."""
-        if self.viz is None or self.viz.grid is not None or time.monotonic() < self._next_map_try:
-            return
-        self._next_map_try = time.monotonic() + 2.0
-        from common.contract.messages import MapData
-        from common.world.map_source import map_from_message
-
-        own = [q for q in self.core.queryables if q.key == self.keys.map]
-        if own:  # the map server itself: asking the bus would wait on our own loop
-            msg = own[0].handler(None, now)
-            self.viz.set_map(map_from_message(msg), log_image=True)
-            return
-        replies = self.bus.get(self.keys.map, MapData, timeout=0.3)
-        if replies:
-            self.viz.set_map(map_from_message(replies[0]), log_image=False)
-
-    def close_viz(self) -> None:
-        if self.viz is not None:
-            self.viz.close()
-            self.viz = None
+    # --- the loop ---------------------------------------------------------------------------------
 
     def run(self) -> None:
-        self._start_viz()
-        self._setup()
-        period = 1.0 / self.core.tick_hz if self.core.tick_hz > 0 else math.inf
-        next_tick = -math.inf
-        while not self.stop.is_set():
-            now = self.clock.now()
-            self.deliver(now)
-            if self.clock.ready() and now >= next_tick:
-                next_tick = now + period if now - next_tick > period else next_tick + period
+        started: list[Adapter] = []
+        try:
+            fetch = [(self.subscribe(s.key, s.msg_type, self.core.on_message, latest_only=s.latest_only), s)
+                     for s in self.core.subscriptions]
+            self.pacing.start(self)
+            for q in self.core.queryables:
+                self.bus.serve(q.key, lambda payload, q=q: self._query_via_loop(q, payload))
+            # Late joiner: the latched values we need, before the first turn.
+            for index, sub in fetch:
+                if sub.fetch_latest:
+                    for key, payload in self.bus.get_raw(sub.key):
+                        self.inbox.put(index, key, payload, sub.latest_only)
+            for adapter in self.adapters:
+                adapter.start(self)
+                started.append(adapter)
+            while not self.stop.is_set():
+                now = self.pacing.now()
+                self.deliver(now)
+                for adapter in self.adapters:
+                    adapter.turn(now)
+                self.inbox.wake.wait(self.pacing.turn(self, now))
+            self.log.info("stopping")
+        finally:
+            self.say_goodbye(self.pacing.now())
+            self.inbox.close()
+            for adapter in reversed(started):
                 try:
-                    self.publish(self.core.tick(now))
+                    adapter.stop()
                 except Exception:
-                    self.core_errors += 1
-                    self._log_tick_failure()
-            self._viz_map(now)
-            wait = 0.01 if period == math.inf else min(0.01, max(0.0, next_tick - self.clock.now()))
-            self.inbox.wake.wait(wait)
-        self.say_goodbye(self.clock.now())
+                    self.log.exception("%s failed while stopping", type(adapter).__name__)
 
     def deliver(self, now: float) -> None:
-        """Answer pending queries, then decode and hand every pending sample to the core."""
-        items, queries = self.inbox.take()
-        for q, payload, future in queries:
-            self._answer(q, payload, future, now)
+        """Decode and hand every pending sample over, then run the pending calls (queries included):
+        a call sees the effect of every sample that arrived before it."""
+        items, calls = self.inbox.take()
         for index, key, payload in items:
+            source = self._inputs[index]
+            msg: Any = payload
+            if source.msg_type is not None:
+                try:
+                    msg = codec.decode(payload, source.msg_type)
+                except codec.DecodeError as exc:
+                    self.bus.bad.record(key, exc)
+                    continue
             try:
-                msg = codec.decode(payload, self.core.subscriptions[index].msg_type)
-            except codec.DecodeError as exc:
-                self.bus.bad.record(key, exc)
-                continue
-            try:
-                self.publish(self.core.on_message(key, msg, now))
+                self.publish(source.handle(key, msg, now))
             except Exception as exc:  # a core bug on one message must not take the service down
                 self.core_errors += 1
                 self.log.exception("core failed on a message from %s", key)
                 self.bus.bad.record(key, exc)
+        for fn, future in calls:
+            if not future.set_running_or_notify_cancel():
+                continue  # the caller gave up waiting (a closed page)
+            try:
+                future.set_result(fn(now))
+            except Exception as exc:  # the caller gets it; the loop goes on
+                future.set_exception(exc)
 
     def say_goodbye(self, now: float) -> None:
         """Publish the core's last messages (a zero command, ...) before the bus closes."""
@@ -221,26 +264,44 @@ class NodeRunner:
         except Exception:
             self.log.exception("core failed while stopping")
 
+    def summary(self) -> dict[str, Any]:
+        """The core's counters with the loop's, for the stop log."""
+        return {**self.core.stats(), "published": self.published, "bad_messages": self.bus.bad.total,
+                "core_errors": self.core_errors, "inbox_dropped": self.inbox.dropped, **self.pacing.stats()}
+
+    # --- internals --------------------------------------------------------------------------------
+
+    def _is_latched(self, key: str) -> bool:
+        return any(key_matches(self.keys._fill(info.pattern), key) for info in self._latched)
+
+    def _query_via_loop(self, q: Any, payload: bytes | None) -> bytes | None:
+        future = self.call(lambda now: self._answer(q, payload, now))
+        try:
+            return future.result(timeout=self.bus.config.query_timeout)
+        except TimeoutError:
+            self.log.warning("query on %s timed out in the core loop", q.key)
+            return None
+        except ServiceStopped:
+            return None
+
+    def _answer(self, q: Any, payload: bytes | None, now: float) -> bytes | None:
+        try:
+            request = codec.decode(payload, q.request_type) if q.request_type is not None and payload else None
+        except codec.DecodeError as exc:
+            self.bus.bad.record(q.key, exc)
+            return None
+        try:
+            reply = q.handler(request, now)
+        except Exception:  # a query must not take the node down; the bus counts it on the key
+            self.log.exception("query on %s failed", q.key)
+            raise
+        return codec.encode(reply) if reply is not None else None
+
 
 def install_stop_signals(stop: threading.Event) -> None:
     """SIGINT/SIGTERM set the stop event (the launcher sends SIGTERM, then SIGKILL after 2 s)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-
-
-def run_core(core: Core, bus: Bus, clock: WallClock | SimClock, keys: Keys, stop: threading.Event | None = None,
-             cfg: dict | None = None) -> NodeRunner:
-    """Run a core until stop is set (or a signal arrives); closes the bus at the end."""
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        install_stop_signals(stop)
-    runner = NodeRunner(core, bus, clock, keys, stop, cfg=cfg)
-    try:
-        runner.run()
-    finally:
-        runner.close_viz()
-        bus.close()
-    return runner
 
 
 def wait_for(predicate, timeout: float, interval: float = 0.01) -> bool:

@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from app.cli import add_config_options
+from app.cli import add_config_options, effective_config, setup_logging
 
 
 def register(subparsers) -> None:
@@ -56,9 +56,11 @@ def register(subparsers) -> None:
 
 
 def _bridge_ros2(args) -> int:
-    from services.bridge.node import main
+    from services.bridge import node
 
-    return main(args)
+    cfg = effective_config(args)
+    setup_logging(args.log_level, "bridge")
+    return node.run(cfg)
 
 
 def _record(args) -> int:

@@ -19,7 +19,7 @@ zero Twists (the first at once or on the next tick), so the base stops within
     core.on_message(key, msg, now)  # -> [(RosEndpoint, cdr bytes)]
     core.tick(now)                  # -> [(RosEndpoint, cdr bytes)]   at cmd_rate_hz
     core.set_link(False, now)       # router lost -> zero Twists
-    core.shutdown(now)              # zero Twists to send before closing
+    core.on_stop(now)               # zero Twists to send before closing
 
 ``now`` is a monotonic clock in seconds: the gate guards real wheels, so it never runs on sim time
 and never on a wall clock that NTP may step back (a step back would keep a stale command "fresh").
@@ -36,7 +36,7 @@ from typing import Any
 
 from common.contract.keys import Keys
 from common.contract.messages import EStop, Odometry, Path, PeopleTracks, Pose2D, Twist
-from common.runtime.core import Subscription
+from common.runtime.core import Core, Subscription
 from services.bridge import ros2
 from services.bridge.poses import PoseEstimator
 from services.bridge.ros2 import QoS, RosTypes, RosWireError
@@ -67,7 +67,9 @@ class RosEndpoint:
         return ros2.topic_key_any_hash(domain_id, self.topic, ros.dds_name(self.ros_type))
 
 
-class BridgeCore:
+class BridgeCore(Core):
+    """A core with a second input: ``on_ros`` takes rmw_zenoh samples; its other outputs go to ROS endpoints."""
+
     name = "bridge"
 
     def __init__(self, section: dict[str, Any], keys: Keys, ros: RosTypes | None = None):
@@ -242,7 +244,7 @@ class BridgeCore:
             return self._stop(now, "link")
         return []
 
-    def shutdown(self, now: float) -> list[tuple[RosEndpoint, bytes]]:
+    def on_stop(self, now: float) -> list[tuple[RosEndpoint, bytes]]:
         """Zero Twists to send before the node closes (always, even if nothing was forwarded)."""
         self._cmd = None
         self._forwarding = False

@@ -1,8 +1,8 @@
 """`srs map serve MAP`: answer the map queryable when no simulator runs (a real robot, a replay).
 
 Any map `common.world.maps.load_map` reads — a built-in world, a ROS map_server .yaml (the map the robot's
-localiser uses) or a vector .toml — is encoded once and served on `keys.map`, so every service's
-`fetch_map` gets it::
+localiser uses) or a vector .toml — is served on `keys.map` by `MapServerCore` (a service on
+`common.runtime.service.run_service`), so every service's `fetch_map` gets it::
 
     srs map serve ~/maps/lab.yaml --set bus.connect='["tcp/192.168.1.10:7447"]'
 
@@ -14,9 +14,30 @@ from __future__ import annotations
 
 import argparse
 import logging
-import threading
 
-log = logging.getLogger("srs.map_serve")
+from common.runtime.core import Core, Queryable
+
+log = logging.getLogger("srs.map")
+
+
+class MapServerCore(Core):
+    """Answers the map queryable with one map."""
+
+    name = "map"
+
+    def __init__(self, grid, keys):
+        from common.world.map_source import map_to_message
+
+        self._message = map_to_message(grid, stamp=0.0)
+        self.requests = 0
+        self.queryables = [Queryable(keys.map, None, self._answer)]
+
+    def _answer(self, _request, now: float):
+        self.requests += 1
+        return self._message
+
+    def stats(self) -> dict:
+        return {"map_requests": self.requests}
 
 
 def add_map_serve_parser(map_subparsers) -> argparse.ArgumentParser:
@@ -35,34 +56,15 @@ def add_map_serve_parser(map_subparsers) -> argparse.ArgumentParser:
 
 def serve_map_main(args: argparse.Namespace) -> int:
     from app.cli import effective_config, setup_logging
-    from common.contract import codec
-    from common.runtime.node import install_stop_signals
-    from common.transport.bus import Bus, BusConfig, keys_from_section
-    from common.world.map_source import map_to_message
-    from common.world.maps import MapError, load_map
+    from common.runtime.service import ServiceSetup, run_service
 
     setup_logging(args.log_level, "map")
     cfg = effective_config(args)
-    try:
-        grid = load_map(args.map)
-    except MapError as exc:
-        log.error("cannot load map %s: %s", args.map, exc)
-        return 2
-    payload = codec.encode(map_to_message(grid, stamp=0.0))
-    keys = keys_from_section(cfg["bus"])
-    bus = Bus(BusConfig.from_section(cfg["bus"]), "map", keys.rid, keys)
-    served = [0]
 
-    def answer(_request: bytes | None) -> bytes:
-        served[0] += 1
-        return payload
+    def build(setup: ServiceSetup) -> MapServerCore:
+        grid = setup.grid
+        log.info("serving %s (%d x %d px at %.3f m, %.0f m² free) on %s", grid.name, grid.shape[1], grid.shape[0],
+                 grid.resolution, grid.free_area_m2, setup.keys.map)
+        return MapServerCore(grid, setup.keys)
 
-    bus.serve(keys.map, answer)
-    log.info("serving %s (%d x %d px at %.3f m, %.0f m² free) on %s", grid.name, grid.shape[1], grid.shape[0],
-             grid.resolution, grid.free_area_m2, keys.map)
-    stop = threading.Event()
-    install_stop_signals(stop)
-    stop.wait()
-    log.info("stopping after %d map requests", served[0])
-    bus.close()
-    return 0
+    return run_service("map", build, cfg, map_spec=args.map)

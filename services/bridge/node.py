@@ -1,4 +1,4 @@
-"""`srs bridge ros2`: the bridge process, the only bridge file that touches the bus.
+"""`srs bridge ros2`: the bridge as a process on the bus, the only bridge file that touches it.
 
 One Zenoh session carries both sides: on a robot running ROS 2 with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp``
 the ROS nodes and our services connect to the same router (``rmw_zenohd`` or ``srs router``), so the
@@ -7,9 +7,11 @@ liveliness tokens so ROS tools list its endpoints::
 
     srs bridge ros2 --set bus.connect='["tcp/127.0.0.1:7447"]' --set bus.use_sim_time=false
 
-Zenoh callbacks only enqueue; the loop feeds `BridgeCore`, ticks the cmd_vel gate at ``cmd_rate_hz``
-and checks the router link. On SIGINT/SIGTERM, and on any error, zero Twists go out before the
-session closes.
+`BridgeCore` runs on `common.runtime.service.run_service` on a monotonic clock (its cmd_vel gate
+guards real wheels), ticking the gate at ``cmd_rate_hz``; `RosSide` is its adapter in the loop: the
+ROS subscriptions (raw CDR to ``core.on_ros``), the ROS publishers the core's outputs are routed to,
+the graph tokens, and the router-link check. On SIGINT/SIGTERM, and on any error, the core's goodbye
+(zero Twists) goes out before the session closes.
 """
 
 from __future__ import annotations
@@ -18,187 +20,101 @@ import logging
 import math
 import threading
 import time
-from collections import deque
-from typing import Any
 
-import zenoh
-import zenoh.ext
-
-from common.contract import codec
-from common.runtime.node import install_stop_signals
-from common.transport.bus import Bus, BusConfig, keys_from_section
-from services.bridge.core import BridgeCore, RosEndpoint
+from common.contract.clock import MonotonicClock
+from common.runtime.node import Adapter, ServiceLoop
+from common.runtime.service import ServiceSetup, run_service
+from services.bridge.core import BridgeCore
 from services.bridge.ros2 import Attachment, gid_for
 
 log = logging.getLogger("srs.bridge")
 
-QUEUE_LIMIT = 2000  # samples waiting for the loop before the oldest are dropped (and counted)
 STATS_EVERY_S = 30.0
 BAD_LOG_INTERVAL_S = 1.0  # a stream of bad samples is logged once a second, with the count
 
 
-class _Queue:
-    def __init__(self) -> None:
-        self.items: deque[tuple[str, str, bytes]] = deque()
-        self.lock = threading.Lock()
-        self.wake = threading.Event()
-        self.dropped = 0
+def run(cfg: dict, stop: threading.Event | None = None) -> int:
+    def build(setup: ServiceSetup) -> BridgeCore:
+        core = BridgeCore(cfg["bridge"], setup.keys)
+        setup.attach(RosSide(core))
+        log.info("bridging ROS 2 (%s, domain %d) <-> %s", core.ros.distro, core.domain_id, setup.keys.namespace)
+        return core
 
-    def put(self, side: str, key: str, payload: bytes) -> None:
-        with self.lock:
-            if len(self.items) >= QUEUE_LIMIT:
-                self.items.popleft()
-                self.dropped += 1
-            self.items.append((side, key, payload))
-        self.wake.set()
-
-    def take(self) -> list[tuple[str, str, bytes]]:
-        with self.lock:
-            items = list(self.items)
-            self.items.clear()
-            self.wake.clear()
-        return items
+    return run_service("bridge", build, cfg, needs_map=False, clock=MonotonicClock(), stop=stop)
 
 
-class _RosPublisher:
-    """A Zenoh publisher on an rmw_zenoh key, with its GID and sequence numbers."""
+class _Attachments:
+    """rmw_zenoh's attachment for each sample of one publisher: sequence number, wall time (ns), GID."""
 
-    def __init__(self, session: zenoh.Session, key: str, token: str):
-        self.publisher = session.declare_publisher(key)
+    def __init__(self, token: str):
         self.gid = gid_for(token)
         self.sequence = 0
 
-    def put(self, payload: bytes) -> None:
+    def __call__(self) -> bytes:
         self.sequence += 1
-        self.publisher.put(payload, attachment=Attachment(self.sequence, time.time_ns(), self.gid).encode())
+        return Attachment(self.sequence, time.time_ns(), self.gid).encode()
 
 
-class BridgeNode:
-    def __init__(self, core: BridgeCore, bus: Bus, stop: threading.Event | None = None):
-        self.core, self.bus = core, bus
-        self.session = bus.session
-        self.stop = stop or threading.Event()
-        self.queue = _Queue()
-        self._types = {s.key: s.msg_type for s in core.subscriptions}
-        self._publishers: dict[RosEndpoint, _RosPublisher] = {}
-        self._declared: list[Any] = []
-        self._check_link = bool(bus.config.connect) and bus.config.mode != "router"
+class RosSide(Adapter):
+    """The ROS 2 half of the bridge in its loop (see the module docstring)."""
 
-    def _setup(self) -> None:
-        core, session = self.core, self.session
+    def __init__(self, core: BridgeCore):
+        self.core = core
+        self._loop: ServiceLoop | None = None
+        self._check_link = False
+        self._next_link = self._next_stats = -math.inf
+        self._check_silent_at: float | None = None
+        self._reported_bad, self._bad_logged_at = 0, -math.inf
+
+    def start(self, loop: ServiceLoop) -> None:
+        core, bus = self.core, loop.bus
+        self._loop = loop
         core.stamp_offset = time.time() - time.monotonic()
-        tokens = core.liveliness_tokens(str(session.zid()))
+        tokens = core.liveliness_tokens(bus.zid)
         for token in tokens:
-            self._declared.append(session.liveliness().declare_token(token))
+            bus.declare_token(token)
         token_of = dict(zip(core.endpoints, tokens[1:]))
         for endpoint in core.endpoints:
             if endpoint.direction == "out":
                 key = endpoint.key(core.ros, core.domain_id)
-                self._publishers[endpoint] = _RosPublisher(session, key, token_of[endpoint])
+                loop.routes[endpoint] = bus.foreign_publisher(key, _Attachments(token_of[endpoint]))
                 log.info("ROS out: %s -> %s", endpoint.topic, key)
         for endpoint, pattern in core.ros_subscriptions:
-            if endpoint.transient_local:
-                # rmw_zenoh's TRANSIENT_LOCAL publishers keep a cache; an advanced subscriber with
-                # history fetches it now and from publishers that appear later.
-                subscriber = zenoh.ext.declare_advanced_subscriber(
-                    session, pattern, self._on_ros_sample, history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
-            else:
-                subscriber = session.declare_subscriber(pattern, self._on_ros_sample)
-            self._declared.append(subscriber)
+            # rmw_zenoh's TRANSIENT_LOCAL publishers keep a cache: a subscriber with history fetches it now
+            # and from publishers that appear later. Every ROS sample counts (odometry is interpolated): FIFO.
+            loop.subscribe(pattern, None, core.on_ros, latest_only=False, history=endpoint.transient_local)
             log.info("ROS in: %s <- %s%s", endpoint.topic, pattern, " (with history)" if endpoint.transient_local else "")
-        for sub in core.subscriptions:
-            self.bus.subscribe(sub.key, lambda key, payload: self.queue.put("ours", key, payload))
-        for sub in core.subscriptions:
-            if sub.fetch_latest:
-                for msg in self.bus.get(sub.key, sub.msg_type, timeout=1.0):
-                    self._send(core.on_message(sub.key, msg, time.monotonic()))
+        self._check_link = bool(bus.config.connect) and bus.config.mode != "router"
+        self._check_silent_at = time.monotonic() + core.cfg["silent_input_hint"]
 
-    def _on_ros_sample(self, sample: zenoh.Sample) -> None:
-        self.queue.put("ros", str(sample.key_expr), sample.payload.to_bytes())
+    def turn(self, now: float) -> None:
+        core, loop = self.core, self._loop
+        core.stamp_offset = time.time() - time.monotonic()
+        if self._check_link and now >= self._next_link:
+            self._next_link = now + 1.0 / core.cfg["router_check_hz"]
+            up, was_up = loop.bus.router_connected(), core.stats()["link_up"]
+            if up != was_up:
+                log.warning("lost the Zenoh router: stopping the base" if was_up else
+                            "the Zenoh router is back: fresh commands are forwarded again")
+            loop.publish(core.set_link(up, now))
+        bad = sum(v for k, v in core.counts.items() if k.endswith("_bad"))
+        if bad > self._reported_bad and now - self._bad_logged_at >= BAD_LOG_INTERVAL_S:
+            log.warning("bad ROS samples (%d so far): %s", bad, core.last_error)
+            self._reported_bad, self._bad_logged_at = bad, now
+        if self._check_silent_at is not None and now >= self._check_silent_at:
+            self._check_silent_at = None
+            self._warn_silent_inputs()
+        if now >= self._next_stats:
+            self._next_stats = now + STATS_EVERY_S
+            log.info("stats: %s (inbox drops %d)", core.stats(), loop.inbox.dropped)
 
-    def _send(self, outputs: list[tuple[RosEndpoint, bytes]]) -> None:
-        for endpoint, payload in outputs:
-            self._publishers[endpoint].put(payload)
-
-    def _publish(self, outputs: list[tuple[str, Any]]) -> None:
-        for key, msg in outputs:
-            self.bus.publish(key, msg)
+    def stop(self) -> None:
+        log.info("sent zero Twists on %s; closing", self.core.cmd_out.topic)
 
     def _warn_silent_inputs(self) -> None:
-        for endpoint, pattern in self.core.ros_subscriptions:
-            if not self.core.counts.get(f"{endpoint.role}_in") and not self.core.counts.get(f"{endpoint.role}_bad"):
+        core = self.core
+        for endpoint, pattern in core.ros_subscriptions:
+            if not core.counts.get(f"{endpoint.role}_in") and not core.counts.get(f"{endpoint.role}_bad"):
                 log.warning("nothing on %s (%s) after %.0f s: is its node running with RMW_IMPLEMENTATION=rmw_zenoh_cpp, "
                             "ROS_DOMAIN_ID=%d and connected to this router? (`ros2 topic info -v %s` on the robot)",
-                            endpoint.topic, pattern, self.core.cfg["silent_input_hint"], self.core.domain_id, endpoint.topic)
-
-    def _router_up(self) -> bool:
-        return any(True for _ in self.session.info.routers_zid())
-
-    def run(self) -> None:
-        self._setup()
-        core = self.core
-        period = 1.0 / core.tick_hz
-        link_period = 1.0 / core.cfg["router_check_hz"]
-        next_tick = next_link = next_stats = time.monotonic()
-        check_silent_at: float | None = next_tick + core.cfg["silent_input_hint"]
-        reported_bad, bad_logged_at = 0, -math.inf
-        try:
-            while not self.stop.is_set():
-                core.stamp_offset = time.time() - time.monotonic()
-                for side, key, payload in self.queue.take():
-                    now = time.monotonic()
-                    if side == "ros":
-                        self._publish(core.on_ros(key, payload, now))
-                        continue
-                    try:
-                        msg = codec.decode(payload, self._types[key])
-                    except codec.DecodeError as exc:
-                        self.bus.bad.record(key, exc)
-                        continue
-                    self._send(core.on_message(key, msg, now))
-                now = time.monotonic()
-                if self._check_link and now >= next_link:
-                    next_link = now + link_period
-                    up, was_up = self._router_up(), core.stats()["link_up"]
-                    if up != was_up:
-                        log.warning("lost the Zenoh router: stopping the base" if was_up else
-                                    "the Zenoh router is back: fresh commands are forwarded again")
-                    self._send(core.set_link(up, now))
-                if now >= next_tick:
-                    next_tick = next_tick + period if now - next_tick < period else now + period
-                    self._send(core.tick(now))
-                bad = sum(v for k, v in core.counts.items() if k.endswith("_bad"))
-                if bad > reported_bad and now - bad_logged_at >= BAD_LOG_INTERVAL_S:
-                    log.warning("bad ROS samples (%d so far): %s", bad, core.last_error)
-                    reported_bad, bad_logged_at = bad, now
-                if check_silent_at is not None and now >= check_silent_at:
-                    check_silent_at = None
-                    self._warn_silent_inputs()
-                if now >= next_stats:
-                    next_stats = now + STATS_EVERY_S
-                    log.info("stats: %s (queue drops %d)", core.stats(), self.queue.dropped)
-                self.queue.wake.wait(max(0.0, min(next_tick, next_link if self._check_link else math.inf) - time.monotonic()))
-        finally:
-            self._send(core.shutdown(time.monotonic()))
-            log.info("sent zero Twists on %s; closing", core.cmd_out.topic)
-            for entity in self._declared:
-                try:
-                    entity.undeclare()
-                except zenoh.ZError:
-                    pass
-            self.bus.close()
-
-
-def main(args) -> int:
-    from app.cli import effective_config, setup_logging
-
-    setup_logging(args.log_level, "bridge")
-    cfg = effective_config(args)
-    keys = keys_from_section(cfg["bus"])
-    core = BridgeCore(cfg["bridge"], keys)
-    bus = Bus(BusConfig.from_section(cfg["bus"]), "bridge", keys.rid, keys)
-    stop = threading.Event()
-    install_stop_signals(stop)
-    log.info("bridging ROS 2 (%s, domain %d) <-> %s", core.ros.distro, core.domain_id, keys.namespace)
-    BridgeNode(core, bus, stop).run()
-    return 0
+                            endpoint.topic, pattern, core.cfg["silent_input_hint"], core.domain_id, endpoint.topic)

@@ -1,11 +1,11 @@
-"""The explorer as a process on the bus: builds the core from config and runs it (DESIGN.md §3).
+"""The explorer as a process on the bus (`srs explorer`): its core on `common.runtime.service.run_service`.
 
     srs explorer --map campus                 # map from a built-in world or a file
     srs explorer                              # map from the srs/map queryable (sim or `srs map serve`)
 
-The only file of the service that touches Zenoh. It injects the wall-clock timer that measures
-the reward update (``last_update_ms`` in the stats). The map and reward keys are latched: the node
-runner serves their latest values to late joiners. The state file is ``[explorer] state_dir`` /
+The only file of the service that touches the bus. It injects the wall-clock timer that measures
+the reward update (``last_update_ms`` in the stats). The map and reward keys are latched: the loop
+serves their latest values to late joiners. The state file is ``[explorer] state_dir`` /
 ``<robot id>.npz`` (see `services.explorer.state`).
 """
 
@@ -15,11 +15,7 @@ import logging
 import threading
 import time
 
-from common.contract.clock import make_clock
-from common.runtime.node import run_core
-from common.transport.bus import Bus, BusConfig, keys_from_section
-from common.world.map_source import fetch_map, search_grid_for
-from common.world.maps import load_map
+from common.runtime.service import ServiceSetup, run_service
 from services.explorer.core import ExplorerCore
 from services.explorer.state import StateStore, default_state_path
 
@@ -27,18 +23,12 @@ log = logging.getLogger("srs.explorer")
 
 
 def run(cfg: dict, map_spec: str | None = None, stop: threading.Event | None = None) -> int:
-    keys = keys_from_section(cfg["bus"])
-    bus = Bus(BusConfig.from_section(cfg["bus"]), "explorer", keys.rid, keys)
-    try:
-        grid = load_map(map_spec) if map_spec else fetch_map(bus, keys, log=log)
-        search = search_grid_for(grid, cfg["search"])
-        store = StateStore(default_state_path(keys.rid, cfg["explorer"]["state_dir"])) if cfg["explorer"]["persist"] else None
-        core = ExplorerCore(search, keys, cfg["explorer"], cfg["search"], store=store, timer=time.perf_counter)
-    except BaseException:
-        bus.close()
-        raise
-    log.info("explorer on %s: %d cells of %.1f m (%s), state %s", grid.name, search.n_cells, search.cell,
-             search.hash[:12], store.path if store else "not kept")
-    runner = run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys, stop, cfg=cfg)
-    log.info("explorer stopped: %s", runner.core.stats())
-    return 0
+    def build(setup: ServiceSetup) -> ExplorerCore:
+        explorer, search = cfg["explorer"], setup.search
+        store = StateStore(default_state_path(setup.keys.rid, explorer["state_dir"])) if explorer["persist"] else None
+        core = ExplorerCore(search, setup.keys, explorer, cfg["search"], store=store, timer=time.perf_counter)
+        log.info("explorer on %s: %d cells of %.1f m (%s), state %s", setup.grid.name, search.n_cells, search.cell,
+                 search.hash[:12], store.path if store else "not kept")
+        return core
+
+    return run_service("explorer", build, cfg, map_spec=map_spec, stop=stop)

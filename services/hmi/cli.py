@@ -57,7 +57,7 @@ def _cmd_hmi(args: argparse.Namespace) -> int:
         cfg["hmi"]["level_from_setup"] = False
     setup_logging(args.log_level, "hmi")
     study = None if args.study is None else (args.study or cfg["hmi"]["study_folder"])
-    return node.run_hmi(cfg, args.map, study)
+    return node.run(cfg, args.map, study)
 
 
 def _cmd_participant(args: argparse.Namespace) -> int:

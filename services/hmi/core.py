@@ -6,7 +6,7 @@ server (`HmiCore`) and the virtual participant (`services.hmi.participant`) both
 see exactly the same thing at a level.
 
     core = HmiCore(grid, search, keys, cfg["hmi"], detection_radius=cfg["search"]["human_detection_radius"])
-    runner = LocalRunner([sim, core])           # or: the web server drives it (services.hmi.server)
+    runner = LocalRunner([sim, core])           # or over the bus, with the web page (services.hmi.node)
     core.view(now)                              # the current View (services.hmi.view)
     core.command(0.4, -0.2, now)                # -> [(keys.human_cmd_vel, HumanCommand)], clamped to max_speed
     core.place("go_to", Shape("circle", x=5, y=5, r=1), now)   # -> Result (ok, error, outputs)
@@ -86,8 +86,11 @@ class HmiCore(Core):
 
     name = "hmi"
 
-    def __init__(self, grid, search, keys: Keys, hmi: dict, detection_radius: float = 5.0, id_prefix: str | None = None):
+    def __init__(self, grid, search, keys: Keys, hmi: dict, detection_radius: float = 5.0, id_prefix: str | None = None,
+                 study=None):
         self.grid, self.search, self.keys, self.hmi = grid, search, keys, hmi
+        self.study = study  # study mode's records (`services.hmi.study.Study`): told of every message
+        self.drove = False  # a command went out in the person's name: leaving stops the avatar
         self.tick_hz = float(hmi["view_hz"])
         self.detection_radius = detection_radius
         self.inputs = ViewInputs(keys)
@@ -103,6 +106,8 @@ class HmiCore(Core):
         return level_for(episode.setup if episode else None, self.hmi["level"], self.hmi["level_from_setup"])
 
     def on_message(self, key: str, msg, now: float) -> Output:
+        if self.study is not None:
+            self.study.on_message(key, msg, now)
         if isinstance(msg, InstructionStatus):
             return self.manager.on_status(msg, now)
         self.inputs.update(key, msg)
@@ -116,6 +121,10 @@ class HmiCore(Core):
     def tick(self, now: float) -> Output:
         return self.manager.tick(now)
 
+    def on_stop(self, now: float) -> Output:
+        """Leaving: a page that drove leaves the avatar stopped (a spectator's page publishes nothing)."""
+        return self.stop(now) if self.drove else []
+
     def view(self, now: float | None = None) -> View:
         return self.inputs.view(self.level, self.search, self.manager.entries(), self.detection_radius, now)
 
@@ -123,6 +132,7 @@ class HmiCore(Core):
 
     def command(self, vx: float, vy: float, now: float) -> Output:
         self.counters["commands"] += 1
+        self.drove = True
         cvx, cvy = clamp_speed(float(vx), float(vy), self.hmi["max_speed"])
         if (cvx, cvy) != (vx, vy):
             self.counters["commands_clamped"] += 1

@@ -1,32 +1,28 @@
-"""The HMI's bus side: the web server (`srs hmi`) and the virtual participant (`srs participant`).
+"""The HMI's processes on the bus: the web page (`srs hmi`) and the virtual participant (`srs participant`).
 
-This is the only module of the service that touches Zenoh. `run_hmi` opens the bus, gets the map
-(``[hmi] world`` / ``--map``, else the map queryable), feeds every subscribed topic into the
-server's inbox, and hands the server a publish function and the simulator's control queryable;
-`run_participant` runs `ParticipantCore` with the standard node loop (`common.runtime.node`)
-and stops the avatar when it leaves. In study mode the node also records every episode into the
-session's folder (`EpisodeRecording`: a subscription to the whole namespace whose callback only
-enqueues, drained by a thread that does nothing but feed a `common.viz.recorder.EpisodeRecorder`).
+The only module of the service that touches the bus; both processes are cores on
+`common.runtime.service.run_service`. The map is ``[hmi] world`` / ``--map``, else the map queryable. `run` attaches the web
+server (`services.hmi.server.HmiServer`, an adapter around the core's loop); `run_participant` runs
+`ParticipantCore`, which stops the avatar when it leaves. In study mode the node also records every
+episode into the session's folder (`EpisodeRecording`: a subscription to the whole namespace whose
+callback only enqueues, drained by a thread that does nothing but feed a
+`common.viz.recorder.EpisodeRecorder`, so that recording never slows the core's loop)::
 
-    run_hmi(cfg, map_spec=None)            # serves http://127.0.0.1:8080/ until SIGINT/SIGTERM
+    run(cfg, map_spec=None)                # serves http://127.0.0.1:8080/ until SIGINT/SIGTERM
     run_participant(cfg, level=3, seed=7)
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import queue
-import signal
 import threading
 import time
 
-from common.contract.clock import SimClock, make_clock
-from common.contract.messages import Clock, ControlReply, ControlRequest, EpisodeState
-from common.runtime.node import run_core
-from common.transport.bus import Bus, BusConfig, keys_from_section
-from common.world.map_source import fetch_map, search_grid_for
-from common.world.maps import load_map
+from common.contract.messages import EpisodeState
+from common.runtime.node import Adapter, ServiceLoop
+from common.runtime.service import ServiceSetup, run_service
+from common.transport.bus import keys_from_section
 from services.hmi.core import HmiCore
 from services.hmi.participant import ParticipantCore
 from services.hmi.server import HmiServer
@@ -34,54 +30,38 @@ from services.hmi.server import HmiServer
 log = logging.getLogger("srs.hmi")
 
 
-def _map(bus: Bus, keys, spec: str | None):
-    return load_map(spec) if spec else fetch_map(bus, keys, log=log)
-
-
-def _publisher(bus: Bus, keys):
-    """publish(outputs) that also serves the latest value of latched keys (instruction set, e-stop)."""
-    served: set[str] = set()
-
-    def publish(outputs) -> None:
-        for key, msg in outputs:
-            if key not in served:
-                info = keys.info(key)
-                if info is not None and info.latched:
-                    bus.serve_latest(key)
-                served.add(key)
-            bus.publish(key, msg)
-
-    return publish
-
-
-class EpisodeRecording:
+class EpisodeRecording(Adapter):
     """Study mode's recordings: every sample of the namespace, queued by the Zenoh callback and fed to an
-    `EpisodeRecorder` by a thread of its own, so that Rerun logging never runs in Zenoh's thread or the page's loop."""
+    `EpisodeRecorder` by a thread of its own, so that Rerun logging never runs in Zenoh's thread or the core's loop."""
 
     # A minute or more of the simulator's output (scans, poses, truth, belief; < 100 MB): a recorder stalled longer
     # than that (a full disk) drops samples, counted, instead of growing without bound.
     MAX_QUEUED = 20_000
     POLL_S = 0.2  # how often the thread looks at the stop flag while nothing arrives
 
-    def __init__(self, bus: Bus, keys, study, grid, cfg: dict):
+    def __init__(self, keys, study, grid, cfg: dict):
         from common.viz.logger import preload
         from common.viz.recorder import EpisodeRecorder
 
         # rerun's import (1-3 s) now, before the page serves: the thread then keeps up from the first sample,
         # so the session folder it asks for at an episode's start is the one of that moment.
         preload()
+        self.keys = keys
         self.recorder = EpisodeRecorder(keys, study.recording_folder, cfg)
         self.recorder.set_map(grid)
         self.inbox: queue.Queue = queue.Queue(maxsize=self.MAX_QUEUED)
         self.dropped = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="hmi-episode-recorder", daemon=True)
+
+    def start(self, loop: ServiceLoop) -> None:
+        keys = self.keys
         self._thread.start()
         # Every key of the namespace: the recorder decodes by the key registry and skips what it does not draw.
-        bus.subscribe(keys.everything, self._enqueue)
+        loop.bus.subscribe(keys.everything, self._enqueue)
         # The episode already running (published only a few times a second): an episode that began before
         # the participant's session is known as such and not recorded into it.
-        for state in bus.get(keys.episode_state, EpisodeState, timeout=0.5):
+        for state in loop.bus.get(keys.episode_state, EpisodeState, timeout=0.5):
             self._enqueue(keys.episode_state, state)
 
     def _enqueue(self, key: str, payload) -> None:
@@ -110,7 +90,7 @@ class EpisodeRecording:
             self._feed(*self.inbox.get_nowait())
         self.recorder.close()
 
-    def close(self, timeout_s: float = 30.0) -> None:
+    def stop(self, timeout_s: float = 30.0) -> None:
         """Record what is queued, then finalise the open recording (bounded by timeout_s)."""
         self._stop.set()
         self._thread.join(timeout_s)
@@ -119,69 +99,34 @@ class EpisodeRecording:
         log.info("episode recordings: %s, %d samples dropped", self.recorder.stats(), self.dropped)
 
 
-def run_hmi(cfg: dict, map_spec: str | None = None, study_folder: str | None = None) -> int:
-    keys = keys_from_section(cfg["bus"])
+def run(cfg: dict, map_spec: str | None = None, study_folder: str | None = None,
+        stop: threading.Event | None = None) -> int:
     hmi = cfg["hmi"]
-    bus = Bus(BusConfig.from_section(cfg["bus"]), "hmi", keys.hid, keys)
-    recording = None
-    try:
-        grid = _map(bus, keys, map_spec or hmi["world"] or None)
-        search = search_grid_for(grid, cfg["search"])
-        # A restarted HMI must not reuse the ids of the instructions it gave before.
-        core = HmiCore(grid, search, keys, hmi, detection_radius=cfg["search"]["human_detection_radius"],
-                       id_prefix=f"{keys.hid}-{int(time.time()) % 10**8}")
-        clock = make_clock(cfg["bus"]["use_sim_time"])
+
+    def build(setup: ServiceSetup) -> HmiCore:
         study = None
         if study_folder is not None:
             from services.hmi.study import Study
 
-            study = Study(study_folder, grid, search)
-            recording = EpisodeRecording(bus, keys, study, grid, cfg)
-        publish = _publisher(bus, keys)
+            study = Study(study_folder, setup.grid, setup.search)
+            setup.attach(EpisodeRecording(setup.keys, study, setup.grid, cfg))
+        # A restarted HMI must not reuse the ids of the instructions it gave before.
+        core = HmiCore(setup.grid, setup.search, setup.keys, hmi, detection_radius=cfg["search"]["human_detection_radius"],
+                       id_prefix=f"{setup.keys.hid}-{int(time.time()) % 10**8}", study=study)
+        setup.attach(HmiServer(core, setup.grid, setup.search, hmi, study=study))
+        return core
 
-        def control(request: ControlRequest) -> ControlReply | None:
-            replies = bus.get(keys.sim_control, ControlReply, request)
-            return replies[0] if replies else None
-
-        server = HmiServer(core, grid, search, clock, publish, control, hmi, study=study)
-        if isinstance(clock, SimClock):
-            bus.subscribe_decoded(keys.sim_clock, Clock, lambda k, m: clock.update(m))
-        for sub in core.subscriptions:
-            bus.subscribe_decoded(sub.key, sub.msg_type, lambda k, m: server.inbox.put((k, m)))
-            if sub.fetch_latest:  # late joiner: the latched values, before the first frame
-                for msg in bus.get(sub.key, sub.msg_type, timeout=0.5):
-                    server.inbox.put((sub.key, msg))
-        asyncio.run(_serve(server))
-    finally:
-        if recording is not None:
-            recording.close()
-        bus.close()
-    return 0
+    return run_service("hmi", build, cfg, map_spec=map_spec or hmi["world"] or None,
+                       instance=keys_from_section(cfg["bus"]).hid, stop=stop)
 
 
-async def _serve(server: HmiServer) -> None:
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    url = await server.start()
-    log.info("HMI at %s (level %d)", url, server.core.level)
-    print(f"HMI serving on {url}", flush=True)
-    try:
-        await stop.wait()
-    finally:
-        await server.stop()
+def run_participant(cfg: dict, level: int, seed: int, map_spec: str | None = None,
+                    stop: threading.Event | None = None) -> int:
+    def build(setup: ServiceSetup) -> ParticipantCore:
+        log.info("virtual participant at level %d, seed %d, on %s", level, seed, setup.grid.name)
+        return ParticipantCore(setup.grid, setup.search, setup.keys, cfg["hmi"], level=level, seed=seed,
+                               detection_radius=cfg["search"]["human_detection_radius"],
+                               id_prefix=f"{setup.keys.hid}-p{seed}-{int(time.time()) % 10**8}")
 
-
-def run_participant(cfg: dict, level: int, seed: int, map_spec: str | None = None) -> int:
-    keys = keys_from_section(cfg["bus"])
-    bus = Bus(BusConfig.from_section(cfg["bus"]), "participant", keys.hid, keys)
-    grid = _map(bus, keys, map_spec or cfg["hmi"]["world"] or None)
-    search = search_grid_for(grid, cfg["search"])
-    core = ParticipantCore(grid, search, keys, cfg["hmi"], level=level, seed=seed,
-                           detection_radius=cfg["search"]["human_detection_radius"],
-                           id_prefix=f"{keys.hid}-p{seed}-{int(time.time()) % 10**8}")
-    log.info("virtual participant at level %d, seed %d, on %s", level, seed, grid.name)
-    run_core(core, bus, make_clock(cfg["bus"]["use_sim_time"]), keys, cfg=cfg)
-    log.info("participant stopped: %s", core.stats())
-    return 0
+    return run_service("participant", build, cfg, map_spec=map_spec or cfg["hmi"]["world"] or None,
+                       instance=keys_from_section(cfg["bus"]).hid, stop=stop)

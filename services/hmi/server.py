@@ -1,14 +1,16 @@
-"""The HMI web server: the page, its assets and one websocket per tab, around `HmiCore`.
+"""The HMI web server: the page, its assets and one websocket per tab, an adapter around `HmiCore`'s loop.
 
-It never touches the bus itself: `services.hmi.node` hands it an inbox of decoded messages, a
-``publish(outputs)`` function and a ``control(request) -> ControlReply | None`` function (the
-simulator's control queryable). Everything that changes core state runs in the server's asyncio
-loop, so the core is only ever touched by one thread.
+The core runs in the service's one loop (`common.runtime.node.ServiceLoop`, started by
+`services.hmi.node`); the server is an `Adapter` of that loop with an asyncio thread of its own for
+aiohttp. It never touches the core or the bus from that thread: every request that reads or changes
+core state — a command, an instruction, the e-stop, a study step, each view frame — is handed to the
+loop with ``loop.call(fn)`` and awaited, so the core is only ever touched by the loop's thread;
+what the core returns goes out through the loop's ``publish``. Control requests to the simulator
+(``loop.query`` on its control queryable) run in an executor.
 
-    server = HmiServer(core, grid, search, clock, publish, control, cfg["hmi"])
-    await server.start()            # http://host:port/ ; server.url
-    server.inbox.put((key, msg))    # from the bus callbacks (any thread)
-    await server.stop()             # sends a zero command first if a page drove: nobody is left driving
+    server = HmiServer(core, grid, search, cfg["hmi"])
+    setup.attach(server)            # run_service starts it with the loop: http://host:port/ ; server.url
+                                    # and stops it after the core's goodbye (a page that drove: a zero command)
 
 Websocket protocol (JSON objects with a "type"):
 
@@ -31,10 +33,11 @@ published in its name (the simulator's 0.5 s watchdog backs this up).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
-import queue
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -43,7 +46,7 @@ import numpy as np
 from aiohttp import WSMsgType, web
 
 from common.contract.messages import SETUPS, ControlReply, ControlRequest, Shape
-from common.runtime import Output
+from common.runtime.node import Adapter, ServiceLoop, ServiceStopped, StartError
 from services.hmi.core import HmiCore
 from services.hmi.view import map_frame, to_frame
 
@@ -52,6 +55,7 @@ log = logging.getLogger("srs.hmi")
 STATIC = Path(__file__).resolve().parent / "static"
 CONTROL_OPS = ("reset", "pause", "resume", "status")
 MODES = ("task", "coverage")
+STOP_TIMEOUT_S = 10.0  # closing the tabs and the site, at most
 
 
 class _Tab:
@@ -63,23 +67,22 @@ class _Tab:
         self.last_cmd = -math.inf  # time.monotonic() of the last command
 
 
-class HmiServer:
-    def __init__(self, core: HmiCore, grid, search, clock, publish: Callable[[Output], None],
-                 control: Callable[[ControlRequest], ControlReply | None], hmi: dict, study=None):
-        self.core, self.grid, self.search, self.clock = core, grid, search, clock
-        self.publish, self.control, self.hmi = publish, control, hmi
+class HmiServer(Adapter):
+    def __init__(self, core: HmiCore, grid, search, hmi: dict, study=None):
+        self.core, self.grid, self.search, self.hmi = core, grid, search, hmi
         self.study = study
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.tabs: set[_Tab] = set()
         self._map_frame = json.dumps(map_frame(grid, search))
+        self._loop: ServiceLoop | None = None
+        self._aio: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
         self._runner: web.AppRunner | None = None
         self._pump_task: asyncio.Task | None = None
         self.url = ""
         self.last_frame: dict | None = None
-        self.drove = False  # some tab sent a command: this server speaks for the avatar
         self.counters = {"frames": 0, "bad_requests": 0, "zeroed": 0}
 
-    # --- lifecycle --------------------------------------------------------------------------------
+    # --- lifecycle (the Adapter side, in the service loop's thread) -------------------------------------
 
     def app(self) -> web.Application:
         app = web.Application()
@@ -91,48 +94,80 @@ class HmiServer:
         app.router.add_static("/static/", STATIC, show_index=False)
         return app
 
-    async def start(self) -> str:
+    def start(self, loop: ServiceLoop) -> None:
+        self._loop = loop
+        self._aio = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._aio.run_forever, name="hmi-web", daemon=True)
+        self._thread.start()
+        try:
+            self.url = asyncio.run_coroutine_threadsafe(self._serve(), self._aio).result()
+        except OSError as exc:
+            self._end_thread()
+            raise StartError(f"cannot serve the page on {self.hmi['host']}:{self.hmi['port']}: {exc}") from exc
+        log.info("HMI at %s (level %d)", self.url, self.core.level)
+        print(f"HMI serving on {self.url}", flush=True)
+
+    def stop(self) -> None:
+        """After the loop's goodbye (HmiCore.on_stop stops an avatar a page drove): close the tabs and the site."""
+        if self._aio is None:
+            return
+        try:
+            asyncio.run_coroutine_threadsafe(self._close(), self._aio).result(STOP_TIMEOUT_S)
+        finally:
+            self._end_thread()
+
+    def _end_thread(self) -> None:
+        self._aio.call_soon_threadsafe(self._aio.stop)
+        self._thread.join(STOP_TIMEOUT_S)
+        if not self._thread.is_alive():
+            self._aio.close()
+
+    async def _serve(self) -> str:
         self._runner = web.AppRunner(self.app(), access_log=None)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.hmi["host"], self.hmi["port"])
-        await site.start()
+        try:
+            await site.start()
+        except OSError:
+            await self._runner.cleanup()
+            raise
         port = site._server.sockets[0].getsockname()[1]
-        self.url = f"http://{self.hmi['host']}:{port}/"
         self._pump_task = asyncio.create_task(self._pump())
-        return self.url
+        return f"http://{self.hmi['host']}:{port}/"
 
-    async def stop(self) -> None:
-        if self.drove:  # a page that drove leaves the avatar stopped
-            self.publish(self.core.stop(self.clock.now()))
+    async def _close(self) -> None:
         if self._pump_task is not None:
             self._pump_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._pump_task
         for tab in list(self.tabs):
             await tab.ws.close()
         if self._runner is not None:
             await self._runner.cleanup()
 
-    # --- the loop: bus -> core -> pages ---------------------------------------------------------------
+    # --- the core, through the loop -------------------------------------------------------------------
 
-    def drain(self) -> None:
-        now = self.clock.now()
-        while True:
-            try:
-                key, msg = self.inbox.get_nowait()
-            except queue.Empty:
-                break
-            self.publish(self.core.on_message(key, msg, now))
-            if self.study is not None:
-                self.study.on_message(key, msg, now)
+    async def _in_loop(self, fn: Callable[[float], Any]) -> Any:
+        """fn(now) run in the service loop's thread (it may touch the core and publish); its result."""
+        return await asyncio.wrap_future(self._loop.call(fn))
+
+    async def _act(self, outputs_of: Callable[[float], Any]) -> None:
+        """Publish what outputs_of(now) returns, in the loop."""
+        await self._in_loop(lambda now: self._loop.publish(outputs_of(now)))
+
+    def _control(self, request: ControlRequest) -> ControlReply | None:
+        """The simulator's control queryable (blocking: run in an executor)."""
+        replies = self._loop.query(self.core.keys.sim_control, ControlReply, request)
+        return replies[0] if replies else None
+
+    # --- the pages: core -> pages ----------------------------------------------------------------------
 
     async def _pump(self) -> None:
         period = 1.0 / self.core.tick_hz
         while True:
             try:
-                self.drain()
-                now = self.clock.now()
-                self.publish(self.core.tick(now))
-                self._watchdog(now)
-                frame = to_frame(self.core.view(now))
+                zero = self._watchdog()
+                frame = await self._in_loop(lambda now: self._frame(now, zero))
                 self.last_frame = frame
                 text = json.dumps(frame)
                 for tab in list(self.tabs):
@@ -141,17 +176,27 @@ class HmiServer:
                 self.counters["frames"] += 1
             except asyncio.CancelledError:
                 raise
+            except ServiceStopped:
+                return
             except Exception:  # one bad frame must not stop the page
                 log.exception("view update failed")
             await asyncio.sleep(period)
 
-    def _watchdog(self, now: float) -> None:
+    def _frame(self, now: float, zero: int) -> dict:
+        for _ in range(zero):
+            self._loop.publish(self.core.stop(now))
+        return to_frame(self.core.view(now))
+
+    def _watchdog(self) -> int:
+        """How many tabs stopped sending commands while moving (each gets a zero command)."""
         stale = time.monotonic() - self.hmi["teleop_timeout"]
+        zero = 0
         for tab in self.tabs:
             if tab.moving and tab.last_cmd < stale:
                 tab.moving = False
                 self.counters["zeroed"] += 1
-                self.publish(self.core.stop(now))
+                zero += 1
+        return zero
 
     # --- HTTP -------------------------------------------------------------------------------------
 
@@ -165,7 +210,8 @@ class HmiServer:
         return web.json_response(self.last_frame or {})
 
     async def _api_stats(self, request: web.Request) -> web.Response:
-        return web.json_response(dict(self.core.stats(), **self.counters, tabs=len(self.tabs)))
+        stats = await self._in_loop(lambda now: self.core.stats())
+        return web.json_response(dict(stats, **self.counters, tabs=len(self.tabs)))
 
     async def _websocket(self, request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=5.0)
@@ -189,12 +235,15 @@ class HmiServer:
         finally:
             self.tabs.discard(tab)
             # The tab is gone: if it ever drove, the avatar stops now (a spectator's tab leaves it alone).
+            # While the service stops, its goodbye has done that already.
             if tab.last_cmd > -math.inf:
-                self.publish(self.core.stop(self.clock.now()))
+                try:
+                    await self._act(self.core.stop)
+                except ServiceStopped:
+                    pass
         return ws
 
     async def _handle(self, tab: _Tab, text: str) -> dict | None:
-        now = self.clock.now()
         try:
             request = json.loads(text)
             kind = request["type"]
@@ -206,38 +255,34 @@ class HmiServer:
                 vx, vy = float(request["vx"]), float(request["vy"])
                 tab.moving = bool(vx or vy)
                 tab.last_cmd = time.monotonic()
-                self.drove = True
-                self.publish(self.core.command(vx, vy, now))
+                await self._act(lambda now: self.core.command(vx, vy, now))
                 return None
             if kind == "place":
                 shape = parse_shape(request["shape"])
-                ttl = request.get("ttl_s")
-                result = self.core.place(str(request["kind"]), shape, now, None if ttl is None else float(ttl))
-                self.publish(result.outputs)
-                if result.ok and self.study is not None:
-                    self.study.on_instruction(result.instruction, now)
+                what, ttl = str(request["kind"]), request.get("ttl_s")
+                ttl_s = None if ttl is None else float(ttl)
+                result = await self._in_loop(lambda now: self._place(what, shape, ttl_s, now))
                 return {"type": "result", "request": "place", "ok": result.ok, "error": result.error,
                         "id": result.instruction.id if result.ok else ""}
             if kind == "cancel":
-                result = self.core.cancel(str(request["id"]), now)
-                self.publish(result.outputs)
+                iid = str(request["id"])
+                result = await self._in_loop(lambda now: self._published(self.core.cancel(iid, now)))
                 return {"type": "result", "request": "cancel", "ok": result.ok, "error": result.error}
             if kind == "estop":
                 latched = request["latched"]
                 if not isinstance(latched, bool):
                     raise ValueError("latched must be true or false")
-                self.publish(self.core.estop(latched, now))
+                await self._act(lambda now: self.core.estop(latched, now))
                 return {"type": "result", "request": "estop", "ok": True, "error": "", "latched": latched}
             if kind == "control":
                 return await self.run_control(control_request(request))
             if kind == "study":
                 if self.study is None:
                     return {"type": "result", "request": "study", "ok": False, "error": "study mode is off (srs hmi --study)"}
-                state, control = self.study.handle(request, now)
+                state, control = await self._in_loop(lambda now: self.study.handle(request, now))
                 if control is not None:
-                    reply = await asyncio.get_running_loop().run_in_executor(None, self.control, control)
-                    self.study.on_control_reply(reply)
-                    state = self.study.state()
+                    reply = await asyncio.get_running_loop().run_in_executor(None, self._control, control)
+                    state = await self._in_loop(lambda now: self._study_started(reply))
                 return state
         except (KeyError, TypeError, ValueError) as exc:
             self.counters["bad_requests"] += 1
@@ -245,8 +290,24 @@ class HmiServer:
         self.counters["bad_requests"] += 1
         return {"type": "result", "ok": False, "error": f"unknown request {kind!r}"}
 
+    # In the loop's thread:
+
+    def _published(self, result):
+        self._loop.publish(result.outputs)
+        return result
+
+    def _place(self, kind: str, shape: Shape, ttl_s: float | None, now: float):
+        result = self._published(self.core.place(kind, shape, now, ttl_s))
+        if result.ok and self.study is not None:
+            self.study.on_instruction(result.instruction, now)
+        return result
+
+    def _study_started(self, reply: ControlReply | None) -> dict:
+        self.study.on_control_reply(reply)
+        return self.study.state()
+
     async def run_control(self, request: ControlRequest) -> dict:
-        reply = await asyncio.get_running_loop().run_in_executor(None, self.control, request)
+        reply = await asyncio.get_running_loop().run_in_executor(None, self._control, request)
         if reply is None:
             return {"type": "control", "ok": False, "message": "the simulator did not answer: is `srs sim` running?"}
         return {"type": "control", "ok": reply.ok, "message": reply.message,

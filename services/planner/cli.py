@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from app.cli import add_config_options, effective_config
+from app.cli import add_config_options, effective_config, setup_logging
 
 
 def _point(text: str, sizes=(2, 3), what="x,y") -> tuple[float, ...]:
@@ -119,9 +119,11 @@ def _source_json(info) -> dict:
 
 
 def _cmd_planner(args: argparse.Namespace) -> int:
-    from services.planner.node import main
+    from services.planner import node
 
-    return main(args)
+    cfg = effective_config(args)
+    setup_logging(args.log_level, "planner")
+    return node.run(cfg, args.map)
 
 
 def register(subparsers) -> None:

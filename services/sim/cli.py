@@ -114,9 +114,7 @@ def _cmd_scan(args: argparse.Namespace) -> int:
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
-    from common.transport.bus import Bus, BusConfig, keys_from_section
-    from common.world.maps import MapError
-    from services.sim.node import build_core, run_sim
+    from services.sim import node
 
     setup_logging(args.log_level, "sim")
     start_pose = None
@@ -131,26 +129,4 @@ def _cmd_node(args: argparse.Namespace) -> int:
                "timeout": args.timeout}
     args.overrides = list(args.overrides) + [f"sim.{k}={v!r}" if not isinstance(v, str) else f'sim.{k}="{v}"'
                                              for k, v in options.items() if v is not None]
-    cfg = effective_config(args)
-    try:
-        core = build_core(cfg, args.map)
-    except MapError as exc:
-        print(f"srs sim: error: {exc}", file=sys.stderr)
-        return 2
-    sim = cfg["sim"]
-    if args.autostart:
-        where = ("", *start_pose, 0.0)[:4] if start_pose else (sim["origin"],)
-        ok, message = core.reset(*where, seed=sim["seed"], setup=sim["setup"], mode=sim["mode"], timeout=sim["timeout"])
-        if not ok:
-            print(f"srs sim: error: cannot start the episode: {message}", file=sys.stderr)
-            return 2
-    import logging
-
-    logging.getLogger("srs.sim").info(
-        "world %s (%d x %d px, %d search cells), %s, speed %s", core.grid.name, core.grid.shape[1], core.grid.shape[0],
-        core.search.n_cells, f"episode {core.episode_id}" if args.autostart else "idle until a reset",
-        "lockstep" if sim["speed"] == 0 else f"x{sim['speed']:g}")
-    keys = keys_from_section(cfg["bus"])
-    bus = Bus(BusConfig.from_section(cfg["bus"]), "sim", keys.rid, keys)
-    run_sim(core, bus, keys, cfg=cfg)
-    return 0
+    return node.run(effective_config(args), args.map, autostart=args.autostart, start_pose=start_pose)

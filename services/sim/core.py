@@ -15,8 +15,9 @@ Batch experiments drive it directly, without a runner::
         core.advance(1)                          # one physics step; returns the messages due
     core.first_seen_time, core.first_seen_by     # per search cell: seconds from start, agent bits
 
-Over the bus, `services.sim.node` runs it; with other cores in one process, `LocalRunner` calls
-`tick(now)`, which advances the physics to ``now``. Control requests (`ControlRequest` on
+Over the bus, `services.sim.node` runs it, paced by `common.runtime.pacing.SourcePacing` (``speed``
+x wall time, or lockstep); with other cores in one process, `LocalRunner` calls `tick(now)`, which
+advances the physics to ``now``. Control requests (`ControlRequest` on
 keys.sim_control): reset, pause, resume, step (N steps while paused), speed, status; a request
 that cannot be honoured gets ``ok=False`` and a message saying why, and changes nothing.
 
@@ -267,6 +268,13 @@ class SimCore(Core):
     def advancing(self) -> bool:
         """Time runs while an episode runs or after it finished (the world stays live); not idle or paused."""
         return self.phase in ("running", "finished")
+
+    @property
+    def holding(self) -> bool:
+        """Time stands still for a node pacing this core (`common.runtime.pacing.SourcePacing`): idle,
+        paused, or finished in lockstep — spinning a finished world at full speed for nobody would only
+        take the CPU from the services that drive the next episode."""
+        return not self.advancing or (self.phase == "finished" and self.speed == 0)
 
     def tick(self, now: float) -> Output:
         """Advance the physics to ``now`` (LocalRunner path); paused or idle time is skipped, not replayed."""

@@ -48,11 +48,11 @@ def register(subparsers) -> None:
 
 
 def _cmd_node(args) -> int:
-    from services.tracker.node import run_node
+    from services.tracker import node
 
     cfg = effective_config(args)
     setup_logging(args.log_level, "tracker")
-    return run_node(cfg, map_spec=args.map, use_map=not args.no_map, map_timeout=args.map_timeout)
+    return node.run(cfg, map_spec=args.map, use_map=not args.no_map, map_timeout=args.map_timeout)
 
 
 def _cmd_track(args) -> int:

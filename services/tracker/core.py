@@ -1,7 +1,7 @@
 """The tracker's pure core: laser scans + robot pose in, people tracks (partner flagged) out.
 
     core = TrackerCore(cfg["tracker"], keys, grid=load_map("plaza"))   # grid=None: no static removal
-    runner = LocalRunner([sim, core]) ...                              # or run_core(core, bus, clock, keys)
+    runner = LocalRunner([sim, core]) ...                              # or over the bus: services.tracker.node
     core.set_partner(track_id)                                         # the HMI names the partner
 
 Per scan (published at scan rate on ``keys.tracker_people``, one PeopleTracks per processed scan):
