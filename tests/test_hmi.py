@@ -363,3 +363,19 @@ def test_the_episode_clock_runs_between_state_messages_and_stops_when_paused(pla
     assert to_frame(build_view(level=1, search=search, truth=None, episode=running, now=20.0))["episode"]["elapsed"] == 6.0
     paused = EpisodeState(stamp=10.0, episode_id="ep1", phase="paused", elapsed=5.0)
     assert to_frame(build_view(level=1, search=search, truth=None, episode=paused, now=20.0))["episode"]["elapsed"] == 5.0
+
+
+def test_a_port_in_use_is_a_clear_error_and_the_service_ends(router_endpoint):
+    import socket
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = subprocess.run([str(Path(sys.executable).with_name("srs")), "hmi", "--map", "plaza", "--port", str(port),
+                               "--set", f'bus.connect=["{router_endpoint}"]'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert f"srs hmi: error: cannot serve the page on 127.0.0.1:{port}" in proc.stderr
