@@ -1,6 +1,7 @@
 """The house rules that the source itself can show, checked with `ast` on every module (nothing is imported).
 
 One test per rule:
+- only common/transport/bus.py imports zenoh;
 - no import cycles between the modules of app/, common/, services/, experiments/, deploy/ and bench/
   (every import statement counts, those inside functions too: they only defer a cycle to the first call).
 """
@@ -133,3 +134,17 @@ def test_no_import_cycles():
     assert not unexpected, "import cycles:\n" + "\n".join(describe_cycle(graph, c, modules) for c in unexpected)
     gone = [c for c in KNOWN_CYCLES_BEING_FIXED if c not in cycles]
     assert not gone, f"these known cycles are gone, remove them from KNOWN_CYCLES_BEING_FIXED: {gone}"
+
+
+def test_only_the_bus_imports_zenoh():
+    modules = repo_modules()
+    assert len(modules) > 50, "the packages were not found"
+    importers = []
+    for path in modules.values():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
+            if any(n == "zenoh" or n.startswith("zenoh.") for n in names):
+                importers.append(str(path.relative_to(REPO)))
+                break
+    assert sorted(importers) == ["common/transport/bus.py"]
