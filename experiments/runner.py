@@ -39,12 +39,13 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common.contract.messages import SEEN_BY_PERSON, SEEN_BY_ROBOT
 from experiments import metrics
 
 log = logging.getLogger("srs.experiment")
 
 REPO = Path(__file__).resolve().parents[1]
-ROBOT_BIT, PERSON_BIT = 1, 2  # the simulator's first-seen / explored bits (services.sim.core)
+ROBOT_BIT, PERSON_BIT = SEEN_BY_ROBOT, SEEN_BY_PERSON  # the simulator's first-seen / explored bits (Truth.explored)
 FINDERS = {0: "", ROBOT_BIT: "robot", PERSON_BIT: "person", ROBOT_BIT | PERSON_BIT: "both"}  # by first-seen bits
 
 

@@ -10,7 +10,7 @@ import pytest
 from common.contract.config import load_config
 from common.contract.messages import LaserScan
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
-from services.tracker.detection import BackgroundModel, LegDetector, _clearance_at, pair_legs, valid_returns
+from services.tracker.detection import BackgroundModel, LegDetector, _clearance_at, pair_legs
 from services.tracker.synthetic import LEG_SPREAD, Room, legs_of, synth_scan
 
 ROOM = Room(bounds=(0.0, 0.0, 20.0, 15.0), pillars=[(9.0, 6.0, 10.0, 7.0)])
@@ -35,7 +35,7 @@ def scan_of(ranges, **kw) -> LaserScan:
 
 def test_rep117_no_returns_are_not_points():
     scan = scan_of([0.0, np.inf, -np.inf, np.nan, 0.05, 10.5, 1.0, 10.0])
-    assert valid_returns(scan).tolist() == [False, False, False, False, False, False, True, True]
+    assert scan.valid_returns().tolist() == [False, False, False, False, False, False, True, True]
 
 
 def test_people_in_a_mapped_room_are_found_and_walls_are_background(cfg, grid):

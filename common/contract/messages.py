@@ -80,6 +80,12 @@ class LaserScan:
     mount_y: float = 0.0
     mount_theta: float = 0.0
 
+    def valid_returns(self) -> np.ndarray:
+        """bool [beams]: the beams with a real return (REP-117): finite, inside [range_min, range_max], not 0."""
+        r = np.asarray(self.ranges, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(r) & (r >= self.range_min) & (r <= self.range_max) & (r > 0)
+
     def beam_count_expected(self) -> int:
         """Beams implied by the angles: round((max - min) / increment) + 1."""
         return int(round((self.angle_max - self.angle_min) / self.angle_increment)) + 1
@@ -190,13 +196,19 @@ class PartnerChoice:
 
 # --- exploration -------------------------------------------------------------------------------
 
+# The bits of ExplorationMap.explored: who the robot's belief says explored a cell.
+EXPLORED_BY_ROBOT, EXPLORED_BY_PARTNER, EXPLORED_BY_INSTRUCTION = 1, 2, 4
+# The bits of Truth.explored (and of the simulator's first-seen record): who really saw a cell.
+SEEN_BY_ROBOT, SEEN_BY_PERSON = 1, 2
+
+
 @message(1)
 class ExplorationMap:
     """The robot's belief of what has been searched, per search-grid cell (compact ids)."""
 
     stamp: float
     grid_hash: str
-    explored: np.ndarray = array("uint8", (None,))  # bit 0: by the robot, bit 1: inferred from the partner, bit 2: instruction
+    explored: np.ndarray = array("uint8", (None,))  # EXPLORED_BY_ROBOT | EXPLORED_BY_PARTNER (inferred) | EXPLORED_BY_INSTRUCTION
     claimed: np.ndarray = array("uint8", (None,))  # 1 while claimed by the person ("I'm going to")
     progress: float = 0.0  # explored fraction of the explorable area
     contributions: dict[str, float] = None  # explored fraction per source (robot, partner, instruction)
@@ -364,7 +376,7 @@ class Truth:
     robot: Pose2D | None
     people: list[PersonTruth]
     grid_hash: str
-    explored: np.ndarray = array("uint8", (None,))  # bit 0: seen by the robot, bit 1: by the person
+    explored: np.ndarray = array("uint8", (None,))  # SEEN_BY_ROBOT | SEEN_BY_PERSON
     progress: float = 0.0
     robot_fraction: float = 0.0
     human_fraction: float = 0.0

@@ -27,7 +27,7 @@ def scan_points(scan: LaserScan) -> np.ndarray:
     """The scan's valid returns as points [N, 2] in the robot frame (through the laser's mounting pose)."""
     ranges = np.asarray(scan.ranges, dtype=np.float64)
     angles = scan.angle_min + scan.angle_increment * np.arange(len(ranges)) + scan.mount_theta
-    valid = np.isfinite(ranges) & (ranges >= scan.range_min) & (ranges <= scan.range_max)
+    valid = scan.valid_returns()
     r, a = ranges[valid], angles[valid]
     return np.stack([scan.mount_x + r * np.cos(a), scan.mount_y + r * np.sin(a)], axis=1)
 

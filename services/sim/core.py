@@ -37,15 +37,14 @@ from common.contract.keys import Keys
 from common.world.map_source import map_to_message
 from common.world.maps import OccupancyGrid
 from common.contract.messages import (
-    SETUPS, Clock, ControlReply, ControlRequest, EpisodeState, HumanCommand, Odometry, PersonTruth, Pose2D, Truth, Twist,
+    SEEN_BY_PERSON, SEEN_BY_ROBOT, SETUPS, Clock, ControlReply, ControlRequest, EpisodeState, HumanCommand, Odometry,
+    PersonTruth, Pose2D, Truth, Twist,
 )
 from common.runtime import Core, Output, Queryable, Subscription
 from services.sim.laser import Laser, LaserSpec
 from services.sim.people import People
 from services.sim.robot import Robot, RobotLimits
 
-ROBOT_SEES = np.uint8(1)  # explored bit 0
-HUMAN_SEES = np.uint8(2)  # explored bit 1
 MODES = ("task", "coverage")
 MAX_CATCH_UP_STEPS = 400  # a runner that calls tick() late gets at most 10 s (at 40 Hz) replayed at once
 OFF_GRID_RECHECK = 0.1  # m: off the search grid, observations are recomputed after moving this far
@@ -330,9 +329,9 @@ class SimCore(Core):
     def _observe(self, elapsed: float) -> None:
         views = []
         if self.robot is not None:
-            views.append(("robot", ROBOT_SEES, self._visible("robot", (self.robot.x, self.robot.y), self.robot_radius_detect)))
+            views.append(("robot", SEEN_BY_ROBOT, self._visible("robot", (self.robot.x, self.robot.y), self.robot_radius_detect)))
         if self.people is not None and self.people.has_partner:
-            views.append(("human", HUMAN_SEES, self._visible("human", self.people.pos[0], self.human_radius_detect)))
+            views.append(("human", SEEN_BY_PERSON, self._visible("human", self.people.pos[0], self.human_radius_detect)))
         for agent, bit, ids in views:
             if ids is None or ids.size == 0:
                 continue
@@ -405,8 +404,8 @@ class SimCore(Core):
         n = max(1, self.search.n_cells)
         object_xy = self.search.centers[self.object_cell].copy() if self.object_cell >= 0 else np.zeros(0)
         return Truth(stamp=self.t, robot=robot, people=people, grid_hash=self.search.hash, explored=self.explored.copy(),
-                     progress=self.progress, robot_fraction=float(np.count_nonzero(self.explored & ROBOT_SEES)) / n,
-                     human_fraction=float(np.count_nonzero(self.explored & HUMAN_SEES)) / n,
+                     progress=self.progress, robot_fraction=float(np.count_nonzero(self.explored & SEEN_BY_ROBOT)) / n,
+                     human_fraction=float(np.count_nonzero(self.explored & SEEN_BY_PERSON)) / n,
                      collisions=self.robot.collisions if self.robot is not None else 0,
                      min_robot_person_distance=self.min_robot_person_distance, object_xy=object_xy)
 

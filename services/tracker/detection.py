@@ -91,13 +91,6 @@ LEG_RULES: dict[str, Callable[[Segments, dict[str, Any]], np.ndarray]] = {
 }
 
 
-def valid_returns(scan: LaserScan) -> np.ndarray:
-    """Beams with a real return (REP-117): finite and inside [range_min, range_max], 0 excluded."""
-    r = np.asarray(scan.ranges)
-    with np.errstate(invalid="ignore"):
-        return np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max) & (r > 0)
-
-
 class BackgroundModel:
     """Static background learnt from the scans themselves, for when there is no map.
 
@@ -153,7 +146,7 @@ class LegDetector:
         """
         p = self.params
         ranges = np.asarray(scan.ranges, dtype=np.float64)
-        valid = valid_returns(scan)
+        valid = scan.valid_returns()
         # Returns beyond leg range cannot be legs; dropping them also keeps map lookups in range.
         beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
         if beams.size == 0:
