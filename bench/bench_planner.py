@@ -50,11 +50,11 @@ def full_source_set(grid, p, search_params, rng) -> SourceBook:
                                               for i, (x, y) in enumerate(people)])
     book.update_tracks(tracks, lambda tid: social.person_source(tid, p))
     place = lambda k, x, y, r, kind: Instruction(f"{kind}{k}", "h1", kind, "add", Shape("circle", x=x, y=y, r=r))  # noqa: E731
-    book.put(social.go_to_source(place(0, *GOAL, 1.0, "go_to"), p))
+    book.put(social.instruction_source(place(0, *GOAL, 1.0, "go_to"), p))
     for k, (x, y) in enumerate([(70.0, 60.0), (100.0, 30.0)]):
-        book.put(social.pass_through_source(place(k, x, y, 2.0, "pass_through"), p))
+        book.put(social.instruction_source(place(k, x, y, 2.0, "pass_through"), p))
     for k, (x, y) in enumerate([(60.0, 80.0), (90.0, 90.0), (30.0, 100.0)]):
-        book.put(social.avoid_source(place(k, x, y, 3.0, "avoid"), p))
+        book.put(social.instruction_source(place(k, x, y, 3.0, "avoid"), p))
     return book
 
 
@@ -144,7 +144,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     book = full_source_set(grid, p, cfg["search"], rng)
     length_only = SourceBook()
-    length_only.put(social.go_to_source(Instruction("g", "h1", "go_to", "add", Shape("circle", x=GOAL[0], y=GOAL[1], r=0.0)), p))
+    length_only.put(social.instruction_source(Instruction("g", "h1", "go_to", "add", Shape("circle", x=GOAL[0], y=GOAL[1], r=0.0)), p))
     for nodes in args.nodes:
         bench_srrt(grid, p, book, nodes, args.repeat)
         planner = SRRTStar(grid, p)

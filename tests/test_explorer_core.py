@@ -16,11 +16,12 @@ import services.explorer.params  # noqa: F401  (declares [explorer])
 from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.world.maps import load_map
-from common.contract.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
-                             PeopleTracks, PersonTrack, Pose2D, Shape)
+from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, EpisodeState,
+                                      ExplorationMap, Instruction, InstructionSet, InstructionStatus, PeopleTracks,
+                                      PersonTrack, Pose2D, Shape)
 from common.runtime.local import LocalRunner
 from common.world.search_grid import SearchGrid
-from services.explorer.core import INSTRUCTION_BIT, PARTNER_BIT, ROBOT_BIT, ExplorerCore
+from services.explorer.core import ExplorerCore
 from services.explorer.reward import search_fields, uniform_belief
 from services.explorer.state import StateStore, default_state_path
 
@@ -78,7 +79,7 @@ def test_robot_observations_mark_its_visible_cells(search, tmp_path):
     seen = search.visible_from(ROBOT_XY, 5.0)
     belief = latest_map(runner)
     assert np.flatnonzero(belief.explored).tolist() == seen.tolist()
-    assert np.all(belief.explored[seen] == ROBOT_BIT)
+    assert np.all(belief.explored[seen] == EXPLORED_BY_ROBOT)
     assert belief.progress == pytest.approx(seen.size / search.n_cells)
     assert belief.contributions == {"robot": pytest.approx(seen.size / search.n_cells), "partner": 0.0, "instruction": 0.0}
     assert belief.grid_hash == search.hash
@@ -102,7 +103,7 @@ def test_partner_inference_only_while_seen_by_a_detection(search, tmp_path):
     seen = search.visible_from(PARTNER_XY, 5.0)
     belief = latest_map(runner)
     assert np.flatnonzero(belief.explored).tolist() == seen.tolist()
-    assert np.all(belief.explored[seen] == PARTNER_BIT)
+    assert np.all(belief.explored[seen] == EXPLORED_BY_PARTNER)
     assert belief.contributions["partner"] == pytest.approx(belief.progress)
 
 
@@ -141,7 +142,7 @@ def test_been_here_marks_explored_and_cancel_reverts(search, tmp_path):
     assert status(runner, "b1").state == "accepted"
     belief = latest_map(runner)
     assert np.flatnonzero(belief.explored).tolist() == cells.tolist()
-    assert np.all(belief.explored[cells] == INSTRUCTION_BIT)
+    assert np.all(belief.explored[cells] == EXPLORED_BY_INSTRUCTION)
     assert belief.contributions["instruction"] == pytest.approx(cells.size / search.n_cells)
     # The robot sees part of it too; cancelling the instruction keeps what the robot saw.
     send(runner, KEYS.robot_pose, Pose2D(stamp=0.5, x=20.5, y=13.5, theta=0.0), 0.5)
@@ -156,7 +157,7 @@ def test_been_here_marks_explored_and_cancel_reverts(search, tmp_path):
     (circle((-5.0, 3.0), 2.0), "outside the map"),
     (circle((5.0, 5.0), 45.0), "radius 45.00 m is outside"),
     (circle((5.0, 5.0), 0.1), "radius 0.10 m is outside"),
-    (Shape(kind="polygon", points=np.array([[1.0, 1.0], [4.0, 1.0]])), "at least 3 points"),
+    (Shape(kind="polygon", points=np.array([[1.0, 1.0], [4.0, 1.0]])), "3 to 64 points"),
     (circle((7.0, 7.0), 0.6), "covers no explorable cell"),  # inside a building block
 ])
 def test_invalid_places_are_refused_with_a_reason(search, tmp_path, shape, reason):

@@ -25,7 +25,6 @@ from common.contract.keys import Keys
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from common.contract.messages import (
-    INSTRUCTION_KINDS,
     EpisodeState,
     ExplorationMap,
     HumanCommand,
@@ -45,6 +44,8 @@ from services.hmi.server import HmiServer, control_request, parse_shape
 from services.hmi.view import build_view, level_for, map_frame, pack_bits, to_frame, unpack_bits
 
 KEYS = Keys()
+# The paper's five instructions, the built-in kinds of common.contract.instructions, in their order.
+INSTRUCTION_KINDS = ("go_to", "pass_through", "avoid", "going_to", "been_here")
 HIDDEN_AT_LEVEL_1 = ("path", "robot_explored", "robot_claimed", "robot_progress", "instructions")
 
 

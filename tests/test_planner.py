@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from common.contract import codec
+from common.contract import codec, instructions
 from common.contract.config import load_config
 from common.contract.messages import Instruction, PeopleTracks, PersonTrack, Shape, SourceSet
 from common.world.maps import OccupancyGrid, load_map
@@ -55,7 +55,7 @@ def densified(path, step=0.05):
 
 def goal_book(gx, gy, radius=0.0):
     book = SourceBook()
-    book.put(social.go_to_source(instruction("go_to", gx, gy, radius, iid="goal"), P))
+    book.put(social.instruction_source(instruction("go_to", gx, gy, radius, iid="goal"), P))
     return book
 
 
@@ -117,8 +117,8 @@ def test_dynamics_move_decay_and_expire():
 
 def test_source_set_message_round_trips():
     book = SourceBook()
-    for kind in social.INSTRUCTION_SOURCES:
-        book.put(social.INSTRUCTION_SOURCES[kind](instruction(kind, 3, 4, 1.5, iid=kind.replace("_", "-")), P))
+    for spec in instructions.for_consumer("planner"):
+        book.put(social.instruction_source(instruction(spec.name, 3, 4, 1.5, iid=spec.name.replace("_", "-")), P))
     msg = codec.decode(codec.encode(book.to_message(1.0)), SourceSet)
     by_kind = {s.sid.split("-")[0]: s for s in msg.sources}
     assert (by_kind["go_to"].nature, by_kind["go_to"].sign, by_kind["go_to"].policy) == ("final", "attractive", "sel")
@@ -144,7 +144,7 @@ def chain_costs(points, book):
 
 def test_consumable_counts_once_even_when_crossed_twice():
     book = SourceBook()
-    book.put(social.pass_through_source(instruction("pass_through", 5.0, 0.0, 1.0), P))
+    book.put(social.instruction_source(instruction("pass_through", 5.0, 0.0, 1.0), P))
     there_and_back = [(0.0, 0.0), (5.0, 0.0), (8.0, 0.0), (5.0, 0.5), (0.0, 0.5)]
     cost, values = chain_costs(there_and_back, book)
     length = np.sum(np.linalg.norm(np.diff(there_and_back, axis=0), axis=1))
@@ -295,7 +295,7 @@ def test_avoid_zone_is_skirted_when_the_detour_is_cheaper_and_crossed_when_not(a
     planner = SRRTStar(grid, P)
     start, goal, centre, radius = (2.0, 6.0), (18.0, 6.0), (10.0, 6.0), 2.5
     book = goal_book(*goal)
-    book.put(social.avoid_source(instruction("avoid", *centre, radius), dict(P, avoid_amplitude=amplitude)))
+    book.put(social.instruction_source(instruction("avoid", *centre, radius), dict(P, avoid_amplitude=amplitude)))
     result = plan_and_select(planner, book, [start, goal], start, 0.0, nodes=3000, seed=2)
     nearest = np.linalg.norm(densified(result.selection.path) - centre, axis=1).min()
     if skirted:
@@ -311,7 +311,7 @@ def test_pass_through_pulls_the_path_through_its_place():
     planner = SRRTStar(grid, P)
     start, goal, place = (2.0, 6.0), (18.0, 6.0), (10.0, 10.0)
     book = goal_book(*goal)
-    book.put(social.pass_through_source(instruction("pass_through", *place, 1.0), P))
+    book.put(social.instruction_source(instruction("pass_through", *place, 1.0), P))
     path = plan_and_select(planner, book, [start, goal], start, 0.0, nodes=3000, seed=4).selection.path
     assert np.linalg.norm(densified(path) - place, axis=1).min() <= 1.0
 

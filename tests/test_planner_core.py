@@ -175,7 +175,7 @@ def test_go_to_completes_after_the_robot_stays_inside():
     rig.run(1.5)
     assert rig.states("g1") == ["accepted"]
     rig.run(1.0)
-    assert rig.states("g1") == ["accepted", "completed"] and not rig.core.owned
+    assert rig.states("g1") == ["accepted", "completed"] and not rig.core.instruction_book.held
 
 
 def test_pass_through_is_consumed_once_the_robot_enters_it_and_avoid_can_be_cancelled():

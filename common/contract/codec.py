@@ -14,7 +14,8 @@ Decoding validates everything a sender could get wrong and raises one error type
 Field rules, derived from the dataclass annotations once per class:
 - ``float``: int or float, finite unless the field is declared ``nonfinite()``;
 - ``int``, ``bool``, ``str``: exactly that type (bool is not an int here);
-- ``Literal[...]``: one of the listed values (enums);
+- ``Literal[...]``: one of the listed values (enums); ``str`` declared ``one_of(names)``: one of the
+  values a registry holds at decode time (instruction kinds);
 - ``np.ndarray``: declared with ``array(dtype, shape)``, shape entries ``None`` = any length;
   float arrays must be finite unless declared ``nonfinite=True``;
 - nested message dataclasses, ``list[Message]``, ``dict[str, float]``, ``dict[str, str]``,
@@ -55,6 +56,11 @@ def array(dtype: str, shape: tuple[int | None, ...], *, nonfinite: bool = False,
 def nonfinite(default: float = math.nan) -> Any:
     """Declare a float field that may hold inf/NaN (e.g. 'never' timestamps)."""
     return dataclasses.field(default=default, metadata={"nonfinite": True})
+
+
+def one_of(names: Callable[[], Any]) -> Any:
+    """Declare a required str field whose allowed values are ``names()`` at decode time (a registry that grows)."""
+    return dataclasses.field(metadata={"one_of": names})
 
 
 def message(version: int) -> Callable[[type], type]:
@@ -205,6 +211,15 @@ def _checker(hint: Any, meta: typing.Mapping[str, Any]) -> Checker:
         return _exact(int)
     if hint is bool:
         return _exact(bool)
+    if hint is str and "one_of" in meta:
+        names = meta["one_of"]
+
+        def check_registered(v: Any, where: str) -> str:
+            if type(v) is not str or v not in names():
+                raise DecodeError(f"{where}: {v!r} is not one of {', '.join(map(repr, names()))}")
+            return v
+
+        return check_registered
     if hint is str:
         return _exact(str)
     if origin is Literal:

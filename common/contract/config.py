@@ -22,7 +22,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 
 class ConfigError(ValueError):
@@ -36,6 +36,9 @@ class Param:
     unit: str = ""
     allowed: tuple | None = None  # (lo, hi) for numbers (inclusive), or a tuple of choices for str
     description: str = ""
+    # Run on every value given (not on the default) after the type and range checks; a ValueError it
+    # raises becomes a ConfigError naming the key. [instructions] kinds imports its modules here.
+    validate: Callable[[Any], None] | None = field(default=None, compare=False)
 
     @property
     def kind(self) -> type:
@@ -55,6 +58,15 @@ class Param:
 
     def check(self, value: Any, where: str) -> Any:
         """Validate a value for this parameter (ints are accepted for floats)."""
+        value = self._check_type(value, where)
+        if self.validate is not None:
+            try:
+                self.validate(value)
+            except ValueError as exc:
+                raise ConfigError(f"{where}: {exc}") from None
+        return value
+
+    def _check_type(self, value: Any, where: str) -> Any:
         bad = ConfigError(f"{where}: {value!r} is not allowed; expected {self.allowed_text()}")
         if self.kind is bool:
             if type(value) is not bool:
@@ -103,7 +115,7 @@ def declare(section: str, params: list[Param]) -> Section:
         raise ConfigError(f"section [{section}] declared twice")
     sec = Section(section, {p.name: p for p in params})
     for p in params:
-        p.check(p.default, f"{section}.{p.name} (default)")
+        p._check_type(p.default, f"{section}.{p.name} (default)")
     REGISTRY[section] = sec
     return sec
 

@@ -21,15 +21,11 @@ from typing import Literal
 
 import numpy as np
 
-from common.contract.codec import array, message, nonfinite
+from common.contract import instructions
+from common.contract.codec import array, message, nonfinite, one_of
 
 # --- enums -----------------------------------------------------------------------------------
-
-InstructionKind = Literal["go_to", "pass_through", "avoid", "going_to", "been_here"]
-INSTRUCTION_KINDS: tuple[str, ...] = ("go_to", "pass_through", "avoid", "going_to", "been_here")
-# Which consumer owns each instruction kind (DESIGN.md §2.5).
-PLANNER_INSTRUCTIONS = ("go_to", "pass_through", "avoid")
-EXPLORER_INSTRUCTIONS = ("going_to", "been_here")
+# Instruction kinds are a registry (common.contract.instructions), checked at decode like an enum.
 
 InstructionOp = Literal["add", "cancel"]
 InstructionState = Literal["accepted", "refused", "completed", "expired", "cancelled"]
@@ -233,6 +229,10 @@ class RewardField:
 
 # --- planning ------------------------------------------------------------------------------------
 
+# A polygon needs three corners to enclose anything; more than 64 is not a place a person draws.
+MIN_POLYGON_POINTS, MAX_POLYGON_POINTS = 3, 64
+
+
 @message(1)
 class Shape:
     """A place: circle (x, y, r) or polygon (points, metres, map frame)."""
@@ -259,6 +259,30 @@ class Shape:
             return self.x, self.y
         c = self.points.mean(axis=0)
         return float(c[0]), float(c[1])
+
+    def area(self) -> float:
+        """Enclosed area [m²] (shoelace formula for a polygon)."""
+        if self.kind == "circle":
+            return math.pi * self.r**2
+        x, y = self.points[:, 0], self.points[:, 1]
+        return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+    def error(self) -> str:
+        """'' when this is a place at all (finite, r >= 0, 3 to 64 corners), else why not: the check every receiver makes."""
+        if self.kind == "circle":
+            if not all(math.isfinite(v) for v in (self.x, self.y, self.r)):
+                return "the place has a coordinate that is not a number"
+            if self.r < 0:
+                return f"radius {self.r:.2f} m is negative"
+            return ""
+        if self.kind == "polygon":
+            points = np.asarray(self.points, dtype=float)
+            if points.ndim != 2 or points.shape[1] != 2 or not MIN_POLYGON_POINTS <= len(points) <= MAX_POLYGON_POINTS:
+                return f"an area needs {MIN_POLYGON_POINTS} to {MAX_POLYGON_POINTS} points, got {len(points)}"
+            if not np.all(np.isfinite(points)):
+                return "the area has a coordinate that is not a number"
+            return ""
+        return f"unknown shape {self.kind!r}; use a circle or a polygon"
 
 
 @message(1)
@@ -325,7 +349,7 @@ class Instruction:
 
     id: str
     hid: str
-    kind: InstructionKind
+    kind: str = one_of(instructions.names)  # a registered kind (common.contract.instructions)
     op: InstructionOp
     shape: Shape
     ttl_s: float = 0.0

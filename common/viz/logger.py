@@ -53,7 +53,7 @@ one Spatial2DView; everything is on the ``sim_time`` timeline, seconds from the 
     world/planner/tree        S-RRT* tree edges (heavy)                      PlannerTree
     world/planner/path        selected path                                  Path
     world/planner/sources     source shapes coloured by sign and nature      SourceSet
-    world/instructions        active instructions in the paper's colours     InstructionSet
+    world/instructions        active instructions in their kinds' colours    InstructionSet
     plots/progress/{truth,belief,robot,human}                                Truth, ExplorationMap
     plots/planner/{plan_time_ms,nodes}                                       PlannerStats
     events                    text log: episode start/end, found, instructions, e-stops   EpisodeState, Instruction, ...
@@ -85,6 +85,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common.contract import instructions
 from common.contract.config import Param, declare, defaults
 from common.transport.net import free_tcp_port
 
@@ -137,14 +138,6 @@ class VizError(RuntimeError):
 
 # --- colours (RGBA) -----------------------------------------------------------------------------
 
-# The paper's instruction colours (Fig. 4c).
-INSTRUCTION_COLORS: dict[str, tuple[int, int, int, int]] = {
-    "go_to": (0, 170, 0, 255),
-    "pass_through": (30, 90, 230, 255),
-    "avoid": (220, 30, 30, 255),
-    "going_to": (140, 90, 40, 255),
-    "been_here": (128, 128, 128, 255),
-}
 # Sources by (sign, nature): attractive green shades, repulsive red shades.
 SOURCE_COLORS: dict[tuple[str, str], tuple[int, int, int, int]] = {
     ("attractive", "final"): (0, 200, 0, 255),
@@ -792,8 +785,9 @@ def _log_instructions(viz: VizLogger, key: str, msg, stamp: float) -> None:
     active = msg.instructions
     outlines = [shape_outline(i.shape) for i in active]
     strips = [map_to_view(o) for o in outlines]
-    colors = rgba32([INSTRUCTION_COLORS.get(i.kind, (255, 255, 255, 255)) for i in active])
-    labels = [f"{i.kind.replace('_', ' ')} ({i.id})" for i in active]
+    kinds = [instructions.kind(i.kind) for i in active]  # each kind's colour and label (common.contract.instructions)
+    colors = rgba32([(*k.colour, 255) for k in kinds])
+    labels = [f"{k.label} ({i.id})" for k, i in zip(kinds, active)]
     rr = viz.rr
     viz.style("world/instructions", lambda: rr.LineStrips2D.from_fields(radii=LINE_RADIUS * 1.5, draw_order=DRAW_ORDER["shapes"]))
     viz.emit("world/instructions", stamp, viz.params["light_max_hz"], lambda: viz._log(

@@ -2,17 +2,21 @@
 
 Pure (no bus, no wall clock, no threads; DESIGN.md §3). It owns, per search-grid cell:
 
-* ``explored`` bits — 1: seen by the robot (obs of its pose, robot radius); 2: inferred from the
-  partner (obs of the partner's position, person radius, only while the tracker really sees it:
-  a detection updated its track within ``partner_seen_window`` of the message stamp — a coasting
-  track infers nothing, paper Fig. 2b); 4: marked by an "I've already been here" instruction;
-* ``claimed`` — cells inside an active "I'm going to this place" instruction: belief 0 while the
-  claim lasts, released on cancel or expiry;
+* ``explored`` bits (`common.contract.messages`) — EXPLORED_BY_ROBOT: seen by the robot (obs of
+  its pose, robot radius); EXPLORED_BY_PARTNER: inferred from the partner (obs of the partner's
+  position, person radius, only while the tracker really sees it: a detection updated its track
+  within ``partner_seen_window`` of the message stamp — a coasting track infers nothing, paper
+  Fig. 2b); EXPLORED_BY_INSTRUCTION: inside an instruction whose kind's belief effect is
+  ``explored`` ("I've already been here");
+* ``claimed`` — cells inside an instruction whose kind's effect is ``claim`` ("I'm going to this
+  place"): belief 0 while the claim lasts, released on cancel or expiry;
 
 and from them the belief B (uniform over cells neither explored nor claimed) and the reward
-fields O, I, S, R (`services.explorer.reward`, DESIGN.md §2.4). Other instruction kinds belong to
-the planner and are ignored here. Every instruction the explorer owns is answered on its status key
-(accepted, refused with a reason, expired, cancelled). A new episode id resets the belief.
+fields O, I, S, R (`services.explorer.reward`, DESIGN.md §2.4). The explorer acts on the kinds that
+declare a belief effect (`common.contract.instructions`) and ignores the others; every one it acts
+on is answered on its status key (accepted, refused with a reason, expired, cancelled), with the
+bookkeeping shared with the planner (`common.contract.instruction_book`). A new episode id resets
+the belief.
 
 The state is written through a `StateStore` before every publication that changes it and at once
 after an instruction is answered, so whatever the explorer has published or answered survives a
@@ -34,9 +38,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common.contract import instructions
+from common.contract.instruction_book import InstructionBook
 from common.contract.keys import Keys
-from common.contract.messages import (EpisodeState, ExplorationMap, Instruction, InstructionSet, InstructionStatus,
-                             PeopleTracks, Pose2D, RewardField, Shape)
+from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, EpisodeState,
+                                      ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D, RewardField)
 from common.runtime.core import Core, Output, Subscription
 from common.world.search_grid import SearchGrid
 from services.explorer.reward import SearchFields, SearchReward
@@ -44,12 +50,9 @@ from services.explorer.state import ExplorerState, StateStore
 
 log = logging.getLogger("srs.explorer")
 
-# The explored bits of ExplorationMap, by who contributed them.
-ROBOT_BIT, PARTNER_BIT, INSTRUCTION_BIT = 1, 2, 4
-CONTRIBUTION_BITS = {"robot": ROBOT_BIT, "partner": PARTNER_BIT, "instruction": INSTRUCTION_BIT}
+# ExplorationMap.contributions: the explored fraction by who contributed it.
+CONTRIBUTION_BITS = {"robot": EXPLORED_BY_ROBOT, "partner": EXPLORED_BY_PARTNER, "instruction": EXPLORED_BY_INSTRUCTION}
 CONSUMER = "explorer"
-# A polygon needs three corners to enclose anything.
-MIN_POLYGON_POINTS = 3
 
 
 class ExplorerCore(Core):
@@ -83,11 +86,12 @@ class ExplorerCore(Core):
             keys.hmi_instruction: self._on_instruction,
             keys.episode_state: self._on_episode,
         }
-        # The instruction kinds this service owns, by name (the planner owns the others).
-        self._kinds: dict[str, dict[str, tuple[Instruction, np.ndarray]]] = {"going_to": {}, "been_here": {}}
+        self.counters: Counter = Counter()
+        # The instructions in force; each one's payload is the explorable cells its place covers.
+        self.instruction_book = InstructionBook(CONSUMER, keys, accept=self._area_cells, on_answer=self._instructions_changed,
+                                                counters=self.counters)
         self.reward = SearchReward(search.obs(self.robot_radius), params["w_o"], params["w_i"])
         search.obs(self.human_radius)  # built (or loaded) now rather than at the first sighting
-        self.counters: Counter = Counter()
         self.last_update_ms = 0.0
         self._last_publish = -math.inf
         self._publish_pending = False
@@ -96,7 +100,6 @@ class ExplorerCore(Core):
         self.episode_id = ""
         self.explored = np.zeros(search.n_cells, dtype=np.uint8)
         self.claimed = np.zeros(search.n_cells, dtype=bool)
-        self.answered: dict[str, str] = {}
         self.fields: SearchFields | None = None
         self._restore()
         self._update_reward()
@@ -111,10 +114,7 @@ class ExplorerCore(Core):
         return handler(msg, now) + self._after_change(now)
 
     def tick(self, now: float) -> Output:
-        out: Output = []
-        for kind, active in self._kinds.items():
-            for iid in [iid for iid, (instruction, _) in active.items() if instruction.expired(now)]:
-                out += self._release(kind, iid, "expired", "its time to live is over", now)
+        out = self.instruction_book.upkeep(now)
         out += self._after_change(now)
         # Half a tick early rather than a tick late: the heartbeat period must never exceed 1 / publish_hz.
         published = any(key == self.keys.explorer_map for key, _ in out)
@@ -126,7 +126,7 @@ class ExplorerCore(Core):
 
     def stats(self) -> dict[str, Any]:
         return {"episode_id": self.episode_id, "progress": self.progress, "claimed_cells": int(self.claimed.sum()),
-                "active_instructions": sum(len(a) for a in self._kinds.values()),
+                "active_instructions": len(self.instruction_book),
                 "last_update_ms": round(self.last_update_ms, 3), "state_writes": self.store.writes if self.store else 0,
                 **dict(self.counters)}
 
@@ -140,7 +140,7 @@ class ExplorerCore(Core):
             return self._reject("pose", f"frame {pose.frame_id!r}, expected 'map'")
         if not self.search.grid.in_bounds((pose.x, pose.y)):
             return self._reject("pose", f"({pose.x:.2f}, {pose.y:.2f}) is outside the map")
-        self._mark(self.search.visible_from((pose.x, pose.y), self.robot_radius), ROBOT_BIT)
+        self._mark(self.search.visible_from((pose.x, pose.y), self.robot_radius), EXPLORED_BY_ROBOT)
         return []
 
     def _on_people(self, tracks: PeopleTracks, now: float) -> Output:
@@ -159,7 +159,7 @@ class ExplorerCore(Core):
             return []
         if not self.search.grid.in_bounds((partner.x, partner.y)):
             return self._reject("people", f"partner at ({partner.x:.2f}, {partner.y:.2f}) is outside the map")
-        self._mark(self.search.visible_from((partner.x, partner.y), self.human_radius), PARTNER_BIT)
+        self._mark(self.search.visible_from((partner.x, partner.y), self.human_radius), EXPLORED_BY_PARTNER)
         return []
 
     def _mark(self, cells: np.ndarray, bit: int) -> None:
@@ -168,65 +168,37 @@ class ExplorerCore(Core):
             self._changed(urgent=False)
 
     # ----- instructions ---------------------------------------------------------------------------------
+    @property
+    def answered(self) -> dict[str, str]:
+        """Every instruction id answered, with the last state (kept in the state file: never answered twice)."""
+        return self.instruction_book.answered
+
     def _on_instruction(self, instruction: Instruction, now: float) -> Output:
-        return self._apply(instruction, now)
+        return self.instruction_book.on_instruction(instruction, now)
 
     def _on_instruction_set(self, active: InstructionSet, now: float) -> Output:
-        out: Output = []
-        listed = {i.id for i in active.instructions}
-        for instruction in active.instructions:
-            out += self._apply(instruction, now)
-        # The HMI drops an instruction from its set when it ends; one newer than the set may not be in it yet.
-        for kind, held in self._kinds.items():
-            for iid in [iid for iid, (i, _) in held.items() if iid not in listed and i.stamp <= active.stamp]:
-                ended = "expired" if held[iid][0].expired(now) else "cancelled"
-                out += self._release(kind, iid, ended, "no longer in the HMI's active set", now)
-        return out
+        return self.instruction_book.on_set(active, now)
 
-    def _apply(self, instruction: Instruction, now: float) -> Output:
-        held = self._kinds.get(instruction.kind)
-        if held is None:
-            self.counters["instructions_for_planner"] += 1
-            return []
-        if instruction.op == "cancel":
-            if instruction.id not in held:
-                self.counters["cancel_of_unknown_instruction"] += 1
-                return []
-            return self._release(instruction.kind, instruction.id, "cancelled", "cancelled by the person", now)
-        if instruction.id in self.answered:
-            self.counters["instruction_repeats"] += 1
-            return []
-        if instruction.expired(now):
-            return self._answer(instruction.id, "expired", "it had expired when it arrived", now)
-        cells, reason = self._area_cells(instruction.shape)
-        if reason:
-            self.counters["instructions_refused"] += 1
-            return self._answer(instruction.id, "refused", reason, now)
-        held[instruction.id] = (instruction, cells)
+    def _instructions_changed(self) -> None:
+        """After every answer: the effects of what is in force, written at once (the person was told)."""
         self._apply_instruction_effects()
         self._changed(urgent=True)
-        return self._answer(instruction.id, "accepted", "", now)
-
-    def _release(self, kind: str, iid: str, state: str, reason: str, now: float) -> Output:
-        del self._kinds[kind][iid]
-        self._apply_instruction_effects()
-        self._changed(urgent=True)
-        return self._answer(iid, state, reason, now)
 
     def _apply_instruction_effects(self) -> None:
-        """Claims and instruction marks are the union of the instructions in force."""
+        """Claims and instruction marks are the union of the instructions in force, by their kind's belief effect."""
         self.claimed[:] = False
-        for _, cells in self._kinds["going_to"].values():
-            self.claimed[cells] = True
-        self.explored &= np.uint8(~INSTRUCTION_BIT & 0xFF)
-        for _, cells in self._kinds["been_here"].values():
-            self.explored[cells] |= INSTRUCTION_BIT
+        self.explored &= np.uint8(~EXPLORED_BY_INSTRUCTION & 0xFF)
+        for held in self.instruction_book.held.values():
+            effect = instructions.kind(held.instruction.kind).belief
+            if effect == "claim":
+                self.claimed[held.payload] = True
+            elif effect == "explored":
+                self.explored[held.payload] |= EXPLORED_BY_INSTRUCTION
 
-    def _area_cells(self, shape: Shape) -> tuple[np.ndarray, str]:
+    def _area_cells(self, instruction: Instruction, now: float) -> tuple[np.ndarray, str]:
         """The explorable cells a place covers, or the reason it is refused."""
+        shape = instruction.shape
         low, high = self.params["instruction_min_radius"], self.params["instruction_max_radius"]
-        if shape.kind == "polygon" and len(shape.points) < MIN_POLYGON_POINTS:
-            return np.empty(0, np.int64), f"a polygon needs at least {MIN_POLYGON_POINTS} points, got {len(shape.points)}"
         if shape.kind == "circle" and not low <= shape.r <= high:
             return np.empty(0, np.int64), f"radius {shape.r:.2f} m is outside [{low:g}, {high:g}] m"
         cx, cy = shape.centroid()
@@ -239,17 +211,6 @@ class ExplorerCore(Core):
             return cells, "the place covers no explorable cell"
         return cells, ""
 
-    def _answer(self, iid: str, state: str, reason: str, now: float) -> Output:
-        try:
-            key = self.keys.instruction_status_for(iid)
-        except ValueError as exc:
-            self.counters["unanswerable_instruction_ids"] += 1
-            log.warning("cannot answer instruction %r: %s", iid, exc)
-            return []
-        self.answered[iid] = state
-        self._changed(urgent=True)
-        return [(key, InstructionStatus(stamp=now, instruction_id=iid, consumer=CONSUMER, state=state, reason=reason))]
-
     # ----- episodes and persistence --------------------------------------------------------------------
     def _on_episode(self, episode: EpisodeState, now: float) -> Output:
         if episode.episode_id == self.episode_id:
@@ -257,8 +218,7 @@ class ExplorerCore(Core):
         log.info("episode %r: belief reset (was %r)", episode.episode_id, self.episode_id)
         self.episode_id = episode.episode_id
         self.explored[:] = 0
-        for held in self._kinds.values():
-            held.clear()
+        self.instruction_book.clear()
         self._apply_instruction_effects()
         self.counters["episode_resets"] += 1
         self._changed(urgent=True)
@@ -273,11 +233,7 @@ class ExplorerCore(Core):
             return
         self.episode_id = saved.episode_id
         self.explored = saved.explored.copy()
-        self.answered = dict(saved.answered)
-        for instruction in saved.instructions:
-            cells, reason = self._area_cells(instruction.shape)
-            if instruction.kind in self._kinds and not reason:
-                self._kinds[instruction.kind][instruction.id] = (instruction, cells)
+        self.instruction_book.restore(saved.instructions, saved.answered, now=0.0)
         self._apply_instruction_effects()
         self.counters["restored"] += 1
         log.info("restored episode %r from %s: %.1f %% explored", self.episode_id, self.store.path, 100 * self.progress)
@@ -299,9 +255,9 @@ class ExplorerCore(Core):
         self._save_pending = self._save_urgent = False
         if self.store is None:
             return
-        instructions = [i for held in self._kinds.values() for i, _ in held.values()]
+        held = [h.instruction for h in self.instruction_book.held.values()]
         try:
-            self.store.save(ExplorerState(self.episode_id, self.search.hash, self.explored, instructions, self.answered))
+            self.store.save(ExplorerState(self.episode_id, self.search.hash, self.explored, held, self.answered))
         except OSError as exc:
             self.counters["state_write_errors"] += 1
             log.warning("cannot write the state file %s: %s", self.store.path, exc)

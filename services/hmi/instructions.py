@@ -11,10 +11,13 @@ used by the web server and by the virtual participant alike:
     manager.on_status(status)        # InstructionStatus from keys.instruction_status (wildcard)
     manager.tick(now)                # expiry + the periodic, latched republication of the set
 
-Nothing invalid reaches the bus: every check runs before an id is given out. An instruction
-leaves the active set when it is cancelled, expires (``ttl_s``), is completed, or is refused by
-the consumer that owns its kind (planner: go_to / pass_through / avoid; explorer: going_to /
-been_here); it then stays on the page, with its last answer, among the recent ones.
+Nothing invalid reaches the bus: every check runs before an id is given out — what any place must
+be (`Shape.error`), the kind's own rule (`common.contract.instructions`: circle or polygon,
+radius, a centre the robot can stand on) and the HMI's limits. An instruction without a ttl gets
+its kind's default lifetime, else ``default_ttl``. It leaves the active set when it is cancelled,
+expires (``ttl_s``), is completed, or is refused by a consumer of its kind (the planner for kinds
+with a source, the explorer for kinds with a belief effect); it then stays on the page, with its
+last answer, among the recent ones.
 """
 
 from __future__ import annotations
@@ -24,31 +27,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.contract import instructions
 from common.contract.keys import Keys
 from common.world.maps import OccupancyGrid
-from common.contract.messages import (
-    INSTRUCTION_KINDS,
-    PLANNER_INSTRUCTIONS,
-    EStop,
-    Instruction,
-    InstructionSet,
-    InstructionStatus,
-    Shape,
-)
+from common.contract.messages import EStop, Instruction, InstructionSet, InstructionStatus, Shape
 from common.runtime import Output
 
 # Only level 3 gives the person the instruction tools (the paper's L3).
 INSTRUCTION_LEVEL = 3
-# Kinds whose place the robot must be able to stand in.
-KINDS_NEEDING_FREE_CENTRE = ("go_to", "pass_through")
-# Kinds that accept a polygon area as well as a circle (a go-to or pass-through is a place, a circle).
-KINDS_ALLOWING_POLYGON = ("avoid", "going_to", "been_here")
-MAX_POLYGON_POINTS = 64
-
-
-def owner_of(kind: str) -> str:
-    """The consumer that acts on an instruction kind."""
-    return "planner" if kind in PLANNER_INSTRUCTIONS else "explorer"
 
 
 @dataclass(frozen=True)
@@ -86,11 +72,6 @@ class Result:
     outputs: Output = ()
 
 
-def _polygon_area(points: np.ndarray) -> float:
-    x, y = points[:, 0], points[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
 class InstructionManager:
     """Validates, numbers, publishes and retires the person's instructions (see the module docstring)."""
 
@@ -114,44 +95,42 @@ class InstructionManager:
         """'' when the instruction may be given, else a sentence saying what is wrong."""
         if level < INSTRUCTION_LEVEL:
             return f"instructions are not available at communication level {level} (only at level {INSTRUCTION_LEVEL})"
-        if kind not in INSTRUCTION_KINDS:
-            return f"unknown instruction {kind!r}; known: {', '.join(INSTRUCTION_KINDS)}"
+        spec = instructions.get(kind)
+        if spec is None:
+            return f"unknown instruction {kind!r}; known: {', '.join(instructions.names())}"
         if not (isinstance(ttl_s, (int, float)) and math.isfinite(ttl_s) and ttl_s >= 0):
             return f"time to live {ttl_s!r} must be a number of seconds >= 0 (0: until cancelled)"
         if len(self.active()) >= self.limits.max_active:
             return f"already {self.limits.max_active} active instructions: cancel one first"
+        why = spec.place_error(shape)
+        if why:
+            return why
         x0, y0, x1, y1 = self.grid.bounds
         if shape.kind == "circle":
-            if not all(math.isfinite(v) for v in (shape.x, shape.y, shape.r)):
-                return "the place has a coordinate that is not a number"
             lo, hi = self.limits.min_radius, self.limits.max_radius
             if not lo <= shape.r <= hi:
                 return f"radius {shape.r:.2f} m is outside [{lo:g}, {hi:g}] m"
             if not bool(self.grid.in_bounds([[shape.x, shape.y]])[0]):
                 return f"the place ({shape.x:.1f}, {shape.y:.1f}) is outside the map [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m"
-        elif shape.kind == "polygon":
-            if kind not in KINDS_ALLOWING_POLYGON:
-                return f"a {kind.replace('_', ' ')} instruction is a place: give a circle, not an area"
-            points = np.asarray(shape.points, dtype=float)
-            if points.ndim != 2 or points.shape[1] != 2 or not 3 <= len(points) <= MAX_POLYGON_POINTS:
-                return f"an area needs 3 to {MAX_POLYGON_POINTS} points, got {len(points)}"
-            if not np.all(np.isfinite(points)):
-                return "the area has a coordinate that is not a number"
-            if not np.all(self.grid.in_bounds(points)):
+        else:
+            if not np.all(self.grid.in_bounds(shape.points)):
                 return "the area reaches outside the map"
-            area = _polygon_area(points)
+            area = shape.area()
             if area < self.limits.min_radius**2:
                 return f"the area is degenerate ({area:.2f} m²)"
             if area > self.limits.max_area_m2:
                 return f"the area is {area:.0f} m², more than {self.limits.max_area_m2:g} m²"
-        else:
-            return f"unknown shape {shape.kind!r}; use a circle or a polygon"
-        if kind in KINDS_NEEDING_FREE_CENTRE and not bool(self.grid.is_free([list(shape.centroid())])[0]):
-            return f"the robot cannot stand at ({shape.x:.1f}, {shape.y:.1f}): the place is inside an obstacle"
+        cx, cy = shape.centroid()
+        if spec.shapes.free_centre and not bool(self.grid.is_free([[cx, cy]])[0]):
+            return f"the robot cannot stand at ({cx:.1f}, {cy:.1f}): the place is inside an obstacle"
         return ""
 
     def add(self, kind: str, shape: Shape, now: float, level: int, ttl_s: float | None = None) -> Result:
-        ttl = self.limits.default_ttl if ttl_s is None else ttl_s
+        """Give an instruction; without ttl_s it lasts its kind's default lifetime, else [hmi] default_ttl."""
+        ttl = ttl_s
+        if ttl is None:
+            spec = instructions.get(kind)
+            ttl = spec.default_ttl_s if spec is not None and spec.default_ttl_s is not None else self.limits.default_ttl
         error = self.validate(kind, shape, ttl, level)
         if error:
             self.counters["rejected"] += 1
@@ -173,15 +152,15 @@ class InstructionManager:
         return Result(True, "", entry.instruction, self._retire(entry, "cancelled", now))
 
     def on_status(self, status: InstructionStatus, now: float) -> Output:
-        """Record a consumer's answer; a refusal by the owner or a completion ends the instruction."""
+        """Record a consumer's answer; a refusal by a consumer of its kind or a completion ends the instruction."""
         entry = self.entries_by_id.get(status.instruction_id)
         if entry is None:
             self.counters["unknown_status"] += 1  # another HMI's, or one we have forgotten
             return []
         self.counters["statuses"] += 1
         entry.statuses[status.consumer] = (status.state, status.reason)
-        owner = owner_of(entry.instruction.kind)
-        ends = status.state == "completed" or (status.state == "refused" and status.consumer == owner)
+        consumers = instructions.kind(entry.instruction.kind).consumers
+        ends = status.state == "completed" or (status.state == "refused" and status.consumer in consumers)
         if entry.active and ends:
             entry.active = False
             entry.ended = now

@@ -5,7 +5,8 @@ drives its avatar with a grid planner toward unexplored regions, prefers regions
 robot (and, from level 2, its planned path), and at level 3 talks to the robot the way a study
 participant does — "I'm going to" its target or "avoid" the region it is about to search, and
 "I've been here" for an area it cleared while the robot (its belief is shown from level 2) did not
-see it clear. Deterministic with a seed.
+see it clear. Which kind says what is the registry's (`InstructionKind.participant`: ``claim_target``,
+``keep_robot_away``, ``report_cleared``; `common.contract.instructions`). Deterministic with a seed.
 
     core = ParticipantCore(grid, search, keys, cfg["hmi"], level=3, seed=7,
                            detection_radius=cfg["search"]["human_detection_radius"])
@@ -34,6 +35,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from common.contract import instructions
 from common.contract.keys import Keys
 from common.contract.messages import EpisodeState, HumanCommand, InstructionStatus, Shape
 from common.runtime import Core, Output, Subscription
@@ -304,9 +306,12 @@ class ParticipantBehaviour:
         if self.claim_id is not None and self.claim_id in {e.instruction.id for e in manager.active()}:
             outputs += manager.cancel(self.claim_id, now).outputs  # the old target is no longer mine
         x, y = (float(v) for v in self.search.centers[self.target])
-        kind = "avoid" if self.rng.random() < self.avoid_probability else "going_to"
+        use = "keep_robot_away" if self.rng.random() < self.avoid_probability else "claim_target"
+        kind = instructions.for_participant(use)
+        if kind is None:  # no registered kind says this
+            return outputs
         radius = float(np.clip(self.radius, self.min_radius, self.max_radius))
-        result = manager.add(kind, Shape("circle", x=x, y=y, r=radius), now, view.level, ttl_s=GOING_TO_TTL)
+        result = manager.add(kind.name, Shape("circle", x=x, y=y, r=radius), now, view.level, ttl_s=GOING_TO_TTL)
         if not result.ok:
             return outputs
         self.claim_id = result.instruction.id
@@ -314,11 +319,14 @@ class ParticipantBehaviour:
         return outputs + list(result.outputs)
 
     def _been_here(self, view: View, now: float, manager: InstructionManager) -> Output:
+        kind = instructions.for_participant("report_cleared")
+        if kind is None:
+            return []
         cells = self.search.centers[self.cleared_unseen]
         centre = cells.mean(axis=0)
         spread = float(np.percentile(np.linalg.norm(cells - centre, axis=1), BEEN_HERE_SPREAD_PERCENTILE))
         shape = Shape("circle", x=float(centre[0]), y=float(centre[1]), r=float(np.clip(spread, self.min_radius, self.max_radius)))
-        result = manager.add("been_here", shape, now, view.level)
+        result = manager.add(kind.name, shape, now, view.level)
         if not result.ok:
             return []
         self.cleared_unseen[shape.contains(self.search.centers)] = False

@@ -21,7 +21,8 @@ Websocket protocol (JSON objects with a "type"):
 | control | op (reset, pause, resume, status), setup, origin, seed, mode, timeout |
 | study | action (begin: participant, age, knowledge; start; answer: efficiency, changed_plans; state) |
 
-The server sends "map" once per connection, "view" frames (`services.hmi.view.to_frame`) at
+The server sends "map" and "config" (rates, limits, setups, and ``kinds``: the instruction kinds
+the page builds its tools and legend from, `services.hmi.view.kind_catalogue`) once per connection, "view" frames (`services.hmi.view.to_frame`) at
 view_hz, "result" after each place/cancel/estop (ok, error), "control" after each control
 request and "study" (the session's state, `services.hmi.study`) after each study request. A tab
 that closes, or stops sending commands for teleop_timeout while moving, gets a zero command
@@ -45,7 +46,7 @@ from aiohttp import WSMsgType, web
 from common.contract.messages import SETUPS, ControlReply, ControlRequest, Shape
 from common.runtime import Output
 from services.hmi.core import HmiCore
-from services.hmi.view import map_frame, to_frame
+from services.hmi.view import kind_catalogue, map_frame, to_frame
 
 log = logging.getLogger("srs.hmi")
 
@@ -176,7 +177,7 @@ class HmiServer:
         await ws.send_str(json.dumps({"type": "config", "teleop_hz": self.hmi["teleop_hz"],
                                       "max_speed": self.hmi["max_speed"], "min_radius": self.hmi["min_radius"],
                                       "max_radius": self.hmi["max_radius"], "setups": list(SETUPS),
-                                      "study": self.study is not None}))
+                                      "kinds": kind_catalogue(), "study": self.study is not None}))
         if self.last_frame is not None:
             await ws.send_str(json.dumps(self.last_frame))
         try:

@@ -8,7 +8,7 @@ leaves the server (DESIGN.md §2.5, the paper's levels):
 |---|---|
 | 1 | their avatar and detection circle, the true joint exploration and progress, the robot's location, the episode |
 | 2 | + the robot's perceived exploration (its belief) and its planned path |
-| 3 | + the five instruction tools and the active instructions with the robot's answers |
+| 3 | + the instruction tools (every registered kind) and the active instructions with the robot's answers |
 
     view = build_view(level=2, search=search, truth=truth, robot_pose=pose, explorer_map=belief,
                       path=path, episode=state, instructions=manager.entries(), sources=sources)
@@ -16,6 +16,7 @@ leaves the server (DESIGN.md §2.5, the paper's levels):
     view.path                  # [k, 2] at level >= 2, None at level 1
     frame = to_frame(view)     # JSON-ready dict for the websocket; hidden parts are absent
     first = map_frame(grid, search)   # sent once per connection: the map PNG and the cell geometry
+    kinds = kind_catalogue()          # the page's tools and legend: every instruction kind, from the registry
 
 Explored cells are per compact `SearchGrid` cell and travel as packed bits (numpy ``packbits``,
 most significant bit first), so a campus-size frame stays a few kilobytes.
@@ -31,9 +32,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from PIL import Image
 
+from common.contract import instructions as instruction_kinds  # build_view's `instructions` are the person's
 from common.world.maps import OccupancyGrid
 from common.contract.messages import (
-    INSTRUCTION_KINDS,
     EpisodeState,
     ExplorationMap,
     Instruction,
@@ -97,7 +98,7 @@ class View:
     robot_progress: float | None = None  # level >= 2
     path: np.ndarray | None = None  # level >= 2, [k, 2]
     instructions: tuple[InstructionView, ...] = ()  # level 3
-    tools: tuple[str, ...] = ()  # instruction kinds the person may place (level 3: all five)
+    tools: tuple[str, ...] = ()  # instruction kinds the person may place (level 3: every registered kind)
     notes: tuple[str, ...] = field(default=())  # why something is missing (e.g. a grid mismatch)
 
 
@@ -143,7 +144,7 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
         planned = {s.origin for s in sources.sources} if sources is not None else set()
         view["instructions"] = tuple(
             InstructionView(e.instruction, e.active, dict(e.statuses), e.instruction.id in planned) for e in instructions)
-        view["tools"] = INSTRUCTION_KINDS
+        view["tools"] = instruction_kinds.names()
     return View(**view, notes=tuple(notes))
 
 
@@ -204,6 +205,14 @@ def to_frame(view: View) -> dict:
              "statuses": {c: {"state": s, "reason": r} for c, (s, r) in iv.statuses.items()}, "in_planner": iv.in_planner}
             for iv in view.instructions]
     return frame
+
+
+def kind_catalogue() -> list[dict]:
+    """How the page shows each instruction kind (its tool button, its legend entry, its colour), in registry order."""
+    return [{"kind": k.name, "label": k.label, "button": k.button, "colour": "#{:02x}{:02x}{:02x}".format(*k.colour),
+             "circle": k.shapes.circle, "polygon": k.shapes.polygon, "min_radius": k.shapes.min_radius,
+             "max_radius": k.shapes.max_radius if math.isfinite(k.shapes.max_radius) else None}
+            for k in instruction_kinds.all_kinds()]
 
 
 def map_png(grid: OccupancyGrid) -> bytes:

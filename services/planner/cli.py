@@ -68,7 +68,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         if not grid.is_free([(gx, gy)])[0]:
             print(f"srs plan: goal {(gx, gy)} is not in free space", file=sys.stderr)
             return 2
-        book.put(social.go_to_source(Instruction("goal", "cli", "go_to", "add", Shape("circle", x=gx, y=gy, r=args.goal_radius)), p))
+        book.put(social.instruction_source(Instruction("goal", "cli", "go_to", "add", Shape("circle", x=gx, y=gy, r=args.goal_radius)), p))
         roots.append((gx, gy))
     if args.fields is not None:
         import numpy as np
@@ -82,9 +82,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             return 2
         book.put(social.reward_source(field, origin, cell, p))
     for k, (x, y, r) in enumerate(args.pass_through):
-        book.put(social.pass_through_source(Instruction(f"pt{k}", "cli", "pass_through", "add", Shape("circle", x=x, y=y, r=r)), p))
+        book.put(social.instruction_source(Instruction(f"pt{k}", "cli", "pass_through", "add", Shape("circle", x=x, y=y, r=r)), p))
     for k, (x, y, r) in enumerate(args.avoid):
-        book.put(social.avoid_source(Instruction(f"av{k}", "cli", "avoid", "add", Shape("circle", x=x, y=y, r=r)), p))
+        book.put(social.instruction_source(Instruction(f"av{k}", "cli", "avoid", "add", Shape("circle", x=x, y=y, r=r)), p))
     planner = SRRTStar(grid, p)
     nodes = args.nodes if args.nodes is not None else p["nodes"]
     seed = args.seed if args.seed is not None else p["seed"]

@@ -4,11 +4,15 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). Inputs: pose, scan, odo
 tracks, the explorer's reward field, the HMI's instructions (the latest set and single events),
 the e-stop and the episode state. At the control rate (its tick) it
 
-1. drops expired instructions, completes a go-to the robot has stayed inside for ``go_to_dwell``
-   and a pass-through its driven trajectory has entered (each answered on its status key);
+1. drops expired instructions and completes those whose kind's completion rule says so (a go-to
+   the robot has stayed inside for ``go_to_dwell``, a pass-through its driven trajectory has
+   entered; `common.contract.instructions`), each answered on its status key. Instructions of the
+   kinds that declare a planner source become that source (`social.instruction_source`); the
+   bookkeeping is `common.contract.instruction_book.InstructionBook`, shared with the explorer;
 2. replans when ``1 / replan_hz`` has passed, the source set changed, or the robot is about to
-   reach its target (so it picks the next one without stopping): roots = the robot and
-   every go-to place (DESIGN.md §2.3 reading), C_gen to grow, C_sel with hysteresis to select;
+   reach its target (so it picks the next one without stopping): roots = the robot and the place
+   of every instruction whose kind is a tree root, e.g. go-to (DESIGN.md §2.3 reading), C_gen to
+   grow, C_sel with hysteresis to select;
 3. publishes cmd_vel: zero while the e-stop is latched (only ``EStop(latched=False)`` clears it),
    while the pose or scan is older than ``stale_limit``, when there is no valid plan, or when the
    episode is not running; no forward motion while the laser shows an obstacle within
@@ -29,15 +33,17 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
+from common.contract import instructions
+from common.contract.instruction_book import Held, InstructionBook
+from common.contract.instructions import Motion
 from common.contract.keys import Keys
 from common.world.maps import OccupancyGrid
-from common.contract.messages import (PLANNER_INSTRUCTIONS, EpisodeState, EStop, Instruction, InstructionSet, InstructionStatus,
-                             LaserScan, Odometry, Path, PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Twist)
+from common.contract.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, Odometry, Path,
+                                      PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Shape, Twist)
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social
 from services.planner.follower import Follower, free_distance_ahead
@@ -51,18 +57,8 @@ OBSTACLE_AHEAD = "stopped: obstacle ahead"  # the status (and stop reason) while
 # Replanning early (the robot is about to reach its target) at most this often [s]: bounds the
 # planning load when every new end is close.
 EARLY_REPLAN_MIN_INTERVAL = 0.25
-# The driven trajectory between two ticks is checked against pass-through places this finely [m].
+# The driven trajectory between two ticks is sampled this finely for completion rules [m] (a small place is not skipped).
 TRAJECTORY_STEP = 0.05
-MIN_POLYGON_POINTS = 3
-
-
-@dataclass
-class Owned:
-    """An instruction the planner accepted, and the source it became."""
-
-    instruction: Instruction
-    sid: str
-    inside_since: float = math.nan  # go_to: when the robot entered the place
 
 
 class PlannerCore(Core):
@@ -80,6 +76,14 @@ class PlannerCore(Core):
         self.follower = Follower(self.p)
         self.book = SourceBook()
         self.book.put(social.obstacle_source(grid, self.p))
+        self.counters: Counter = Counter()
+        # Accepted instructions; each one's payload is the id of the source it became.
+        self.instruction_book = InstructionBook(CONSUMER, keys, accept=self._accept,
+                                                release=lambda held: self.book.remove(held.payload), counters=self.counters)
+        # Each planner kind's source is built once now: a kind naming a parameter or a model value that
+        # does not exist stops the planner at its start, not at the person's first instruction of it.
+        for spec in instructions.for_consumer(CONSUMER):
+            social.instruction_source(Instruction("check", "", spec.name, "add", Shape("circle", x=0.0, y=0.0, r=1.0)), self.p)
         self.subscriptions = [
             Subscription(keys.robot_pose, Pose2D, latest_only=True, fetch_latest=True),
             Subscription(keys.robot_scan, LaserScan, latest_only=True),
@@ -97,8 +101,6 @@ class PlannerCore(Core):
         self.people: list[tuple[float, float]] = []
         self.estop: EStop | None = None
         self.episode: EpisodeState | None = None
-        self.owned: dict[str, Owned] = {}
-        self.finished: set[str] = set()  # answered for good (refused, completed, expired, cancelled)
         self.path: np.ndarray | None = None
         self.target: np.ndarray | None = None
         self.goal_kind = ""
@@ -108,7 +110,6 @@ class PlannerCore(Core):
         self.last_cmd_time = -math.inf
         self._last_xy: np.ndarray | None = None
         self.last_status = "starting"
-        self.counters: Counter = Counter()
 
     def warm_up(self) -> None:
         """Load the compiled kernels and build the static obstacle layer before the first real plan."""
@@ -201,28 +202,19 @@ class PlannerCore(Core):
         return []
 
     # ----- instructions ---------------------------------------------------------------------------
-    def _status(self, iid: str, state: str, now: float, reason: str = "") -> Output:
-        if state != "accepted":
-            self.finished.add(iid)
-        return [(self.keys.instruction_status_for(iid),
-                 InstructionStatus(stamp=now, instruction_id=iid, consumer=CONSUMER, state=state, reason=reason))]
-
-    def _place_error(self, instr: Instruction) -> str:
-        shape = instr.shape
-        if shape.kind == "circle":
-            if not (math.isfinite(shape.x) and math.isfinite(shape.y) and math.isfinite(shape.r) and shape.r >= 0):
-                return "circle needs finite x, y and r >= 0"
-        elif len(shape.points) < MIN_POLYGON_POINTS or not np.all(np.isfinite(shape.points)):
-            return f"polygon needs at least {MIN_POLYGON_POINTS} finite points"
-        centre = np.array(shape.centroid())
+    def _accept(self, instr: Instruction, now: float) -> tuple[str | None, str]:
+        """The source an instruction becomes (its id), or why its place cannot be one."""
+        centre = np.array(instr.shape.centroid())
         if not bool(self.grid.in_bounds(centre)):
-            return "the place is outside the map"
-        if instr.kind in social.TREE_ORIGIN_KINDS and self._reachable_point(instr) is None:
-            return "no free space the robot fits in inside the place"
-        return ""
+            return None, "the place is outside the map"
+        if instructions.kind(instr.kind).source.tree_root and self._reachable_point(instr) is None:
+            return None, "no free space the robot fits in inside the place"
+        source = social.instruction_source(instr, self.p)
+        self.book.put(source)
+        return source.sid, ""
 
     def _reachable_point(self, instr: Instruction) -> np.ndarray | None:
-        """Where a go-to's tree grows from: its centre, or the place's pixel with the most clearance."""
+        """Where a tree root's tree grows from: the place's centre, or its pixel with the most clearance."""
         shape = instr.shape
         centre = np.array(shape.centroid())
         if self.grid.clearance_at(centre) >= self.planner.r_safe:
@@ -241,76 +233,43 @@ class PlannerCore(Core):
         best = int(np.argmax(clear))
         return pts[best] if clear[best] >= self.planner.r_safe else None
 
-    def _add(self, instr: Instruction, now: float) -> Output:
-        if instr.kind not in PLANNER_INSTRUCTIONS:
-            return []  # the explorer's
-        if instr.id in self.owned or instr.id in self.finished:
-            return []
-        try:
-            self.keys.instruction_status_for(instr.id)
-        except ValueError as exc:
-            return self._bad("instruction", str(exc))
-        if instr.expired(now):
-            return self._status(instr.id, "expired", now)
-        why = self._place_error(instr)
-        if why:
-            return self._status(instr.id, "refused", now, why)
-        source = social.INSTRUCTION_SOURCES[instr.kind](instr, self.p)
-        self.book.put(source)
-        self.owned[instr.id] = Owned(instr, source.sid)
-        log.info("planner: accepted %s %s", instr.kind, instr.id)
-        return self._status(instr.id, "accepted", now)
-
-    def _drop(self, iid: str, state: str, now: float, reason: str = "") -> Output:
-        owned = self.owned.pop(iid, None)
-        if owned is None:
-            return []
-        self.book.remove(owned.sid)
-        return self._status(iid, state, now, reason)
-
     def _on_instruction(self, msg: Instruction, now: float) -> Output:
-        if msg.op == "cancel":
-            return self._drop(msg.id, "cancelled", now)
-        return self._add(msg, now)
+        return self.instruction_book.on_instruction(msg, now)
 
     def _on_instruction_set(self, msg: InstructionSet, now: float) -> Output:
-        out: Output = []
-        active = {i.id for i in msg.instructions}
-        for instr in msg.instructions:
-            out += self._add(instr, now)
-        # The HMI's set is authoritative: what left it was cancelled there.
-        for iid in [iid for iid in self.owned if iid not in active]:
-            out += self._drop(iid, "cancelled", now)
-        return out
+        return self.instruction_book.on_set(msg, now)
 
     def _driven_since_last_tick(self, here: np.ndarray) -> np.ndarray:
-        """Points along the straight drive from the previous tick's pose (a small place is not skipped)."""
+        """Points along the straight drive from the previous tick's pose."""
         last = self._last_xy if self._last_xy is not None else here
         steps = max(1, int(np.ceil(np.linalg.norm(here - last) / TRAJECTORY_STEP)))
         return last + (here - last) * np.linspace(0.0, 1.0, steps + 1)[:, None]
 
     def _instruction_upkeep(self, now: float) -> Output:
-        out: Output = []
-        for iid, owned in list(self.owned.items()):
-            instr = owned.instruction
-            if instr.expired(now):
-                out += self._drop(iid, "expired", now)
-                continue
-            if self.pose is None:
-                continue
-            here = np.array([self.pose.x, self.pose.y])
-            inside = bool(instr.shape.contains(here))
-            if instr.kind == "pass_through" and (inside or bool(instr.shape.contains(self._driven_since_last_tick(here)).any())):
-                out += self._drop(iid, "completed", now, "the robot passed through")
-            elif instr.kind == "go_to":
-                if not inside:
-                    owned.inside_since = math.nan
-                elif math.isnan(owned.inside_since):
-                    owned.inside_since = now
-                elif now - owned.inside_since >= self.p["go_to_dwell"]:
-                    out += self._drop(iid, "completed", now, "the robot reached the place")
-        if self.pose is not None:
-            self._last_xy = np.array([self.pose.x, self.pose.y])
+        """Expiry, then each instruction's completion rule on the robot's motion since the last tick."""
+        pose = self.pose
+        here = None if pose is None else np.array([pose.x, pose.y])
+        driven: list[np.ndarray] = []  # computed once a tick, when a rule needs it
+
+        def completed(held: Held) -> str:
+            if here is None:
+                return ""
+            instr = held.instruction
+            rule = instructions.kind(instr.kind).completion
+            reason = ""
+            if rule is not None:
+                if not driven:
+                    driven.append(self._driven_since_last_tick(here))
+                reason = rule(instr, Motion(now, pose.x, pose.y, pose.theta, driven[0], held.inside_since, self.p))
+            if not bool(instr.shape.contains(here)):
+                held.inside_since = math.nan
+            elif math.isnan(held.inside_since):
+                held.inside_since = now
+            return reason
+
+        out = self.instruction_book.upkeep(now, completed)
+        if here is not None:
+            self._last_xy = here
         return out
 
     # ----- planning and control -------------------------------------------------------------------
@@ -319,9 +278,9 @@ class PlannerCore(Core):
 
     def _roots(self) -> list:
         roots = [(self.pose.x, self.pose.y)]
-        for owned in self.owned.values():
-            if owned.instruction.kind in social.TREE_ORIGIN_KINDS:
-                point = self._reachable_point(owned.instruction)
+        for held in self.instruction_book.held.values():
+            if instructions.kind(held.instruction.kind).source.tree_root:
+                point = self._reachable_point(held.instruction)
                 if point is not None:
                     roots.append(tuple(point))
         return roots
@@ -430,5 +389,5 @@ class PlannerCore(Core):
         return out + [(self.keys.robot_cmd_vel, Twist(stamp=now, v=v, w=w))]
 
     def stats(self) -> dict[str, Any]:
-        return {"status": self.last_status, "plans": self.plans, "sources": len(self.book), "owned": len(self.owned),
+        return {"status": self.last_status, "plans": self.plans, "sources": len(self.book), "owned": len(self.instruction_book),
                 **dict(self.counters)}

@@ -4,27 +4,26 @@
     travel                 the connection cost c_conn (metres)   (in the cost itself)
     obstacle proximity     cumulative, repulsive, both           obstacle_proximity (power decay of clearance)
     personal space         cumulative, repulsive, both           gaussian attached to every track
-    go to                  final, attractive, selection          power decay, 1/(1 + d/r0) from the place (+ a tree origin)
-    pass through           consumable, attractive, both          uniform in the place
-    avoid                  cumulative, repulsive, both           uniform in the place
+    an instruction         what its kind declares                common.contract.instructions (PlannerSource)
 
-Instruction kinds map to sources through ``INSTRUCTION_SOURCES`` (a new planner instruction is
-one more entry)::
+The person's instructions become sources through their kind's `PlannerSource`, declared in the
+registry (go to: final, attractive, selection, power decay from the place, and a tree root; pass
+through: consumable, attractive, both, uniform; avoid: cumulative, repulsive, both, uniform); a new
+planner instruction is a new kind there, nothing here changes::
 
     book.put(obstacle_source(grid, p))
     book.put(reward_source(field, origin, cell, p))
-    book.put(INSTRUCTION_SOURCES["avoid"](instruction, p))
+    book.put(instruction_source(instruction, p))
 """
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
+from common.contract import instructions
 from common.contract.messages import Instruction, Shape
 from common.world.maps import OccupancyGrid
-from services.planner.sources import Dynamics, Source, make_model, rectangle
+from services.planner.sources import Dynamics, Source, SourceError, make_model, rectangle
 
 REWARD_SID = "search-reward"
 OBSTACLE_SID = "obstacles"
@@ -51,31 +50,20 @@ def person_source(track_id: int, p: dict) -> Source:
                   Dynamics("attached", track_id=track_id))
 
 
-def _ttl(instruction: Instruction) -> Dynamics:
-    return Dynamics("static", t0=instruction.stamp, ttl=instruction.ttl_s)
+def _value(value: float | str, p: dict) -> float:
+    """A PlannerSource number: given, or the [planner] parameter it names."""
+    if isinstance(value, str):
+        if value not in p:
+            raise SourceError(f"an instruction kind names the planner parameter {value!r}, which does not exist")
+        return float(p[value])
+    return float(value)
 
 
-def go_to_source(instruction: Instruction, p: dict) -> Source:
-    return Source(f"go_to-{instruction.id}", make_model("power_decay", r0=p["go_to_r0"], k=1.0, reach=1e5), "attractive", "sel", "final",
-                  p["go_to_amplitude"], instruction.shape, _ttl(instruction), origin=instruction.id)
-
-
-def pass_through_source(instruction: Instruction, p: dict) -> Source:
-    return Source(f"pass_through-{instruction.id}", make_model("uniform"), "attractive", "both", "consumable",
-                  p["pass_through_amplitude"], instruction.shape, _ttl(instruction), origin=instruction.id)
-
-
-def avoid_source(instruction: Instruction, p: dict) -> Source:
-    return Source(f"avoid-{instruction.id}", make_model("uniform"), "repulsive", "both", "cumulative",
-                  p["avoid_amplitude"], instruction.shape, _ttl(instruction), origin=instruction.id)
-
-
-# The planner's instructions (common.contract.messages.PLANNER_INSTRUCTIONS) and the source each becomes.
-INSTRUCTION_SOURCES: dict[str, Callable[[Instruction, dict], Source]] = {
-    "go_to": go_to_source,
-    "pass_through": pass_through_source,
-    "avoid": avoid_source,
-}
-
-# Instruction kinds whose place is also a tree origin (a place the robot should reach).
-TREE_ORIGIN_KINDS = ("go_to",)
+def instruction_source(instruction: Instruction, p: dict) -> Source:
+    """The source an instruction of a planner kind becomes: ``<kind>-<id>``, its place, static, its ttl."""
+    spec = instructions.kind(instruction.kind).source
+    if spec is None:
+        raise SourceError(f"instruction kind {instruction.kind!r} is not the planner's (it declares no source)")
+    model = make_model(spec.model, **{name: _value(v, p) for name, v in spec.model_params.items()})
+    return Source(f"{instruction.kind}-{instruction.id}", model, spec.sign, spec.policy, spec.nature, _value(spec.amplitude, p),
+                  instruction.shape, Dynamics("static", t0=instruction.stamp, ttl=instruction.ttl_s), origin=instruction.id)

@@ -1,11 +1,10 @@
 // The HMI page: draws the server's View frames, sends the person's commands and instructions.
 // The server only ever sends what the communication level shows (services/hmi/view.py), so this
-// page hides nothing itself: a layer is drawn when its data is in the frame.
+// page hides nothing itself: a layer is drawn when its data is in the frame. The instruction tools
+// and their legend come from the server too (the "config" message's kinds): no kind is named here.
 "use strict";
 
-const COLOURS = { go_to: "#2e7d32", pass_through: "#1565c0", avoid: "#c62828", going_to: "#795548", been_here: "#6a1b9a" };
-const LABELS = { go_to: "Go to", pass_through: "Pass through", avoid: "Avoid", going_to: "I'm going to", been_here: "I've been here" };
-const CLICK_RADIUS = 1.5;   // m: a click without a drag places this radius
+const CLICK_RADIUS = 1.5;   // m: a click without a drag places this radius (or the kind's smallest)
 const DRAG_THRESHOLD = 0.2; // m: less than this is a click
 const DEADZONE = 0.15;      // gamepad stick
 const ZERO_REPEATS = 3;     // a stop is sent a few times: one lost message must not leave the avatar walking
@@ -16,9 +15,13 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   ws: null, map: null, mapImage: null, cells: null, frame: null, config: { teleop_hz: 20, max_speed: 1.0 },
-  keys: new Set(), zerosLeft: 0, tool: null, drag: null, frames: 0, estop: false,
+  keys: new Set(), zerosLeft: 0, tool: null, drag: null, frames: 0, estop: false, kinds: {},
 };
 window.srs = state; // for tests and the curious: the last frame, the map, counters
+
+// How each instruction kind looks (services/hmi/view.py kind_catalogue); unknown kinds are grey.
+function kindColour(kind) { return (state.kinds[kind] || { colour: "#888888" }).colour; }
+function kindLabel(kind) { return (state.kinds[kind] || { label: kind }).label; }
 
 // --- geometry: map metres <-> canvas pixels (map y up, canvas y down) ---------------------------------
 function toCanvas(x, y) {
@@ -104,7 +107,7 @@ function draw() {
   if (f) {
     if (f.explored) paintCells(f.explored, [255, 213, 79, 170]);
     if (f.robot_explored) paintCells(f.robot_explored, [33, 150, 243, 110]);
-    for (const ins of f.instructions || []) if (ins.active) drawShape(ins.shape, COLOURS[ins.kind], LABELS[ins.kind]);
+    for (const ins of f.instructions || []) if (ins.active) drawShape(ins.shape, kindColour(ins.kind), kindLabel(ins.kind));
     if (f.path && f.path.length > 1) {
       ctx.save(); ctx.strokeStyle = "#00bcd4"; ctx.lineWidth = 3; ctx.setLineDash([8, 5]); ctx.beginPath();
       f.path.forEach(([x, y], i) => { const [px, py] = toCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
@@ -118,7 +121,7 @@ function draw() {
       drawAgent(f.person, "#ff9800", 0.25);
     }
   }
-  if (state.drag) drawShape({ kind: "circle", x: state.drag.x, y: state.drag.y, r: state.drag.r }, COLOURS[state.tool]);
+  if (state.drag) drawShape({ kind: "circle", x: state.drag.x, y: state.drag.y, r: state.drag.r }, kindColour(state.tool));
 }
 
 function drawAgent(a, colour, radius) {
@@ -138,6 +141,7 @@ function onView(f) {
   $("robot-progress-box").hidden = f.robot_progress === undefined;
   if (f.robot_progress !== undefined) $("robot-progress").textContent = (100 * f.robot_progress).toFixed(1) + " %";
   document.querySelectorAll("#legend .l2").forEach((li) => { li.hidden = f.level < 2; });
+  document.querySelectorAll("#legend .l3").forEach((li) => { li.hidden = f.level < 3; });
   $("tools").hidden = !(f.tools && f.tools.length);
   const e = f.episode;
   $("elapsed").textContent = e ? e.elapsed.toFixed(1) + " s" : "–";
@@ -163,7 +167,9 @@ function renderInstructions(list) {
     li.dataset.id = ins.id; li.dataset.kind = ins.kind;
     const answers = Object.entries(ins.statuses).map(([who, s]) => `${who}: ${s.state}${s.reason ? " (" + s.reason + ")" : ""}`);
     const text = document.createElement("span");
-    text.innerHTML = `<span class="kind" style="color:${COLOURS[ins.kind]}">${LABELS[ins.kind]}</span> `;
+    const kind = document.createElement("span");
+    kind.className = "kind"; kind.style.color = kindColour(ins.kind); kind.textContent = kindLabel(ins.kind);
+    text.append(kind, " ");
     text.append(answers.length ? answers.join(", ") : "waiting for the robot…");
     li.append(text);
     if (ins.active) {
@@ -201,6 +207,7 @@ function connect() {
 function onConfig(c) {
   state.config = c;
   applyRate();
+  onKinds(c.kinds || []);
   const setup = $("setup");
   setup.innerHTML = "";
   for (const s of c.setups) setup.add(new Option(s, s));
@@ -265,12 +272,30 @@ document.addEventListener("visibilitychange", () => { if (document.hidden) stopN
 window.addEventListener("pagehide", stopNow);
 
 // --- instruction tools: click to place, drag to set the radius ----------------------------------------------------
-document.querySelectorAll(".tool").forEach((b) => {
-  b.onclick = () => {
-    state.tool = state.tool === b.dataset.kind ? null : b.dataset.kind;
-    document.querySelectorAll(".tool").forEach((o) => o.classList.toggle("selected", o.dataset.kind === state.tool));
-  };
-});
+// One button per kind the page can place (circles; polygons come from other clients) and one legend entry per kind.
+function onKinds(kinds) {
+  state.kinds = {};
+  const tools = $("tool-list"), legend = $("legend-kinds");
+  tools.innerHTML = ""; legend.innerHTML = "";
+  for (const k of kinds) {
+    state.kinds[k.kind] = k;
+    const li = document.createElement("li");
+    li.className = "l3"; li.dataset.kind = k.kind;
+    const swatch = document.createElement("span");
+    swatch.className = "swatch"; swatch.style.background = k.colour;
+    li.append(swatch, k.label);
+    legend.append(li);
+    if (!k.circle) continue;
+    const b = document.createElement("button");
+    b.className = "tool"; b.dataset.kind = k.kind; b.textContent = k.button; b.style.background = k.colour;
+    b.onclick = () => {
+      state.tool = state.tool === k.kind ? null : k.kind;
+      document.querySelectorAll(".tool").forEach((o) => o.classList.toggle("selected", o.dataset.kind === state.tool));
+    };
+    tools.append(b);
+  }
+  if (state.tool && !(state.tool in state.kinds)) state.tool = null;
+}
 
 function eventWorld(e) {
   const rect = canvas.getBoundingClientRect();
@@ -293,7 +318,7 @@ window.addEventListener("mouseup", () => {
   if (!state.drag) return;
   const d = state.drag;
   state.drag = null;
-  const r = d.r < DRAG_THRESHOLD ? CLICK_RADIUS : d.r;
+  const r = d.r < DRAG_THRESHOLD ? Math.max(CLICK_RADIUS, state.kinds[state.tool].min_radius) : d.r;
   send({ type: "place", kind: state.tool, shape: { kind: "circle", x: d.x, y: d.y, r } });
   draw();
 });
