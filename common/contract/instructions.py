@@ -64,14 +64,15 @@ class ShapeRule:
     def error(self, shape: Any, kind_name: str) -> str:
         """'' when a structurally valid shape suits the rule, else why not (names the kind)."""
         what = kind_name.replace("_", " ")
+        a = "an" if what[0] in "aeiou" else "a"
         if shape.kind == "circle" and not self.circle:
-            return f"a {what} instruction is an area: give a polygon, not a circle"
+            return f"{a} {what} instruction is an area: give a polygon, not a circle"
         if shape.kind == "polygon" and not self.polygon:
-            return f"a {what} instruction is a place: give a circle, not an area"
+            return f"{a} {what} instruction is a place: give a circle, not an area"
         if shape.kind == "circle" and shape.r < self.min_radius:
-            return f"a {what} place needs a radius of at least {self.min_radius:g} m, got {shape.r:.2f} m"
+            return f"{a} {what} place needs a radius of at least {self.min_radius:g} m, got {shape.r:.2f} m"
         if shape.kind == "circle" and shape.r > self.max_radius:
-            return f"a {what} place needs a radius of at most {self.max_radius:g} m, got {shape.r:.2f} m"
+            return f"{a} {what} place needs a radius of at most {self.max_radius:g} m, got {shape.r:.2f} m"
         return ""
 
 
