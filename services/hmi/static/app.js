@@ -288,6 +288,7 @@ function onKinds(kinds) {
     if (!k.circle) continue;
     const b = document.createElement("button");
     b.className = "tool"; b.dataset.kind = k.kind; b.textContent = k.button; b.style.background = k.colour;
+    b.classList.toggle("selected", k.kind === state.tool); // a reconnect rebuilds the tools: keep the choice
     b.onclick = () => {
       state.tool = state.tool === k.kind ? null : k.kind;
       document.querySelectorAll(".tool").forEach((o) => o.classList.toggle("selected", o.dataset.kind === state.tool));
