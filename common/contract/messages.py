@@ -21,15 +21,11 @@ from typing import Literal
 
 import numpy as np
 
-from common.contract.codec import array, message, nonfinite
+from common.contract import instructions
+from common.contract.codec import array, message, nonfinite, one_of
 
 # --- enums -----------------------------------------------------------------------------------
-
-InstructionKind = Literal["go_to", "pass_through", "avoid", "going_to", "been_here"]
-INSTRUCTION_KINDS: tuple[str, ...] = ("go_to", "pass_through", "avoid", "going_to", "been_here")
-# Which consumer owns each instruction kind (DESIGN.md §2.5).
-PLANNER_INSTRUCTIONS = ("go_to", "pass_through", "avoid")
-EXPLORER_INSTRUCTIONS = ("going_to", "been_here")
+# Instruction kinds are a registry (common.contract.instructions), checked at decode like an enum.
 
 InstructionOp = Literal["add", "cancel"]
 InstructionState = Literal["accepted", "refused", "completed", "expired", "cancelled"]
@@ -79,6 +75,12 @@ class LaserScan:
     mount_x: float = 0.0
     mount_y: float = 0.0
     mount_theta: float = 0.0
+
+    def valid_returns(self) -> np.ndarray:
+        """bool [beams]: the beams with a real return (REP-117): finite, inside [range_min, range_max], not 0."""
+        r = np.asarray(self.ranges, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(r) & (r >= self.range_min) & (r <= self.range_max) & (r > 0)
 
     def beam_count_expected(self) -> int:
         """Beams implied by the angles: round((max - min) / increment) + 1."""
@@ -190,13 +192,19 @@ class PartnerChoice:
 
 # --- exploration -------------------------------------------------------------------------------
 
+# The bits of ExplorationMap.explored: who the robot's belief says explored a cell.
+EXPLORED_BY_ROBOT, EXPLORED_BY_PARTNER, EXPLORED_BY_INSTRUCTION = 1, 2, 4
+# The bits of Truth.explored (and of the simulator's first-seen record): who really saw a cell.
+SEEN_BY_ROBOT, SEEN_BY_PERSON = 1, 2
+
+
 @message(1)
 class ExplorationMap:
     """The robot's belief of what has been searched, per search-grid cell (compact ids)."""
 
     stamp: float
     grid_hash: str
-    explored: np.ndarray = array("uint8", (None,))  # bit 0: by the robot, bit 1: inferred from the partner, bit 2: instruction
+    explored: np.ndarray = array("uint8", (None,))  # EXPLORED_BY_ROBOT | EXPLORED_BY_PARTNER (inferred) | EXPLORED_BY_INSTRUCTION
     claimed: np.ndarray = array("uint8", (None,))  # 1 while claimed by the person ("I'm going to")
     progress: float = 0.0  # explored fraction of the explorable area
     contributions: dict[str, float] = None  # explored fraction per source (robot, partner, instruction)
@@ -220,6 +228,10 @@ class RewardField:
 
 
 # --- planning ------------------------------------------------------------------------------------
+
+# A polygon needs three corners to enclose anything; more than 64 is not a place a person draws.
+MIN_POLYGON_POINTS, MAX_POLYGON_POINTS = 3, 64
+
 
 @message(1)
 class Shape:
@@ -247,6 +259,30 @@ class Shape:
             return self.x, self.y
         c = self.points.mean(axis=0)
         return float(c[0]), float(c[1])
+
+    def area(self) -> float:
+        """Enclosed area [m²] (shoelace formula for a polygon)."""
+        if self.kind == "circle":
+            return math.pi * self.r**2
+        x, y = self.points[:, 0], self.points[:, 1]
+        return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+    def error(self) -> str:
+        """'' when this is a place at all (finite, r >= 0, 3 to 64 corners), else why not: the check every receiver makes."""
+        if self.kind == "circle":
+            if not all(math.isfinite(v) for v in (self.x, self.y, self.r)):
+                return "the place has a coordinate that is not a number"
+            if self.r < 0:
+                return f"radius {self.r:.2f} m is negative"
+            return ""
+        if self.kind == "polygon":
+            points = np.asarray(self.points, dtype=float)
+            if points.ndim != 2 or points.shape[1] != 2 or not MIN_POLYGON_POINTS <= len(points) <= MAX_POLYGON_POINTS:
+                return f"an area needs {MIN_POLYGON_POINTS} to {MAX_POLYGON_POINTS} points, got {len(points)}"
+            if not np.all(np.isfinite(points)):
+                return "the area has a coordinate that is not a number"
+            return ""
+        return f"unknown shape {self.kind!r}; use a circle or a polygon"
 
 
 @message(1)
@@ -313,7 +349,7 @@ class Instruction:
 
     id: str
     hid: str
-    kind: InstructionKind
+    kind: str = one_of(instructions.names)  # a registered kind (common.contract.instructions)
     op: InstructionOp
     shape: Shape
     ttl_s: float = 0.0
@@ -364,7 +400,7 @@ class Truth:
     robot: Pose2D | None
     people: list[PersonTruth]
     grid_hash: str
-    explored: np.ndarray = array("uint8", (None,))  # bit 0: seen by the robot, bit 1: by the person
+    explored: np.ndarray = array("uint8", (None,))  # SEEN_BY_ROBOT | SEEN_BY_PERSON
     progress: float = 0.0
     robot_fraction: float = 0.0
     human_fraction: float = 0.0

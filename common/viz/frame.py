@@ -29,7 +29,7 @@ the last column is the message whose handler in `common.viz.handlers` draws it):
     world/planner/tree        S-RRT* tree edges (heavy)                      PlannerTree
     world/planner/path        selected path                                  Path
     world/planner/sources     source shapes coloured by sign and nature      SourceSet
-    world/instructions        active instructions in the paper's colours     InstructionSet
+    world/instructions        active instructions in their kinds' colours    InstructionSet
     plots/progress/{truth,belief,robot,human}                                Truth, ExplorationMap
     plots/planner/{plan_time_ms,nodes}                                       PlannerStats
     events                    text log: episode start/end, found, instructions, e-stops   EpisodeState, Instruction, ...

@@ -25,9 +25,12 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common.contract import instructions
+from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, SEEN_BY_PERSON,
+                                      SEEN_BY_ROBOT)
 from common.viz import VizError
 from common.viz.frame import circle_outline, map_to_view, shape_outline
-from common.viz.style import (DRAW_ORDER, HEADING_ARROW_M, INSTRUCTION_COLORS, LASER_COLOR, LINE_RADIUS, OBJECT_COLOR,
+from common.viz.style import (DRAW_ORDER, HEADING_ARROW_M, LASER_COLOR, LINE_RADIUS, OBJECT_COLOR,
                               PARTNER_COLOR, PATH_COLOR, PERSON_RADIUS, POINT_RADIUS, ROBOT_COLOR, SOURCE_COLORS, TRACK_COLOR,
                               TREE_COLOR, TREE_RADIUS, TRUTH_PARTNER_COLOR, TRUTH_PERSON_COLOR, heat_classes, rgba32)
 
@@ -92,7 +95,7 @@ def _log_scan(viz, key: str, msg, stamp: float) -> None:
         step = viz.params["scan_decimation"]
         ranges = np.asarray(msg.ranges[::step], dtype=np.float64)
         angles = msg.angles()[::step]
-        hit = np.isfinite(ranges) & (ranges >= msg.range_min) & (ranges <= msg.range_max)
+        hit = msg.valid_returns()[::step]
         ranges, angles = ranges[hit], angles[hit]
         # laser frame -> base frame (mount pose) -> map frame (the robot pose when the scan arrived)
         lx = msg.mount_x + ranges * np.cos(angles + msg.mount_theta)
@@ -159,7 +162,7 @@ def _log_truth(viz, key: str, msg, stamp: float) -> None:
     explored = np.asarray(msg.explored)
     if viz.needs_grid("Truth", key, msg, stamp, msg.grid_hash, explored):
         return
-    ids = (explored & 3).astype(np.uint8)
+    ids = (explored & (SEEN_BY_ROBOT | SEEN_BY_PERSON)).astype(np.uint8)
     viz.emit("world/truth/explored", stamp, viz.params["heavy_max_hz"],
              lambda: viz.cell_image("world/truth/explored", ids, DRAW_ORDER["truth_explored"]), digest=_digest(explored))
 
@@ -187,7 +190,7 @@ def _log_exploration(viz, key: str, msg, stamp: float) -> None:
     explored, claimed = np.asarray(msg.explored), np.asarray(msg.claimed)
     if viz.needs_grid("ExplorationMap", key, msg, stamp, msg.grid_hash, explored):
         return
-    ids = (explored & 7).astype(np.uint8)
+    ids = (explored & (EXPLORED_BY_ROBOT | EXPLORED_BY_PARTNER | EXPLORED_BY_INSTRUCTION)).astype(np.uint8)
     heavy = viz.params["heavy_max_hz"]
     viz.emit("world/belief/explored", stamp, heavy,
              lambda: viz.cell_image("world/belief/explored", ids, DRAW_ORDER["belief_explored"]), digest=_digest(explored))
@@ -275,8 +278,9 @@ def _log_instructions(viz, key: str, msg, stamp: float) -> None:
     active = msg.instructions
     outlines = [shape_outline(i.shape) for i in active]
     strips = [map_to_view(o) for o in outlines]
-    colors = rgba32([INSTRUCTION_COLORS.get(i.kind, (255, 255, 255, 255)) for i in active])
-    labels = [f"{i.kind.replace('_', ' ')} ({i.id})" for i in active]
+    kinds = [instructions.kind(i.kind) for i in active]  # each kind's colour and label (common.contract.instructions)
+    colors = rgba32([(*k.colour, 255) for k in kinds])
+    labels = [f"{k.label} ({i.id})" for k, i in zip(kinds, active)]
     rr = viz.rr
     viz.style("world/instructions", lambda: rr.LineStrips2D.from_fields(radii=LINE_RADIUS * 1.5, draw_order=DRAW_ORDER["shapes"]))
     viz.emit("world/instructions", stamp, viz.params["light_max_hz"], lambda: viz.log_entity(

@@ -10,14 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 
-# The paper's instruction colours (Fig. 4c).
-INSTRUCTION_COLORS: dict[str, tuple[int, int, int, int]] = {
-    "go_to": (0, 170, 0, 255),
-    "pass_through": (30, 90, 230, 255),
-    "avoid": (220, 30, 30, 255),
-    "going_to": (140, 90, 40, 255),
-    "been_here": (128, 128, 128, 255),
-}
 # Sources by (sign, nature): attractive green shades, repulsive red shades.
 SOURCE_COLORS: dict[tuple[str, str], tuple[int, int, int, int]] = {
     ("attractive", "final"): (0, 200, 0, 255),
@@ -36,10 +28,10 @@ TRUTH_PARTNER_COLOR = (255, 0, 170, 255)
 OBJECT_COLOR = (255, 215, 0, 255)
 PATH_COLOR = (255, 200, 0, 255)
 TREE_COLOR = (120, 120, 160, 110)
-# Per-cell layers (module docstring): belief ids are ExplorationMap.explored's bits (bit 0
-# robot, bit 1 inferred from the partner, bit 2 instruction), coloured by the highest bit set.
+# Per-cell layers (module docstring): belief ids are ExplorationMap.explored's bits
+# (EXPLORED_BY_ROBOT, _PARTNER, _INSTRUCTION in common.contract.messages), coloured by the highest bit set.
 _BELIEF_BITS = (("robot", (60, 120, 255, 130)), ("partner", (255, 150, 40, 130)), ("instruction", (140, 140, 140, 130)))
-# Truth ids are Truth.explored's bits: bit 0 seen by the robot, bit 1 by the person.
+# Truth ids are Truth.explored's bits: SEEN_BY_ROBOT, SEEN_BY_PERSON (common.contract.messages).
 _TRUTH_BITS = (("robot", (0, 190, 90, 120)), ("person", (190, 0, 190, 120)))
 TRANSPARENT = (0, 0, 0, 0)
 # A perceptually ordered heat ramp (dark purple -> red -> yellow) for the reward.
