@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 
-from common.contract.config import ConfigError, load_config, to_toml
+from common.contract.config import ConfigError, to_toml
 
 # Modules that add subcommands, in the order `srs --help` lists them.
 COMMAND_MODULES = [
@@ -38,21 +38,6 @@ COMMAND_MODULES = [
     "app.map_cli",
     "app.screenshot_cli",
 ]
-# Modules that declare configuration sections (imported for `srs config --show`).
-PARAM_MODULES = [
-    "common.transport.bus",
-    "common.contract.params",
-    "services.sim.params",
-    "services.tracker.params",
-    "services.explorer.params",
-    "services.planner.params",
-    "services.hmi.params",
-    "services.bridge.params",
-    "experiments.params",
-    "common.viz.logger",
-]
-
-
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """--config FILE and --set section.key=value, shared by every command that reads config."""
     parser.add_argument("--config", metavar="FILE", help="TOML file with [section] tables overriding the defaults")
@@ -61,14 +46,12 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
-def import_param_modules() -> None:
-    for name in PARAM_MODULES:
-        importlib.import_module(name)
-
-
 def effective_config(args: argparse.Namespace) -> dict:
-    import_param_modules()
-    return load_config(args.config, args.overrides)
+    """The config a command asks for with --config and --set: every service's sections and [experiment]."""
+    from experiments.params import EXPERIMENT
+    from services.params import load_config
+
+    return load_config(args.config, args.overrides, extra=(EXPERIMENT,))
 
 
 def setup_logging(level: str, name: str) -> None:

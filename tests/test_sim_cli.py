@@ -87,11 +87,9 @@ def test_sim_starts_at_a_pose_on_a_map_without_origins(tmp_path):
     refused = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--map", str(tmp_path / "plain.yaml")],
                              capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "unknown origin 'A'" in refused.stderr
-    from app.cli import import_param_modules
-    from common.contract.config import load_config
+    from services.params import load_config
     from services.sim.node import build_core
 
-    import_param_modules()
     core = build_core(load_config(), str(tmp_path / "plain.yaml"))
     ok, why = core.reset("", x, y, 1.0)
     assert ok, why
