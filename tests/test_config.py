@@ -80,3 +80,30 @@ def test_srs_config_show_cli():
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2
     assert "bus.mode" in bad.stderr and "'peer', 'client', 'router'" in bad.stderr
+
+
+def test_a_library_user_gets_the_services_config_without_the_command_line(tmp_path):
+    """`services.params.load_config` in a fresh interpreter: every service's section, no argparse, no app/ import."""
+    toml = tmp_path / "my.toml"
+    toml.write_text("[planner]\nnodes = 3000\n[search]\ncell = 1.0\n")
+    script = (
+        "import json, sys\n"
+        "from services.params import load_config\n"
+        f"cfg = load_config({str(toml)!r}, ['planner.nodes=5000', 'explorer.partner_inference=false'])\n"
+        "print(json.dumps({'sections': list(cfg), 'nodes': cfg['planner']['nodes'], 'cell': cfg['search']['cell'],\n"
+        "                  'inference': cfg['explorer']['partner_inference'],\n"
+        "                  'loaded': sorted(m for m in sys.modules if m.split('.')[0] in ('app', 'experiments'))}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    import json
+
+    got = json.loads(out.stdout)
+    assert got["sections"] == ["bus", "search", "sim", "tracker", "explorer", "planner", "hmi", "bridge", "viz"]
+    assert (got["nodes"], got["cell"], got["inference"]) == (5000, 1.0, False)  # defaults < file < overrides
+    assert got["loaded"] == [], "loading config needs neither the command line (app/) nor the experiments"
+    # The command line reads the same sections, plus the experiment runner's own.
+    shown = subprocess.run([sys.executable, "-m", "app.cli", "config", "--show"], capture_output=True, text=True,
+                           timeout=60)
+    assert shown.returncode == 0, shown.stderr
+    assert [line[1:-1] for line in shown.stdout.splitlines() if line.startswith("[")] == [*got["sections"], "experiment"]

@@ -106,6 +106,19 @@ def test_partner_inference_only_while_seen_by_a_detection(search, tmp_path):
     assert belief.contributions["partner"] == pytest.approx(belief.progress)
 
 
+def test_without_partner_inference_the_tracks_are_not_listened_to(search, tmp_path):
+    """The no-inference ablation is configuration: the core does not subscribe to the tracks, so it runs so live too."""
+    core, runner = make(search, tmp_path, "explorer.partner_inference=false")
+    assert KEYS.tracker_people not in {s.key for s in core.subscriptions}
+    send(runner, KEYS.tracker_people, people(1.3, PARTNER_XY, last_detection=1.3), 1.3)
+    send(runner, KEYS.robot_pose, Pose2D(stamp=2.0, x=ROBOT_XY[0], y=ROBOT_XY[1], theta=0.0), 2.0)
+    belief = latest_map(runner)
+    assert belief.explored.any() and not np.any(belief.explored & PARTNER_BIT)
+    assert core.counters["received.people"] == 0 and core.counters["received.pose"] == 1
+    inferring, _ = make(search, tmp_path / "default")
+    assert KEYS.tracker_people in {s.key for s in inferring.subscriptions}
+
+
 def test_going_to_claims_until_cancel_or_expiry(search, tmp_path):
     core, runner = make(search, tmp_path)
     place = circle(CLAIM_XY, 3.0)

@@ -107,7 +107,7 @@ def test_at_level_1_it_sees_no_path_and_gives_no_instructions(world):
     runner.taps.append(lambda k, m, t: events.append(m) if k in (KEYS.hmi_instruction, KEYS.hmi_instructions) else None)
     runner.run(until=10.0, dt=DT)
     assert person.last_view.path is None and person.last_view.robot_explored is None and person.last_view.tools == ()
-    assert events == []
+    assert events == [] and person.active_instruction_count() == 0
 
 
 def test_from_level_2_it_chooses_a_target_away_from_the_robots_path(world):
@@ -152,6 +152,7 @@ def test_at_level_3_it_tells_where_it_goes_and_what_it_cleared_unseen(world):
     assert {c.id for c in claims[:-1]} <= cancelled  # a new target replaces the old claim
     latest = runner.latest[KEYS.hmi_instructions]
     assert isinstance(latest, InstructionSet) and claims[-1].id in {i.id for i in latest.instructions}
+    assert person.active_instruction_count() == len(latest.instructions) >= 1  # what experiments record
 
 
 def test_as_a_process_it_drives_the_avatar_of_the_simulator(tmp_path, router_endpoint, bus_config):

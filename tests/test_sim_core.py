@@ -12,11 +12,12 @@ import services.sim.params  # noqa: F401  (declares [sim])
 from common.contract import codec
 from common.contract.config import load_config
 from common.contract.keys import Keys
-from common.contract.messages import ControlRequest, HumanCommand, LaserScan, Twist
+from common.contract.messages import ControlRequest, HumanCommand, LaserScan, Truth, Twist
 from common.runtime import LocalRunner
 from common.world.map_source import search_grid_for
 from common.world.maps import OccupancyGrid, load_map
 from services.sim.core import SimCore
+from services.sim.truth import HUMAN_SEES, ROBOT_SEES, TruthSnapshot
 
 KEYS = Keys()
 
@@ -226,6 +227,40 @@ def test_coverage_episode_runs_to_the_target_and_records_first_seen_times():
     truth = core.truth_message()
     assert truth.human_fraction > 0.5  # the faster partner led the way
     assert truth.object_xy.size == 0
+
+
+def test_evaluators_read_the_same_truth_in_process_and_from_the_bus():
+    """`truth_snapshot()` / `metrics()` are what experiments read; a Truth message carries the same snapshot."""
+    core = make_core(corridor())
+    assert core.reset("", 1.0, 1.0, 0.0, setup="collab_l3", mode="coverage", timeout=200.0)[0]
+    for _ in range(200):
+        core.command_robot(0.7, 0.0)
+        core.command_human(1.0, 0.0)
+        core.step()
+    here = core.truth_snapshot()
+    sent = codec.decode(codec.encode(core.truth_message()), Truth)
+    there = TruthSnapshot.of_message(sent, core.t_start)
+    assert here.elapsed == there.elapsed == pytest.approx(200 * core.dt)
+    assert here.robot_pose == there.robot_pose == core.robot.pose
+    assert here.partner_pose == there.partner_pose and here.partner_pose[0] > here.robot_pose[0]  # the partner leads
+    assert np.array_equal(here.explored, there.explored)
+    assert here.fraction(ROBOT_SEES) == sent.robot_fraction and here.fraction(HUMAN_SEES) == sent.human_fraction
+    measured = core.metrics()
+    assert np.array_equal(measured.first_seen_time, core.first_seen_time)
+    assert measured.collisions == sent.collisions and measured.min_robot_person_distance == sent.min_robot_person_distance
+    seen_before = np.isfinite(measured.first_seen_time).sum()
+    for _ in range(200):
+        core.command_robot(0.7, 0.0)
+        core.step()
+    # Copies: what was read does not change as the episode goes on.
+    assert np.isfinite(measured.first_seen_time).sum() == seen_before < np.isfinite(core.first_seen_time).sum()
+    assert np.count_nonzero(here.explored) < np.count_nonzero(core.truth_snapshot().explored)
+    alone = make_core(corridor())
+    assert alone.reset("", 1.0, 1.0, 0.0, setup="person_only")[0]
+    assert alone.truth_snapshot().robot_pose is None and alone.truth_snapshot().partner_pose is not None
+    assert alone.metrics().collisions == 0 and alone.metrics().min_robot_person_distance == math.inf
+    assert alone.reset("", 1.0, 1.0, 0.0, setup="robot_only")[0]
+    assert alone.truth_snapshot().partner_pose is None and alone.truth_snapshot().robot_pose == (1.0, 1.0, 0.0)
 
 
 def test_passers_by_never_enter_walls_over_a_long_run():

@@ -5,7 +5,8 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). It owns, per search-gri
 * ``explored`` bits — 1: seen by the robot (obs of its pose, robot radius); 2: inferred from the
   partner (obs of the partner's position, person radius, only while the tracker really sees it:
   a detection updated its track within ``partner_seen_window`` of the message stamp — a coasting
-  track infers nothing, paper Fig. 2b); 4: marked by an "I've already been here" instruction;
+  track infers nothing, paper Fig. 2b; with ``partner_inference = false``, an ablation, the core
+  does not subscribe to the tracks at all); 4: marked by an "I've already been here" instruction;
 * ``claimed`` — cells inside an active "I'm going to this place" instruction: belief 0 while the
   claim lasts, released on cancel or expiry;
 
@@ -83,6 +84,10 @@ class ExplorerCore(Core):
             keys.hmi_instruction: self._on_instruction,
             keys.episode_state: self._on_episode,
         }
+        if not params["partner_inference"]:
+            # The ablation: the explorer never hears of the partner's track, so nothing is inferred from it.
+            self.subscriptions = [s for s in self.subscriptions if s.key != keys.tracker_people]
+            del self._handlers[keys.tracker_people]
         # The instruction kinds this service owns, by name (the planner owns the others).
         self._kinds: dict[str, dict[str, tuple[Instruction, np.ndarray]]] = {"going_to": {}, "been_here": {}}
         self.reward = SearchReward(search.obs(self.robot_radius), params["w_o"], params["w_i"])

@@ -12,6 +12,8 @@ from common.contract.config import Param, declare
 EXPLORER = declare("explorer", [
     Param("w_o", 0.8, "", (0.0, 1.0), "weight of the normalised observability O in the search score S (paper's best)"),
     Param("w_i", 0.2, "", (0.0, 1.0), "weight of the normalised isolation I in the search score S (paper's best)"),
+    Param("partner_inference", True, "", None,
+          "infer what the partner searched from its track (false, an ablation: the explorer does not listen to the tracks)"),
     Param("partner_seen_window", 0.2, "s", (0.0, 5.0),
           "the partner counts as seen if its track was updated by a detection this recently (coasting does not count)"),
     Param("publish_hz", 1.0, "Hz", (1.0, 50.0), "heartbeat rate of the map and reward messages (they also go out on change)"),

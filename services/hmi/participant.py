@@ -384,5 +384,9 @@ class ParticipantCore(Core):
             outputs += self.manager.tick(now)
         return outputs
 
+    def active_instruction_count(self) -> int:
+        """How many of the participant's instructions are in force now (0 below level 3: it gives none)."""
+        return len(self.manager.active()) if self.level >= INSTRUCTION_LEVEL else 0
+
     def stats(self) -> dict:
         return dict(self.counters, replans=self.behaviour.replans, stuck=self.behaviour.stuck_events, **{f"instructions_{k}": v for k, v in self.manager.stats().items()})

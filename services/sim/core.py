@@ -13,7 +13,7 @@ Batch experiments drive it directly, without a runner::
     core.command_robot(0.5, 0.1)                 # as a Twist on keys.robot_cmd_vel would
     while core.phase == "running":
         core.advance(1)                          # one physics step; returns the messages due
-    core.first_seen_time, core.first_seen_by     # per search cell: seconds from start, agent bits
+    core.truth_snapshot(), core.metrics()        # what evaluators read (services.sim.truth)
 
 Over the bus, `services.sim.node` runs it; with other cores in one process, `LocalRunner` calls
 `tick(now)`, which advances the physics to ``now``. Control requests (`ControlRequest` on
@@ -43,9 +43,8 @@ from common.runtime import Core, Output, Queryable, Subscription
 from services.sim.laser import Laser, LaserSpec
 from services.sim.people import People
 from services.sim.robot import Robot, RobotLimits
+from services.sim.truth import HUMAN_SEES, ROBOT_SEES, EpisodeMetrics, TruthSnapshot
 
-ROBOT_SEES = np.uint8(1)  # explored bit 0
-HUMAN_SEES = np.uint8(2)  # explored bit 1
 MODES = ("task", "coverage")
 MAX_CATCH_UP_STEPS = 400  # a runner that calls tick() late gets at most 10 s (at 40 Hz) replayed at once
 OFF_GRID_RECHECK = 0.1  # m: off the search grid, observations are recomputed after moving this far
@@ -409,6 +408,20 @@ class SimCore(Core):
                      human_fraction=float(np.count_nonzero(self.explored & HUMAN_SEES)) / n,
                      collisions=self.robot.collisions if self.robot is not None else 0,
                      min_robot_person_distance=self.min_robot_person_distance, object_xy=object_xy)
+
+    def truth_snapshot(self) -> TruthSnapshot:
+        """The truth now, as an evaluator samples it: poses and a copy of the explored bits."""
+        robot = self.robot.pose if self.robot is not None else None
+        partner = None
+        if self.people is not None and self.people.has_partner:
+            partner = (float(self.people.pos[0, 0]), float(self.people.pos[0, 1]), float(self.people.heading[0]))
+        return TruthSnapshot(self.elapsed, robot, partner, self.explored.copy())
+
+    def metrics(self) -> EpisodeMetrics:
+        """What this episode measured so far (copies: later steps do not change them)."""
+        return EpisodeMetrics(self.first_seen_time.copy(), self.first_seen_by.copy(),
+                              int(self.robot.collisions) if self.robot is not None else 0,
+                              int(self.counters["person_contacts"]), float(self.min_robot_person_distance))
 
     def episode_state(self) -> EpisodeState:
         return EpisodeState(stamp=self.t, episode_id=self.episode_id, phase=self.phase, mode=self.mode,
