@@ -13,17 +13,16 @@ from __future__ import annotations
 import numpy as np
 
 from bench.common import report, timeit
-from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.contract.messages import LaserScan, Odometry, PeopleTracks, PersonTrack, Pose2D, Twist
-from services.bridge import params as _params  # noqa: F401  (declares [bridge])
 from services.bridge import ros2
 from services.bridge.core import BridgeCore
+from services.params import load_config
 
 
 def main() -> None:
     keys = Keys()
-    core = BridgeCore(load_config(None, ["bridge.cmd_vel_stamped=true"], sections=["bridge"])["bridge"], keys)
+    core = BridgeCore(load_config(None, ["bridge.cmd_vel_stamped=true"])["bridge"], keys)
     ros = core.ros
     endpoint = {e.role: e for e in core.endpoints}
     for i in range(50):  # 1 s of 50 Hz odometry and one amcl estimate

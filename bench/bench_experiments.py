@@ -13,7 +13,8 @@ from __future__ import annotations
 import argparse
 
 from bench.common import report
-from experiments.runner import EpisodeSpec, run_episode
+from experiments.episode import run_episode
+from experiments.setups import EpisodeSpec
 
 RTF_GOAL = 20.0
 

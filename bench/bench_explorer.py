@@ -24,10 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-import common.contract.params  # noqa: F401  (declares [search])
-import services.explorer.params  # noqa: F401  (declares [explorer])
 from bench.common import machine, report
-from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.contract.messages import Pose2D
 from common.world.maps import load_map
@@ -35,6 +32,7 @@ from common.world.search_grid import SearchGrid
 from services.explorer.core import ExplorerCore
 from services.explorer.reward import SearchReward, search_fields, uniform_belief
 from services.explorer.state import StateStore
+from services.params import load_config
 
 BUDGET_MS = 20.0
 SAMPLES = 100
@@ -43,7 +41,7 @@ SHARED_BRL = SHARED / "maps" / "brl_upc_campus_nord" / "brl_upc_campus_nord.yaml
 
 
 def bench_map(name: str, spec) -> None:
-    cfg = load_config(sections=["search", "explorer"])
+    cfg = load_config()
     search = SearchGrid(load_map(spec), cell=cfg["search"]["cell"])
     radius = cfg["search"]["robot_detection_radius"]
     obs = search.obs(radius)
@@ -82,7 +80,7 @@ def bench_map(name: str, spec) -> None:
             if published:  # a pose that saw nothing new publishes nothing and is not a sample
                 samples.append(time.perf_counter() - started)
         report(f"explorer_pose_message_{name}", samples[5:], unit="ms", budget=BUDGET_MS, sizes=sizes,
-               final_progress=round(core.progress, 3), state_writes=core.store.writes)
+               final_progress=round(core.progress, 3), state_writes=core.stats()["state_writes"])
 
 
 def _timed(fn) -> float:

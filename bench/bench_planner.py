@@ -19,12 +19,10 @@ import time
 import numpy as np
 
 from bench.common import report, timeit
-from common.contract.config import load_config
 from common.contract.messages import Instruction, PeopleTracks, PersonTrack, Shape
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-import common.contract.params  # noqa: F401  (declares [search])
-import services.planner.params  # noqa: F401  (declares [planner])
+from services.params import load_config
 from services.planner import social
 from services.planner.sources import SourceBook
 from services.planner.srrt import SRRTStar, plan_and_select

@@ -18,13 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-import common.contract.params  # noqa: F401  (declares [search])
-import services.sim.params  # noqa: F401  (declares [sim])
 from bench.common import report, timeit
-from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
+from services.params import load_config
 from services.sim.core import SimCore
 from services.sim.laser import Laser, LaserSpec
 
@@ -66,7 +64,7 @@ def main() -> None:
     report("sim_laser_scan_1081", samples, unit="ms", budget=0.5, sizes=sizes,
            note="1081 beams 270° 30 m with 20 leg circles in view, noise on")
 
-    cfg = load_config(None, [f"sim.walkers={PEOPLE}"], sections=["search", "sim"])
+    cfg = load_config(None, [f"sim.walkers={PEOPLE}"])
     search = search_grid_for(grid, cfg["search"])
     core = SimCore(grid, search, cfg["sim"], cfg["search"], Keys())
     x, y = open_spot(grid, rng, clearance=3.0)

@@ -14,10 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from bench.common import report, timeit
-from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.contract.messages import Pose2D
-from services.tracker import params as _params  # noqa: F401  (declares [tracker])
+from services.params import load_config
 from services.tracker.core import TrackerCore
 from services.tracker.synthetic import Room, synth_scan
 
@@ -46,15 +45,16 @@ def scenes(n: int, seed: int = 0):
 
 
 def bench_case(name: str, grid) -> None:
-    cfg = load_config(None, [], sections=["tracker"])["tracker"]
+    cfg = load_config(None, [])["tracker"]
     core = TrackerCore(cfg, Keys(), grid)
     core.on_message(core.keys.robot_pose, Pose2D(stamp=0.0, x=LASER[0], y=LASER[1], theta=LASER[2]), 0.0)
     scans = scenes(WARMUP_SCANS + TIMED_SCANS)
     for scan in scans[:WARMUP_SCANS]:
         core.process_scan(scan)
     feed = iter(scans[WARMUP_SCANS:])
-    samples = timeit(lambda: core.process_scan(next(feed)), repeat=TIMED_SCANS, warmup=0)
-    last = core._message(scans[-1].stamp, "map")
+    published: list = []  # each call's PeopleTracks (appending costs ~0.1 µs of the timed ~1 ms)
+    samples = timeit(lambda: published.append(core.process_scan(next(feed))), repeat=TIMED_SCANS, warmup=0)
+    last = published[-1]
     report(name, samples, unit="ms", budget=BUDGET_MS,
            sizes={"beams": BEAMS, "people": PEOPLE, "tracks": len(last.tracks),
                   "confirmed": sum(t.state == "confirmed" for t in last.tracks)})

@@ -12,7 +12,7 @@ import argparse
 import json
 import sys
 
-from app.cli import add_config_options, effective_config, setup_logging
+from app.cli import add_config_options, setup_logging
 
 
 def _experiment(args: argparse.Namespace) -> int:
@@ -23,10 +23,10 @@ def _experiment(args: argparse.Namespace) -> int:
         # The cores' own INFO lines (belief resets, accepted instructions) would drown the progress bar.
         logging.getLogger("srs").setLevel(logging.WARNING)
         logging.getLogger("srs.experiment").setLevel(args.log_level)
-    import experiments.params  # noqa: F401 - declares [experiment]
     from pathlib import Path
 
-    from experiments.runner import SETUPS, ExperimentPlan, run_plan
+    from experiments.runner import run_plan
+    from experiments.setups import SETUPS, ExperimentPlan, experiment_config
 
     if args.list_setups:
         for name, s in SETUPS.items():
@@ -40,7 +40,7 @@ def _experiment(args: argparse.Namespace) -> int:
     # The options win over --config and --set: they are applied last, strings as TOML strings.
     overrides = list(args.overrides) + [f"experiment.{k}={json.dumps(v)}" for k, v in cli.items() if v is not None]
     try:
-        cfg = effective_config(argparse.Namespace(config=args.config, overrides=overrides))
+        cfg = experiment_config(args.config, overrides)
         plan = ExperimentPlan.from_config(cfg["experiment"])
         timings = run_plan(plan, cfg, Path(args.out), jobs=cfg["experiment"]["jobs"], base_config=args.config,
                            base_overrides=overrides, live=args.live)

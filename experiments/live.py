@@ -12,8 +12,9 @@ services are stopped and the same result row and series as in process are writte
 
     run_live_episodes([EpisodeSpec("plaza", "collab_l3", "A", 0, 60.0)], cfg, Path("results/live"))
 
-Baselines (no service exists for them) and the no-inference ablation (it changes the explorer's
-wiring, not its config) run in process only; asking for them live is refused.
+Ablations are configuration (`experiments.setups.episode_overrides`), so they run live as they do
+in process; the baselines (no service exists for them) run in process only: asking for them live
+is refused.
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from experiments.runner import (PERSON_BIT, REPO, ROBOT_BIT, SETUPS, EpisodeSpec, EpisodeTruth, SeriesRecorder,
-                                episode_config, summarise, write_episode)
+from experiments.episode import SeriesRecorder, summarise
+from experiments.records import REPO, write_episode
+from experiments.setups import SETUPS, EpisodeSpec, episode_config, episode_overrides
+from services.sim.truth import HUMAN_SEES, ROBOT_SEES, EpisodeMetrics, TruthSnapshot
 
 log = logging.getLogger("srs.experiment")
 
@@ -40,7 +43,7 @@ RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
 def check_live(setup_name: str) -> None:
     """Raise ValueError for a setup that has no service form."""
     setup = SETUPS[setup_name]
-    if setup.robot not in (None, "srrt") or not setup.partner_inference:
+    if setup.robot not in (None, "srrt"):
         raise ValueError(f"setup {setup_name!r} runs in process only (no service implements it): drop --live")
 
 
@@ -109,26 +112,29 @@ class BusRecorder:
             if msg.grid_hash != self.search.hash or msg.explored.shape != (self.search.n_cells,):
                 self.bad_truths += 1
                 return
-            elapsed = max(0.0, msg.stamp - self.t_start)
-            explored = msg.explored
+            snapshot = TruthSnapshot.of_message(msg, self.t_start)
+            explored = snapshot.explored
             new = (explored != 0) & ~self.seen
-            self.first_seen_time[new] = elapsed
-            self.first_seen_by[new] = explored[new] & (ROBOT_BIT | PERSON_BIT)
+            self.first_seen_time[new] = snapshot.elapsed
+            self.first_seen_by[new] = explored[new] & (ROBOT_SEES | HUMAN_SEES)
             self.seen |= new
             self.last_truth = msg
-            if self.recorder.due(elapsed):
-                n = max(1, self.search.n_cells)
-                robot = (msg.robot.x, msg.robot.y, msg.robot.theta) if msg.robot is not None else None
-                partner = next(((p.x, p.y, p.theta) for p in msg.people if p.is_partner), None)
-                self.recorder.append(elapsed, np.count_nonzero(explored & ROBOT_BIT) / n,
-                                     np.count_nonzero(explored & PERSON_BIT) / n, robot, partner,
-                                     len(self.active_instructions))
+            if self.recorder.due(snapshot.elapsed):
+                self.recorder.sample(snapshot, len(self.active_instructions))
 
-    def truth(self) -> EpisodeTruth:
+    def metrics(self) -> EpisodeMetrics:
+        """The episode's metrics as far as the Truth stream tells them (person contacts are not in it)."""
         last = self.last_truth
-        return EpisodeTruth(self.first_seen_time.copy(), self.first_seen_by.copy(),
-                            int(last.collisions) if last is not None else 0, 0,
-                            float(last.min_robot_person_distance) if last is not None else math.inf)
+        return EpisodeMetrics(self.first_seen_time.copy(), self.first_seen_by.copy(),
+                              int(last.collisions) if last is not None else 0, 0,
+                              float(last.min_robot_person_distance) if last is not None else math.inf)
+
+
+def live_overrides(spec: EpisodeSpec, exp: dict, base_overrides: list[str]) -> list[str]:
+    """The overrides every service of a live episode gets: the run's, the episode's (ablation, seeds), the sim's speed."""
+    # [experiment] is the runner's own section: the services do not read it.
+    service_overrides = [o for o in base_overrides if not o.strip().startswith("experiment.")]
+    return [*service_overrides, *episode_overrides(spec), f"sim.speed={exp['live_speed']}"]
 
 
 def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, base_overrides: list[str]
@@ -147,11 +153,7 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
     grid = load_map(spec.world)
     search = search_grid_for(grid, cfg["search"])
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    # [experiment] is the runner's own section: the services neither need nor (before it is registered) know it.
-    service_overrides = [o for o in base_overrides if not o.strip().startswith("experiment.")]
-    overrides = [*service_overrides, *setup.overrides, "explorer.persist=false", f"planner.seed={spec.seed}",
-                 f"sim.world={spec.world}", f"sim.speed={exp['live_speed']}"]
-    launcher = Launcher(live_plan(spec, endpoint), overrides=overrides, out=sys.stderr)
+    launcher = Launcher(live_plan(spec, endpoint), overrides=live_overrides(spec, exp, base_overrides), out=sys.stderr)
     keys = Keys()
     wanted = {s.name for s in launcher.plan.services}
     launcher.start()
@@ -196,7 +198,7 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
         wall = time.perf_counter() - started
         with rec.lock:
             series = rec.recorder.arrays()
-            truth = rec.truth()
+            truth = rec.metrics()
             instructions = list(rec.instructions)
         row = summarise(spec, cfg, truth, series, search, instructions, wall, live=True)
         return row, series, {"instructions": instructions, "stats": {"bad_truths": rec.bad_truths}}

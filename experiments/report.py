@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from experiments import metrics
-from experiments.runner import SETUPS, read_results, read_series, write_results_csv
+from experiments.records import read_results, read_series, write_results_csv
+from experiments.setups import SETUPS
 
 PAPER_SPEEDS = {"robot": 0.53, "person": 0.83}  # m/s: the paper's measured mean speeds
 CURVE_STEP = 1.0  # s: resolution of the averaged progress curves

@@ -43,10 +43,11 @@ def _jsonable(value):
 
 def run_reference_episode(setup: str, origin: str, seed: int, overrides: tuple[str, ...]) -> dict:
     """One episode's behaviour: its result row (machine fields dropped) and per-cell first-seen truth."""
-    from experiments.runner import EpisodeSpec, simulate_episode
+    from experiments.episode import simulate_episode
+    from experiments.setups import EpisodeSpec
 
     spec = EpisodeSpec("plaza", setup, origin, seed, EPISODE_SECONDS)
-    row, _, _, truth = simulate_episode(spec, None, list(overrides))
+    row, _, _, truth = simulate_episode(spec, None, list(overrides))  # truth: services.sim.truth.EpisodeMetrics
     return {
         "row": {k: _jsonable(v) for k, v in row.items() if k not in MACHINE_FIELDS},
         "first_seen_time": [_jsonable(float(v)) for v in truth.first_seen_time],

@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 from experiments import cli
-from experiments.runner import RESULT_FIELDS, SERIES_FIELDS, SETUPS, EpisodeSpec, read_series, run_episode
+from experiments.episode import run_episode
+from experiments.records import RESULT_FIELDS, SERIES_FIELDS, read_series
+from experiments.setups import EpisodeSpec
 
 TIMEOUT = 30.0
 
@@ -124,14 +126,40 @@ def test_ablation_without_partner_inference_keeps_the_explorer_deaf_to_the_track
     assert without["robot"]["plans"] >= 1  # the planner still plans (and sees the tracks for personal space)
 
 
+def test_every_setup_with_services_runs_live_with_the_config_it_runs_in_process():
+    """Ablations are configuration: each live service gets, from its command line, the config of the in-process episode."""
+    from app.cli import build_parser, effective_config
+    from experiments.live import check_live, live_overrides, live_plan
+    from experiments.setups import SETUPS, episode_config
+
+    parser = build_parser()
+    run_overrides = ["experiment.live_speed=2.0", "planner.nodes=1500"]
+    for name, setup in SETUPS.items():
+        spec = EpisodeSpec("plaza", name, "B", 3, 10.0)
+        if setup.robot not in (None, "srrt"):
+            with pytest.raises(ValueError, match="in process only"):
+                check_live(name)
+            continue
+        in_process = episode_config(None, run_overrides, spec)
+        plan = live_plan(spec, "tcp/127.0.0.1:1")
+        assert ("explorer" in {s.name for s in plan.services}) == (setup.robot is not None)
+        overrides = live_overrides(spec, in_process["experiment"], run_overrides)
+        for service in plan.services:
+            argv = service.argv[service.argv.index("app.cli") + 1:] + [a for o in overrides for a in ("--set", o)]
+            live = effective_config(parser.parse_args(argv))
+            for section in ("search", "tracker", "explorer", "planner", "hmi"):
+                assert live[section] == in_process[section], (name, service.name, section)
+            assert live["sim"] == {**in_process["sim"], "speed": 2.0}, (name, service.name)
+            assert live["explorer"]["partner_inference"] is not name.endswith("_no_inference")
+            assert live["explorer"]["w_i"] == (0.0 if name.endswith("_wi0") else 0.2)
+
+
 def test_frontier_cells_are_unexplored_cells_next_to_explored_ones():
-    from common.contract.config import load_config
     from common.contract.keys import Keys
-    import common.contract.params  # noqa: F401
     from common.world.map_source import search_grid_for
     from common.world.maps import load_map
     from experiments.baselines import FrontierCore
-    import services.planner.params  # noqa: F401
+    from services.params import load_config
 
     cfg = load_config(None, [])
     grid = load_map("plaza")

@@ -6,7 +6,7 @@ import csv
 
 import pytest
 
-from experiments.runner import read_series
+from experiments.records import read_series
 from tests.test_experiments import srs
 
 pytestmark = pytest.mark.slow

@@ -1,0 +1,211 @@
+"""One experiment episode in process: fresh cores stepped on sim time, sampled, summarised into a result row.
+
+Each episode builds fresh cores for its setup (`experiments.setups`) and steps them with
+`LocalRunner` on sim time, deterministically (same seed, same result). What it measures comes
+from the simulator's documented interface (`SimCore.truth_snapshot()` sampled at ``record_hz``,
+`SimCore.metrics()` at the end; `services.sim.truth`) and the participant's
+`active_instruction_count()`; a live episode (`experiments.live`) records the same snapshots from
+the bus and is summarised by the same `summarise`::
+
+    row, series, extras = run_episode(EpisodeSpec("plaza", "collab_l3", "A", 0, 60.0))
+    row, series, extras, metrics = simulate_episode(spec)     # + the per-cell truth it came from
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from experiments import metrics
+from experiments.setups import SETUPS, EpisodeSpec, episode_config
+from services.sim.truth import HUMAN_SEES, ROBOT_SEES, EpisodeMetrics, TruthSnapshot
+
+FINDERS = {0: "", int(ROBOT_SEES): "robot", int(HUMAN_SEES): "person", int(ROBOT_SEES | HUMAN_SEES): "both"}  # by first-seen bits
+
+
+def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys) -> dict[str, Any]:
+    """Fresh cores for the episode's setup, by role (sim first: it is the clock; the person last)."""
+    from services.sim.core import SimCore
+
+    setup = SETUPS[spec.setup]
+    cores: dict[str, Any] = {"sim": SimCore(grid, search, cfg["sim"], cfg["search"], keys)}
+    if setup.robot is not None:
+        from services.explorer.core import ExplorerCore
+        from services.tracker.core import TrackerCore
+
+        cores["tracker"] = TrackerCore(cfg["tracker"], keys, grid=grid)
+        cores["explorer"] = ExplorerCore(search, keys, cfg["explorer"], cfg["search"])
+        if setup.robot == "srrt":
+            from services.planner.core import PlannerCore
+
+            cores["robot"] = PlannerCore(grid, search, keys, cfg["planner"])
+        else:
+            from experiments.baselines import BASELINES
+
+            cores["robot"] = BASELINES[setup.robot](grid, search, keys, cfg["planner"], cfg["search"])
+    if setup.level is not None:
+        from services.hmi.participant import ParticipantCore
+
+        cores["person"] = ParticipantCore(grid, search, keys, cfg["hmi"], level=setup.level, seed=spec.seed,
+                                          detection_radius=cfg["search"]["human_detection_radius"])
+    return cores
+
+
+def object_cell(first_seen_time: np.ndarray, seed: int) -> int:
+    """The object cell task mode would hide for this seed: uniform over the cells not seen at t = 0 (as `SimCore.reset`)."""
+    hidden = np.flatnonzero(first_seen_time > 0.0)
+    if hidden.size == 0:
+        return -1
+    return int(np.random.default_rng([seed, 0]).choice(hidden))
+
+
+class SeriesRecorder:
+    """Samples truth snapshots at a fixed rate; contributions and progress are filled in exactly at the end."""
+
+    def __init__(self, period: float):
+        self.period = period
+        self.next_t = 0.0
+        self.rows: dict[str, list] = {k: [] for k in ("t", "robot_explored", "person_explored", "robot", "person",
+                                                      "instructions_active", "instructions")}
+        self.pending_instructions: list[str] = []
+
+    def due(self, elapsed: float) -> bool:
+        return elapsed >= self.next_t - 1e-9
+
+    def sample(self, snapshot: TruthSnapshot, active_instructions: int) -> None:
+        """One sample: each agent's own explored fraction and pose (NaN when absent), the instructions in force."""
+        r = self.rows
+        r["t"].append(snapshot.elapsed)
+        r["robot_explored"].append(snapshot.fraction(ROBOT_SEES))
+        r["person_explored"].append(snapshot.fraction(HUMAN_SEES))
+        r["robot"].append(tuple(snapshot.robot_pose) if snapshot.robot_pose is not None else (math.nan,) * 3)
+        r["person"].append(tuple(snapshot.partner_pose) if snapshot.partner_pose is not None else (math.nan,) * 3)
+        r["instructions_active"].append(active_instructions)
+        r["instructions"].append(";".join(self.pending_instructions))
+        self.pending_instructions = []
+        self.next_t += self.period
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        r = self.rows
+        robot = np.asarray(r["robot"], dtype=np.float64).reshape(-1, 3)
+        person = np.asarray(r["person"], dtype=np.float64).reshape(-1, 3)
+        return {"t": np.asarray(r["t"]), "robot_explored": np.asarray(r["robot_explored"]),
+                "person_explored": np.asarray(r["person_explored"]), "robot_x": robot[:, 0], "robot_y": robot[:, 1],
+                "robot_theta": robot[:, 2], "person_x": person[:, 0], "person_y": person[:, 1],
+                "person_theta": person[:, 2], "instructions_active": np.asarray(r["instructions_active"]),
+                "instructions": np.asarray(r["instructions"], dtype=object)}
+
+
+def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
+                ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any]]:
+    """Run one episode in process: (result row, time series, extras: instructions and core stats)."""
+    row, series, extras, _ = simulate_episode(spec, base_config, base_overrides)
+    return row, series, extras
+
+
+def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
+                     ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], EpisodeMetrics]:
+    """`run_episode`, plus the simulator's metrics it was summarised from (per-cell first-seen times and agents)."""
+    from common.contract.keys import Keys
+    from common.contract.messages import Instruction
+    from common.runtime import LocalRunner
+    from common.world.map_source import search_grid_for
+    from common.world.maps import load_map
+
+    cfg = episode_config(base_config, base_overrides or [], spec)
+    exp = cfg["experiment"]
+    keys = Keys()
+    grid = load_map(spec.world)
+    search = search_grid_for(grid, cfg["search"])
+    cores = build_cores(spec, cfg, grid, search, keys)
+    sim = cores["sim"]
+    ok, why = sim.reset(origin=spec.origin, seed=spec.seed, setup=SETUPS[spec.setup].sim_setup, mode="coverage",
+                        timeout=spec.timeout)
+    if not ok:
+        raise ValueError(f"episode {spec.episode_id}: the simulator refused the reset: {why}")
+    runner = LocalRunner(list(cores.values()))
+    recorder = SeriesRecorder(1.0 / exp["record_hz"])
+    instructions: list[dict[str, Any]] = []
+
+    def tap(key: str, msg: Any, now: float) -> None:
+        if key == keys.hmi_instruction and isinstance(msg, Instruction):
+            recorder.pending_instructions.append(f"{msg.kind}:{msg.op}")
+            shape = msg.shape
+            instructions.append({"t": sim.elapsed, "id": msg.id, "kind": msg.kind, "op": msg.op, "shape": shape.kind,
+                                 "x": shape.x, "y": shape.y, "r": shape.r, "ttl_s": msg.ttl_s})
+
+    runner.taps.append(tap)
+    person = cores.get("person")
+
+    def active_instructions() -> int:
+        return person.active_instruction_count() if person is not None else 0
+
+    dt = 1.0 / cfg["sim"]["physics_hz"]
+    started, cpu_started = time.perf_counter(), time.process_time()
+    recorder.sample(sim.truth_snapshot(), active_instructions())
+    while sim.phase == "running":
+        runner.step(runner.now + dt)
+        if recorder.due(sim.elapsed) or sim.phase != "running":
+            recorder.sample(sim.truth_snapshot(), active_instructions())
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
+    series = recorder.arrays()
+    truth = sim.metrics()
+    row = summarise(spec, cfg, truth, series, search, instructions, wall, cpu=cpu)
+    stats = {name: core.stats() for name, core in cores.items()}
+    return row, series, {"instructions": instructions, "stats": stats}, truth
+
+
+def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[str, np.ndarray], search, instructions: list,
+              wall: float, live: bool = False, cpu: float = math.nan) -> dict[str, Any]:
+    """The result row from the per-cell first-seen times and the sampled series (adds the exact curves to series)."""
+    exp = cfg["experiment"]
+    setup = SETUPS[spec.setup]
+    first, by = truth.first_seen_time, truth.first_seen_by
+    t = series["t"]
+    duration = float(t[-1]) if t.size else 0.0
+    series["progress"] = metrics.progress_at(first, t)
+    series["robot_contribution"] = metrics.progress_at(first, t, (by & ROBOT_SEES) != 0)
+    series["person_contribution"] = metrics.progress_at(first, t, (by & HUMAN_SEES) != 0)
+    has_robot, has_person = setup.robot is not None, setup.level is not None
+    window = exp["activity_window"]
+    robot_active = metrics.activity(t, series["robot_contribution"], window) if has_robot else None
+    person_active = metrics.activity(t, series["person_contribution"], window) if has_person else None
+    series["robot_active"] = robot_active.astype(int) if has_robot else np.zeros(t.size, dtype=int)
+    series["person_active"] = person_active.astype(int) if has_person else np.zeros(t.size, dtype=int)
+    flu = metrics.fluency(robot_active, person_active)
+    p0 = float(np.mean(first <= 0.0)) if first.size else 1.0
+    p_end = float(np.mean(np.isfinite(first))) if first.size else 1.0
+    cell = object_cell(first, spec.seed)
+    found_time = float(first[cell]) if cell >= 0 and math.isfinite(first[cell]) else math.nan
+    found_by = FINDERS[int(by[cell])] if cell >= 0 else ""
+    agents = ([("robot", cfg["planner"]["max_v"], cfg["search"]["robot_detection_radius"])] if has_robot else []) + \
+        ([("person", cfg["hmi"]["participant_speed"], cfg["search"]["human_detection_radius"])] if has_person else [])
+    limit = metrics.physical_limit(search.area_m2, p0 * search.area_m2, [r for _, _, r in agents], [v for _, v, _ in agents])
+    speed = {}
+    for agent in ("robot", "person"):
+        present = any(name == agent for name, _, _ in agents)
+        xy = np.stack([series[f"{agent}_x"], series[f"{agent}_y"]], 1)
+        speed[agent] = metrics.speeds(t, xy, exp["moving_speed"]) if present else (math.nan, math.nan)
+    coverage_end = p_end >= cfg["sim"]["coverage_target"] - 1e-12
+    return {
+        "episode": spec.episode_id, "world": spec.world, "setup": spec.setup, "origin": spec.origin, "seed": spec.seed,
+        "mode": "coverage", "end": "coverage" if coverage_end else "timeout", "duration": duration,
+        "timeout": spec.timeout, "p0": p0, "p_end": p_end, "unexplored_end": 1.0 - p_end,
+        "expected_time": metrics.expected_time_exact(first, duration), "physical_limit": limit,
+        "time_to_50": metrics.time_to(t, series["progress"], 0.5),
+        "time_to_90": metrics.time_to(t, series["progress"], 0.9),
+        "object_cell": cell, "found_time": found_time, "found_by": found_by,
+        "robot_contribution": float(np.mean((by & ROBOT_SEES) != 0)),
+        "person_contribution": float(np.mean((by & HUMAN_SEES) != 0)),
+        "collisions": truth.collisions, "person_contacts": truth.person_contacts,
+        "min_robot_person_distance": truth.min_robot_person_distance if has_robot and has_person else math.nan,
+        **flu, "robot_speed": speed["robot"][0], "robot_speed_moving": speed["robot"][1],
+        "person_speed": speed["person"][0], "person_speed_moving": speed["person"][1],
+        "instructions_given": sum(1 for i in instructions if i["op"] == "add"),
+        "wall_s": wall, "real_time_factor": duration / wall if wall > 0 else math.nan,
+        # Per CPU second of this process: what the machine can do when the episode has a core to itself.
+        "cpu_s": cpu, "real_time_factor_cpu": duration / cpu if cpu > 0 else math.nan, "live": live,
+    }

@@ -1,0 +1,102 @@
+"""What an experiment runs: the setups (who takes part, which ablation), episode specs, the plan, each episode's config.
+
+A setup (`SETUPS`, registered by name) says which simulator setup it is, what drives the robot
+(the S-RRT* planner, a baseline of `experiments.baselines`, or nothing), the participant's
+level, and config overrides: an ablation is configuration (``explorer.w_i=0.0``,
+``explorer.partner_inference=false``), so it runs the same in process and through the real
+services::
+
+    plan = ExperimentPlan.from_config(cfg["experiment"])      # setups × origins × episodes, seeded
+    cfg = episode_config(None, [], plan.episodes[0])          # the effective config of one episode
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from experiments.params import EXPERIMENT
+from services.params import load_config
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What takes part in an episode of this setup."""
+
+    name: str
+    sim_setup: str  # the simulator's setup: who is in the world
+    robot: str | None  # "srrt" (the SRS planner), a `experiments.baselines.BASELINES` name, or None
+    level: int | None  # the virtual participant's communication level; None: no person
+    overrides: tuple[str, ...] = ()  # config overrides (section.key=value): the ablations
+    description: str = ""
+
+
+NO_INFERENCE = ("explorer.partner_inference=false",)
+NO_ISOLATION = ("explorer.w_i=0.0",)
+
+SETUPS: dict[str, Setup] = {s.name: s for s in (
+    Setup("robot_only", "robot_only", "srrt", None, description="the SRS robot alone (paper)"),
+    Setup("person_only", "person_only", None, 1, description="the virtual participant alone (paper)"),
+    Setup("collab_l1", "collab_l1", "srrt", 1, description="together, person sees progress + robot location (paper L1)"),
+    Setup("collab_l2", "collab_l2", "srrt", 2, description="together, + robot belief and path (paper L2)"),
+    Setup("collab_l3", "collab_l3", "srrt", 3, description="together, + the five instructions (paper L3)"),
+    Setup("frontier", "robot_only", "frontier", None, description="baseline: robot alone, nearest frontier (explore_lite-style)"),
+    Setup("nbv", "robot_only", "nbv", None, description="baseline: robot alone, greedy next-best-view"),
+    Setup("robot_only_wi0", "robot_only", "srrt", None, NO_ISOLATION,
+          description="ablation: the SRS robot alone without the isolation term (w_i = 0)"),
+    Setup("collab_l3_wi0", "collab_l3", "srrt", 3, NO_ISOLATION,
+          description="ablation: L3 without the isolation term (w_i = 0)"),
+    Setup("collab_l1_no_inference", "collab_l1", "srrt", 1, NO_INFERENCE,
+          description="ablation: L1, the explorer infers nothing from the partner's track"),
+    Setup("collab_l3_no_inference", "collab_l3", "srrt", 3, NO_INFERENCE,
+          description="ablation: L3, the explorer infers nothing from the partner's track"),
+)}
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    world: str
+    setup: str
+    origin: str
+    seed: int
+    timeout: float
+
+    @property
+    def episode_id(self) -> str:
+        return f"{self.setup}__{self.origin}__s{self.seed}"
+
+
+@dataclass
+class ExperimentPlan:
+    world: str
+    setups: list[str]
+    origins: list[str]
+    episodes: list[EpisodeSpec] = field(default_factory=list)
+
+    @classmethod
+    def from_config(cls, exp: dict[str, Any]) -> "ExperimentPlan":
+        setups = [s.strip() for s in str(exp["setups"]).split(",") if s.strip()]
+        origins = [o.strip() for o in str(exp["origins"]).split(",") if o.strip()]
+        unknown = [s for s in setups if s not in SETUPS]
+        if unknown:
+            raise ValueError(f"unknown setup(s) {', '.join(unknown)}; known: {', '.join(SETUPS)}")
+        if not setups or not origins:
+            raise ValueError("give at least one setup and one origin")
+        episodes = [EpisodeSpec(exp["world"], s, o, int(exp["seed"]) + k, float(exp["timeout"]))
+                    for s in setups for o in origins for k in range(int(exp["episodes"]))]
+        return cls(exp["world"], setups, origins, episodes)
+
+
+def episode_overrides(spec: EpisodeSpec) -> list[str]:
+    """What an episode adds to the run's config, in process and live alike: the setup's ablation, no state file, its seeds."""
+    return [*SETUPS[spec.setup].overrides, "explorer.persist=false", f"planner.seed={spec.seed}", f"sim.world={spec.world}"]
+
+
+def experiment_config(path: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> dict:
+    """The effective config of an experiment run: every service's sections and [experiment]."""
+    return load_config(path, overrides, extra=(EXPERIMENT,))
+
+
+def episode_config(base_config: str | None, base_overrides: list[str], spec: EpisodeSpec) -> dict:
+    """The effective config of an episode: the run's config, then `episode_overrides`."""
+    return experiment_config(base_config, [*base_overrides, *episode_overrides(spec)])
