@@ -7,7 +7,8 @@
     srs config --show          the effective configuration with units, ranges and descriptions
 
 Each module in `COMMAND_MODULES` adds its subcommands with ``register(subparsers)``; each
-subcommand sets ``func(args) -> exit code``. Modules import their heavy dependencies inside the
+subcommand sets ``func(args) -> exit code``. Values may start with a minus sign as people type
+them (``srs sim scan MAP --pose -3.2,5,0``): `join_negative_values` hands them to argparse joined. Modules import their heavy dependencies inside the
 command, so ``srs --help`` stays fast.
 """
 
@@ -18,6 +19,7 @@ import importlib
 import json
 import logging
 import os
+import re
 import sys
 import threading
 import time
@@ -158,9 +160,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# A value that argparse would take for an option: a minus sign, then a digit or a decimal point (-3.2,5,0 or -.5).
+NEGATIVE_VALUE = re.compile(r"-[0-9.]")
+
+
+def _value_options(parser: argparse.ArgumentParser) -> tuple[set[str], set[str]]:
+    """Option strings that take exactly one value, and those that take none, in the parser and all its subcommands."""
+    single, flags = set(), set()
+    for action in parser._actions:  # argparse keeps the parsed actions here (stable since Python 3.2)
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub_single, sub_flags = _value_options(sub)
+                single, flags = single | sub_single, flags | sub_flags
+        elif action.option_strings:
+            (single if action.nargs in (None, "?") else flags).update(action.option_strings)
+    return single, flags
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``--pose -3.2,5,0`` as ``--pose=-3.2,5,0``: argparse reads a value starting with '-' as an option and fails.
+
+    Only options that take one value in every subcommand that has them are joined, so a flag followed
+    by a negative positional is left alone; everything after ``--`` is untouched.
+    """
+    single, flags = _value_options(parser)
+    joinable = single - flags
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--":
+            out += argv[i:]
+            break
+        if token in joinable and i + 1 < len(argv) and NEGATIVE_VALUE.match(argv[i + 1]):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(parser, sys.argv[1:] if argv is None else list(argv)))
     if getattr(args, "command", None) == "router" and not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]
     if not hasattr(args, "func"):
