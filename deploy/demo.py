@@ -27,6 +27,7 @@ log = logging.getLogger("srs.demo")
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO_SERVICES = ("sim", "tracker", "explorer", "planner", "participant")
+RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
 
 
 def demo_plan(args: argparse.Namespace, endpoint: str):
@@ -115,12 +116,15 @@ def run_demo(args: argparse.Namespace) -> int:
 
         bus.subscribe_decoded(keys.sim_truth, Truth, on_truth)
         bus.subscribe_decoded(keys.episode_state, EpisodeState, on_state)
-        request = ControlRequest(op="reset", origin=args.origin, seed=args.seed, setup=f"collab_l{args.level}",
-                                 mode="task", timeout=args.timeout)
-        # Liveliness comes up before the queryables: ask until the simulator answers.
+        # Liveliness comes up before the queryables: ask for the status until the simulator answers, then
+        # reset once (a reset asked again after a slow answer would start a second episode).
         replies: list[ControlReply] = []
         while not replies and time.monotonic() < deadline and not stop.is_set():
-            replies = bus.get(keys.sim_control, ControlReply, request=request, timeout=2.0)
+            replies = bus.get(keys.sim_control, ControlReply, request=ControlRequest(op="status"), timeout=2.0)
+        if replies:
+            request = ControlRequest(op="reset", origin=args.origin, seed=args.seed, setup=f"collab_l{args.level}",
+                                     mode="task", timeout=args.timeout)
+            replies = bus.get(keys.sim_control, ControlReply, request=request, timeout=RESET_TIMEOUT)
         if not replies or not replies[0].ok:
             log.error("the simulator refused the episode: %s", replies[0].message if replies else "no answer")
             return 1

@@ -175,6 +175,10 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
         bus.subscribe_decoded(keys.episode_state, EpisodeState, rec.on_state)
         bus.subscribe_decoded(keys.sim_truth, Truth, rec.on_truth)
         bus.subscribe_decoded(keys.hmi_instruction, Instruction, rec.on_instruction)
+        # Its queryables follow the liveliness token: ask for the status until it answers, then reset once.
+        while not bus.get(keys.sim_control, ControlReply, request=ControlRequest(op="status")):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the simulator does not answer on its control queryable")
         request = ControlRequest(op="reset", origin=spec.origin, seed=spec.seed, setup=setup.sim_setup, mode="coverage",
                                  timeout=spec.timeout)
         replies = bus.get(keys.sim_control, ControlReply, request=request, timeout=RESET_TIMEOUT)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -26,9 +27,16 @@ ENTITIES = [
 ]
 
 
+# Any line a user would read as something to act on: a logged warning or error, a Python warning, a traceback.
+# The shortened demo has none that are the user's business, so none is allowed.
+ALARMING_LINE = re.compile(r" (WARNING|ERROR|CRITICAL) |Warning: |Traceback")
+
+
 def _demo(tmp_path: Path, *extra: str) -> subprocess.Popen:
+    # As on a clean machine: no explorer state from earlier runs (nor written into the user's home).
+    env = dict(os.environ, SRS_STATE_DIR=str(tmp_path / "state"))
     return subprocess.Popen([sys.executable, "-m", "app.cli", "demo", *DEMO_ARGS, "--out", str(tmp_path), *extra],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
 
 
 def _finish(proc: subprocess.Popen, pump: threading.Thread) -> None:
@@ -66,6 +74,10 @@ def test_demo_finds_the_object_with_every_service_in_its_own_process(tmp_path):
     assert set(pids) == {"sim", "tracker", "explorer", "planner", "participant"}
     assert len(set(pids.values())) == 5 and os.getpid() not in pids.values(), "each service is its own process"
     assert any(l.startswith("Object found by the") for l in lines)
+    alarming = [l for l in lines if ALARMING_LINE.search(l)]
+    assert not alarming, "the demo printed warnings:\n" + "\n".join(alarming)
+    # One reset: the simulator's first episode of this run is the demo's (a retried reset started more).
+    assert any(re.search(r"episode \w+-ep1-collab_l3-A-s2: world plaza", l) for l in lines), "\n".join(lines[:30])
 
     recording = Path(result["recording"])
     verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(recording)],

@@ -263,6 +263,16 @@ def test_evaluators_read_the_same_truth_in_process_and_from_the_bus():
     assert alone.truth_snapshot().partner_pose is None and alone.truth_snapshot().robot_pose == (1.0, 1.0, 0.0)
 
 
+def test_warm_up_runs_a_scratch_episode_and_leaves_the_core_untouched():
+    core = make_core(load_map("plaza"), "sim.walkers=2")
+    before = (core.phase, core.t, core.steps, dict(core.counters), core.episode_number, core.explored.copy())
+    assert core.warm_up()
+    assert (core.phase, core.t, core.steps, dict(core.counters), core.episode_number) == before[:5]
+    assert np.array_equal(core.explored, before[5]) and core.flush() == []
+    assert make_core(room()).warm_up()  # no named origins: the roomiest free spot
+    assert core.reset("A", seed=1, setup="collab_l3")[0] and core.episode_number == 1
+
+
 def test_passers_by_never_enter_walls_over_a_long_run():
     grid = load_map("plaza")
     core = make_core(grid, "sim.walkers=8", "sim.physics_hz=20.0", "sim.laser_hz=20.0")

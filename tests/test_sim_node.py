@@ -99,3 +99,34 @@ def test_node_publishes_scans_in_real_time_and_serves_map_and_control(sim_proces
     sim_process.terminate()
     _, stderr = sim_process.communicate(timeout=10)
     assert "rejected" in stderr and "stopping" in stderr
+
+
+def test_on_a_clean_machine_the_simulator_appears_only_once_its_first_reset_is_quick(router_endpoint, bus_config,
+                                                                                     tmp_path):
+    """Empty numba and observability caches: the kernels compile before the node joins the bus, not inside its loop.
+
+    Compiling inside the loop kept queries waiting past the bus's query timeout: the map and the reset
+    timed out ("query on srs/map timed out in the core loop") and a retried reset started a second episode.
+    """
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), SRS_CACHE_DIR=str(tmp_path / "obs"))
+    proc = subprocess.Popen([str(SRS), "sim", "--map", "plaza", "--no-autostart", *bus_overrides(router_endpoint)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    bus = Bus(bus_config, "test", "sim-clean", KEYS)
+    try:
+        alive = lambda: any("/@alive/sim/" in k for k in bus.alive(timeout=0.2))  # noqa: E731
+        assert wait_for(lambda: alive() or proc.poll() is not None, timeout=120.0), "the simulator never appeared"
+        assert proc.poll() is None, proc.communicate()[1]
+        # Its queryables come with the liveliness token: ask (status) until the first answer, as the demo does.
+        assert wait_for(lambda: bool(bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="status"))), 10.0)
+        maps = bus.get(KEYS.map, MapData)
+        started = time.monotonic()
+        reply = bus.get(KEYS.sim_control, ControlReply, ControlRequest(op="reset", origin="A", seed=2), timeout=10.0)
+        answered_in = time.monotonic() - started
+        assert maps and reply and reply[0].ok, reply
+        assert answered_in < bus_config.query_timeout / 2, f"the first reset took {answered_in:.2f} s"
+        assert reply[0].state.episode_id.endswith("ep1-collab_l3-A-s2")
+    finally:
+        bus.close()
+        proc.terminate()
+        _, stderr = proc.communicate(timeout=10)
+    assert "WARNING" not in stderr, stderr

@@ -137,6 +137,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
     except MapError as exc:
         print(f"srs sim: error: {exc}", file=sys.stderr)
         return 2
+    core.warm_up()  # before the bus: nobody sees the simulator until its first reset is quick
     sim = cfg["sim"]
     if args.autostart:
         where = ("", *start_pose, 0.0)[:4] if start_pose else (sim["origin"],)

@@ -211,6 +211,29 @@ class SimCore(Core):
         self._queue_outputs(laser=True, truth=True)
         return True, f"episode {self.episode_id} started"
 
+    def warm_up(self) -> bool:
+        """Run the first episode's costly parts once on a scratch copy, before the node answers anyone.
+
+        The first reset and steps compile (or load from numba's cache) the laser and motion
+        kernels and build the map's observability rows: seconds on a clean machine, which inside
+        the node's loop would stall its queries (the map, the reset itself). Nothing of this core
+        changes. False if no start could be found (then the first real episode pays instead).
+        """
+        scratch = SimCore(self.grid, self.search, self.cfg, {"robot_detection_radius": self.robot_radius_detect,
+                                                             "human_detection_radius": self.human_radius_detect},
+                          self.keys)
+        res = self.grid.resolution
+        iy, ix = np.unravel_index(np.argmax(np.where(self._main_region, self.grid.clearance, 0.0)), self.grid.shape)
+        roomiest = (self.grid.origin[0] + (ix + 0.5) * res, self.grid.origin[1] + (iy + 0.5) * res, 0.0)
+        for setup in ("collab_l3", "robot_only"):
+            for start in (*self.grid.origins.values(), roomiest):
+                if scratch.reset("", *start, setup=setup, mode="coverage")[0]:
+                    scratch.command_robot(0.5 * self.limits.max_v, 0.5 * self.limits.max_w)
+                    scratch.command_human(0.5 * self.cfg["person_max_v"], 0.0)
+                    scratch.advance(2 * self.laser_every)
+                    return True
+        return False
+
     def _partner_spot(self, people: People, x: float, y: float, theta: float, robot: Robot | None):
         if robot is None:
             return (x, y) if people.fits((x, y)) else None
