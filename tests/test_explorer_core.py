@@ -312,8 +312,31 @@ def test_fields_command_writes_the_documented_arrays(search, tmp_path):
 
 
 def test_state_path_follows_config_then_environment(tmp_path, monkeypatch):
+    grid_hash = "9aab5499522c01268bb5a842ff490913"
     monkeypatch.setenv("SRS_STATE_DIR", str(tmp_path / "env"))
-    assert default_state_path("r2") == tmp_path / "env" / "explorer" / "r2.npz"
-    assert default_state_path("r2", str(tmp_path / "cfg")) == tmp_path / "cfg" / "r2.npz"
+    assert default_state_path("r2", grid_hash) == tmp_path / "env" / "explorer" / "r2-9aab5499522c.npz"
+    assert default_state_path("r2", grid_hash, str(tmp_path / "cfg")) == tmp_path / "cfg" / "r2-9aab5499522c.npz"
     monkeypatch.delenv("SRS_STATE_DIR")
-    assert default_state_path("r2") == Path.home() / ".cache" / "srs-search" / "explorer" / "r2.npz"
+    assert default_state_path("r2", grid_hash) == Path.home() / ".cache" / "srs-search" / "explorer" / "r2-9aab5499522c.npz"
+
+
+def test_each_world_keeps_its_own_state_file_in_a_shared_state_dir(search, tmp_path, caplog):
+    """A demo on plaza after one on another world: no "state file is for another grid", and each world gets its own back."""
+    cfg = load_config(overrides=[], sections=["search", "explorer"])
+    other = SearchGrid(load_map("campus"), cell=0.5)
+
+    def explorer(grid: SearchGrid) -> tuple[ExplorerCore, LocalRunner]:
+        core = ExplorerCore(grid, KEYS, cfg["explorer"], cfg["search"],
+                            store=StateStore(default_state_path("r1", grid.hash, str(tmp_path))))
+        return core, LocalRunner([core], encode=True)
+
+    for grid, xy in ((search, ROBOT_XY), (other, tuple(other.centers[0]))):
+        core, runner = explorer(grid)
+        send(runner, KEYS.episode_state, EpisodeState(stamp=0.0, episode_id=f"on-{grid.grid.name}", phase="running"), 0.0)
+        send(runner, KEYS.robot_pose, Pose2D(stamp=0.5, x=float(xy[0]), y=float(xy[1]), theta=0.0), 0.5)
+        assert core.progress > 0
+    assert len(list(tmp_path.glob("r1-*.npz"))) == 2
+    with caplog.at_level("INFO", logger="srs.explorer"):
+        back, _ = explorer(search)
+    assert back.episode_id == f"on-{search.grid.name}" and back.progress > 0
+    assert not [r for r in caplog.records if r.levelname == "WARNING"], caplog.text

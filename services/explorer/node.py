@@ -5,7 +5,7 @@
 
 The only file of the service that touches Zenoh. The map and reward keys are latched: the node
 runner serves their latest values to late joiners. The state file is ``[explorer] state_dir`` /
-``<robot id>.npz`` (see `services.explorer.state`).
+``<robot id>-<grid hash>.npz``, one per world (see `services.explorer.state`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ def run(cfg: dict, map_spec: str | None = None, stop: threading.Event | None = N
     try:
         grid = load_map(map_spec) if map_spec else fetch_map(bus, keys, log=log)
         search = search_grid_for(grid, cfg["search"])
-        store = StateStore(default_state_path(keys.rid, cfg["explorer"]["state_dir"])) if cfg["explorer"]["persist"] else None
+        store = (StateStore(default_state_path(keys.rid, search.hash, cfg["explorer"]["state_dir"]))
+                 if cfg["explorer"]["persist"] else None)
         core = ExplorerCore(search, keys, cfg["explorer"], cfg["search"], store=store)
     except BaseException:
         bus.close()

@@ -20,7 +20,8 @@ EXPLORER = declare("explorer", [
     Param("max_publish_hz", 10.0, "Hz", (1.0, 100.0), "ceiling on change-driven publications (a fast pose stream is coalesced)"),
     Param("persist", True, "", None, "keep the belief on disk so a crashed explorer restarts with it"),
     Param("state_dir", "", "", None,
-          "directory of the state file <robot id>.npz; empty: $SRS_STATE_DIR/explorer, else ~/.cache/srs-search/explorer"),
+          "directory of the state files <robot id>-<grid hash>.npz (one per world); empty: $SRS_STATE_DIR/explorer, "
+          "else ~/.cache/srs-search/explorer"),
     Param("instruction_min_radius", 0.5, "m", (0.0, 100.0), "smallest circle radius accepted for 'going to' / 'been here'"),
     Param("instruction_max_radius", 30.0, "m", (0.1, 1000.0), "largest circle radius accepted for 'going to' / 'been here'"),
 ])

@@ -1,12 +1,12 @@
 """The explorer's state file: what it must get back after a crash (DESIGN.md §3, "nothing is lost").
 
-One ``.npz`` per robot holds the episode id, the grid hash, the explored bits, the instructions
+One ``.npz`` per robot and search grid holds the episode id, the grid hash, the explored bits, the instructions
 in force (their own encoding, so shapes and expiry come back exactly) and the ids of every
 instruction already answered. Writes go to a temporary file in the same directory and are renamed
 over the old one (``os.replace`` is atomic), so a reader sees the old state or the new one, never
 half of either. A missing, unreadable or foreign file reads as "no state" with a logged reason.
 
-    store = StateStore(default_state_path("r1"))
+    store = StateStore(default_state_path("r1", search.hash))
     store.save(ExplorerState(...))
     state = store.load()         # ExplorerState or None
 """
@@ -30,17 +30,23 @@ log = logging.getLogger("srs.explorer.state")
 
 # Bump when the layout changes: older files then read as "no state" instead of as garbage.
 STATE_FORMAT = 1
+GRID_HASH_DIGITS = 12  # of the search grid's hash in the file name: enough to tell worlds and cell sizes apart
 
 
-def default_state_path(robot_id: str, state_dir: str = "") -> Path:
-    """``state_dir`` or ``$SRS_STATE_DIR/explorer`` or ``~/.cache/srs-search/explorer``, then ``<robot id>.npz``."""
+def default_state_path(robot_id: str, grid_hash: str, state_dir: str = "") -> Path:
+    """``state_dir`` or ``$SRS_STATE_DIR/explorer`` or ``~/.cache/srs-search/explorer``, then ``<robot id>-<grid>.npz``.
+
+    One file per robot and search grid (the first 12 hex digits of its hash): a belief only means
+    something on its own grid, so an explorer started on another world neither reads nor
+    overwrites it, and coming back to a world finds that world's state.
+    """
     if state_dir:
         base = Path(state_dir).expanduser()
     elif os.environ.get("SRS_STATE_DIR"):
         base = Path(os.environ["SRS_STATE_DIR"]) / "explorer"
     else:
         base = Path.home() / ".cache" / "srs-search" / "explorer"
-    return base / f"{robot_id}.npz"
+    return base / f"{robot_id}-{grid_hash[:GRID_HASH_DIGITS]}.npz"
 
 
 @dataclass
