@@ -1,5 +1,6 @@
 # Two commands from a fresh clone: `make demo` and `make test`. Both bootstrap .venv from the
-# repo's own files (python3 -m venv + pip install), and are quick once it is set up.
+# repo's own files (python3 -m venv + pip install, then numba's kernels compiled once by
+# app.warm_up so no service compiles on its first start), and are quick once it is set up.
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -11,6 +12,7 @@ $(STAMP): pyproject.toml
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet --upgrade pip
 	$(VENV)/bin/pip install --quiet -e '.[test]'
+	$(VENV)/bin/python -m app.warm_up
 	@touch $(STAMP)
 
 venv: $(STAMP)
