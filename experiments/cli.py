@@ -1,9 +1,10 @@
-"""`srs experiment` (run a protocol of episodes) and `srs report` (tables and plots of a results folder).
+"""`srs experiment` (run a protocol of episodes), `srs report` (tables and plots of a results folder), `srs baseline`.
 
     srs experiment --world campus --origins A,B,C --episodes 3 --out results/quick --jobs 2
     srs experiment --setups robot_only,frontier,nbv --world plaza --episodes 5 --out results/baselines
     srs experiment --list-setups
     srs report results/quick [--study study/]
+    srs baseline --kind frontier                # a baseline as a service (what --live starts)
 """
 
 from __future__ import annotations
@@ -71,6 +72,19 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _baseline(args: argparse.Namespace) -> int:
+    from app.cli import effective_config
+    from experiments.baseline_node import run
+    from experiments.baselines import BASELINES
+
+    if args.kind not in BASELINES:
+        print(f"srs baseline: unknown --kind {args.kind!r}; known: {', '.join(BASELINES)}", file=sys.stderr)
+        return 2
+    cfg = effective_config(args)
+    setup_logging(args.log_level, "baseline")
+    return run(cfg, args.kind, args.map)
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "experiment", help="run experiment episodes (setups × origins × episodes) in coverage mode",
@@ -92,6 +106,16 @@ def register(subparsers) -> None:
     p.add_argument("--list-setups", action="store_true", help="print the known setups and exit")
     add_config_options(p)
     p.set_defaults(func=_experiment)
+
+    b = subparsers.add_parser(
+        "baseline", help="run a robot-only baseline (nearest frontier, next-best-view) in place of the planner",
+        description="A comparison explorer of `srs experiment` as a service: it drives the robot towards the nearest "
+                    "frontier or the greedy next-best view of the explorer's map, with the planner's limits and safety "
+                    "stop ([planner]); what `srs experiment --live` starts for the frontier and nbv setups.")
+    b.add_argument("--kind", required=True, help="which baseline: frontier or nbv")
+    b.add_argument("--map", help="map to use (default: fetch it from the bus's map queryable)")
+    add_config_options(b)
+    b.set_defaults(func=_baseline)
 
     r = subparsers.add_parser(
         "report", help="write report.md and PNG plots for an experiment results folder",

@@ -12,9 +12,9 @@ services are stopped and the same result row and series as in process are writte
 
     run_live_episodes([EpisodeSpec("plaza", "collab_l3", "A", 0, 60.0)], cfg, Path("results/live"))
 
-Ablations are configuration (`experiments.setups.episode_overrides`), so they run live as they do
-in process; the baselines (no service exists for them) run in process only: asking for them live
-is refused.
+Every setup runs live: ablations are configuration (`experiments.setups.episode_overrides`), and
+a baseline runs as its own service (`srs baseline`, `experiments.baseline_node`) in place of the
+planner.
 """
 
 from __future__ import annotations
@@ -40,18 +40,10 @@ STATE_POLL = 0.05  # s of wall time between checks of the episode's phase
 RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
 
 
-def check_live(setup_name: str) -> None:
-    """Raise ValueError for a setup that has no service form."""
-    setup = SETUPS[setup_name]
-    if setup.robot not in (None, "srrt"):
-        raise ValueError(f"setup {setup_name!r} runs in process only (no service implements it): drop --live")
-
-
 def live_plan(spec: EpisodeSpec, endpoint: str):
     """The episode's launch plan: one host, the setup's services, each its own process."""
     from deploy.launch import HostSpec, LaunchPlan, ServiceSpec
 
-    check_live(spec.setup)
     setup = SETUPS[spec.setup]
 
     def srs(*argv: str) -> list[str]:
@@ -59,7 +51,10 @@ def live_plan(spec: EpisodeSpec, endpoint: str):
 
     services = [ServiceSpec("sim", "local", srs("sim", "--no-autostart"), True)]
     if setup.robot is not None:
-        services += [ServiceSpec(name, "local", srs(name), True) for name in ("tracker", "explorer", "planner")]
+        services += [ServiceSpec(name, "local", srs(name), True) for name in ("tracker", "explorer")]
+        # The SRS planner, or a baseline (experiments.baseline_node) in its place.
+        services.append(ServiceSpec("planner", "local", srs("planner"), True) if setup.robot == "srrt" else
+                        ServiceSpec("baseline", "local", srs("baseline", "--kind", setup.robot), True))
     if setup.level is not None:
         services.append(ServiceSpec("participant", "local",
                                     srs("participant", "--level", str(setup.level), "--seed", str(spec.seed)), True))

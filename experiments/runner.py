@@ -86,11 +86,6 @@ def run_plan(plan: ExperimentPlan, cfg: dict, out: Path, jobs: int = 0, base_con
              base_overrides: list[str] | None = None, live: bool = False,
              progress_stream=None) -> dict[str, Any]:
     """Run every episode of the plan not yet in ``out``; returns {"ran", "skipped", "wall_s", "failed"}."""
-    if live:
-        from experiments.live import check_live
-
-        for name in plan.setups:
-            check_live(name)
     out.mkdir(parents=True, exist_ok=True)
     write_manifest(out, cfg, plan, live, {})
     # Seed-major order: an interrupted or partial run has every setup × origin at least once first.

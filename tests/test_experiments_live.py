@@ -29,7 +29,12 @@ def test_live_episode_is_recorded_from_the_bus(tmp_path):
     assert series["progress"][-1] == pytest.approx(float(row["p_end"]))
 
 
-def test_live_refuses_setups_without_a_service(tmp_path, capsys):
+def test_a_baseline_runs_live_as_its_own_service(tmp_path):
+    out = tmp_path / "live"
     assert srs("experiment", "--live", "--world", "plaza", "--setups", "frontier", "--origins", "A", "--episodes", "1",
-               "--timeout", "5", "--out", str(tmp_path / "x"), "--log-level", "WARNING") == 2
-    assert "in process only" in capsys.readouterr().err
+               "--timeout", "12", "--out", str(out), "--log-level", "WARNING", "--set", "experiment.live_speed=4.0") == 0
+    with open(out / "results.csv", newline="") as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["live"] == "1" and row["setup"] == "frontier"
+    assert float(row["p0"]) < float(row["p_end"]) and float(row["robot_contribution"]) > 0
+    assert float(row["robot_speed"]) > 0.1 and float(row["collisions"]) == 0
