@@ -1,8 +1,8 @@
 """`srs experiment --live`: the same episodes through the real services over Zenoh.
 
 For each episode the launcher (`deploy.launch.Launcher`) hosts a router and starts the setup's
-services as processes — sim (idle until reset), tracker, explorer, planner, and the virtual
-participant at the setup's level — with the run's overrides plus the episode's seeds. The
+services as processes — sim (idle until reset), tracker, explorer, planner (or a baseline),
+and the virtual participant at the setup's level — with the run's overrides plus the episode's seeds. The
 episode is started with a reset on the simulator's control queryable (coverage mode) and
 recorded from the bus: the Truth stream (``[sim] truth_hz``, 10 Hz by default) gives the poses,
 each agent's explored bits and, by difference between consecutive messages, every cell's

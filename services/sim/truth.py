@@ -33,7 +33,9 @@ class TruthSnapshot:
     elapsed: float  # s since the episode started
     robot_pose: Pose | None  # None: no robot in this setup
     partner_pose: Pose | None  # the partner's position and heading; None: no partner in this setup
-    explored: np.ndarray  # uint8 [n_cells]: ROBOT_SEES | HUMAN_SEES of the agents that have seen each cell (a copy)
+    # uint8 [n_cells]: ROBOT_SEES | HUMAN_SEES of the agents that have seen each cell (a copy, or a decoded
+    # message's read-only array: never the simulator's live one)
+    explored: np.ndarray
 
     def fraction(self, bit: np.uint8) -> float:
         """The fraction of search cells whose explored bits include ``bit`` (one agent's own coverage)."""
