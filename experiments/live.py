@@ -2,7 +2,8 @@
 
 For each episode the launcher (`deploy.launch.Launcher`) hosts a router and starts the setup's
 services as processes — sim (idle until reset), tracker, explorer, planner (or a baseline),
-and the virtual participant at the setup's level — with the run's overrides plus the episode's seeds. The
+and the virtual participant at the setup's level — with the run's config file and overrides plus
+the episode's seeds. The
 episode is started with a reset on the simulator's control queryable (coverage mode) and
 recorded from the bus: the Truth stream (``[sim] truth_hz``, 10 Hz by default) gives the poses,
 each agent's explored bits and, by difference between consecutive messages, every cell's
@@ -40,14 +41,15 @@ STATE_POLL = 0.05  # s of wall time between checks of the episode's phase
 RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
 
 
-def live_plan(spec: EpisodeSpec, endpoint: str):
-    """The episode's launch plan: one host, the setup's services, each its own process."""
+def live_plan(spec: EpisodeSpec, endpoint: str, base_config: str | None = None):
+    """The episode's launch plan: one host, the setup's services, each its own process (reading the run's --config)."""
     from deploy.launch import HostSpec, LaunchPlan, ServiceSpec
 
     setup = SETUPS[spec.setup]
+    config = ["--config", str(Path(base_config).resolve())] if base_config else []
 
     def srs(*argv: str) -> list[str]:
-        return [sys.executable, "-m", "app.cli", *argv]
+        return [sys.executable, "-m", "app.cli", *argv, *config]
 
     services = [ServiceSpec("sim", "local", srs("sim", "--no-autostart"), True)]
     if setup.robot is not None:
@@ -148,7 +150,8 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
     grid = load_map(spec.world)
     search = search_grid_for(grid, cfg["search"])
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    launcher = Launcher(live_plan(spec, endpoint), overrides=live_overrides(spec, exp, base_overrides), out=sys.stderr)
+    launcher = Launcher(live_plan(spec, endpoint, base_config), overrides=live_overrides(spec, exp, base_overrides),
+                        out=sys.stderr)
     keys = Keys()
     wanted = {s.name for s in launcher.plan.services}
     launcher.start()

@@ -126,23 +126,26 @@ def test_ablation_without_partner_inference_keeps_the_explorer_deaf_to_the_track
     assert without["robot"]["plans"] >= 1  # the planner still plans (and sees the tracks for personal space)
 
 
-def test_every_setup_runs_live_with_the_config_it_runs_in_process():
+def test_every_setup_runs_live_with_the_config_it_runs_in_process(tmp_path):
     """Ablations are configuration: each live service gets, from its command line, the config of the in-process episode."""
     from app.cli import build_parser, effective_config
     from experiments.live import live_overrides, live_plan
     from experiments.setups import SETUPS, episode_config
 
     parser = build_parser()
+    run_config = tmp_path / "run.toml"
+    run_config.write_text("[tracker]\nleg_pair_distance = 0.6\n[experiment]\nrecord_hz = 5.0\n")
     run_overrides = ["experiment.live_speed=2.0", "planner.nodes=1500"]
     for name, setup in SETUPS.items():
         spec = EpisodeSpec("plaza", name, "B", 3, 10.0)
-        in_process = episode_config(None, run_overrides, spec)
-        plan = live_plan(spec, "tcp/127.0.0.1:1")
+        in_process = episode_config(str(run_config), run_overrides, spec)
+        assert in_process["tracker"]["leg_pair_distance"] == 0.6
+        plan = live_plan(spec, "tcp/127.0.0.1:1", str(run_config))
         services = {s.name: s.argv for s in plan.services}
         assert ("explorer" in services) == (setup.robot is not None) and ("participant" in services) == bool(setup.level)
         assert ("planner" in services) == (setup.robot == "srrt")
         if setup.robot not in (None, "srrt"):  # a baseline drives the robot in the planner's place
-            assert services["baseline"][-2:] == ["--kind", setup.robot]
+            assert services["baseline"][services["baseline"].index("--kind") + 1] == setup.robot
         overrides = live_overrides(spec, in_process["experiment"], run_overrides)
         for service in plan.services:
             argv = service.argv[service.argv.index("app.cli") + 1:] + [a for o in overrides for a in ("--set", o)]
