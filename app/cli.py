@@ -7,9 +7,9 @@
     srs config --show          the effective configuration with units, ranges and descriptions
 
 Each module in `COMMAND_MODULES` adds its subcommands with ``register(subparsers)``; each
-subcommand sets ``func(args) -> exit code``. Values may start with a minus sign as people type
-them (``srs sim scan MAP --pose -3.2,5,0``): `join_negative_values` hands them to argparse joined. Modules import their heavy dependencies inside the
-command, so ``srs --help`` stays fast.
+subcommand sets ``func(args) -> exit code``. Modules import their heavy dependencies inside the
+command, so ``srs --help`` stays fast. Values may start with a minus sign as people type them
+(``srs sim scan MAP --pose -3.2,5,0``): `join_negative_values` hands them to argparse joined.
 """
 
 from __future__ import annotations
@@ -40,6 +40,8 @@ COMMAND_MODULES = [
     "app.map_cli",
     "app.screenshot_cli",
 ]
+
+
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """--config FILE and --set section.key=value, shared by every command that reads config."""
     parser.add_argument("--config", metavar="FILE", help="TOML file with [section] tables overriding the defaults")
