@@ -8,7 +8,8 @@
 
 Each module in `COMMAND_MODULES` adds its subcommands with ``register(subparsers)``; each
 subcommand sets ``func(args) -> exit code``. Modules import their heavy dependencies inside the
-command, so ``srs --help`` stays fast.
+command, so ``srs --help`` stays fast. Values may start with a minus sign as people type them
+(``srs sim scan MAP --pose -3.2,5,0``): `join_negative_values` hands them to argparse joined.
 """
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ import importlib
 import json
 import logging
 import os
+import re
 import sys
 import threading
 import time
 
-from common.contract.config import ConfigError, load_config, to_toml
+from app.options import add_config_options, effective_config, setup_logging
+from common.contract.config import ConfigError, to_toml
 
 # Modules that add subcommands, in the order `srs --help` lists them.
 COMMAND_MODULES = [
@@ -38,42 +41,6 @@ COMMAND_MODULES = [
     "app.map_cli",
     "app.screenshot_cli",
 ]
-# Modules that declare configuration sections (imported for `srs config --show`).
-PARAM_MODULES = [
-    "common.transport.bus",
-    "common.contract.params",
-    "services.sim.params",
-    "services.tracker.params",
-    "services.explorer.params",
-    "services.planner.params",
-    "services.hmi.params",
-    "services.bridge.params",
-    "experiments.params",
-    "common.viz.params",
-]
-
-
-def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """--config FILE and --set section.key=value, shared by every command that reads config."""
-    parser.add_argument("--config", metavar="FILE", help="TOML file with [section] tables overriding the defaults")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                        help="override one parameter (repeatable), e.g. --set sim.robot_max_v=0.5")
-    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-
-
-def import_param_modules() -> None:
-    for name in PARAM_MODULES:
-        importlib.import_module(name)
-
-
-def effective_config(args: argparse.Namespace) -> dict:
-    import_param_modules()
-    return load_config(args.config, args.overrides)
-
-
-def setup_logging(level: str, name: str) -> None:
-    logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S", stream=sys.stderr)
 
 
 def _cmd_keys(args: argparse.Namespace) -> int:
@@ -175,9 +142,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# A value that argparse would take for an option: a minus sign, then a digit or a decimal point (-3.2,5,0 or -.5).
+NEGATIVE_VALUE = re.compile(r"-[0-9.]")
+
+
+def _value_options(parser: argparse.ArgumentParser) -> tuple[set[str], set[str]]:
+    """Option strings that take exactly one value, and those that take none, in the parser and all its subcommands."""
+    single, flags = set(), set()
+    for action in parser._actions:  # argparse keeps the parsed actions here (stable since Python 3.2)
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub_single, sub_flags = _value_options(sub)
+                single, flags = single | sub_single, flags | sub_flags
+        elif action.option_strings:
+            (single if action.nargs in (None, "?") else flags).update(action.option_strings)
+    return single, flags
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``--pose -3.2,5,0`` as ``--pose=-3.2,5,0``: argparse reads a value starting with '-' as an option and fails.
+
+    Only options that take one value in every subcommand that has them are joined, so a flag followed
+    by a negative positional is left alone; everything after ``--`` is untouched.
+    """
+    single, flags = _value_options(parser)
+    joinable = single - flags
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--":
+            out += argv[i:]
+            break
+        if token in joinable and i + 1 < len(argv) and NEGATIVE_VALUE.match(argv[i + 1]):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(parser, sys.argv[1:] if argv is None else list(argv)))
     if getattr(args, "command", None) == "router" and not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]
     if not hasattr(args, "func"):

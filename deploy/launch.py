@@ -361,7 +361,7 @@ def add_viewer_options(parser: argparse.ArgumentParser, headless: str) -> None:
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
-    from app.cli import setup_logging
+    from app.options import setup_logging
     from common.transport.net import free_tcp_port
     from common.viz import VizError
     from common.viz.server import has_display

@@ -1,9 +1,10 @@
-"""`srs experiment` (run a protocol of episodes) and `srs report` (tables and plots of a results folder).
+"""`srs experiment` (run a protocol of episodes), `srs report` (tables and plots of a results folder), `srs baseline`.
 
     srs experiment --world campus --origins A,B,C --episodes 3 --out results/quick --jobs 2
     srs experiment --setups robot_only,frontier,nbv --world plaza --episodes 5 --out results/baselines
     srs experiment --list-setups
     srs report results/quick [--study study/]
+    srs baseline --kind frontier                # a baseline as a service (what --live starts)
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import argparse
 import json
 import sys
 
-from app.cli import add_config_options, effective_config, setup_logging
+from app.options import add_config_options, setup_logging
 
 
 def _experiment(args: argparse.Namespace) -> int:
@@ -23,10 +24,10 @@ def _experiment(args: argparse.Namespace) -> int:
         # The cores' own INFO lines (belief resets, accepted instructions) would drown the progress bar.
         logging.getLogger("srs").setLevel(logging.WARNING)
         logging.getLogger("srs.experiment").setLevel(args.log_level)
-    import experiments.params  # noqa: F401 - declares [experiment]
     from pathlib import Path
 
-    from experiments.runner import SETUPS, ExperimentPlan, run_plan
+    from experiments.runner import run_plan
+    from experiments.setups import SETUPS, ExperimentPlan, experiment_config
 
     if args.list_setups:
         for name, s in SETUPS.items():
@@ -40,7 +41,7 @@ def _experiment(args: argparse.Namespace) -> int:
     # The options win over --config and --set: they are applied last, strings as TOML strings.
     overrides = list(args.overrides) + [f"experiment.{k}={json.dumps(v)}" for k, v in cli.items() if v is not None]
     try:
-        cfg = effective_config(argparse.Namespace(config=args.config, overrides=overrides))
+        cfg = experiment_config(args.config, overrides)
         plan = ExperimentPlan.from_config(cfg["experiment"])
         timings = run_plan(plan, cfg, Path(args.out), jobs=cfg["experiment"]["jobs"], base_config=args.config,
                            base_overrides=overrides, live=args.live)
@@ -71,6 +72,19 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _baseline(args: argparse.Namespace) -> int:
+    from app.options import effective_config
+    from experiments.baseline_node import run
+    from experiments.baselines import BASELINES
+
+    if args.kind not in BASELINES:
+        print(f"srs baseline: unknown --kind {args.kind!r}; known: {', '.join(BASELINES)}", file=sys.stderr)
+        return 2
+    cfg = effective_config(args)
+    setup_logging(args.log_level, "baseline")
+    return run(cfg, args.kind, args.map)
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "experiment", help="run experiment episodes (setups × origins × episodes) in coverage mode",
@@ -92,6 +106,16 @@ def register(subparsers) -> None:
     p.add_argument("--list-setups", action="store_true", help="print the known setups and exit")
     add_config_options(p)
     p.set_defaults(func=_experiment)
+
+    b = subparsers.add_parser(
+        "baseline", help="run a robot-only baseline (nearest frontier, next-best-view) in place of the planner",
+        description="A comparison explorer of `srs experiment` as a service: it drives the robot towards the nearest "
+                    "frontier or the greedy next-best view of the explorer's map, with the planner's limits and safety "
+                    "stop ([planner]); what `srs experiment --live` starts for the frontier and nbv setups.")
+    b.add_argument("--kind", required=True, help="which baseline: frontier or nbv")
+    b.add_argument("--map", help="map to use (default: fetch it from the bus's map queryable)")
+    add_config_options(b)
+    b.set_defaults(func=_baseline)
 
     r = subparsers.add_parser(
         "report", help="write report.md and PNG plots for an experiment results folder",

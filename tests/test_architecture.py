@@ -2,6 +2,8 @@
 
 One test per rule:
 - only common/transport/bus.py imports zenoh;
+- nothing in common/ imports services/, experiments/, deploy/ or app/;
+- no module over 600 lines;
 - no import cycles between the modules of app/, common/, services/, experiments/, deploy/ and bench/
   (every import statement counts, those inside functions too: they only defer a cycle to the first call).
 """
@@ -13,12 +15,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("app", "common", "services", "experiments", "deploy", "bench")
-
-# Cycles that another change of issue 15's series removes. The lead empties this list as those land;
-# a cycle listed here that no longer exists fails the test, so the list cannot go stale.
-KNOWN_CYCLES_BEING_FIXED: list[set[str]] = [
-    {"experiments.runner", "experiments.live"},
-]
+MAX_MODULE_LINES = 600
 
 
 def repo_modules() -> dict[str, Path]:
@@ -130,10 +127,22 @@ def test_no_import_cycles():
     modules = repo_modules()
     graph = import_graph(modules)
     cycles = [c for c in strongly_connected_components(graph) if len(c) > 1]
-    unexpected = [c for c in cycles if c not in KNOWN_CYCLES_BEING_FIXED]
-    assert not unexpected, "import cycles:\n" + "\n".join(describe_cycle(graph, c, modules) for c in unexpected)
-    gone = [c for c in KNOWN_CYCLES_BEING_FIXED if c not in cycles]
-    assert not gone, f"these known cycles are gone, remove them from KNOWN_CYCLES_BEING_FIXED: {gone}"
+    assert not cycles, "import cycles:\n" + "\n".join(describe_cycle(graph, c, modules) for c in cycles)
+
+
+def test_common_imports_nothing_above_it():
+    modules = repo_modules()
+    graph = import_graph(modules)
+    upward = [f"{module} -> {target}  ({modules[module].relative_to(REPO)}:{line})"
+              for module, edges in graph.items() if module.split(".")[0] == "common"
+              for target, line in edges.items() if target.split(".")[0] in ("services", "experiments", "deploy", "app")]
+    assert not upward, "common/ imports a layer above it:\n" + "\n".join(upward)
+
+
+def test_no_module_over_the_size_limit():
+    long = {str(path.relative_to(REPO)): n for path in repo_modules().values()
+            if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not long, f"modules over {MAX_MODULE_LINES} lines (split them by responsibility): {long}"
 
 
 def test_only_the_bus_imports_zenoh():

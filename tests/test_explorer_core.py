@@ -107,6 +107,19 @@ def test_partner_inference_only_while_seen_by_a_detection(search, tmp_path):
     assert belief.contributions["partner"] == pytest.approx(belief.progress)
 
 
+def test_without_partner_inference_the_tracks_are_not_listened_to(search, tmp_path):
+    """The no-inference ablation is configuration: the core does not subscribe to the tracks, so it runs so live too."""
+    core, runner = make(search, tmp_path, "explorer.partner_inference=false")
+    assert KEYS.tracker_people not in {s.key for s in core.subscriptions}
+    send(runner, KEYS.tracker_people, people(1.3, PARTNER_XY, last_detection=1.3), 1.3)
+    send(runner, KEYS.robot_pose, Pose2D(stamp=2.0, x=ROBOT_XY[0], y=ROBOT_XY[1], theta=0.0), 2.0)
+    belief = latest_map(runner)
+    assert belief.explored.any() and not np.any(belief.explored & PARTNER_BIT)
+    assert core.counters["received.people"] == 0 and core.counters["received.pose"] == 1
+    inferring, _ = make(search, tmp_path / "default")
+    assert KEYS.tracker_people in {s.key for s in inferring.subscriptions}
+
+
 def test_going_to_claims_until_cancel_or_expiry(search, tmp_path):
     core, runner = make(search, tmp_path)
     place = circle(CLAIM_XY, 3.0)
@@ -300,8 +313,31 @@ def test_fields_command_writes_the_documented_arrays(search, tmp_path):
 
 
 def test_state_path_follows_config_then_environment(tmp_path, monkeypatch):
+    grid_hash = "9aab5499522c01268bb5a842ff490913"
     monkeypatch.setenv("SRS_STATE_DIR", str(tmp_path / "env"))
-    assert default_state_path("r2") == tmp_path / "env" / "explorer" / "r2.npz"
-    assert default_state_path("r2", str(tmp_path / "cfg")) == tmp_path / "cfg" / "r2.npz"
+    assert default_state_path("r2", grid_hash) == tmp_path / "env" / "explorer" / "r2-9aab5499522c.npz"
+    assert default_state_path("r2", grid_hash, str(tmp_path / "cfg")) == tmp_path / "cfg" / "r2-9aab5499522c.npz"
     monkeypatch.delenv("SRS_STATE_DIR")
-    assert default_state_path("r2") == Path.home() / ".cache" / "srs-search" / "explorer" / "r2.npz"
+    assert default_state_path("r2", grid_hash) == Path.home() / ".cache" / "srs-search" / "explorer" / "r2-9aab5499522c.npz"
+
+
+def test_each_world_keeps_its_own_state_file_in_a_shared_state_dir(search, tmp_path, caplog):
+    """A demo on plaza after one on another world: no "state file is for another grid", and each world gets its own back."""
+    cfg = load_config(overrides=[], sections=["search", "explorer"])
+    other = SearchGrid(load_map("campus"), cell=0.5)
+
+    def explorer(grid: SearchGrid) -> tuple[ExplorerCore, LocalRunner]:
+        core = ExplorerCore(grid, KEYS, cfg["explorer"], cfg["search"],
+                            store=StateStore(default_state_path("r1", grid.hash, str(tmp_path))))
+        return core, LocalRunner([core], encode=True)
+
+    for grid, xy in ((search, ROBOT_XY), (other, tuple(other.centers[0]))):
+        core, runner = explorer(grid)
+        send(runner, KEYS.episode_state, EpisodeState(stamp=0.0, episode_id=f"on-{grid.grid.name}", phase="running"), 0.0)
+        send(runner, KEYS.robot_pose, Pose2D(stamp=0.5, x=float(xy[0]), y=float(xy[1]), theta=0.0), 0.5)
+        assert core.progress > 0
+    assert len(list(tmp_path.glob("r1-*.npz"))) == 2
+    with caplog.at_level("INFO", logger="srs.explorer"):
+        back, _ = explorer(search)
+    assert back.episode_id == f"on-{search.grid.name}" and back.progress > 0
+    assert not [r for r in caplog.records if r.levelname == "WARNING"], caplog.text

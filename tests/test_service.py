@@ -6,20 +6,18 @@ import threading
 
 import pytest
 
-from app.cli import import_param_modules
-from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.contract.messages import Pose2D, Twist
 from common.runtime import Core, Subscription
 from common.runtime.node import Adapter, ServiceStopped, wait_for
 from common.runtime.service import ServiceSetup, run_service
 from common.transport.bus import Bus
+from services.params import load_config
 
 KEYS = Keys()
 
 
 def _cfg(endpoint: str) -> dict:
-    import_param_modules()
     return load_config(None, [f'bus.connect=["{endpoint}"]', "bus.use_sim_time=false"])
 
 

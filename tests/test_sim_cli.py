@@ -87,13 +87,11 @@ def test_sim_starts_at_a_pose_on_a_map_without_origins(tmp_path):
     refused = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--map", str(tmp_path / "plain.yaml")],
                              capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "unknown origin 'A'" in refused.stderr
-    from app.cli import import_param_modules
-    from common.contract.config import load_config
     from common.contract.keys import Keys
     from common.world.map_source import search_grid_for
+    from services.params import load_config
     from services.sim.core import SimCore
 
-    import_param_modules()
     cfg = load_config()
     plain = load_map(str(tmp_path / "plain.yaml"))
     core = SimCore(plain, search_grid_for(plain, cfg["search"]), cfg["sim"], cfg["search"], Keys())

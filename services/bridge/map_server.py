@@ -42,7 +42,7 @@ class MapServerCore(Core):
 
 def add_map_serve_parser(map_subparsers) -> argparse.ArgumentParser:
     """Add ``serve`` to the ``srs map`` subcommands."""
-    from app.cli import add_config_options
+    from app.options import add_config_options
 
     p = map_subparsers.add_parser(
         "serve", help="serve a map on the map queryable (no simulator needed)",
@@ -55,7 +55,7 @@ def add_map_serve_parser(map_subparsers) -> argparse.ArgumentParser:
 
 
 def serve_map_main(args: argparse.Namespace) -> int:
-    from app.cli import effective_config, setup_logging
+    from app.options import effective_config, setup_logging
     from common.runtime.service import ServiceSetup, run_service
 
     setup_logging(args.log_level, "map")

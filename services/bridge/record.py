@@ -83,7 +83,7 @@ def open_recording(path: str | Path) -> Iterator[Iterator[RecordedSample]]:
 
 
 def record_main(args) -> int:
-    from app.cli import effective_config, setup_logging
+    from app.options import effective_config, setup_logging
     from common.runtime.node import install_stop_signals
     from common.transport.bus import Bus, BusConfig, keys_from_section
 

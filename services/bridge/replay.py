@@ -134,7 +134,7 @@ def _pose(text: str) -> tuple[float, float, float]:
 
 
 def replay_main(args) -> int:
-    from app.cli import effective_config, setup_logging
+    from app.options import effective_config, setup_logging
     from common.runtime.node import install_stop_signals
     from common.transport.bus import Bus, BusConfig, keys_from_section
 

@@ -6,7 +6,8 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). It owns, per search-gri
   its pose, robot radius); EXPLORED_BY_PARTNER: inferred from the partner (obs of the partner's
   position, person radius, only while the tracker really sees it: a detection updated its track
   within ``partner_seen_window`` of the message stamp — a coasting track infers nothing, paper
-  Fig. 2b); EXPLORED_BY_INSTRUCTION: inside an instruction whose kind's belief effect is
+  Fig. 2b; with ``partner_inference = false``, an ablation, the core does not subscribe to the
+  tracks at all); EXPLORED_BY_INSTRUCTION: inside an instruction whose kind's belief effect is
   ``explored`` ("I've already been here");
 * ``claimed`` — cells inside an instruction whose kind's effect is ``claim`` ("I'm going to this
   place"): belief 0 while the claim lasts, released on cancel or expiry;
@@ -86,6 +87,10 @@ class ExplorerCore(Core):
             keys.hmi_instruction: self._on_instruction,
             keys.episode_state: self._on_episode,
         }
+        if not params["partner_inference"]:
+            # The ablation: the explorer never hears of the partner's track, so nothing is inferred from it.
+            self.subscriptions = [s for s in self.subscriptions if s.key != keys.tracker_people]
+            del self._handlers[keys.tracker_people]
         self.counters: Counter = Counter()
         # The instructions in force; each one's payload is the explorable cells its place covers.
         self.instruction_book = InstructionBook(CONSUMER, keys, accept=self._area_cells, on_answer=self._instructions_changed,

@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from app.cli import add_config_options, effective_config, setup_logging
+from app.options import add_config_options, effective_config, setup_logging
 
 
 def _point(text: str, sizes=(2, 3), what="x,y") -> tuple[float, ...]:

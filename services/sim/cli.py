@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.cli import add_config_options, effective_config, setup_logging
+from app.options import add_config_options, effective_config, setup_logging
 
 SETUP_CHOICES = ("robot_only", "person_only", "collab_l1", "collab_l2", "collab_l3")
 

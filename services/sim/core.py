@@ -13,7 +13,7 @@ Batch experiments drive it directly, without a runner::
     core.command_robot(0.5, 0.1)                 # as a Twist on keys.robot_cmd_vel would
     while core.phase == "running":
         core.advance(1)                          # one physics step; returns the messages due
-    core.first_seen_time, core.first_seen_by     # per search cell: seconds from start, agent bits
+    core.truth_snapshot(), core.metrics()        # what evaluators read (services.sim.truth)
 
 Over the bus, `services.sim.node` runs it, paced by `common.runtime.pacing.SourcePacing` (``speed``
 x wall time, or lockstep); with other cores in one process, `LocalRunner` calls `tick(now)`, which
@@ -45,6 +45,7 @@ from common.runtime import Core, Output, Queryable, Subscription
 from services.sim.laser import Laser, LaserSpec
 from services.sim.people import People
 from services.sim.robot import Robot, RobotLimits
+from services.sim.truth import EpisodeMetrics, TruthSnapshot
 
 MODES = ("task", "coverage")
 MAX_CATCH_UP_STEPS = 400  # a runner that calls tick() late gets at most 10 s (at 40 Hz) replayed at once
@@ -211,6 +212,29 @@ class SimCore(Core):
         self._track_distance()
         self._queue_outputs(laser=True, truth=True)
         return True, f"episode {self.episode_id} started"
+
+    def warm_up(self) -> bool:
+        """Run the first episode's costly parts once on a scratch copy, before the node answers anyone.
+
+        The first reset and steps compile (or load from numba's cache) the laser and motion
+        kernels and build the map's observability rows: seconds on a clean machine, which inside
+        the node's loop would stall its queries (the map, the reset itself). Nothing of this core
+        changes. False if no start could be found (then the first real episode pays instead).
+        """
+        scratch = SimCore(self.grid, self.search, self.cfg, {"robot_detection_radius": self.robot_radius_detect,
+                                                             "human_detection_radius": self.human_radius_detect},
+                          self.keys)
+        res = self.grid.resolution
+        iy, ix = np.unravel_index(np.argmax(np.where(self._main_region, self.grid.clearance, 0.0)), self.grid.shape)
+        roomiest = (self.grid.origin[0] + (ix + 0.5) * res, self.grid.origin[1] + (iy + 0.5) * res, 0.0)
+        for setup in ("collab_l3", "robot_only"):
+            for start in (*self.grid.origins.values(), roomiest):
+                if scratch.reset("", *start, setup=setup, mode="coverage")[0]:
+                    scratch.command_robot(0.5 * self.limits.max_v, 0.5 * self.limits.max_w)
+                    scratch.command_human(0.5 * self.cfg["person_max_v"], 0.0)
+                    scratch.advance(2 * self.laser_every)
+                    return True
+        return False
 
     def _partner_spot(self, people: People, x: float, y: float, theta: float, robot: Robot | None):
         if robot is None:
@@ -416,6 +440,20 @@ class SimCore(Core):
                      human_fraction=float(np.count_nonzero(self.explored & SEEN_BY_PERSON)) / n,
                      collisions=self.robot.collisions if self.robot is not None else 0,
                      min_robot_person_distance=self.min_robot_person_distance, object_xy=object_xy)
+
+    def truth_snapshot(self) -> TruthSnapshot:
+        """The truth now, as an evaluator samples it: poses and a copy of the explored bits."""
+        robot = self.robot.pose if self.robot is not None else None
+        partner = None
+        if self.people is not None and self.people.has_partner:
+            partner = (float(self.people.pos[0, 0]), float(self.people.pos[0, 1]), float(self.people.heading[0]))
+        return TruthSnapshot(self.elapsed, robot, partner, self.explored.copy())
+
+    def metrics(self) -> EpisodeMetrics:
+        """What this episode measured so far (copies: later steps do not change them)."""
+        return EpisodeMetrics(self.first_seen_time.copy(), self.first_seen_by.copy(),
+                              int(self.robot.collisions) if self.robot is not None else 0,
+                              int(self.counters["person_contacts"]), float(self.min_robot_person_distance))
 
     def episode_state(self) -> EpisodeState:
         return EpisodeState(stamp=self.t, episode_id=self.episode_id, phase=self.phase, mode=self.mode,

@@ -36,6 +36,7 @@ def run(cfg: dict, map_spec: str | None = None, autostart: bool = True, start_po
 
     def build(setup: ServiceSetup) -> SimCore:
         core = SimCore(setup.grid, setup.search, sim, cfg["search"], setup.keys, run_id=uuid.uuid4().hex[:8])
+        core.warm_up()  # before the bus opens: nobody sees the simulator until its first reset is quick
         if autostart:
             where = ("", *start_pose, 0.0)[:4] if start_pose else (sim["origin"],)
             ok, message = core.reset(*where, seed=sim["seed"], setup=sim["setup"], mode=sim["mode"], timeout=sim["timeout"])
