@@ -212,6 +212,8 @@ class ServiceLoop:
             for adapter in self.adapters:
                 adapter.start(self)
                 started.append(adapter)
+            # Alive means ready: subscribed, the latched values asked for, the adapters (a web page) up.
+            self.bus.announce()
             while not self.stop.is_set():
                 now = self.pacing.now()
                 self.deliver(now)

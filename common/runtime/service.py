@@ -16,8 +16,10 @@ In this order it owns:
    adapters (`common.runtime.node.Adapter`: a web server, another middleware) and choose the pacing
    (`common.runtime.pacing`; default: tick on the run's clock). A core that cannot start raises
    `StartError` (exit code 2, its message on stderr);
-3. the bus session and its liveliness token ``<namespace>/@alive/<name>/<instance>`` (opened after
-   the core is built when the map is local, so a refusal never appears on the bus);
+3. the bus session (opened after the core is built when the map is local, so a refusal never
+   appears on the bus) and its liveliness token ``<namespace>/@alive/<name>/<instance>``, declared
+   only once the loop is ready (subscribed, latched values asked for, adapters started): alive
+   means ready to work, so a launcher that waits for every token starts an episode no one misses;
 4. the clock: sim time with ``bus.use_sim_time`` (the default), else wall time, or the ``clock`` given;
 5. SIGINT/SIGTERM (they stop the loop), the visualisation tap when the launcher hosts a Rerun
    server (``SRS_RERUN_URL``: everything the service publishes is logged), and the one loop;
@@ -81,7 +83,7 @@ def run_service(name: str, build: Callable[[ServiceSetup], Core], cfg: dict, *, 
     bus: Bus | None = None
 
     def open_bus() -> Bus:
-        return Bus(BusConfig.from_section(cfg["bus"]), name, instance or keys.rid, keys)
+        return Bus(BusConfig.from_section(cfg["bus"]), name, instance or keys.rid, keys, announce=False)
 
     try:
         if map_spec is None and needs_map:

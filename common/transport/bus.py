@@ -119,7 +119,9 @@ class BadMessages:
 class Bus:
     """One Zenoh session with the project's conventions."""
 
-    def __init__(self, config: BusConfig, service: str, instance: str, keys: Keys | None = None):
+    def __init__(self, config: BusConfig, service: str, instance: str, keys: Keys | None = None, *, announce: bool = True):
+        """``announce=False`` opens the session without the liveliness token: `announce` declares it later
+        (a service announces itself once it is ready, not while it still builds its core)."""
         self.config = config
         self.keys = keys or Keys()
         self.session = zenoh.open(config.zenoh())
@@ -128,8 +130,16 @@ class Bus:
         self._latest: dict[str, bytes] = {}
         self._declared: list[Any] = []
         self._lock = threading.Lock()
-        self._token = self.session.liveliness().declare_token(self.keys.alive(service, instance))
+        self._alive_key = self.keys.alive(service, instance)
+        self._token = None
         self._tokens: list[Any] = []
+        if announce:
+            self.announce()
+
+    def announce(self) -> None:
+        """Declare this session's liveliness token ``{ns}/@alive/<service>/<instance>`` (once)."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self._alive_key)
 
     @property
     def zid(self) -> str:
@@ -289,7 +299,7 @@ class Bus:
                 entity.undeclare()
             except zenoh.ZError:
                 pass  # already gone with the session
-        for token in [*self._tokens, self._token]:
+        for token in [*self._tokens, *([self._token] if self._token is not None else [])]:
             token.undeclare()
         self.session.close()
 
