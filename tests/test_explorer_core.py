@@ -114,7 +114,7 @@ def test_without_partner_inference_the_tracks_are_not_listened_to(search, tmp_pa
     send(runner, KEYS.tracker_people, people(1.3, PARTNER_XY, last_detection=1.3), 1.3)
     send(runner, KEYS.robot_pose, Pose2D(stamp=2.0, x=ROBOT_XY[0], y=ROBOT_XY[1], theta=0.0), 2.0)
     belief = latest_map(runner)
-    assert belief.explored.any() and not np.any(belief.explored & PARTNER_BIT)
+    assert belief.explored.any() and not np.any(belief.explored & EXPLORED_BY_PARTNER)
     assert core.counters["received.people"] == 0 and core.counters["received.pose"] == 1
     inferring, _ = make(search, tmp_path / "default")
     assert KEYS.tracker_people in {s.key for s in inferring.subscriptions}
