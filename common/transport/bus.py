@@ -12,7 +12,9 @@ This module (and each service's ``node.py`` through it) is the only code that to
 
 Topology (DESIGN.md §4): a router per host, services connect to it as peers; multicast scouting
 off; loopback by default. TLS, user/password and access control come from a Zenoh json5 file given
-as ``bus.zenoh_config``, applied before our own settings.
+as ``bus.zenoh_config`` (`srs secure init` writes one per identity, in client mode): what the file
+sets beats the ``bus.*`` defaults, a ``bus.*`` parameter set to another value beats the file, and
+relative paths in it are taken from the file's folder.
 
 A payload that fails to decode is counted per key and logged at most once per second per key
 (`BadMessages`); callbacks never raise into Zenoh.
@@ -25,12 +27,13 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable
 
 import zenoh
 
 from common.contract import codec
-from common.contract.config import Param, declare
+from common.contract.config import ConfigError, Param, declare
 from common.contract.keys import Keys
 
 log = logging.getLogger("srs.bus")
@@ -73,12 +76,40 @@ class BusConfig:
         )
 
     def zenoh(self) -> zenoh.Config:
-        conf = zenoh.Config.from_file(self.zenoh_config) if self.zenoh_config else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-        conf.insert_json5("listen/endpoints", json.dumps(self.listen))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        conf = load_zenoh_config(self.zenoh_config) if self.zenoh_config else zenoh.Config()
+        # Defaults < the json5 file < parameters set to something else: a secure profile keeps its
+        # client mode and its router unless a command line (the launcher's bus.connect) says otherwise.
+        defaults, blank = BusConfig(), zenoh.Config()
+        for setting, value, default in (("mode", self.mode, defaults.mode),
+                                        ("connect/endpoints", self.connect, defaults.connect),
+                                        ("listen/endpoints", self.listen, defaults.listen),
+                                        ("scouting/multicast/enabled", self.multicast_scouting, defaults.multicast_scouting)):
+            if value != default or conf.get_json(setting) == blank.get_json(setting):
+                conf.insert_json5(setting, json.dumps(value))
         return conf
+
+
+# Settings of a Zenoh config that name files: taken from the config file's folder when relative, so a
+# folder of keys and configs (`srs secure init`) works wherever it is copied.
+_PATH_SETTINGS = tuple(f"transport/link/tls/{name}" for name in (
+    "root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate", "connect_private_key",
+)) + ("transport/auth/usrpwd/dictionary_file",)
+
+
+def load_zenoh_config(path: str | Path) -> zenoh.Config:
+    """A Zenoh json5 config file, its relative file paths resolved against its own folder."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"zenoh config {path}: not found")
+    try:
+        conf = zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        raise ConfigError(f"zenoh config {path}: {exc}") from None
+    for setting in _PATH_SETTINGS:
+        value = json.loads(conf.get_json(setting))
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            conf.insert_json5(setting, json.dumps(str(path.resolve().parent / value)))
+    return conf
 
 
 def keys_from_section(section: dict[str, Any]) -> Keys:
@@ -252,7 +283,7 @@ class Bus:
 
 def open_router(listen: list[str], zenoh_config: str = "", connect: list[str] | None = None) -> zenoh.Session:
     """Host a Zenoh router in this process (no zenohd binary needed)."""
-    conf = zenoh.Config.from_file(zenoh_config) if zenoh_config else zenoh.Config()
+    conf = load_zenoh_config(zenoh_config) if zenoh_config else zenoh.Config()
     conf.insert_json5("mode", json.dumps("router"))
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect or []))
