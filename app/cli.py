@@ -28,6 +28,7 @@ from common.contract.config import ConfigError, load_config, to_toml
 COMMAND_MODULES = [
     "deploy.launch",
     "deploy.demo",
+    "deploy.secure",
     "services.sim.cli",
     "services.tracker.cli",
     "services.explorer.cli",

@@ -10,7 +10,7 @@ A launch file is TOML::
     [hosts.local]                      # one router per host (the rmw_zenoh topology)
     listen = ["tcp/127.0.0.1:7447"]    # where this host's router listens
     connect = []                       # other hosts' routers it joins
-    zenoh_config = ""                  # optional json5 for the router (TLS, auth, access control)
+    zenoh_config = ""                  # optional json5 for the router (TLS, auth, access control: srs secure init)
     [[services]]
     name = "sim"
     host = "local"
@@ -104,7 +104,9 @@ class LaunchPlan:
         return [s for s in self.services if host is None or s.host == host]
 
 
-def read_launch_file(path: str | Path) -> LaunchPlan:
+def read_launch_file(path: str | Path, check_files: bool = True) -> LaunchPlan:
+    """The plan of a launch file; check_files=False skips checking that the routers' configs exist
+    (`srs secure init` reads the plan to write them)."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -121,6 +123,9 @@ def read_launch_file(path: str | Path) -> LaunchPlan:
         zconf = _expand(str(h.get("zenoh_config", "")), where)
         if zconf and not Path(zconf).is_absolute():
             zconf = str(path.resolve().parent / zconf)
+        if check_files and zconf and not Path(zconf).is_file():
+            raise LaunchError(f"{where}: zenoh_config {zconf} not found (a secure launch file: create it with "
+                              "`srs secure init DIR --launch FILE` and set SRS_SECURE_DIR=DIR)")
         hosts[host_name] = HostSpec(host_name, [_expand(str(e), where) for e in h["listen"]],
                                     [_expand(str(e), where) for e in h.get("connect", [])], zconf)
     if not hosts:
@@ -240,6 +245,10 @@ class Launcher:
                  env: dict[str, str] | None = None, out: IO[str] | None = None, router: bool = True):
         if host is not None and host not in plan.hosts:
             raise LaunchError(f"{plan.path}: host {host!r} is not one of {', '.join(plan.hosts)}")
+        if host is None and router and len({h.zenoh_config for h in plan.hosts.values()}) > 1:
+            # One router cannot stand in for several that each admit their own host's services.
+            raise LaunchError(f"{plan.path}: its hosts' routers have configs of their own: start each part with "
+                              f"--host ({', '.join(plan.hosts)})")
         self.plan = plan
         self.host = host if host is not None else (next(iter(plan.hosts)) if len(plan.hosts) == 1 else None)
         self.stop_event = threading.Event()

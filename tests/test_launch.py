@@ -124,12 +124,15 @@ def test_launch_file_errors_name_the_entry(tmp_path):
         read_launch_file(tmp_path / "missing.toml")
 
 
-def test_shipped_launch_files_parse_and_split_by_host(monkeypatch):
+def test_shipped_launch_files_parse_and_split_by_host(monkeypatch, tmp_path):
+    from tests.secure_helpers import secure_folder
+
     local = read_launch_file(REPO / "deploy" / "local.toml")
     assert {s.name for s in local.services} >= {"sim", "tracker", "explorer", "planner", "hmi"}
     monkeypatch.setenv("SRS_ROBOT_HOST", "10.1.2.3")
+    folder = secure_folder(tmp_path, REPO / "deploy" / "two-hosts.toml", monkeypatch)  # its routers' configs
     two = read_launch_file(REPO / "deploy" / "two-hosts.toml")
     assert {s.name for s in two.services_on("robot")} == {"sim", "tracker", "explorer", "planner"}
     assert {s.name for s in two.services_on("operator")} == {"hmi"}
-    assert two.hosts["operator"].connect == ["tcp/10.1.2.3:7447"]
-    assert Path(two.hosts["robot"].zenoh_config).is_file()
+    assert two.hosts["operator"].connect == ["tls/10.1.2.3:7447"]
+    assert two.hosts["robot"].zenoh_config == str(folder / "router-robot.json5")
