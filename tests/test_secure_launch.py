@@ -1,0 +1,154 @@
+"""`SRS_SECURE_DIR=DIR srs launch deploy/secure.toml`: the whole system, secured, as real processes.
+
+One launch for the module (on a free port instead of 7447): every service a client of the TLS
+router with its own identity. Then, from outside: `srs status` with the observer's config sees every
+service and the robot moves; an anonymous client, a peer without credentials, the observer and the
+operator can neither read what they should not nor put what they should not; the planner can.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import zenoh
+
+from common.contract import codec
+from common.contract.keys import KEY_TABLE, Keys
+from common.contract.messages import ControlReply, ControlRequest, Pose2D
+from common.transport.net import free_tcp_port
+from tests.secure_helpers import REPO, Witness, secure_folder, session, shipped_with_ports, try_put
+from tests.test_launch import _Lines
+
+KEYS = Keys()
+SERVICES = {"sim", "tracker", "explorer", "planner", "hmi"}
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("secure")
+    monkeypatch = pytest.MonkeyPatch()
+    port = free_tcp_port()
+    launch = shipped_with_ports(tmp, "secure.toml", {7447: port})
+    folder = secure_folder(tmp, launch, monkeypatch)
+    endpoint = f"tls/127.0.0.1:{port}"
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "launch", str(launch), "--viewer", "none",
+                             "--set", f"hmi.port={free_tcp_port()}", "--set", "sim.world=plaza",
+                             "--set", "explorer.persist=false"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = _Lines(proc)
+    observer = None
+    try:
+        deadline = time.monotonic() + 120
+        out.wait_for(lambda lines: any("router listening" in line for line in lines), timeout=60)
+        observer = session(folder / "observer.json5", endpoint)
+        assert observer is not None, "\n".join(out.lines[-40:])
+        alive: set[str] = set()
+        while time.monotonic() < deadline and alive != SERVICES:
+            replies = observer.liveliness().get(KEYS.alive_all, timeout=1.0)
+            alive = {str(r.ok.key_expr).split("/")[2] for r in replies if r.ok is not None}
+            time.sleep(0.5)
+        assert alive == SERVICES, "\n".join(out.lines[-40:])
+        yield {"folder": folder, "endpoint": endpoint, "observer": observer, "out": out}
+    finally:
+        if observer is not None:
+            observer.close()
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
+        monkeypatch.undo()
+    assert proc.returncode == 0 and not any("Traceback" in line for line in out.lines), "\n".join(out.lines[-60:])
+
+
+def test_srs_status_with_the_observer_profile_sees_every_service(system):
+    done = subprocess.run([sys.executable, "-m", "app.cli", "status", "--json",
+                           "--set", f"bus.zenoh_config={system['folder'] / 'observer.json5'}",
+                           "--set", f'bus.connect=["{system["endpoint"]}"]'],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert {entry["service"] for entry in json.loads(done.stdout)} == SERVICES
+
+
+def test_the_robot_moves_and_the_observer_reads_it(system):
+    observer = system["observer"]
+    poses = Witness(observer, KEYS.robot_pose)
+    assert poses.wait_for(lambda w: _travelled(w) > 0.3, timeout=60), f"the robot did not move: {_travelled(poses):.2f} m"
+    # A late joiner gets the latched values: the map (queryable) and the explorer's belief.
+    assert [r.ok is not None for r in observer.get(KEYS.map, timeout=5.0)][:1] == [True]
+    assert any(r.ok is not None for r in observer.get(KEYS.explorer_map, timeout=5.0))
+
+
+def _travelled(witness: Witness) -> float:
+    poses = [codec.decode(p, Pose2D) for p in witness.payloads()]
+    return max((abs(p.x - poses[0].x) + abs(p.y - poses[0].y) for p in poses), default=0.0)
+
+
+@pytest.mark.parametrize("who", ["anonymous client", "peer without credentials", "plain tcp"])
+def test_nobody_without_credentials_reads_or_drives(system, who, tmp_path):
+    folder, endpoint = system["folder"], system["endpoint"]
+    witness = Witness(session(folder / "hmi.json5", endpoint), KEYS.robot_cmd_vel)
+    ca_only = tmp_path / "ca-only.json5"  # it trusts our CA, so only its own missing identity stops it
+    ca_only.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(folder / "ca.pem")}}}}))
+    profile, mode = {"anonymous client": (ca_only, "client"), "peer without credentials": (ca_only, "peer"),
+                     "plain tcp": (None, "peer")}[who]
+    intruder = session(profile, endpoint if who != "plain tcp" else endpoint.replace("tls/", "tcp/"), mode)
+    if intruder is None:
+        assert mode == "client" or who == "plain tcp"  # a client fails to open; a peer opens and keeps trying
+        return
+    try:
+        reads = Witness(intruder, "srs/**")
+        try_put(intruder, KEYS.robot_cmd_vel, b"intruder drives", times=10)
+        assert not [p for p in reads.payloads() if p != b"intruder drives"], "it read the robot's data"
+        assert witness.payloads(), "the planner's commands reach the witness"
+        assert b"intruder drives" not in witness.payloads()
+    finally:
+        intruder.close()
+
+
+def test_the_observer_reads_everything_and_puts_nothing(system):
+    folder, endpoint, observer = system["folder"], system["endpoint"], system["observer"]
+    witness = Witness(session(folder / "hmi.json5", endpoint), "srs/**")  # the HMI reads every key
+    pub_keys = [getattr(KEYS, info.attr) for info in KEY_TABLE if info.kind == "pub" and "*" not in info.pattern]
+    for key in pub_keys:
+        try_put(observer, key, b"observer was here", times=3, period=0.05)
+    assert witness.payloads(KEYS.robot_cmd_vel) and witness.payloads(KEYS.sim_clock), "genuine traffic arrives"
+    assert b"observer was here" not in witness.payloads()
+    # Nor may it drive the simulator: its control query goes unanswered; the HMI's is answered.
+    assert not [r for r in observer.get(KEYS.sim_control, payload=codec.encode(ControlRequest(op="pause")), timeout=1.0)
+                if r.ok is not None]
+    hmi = session(folder / "hmi.json5", endpoint)
+    try:
+        replies = [r for r in hmi.get(KEYS.sim_control, payload=codec.encode(ControlRequest(op="status")), timeout=5.0)
+                   if r.ok is not None]
+        assert replies and codec.decode(replies[0].ok.payload.to_bytes(), ControlReply).ok
+    finally:
+        hmi.close()
+
+
+def test_an_operator_cannot_drive_the_robot_and_the_planner_can(system):
+    folder, endpoint = system["folder"], system["endpoint"]
+    witness = Witness(session(folder / "hmi.json5", endpoint), "srs/**")
+    operator = session(folder / "operator.json5", endpoint)
+    planner = session(folder / "planner.json5", endpoint)
+    observer_as_peer = session(folder / "observer.json5", endpoint, mode="peer")  # the router sees a peer's puts too
+    try:
+        try_put(operator, KEYS.robot_cmd_vel, b"operator drives")
+        try_put(operator, KEYS.human_cmd_vel, b"operator walks")
+        try_put(observer_as_peer, KEYS.robot_cmd_vel, b"peer drives")
+        try_put(operator, KEYS.tracker_partner, b"operator names the partner")
+        try_put(planner, KEYS.robot_cmd_vel, b"planner drives")
+        seen = set(witness.payloads())
+        assert {b"operator names the partner", b"planner drives"} <= seen
+        assert not {b"operator drives", b"operator walks", b"peer drives"} & seen
+    finally:
+        for s in (operator, planner, observer_as_peer):
+            s.close()
