@@ -6,6 +6,7 @@
 
     srs secure init ~/srs-secure --launch deploy/two-hosts.toml \\
         --address robot=192.168.1.10 --address operator=192.168.1.20  # two machines: copy DIR/<host>.files
+    srs secure export ~/srs-secure/robot.json5 > ~/ros-zenoh.json5       # for ZENOH_SESSION_CONFIG_URI
 
 What it writes (keys and passwords readable by the owner only):
 
@@ -177,6 +178,36 @@ def _parse_addresses(values: list[str]) -> dict[str, list[str]]:
     return out
 
 
+def absolute_profile(path: Path) -> dict:
+    """A json5 file of `srs secure init` with its file paths made absolute, for programs that take them
+    from their working folder (rmw_zenoh's ZENOH_SESSION_CONFIG_URI, zenohd)."""
+    text = "\n".join(line for line in path.read_text().splitlines() if not line.lstrip().startswith("//"))
+    try:
+        body = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SecureError(f"{path}: not a file written by srs secure init ({exc})") from None
+    tls = body.get("transport", {}).get("link", {}).get("tls", {})
+    usrpwd = body.get("transport", {}).get("auth", {}).get("usrpwd", {})
+    for settings, names in ((tls, ("root_ca_certificate", "listen_certificate", "listen_private_key",
+                                   "connect_certificate", "connect_private_key")), (usrpwd, ("dictionary_file",))):
+        for name in names:
+            if name in settings and not Path(settings[name]).is_absolute():
+                settings[name] = str(path.resolve().parent / settings[name])
+    return body
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    path = Path(args.file).expanduser()
+    try:
+        if not path.is_file():
+            raise SecureError(f"{path}: not found")
+        print(json.dumps(absolute_profile(path), indent=2))
+    except SecureError as exc:
+        print(f"srs secure export: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _cmd_init(args: argparse.Namespace) -> int:
     from common.contract.keys import Keys
     from deploy.launch import LaunchError, read_launch_file
@@ -222,3 +253,7 @@ def register(subparsers) -> None:
     q.add_argument("--days", type=int, default=825, help="validity of the certificates (the CA: at least 10 years)")
     q.add_argument("--force", action="store_true", help="replace the keys of a folder that already holds a CA")
     q.set_defaults(func=_cmd_init)
+    q = sub.add_parser("export", help="print a json5 of srs secure init with absolute file paths (for rmw_zenoh, zenohd)",
+                       description=absolute_profile.__doc__.replace("\n    ", " "))
+    q.add_argument("file", help="e.g. DIR/robot.json5")
+    q.set_defaults(func=_cmd_export)

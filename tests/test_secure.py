@@ -300,3 +300,27 @@ def test_a_tls_router_refuses_sessions_without_the_right_credentials(tmp_path, m
             if s is not None:
                 s.close()
         router.close()
+
+
+def test_an_exported_profile_works_from_any_folder_without_our_loader(tmp_path, monkeypatch):
+    """rmw_zenoh takes a plain Zenoh config (ZENOH_SESSION_CONFIG_URI): `srs secure export` makes its paths absolute."""
+    folder = secure_folder(tmp_path, REPO / "deploy" / "secure.toml", monkeypatch)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    done = subprocess.run([sys.executable, "-m", "app.cli", "secure", "export", str(folder / "robot.json5")],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    (elsewhere / "ros.json5").write_text(done.stdout)
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    router = open_router([endpoint], str(folder / "router-local.json5"))
+    monkeypatch.chdir(elsewhere)
+    try:
+        conf = zenoh.Config.from_file(str(elsewhere / "ros.json5"))
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        s = zenoh.open(conf)
+        s.close()
+    finally:
+        router.close()
+    bad = subprocess.run([sys.executable, "-m", "app.cli", "secure", "export", str(tmp_path / "nope.json5")],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "not found" in bad.stderr
