@@ -35,12 +35,14 @@ def key_of(topic: str, ros_type: str) -> str:
 class FakeRos:
     """The robot's ROS 2 side as rmw_zenoh puts it on Zenoh: publishers with attachments, a cmd_vel listener."""
 
-    def __init__(self, endpoint: str):
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-        conf.insert_json5("scouting/multicast/enabled", "false")
+    def __init__(self, endpoint: str, conf: zenoh.Config | None = None):
+        """conf: the session's config (default: a peer of the router at endpoint, as rmw_zenoh's default)."""
+        if conf is None:
+            conf = zenoh.Config()
+            conf.insert_json5("mode", '"peer"')
+            conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+            conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+            conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("timestamping/enabled", "true")  # as rmw_zenoh's session config: advanced publishers need it
         self.session = zenoh.open(conf)
         self.gid = ros2.gid_for("fake-ros")
