@@ -143,7 +143,8 @@ def init(folder: Path, plan, addresses: dict[str, list[str]], keys, ros_domain: 
         endpoints = sorted({_loopback(e) for h in hosts for e in plan.hosts[h].listen})
         comment = (f"srs secure init: the session of {identity!r} (client of its host's router, TLS, user/password).\n"
                    f"Use it with: --set bus.zenoh_config={folder / (identity + '.json5')}")
-        write_file(folder / f"{identity}.json5", _json5(comment, client_config(identity, passwords[identity], endpoints)), private=True)
+        profile = client_config(identity, passwords[identity], endpoints)
+        write_file(folder / f"{identity}.json5", _json5(comment, profile), private=True)
     files: dict[str, list[str]] = {}
     for host, router in routers.items():
         names = [*LOOPBACK_NAMES, *addresses.get(host, [])]
@@ -155,14 +156,14 @@ def init(folder: Path, plan, addresses: dict[str, list[str]], keys, ros_domain: 
         write_file(folder / f"users-{host}.txt", "".join(f"{u}:{passwords[u]}\n" for u in users), private=True)
         comment = (f"srs secure init: the router of host {host!r} (TLS only, mutual authentication, user/password, "
                    f"access control).\nIts certificate names: {', '.join(names)}.")
-        write_file(folder / f"{router}.json5", _json5(comment, router_config(router, passwords[router], acl, f"users-{host}.txt")),
-               private=True)
+        config = router_config(router, passwords[router], acl, f"users-{host}.txt")
+        write_file(folder / f"{router}.json5", _json5(comment, config), private=True)
         files[host] = ["ca.pem", f"{router}.json5", f"{router}.pem", f"{router}.key", f"users-{host}.txt", "policy.txt",
                        *(f"{i}.{ext}" for i in local for ext in ("json5", "pem", "key"))]
         write_file(folder / f"{host}.files", "".join(f + "\n" for f in files[host]), private=False)
+    where = "".join(f"  {h}: {', '.join(sorted(placed[h]))}\n" for h in plan.hosts)
     write_file(folder / "policy.txt", "Who may do what on the bus (derived from common/contract/keys.py's KEY_TABLE)\n\n"
-           + describe(rights) + "\n\nPlaced on each host:\n"
-           + "".join(f"  {h}: {', '.join(sorted(placed[h]))}\n" for h in plan.hosts), private=False)
+               f"{describe(rights)}\n\nPlaced on each host:\n{where}", private=False)
     return files
 
 

@@ -15,7 +15,6 @@ import sys
 import time
 
 import pytest
-import zenoh
 
 from common.contract import codec
 from common.contract.keys import KEY_TABLE, Keys
