@@ -31,6 +31,7 @@ from common.contract.config import ConfigError, to_toml
 COMMAND_MODULES = [
     "deploy.launch",
     "deploy.demo",
+    "deploy.secure",
     "services.sim.cli",
     "services.tracker.cli",
     "services.explorer.cli",
