@@ -30,11 +30,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 from bench.common import report
 from common.contract.keys import Keys
-from common.transport.bus import BusConfig, open_router
+from common.transport.bus import Bus, BusConfig, open_router
 from common.transport.net import free_tcp_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,38 +42,37 @@ SIZES = (64, 4500)
 BUDGET_MS = 2.0
 
 
-def session_config(case: str, endpoint: str, profile: str) -> zenoh.Config:
+def open_bus(case: str, endpoint: str, profile: str, who: str) -> Bus:
     if case == "secure":
-        return BusConfig(zenoh_config=profile, connect=[endpoint]).zenoh()
-    return BusConfig(mode="peer" if case == "peer" else "client", connect=[endpoint], listen=["tcp/127.0.0.1:0"]).zenoh()
+        config = BusConfig(zenoh_config=profile, connect=[endpoint])
+    else:
+        config = BusConfig(mode="peer" if case == "peer" else "client", connect=[endpoint], listen=["tcp/127.0.0.1:0"])
+    return Bus(config, who, "bench", KEYS, announce=False)
 
 
 def echo(case: str, endpoint: str, profile: str) -> int:
     """The other process: put back on the pose whatever arrives on cmd_vel, until stdin closes."""
-    s = zenoh.open(session_config(case, endpoint, profile))
-    pub = s.declare_publisher(KEYS.robot_pose)
-    sub = s.declare_subscriber(KEYS.robot_cmd_vel, lambda sample: pub.put(sample.payload.to_bytes()))
+    bus = open_bus(case, endpoint, profile, "sim")
+    bus.subscribe(KEYS.robot_cmd_vel, lambda key, payload: bus.publish_bytes(KEYS.robot_pose, payload))
     print("ready", flush=True)
     sys.stdin.read()
-    sub.undeclare()
-    s.close()
+    bus.close()
     return 0
 
 
 def round_trips(case: str, endpoint: str, profiles: dict[str, str], n: int, size: int) -> np.ndarray:
     argv = [sys.executable, "-m", "bench.bench_bus_secure", "--echo", case, endpoint, profiles.get("sim", "")]
     proc = subprocess.Popen(argv, cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    s = zenoh.open(session_config(case, endpoint, profiles.get("planner", "")))
+    bus = open_bus(case, endpoint, profiles.get("planner", ""), "planner")
     try:
         assert proc.stdout.readline().strip() == "ready"
         back = threading.Event()
         expected: list[bytes] = [b""]
-        sub = s.declare_subscriber(KEYS.robot_pose, lambda sample: sample.payload.to_bytes() == expected[0] and back.set())
-        pub = s.declare_publisher(KEYS.robot_cmd_vel)
+        bus.subscribe(KEYS.robot_pose, lambda key, payload: payload == expected[0] and back.set())
         for _ in range(200):  # until the echo's subscription and ours are routed
             expected[0] = b"warm" + bytes(size)
             back.clear()
-            pub.put(expected[0])
+            bus.publish_bytes(KEYS.robot_cmd_vel, expected[0])
             if back.wait(0.05):
                 break
         samples = np.empty(n)
@@ -82,15 +80,14 @@ def round_trips(case: str, endpoint: str, profiles: dict[str, str], n: int, size
             expected[0] = i.to_bytes(4, "little") + bytes(size - 4)
             back.clear()
             t0 = time.perf_counter()
-            pub.put(expected[0])
+            bus.publish_bytes(KEYS.robot_cmd_vel, expected[0])
             if not back.wait(2.0):
                 raise RuntimeError(f"{case}: round trip {i} lost")
             if i >= 50:  # warm-up
                 samples[i - 50] = time.perf_counter() - t0
-        sub.undeclare()
         return samples
     finally:
-        s.close()
+        bus.close()
         proc.stdin.close()
         proc.wait(timeout=10)
 
