@@ -1,23 +1,24 @@
-"""Issue 15's restructuring changes no behaviour: three plaza episodes match the recorded reference."""
+"""Refactorings and speed-ups change no behaviour: the plaza and campus episodes match their recorded references."""
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
-from tests.behaviour_reference import EPISODES, REFERENCE, run_reference_episode
+from tests.behaviour_reference import REFERENCES, run_reference_episode
+
+CASES = [(ref.world, *episode) for ref in REFERENCES.values() for episode in ref.episodes]
 
 
 @pytest.fixture(scope="module")
-def reference() -> dict:
-    return json.loads(REFERENCE.read_text())
+def recorded() -> dict:
+    return {world: ref.load() for world, ref in REFERENCES.items()}
 
 
-@pytest.mark.parametrize("setup,origin,seed,overrides", EPISODES, ids=[f"{s}-{o}" for s, o, _, _ in EPISODES])
-def test_episode_matches_the_reference(reference, setup, origin, seed, overrides):
+@pytest.mark.parametrize("world,setup,origin,seed,overrides", CASES, ids=[f"{w}-{s}-{o}" for w, s, o, _, _ in CASES])
+def test_episode_matches_the_reference(recorded, world, setup, origin, seed, overrides):
+    reference = recorded[world]
     expected = next(e for e in reference["episodes"] if (e["setup"], e["origin"], e["seed"]) == (setup, origin, seed))
-    got = run_reference_episode(setup, origin, seed, overrides)
+    got = run_reference_episode(world, REFERENCES[world].seconds, setup, origin, seed, overrides)
     assert got["row"] == expected["row"], f"result row differs from the reference of {reference['commit']}"
     assert len(got["first_seen_time"]) == len(expected["first_seen_time"])
     differing = [i for i, (a, b) in enumerate(zip(got["first_seen_time"], expected["first_seen_time"])) if a != b]
@@ -25,8 +26,11 @@ def test_episode_matches_the_reference(reference, setup, origin, seed, overrides
     assert got["first_seen_by"] == expected["first_seen_by"]
 
 
-def test_the_reference_names_its_commit(reference):
-    assert len(reference["commit"]) == 40 and reference["seconds"] == 120.0
-    assert [(e["setup"], e["origin"], e["seed"]) for e in reference["episodes"]] == [(s, o, seed) for s, o, seed, _ in EPISODES]
+@pytest.mark.parametrize("world", sorted(REFERENCES))
+def test_the_reference_names_its_commit(recorded, world):
+    reference, declared = recorded[world], REFERENCES[world]
+    assert len(reference["commit"]) == 40 and reference["world"] == world and reference["seconds"] == declared.seconds
+    assert [(e["setup"], e["origin"], e["seed"], e["overrides"]) for e in reference["episodes"]] == \
+        [(s, o, seed, list(ov)) for s, o, seed, ov in declared.episodes]
     # The episodes did something: the reference is not an empty run.
     assert all(e["row"]["p_end"] > e["row"]["p0"] for e in reference["episodes"])
