@@ -9,13 +9,14 @@ the bus and is summarised by the same `summarise`::
 
     row, series, extras = run_episode(EpisodeSpec("plaza", "collab_l3", "A", 0, 60.0))
     row, series, extras, metrics = simulate_episode(spec)     # + the per-cell truth it came from
+    simulate_episode(spec, timer=time.process_time)[2]["costs"]  # CPU s per core and for routing (bench)
 """
 
 from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -108,8 +109,12 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
 
 
 def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
+                     timer: Callable[[], float] | None = None,
                      ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], EpisodeMetrics]:
-    """`run_episode`, plus the simulator's metrics it was summarised from (per-cell first-seen times and agents)."""
+    """`run_episode`, plus the simulator's metrics it was summarised from (per-cell first-seen times and agents).
+
+    With a ``timer``, extras["costs"] has the seconds each core and the runner's routing took (`LocalRunner`).
+    """
     from common.contract.keys import Keys
     from common.contract.messages import Instruction
     from common.runtime import LocalRunner
@@ -127,7 +132,7 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
                         timeout=spec.timeout)
     if not ok:
         raise ValueError(f"episode {spec.episode_id}: the simulator refused the reset: {why}")
-    runner = LocalRunner(list(cores.values()))
+    runner = LocalRunner(list(cores.values()), timer=timer)
     recorder = SeriesRecorder(1.0 / exp["record_hz"])
     instructions: list[dict[str, Any]] = []
 
@@ -156,7 +161,10 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     truth = sim.metrics()
     row = summarise(spec, cfg, truth, series, search, instructions, wall, cpu=cpu)
     stats = {name: core.stats() for name, core in cores.items()}
-    return row, series, {"instructions": instructions, "stats": stats}, truth
+    extras = {"instructions": instructions, "stats": stats}
+    if timer is not None:
+        extras["costs"] = dict(runner.costs)
+    return row, series, extras, truth
 
 
 def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[str, np.ndarray], search, instructions: list,

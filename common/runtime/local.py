@@ -7,6 +7,10 @@
 Messages a core publishes are queued for every subscriber whose key matches and delivered at that
 subscriber's next turn: later in the same step for cores after the publisher, the next step for
 cores before it. ``encode=True`` sends every message through the wire codec, as the bus would.
+
+``timer`` (e.g. ``time.process_time``; the runner reads no clock of its own) measures where the
+time goes: ``runner.costs`` sums, per core name, the seconds spent in its ``on_message`` and
+``tick``, and under ``"routing"`` the seconds spent delivering what they return.
 """
 
 from __future__ import annotations
@@ -21,9 +25,11 @@ from common.runtime.core import Core, Output
 
 
 class LocalRunner:
-    def __init__(self, cores: list[Core], *, encode: bool = False):
+    def __init__(self, cores: list[Core], *, encode: bool = False, timer: Callable[[], float] | None = None):
         self.cores = list(cores)
         self.encode = encode
+        self.timer = timer
+        self.costs: dict[str, float] = {**{c.name: 0.0 for c in self.cores}, "routing": 0.0}
         self.now = 0.0
         self.latest: dict[str, Any] = {}
         self.taps: list[Callable[[str, Any, float], None]] = []
@@ -49,13 +55,13 @@ class LocalRunner:
             inbox = self._inbox[id(core)]
             while inbox:
                 key, msg = inbox.popleft()
-                self._route(core.on_message(key, msg, now))
+                self._call(core, core.on_message, key, msg, now)
             if core.tick_hz > 0 and now >= self._next_tick[id(core)] - 1e-9:
                 period = 1.0 / core.tick_hz
                 nxt = self._next_tick[id(core)] + period
                 # Keep a fixed phase; if the runner's dt is coarser than the period, catch up.
                 self._next_tick[id(core)] = nxt if nxt > now else now + period
-                self._route(core.tick(now))
+                self._call(core, core.tick, now)
 
     def run(self, until: float, dt: float, stop: Callable[[], bool] | None = None) -> float:
         """Step from the current time to ``until`` in steps of dt; returns the final time."""
@@ -66,6 +72,19 @@ class LocalRunner:
             if stop is not None and stop():
                 break
         return self.now
+
+    def _call(self, core: Core, method: Callable[..., Output], *args: Any) -> None:
+        """Call a core's handler and route what it returns (timed per core when a timer is set)."""
+        timer = self.timer
+        if timer is None:
+            self._route(method(*args))
+            return
+        started = timer()
+        outputs = method(*args)
+        handled = timer()
+        self._route(outputs)
+        self.costs[core.name] += handled - started
+        self.costs["routing"] += timer() - handled
 
     def _route(self, outputs: Output) -> None:
         for key, msg in outputs:
