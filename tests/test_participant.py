@@ -21,7 +21,7 @@ from common.runtime.node import wait_for
 from common.transport.bus import Bus
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-from services.hmi.participant import ParticipantCore
+from services.hmi.participant import ParticipantCore, VisibleUnexplored
 from services.sim.core import SimCore
 from tests.conftest import bus_overrides
 
@@ -96,6 +96,26 @@ def test_it_never_walks_faster_than_its_speed_and_stays_deterministic(world):
     assert first == second
     speeds = np.hypot(*np.array(first[0]).T)
     assert speeds.max() <= 1.0 + 1e-9 and (speeds > 0.9).mean() > 0.8  # it walks, at full speed
+
+
+def test_its_incremental_gain_equals_the_full_product_exactly(world):
+    _, search, cfg = world
+    obs = search.obs(cfg["search"]["human_detection_radius"])
+    rng = np.random.default_rng(4)
+    incremental = VisibleUnexplored(obs)
+    unexplored = np.ones(search.n_cells, dtype=bool)
+    for step in range(60):
+        # Mostly a few cells explored at a time, as an agent sweeps; sometimes cells come back (a claim,
+        # a view of another grid) and sometimes most of the map changes at once (a new episode).
+        if step % 20 == 19:
+            unexplored = rng.random(search.n_cells) < 0.7
+        else:
+            flip = rng.choice(search.n_cells, size=int(rng.integers(0, 40)), replace=False)
+            unexplored[flip[: flip.size * 3 // 4]] = False
+            unexplored[flip[flip.size * 3 // 4:]] = True
+        gain = incremental.update(unexplored)
+        assert np.array_equal(gain, obs @ unexplored.astype(np.float64))
+    assert gain.max() > 0 and gain.min() >= 0
 
 
 def test_at_level_1_it_sees_no_path_and_gives_no_instructions(world):

@@ -15,7 +15,8 @@ see it clear. Which kind says what is the registry's (`InstructionKind.participa
 
 Target choice (every `REPLAN_PERIOD` s, or when the target is reached or cleared): for every
 walkable cell c, gain(c) = unexplored cells visible from c (the shared observability graph times
-the unexplored mask the view shows), d(c) = walking distance (Dijkstra on the 8-connected walkable
+the unexplored mask the view shows; `VisibleUnexplored` keeps it exact from the few cells that
+changed since the last choice), d(c) = walking distance (Dijkstra on the 8-connected walkable
 cells), near(c) = exp(-dist(c, robot and path)² / 2σ²) with σ the detection radius, and
 
     quick(c) = gain(c) / (d(c) + D0) / (1 + cooperative · near(c))
@@ -118,6 +119,38 @@ class Walker:
         return cells[::-1]
 
 
+class VisibleUnexplored:
+    """gain = A·u, A the observability graph and u the 0/1 unexplored mask, updated from the cells that changed.
+
+    A change of u at cell j changes gain by ±1 on the cells that see j, which (A is symmetric) are
+    A's row j: an update touches only the rows of the changed cells instead of all of A's ~10^7
+    campus entries. The counts are integers held exactly in float64, so every update equals
+    ``obs @ u.astype(float64)`` (the definition) bit for bit.
+    """
+
+    # Above this share of the cells changed (a new episode), the full product is as cheap.
+    FULL_SHARE = 0.25
+
+    def __init__(self, obs):
+        self.obs = obs
+        self.unexplored: np.ndarray | None = None
+        self.gain: np.ndarray | None = None
+
+    def update(self, unexplored: np.ndarray) -> np.ndarray:
+        """The gain for this unexplored mask (bool [n_cells]); read-only, valid until the next update."""
+        previous = self.unexplored
+        changed = None if previous is None else np.flatnonzero(unexplored != previous)
+        if changed is None or changed.size > self.FULL_SHARE * unexplored.size:
+            self.gain = self.obs @ unexplored.astype(np.float64)
+        elif changed.size:
+            rows = self.obs[changed]
+            sign = np.where(unexplored[changed], 1.0, -1.0)
+            self.gain += np.bincount(rows.indices, weights=np.repeat(sign, np.diff(rows.indptr)),
+                                     minlength=unexplored.size)
+        self.unexplored = unexplored.copy()
+        return self.gain
+
+
 class ParticipantBehaviour:
     """The decisions of one simulated person, from Views to commands and instruction requests."""
 
@@ -136,6 +169,7 @@ class ParticipantBehaviour:
         # Shortcuts between waypoints may pass a little closer to walls than the cell centres do.
         self.body_clearance = BODY_SHARE * float(hmi["participant_clearance"])
         self.obs = search.obs(self.radius)
+        self.visible_unexplored = VisibleUnexplored(self.obs)
         self.reset()
 
     def reset(self) -> None:
@@ -168,7 +202,7 @@ class ParticipantBehaviour:
 
     def choose_target(self, view: View, here: int) -> None:
         unexplored = ~view.joint_explored
-        gain = self.obs @ unexplored.astype(np.float64)
+        gain = self.visible_unexplored.update(unexplored)
         dist, pred = self.walker.from_cell(here)
         away = 1.0 / (1.0 + self.cooperative * self._near_robot(view))
         quick = gain / (dist + TRAVEL_OFFSET) * away
