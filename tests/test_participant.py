@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import common.contract.params  # noqa: F401  (declares [search])
 import services.hmi.params  # noqa: F401  (declares [hmi])
@@ -22,6 +23,7 @@ from common.transport.bus import Bus
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from services.hmi.participant import ParticipantCore, VisibleUnexplored
+from services.hmi.view import AgentView, View
 from services.sim.core import SimCore
 from tests.conftest import bus_overrides
 
@@ -116,6 +118,30 @@ def test_its_incremental_gain_equals_the_full_product_exactly(world):
         gain = incremental.update(unexplored)
         assert np.array_equal(gain, obs @ unexplored.astype(np.float64))
     assert gain.max() > 0 and gain.min() >= 0
+
+
+@pytest.mark.parametrize("cooperative", [1.0, 0.5, 1e-3])
+def test_its_away_factor_equals_its_definition(world, cooperative):
+    grid, search, cfg = world
+    # A short sight keeps the cut-off (~9 radii) inside plaza.
+    behaviour = ParticipantCore(grid, search, KEYS, dict(cfg["hmi"], participant_cooperative=cooperative), level=2,
+                                detection_radius=1.5).behaviour
+    rng = np.random.default_rng(5)
+    sigma2 = 2 * behaviour.radius**2
+    beyond = 0
+    for _ in range(5):
+        start = search.centers[rng.integers(search.n_cells)]
+        path = start + np.cumsum(rng.normal(0.0, 0.4, (int(rng.integers(1, 60)), 2)), axis=0)
+        view = View(stamp=0.0, level=2, person=None, detection_radius=behaviour.radius,
+                    robot=AgentView(*start, 0.0), joint_explored=None, progress=0.0, episode=None, path=path)
+        cells = rng.random(search.n_cells) < 0.6
+        away = 1.0 / (1.0 + cooperative * behaviour._near_robot(view, cells))
+        # The definition: the distance to the nearest of all the points, for every cell, no cut-off.
+        distance, _ = cKDTree(np.concatenate([[start], path])).query(search.centers)
+        expected = 1.0 / (1.0 + cooperative * np.exp(-distance**2 / sigma2))
+        assert np.array_equal(away[cells], expected[cells])
+        beyond += int(np.count_nonzero(distance[cells] > behaviour.near_cutoff))
+    assert beyond > 0  # the cut-off was exercised
 
 
 def test_at_level_1_it_sees_no_path_and_gives_no_instructions(world):

@@ -164,6 +164,10 @@ class ParticipantBehaviour:
         self.max_radius = float(hmi["max_radius"])
         self.min_radius = float(hmi["min_radius"])
         self.radius = float(detection_radius)
+        # Beyond near_cutoff, cooperative·near(c) < 2^-54: 1 + cooperative·near rounds to exactly 1, so the
+        # search for the nearest robot or path point may stop there without changing any choice.
+        exponent = 54.0 * math.log(2.0) + math.log(self.cooperative) if self.cooperative > 0 else 0.0
+        self.near_cutoff = self.radius * math.sqrt(2.0 * max(exponent, 0.0))
         self.rng = np.random.default_rng(seed)
         self.walker = Walker(grid, search, float(hmi["participant_clearance"]))
         # Shortcuts between waypoints may pass a little closer to walls than the cell centres do.
@@ -189,26 +193,31 @@ class ParticipantBehaviour:
 
     # --- choosing where to go ------------------------------------------------------------------------
 
-    def _near_robot(self, view: View) -> np.ndarray:
+    def _near_robot(self, view: View, cells: np.ndarray) -> np.ndarray:
+        """near(c) on the ``cells`` (bool [n_cells]) that can be chosen; 0 elsewhere and beyond `near_cutoff`."""
+        near = np.zeros(self.search.n_cells)
         points = []
         if view.robot is not None:
             points.append([[view.robot.x, view.robot.y]])
         if view.path is not None and len(view.path):
             points.append(view.path)
-        if not points:
-            return np.zeros(self.search.n_cells)
-        distance, _ = cKDTree(np.concatenate(points, axis=0)).query(self.search.centers)
-        return np.exp(-distance**2 / (2 * self.radius**2))
+        if not points or self.cooperative <= 0.0:
+            return near  # with nothing to stay away from, or no wish to, every cell's away factor is 1
+        distance, _ = cKDTree(np.concatenate(points, axis=0)).query(self.search.centers[cells],
+                                                                    distance_upper_bound=self.near_cutoff)
+        near[cells] = np.exp(-distance**2 / (2 * self.radius**2))
+        return near
 
     def choose_target(self, view: View, here: int) -> None:
         unexplored = ~view.joint_explored
         gain = self.visible_unexplored.update(unexplored)
         dist, pred = self.walker.from_cell(here)
-        away = 1.0 / (1.0 + self.cooperative * self._near_robot(view))
+        choosable = self.walker.walkable & np.isfinite(dist) & (gain >= MIN_GAIN_CELLS)
+        away = 1.0 / (1.0 + self.cooperative * self._near_robot(view, choosable))  # read on choosable cells only
         quick = gain / (dist + TRAVEL_OFFSET) * away
         # A hair of seeded noise breaks ties the same way in every run with this seed.
         quick *= 1.0 + 1e-6 * self.rng.random(quick.size)
-        quick[~self.walker.walkable | ~np.isfinite(dist) | (gain < MIN_GAIN_CELLS)] = 0.0
+        quick[~choosable] = 0.0
         candidates = [int(c) for c in np.argsort(-quick)[:ROUTE_CANDIDATES] if quick[c] > 0]
         if self.target is not None and quick[self.target] > 0 and self.target not in candidates:
             candidates.append(self.target)
