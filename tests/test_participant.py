@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 import common.contract.params  # noqa: F401  (declares [search])
@@ -121,7 +122,7 @@ def test_its_incremental_gain_equals_the_full_product_exactly(world):
 
 
 @pytest.mark.parametrize("cooperative", [1.0, 0.5, 1e-3])
-def test_its_away_factor_equals_its_definition(world, cooperative):
+def test_its_away_factor_and_walking_distances_equal_their_definitions(world, cooperative):
     grid, search, cfg = world
     # A short sight keeps the cut-off (~9 radii) inside plaza.
     behaviour = ParticipantCore(grid, search, KEYS, dict(cfg["hmi"], participant_cooperative=cooperative), level=2,
@@ -142,6 +143,11 @@ def test_its_away_factor_equals_its_definition(world, cooperative):
         assert np.array_equal(away[cells], expected[cells])
         beyond += int(np.count_nonzero(distance[cells] > behaviour.near_cutoff))
     assert beyond > 0  # the cut-off was exercised
+    walker = behaviour.walker
+    for cell in rng.choice(np.flatnonzero(walker.walkable), 5, replace=False):
+        dist, pred = walker.from_cell(int(cell))
+        undirected_dist, undirected_pred = dijkstra(walker.graph, directed=False, indices=int(cell), return_predecessors=True)
+        assert np.array_equal(dist, undirected_dist) and np.array_equal(pred, undirected_pred)
 
 
 def test_at_level_1_it_sees_no_path_and_gives_no_instructions(world):

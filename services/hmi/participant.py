@@ -108,7 +108,8 @@ class Walker:
 
     def from_cell(self, cell: int) -> tuple[np.ndarray, np.ndarray]:
         """Walking distances to every cell (inf where unreachable) and the predecessor tree."""
-        dist, pred = dijkstra(self.graph, directed=False, indices=cell, return_predecessors=True)
+        # The graph holds both directions of every step: as a directed graph scipy skips building its transpose.
+        dist, pred = dijkstra(self.graph, directed=True, indices=cell, return_predecessors=True)
         return dist, pred
 
     @staticmethod
