@@ -73,6 +73,35 @@ def test_local_runner_reverse_order_delivers_next_step_and_latest_only():
     assert follower.seen[-1][1] == 200.0 and 100.0 not in [x for _, x in follower.seen], "latest only"
 
 
+def test_local_runner_routes_each_key_to_every_matching_core_once_and_times_them():
+    keys = Keys()
+
+    class Listener(Core):
+        def __init__(self, name, patterns):
+            self.name = name
+            self.subscriptions = [Subscription(p, object, latest_only=False) for p in patterns]
+            self.got: list[str] = []
+
+        def on_message(self, key, msg, now):
+            self.got.append(key)
+            return []
+
+    # Overlapping patterns deliver once per core (its first matching subscription); keys nobody wants go nowhere.
+    everything = Listener("everything", ["srs/**", keys.robot_pose])
+    robot = Listener("robot", ["srs/robot/*/*"])
+    pose = Listener("pose", [keys.robot_pose])
+    ticks = iter(range(1000))
+    runner = LocalRunner([everything, robot, pose], timer=lambda: float(next(ticks)))
+    sent = [keys.robot_pose, keys.robot_scan, keys.sim_clock, keys.robot_pose, "elsewhere/x"]
+    for key in sent:
+        runner.publish(key, Pose2D(stamp=0.0, x=0.0, y=0.0, theta=0.0))
+    runner.step(0.1)
+    assert everything.got == sent[:4]
+    assert robot.got == [keys.robot_pose, keys.robot_scan, keys.robot_pose]
+    assert pose.got == [keys.robot_pose, keys.robot_pose]
+    assert runner.costs == {"everything": 4.0, "robot": 3.0, "pose": 2.0, "routing": 9.0}  # one tick per timer read
+
+
 def test_runner_is_deterministic():
     def run():
         keys = Keys()

@@ -35,6 +35,8 @@ class LocalRunner:
         self.taps: list[Callable[[str, Any, float], None]] = []
         self._inbox: dict[int, deque] = {id(c): deque() for c in self.cores}
         self._next_tick: dict[int, float] = {id(c): -math.inf for c in self.cores}
+        # Key -> its subscribers, found once per key: cores declare their subscriptions when built, as a node does.
+        self._routes: dict[str, list[tuple[deque, bool]]] = {}
 
     def publish(self, key: str, msg: Any) -> None:
         """Publish as if from outside (a test, an experiment driver)."""
@@ -93,15 +95,24 @@ class LocalRunner:
             self.latest[key] = msg
             for tap in self.taps:
                 tap(key, msg, self.now)
-            for core in self.cores:
-                for sub in core.subscriptions:
-                    if key_matches(sub.key, key):
-                        inbox = self._inbox[id(core)]
-                        if sub.latest_only:
-                            # Replace a queued older sample of the same key: latest-only semantics.
-                            for i, (k, _) in enumerate(inbox):
-                                if k == key:
-                                    del inbox[i]
-                                    break
-                        inbox.append((key, msg))
-                        break
+            routes = self._routes.get(key)
+            if routes is None:
+                routes = self._routes[key] = self._subscribers(key)
+            for inbox, latest_only in routes:
+                if latest_only:
+                    # Replace a queued older sample of the same key: latest-only semantics.
+                    for i, (k, _) in enumerate(inbox):
+                        if k == key:
+                            del inbox[i]
+                            break
+                inbox.append((key, msg))
+
+    def _subscribers(self, key: str) -> list[tuple[deque, bool]]:
+        """Where a key goes: (inbox, latest_only) of each core with a matching subscription (its first), in order."""
+        routes = []
+        for core in self.cores:
+            for sub in core.subscriptions:
+                if key_matches(sub.key, key):
+                    routes.append((self._inbox[id(core)], sub.latest_only))
+                    break
+        return routes
