@@ -23,7 +23,7 @@ from common.runtime.node import wait_for
 from common.transport.bus import Bus
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-from services.hmi.participant import ParticipantCore, VisibleUnexplored
+from services.hmi.participant import MIN_GAIN_CELLS, ROUTE_CANDIDATES, TRAVEL_OFFSET, ParticipantCore, VisibleUnexplored
 from services.hmi.view import AgentView, View
 from services.sim.core import SimCore
 from tests.conftest import bus_overrides
@@ -148,6 +148,45 @@ def test_its_away_factor_and_walking_distances_equal_their_definitions(world, co
         dist, pred = walker.from_cell(int(cell))
         undirected_dist, undirected_pred = dijkstra(walker.graph, directed=False, indices=int(cell), return_predecessors=True)
         assert np.array_equal(dist, undirected_dist) and np.array_equal(pred, undirected_pred)
+
+
+def reference_candidates(behaviour, view, gain, dist):
+    """The target choice's candidates by their definition: quick and near(c) on every cell."""
+    away = np.ones(gain.size)
+    if view.robot is not None:
+        points = np.concatenate([[[view.robot.x, view.robot.y]], view.path])
+        distance, _ = cKDTree(points).query(behaviour.search.centers)
+        away = 1.0 / (1.0 + behaviour.cooperative * np.exp(-distance**2 / (2 * behaviour.radius**2)))
+    quick = gain / (dist + TRAVEL_OFFSET) * away
+    quick *= 1.0 + 1e-6 * behaviour.rng.random(quick.size)
+    quick[~behaviour.walker.walkable | ~np.isfinite(dist) | (gain < MIN_GAIN_CELLS)] = 0.0
+    candidates = [int(c) for c in np.argsort(-quick)[:ROUTE_CANDIDATES] if quick[c] > 0]
+    if behaviour.target is not None and quick[behaviour.target] > 0 and behaviour.target not in candidates:
+        candidates.append(behaviour.target)
+    return candidates, away
+
+
+@pytest.mark.parametrize("cooperative", [1.0, 0.5, 0.0])
+def test_its_candidate_targets_are_those_of_the_full_scores(world, cooperative):
+    grid, search, cfg = world
+    fast, slow = (participant(world, level=2, seed=9, participant_cooperative=cooperative).behaviour for _ in range(2))
+    rng = np.random.default_rng(6)
+    for trial in range(12):
+        # From a fresh map to one almost explored; the robot somewhere with a path; sometimes a current target.
+        explored = rng.random(search.n_cells) < trial / 12
+        here = int(rng.choice(np.flatnonzero(fast.walker.walkable)))
+        start = search.centers[rng.integers(search.n_cells)]
+        path = start + np.cumsum(rng.normal(0.0, 0.4, (int(rng.integers(1, 60)), 2)), axis=0)
+        view = View(stamp=0.0, level=2, person=None, detection_radius=fast.radius, robot=AgentView(*start, 0.0),
+                    joint_explored=explored, progress=0.0, episode=None, path=path)
+        gain = fast.obs @ (~explored).astype(np.float64)
+        dist, _ = fast.walker.from_cell(here)
+        fast.target = slow.target = int(rng.choice(np.flatnonzero(fast.walker.walkable))) if trial % 3 else None
+        candidates, away = fast._candidates(view, gain, dist)
+        expected, expected_away = reference_candidates(slow, view, gain, dist)
+        assert candidates == expected
+        assert np.array_equal(away[candidates], expected_away[candidates])
+        assert len(candidates) >= 1 or trial == 11
 
 
 def test_at_level_1_it_sees_no_path_and_gives_no_instructions(world):

@@ -21,8 +21,9 @@ cells), near(c) = exp(-dist(c, robot and path)² / 2σ²) with σ the detection 
 
     quick(c) = gain(c) / (d(c) + D0) / (1 + cooperative · near(c))
 
-The best `ROUTE_CANDIDATES` cells by ``quick`` are then scored by what the whole walk there
-reveals (the unexplored cells seen from its cells, not only from its end), over the same
+The best `ROUTE_CANDIDATES` cells by ``quick`` (near is evaluated only where a cell can be one of
+them: its factor lies between 1/(1 + cooperative) and 1) are then scored by what the whole walk
+there reveals (the unexplored cells seen from its cells, not only from its end), over the same
 denominator. The current target keeps a (1 + independent) bonus: an independent person sticks to
 their plan, a cooperative one steers clear of the robot.
 """
@@ -169,6 +170,7 @@ class ParticipantBehaviour:
         # search for the nearest robot or path point may stop there without changing any choice.
         exponent = 54.0 * math.log(2.0) + math.log(self.cooperative) if self.cooperative > 0 else 0.0
         self.near_cutoff = self.radius * math.sqrt(2.0 * max(exponent, 0.0))
+        self.away_min = 1.0 / (1.0 + self.cooperative)  # away(c) when c is right at the robot
         self.rng = np.random.default_rng(seed)
         self.walker = Walker(grid, search, float(hmi["participant_clearance"]))
         # Shortcuts between waypoints may pass a little closer to walls than the cell centres do.
@@ -195,7 +197,7 @@ class ParticipantBehaviour:
     # --- choosing where to go ------------------------------------------------------------------------
 
     def _near_robot(self, view: View, cells: np.ndarray) -> np.ndarray:
-        """near(c) on the ``cells`` (bool [n_cells]) that can be chosen; 0 elsewhere and beyond `near_cutoff`."""
+        """near(c) on ``cells`` (bool [n_cells]); 0 elsewhere and beyond `near_cutoff`."""
         near = np.zeros(self.search.n_cells)
         points = []
         if view.robot is not None:
@@ -209,19 +211,41 @@ class ParticipantBehaviour:
         near[cells] = np.exp(-distance**2 / (2 * self.radius**2))
         return near
 
+    def _candidates(self, view: View, gain: np.ndarray, dist: np.ndarray) -> tuple[list[int], np.ndarray]:
+        """The best `ROUTE_CANDIDATES` cells by quick (+ the current target if choosable) and their away factors.
+
+        quick = base·away·tie_break with away in [away_min, 1] (rounding is monotone, so the bounds
+        hold for the computed numbers too): a cell whose quick with away = 1 is below the
+        ROUTE_CANDIDATES-th best quick with away = away_min cannot be a candidate, and near(c) is
+        evaluated only on the cells that can.
+        """
+        n = self.search.n_cells
+        choosable = self.walker.walkable & np.isfinite(dist) & (gain >= MIN_GAIN_CELLS)
+        base = gain / (dist + TRAVEL_OFFSET)
+        # A hair of seeded noise breaks ties the same way in every run with this seed.
+        tie_break = 1.0 + 1e-6 * self.rng.random(n)
+        upper = base * tie_break
+        upper[~choosable] = 0.0
+        contenders = choosable.copy()
+        if np.count_nonzero(choosable) > ROUTE_CANDIDATES:
+            lower = base * self.away_min * tie_break
+            lower[~choosable] = 0.0
+            contenders &= upper >= np.partition(lower, n - ROUTE_CANDIDATES)[n - ROUTE_CANDIDATES]
+            if self.target is not None and choosable[self.target]:
+                contenders[self.target] = True
+        away = 1.0 / (1.0 + self.cooperative * self._near_robot(view, contenders))  # read on contenders only
+        quick = np.zeros(n)
+        quick[contenders] = base[contenders] * away[contenders] * tie_break[contenders]
+        candidates = [int(c) for c in np.argsort(-quick)[:ROUTE_CANDIDATES] if quick[c] > 0]
+        if self.target is not None and quick[self.target] > 0 and self.target not in candidates:
+            candidates.append(self.target)
+        return candidates, away
+
     def choose_target(self, view: View, here: int) -> None:
         unexplored = ~view.joint_explored
         gain = self.visible_unexplored.update(unexplored)
         dist, pred = self.walker.from_cell(here)
-        choosable = self.walker.walkable & np.isfinite(dist) & (gain >= MIN_GAIN_CELLS)
-        away = 1.0 / (1.0 + self.cooperative * self._near_robot(view, choosable))  # read on choosable cells only
-        quick = gain / (dist + TRAVEL_OFFSET) * away
-        # A hair of seeded noise breaks ties the same way in every run with this seed.
-        quick *= 1.0 + 1e-6 * self.rng.random(quick.size)
-        quick[~choosable] = 0.0
-        candidates = [int(c) for c in np.argsort(-quick)[:ROUTE_CANDIDATES] if quick[c] > 0]
-        if self.target is not None and quick[self.target] > 0 and self.target not in candidates:
-            candidates.append(self.target)
+        candidates, away = self._candidates(view, gain, dist)
         if not candidates:
             self.target, self.route = None, None
             return
