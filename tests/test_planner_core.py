@@ -244,6 +244,25 @@ def test_free_distance_ahead_only_counts_returns_inside_the_robot_width():
     assert free_distance_ahead(side, 0.3) == math.inf
 
 
+def test_free_distance_ahead_equals_its_definition_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        beams = int(rng.choice([361, 541, 1081]))
+        ranges = rng.uniform(0.0, 12.0, beams).astype(np.float32)
+        ranges[rng.random(beams) < 0.1] = rng.choice([np.inf, -np.inf, np.nan, 0.0])
+        mount = rng.normal(0.0, 0.2, 3) if trial % 2 else np.zeros(3)
+        msg = LaserScan(stamp=0.0, angle_min=-2.356, angle_max=2.356, angle_increment=4.712 / (beams - 1), range_min=0.05,
+                        range_max=10.0, ranges=ranges, mount_x=mount[0], mount_y=mount[1], mount_theta=mount[2])
+        radius = float(rng.uniform(0.2, 3.0))
+        # The definition: every valid return as a point in the robot frame, the nearest ahead inside the width.
+        r = ranges.astype(np.float64)[msg.valid_returns()]
+        a = (msg.angle_min + msg.angle_increment * np.arange(beams) + msg.mount_theta)[msg.valid_returns()]
+        pts = np.stack([msg.mount_x + r * np.cos(a), msg.mount_y + r * np.sin(a)], axis=1)
+        ahead = pts[(pts[:, 0] > 0.0) & (np.abs(pts[:, 1]) <= radius)]
+        expected = float(ahead[:, 0].min() - radius) if ahead.size else math.inf
+        assert free_distance_ahead(msg, radius) == expected
+
+
 def test_pure_pursuit_turns_on_the_spot_for_a_target_behind():
     follower = Follower(CFG["planner"])
     path = np.array([[5.0, 5.0], [3.0, 5.0]])

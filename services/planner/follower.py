@@ -17,28 +17,38 @@ stale pose or scan, e-stop, no plan); the core publishes a zero Twist then.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
 from common.contract.messages import LaserScan
 
 
-def scan_points(scan: LaserScan) -> np.ndarray:
-    """The scan's valid returns as points [N, 2] in the robot frame (through the laser's mounting pose)."""
+@lru_cache(maxsize=8)
+def _beam_directions(beams: int, angle_min: float, angle_increment: float, mount_theta: float) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of each beam's angle in the robot frame: one laser's scans share them (40 a second)."""
+    angles = angle_min + angle_increment * np.arange(beams) + mount_theta
+    cos, sin = np.cos(angles), np.sin(angles)
+    cos.flags.writeable = sin.flags.writeable = False
+    return cos, sin
+
+
+def _valid_xy(scan: LaserScan) -> tuple[np.ndarray, np.ndarray]:
+    """x and y of the scan's valid returns in the robot frame (through the laser's mounting pose)."""
     ranges = np.asarray(scan.ranges, dtype=np.float64)
-    angles = scan.angle_min + scan.angle_increment * np.arange(len(ranges)) + scan.mount_theta
+    cos, sin = _beam_directions(len(ranges), scan.angle_min, scan.angle_increment, scan.mount_theta)
     valid = scan.valid_returns()
-    r, a = ranges[valid], angles[valid]
-    return np.stack([scan.mount_x + r * np.cos(a), scan.mount_y + r * np.sin(a)], axis=1)
+    r = ranges[valid]
+    return scan.mount_x + r * cos[valid], scan.mount_y + r * sin[valid]
 
 
 def free_distance_ahead(scan: LaserScan, robot_radius: float) -> float:
     """Distance from the robot's front to the nearest return inside its width, straight ahead."""
-    pts = scan_points(scan)
-    ahead = pts[(pts[:, 0] > 0.0) & (np.abs(pts[:, 1]) <= robot_radius)]
+    x, y = _valid_xy(scan)
+    ahead = x[(x > 0.0) & (np.abs(y) <= robot_radius)]
     if ahead.size == 0:
         return math.inf
-    return float(ahead[:, 0].min() - robot_radius)
+    return float(ahead.min() - robot_radius)
 
 
 def _lookahead_point(path: np.ndarray, xy: np.ndarray, lookahead: float) -> tuple[np.ndarray, float]:
