@@ -63,6 +63,16 @@ def test_cell_ids_and_centres():
     np.testing.assert_allclose(cells.centers, np.stack([0.25 + 0.5 * ix, 0.25 + 0.5 * iy], axis=-1))
 
 
+def test_one_points_cell_is_the_cell_id_of_the_array_path():
+    cells = SearchGrid(load_map("plaza"), cell=0.5)
+    rng = np.random.default_rng(2)
+    x0, y0, x1, y1 = cells.grid.bounds
+    # Anywhere on and around the map, and exactly on cell borders (where floor decides).
+    points = np.concatenate([rng.uniform([x0 - 2, y0 - 2], [x1 + 2, y1 + 2], (3000, 2)),
+                             np.asarray(cells.origin) - 0.25 + 0.5 * rng.integers(-2, 80, (500, 2))])
+    assert [cells._point_cell_id(float(x), float(y)) for x, y in points] == cells.cell_id(points).tolist()
+
+
 def test_obs_is_symmetric_with_diagonal_and_matches_brute_force_on_plaza():
     plaza = load_map("plaza")
     cells = SearchGrid(plaza, cell=0.5)

@@ -97,6 +97,8 @@ class SearchGrid:
         self.n_cells = int(self.flat.size)
         iy, ix = np.divmod(self.flat, nx)
         self.centers = np.stack([self.origin[0] + ix * self.cell, self.origin[1] + iy * self.cell], axis=-1)
+        self._corner = np.asarray(self.origin) - self.cell / 2  # the lower-left corner of cell (0, 0)
+        self._corner_xy = (float(self._corner[0]), float(self._corner[1]))
         self._id_map = np.full(self.shape, -1, dtype=np.int64)
         self._id_map.flat[self.flat] = np.arange(self.n_cells)
         digest = hashlib.sha256()
@@ -128,8 +130,7 @@ class SearchGrid:
     def cell_id(self, xy) -> np.ndarray:
         """Compact id of the cell containing each point of ``xy`` [..., 2]; -1 if not an explorable cell."""
         xy = np.asarray(xy, dtype=np.float64)
-        corner = np.asarray(self.origin) - self.cell / 2
-        index = np.floor((xy - corner) / self.cell).astype(np.int64)
+        index = np.floor((xy - self._corner) / self.cell).astype(np.int64)
         ix, iy = index[..., 0], index[..., 1]
         ny, nx = self.shape
         inside = (iy >= 0) & (iy < ny) & (ix >= 0) & (ix < nx)
@@ -227,15 +228,24 @@ class SearchGrid:
             # A read-only cache costs a rebuild next time, not a failure now.
             log.warning("cannot write obs cache %s (%s)", path, exc)
 
+    def _point_cell_id(self, x: float, y: float) -> int:
+        """`cell_id` of one finite point in plain Python (NumPy on scalars is slow; this runs for every pose)."""
+        corner_x, corner_y = self._corner_xy
+        ix = math.floor((x - corner_x) / self.cell)
+        iy = math.floor((y - corner_y) / self.cell)
+        ny, nx = self.shape
+        return int(self._id_map[iy, ix]) if 0 <= iy < ny and 0 <= ix < nx else -1
+
     def visible_from(self, xy, radius: float) -> np.ndarray:
         """Compact ids of the cells seen from ``xy``: its cell's obs row, or a direct LOS query off the grid."""
         point = np.asarray(xy, dtype=np.float64).reshape(2)
-        own = int(self.cell_id(point))
+        x, y = float(point[0]), float(point[1])
+        own = self._point_cell_id(x, y) if math.isfinite(x) and math.isfinite(y) else int(self.cell_id(point))
         if own >= 0:
             matrix = self.obs(radius)
             return matrix.indices[matrix.indptr[own] : matrix.indptr[own + 1]].astype(np.int64)
         ny, nx = self.shape
-        corner = np.asarray(self.origin) - self.cell / 2
+        corner = self._corner
         low = np.clip(np.floor((point - radius - corner) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
         high = np.clip(np.floor((point + radius - corner) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
         window = self._id_map[low[1] : high[1] + 1, low[0] : high[0] + 1].ravel()
