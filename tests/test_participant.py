@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import time
@@ -23,7 +24,8 @@ from common.runtime.node import wait_for
 from common.transport.bus import Bus
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-from services.hmi.participant import MIN_GAIN_CELLS, ROUTE_CANDIDATES, TRAVEL_OFFSET, ParticipantCore, VisibleUnexplored
+from services.hmi.participant import (MIN_GAIN_CELLS, ROUTE_CANDIDATES, SEGMENT_SAMPLE, TRAVEL_OFFSET, ParticipantCore,
+                                     VisibleUnexplored)
 from services.hmi.view import AgentView, View
 from services.sim.core import SimCore
 from tests.conftest import bus_overrides
@@ -187,6 +189,26 @@ def test_its_candidate_targets_are_those_of_the_full_scores(world, cooperative):
         assert candidates == expected
         assert np.array_equal(away[candidates], expected_away[candidates])
         assert len(candidates) >= 1 or trial == 11
+
+
+def test_the_walks_it_steers_along_fit_as_each_walk_checked_alone(world):
+    grid, search, _ = world
+    behaviour = participant(world, level=1).behaviour
+
+    def body_fits(p, q):  # one walk at a time: the definition
+        samples = max(2, int(math.ceil(np.hypot(*(q - p)) / SEGMENT_SAMPLE)) + 1)
+        points = p + np.linspace(0.0, 1.0, samples)[:, None] * (q - p)
+        return bool(np.all(grid.clearance_at(points) >= behaviour.body_clearance))
+
+    rng = np.random.default_rng(8)
+    prefixes = set()
+    for _ in range(300):
+        here = search.centers[rng.integers(search.n_cells)] + rng.uniform(-0.25, 0.25, 2)
+        targets = list(here + np.cumsum(rng.normal(0.0, 0.6, (int(rng.integers(0, 6)), 2)), axis=0))
+        expected = next((k for k, q in enumerate(targets) if not body_fits(here, q)), len(targets))
+        assert behaviour._fitting_prefix(here, targets) == expected
+        prefixes.add((expected, len(targets)))
+    assert any(k < n for k, n in prefixes) and any(k == n > 0 for k, n in prefixes)  # walls met, and not
 
 
 def test_at_level_1_it_sees_no_path_and_gives_no_instructions(world):

@@ -279,11 +279,13 @@ class ParticipantBehaviour:
         nearest = int(np.argmin(d))
         route = route[nearest:]
         self.route = route
-        aim = route[0]
+        within = []
         for point in ([] if now < self.careful_until else route[1:]):
-            if np.linalg.norm(point - here_xy) > LOOKAHEAD or not self._body_fits(here_xy, point):
+            if np.linalg.norm(point - here_xy) > LOOKAHEAD:
                 break
-            aim = point
+            within.append(point)
+        fitting = self._fitting_prefix(here_xy, within)
+        aim = within[fitting - 1] if fitting else route[0]
         delta = aim - here_xy
         distance = float(np.hypot(*delta))
         if distance < 1e-6:
@@ -311,11 +313,25 @@ class ParticipantBehaviour:
                 self.stuck_events += 1
             self.progress_mark = (now, here_xy)
 
-    def _body_fits(self, p: np.ndarray, q: np.ndarray) -> bool:
-        """The straight walk p -> q keeps the body clear of walls (a point's line of sight is not enough at corners)."""
-        samples = max(2, int(math.ceil(np.hypot(*(q - p)) / SEGMENT_SAMPLE)) + 1)
-        points = p + np.linspace(0.0, 1.0, samples)[:, None] * (q - p)
-        return bool(np.all(self.grid.clearance_at(points) >= self.body_clearance))
+    def _fitting_prefix(self, p: np.ndarray, targets: list[np.ndarray]) -> int:
+        """How many of the first targets q the straight walk p -> q reaches with the body clear of walls.
+
+        (A point's line of sight is not enough at corners.) The clearance along every walk is looked
+        up at once: one map lookup per tick instead of one per waypoint.
+        """
+        if not targets:
+            return 0
+        walks = []
+        for q in targets:
+            samples = max(2, int(math.ceil(np.hypot(*(q - p)) / SEGMENT_SAMPLE)) + 1)
+            walks.append(p + np.linspace(0.0, 1.0, samples)[:, None] * (q - p))
+        clear = self.grid.clearance_at(np.concatenate(walks)) >= self.body_clearance
+        start = 0
+        for k, walk in enumerate(walks):
+            if not clear[start:start + len(walk)].all():
+                return k
+            start += len(walk)
+        return len(targets)
 
     def act(self, view: View, now: float) -> tuple[float, float]:
         """The velocity command for this view (zero when there is nothing to do or nobody to move)."""
