@@ -31,6 +31,9 @@ the pixel is free iff p < free_thresh. Alpha follows nav2's map_server: in
 trinary mode the opacity is averaged in with the colour channels; in scale mode
 a pixel that is not fully opaque is unknown; in raw mode v is the occupancy in
 percent (negate ignored) and the pixel is free iff v <= 100 and v/100 < free_thresh.
+Named start poses, which the format has no place for, may sit beside the YAML in a sidecar
+``NAME.origins.toml`` (``[origins]`` then ``A = [x, y, theta]``, theta optional), as in vector
+worlds; `save_map_server` writes one when the grid has named origins.
 
 Vector worlds (the project's own TOML maps, ``common/world/worlds``) are parsed by
 `common.world.vector_world` and rasterised here.
@@ -41,6 +44,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -348,8 +352,35 @@ def _free_from_channels(channels: np.ndarray, has_alpha: bool, params: dict) -> 
     return free
 
 
+def origins_sidecar(yaml_path) -> Path:
+    """Where a map_server map's named origins live: ``NAME.origins.toml`` beside ``NAME.yaml``."""
+    return Path(yaml_path).with_suffix(".origins.toml")
+
+
+def _read_origins_sidecar(path: Path) -> dict[str, tuple[float, float, float]]:
+    try:
+        document = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MapError(f"{path}: cannot read the origins file ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise MapError(f"{path}: not valid TOML ({exc})") from None
+    unknown = sorted(set(document) - {"origins"})
+    table = document.get("origins")
+    if unknown or not isinstance(table, dict):
+        raise MapError(f"{path}: expected one table [origins] of name = [x, y] or [x, y, theta]"
+                       f"{' (unknown keys: ' + ', '.join(unknown) + ')' if unknown else ''}")
+    origins = {}
+    for label, pose in table.items():
+        ok = isinstance(pose, list) and len(pose) in (2, 3) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pose)
+        if not ok:
+            raise MapError(f"{path}: origin {label!r} must be [x, y] or [x, y, theta] finite numbers, got {pose!r}")
+        origins[label] = (float(pose[0]), float(pose[1]), float(pose[2]) if len(pose) == 3 else 0.0)
+    return origins
+
+
 def load_map_server(yaml_path) -> OccupancyGrid:
-    """Load a ROS map_server map (.yaml + PGM/PNG image)."""
+    """Load a ROS map_server map (.yaml + PGM/PNG image), with the named origins of its sidecar if there is one."""
     yaml_path = Path(yaml_path)
     params = _parse_map_yaml(yaml_path)
     image_path = Path(params["image"])
@@ -357,17 +388,32 @@ def load_map_server(yaml_path) -> OccupancyGrid:
         image_path = yaml_path.parent / image_path
     channels, has_alpha = _read_image_channels(image_path, yaml_path)
     free_top_down = _free_from_channels(channels, has_alpha, params)
-    return OccupancyGrid(
+    sidecar = origins_sidecar(yaml_path)
+    origins = _read_origins_sidecar(sidecar) if sidecar.exists() else {}
+    grid = OccupancyGrid(
         free=np.flipud(free_top_down),
         resolution=params["resolution"],
         origin=params["origin"],
         name=yaml_path.stem,
+        origins=origins,
     )
+    _check_origins_free(grid, sidecar)
+    return grid
+
+
+def _check_origins_free(grid: OccupancyGrid, where) -> None:
+    for label, (x, y, _) in grid.origins.items():
+        if not grid.is_free(np.array([x, y])):
+            raise MapError(f"{where}: origin {label!r} at ({x}, {y}) is not in free space")
 
 
 def save_map_server(grid: OccupancyGrid, yaml_path) -> None:
-    """Write ``grid`` as ``<stem>.yaml`` + ``<stem>.pgm`` (254 free, 0 blocked). Named origins are not kept."""
+    """Write ``grid`` as ``<stem>.yaml`` + ``<stem>.pgm`` (254 free, 0 blocked), its named origins as ``<stem>.origins.toml``."""
     yaml_path = Path(yaml_path)
+    if grid.origins:
+        lines = ["# Named start poses of the map beside (x, y in metres, theta in radians).", "[origins]"]
+        lines += [f"{label} = [{x!r}, {y!r}, {theta!r}]" for label, (x, y, theta) in grid.origins.items()]
+        origins_sidecar(yaml_path).write_text("\n".join(lines) + "\n")
     image_path = yaml_path.with_suffix(".pgm")
     pixels = np.where(np.flipud(grid.free), PGM_FREE, PGM_BLOCKED).astype(np.uint8)
     Image.fromarray(pixels, mode="L").save(image_path)
@@ -388,9 +434,7 @@ def rasterise(world: VectorWorld, resolution: float | None = None) -> OccupancyG
     where = world.source or world.name
     free = rasterise_free(world, resolution)
     grid = OccupancyGrid(free=free, resolution=resolution, origin=world.bounds[:2], name=world.name, origins=world.origins)
-    for label, (x, y, _) in world.origins.items():
-        if not grid.is_free(np.array([x, y])):
-            raise MapError(f"{where}: origin {label!r} at ({x}, {y}) is not in free space")
+    _check_origins_free(grid, where)
     return grid
 
 
