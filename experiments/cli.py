@@ -2,6 +2,7 @@
 
     srs experiment --world campus --origins A,B,C --episodes 3 --out results/quick --jobs 2
     srs experiment --setups robot_only,frontier,nbv --world plaza --episodes 5 --out results/baselines
+    srs experiment --world my_building.yaml --origins 'A=12,3;B=40,22,1.57' --out results/mine
     srs experiment --list-setups
     srs report results/quick [--study study/]
     srs baseline --kind frontier                # a baseline as a service (what --live starts)
@@ -96,7 +97,8 @@ def register(subparsers) -> None:
                     "Unset options come from [experiment] (srs config --section experiment).")
     p.add_argument("--world", help="map: built-in world (campus, plaza), map_server .yaml or vector .toml")
     p.add_argument("--setups", help="comma-separated setups (see --list-setups)")
-    p.add_argument("--origins", help="comma-separated origin labels, e.g. A,B,C")
+    p.add_argument("--origins", help="where episodes start: the map's origin names (A,B,C) and/or poses "
+                                     "NAME=x,y[,theta] separated by ';', e.g. 'A=12,3;B=40,22,1.57'")
     p.add_argument("--episodes", type=int, help="episodes per setup and origin (seeds seed..seed+N-1)")
     p.add_argument("--seed", type=int, help="first seed")
     p.add_argument("--timeout", type=float, help="sim seconds per episode at most")

@@ -123,7 +123,7 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     search = search_grid_for(grid, cfg["search"])
     cores = build_cores(spec, cfg, grid, search, keys)
     sim = cores["sim"]
-    ok, why = sim.reset(origin=spec.origin, seed=spec.seed, setup=SETUPS[spec.setup].sim_setup, mode="coverage",
+    ok, why = sim.reset(**spec.start(), seed=spec.seed, setup=SETUPS[spec.setup].sim_setup, mode="coverage",
                         timeout=spec.timeout)
     if not ok:
         raise ValueError(f"episode {spec.episode_id}: the simulator refused the reset: {why}")

@@ -178,7 +178,7 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
         while not bus.get(keys.sim_control, ControlReply, request=ControlRequest(op="status")):
             if time.monotonic() > deadline:
                 raise RuntimeError("the simulator does not answer on its control queryable")
-        request = ControlRequest(op="reset", origin=spec.origin, seed=spec.seed, setup=setup.sim_setup, mode="coverage",
+        request = ControlRequest(op="reset", **spec.start(), seed=spec.seed, setup=setup.sim_setup, mode="coverage",
                                  timeout=spec.timeout)
         replies = bus.get(keys.sim_control, ControlReply, request=request, timeout=RESET_TIMEOUT)
         if not replies or not replies[0].ok:

@@ -16,7 +16,9 @@ EXPERIMENT = declare("experiment", [
     Param("setups", "robot_only,person_only,collab_l1,collab_l2,collab_l3", "", None,
           "comma-separated setup names (see `srs experiment --list-setups`): the paper's five, the baselines "
           "frontier and nbv, the ablations collab_l3_no_inference and robot_only_wi0, ..."),
-    Param("origins", "A,B,C", "", None, "comma-separated origin labels of the map"),
+    Param("origins", "A,B,C", "", None,
+          "where episodes start: names of the map's origins (A,B,C; a map_server map's NAME.origins.toml) and/or "
+          "poses NAME=x,y[,theta] separated by ';' (e.g. 'A=12,3;B=40,22,1.57'; experiments.origins)"),
     Param("episodes", 3, "", (1, 10000), "episodes per setup and origin (episode k uses seed + k)"),
     Param("seed", 0, "", (0, 2**31 - 1), "first episode seed (sim walkers and noise, planner, participant, object cell)"),
     Param("timeout", 900.0, "s", (1.0, 86400.0), "sim seconds after which an episode stops (coverage mode also stops at sim.coverage_target)"),

@@ -158,10 +158,17 @@ def _comparable(config: dict) -> dict:
     return {s: {k: v for k, v in sec.items() if (s, k) not in RUN_ONLY_KEYS} for s, sec in config.items() if s != "bus"}
 
 
-def write_manifest(out: Path, cfg: dict, plan: ExperimentPlan, live: bool, timings: dict[str, Any]) -> None:
-    """manifest.json: refuses to mix results of different configs in one folder."""
+def write_manifest(out: Path, cfg: dict, plan: ExperimentPlan, live: bool, timings: dict[str, Any],
+                   starts: dict[str, tuple[float, float, float]] | None = None) -> None:
+    """manifest.json: refuses to mix results of different configs, or of other start poses, in one folder.
+
+    ``starts`` are the origins' poses (`experiments.origins.check_origins`): the origins option only
+    selects episodes, but an origin whose pose changed (given anew, or an edited sidecar) would
+    make a resumed run skip episodes that started elsewhere.
+    """
     path = out / "manifest.json"
     config = json.loads(json.dumps(_finite_json(cfg), default=_json_default))
+    starts = {name: [float(v) for v in pose] for name, pose in (starts or {}).items()}
     if path.exists():
         old = json.loads(path.read_text())
         if old.get("live") != live or _comparable(old.get("config", {})) != _comparable(config):
@@ -169,12 +176,18 @@ def write_manifest(out: Path, cfg: dict, plan: ExperimentPlan, live: bool, timin
                            if _comparable(old.get("config", {})).get(s, {}).get(k) != v)
             raise ValueError(f"{out} holds results of another config (differs in {', '.join(diffs) or 'live mode'}): "
                              "use another --out")
+        moved = sorted(name for name, pose in starts.items() if old.get("starts", {}).get(name, pose) != pose)
+        if moved:
+            raise ValueError(f"{out} holds episodes that started elsewhere from origin(s) {', '.join(moved)} "
+                             f"(was {', '.join(str(old['starts'][n]) for n in moved)}): use another --out or another name")
         episodes = {e["episode_id"]: e for e in old.get("episodes", [])}
+        starts = {**old.get("starts", {}), **starts}
     else:
         episodes = {}
     for spec in plan.episodes:
         episodes[spec.episode_id] = {"episode_id": spec.episode_id, **asdict(spec)}
-    manifest = {"config": config, "live": live, "episodes": sorted(episodes.values(), key=lambda e: e["episode_id"]),
+    manifest = {"config": config, "live": live, "starts": starts,
+                "episodes": sorted(episodes.values(), key=lambda e: e["episode_id"]),
                 "git_commit": _git("rev-parse", "HEAD"), "git_dirty": bool(_git("status", "--porcelain", "--", ".")),
                 "versions": versions(), "command": sys.argv, "timings": timings,
                 "setups": {name: asdict(s) for name, s in SETUPS.items()}}

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments.episode import run_episode
+from experiments.origins import check_origins
 from experiments.records import episode_paths, write_episode, write_manifest, write_results_csv
 from experiments.setups import EpisodeSpec, ExperimentPlan
 
@@ -85,9 +86,13 @@ def _clock(seconds: float) -> str:
 def run_plan(plan: ExperimentPlan, cfg: dict, out: Path, jobs: int = 0, base_config: str | None = None,
              base_overrides: list[str] | None = None, live: bool = False,
              progress_stream=None) -> dict[str, Any]:
-    """Run every episode of the plan not yet in ``out``; returns {"ran", "skipped", "wall_s", "failed"}."""
+    """Run every episode of the plan not yet in ``out``; returns {"ran", "skipped", "wall_s", "failed"}.
+
+    Every origin is checked first (`experiments.origins`): a bad one is a ValueError before anything runs.
+    """
+    starts = check_origins(cfg, plan)
     out.mkdir(parents=True, exist_ok=True)
-    write_manifest(out, cfg, plan, live, {})
+    write_manifest(out, cfg, plan, live, {}, starts)
     # Seed-major order: an interrupted or partial run has every setup × origin at least once first.
     todo = sorted((s for s in plan.episodes if not episode_paths(out, s)[1].exists()),
                   key=lambda s: (s.seed, plan.origins.index(s.origin), plan.setups.index(s.setup)))
@@ -130,5 +135,5 @@ def run_plan(plan: ExperimentPlan, cfg: dict, out: Path, jobs: int = 0, base_con
     wall = time.monotonic() - started
     write_results_csv(out)
     timings = {"ran": len(todo) - len(failed), "skipped": skipped, "failed": failed, "wall_s": wall, "jobs": jobs}
-    write_manifest(out, cfg, plan, live, timings)
+    write_manifest(out, cfg, plan, live, timings, starts)
     return timings

@@ -7,6 +7,7 @@ level, and config overrides: an ablation is configuration (``explorer.w_i=0.0``,
 services::
 
     plan = ExperimentPlan.from_config(cfg["experiment"])      # setups × origins × episodes, seeded
+    check_origins(cfg, plan)                                  # experiments.origins: every start usable, or ValueError
     cfg = episode_config(None, [], plan.episodes[0])          # the effective config of one episode
 """
 
@@ -57,13 +58,21 @@ SETUPS: dict[str, Setup] = {s.name: s for s in (
 class EpisodeSpec:
     world: str
     setup: str
-    origin: str
+    origin: str  # the origin's name (part of the episode id)
     seed: int
     timeout: float
+    pose: tuple[float, float, float] | None = None  # the start (x, y, theta); None: the map's origin of that name
 
     @property
     def episode_id(self) -> str:
         return f"{self.setup}__{self.origin}__s{self.seed}"
+
+    def start(self) -> dict[str, Any]:
+        """The start arguments of `SimCore.reset` (and of a live reset request): a named origin or a pose."""
+        if self.pose is None:
+            return {"origin": self.origin}
+        x, y, theta = self.pose
+        return {"origin": "", "x": x, "y": y, "theta": theta}
 
 
 @dataclass
@@ -72,19 +81,27 @@ class ExperimentPlan:
     setups: list[str]
     origins: list[str]
     episodes: list[EpisodeSpec] = field(default_factory=list)
+    poses: dict[str, tuple[float, float, float] | None] = field(default_factory=dict)  # by origin; None: the map's
 
     @classmethod
     def from_config(cls, exp: dict[str, Any]) -> "ExperimentPlan":
+        from experiments.origins import parse_origins
+
         setups = [s.strip() for s in str(exp["setups"]).split(",") if s.strip()]
-        origins = [o.strip() for o in str(exp["origins"]).split(",") if o.strip()]
+        poses = parse_origins(exp["origins"])
         unknown = [s for s in setups if s not in SETUPS]
         if unknown:
             raise ValueError(f"unknown setup(s) {', '.join(unknown)}; known: {', '.join(SETUPS)}")
-        if not setups or not origins:
-            raise ValueError("give at least one setup and one origin")
-        episodes = [EpisodeSpec(exp["world"], s, o, int(exp["seed"]) + k, float(exp["timeout"]))
-                    for s in setups for o in origins for k in range(int(exp["episodes"]))]
-        return cls(exp["world"], setups, origins, episodes)
+        if not setups:
+            raise ValueError("give at least one setup")
+        episodes = [EpisodeSpec(exp["world"], s, o, int(exp["seed"]) + k, float(exp["timeout"]), poses[o])
+                    for s in setups for o in poses for k in range(int(exp["episodes"]))]
+        return cls(exp["world"], setups, list(poses), episodes, poses)
+
+    @property
+    def teams(self) -> list[str]:
+        """The simulator setups (who is in the world) of the plan's setups."""
+        return sorted({SETUPS[s].sim_setup for s in self.setups})
 
 
 def episode_overrides(spec: EpisodeSpec) -> list[str]:
