@@ -175,3 +175,42 @@ def test_frontier_cells_are_unexplored_cells_next_to_explored_ones():
     neighbours = np.flatnonzero(np.max(np.abs(search.centers - search.centers[centre]), axis=1) <= search.cell * 1.01)
     assert set(np.flatnonzero(front)) == set(neighbours) - {centre}
     assert not core.frontier(np.zeros(search.n_cells, dtype=bool)).any()  # all explored: no frontier
+
+
+def test_progress_is_a_bar_on_a_terminal_and_a_line_a_minute_in_a_log(monkeypatch):
+    import io
+    import time
+
+    from experiments import runner
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    log = io.StringIO()
+    bar = runner.Progress(3, log)
+    for k in range(3):
+        bar.heartbeat()
+        bar.update(f"robot_only__A__s{k} (30 s sim, x12)")
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 2  # the start and the end: less than a minute passed
+    assert lines[0].endswith("0/3 episodes  elapsed 00:00  ETA ?")
+    assert "] 3/3 episodes  elapsed 00:00  ETA 00:00, robot_only__A__s2 (30 s sim, x12)" in lines[1]
+
+    monkeypatch.setattr(runner, "LOG_LINE_PERIOD_S", 0.05)  # "a minute", shortened
+    log = io.StringIO()
+    bar = runner.Progress(2, log)
+    time.sleep(0.1)
+    bar.heartbeat()  # nothing finished, a period passed: a line with the elapsed time
+    bar.heartbeat()  # at once again: none
+    bar.close()
+    assert len(log.getvalue().splitlines()) == 3
+
+    terminal = Terminal()
+    bar = runner.Progress(2, terminal)
+    bar.update("a")
+    time.sleep(0.6)
+    bar.update("b")
+    bar.close()
+    assert terminal.getvalue().count("\r") >= 2 and terminal.getvalue().endswith("2/2 episodes  elapsed 00:00  ETA 00:00, b\n")
