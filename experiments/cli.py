@@ -3,6 +3,7 @@
     srs experiment --world campus --origins A,B,C --episodes 3 --out results/quick --jobs 2
     srs experiment --setups robot_only,frontier,nbv --world plaza --episodes 5 --out results/baselines
     srs experiment --world my_building.yaml --origins 'A=12,3;B=40,22,1.57' --out results/mine
+    srs experiment --world campus --out results/quick --cluster tcp://scheduler:8786
     srs experiment --list-setups
     srs report results/quick [--study study/]
     srs baseline --kind frontier                # a baseline as a service (what --live starts)
@@ -38,14 +39,17 @@ def _experiment(args: argparse.Namespace) -> int:
         print("srs experiment: --out RESULTS_DIR is required", file=sys.stderr)
         return 2
     cli = {"world": args.world, "setups": args.setups, "origins": args.origins, "episodes": args.episodes,
-           "seed": args.seed, "timeout": args.timeout, "jobs": args.jobs}
+           "seed": args.seed, "timeout": args.timeout, "jobs": args.jobs, "cluster": args.cluster}
     # The options win over --config and --set: they are applied last, strings as TOML strings.
     overrides = list(args.overrides) + [f"experiment.{k}={json.dumps(v)}" for k, v in cli.items() if v is not None]
     try:
         cfg = experiment_config(args.config, overrides)
         plan = ExperimentPlan.from_config(cfg["experiment"])
-        timings = run_plan(plan, cfg, Path(args.out), jobs=cfg["experiment"]["jobs"], base_config=args.config,
-                           base_overrides=overrides, live=args.live)
+        exp = cfg["experiment"]
+        if exp["cluster"] and args.live:
+            raise ValueError("--live runs the services on this machine: it does not combine with --cluster")
+        timings = run_plan(plan, cfg, Path(args.out), jobs=exp["jobs"], base_config=args.config,
+                           base_overrides=overrides, live=args.live, cluster=exp["cluster"])
     except (ValueError, FileNotFoundError) as exc:
         print(f"srs experiment: {exc}", file=sys.stderr)
         return 2
@@ -104,6 +108,8 @@ def register(subparsers) -> None:
     p.add_argument("--timeout", type=float, help="sim seconds per episode at most")
     p.add_argument("--out", metavar="RESULTS_DIR", help="results folder (created; an existing one is resumed)")
     p.add_argument("--jobs", type=int, help="parallel episodes (default: the number of CPUs)")
+    p.add_argument("--cluster", metavar="tcp://HOST:8786",
+                   help="run the episodes on the workers of this Dask scheduler (pip install 'srs-search[cluster]')")
     p.add_argument("--live", action="store_true", help="run through the real services over Zenoh (one episode at a time)")
     p.add_argument("--list-setups", action="store_true", help="print the known setups and exit")
     add_config_options(p)

@@ -108,18 +108,23 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
 
 
 def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
+                     *, cfg: dict | None = None, grid=None,
                      ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], EpisodeMetrics]:
-    """`run_episode`, plus the simulator's metrics it was summarised from (per-cell first-seen times and agents)."""
+    """`run_episode`, plus the simulator's metrics it was summarised from (per-cell first-seen times and agents).
+
+    ``cfg`` (the episode's effective config) and ``grid`` (its map) replace reading them from the
+    config file and ``spec.world``: a cluster worker gets both with the task (`experiments.cluster`).
+    """
     from common.contract.keys import Keys
     from common.contract.messages import Instruction
     from common.runtime import LocalRunner
     from common.world.map_source import search_grid_for
     from common.world.maps import load_map
 
-    cfg = episode_config(base_config, base_overrides or [], spec)
+    cfg = episode_config(base_config, base_overrides or [], spec) if cfg is None else cfg
     exp = cfg["experiment"]
     keys = Keys()
-    grid = load_map(spec.world)
+    grid = load_map(spec.world) if grid is None else grid
     search = search_grid_for(grid, cfg["search"])
     cores = build_cores(spec, cfg, grid, search, keys)
     sim = cores["sim"]

@@ -1,6 +1,6 @@
 """The experiment runner's parameters, declared once as ``[experiment]`` (`srs config --section experiment`).
 
-The command line's options (--world, --setups, --origins, --episodes, --seed, --timeout, --jobs)
+The command line's options (--world, --setups, --origins, --episodes, --seed, --timeout, --jobs, --cluster)
 override these; everything else about an episode comes from the services' own sections, so
 ``--set planner.nodes=5000`` or ``--set explorer.w_i=0`` change an experiment the same way they
 change a live run::
@@ -27,6 +27,9 @@ EXPERIMENT = declare("experiment", [
           "an agent is active at t when it added new explored area during (t - window, t] (fluency metrics)"),
     Param("moving_speed", 0.05, "m/s", (0.0, 1.0), "an agent faster than this counts as moving (mean speed while moving)"),
     Param("jobs", 0, "", (0, 256), "parallel episodes (processes); 0 = os.cpu_count()"),
+    Param("cluster", "", "", None,
+          "address of a Dask scheduler (tcp://HOST:8786) whose workers run the episodes instead of local processes; "
+          "empty: local (experiments.cluster; pip install 'srs-search[cluster]')"),
     Param("live_speed", 4.0, "", (0.1, 100.0), "--live: sim seconds per wall second of the simulator service"),
     Param("live_startup_timeout", 60.0, "s", (1.0, 600.0), "--live: wall seconds to wait for every service to be up"),
 ])

@@ -39,7 +39,8 @@ RESULT_FIELDS = ("episode", "world", "setup", "origin", "seed", "mode", "end", "
                  "real_time_factor_cpu", "live")
 # Config that may change between invocations on the same folder without changing any result: it only
 # selects which episodes run (their ids carry setup, origin and seed) or how.
-RUN_ONLY_KEYS = {("experiment", k) for k in ("setups", "origins", "episodes", "seed", "jobs", "live_startup_timeout")}
+RUN_ONLY_KEYS = {("experiment", k) for k in ("setups", "origins", "episodes", "seed", "jobs", "cluster",
+                                             "live_startup_timeout")}
 
 
 def episode_paths(out: Path, spec: EpisodeSpec) -> tuple[Path, Path]:
@@ -146,6 +147,11 @@ def _git(*args: str) -> str:
         return ""
 
 
+def git_commit() -> str:
+    """The commit of the project's checkout; '' for an installed package."""
+    return _git("rev-parse", "HEAD")
+
+
 def versions() -> dict[str, str]:
     import numba
     import scipy
@@ -188,7 +194,7 @@ def write_manifest(out: Path, cfg: dict, plan: ExperimentPlan, live: bool, timin
         episodes[spec.episode_id] = {"episode_id": spec.episode_id, **asdict(spec)}
     manifest = {"config": config, "live": live, "starts": starts,
                 "episodes": sorted(episodes.values(), key=lambda e: e["episode_id"]),
-                "git_commit": _git("rev-parse", "HEAD"), "git_dirty": bool(_git("status", "--porcelain", "--", ".")),
+                "git_commit": git_commit(), "git_dirty": bool(_git("status", "--porcelain", "--", ".")),
                 "versions": versions(), "command": sys.argv, "timings": timings,
                 "setups": {name: asdict(s) for name, s in SETUPS.items()}}
     out.mkdir(parents=True, exist_ok=True)

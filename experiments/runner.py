@@ -1,13 +1,15 @@
 """Run an experiment plan (setups × origins × episodes) in coverage mode and record it (DESIGN.md §2.6; docs/experiments.md).
 
 In process (default), episodes (`experiments.episode`) run in parallel processes on sim time;
-``live`` runs them one at a time through the real services over Zenoh (`experiments.live`). An
-episode whose result file exists is skipped, so an interrupted run resumes; the folder's layout is
+``live`` runs them one at a time through the real services over Zenoh (`experiments.live`);
+``cluster`` sends them to the workers of a Dask scheduler (`experiments.cluster`). An episode
+whose result file exists is skipped, so an interrupted run resumes; the folder's layout is
 `experiments.records`, the same whichever engine ran it. Progress (tqdm) goes to stderr: a bar
 on a terminal, a status line a minute in a log::
 
     plan = ExperimentPlan.from_config(cfg["experiment"])      # experiments.setups
     run_plan(plan, cfg, Path("results/quick"), jobs=2)
+    run_plan(plan, cfg, Path("results/quick"), cluster="tcp://scheduler:8786")
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from tqdm import tqdm
 from experiments.episode import run_episode
 from experiments.origins import check_origins
 from experiments.records import episode_paths, write_episode, write_manifest, write_results_csv
-from experiments.setups import EpisodeSpec, ExperimentPlan
+from experiments.setups import EpisodeSpec, ExperimentPlan, episode_config
 
 log = logging.getLogger("srs.experiment")
 
@@ -87,10 +89,11 @@ class Progress:
 
 def run_plan(plan: ExperimentPlan, cfg: dict, out: Path, jobs: int = 0, base_config: str | None = None,
              base_overrides: list[str] | None = None, live: bool = False,
-             progress_stream=None) -> dict[str, Any]:
+             progress_stream=None, cluster: str = "") -> dict[str, Any]:
     """Run every episode of the plan not yet in ``out``; returns {"ran", "skipped", "wall_s", "failed", "jobs"}.
 
-    In local processes (``jobs``) or through the real services (``live``); the folder is the same either way.
+    In local processes (``jobs``), through the real services (``live``), or on the workers of a Dask
+    scheduler (``cluster``, its address: `experiments.cluster`); the folder is the same either way.
     Every origin is checked first (`experiments.origins`): a bad one is a ValueError before anything runs.
     """
     starts = check_origins(cfg, plan)
@@ -124,6 +127,15 @@ def run_plan(plan: ExperimentPlan, cfg: dict, out: Path, jobs: int = 0, base_con
                     bar.update(spec.episode_id)
                 except Exception as exc:  # noqa: BLE001 - one bad episode is reported, the others still run
                     fail(spec, exc)
+        elif cluster and todo:
+            from experiments.cluster import run_on_cluster
+
+            def record(spec: EpisodeSpec, row: dict, series: dict, extras: dict) -> None:
+                write_episode(out, spec, row, series, extras)
+                bar.update(_note(spec.episode_id, row["duration"], row["wall_s"]))
+
+            timings["cluster"] = run_on_cluster(cluster, todo, lambda spec: episode_config(base_config, overrides, spec),
+                                                record, fail, bar.heartbeat)
         elif todo:
             with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
                 futures = {pool.submit(_work, spec, base_config, overrides, str(out)): spec for spec in todo}

@@ -428,6 +428,36 @@ def save_map_server(grid: OccupancyGrid, yaml_path) -> None:
     )
 
 
+def map_files(spec: str | Path) -> dict[str, bytes]:
+    """The files a map given by path is made of, by file name, relocatable into any one folder; {} for a built-in world.
+
+    A map_server map gives its YAML (naming the image by file name only), the image and the
+    origins sidecar if there is one; a vector world its TOML. Written into one folder, the YAML
+    (or TOML) there loads the same grid: how a map reaches a machine that lacks the file.
+    """
+    if isinstance(spec, str) and spec in builtin_worlds():
+        return {}
+    path = Path(spec)
+    if path.suffix.lower() not in (".yaml", ".yml"):
+        load_map(path)  # the same errors as loading it (not a map, missing, malformed)
+        return {path.name: path.read_bytes()}
+    params = _parse_map_yaml(path)
+    image = Path(params["image"]) if Path(params["image"]).is_absolute() else path.parent / params["image"]
+    lines = []
+    for line in path.read_text().splitlines():
+        match = _YAML_LINE.match(line.split(" #")[0].strip())
+        lines.append(f"image: {image.name}" if match and match.group(1) == "image" else line)
+    text = "\n".join(lines) + "\n"
+    try:
+        files = {path.name: text.encode(), image.name: image.read_bytes()}
+    except OSError as exc:
+        raise MapError(f"{path}: cannot read image {image} ({exc})") from None
+    sidecar = origins_sidecar(path)
+    if sidecar.exists():
+        files[sidecar.name] = sidecar.read_bytes()
+    return files
+
+
 def rasterise(world: VectorWorld, resolution: float | None = None) -> OccupancyGrid:
     """Rasterise ``world``: a pixel is blocked iff its centre is covered by an obstacle."""
     resolution = world.resolution if resolution is None else float(resolution)
