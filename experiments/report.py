@@ -94,7 +94,8 @@ def concurrent_share(series_list: list[dict[str, np.ndarray]], horizon: float) -
         both[live] += flags[idx[live]]
         running[live] += 1
     # A moving mean over CONCURRENT_SMOOTH_S: one episode's flags are 0/1 and would draw a barcode.
-    box = np.ones(max(1, int(round(CONCURRENT_SMOOTH_S / CURVE_STEP))))
+    # No longer than the curve: np.convolve's "same" output has the longer operand's length.
+    box = np.ones(max(1, min(int(round(CONCURRENT_SMOOTH_S / CURVE_STEP)), t.size)))
     both_s = np.convolve(both, box, mode="same")
     running_s = np.convolve(running, box, mode="same")
     return t, np.where(running > 0, both_s / np.maximum(running_s, 1e-12), np.nan)
