@@ -3,8 +3,10 @@
     from experiments.report import write_report
     path = write_report(Path("results/quick"), study=Path("study"))   # -> results/quick/report.md
 
-Tables give mean, std and the 95 % confidence half-width (Student t) per setup × origin; plots
-(matplotlib, Agg backend, written beside the report):
+Tables give mean, std and the 95 % confidence half-width (Student t) per setup × origin, E[T]
+also as a Kaplan–Meier restricted mean (`experiments.stats`), and the claims as paired
+comparisons with CIs and Wilcoxon tests (`experiments.claims`); plots (matplotlib, Agg backend,
+written beside the report):
 
 * ``progress_<origin>.png`` — mean explored fraction over time per setup, and below it the share
   of collaborative episodes in which both agents are active at t (the paper's Fig. 5);
@@ -23,17 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import metrics
+from experiments import metrics, stats
+from experiments.claims import claims_section
 from experiments.records import read_results, read_series, write_results_csv
 from experiments.setups import SETUPS
 
 PAPER_SPEEDS = {"robot": 0.53, "person": 0.83}  # m/s: the paper's measured mean speeds
 CURVE_STEP = 1.0  # s: resolution of the averaged progress curves
 CONCURRENT_SMOOTH_S = 30.0  # s: moving-mean window of the concurrent-activity curve
-INDIVIDUAL = ("robot_only", "person_only")
-COLLABORATIVE = ("collab_l1", "collab_l2", "collab_l3")
-TARGET_ORIGINS = ("A", "C")
-FRONTIER_RATIO_TARGET = 0.85
 FLUENCY = (("robot_idle", "robot idle"), ("person_idle", "person idle"), ("concurrent", "concurrent activity"),
            ("functional_delay", "functional delay"))
 SURVEY_QUESTIONS = (("efficiency", "robot's plan perceived as efficient"),
@@ -99,46 +98,6 @@ def concurrent_share(series_list: list[dict[str, np.ndarray]], horizon: float) -
     both_s = np.convolve(both, box, mode="same")
     running_s = np.convolve(running, box, mode="same")
     return t, np.where(running > 0, both_s / np.maximum(running_s, 1e-12), np.nan)
-
-
-# ----- targets ------------------------------------------------------------------------------------
-
-def target_checks(rows: list[dict]) -> list[str]:
-    """Sentences on the paper's claims and the project's targets that these results can speak to.
-
-    A cell any of whose episodes timed out has a censored (lower-bound) E[T]; such comparisons are
-    marked, with the explored fraction reached, since a censored E[T] understates the slower setup.
-    """
-    cells = group(rows, "setup", "origin")
-    by = {k: metrics.summary(r["expected_time"] for r in v)["mean"] for k, v in cells.items()}
-
-    def note(key) -> str:
-        chosen = cells.get(key, [])
-        if any(r["end"] == "timeout" for r in chosen):
-            reached = metrics.summary(100 * r["p_end"] for r in chosen)["mean"]
-            return f" [censored: {reached:.0f} % explored at the timeout]"
-        return ""
-
-    lines = []
-    for origin in TARGET_ORIGINS:
-        individual = {s: by.get((s, origin), math.nan) for s in INDIVIDUAL}
-        if not all(math.isfinite(x) for x in individual.values()):
-            continue
-        best = min(individual, key=individual.get)
-        for setup in COLLABORATIVE:
-            value = by.get((setup, origin), math.nan)
-            if math.isfinite(value):
-                verdict = "met" if value < individual[best] else "NOT met"
-                lines.append(f"- origin {origin}: {setup} E[T] {value:.1f} s{note((setup, origin))} vs best individual "
-                             f"({best}) {individual[best]:.1f} s{note((best, origin))} — {verdict}")
-    for origin in sorted({r["origin"] for r in rows}):
-        srs, frontier = by.get(("robot_only", origin), math.nan), by.get(("frontier", origin), math.nan)
-        if math.isfinite(srs) and math.isfinite(frontier) and frontier > 0:
-            ratio = srs / frontier
-            verdict = "met" if ratio <= FRONTIER_RATIO_TARGET else "NOT met"
-            lines.append(f"- origin {origin}: SRS robot-only{note(('robot_only', origin))} / nearest frontier"
-                         f"{note(('frontier', origin))} E[T] = {ratio:.2f} (target ≤ {FRONTIER_RATIO_TARGET}) — {verdict}")
-    return lines
 
 
 # ----- plots --------------------------------------------------------------------------------------
@@ -324,6 +283,30 @@ def _table(rows: list[dict], fields: list[tuple[str, str, float, int]]) -> list[
     return lines
 
 
+def _survival_table(rows: list[dict], series: dict) -> list[str]:
+    """E[T] as the censored mean and as the Kaplan–Meier restricted mean to the longest episode, per setup × origin."""
+    lines = ["E[T] of timed-out episodes is a censored mean (cells never seen count as found at the end). The "
+             "Kaplan–Meier restricted mean (RMST, `experiments/stats.py`) estimates E[min(T, τ)] over the hidden "
+             "cells of the episodes, each counting once, τ the longest episode; cells an episode never saw are "
+             "censored at its end, not counted as found then. Its 95 % CI: bootstrap over episodes. 'Hidden at τ' is "
+             "the estimated share of hidden cells not seen by τ: what neither number can speak for.", "",
+             "| setup | origin | n | timed out | censored mean E[T] (s) | RMST (s) [95 % CI] | τ (s) | hidden at τ (%) |",
+             "|---|---|---|---|---|---|---|---|"]
+    cells = group(rows, "setup", "origin")
+    for setup in _ordered(r["setup"] for r in rows):
+        for origin in sorted({r["origin"] for r in rows}):
+            chosen = [r for r in cells.get((setup, origin), []) if r["episode"] in series]
+            if not chosen:
+                continue
+            km = stats.pooled_rmst([series[r["episode"]] for r in chosen])
+            ci = f" [{_fmt(km['ci95'][0])}, {_fmt(km['ci95'][1])}]" if math.isfinite(km["ci95"][0]) else ""
+            timed_out = sum(r["end"] == "timeout" for r in chosen)
+            lines.append(f"| {setup} | {origin} | {len(chosen)} | {timed_out} "
+                         f"| {_fmt(metrics.summary(r['expected_time'] for r in chosen)['mean'])} "
+                         f"| {_fmt(km['rmst'])}{ci} | {_fmt(km['tau'], 0)} | {_fmt(100 * km['hidden_at_tau'], 1)} |")
+    return lines
+
+
 def write_report(results: Path, study: Path | None = None) -> Path:
     """report.md and the plots in ``results``; returns the report's path."""
     results = Path(results)
@@ -346,14 +329,14 @@ def write_report(results: Path, study: Path | None = None) -> Path:
              f"Commit `{manifest.get('git_commit', '?')[:12]}`{' (dirty tree)' if manifest.get('git_dirty') else ''}"
              f"{', live services' if manifest.get('live') else ', in-process'}. Cells: mean ± 95 % CI half-width (sd). "
              "Definitions: docs/experiments.md.", ""]
-    checks = target_checks(rows)
+    checks = claims_section(rows, series)
     if checks:
         lines += ["## Claims and targets", "", *checks, ""]
     lines += ["## Expected time to find and progress", "",
               *_table(rows, [("expected_time", "E[T] (s)", 1, 1), ("physical_limit", "limit (s)", 1, 1),
                              ("time_to_50", "t 50 % (s)", 1, 1), ("time_to_90", "t 90 % (s)", 1, 1),
                              ("unexplored_end", "unexplored at end (%)", 100, 2), ("found_time", "object found (s)", 1, 1)]),
-              "", "![E[T]](expected_time.png)", ""]
+              "", *_survival_table(rows, series), "", "![E[T]](expected_time.png)", ""]
     for origin in origins:
         lines += [f"![progress {origin}](progress_{origin}.png)", ""]
     lines += ["## Contributions and fluency", "",
