@@ -97,7 +97,8 @@ def register(subparsers) -> None:
                     "runs until the explored fraction reaches sim.coverage_target or the timeout, and records a 10 Hz "
                     "time series and a result row (E[T], times to 50/90 %, contributions, fluency, safety). "
                     "In-process on sim time by default (deterministic, parallel over CPU cores, resumable: finished "
-                    "episodes are skipped); --live runs the same episodes through the real services over Zenoh. "
+                    "episodes are skipped); --live runs the same episodes through the real services over Zenoh, --cluster on "
+                    "the workers of a Dask scheduler. Origins are the map's names or poses (NAME=x,y[,theta]). "
                     "Unset options come from [experiment] (srs config --section experiment).")
     p.add_argument("--world", help="map: built-in world (campus, plaza), map_server .yaml or vector .toml")
     p.add_argument("--setups", help="comma-separated setups (see --list-setups)")
@@ -128,7 +129,9 @@ def register(subparsers) -> None:
     r = subparsers.add_parser(
         "report", help="write report.md and PNG plots for an experiment results folder",
         description="Read RESULTS_DIR (from srs experiment) and write RESULTS_DIR/report.md with tables (mean, std, "
-                    "95 % CI per setup × origin) and PNG plots: progress curves and concurrent activity per origin, "
+                    "95 % CI per setup × origin), E[T] as a Kaplan-Meier restricted mean, the claims as paired "
+                    "comparisons on the same seeds (CIs, Wilcoxon test), and PNG plots: progress curves and concurrent "
+                    "activity per origin, "
                     "E[T] bars with the physical limit, fluency bars; with --study, the survey answers per level and "
                     "the instructions participants used.")
     r.add_argument("results", metavar="RESULTS_DIR")
