@@ -200,6 +200,21 @@ def run_task(task: EpisodeTask) -> tuple[dict, dict, dict]:
 
 # ----- the client ---------------------------------------------------------------------------------
 
+def result_problem(spec: EpisodeSpec, row: Any, series: Any, extras: Any) -> str:
+    """'' if a worker's result has the shape of this episode's record (`experiments.records`), else what is wrong."""
+    from experiments.records import RESULT_FIELDS, SERIES_FIELDS
+
+    if not isinstance(row, dict) or not isinstance(series, dict) or not isinstance(extras, dict):
+        return "not (row, series, extras) dictionaries"
+    if row.get("episode") != spec.episode_id:
+        return f"the row is of episode {row.get('episode')!r}"
+    missing = [k for k in RESULT_FIELDS if k not in row] + [k for k in SERIES_FIELDS if k not in series]
+    if missing:
+        return f"missing {', '.join(missing)}"
+    lengths = {len(series[k]) for k in SERIES_FIELDS}
+    return "" if len(lengths) == 1 else f"series columns of different lengths {sorted(lengths)}"
+
+
 def _distributed():
     try:
         import distributed
@@ -310,7 +325,12 @@ class ClusterRun:
             for future in done:
                 spec, _ = self.running.pop(future)
                 if future.status == "finished":
-                    on_result(spec, *future.result())
+                    row, series, extras = future.result()
+                    why = result_problem(spec, row, series, extras)
+                    if why:
+                        on_failure(spec, f"the worker's result is malformed: {why}")
+                    else:
+                        on_result(spec, row, series, extras)
                 elif future.status == "error":  # raised on the worker, or KilledWorker: too many workers died under it
                     on_failure(spec, f"{type(future.exception()).__name__}: {future.exception()}")
                 else:

@@ -207,3 +207,16 @@ def test_a_worker_refuses_another_version_an_altered_config_and_a_map_that_diffe
     # A built-in world is checked against the client's hash as well.
     with pytest.raises(ClusterRefusal, match="map plaza here differs"):
         MapPackage("plaza", "0" * 64).load()
+
+
+def test_a_malformed_result_is_named_not_written():
+    from experiments.cluster import result_problem
+    from experiments.episode import run_episode
+
+    spec = EpisodeSpec("plaza", "robot_only", "A", 0, 1.0)
+    row, series, extras = run_episode(spec)
+    assert result_problem(spec, row, series, extras) == ""
+    assert result_problem(spec, {**row, "episode": "x"}, series, extras) == "the row is of episode 'x'"
+    assert result_problem(spec, {k: v for k, v in row.items() if k != "p_end"}, series, extras) == "missing p_end"
+    assert "different lengths" in result_problem(spec, row, {**series, "t": series["t"][:-1]}, extras)
+    assert result_problem(spec, row, [], extras) == "not (row, series, extras) dictionaries"
