@@ -127,13 +127,13 @@ class MapPackage:
 
     def load(self, cache: Path | None = None):
         """The grid on this machine: its own copy if it has one (refused if it differs), else rebuilt from the files."""
-        from common.world.maps import builtin_worlds, load_map
+        from common.world.maps import builtin_worlds
 
         where = f"worker {socket.gethostname()}"
         if not self.files or Path(self.world).exists():
             if not self.files and self.world not in builtin_worlds():
                 raise ClusterRefusal(f"{where} has no built-in world {self.world!r}")
-            grid = _load_cached(self.world, load_map)
+            grid = _load_cached(self.world)
             if map_fingerprint(grid) != self.fingerprint:
                 raise ClusterRefusal(f"{where}: map {self.world} here differs from the client's (hash "
                                      f"{map_fingerprint(grid)[:12]}, the client's {self.fingerprint[:12]}): give every "
@@ -147,7 +147,7 @@ class MapPackage:
                 tmp = folder / f".{name}.{os.getpid()}.tmp"  # several worker processes may share the folder
                 tmp.write_bytes(zlib.decompress(data))
                 tmp.replace(target)
-        grid = _load_cached(str(folder / Path(self.world).name), load_map)
+        grid = _load_cached(str(folder / Path(self.world).name))
         if map_fingerprint(grid) != self.fingerprint:
             raise ClusterRefusal(f"{where}: the map sent with the task loads with hash {map_fingerprint(grid)[:12]}, "
                                  f"not the client's {self.fingerprint[:12]} ({folder})")
@@ -157,8 +157,10 @@ class MapPackage:
 _GRIDS: dict[str, Any] = {}  # this worker's loaded maps by path or name (the fingerprint is checked on every use)
 
 
-def _load_cached(world: str, load_map):
-    key = f"{world}|{Path(world).stat().st_mtime_ns if Path(world).exists() else ''}"
+def _load_cached(world: str):
+    from common.world.maps import load_map
+
+    key = f"{world}|{Path(world).stat().st_mtime_ns if Path(world).exists() else ''}"  # a file edited since: reloaded
     if key not in _GRIDS:
         _GRIDS[key] = load_map(world)
     return _GRIDS[key]
