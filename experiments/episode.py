@@ -109,11 +109,13 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
 
 
 def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
-                     timer: Callable[[], float] | None = None,
+                     timer: Callable[[], float] | None = None, *, cfg: dict | None = None, grid=None,
                      ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], EpisodeMetrics]:
     """`run_episode`, plus the simulator's metrics it was summarised from (per-cell first-seen times and agents).
 
     With a ``timer``, extras["costs"] has the seconds each core and the runner's routing took (`LocalRunner`).
+    ``cfg`` (the episode's effective config) and ``grid`` (its map) replace reading them from the
+    config file and ``spec.world``: a cluster worker gets both with the task (`experiments.cluster`).
     """
     from common.contract.keys import Keys
     from common.contract.messages import Instruction
@@ -121,14 +123,14 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     from common.world.map_source import search_grid_for
     from common.world.maps import load_map
 
-    cfg = episode_config(base_config, base_overrides or [], spec)
+    cfg = episode_config(base_config, base_overrides or [], spec) if cfg is None else cfg
     exp = cfg["experiment"]
     keys = Keys()
-    grid = load_map(spec.world)
+    grid = load_map(spec.world) if grid is None else grid
     search = search_grid_for(grid, cfg["search"])
     cores = build_cores(spec, cfg, grid, search, keys)
     sim = cores["sim"]
-    ok, why = sim.reset(origin=spec.origin, seed=spec.seed, setup=SETUPS[spec.setup].sim_setup, mode="coverage",
+    ok, why = sim.reset(**spec.start(), seed=spec.seed, setup=SETUPS[spec.setup].sim_setup, mode="coverage",
                         timeout=spec.timeout)
     if not ok:
         raise ValueError(f"episode {spec.episode_id}: the simulator refused the reset: {why}")
