@@ -126,7 +126,7 @@ def test_non_finite_array_rejected():
 
 def test_wrong_shape_rejected():
     path = messages.Path(stamp=0.0, points=np.zeros((3, 3)))
-    with pytest.raises(DecodeError, match=r"Path\.points: shape \(3, 3\), expected \(None, 2\)"):
+    with pytest.raises(DecodeError, match=r"Path\.points: shape \(3, 3\), expected \(<=200001, 2\)"):
         codec.decode(codec.encode(path), messages.Path)
 
 
@@ -193,3 +193,81 @@ def test_scan_consistency_check():
     assert scan.consistency_error() == ""
     bad = dataclasses.replace(scan, ranges=scan.ranges[:500])
     assert "500 beams" in bad.consistency_error()
+
+
+# --- limits ---------------------------------------------------------------------------------------
+
+def test_every_variable_size_field_declares_a_limit():
+    """A str, list, dict or variable array without a limit would be an error at first use: none has one missing."""
+    for cls in codec.MESSAGE_TYPES.values():
+        declared = codec.limits(cls)
+        for f in dataclasses.fields(cls):
+            if "array" in f.metadata or f.type in ("str", "dict") or str(f.type).startswith(("list", "dict")):
+                assert f.name in declared, f"{cls.__name__}.{f.name}"
+        assert 0 < codec.max_payload(cls) < 200_000_000
+
+
+def test_a_field_without_a_limit_is_refused_when_its_class_is_used():
+    @codec.message(1)
+    class Unbounded:
+        name: str
+
+    try:
+        with pytest.raises(TypeError, match=r"Unbounded\.name: a str field has no size limit"):
+            codec.encode(Unbounded(name="x"))
+    finally:
+        del codec.MESSAGE_TYPES["Unbounded"]
+
+
+def test_a_megabyte_id_is_refused_and_the_error_stays_short():
+    raw = _wire(sample(messages.Instruction))
+    raw["id"] = "a" * 1_000_000
+    with pytest.raises(DecodeError, match=r"Instruction: payload of 1000\d+ bytes, at most 2\d\d\d for this type"):
+        codec.decode(msgpack.packb(raw), messages.Instruction)
+    raw["id"] = "a" * 65
+    with pytest.raises(DecodeError, match=r"Instruction\.id: 65 characters, at most 64"):
+        codec.decode(msgpack.packb(raw), messages.Instruction)
+    raw["id"], raw["kind"] = "a", "k" * 100
+    with pytest.raises(DecodeError, match=r"Instruction\.kind: 'kkkk") as err:
+        codec.decode(msgpack.packb(raw), messages.Instruction)
+    assert len(str(err.value)) < 200, "a hostile value is shown shortened"
+
+
+def test_a_polygon_beyond_its_limit_is_refused():
+    instr = sample(messages.Instruction)
+    big = dataclasses.replace(instr, shape=messages.Shape(kind="polygon", points=np.zeros((100_000, 2))))
+    with pytest.raises(DecodeError, match=r"Instruction: payload of 1600\d+ bytes"):
+        codec.decode(codec.encode(big), messages.Instruction)
+    bigger = dataclasses.replace(instr, shape=messages.Shape(kind="polygon", points=np.zeros((65, 2))))
+    with pytest.raises(DecodeError, match=r"Instruction\.shape\.points: shape \(65, 2\), expected \(<=64, 2\)"):
+        codec.decode(codec.encode(bigger), messages.Instruction)
+
+
+def test_lists_and_dicts_beyond_their_limits_are_refused():
+    track = sample(messages.PeopleTracks).tracks[0]
+    crowd = messages.PeopleTracks(stamp=0.0, tracks=[track] * (messages.MAX_PEOPLE + 1))
+    with pytest.raises(DecodeError, match=r"PeopleTracks\.tracks: 257 items, at most 256"):
+        codec.decode(codec.encode(crowd), messages.PeopleTracks)
+    belief = dataclasses.replace(sample(messages.ExplorationMap), contributions={f"k{i}": 0.0 for i in range(9)})
+    with pytest.raises(DecodeError, match=r"contributions: 9 entries, at most 8"):
+        codec.decode(codec.encode(belief), messages.ExplorationMap)
+    belief = dataclasses.replace(sample(messages.ExplorationMap), contributions={"k" * 65: 0.0})
+    with pytest.raises(DecodeError, match=r"contributions key: 65 characters, at most 64"):
+        codec.decode(codec.encode(belief), messages.ExplorationMap)
+    grid = dataclasses.replace(sample(messages.MapData), origins={"A": [0.0] * 33})
+    with pytest.raises(DecodeError, match=r"origins\['A'\]: 33 items, at most 32"):
+        codec.decode(codec.encode(grid), messages.MapData)
+
+
+def test_limits_are_data_a_fuzzer_can_read():
+    scan = codec.limits(messages.LaserScan)
+    assert scan["ranges"].max_shape == (messages.MAX_BEAMS,) and scan["frame_id"].max_len == messages.MAX_NAME
+    assert codec.limits(messages.Shape)["points"].max_shape == (messages.MAX_POLYGON_POINTS, 2)
+    assert codec.limits(messages.MapData)["origins"] == codec.Limits(max_len=messages.MAX_ORIGINS, key_len=messages.MAX_ID,
+                                                                      item_len=messages.MAX_PARAMS)
+    # A message at every limit still decodes: the limits are what is accepted, not less.
+    at_limit = messages.Instruction(id="i" * messages.MAX_ID, hid="h" * messages.MAX_ID, kind="avoid", op="add",
+                                    shape=messages.Shape(kind="polygon", points=np.ones((messages.MAX_POLYGON_POINTS, 2))))
+    data = codec.encode(at_limit)
+    assert len(data) <= codec.max_payload(messages.Instruction)
+    assert codec.decode(data, messages.Instruction).id == at_limit.id

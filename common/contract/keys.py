@@ -18,6 +18,8 @@ import re
 from dataclasses import dataclass
 
 _ID = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
+# Characters of an id that becomes a key chunk: a key built from a megabyte id aborts Zenoh itself.
+MAX_ID = 64
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,9 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
 
 
 def _check_id(name: str, value: str) -> str:
+    if not isinstance(value, str) or len(value) > MAX_ID:
+        shown = f"{value[:20]!r}... ({len(value)} characters)" if isinstance(value, str) else repr(value)
+        raise ValueError(f"{name} {shown}: at most {MAX_ID} characters")
     if not _ID.match(value):
         raise ValueError(f"{name} {value!r}: use lowercase letters, digits, '_' or '-'")
     return value

@@ -22,7 +22,29 @@ from typing import Literal
 import numpy as np
 
 from common.contract import instructions
-from common.contract.codec import array, message, nonfinite, one_of
+from common.contract.codec import array, entries, items, message, nonfinite, one_of, text
+from common.contract.keys import MAX_ID
+
+# --- size limits ---------------------------------------------------------------------------------
+# Every variable-size field declares one of these next to it; the codec refuses a payload that
+# exceeds them before a service sees it (`codec.limits(cls)` lists them, for a fuzzer).
+
+# MAX_ID (64, from common.contract.keys): ids that become key chunks (instruction, human ids) and short names
+MAX_NAME = 128  # names: frame ids, worlds, source models, episode ids
+MAX_TEXT = 512  # free text: reasons, statuses, messages
+MAX_HASH = 64  # a search grid's hash (sha-256, hex)
+MAX_BEAMS = 10_000  # [sim] laser_beams at most; real lasers have fewer
+MAX_CELLS = 4_000_000  # search-grid cells: 1 km² at 0.5 m
+MAX_MAP_SIDE = 10_000  # pixels: 1 km at 0.1 m
+MAX_PEOPLE = 256  # tracks or people in a scene: [sim] walkers at most 200, the partner, spares
+MAX_SOURCES = 1024  # social reward sources: people, instructions, the reward
+MAX_ACTIVE_INSTRUCTIONS = 100  # [hmi] max_active at most
+MAX_TREE_NODES = 200_001  # [planner] nodes at most, and the root: a path has no more points than its tree
+MAX_ORIGINS = 64  # named start poses of a map
+MAX_PARAMS = 32  # numbers of a source's model, or of a map's origin
+# Instructions a consumer takes from one author: a sustained rate and a burst (more are refused).
+INSTRUCTIONS_PER_S_PER_AUTHOR = 5.0
+INSTRUCTION_BURST = 20
 
 # --- enums -----------------------------------------------------------------------------------
 # Instruction kinds are a registry (common.contract.instructions), checked at decode like an enum.
@@ -67,8 +89,8 @@ class LaserScan:
     angle_increment: float
     range_min: float
     range_max: float
-    ranges: np.ndarray = array("float32", (None,), nonfinite=True)
-    frame_id: str = "laser"
+    ranges: np.ndarray = array("float32", (None,), max_shape=(MAX_BEAMS,), nonfinite=True)
+    frame_id: str = text(MAX_NAME, "laser")
     time_increment: float = 0.0
     scan_time: float = 0.0
     # Mounting pose of the laser in the robot base frame (x, y, theta); zero for the simulator.
@@ -109,7 +131,7 @@ class Pose2D:
     x: float
     y: float
     theta: float
-    frame_id: str = "map"
+    frame_id: str = text(MAX_NAME, "map")
     covariance: np.ndarray = array("float64", (3, 3), default=lambda: np.zeros((3, 3)))
 
 
@@ -123,7 +145,7 @@ class Odometry:
     theta: float
     v: float
     w: float
-    frame_id: str = "odom"
+    frame_id: str = text(MAX_NAME, "odom")
 
 
 @message(1)
@@ -150,8 +172,8 @@ class EStop:
 
     stamp: float
     latched: bool
-    source: str = ""
-    reason: str = ""
+    source: str = text(MAX_NAME, "")
+    reason: str = text(MAX_TEXT, "")
 
 
 # --- people ---------------------------------------------------------------------------------
@@ -175,8 +197,8 @@ class PersonTrack:
 @message(1)
 class PeopleTracks:
     stamp: float
-    tracks: list[PersonTrack]
-    frame_id: str = "map"
+    tracks: list[PersonTrack] = items(MAX_PEOPLE)
+    frame_id: str = text(MAX_NAME, "map")
     partner_id: int = -1  # -1: no partner track
     partner_seen: bool = False  # the partner's track was updated by a detection in this scan
 
@@ -187,7 +209,7 @@ class PartnerChoice:
 
     stamp: float
     track_id: int
-    source: str = ""
+    source: str = text(MAX_NAME, "")
 
 
 # --- exploration -------------------------------------------------------------------------------
@@ -203,16 +225,13 @@ class ExplorationMap:
     """The robot's belief of what has been searched, per search-grid cell (compact ids)."""
 
     stamp: float
-    grid_hash: str
-    explored: np.ndarray = array("uint8", (None,))  # EXPLORED_BY_ROBOT | EXPLORED_BY_PARTNER (inferred) | EXPLORED_BY_INSTRUCTION
-    claimed: np.ndarray = array("uint8", (None,))  # 1 while claimed by the person ("I'm going to")
+    grid_hash: str = text(MAX_HASH)
+    # EXPLORED_BY_ROBOT | EXPLORED_BY_PARTNER (inferred) | EXPLORED_BY_INSTRUCTION
+    explored: np.ndarray = array("uint8", (None,), max_shape=(MAX_CELLS,))
+    claimed: np.ndarray = array("uint8", (None,), max_shape=(MAX_CELLS,))  # 1 while claimed by the person ("I'm going to")
     progress: float = 0.0  # explored fraction of the explorable area
-    contributions: dict[str, float] = None  # explored fraction per source (robot, partner, instruction)
-    episode_id: str = ""
-
-    def __post_init__(self) -> None:
-        if self.contributions is None:
-            self.contributions = {}
+    contributions: dict[str, float] = entries(8, MAX_ID)  # explored fraction per source (robot, partner, instruction)
+    episode_id: str = text(MAX_NAME, "")
 
 
 @message(1)
@@ -220,11 +239,11 @@ class RewardField:
     """The search reward R and its parts O (observability) and I (isolation), per cell."""
 
     stamp: float
-    grid_hash: str
-    reward: np.ndarray = array("float32", (None,))
-    observability: np.ndarray = array("float32", (None,))
-    isolation: np.ndarray = array("float32", (None,))
-    episode_id: str = ""
+    grid_hash: str = text(MAX_HASH)
+    reward: np.ndarray = array("float32", (None,), max_shape=(MAX_CELLS,))
+    observability: np.ndarray = array("float32", (None,), max_shape=(MAX_CELLS,))
+    isolation: np.ndarray = array("float32", (None,), max_shape=(MAX_CELLS,))
+    episode_id: str = text(MAX_NAME, "")
 
 
 # --- planning ------------------------------------------------------------------------------------
@@ -241,7 +260,7 @@ class Shape:
     x: float = 0.0
     y: float = 0.0
     r: float = 0.0
-    points: np.ndarray = array("float64", (None, 2))
+    points: np.ndarray = array("float64", (None, 2), max_shape=(MAX_POLYGON_POINTS, 2))
 
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """Vectorised point-in-shape test for points [..., 2]."""
@@ -290,10 +309,10 @@ class Path:
     """The selected plan: points from the robot to the chosen end node."""
 
     stamp: float
-    points: np.ndarray = array("float64", (None, 2))
+    points: np.ndarray = array("float64", (None, 2), max_shape=(MAX_TREE_NODES, 2))
     cost: float = 0.0
     length_m: float = 0.0
-    goal_kind: str = ""  # what the end node is for: "search", "go_to", ...
+    goal_kind: str = text(MAX_NAME, "")  # what the end node is for: "search", "go_to", ...
     valid: bool = True
 
 
@@ -302,33 +321,29 @@ class PlannerTree:
     """The S-RRT* tree for viewing (decimated): node positions and parent indices (-1 = root)."""
 
     stamp: float
-    nodes: np.ndarray = array("float32", (None, 2))
-    parents: np.ndarray = array("int32", (None,))
+    nodes: np.ndarray = array("float32", (None, 2), max_shape=(MAX_TREE_NODES, 2))
+    parents: np.ndarray = array("int32", (None,), max_shape=(MAX_TREE_NODES,))
 
 
 @message(1)
 class SourceInfo:
     """One active social reward source, as the planner sees it."""
 
-    sid: str
-    model: str  # registered model name: gaussian, power_decay, uniform, grid_field, ...
+    sid: str = text(MAX_NAME)
+    model: str = text(MAX_NAME)  # registered model name: gaussian, power_decay, uniform, grid_field, ...
     sign: Literal["attractive", "repulsive"]
     policy: Literal["gen", "sel", "both"]
     nature: Literal["cumulative", "consumable", "final"]
     amplitude: float
     shape: Shape
-    origin: str = "system"  # "system", or the instruction id it comes from
-    params: dict[str, float] = None
-
-    def __post_init__(self) -> None:
-        if self.params is None:
-            self.params = {}
+    origin: str = text(MAX_ID, "system")  # "system", or the instruction id it comes from
+    params: dict[str, float] = entries(MAX_PARAMS, MAX_NAME)
 
 
 @message(1)
 class SourceSet:
     stamp: float
-    sources: list[SourceInfo]
+    sources: list[SourceInfo] = items(MAX_SOURCES)
 
 
 @message(1)
@@ -337,7 +352,7 @@ class PlannerStats:
     nodes: int
     plan_time_s: float
     best_cost: float = nonfinite(math.inf)
-    status: str = ""  # "ok", "no_plan", "stopped: <why>", ...
+    status: str = text(MAX_TEXT, "")  # "ok", "no_plan", "stopped: <why>", ...
     estop: bool = False
 
 
@@ -347,9 +362,9 @@ class PlannerStats:
 class Instruction:
     """A person's instruction: an action on a place; ttl_s = 0 means until cancelled."""
 
-    id: str
-    hid: str
-    kind: str = one_of(instructions.names)  # a registered kind (common.contract.instructions)
+    id: str = text(MAX_ID)  # becomes a key chunk (its status key): `common.contract.keys` checks the characters
+    hid: str = text(MAX_ID)  # the author
+    kind: str = one_of(instructions.names, MAX_NAME)  # a registered kind (common.contract.instructions)
     op: InstructionOp
     shape: Shape
     ttl_s: float = 0.0
@@ -364,8 +379,8 @@ class InstructionSet:
     """The HMI's set of active instructions, republished as a latest value."""
 
     stamp: float
-    hid: str
-    instructions: list[Instruction]
+    hid: str = text(MAX_ID)
+    instructions: list[Instruction] = items(MAX_ACTIVE_INSTRUCTIONS)
 
 
 @message(1)
@@ -373,17 +388,17 @@ class InstructionStatus:
     """A consumer's answer about one instruction."""
 
     stamp: float
-    instruction_id: str
-    consumer: str  # "planner" or "explorer"
+    instruction_id: str = text(MAX_ID)
+    consumer: str = text(MAX_ID)  # "planner" or "explorer"
     state: InstructionState
-    reason: str = ""
+    reason: str = text(MAX_TEXT, "")
 
 
 # --- the simulator: truth, episodes, control -------------------------------------------------------
 
 @message(1)
 class PersonTruth:
-    pid: str  # "partner" or "walker<N>"
+    pid: str = text(MAX_ID)  # "partner" or "walker<N>"
     x: float
     y: float
     theta: float
@@ -398,25 +413,32 @@ class Truth:
 
     stamp: float
     robot: Pose2D | None
-    people: list[PersonTruth]
-    grid_hash: str
-    explored: np.ndarray = array("uint8", (None,))  # SEEN_BY_ROBOT | SEEN_BY_PERSON
+    people: list[PersonTruth] = items(MAX_PEOPLE)
+    grid_hash: str = text(MAX_HASH)
+    explored: np.ndarray = array("uint8", (None,), max_shape=(MAX_CELLS,))  # SEEN_BY_ROBOT | SEEN_BY_PERSON
     progress: float = 0.0
     robot_fraction: float = 0.0
     human_fraction: float = 0.0
     collisions: int = 0
     min_robot_person_distance: float = nonfinite(math.inf)
-    object_xy: np.ndarray = array("float64", (None,))  # [x, y] in task mode, empty otherwise
+    object_xy: np.ndarray = array("float64", (None,), max_shape=(2,))  # [x, y] in task mode, empty otherwise
 
 
 @message(1)
 class EpisodeState:
+    """The simulator's episode: published on every change and at [sim] episode_state_hz.
+
+    ``run_id`` names the simulator's run (random per run, kept by a simulator that resumes after a
+    crash) and ``number`` the episode within it, so a service can tell a new episode of the same
+    run (a reset), a late message of an earlier one and another run's (`common.contract.episodes`).
+    """
+
     stamp: float
-    episode_id: str
+    episode_id: str = text(MAX_NAME)  # "<run>-ep<number>-<setup>-<origin>-s<seed>"
     phase: EpisodePhase
     mode: EpisodeMode = "task"
     setup: Setup = "collab_l3"
-    origin: str = "A"
+    origin: str = text(MAX_ID, "A")
     seed: int = 0
     found: bool = False
     found_by: Agent = ""
@@ -424,7 +446,10 @@ class EpisodeState:
     progress: float = 0.0
     elapsed: float = 0.0
     timeout: float = 600.0
-    world: str = ""
+    world: str = text(MAX_NAME, "")
+    run_id: str = text(MAX_ID, "")
+    number: int = 0
+    ended: str = text(MAX_TEXT, "")  # why it finished: found, coverage, timeout, or "aborted: <why>"
 
 
 @message(1)
@@ -432,7 +457,7 @@ class ControlRequest:
     """A request to the simulator's control queryable."""
 
     op: ControlOp
-    origin: str = ""  # "A", "B", "C" or "" with x, y, theta
+    origin: str = text(MAX_ID, "")  # "A", "B", "C" or "" with x, y, theta
     x: float = nonfinite()
     y: float = nonfinite()
     theta: float = 0.0
@@ -447,7 +472,7 @@ class ControlRequest:
 @message(1)
 class ControlReply:
     ok: bool
-    message: str = ""
+    message: str = text(MAX_TEXT, "")
     state: EpisodeState | None = None
 
 
@@ -456,13 +481,9 @@ class MapData:
     """An occupancy grid served on the map queryable (row 0 = lowest y; 1 = free)."""
 
     stamp: float
-    name: str
+    name: str = text(MAX_NAME)
     resolution: float
     origin_x: float
     origin_y: float
-    free: np.ndarray = array("uint8", (None, None))
-    origins: dict[str, list[float]] = None
-
-    def __post_init__(self) -> None:
-        if self.origins is None:
-            self.origins = {}
+    free: np.ndarray = array("uint8", (None, None), max_shape=(MAX_MAP_SIDE, MAX_MAP_SIDE))
+    origins: dict[str, list[float]] = entries(MAX_ORIGINS, MAX_ID, item_len=MAX_PARAMS)
