@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -125,26 +127,54 @@ def keys_from_section(section: dict[str, Any]) -> Keys:
 
 
 class BadMessages:
-    """Counts payloads that failed to decode, per key, and logs them at most once a second per key."""
+    """Counts refused payloads per key and per cause, and logs each cause once, then at most once per
+    ``repeat_s`` with its count; whatever the causes, at most ``burst`` lines per ``min_interval``.
 
-    def __init__(self, logger: logging.Logger = log, min_interval: float = 1.0):
+    The cause is the error's type and the field it names, without values or indices
+    (``DecodeError Instruction.id``), so a flood of different bad values is one cause, logged once.
+    """
+
+    def __init__(self, logger: logging.Logger = log, min_interval: float = 1.0, repeat_s: float = 30.0, burst: int = 5):
         self.counts: dict[str, int] = {}
-        self._last_log: dict[str, float] = {}
+        self.causes: dict[tuple[str, str], int] = {}
+        self.suppressed_logs = 0
+        self._last_log: dict[tuple[str, str], float] = {}
         self._logger = logger
-        self._min_interval = min_interval
+        self._min_interval, self._repeat_s, self._burst = min_interval, repeat_s, burst
+        self._window_start, self._window_lines = -math.inf, 0
         self._lock = threading.Lock()
 
     def record(self, key: str, error: Exception) -> None:
+        cause = (key, _cause(error))
         with self._lock:
             self.counts[key] = self.counts.get(key, 0) + 1
+            self.causes[cause] = self.causes.get(cause, 0) + 1
             now = time.monotonic()
-            if now - self._last_log.get(key, -1e9) >= self._min_interval:
-                self._last_log[key] = now
-                self._logger.warning("bad message on %s (%d so far): %s", key, self.counts[key], error)
+            if now - self._last_log.get(cause, -math.inf) < self._repeat_s:
+                return
+            if now - self._window_start >= self._min_interval:
+                self._window_start, self._window_lines = now, 0
+            if self._window_lines >= self._burst:
+                self.suppressed_logs += 1
+                return
+            self._window_lines += 1
+            self._last_log[cause] = now
+            self._logger.warning("bad message on %s (%d so far, %d of this kind): %s", key, self.counts[key],
+                                 self.causes[cause], error)
 
     @property
     def total(self) -> int:
         return sum(self.counts.values())
+
+
+_INDEX = re.compile(r"\[[^\]]*\]")
+
+
+def _cause(error: Exception) -> str:
+    """'DecodeError Instruction.id': the error's type and the field its text starts with (indices dropped)."""
+    text = str(error)[:200]
+    field_path = _INDEX.sub("[]", text.split(":", 1)[0]) if ":" in text else ""
+    return f"{type(error).__name__} {field_path}".strip()
 
 
 class Bus:
