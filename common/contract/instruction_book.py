@@ -17,8 +17,12 @@ The rules, the same for both consumers:
 
 * an instruction of another consumer's kind is counted (``instructions_for_others``) and ignored;
 * an id answered before (held or not) is not answered again (``instruction_repeats``): the HMI
-  republishes its set every second and a restarted consumer gets it back;
+  republishes its set every second and a restarted consumer gets it back; the last `MAX_ANSWERED`
+  answers are remembered;
 * an id that cannot name a status key is dropped, counted (``unanswerable_instruction_ids``);
+* new instructions beyond `INSTRUCTIONS_PER_S_PER_AUTHOR` (burst `INSTRUCTION_BURST`, per ``hid``)
+  are dropped unanswered, counted (``instructions_over_rate``): a flood is not amplified into as
+  many answers, and an instruction still in the HMI's set is taken when the author's rate allows;
 * an add that has already expired is answered ``expired``; one whose place is not valid for its
   kind (`Shape.error`, the kind's `ShapeRule`) or that ``accept`` refuses is answered ``refused``
   with the reason (``instructions_refused``); else it is held and answered ``accepted``;
@@ -39,11 +43,32 @@ from typing import Any, Callable
 
 from common.contract import instructions
 from common.contract.keys import Keys
-from common.contract.messages import Instruction, InstructionSet, InstructionStatus
+from common.contract.messages import (INSTRUCTION_BURST, INSTRUCTIONS_PER_S_PER_AUTHOR, Instruction, InstructionSet,
+                                      InstructionStatus)
 
 log = logging.getLogger("srs.instructions")
 
 Outputs = list[tuple[str, Any]]
+MAX_ANSWERED = 10_000  # answers remembered (oldest forgotten first): the state file stays small
+MAX_AUTHORS = 64  # authors with a rate of their own; any more share one
+RATE_LOG_S = 10.0  # an author over its rate is logged at most this often
+
+
+class AuthorRate:
+    """A token bucket per author on the consumer's clock: ``per_s`` sustained, ``burst`` at once."""
+
+    def __init__(self, per_s: float = INSTRUCTIONS_PER_S_PER_AUTHOR, burst: int = INSTRUCTION_BURST):
+        self.per_s, self.burst = per_s, burst
+        self._buckets: dict[str, tuple[float, float]] = {}  # author -> (tokens, time of the last refill)
+
+    def allow(self, author: str, now: float) -> bool:
+        if author not in self._buckets and len(self._buckets) >= MAX_AUTHORS:
+            author = "*"
+        tokens, last = self._buckets.get(author, (float(self.burst), now))
+        tokens = min(float(self.burst), tokens + max(0.0, now - last) * self.per_s)  # a clock gone back refills nothing
+        allowed = tokens >= 1.0
+        self._buckets[author] = (tokens - 1.0 if allowed else tokens, now)
+        return allowed
 
 
 @dataclass
@@ -71,6 +96,8 @@ class InstructionBook:
         self.counters = counters if counters is not None else Counter()
         self.held: dict[str, Held] = {}
         self.answered: dict[str, str] = {}  # instruction id -> the last state answered
+        self.rate = AuthorRate()
+        self._rate_logged = -math.inf
 
     def __len__(self) -> int:
         return len(self.held)
@@ -154,7 +181,14 @@ class InstructionBook:
             self.keys.instruction_status_for(iid)
         except ValueError as exc:
             self.counters["unanswerable_instruction_ids"] += 1
-            log.warning("%s: cannot answer instruction %r: %s", self.consumer, iid, exc)
+            log.warning("%s: cannot answer instruction %r: %s", self.consumer, iid[:80], exc)
+            return []
+        if not self.rate.allow(instruction.hid, now):
+            self.counters["instructions_over_rate"] += 1
+            if now - self._rate_logged >= RATE_LOG_S or now < self._rate_logged:
+                self._rate_logged = now
+                log.warning("%s: more than %g instructions a second from %r: dropped (%d so far)", self.consumer,
+                            self.rate.per_s, instruction.hid, self.counters["instructions_over_rate"])
             return []
         if instruction.expired(now):
             return self._answer(iid, "expired", "it had expired when it arrived", now)
@@ -170,7 +204,10 @@ class InstructionBook:
         return self._answer(iid, "accepted", "", now)
 
     def _answer(self, iid: str, state: str, reason: str, now: float) -> Outputs:
+        self.answered.pop(iid, None)  # re-inserted: the most recent answers are the ones kept
         self.answered[iid] = state
+        while len(self.answered) > MAX_ANSWERED:
+            del self.answered[next(iter(self.answered))]
         if self.on_answer is not None:
             self.on_answer()
         return [(self.keys.instruction_status_for(iid),
