@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from common.contract.clock import SimClock
@@ -108,5 +110,21 @@ def test_sim_clock_follows_and_never_runs_backwards():
     assert 10.0 <= a <= b <= 10.2
     clock.update(Clock(stamp=10.0, speed=0.0, paused=True))
     assert clock.now() >= b, "pausing does not move time back"
-    clock.update(Clock(stamp=1.0, speed=1.0))
-    assert clock.now() == pytest.approx(1.0, abs=0.2), "a reset to an earlier time is followed"
+    assert not clock.update(Clock(stamp=1.0, speed=1.0)), "one message back is refused"
+    assert clock.now() >= b
+    assert not clock.update(Clock(stamp=1.025, speed=1.0))
+    assert clock.update(Clock(stamp=1.05, speed=1.0)), "three that agree are a new run: followed"
+    assert clock.now() == pytest.approx(1.05, abs=0.2)
+    assert (clock.refused, clock.jumps) == (2, 1)
+
+
+def test_sim_clock_refuses_a_leap_and_recovers_at_the_next_message():
+    clock = SimClock()
+    clock.update(Clock(stamp=100.0, speed=0.0))
+    assert not clock.update(Clock(stamp=1e12, speed=0.0))
+    assert clock.now() == 100.0
+    assert clock.update(Clock(stamp=100.025, speed=0.0)), "the real clock goes on"
+    assert not clock.update(Clock(stamp=1e12, speed=0.0)) and not clock.update(Clock(stamp=2e12, speed=0.0))
+    assert clock.update(Clock(stamp=100.05, speed=0.0)), "leaps that do not agree with each other are never believed"
+    assert clock.jumps == 0 and clock.refused == 3
+    assert not clock.update(Clock(stamp=math.nan, speed=0.0))

@@ -210,7 +210,7 @@ def test_bad_scans_are_dropped_and_counted_and_state_is_kept():
                       range_min=0.1, range_max=30.0, ranges=good.ranges)
     assert core.process_scan(older) is None
     stats = core.stats()
-    assert stats["dropped_inconsistent"] == 1 and stats["dropped_backwards"] == 1
+    assert stats["dropped_inconsistent"] == 1 and stats["dropped_out_of_sequence"] == 1
     assert [(t.track_id, t.x, t.y) for t in core._message(1.0, "map").tracks] == before
     # Through on_message too (what the node and the local runner call).
     assert core.on_message(KEYS.robot_scan, wrong_count, 1.0) == []

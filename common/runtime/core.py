@@ -47,6 +47,11 @@ class Core:
     def tick(self, now: float) -> Output:
         return []
 
+    def on_clock_jump(self, now: float) -> Output:
+        """The run's clock jumped, back (a new simulator run) or far forward (confirmed): whatever the core
+        timed on the old clock (the next replan, republication, expiry) must start again from ``now``."""
+        return []
+
     def on_stop(self, now: float) -> Output:
         """Last messages when the service stops (e.g. a zero velocity command)."""
         return []

@@ -186,13 +186,21 @@ class ServiceLoop:
 
     def tick(self, now: float) -> None:
         """The core's tick, published; a tick that raises is counted and logged (for the pacing)."""
+        self._run_core(self.core.tick, now, "tick")
+
+    def clock_jumped(self, now: float) -> None:
+        """The run's clock jumped (for the pacing): the core resets what it timed on the old clock."""
+        self.log.info("the clock jumped to %.3f s: timers start again from there", now)
+        self._run_core(self.core.on_clock_jump, now, "clock jump")
+
+    def _run_core(self, step: Callable[[float], Output], now: float, what: str) -> None:
         try:
-            self.publish(self.core.tick(now))
+            self.publish(step(now))
         except Exception:
             self.core_errors += 1
             if time.monotonic() - self._last_tick_failure_log >= TICK_FAILURE_LOG_S:
                 self._last_tick_failure_log = time.monotonic()
-                self.log.exception("core tick failed (%d core errors so far)", self.core_errors)
+                self.log.exception("core %s failed (%d core errors so far)", what, self.core_errors)
 
     # --- the loop ---------------------------------------------------------------------------------
 

@@ -26,7 +26,7 @@ import time
 from typing import Any
 
 from common.contract import codec
-from common.contract.clock import SimClock
+from common.contract.clock import CONFIRMATIONS, MAX_JUMP, SimClock
 from common.contract.messages import Clock
 
 # The loop a pacing drives is a `common.runtime.node.ServiceLoop`; it is not imported here, because
@@ -60,12 +60,19 @@ class Pacing:
 
 
 class FollowClock(Pacing):
-    """Tick the core at its tick_hz on a clock; on sim time only once the simulator's Clock arrived."""
+    """Tick the core at its tick_hz on a clock; on sim time only once the simulator's Clock arrived.
+
+    A Clock message that jumps is refused and counted as a bad message on the clock's key (the
+    clock believes a jump that three messages confirm, `common.contract.clock`); once the clock has
+    jumped, the next tick is due at once and the core hears of it (`Core.on_clock_jump`), so a new
+    run's time back never leaves a follower waiting for the old run's time to come round again.
+    """
 
     def __init__(self, clock):
         self.clock = clock
         self._period = math.inf
         self._next_tick = -math.inf
+        self._jumps_seen = 0
 
     def start(self, loop: ServiceLoop) -> None:
         self._period = 1.0 / loop.core.tick_hz if loop.core.tick_hz > 0 else math.inf
@@ -74,9 +81,15 @@ class FollowClock(Pacing):
 
             def on_clock(key: str, payload: bytes) -> None:  # in Zenoh's thread: decode and wake, nothing more
                 try:
-                    clock.update(codec.decode(payload, Clock))
+                    msg = codec.decode(payload, Clock)
                 except codec.DecodeError as exc:
                     loop.bus.bad.record(key, exc)
+                    return
+                last = clock.guard.last
+                if not clock.update(msg):
+                    loop.bus.bad.record(key, ValueError(
+                        f"Clock.stamp: {msg.stamp:.6g} s is {msg.stamp - last:+.6g} s from the clock's {last:.6g} s "
+                        f"(back, or more than {MAX_JUMP:g} s ahead): refused until {CONFIRMATIONS} messages agree"))
                 loop.inbox.wake.set()
 
             loop.bus.subscribe(loop.keys.sim_clock, on_clock)
@@ -86,6 +99,11 @@ class FollowClock(Pacing):
 
     def turn(self, loop: ServiceLoop, now: float) -> float:
         period = self._period
+        jumps = getattr(self.clock, "jumps", 0)
+        if jumps != self._jumps_seen:
+            self._jumps_seen = jumps
+            self._next_tick = -math.inf
+            loop.clock_jumped(now)
         if self.clock.ready() and now >= self._next_tick:
             # Keep a fixed phase; after a stall (or a clock that jumped) start again from now.
             self._next_tick = now + period if now - self._next_tick > period else self._next_tick + period
@@ -93,6 +111,11 @@ class FollowClock(Pacing):
         if period == math.inf:
             return IDLE_POLL
         return min(IDLE_POLL, max(0.0, self._next_tick - self.clock.now()))
+
+    def stats(self) -> dict[str, Any]:
+        if not isinstance(self.clock, SimClock):
+            return {}
+        return {"clock_refused": self.clock.refused, "clock_jumps": self.clock.jumps}
 
 
 class SourcePacing(Pacing):

@@ -180,6 +180,11 @@ class InstructionManager:
             outputs.append(self._set_output(now))
         return outputs
 
+    def restart_timers(self, now: float) -> Output:
+        """The clock jumped: the set is republished at the next tick, on the new clock."""
+        self._next_republish = -math.inf
+        return []
+
     def estop(self, latched: bool, now: float, reason: str = "") -> Output:
         """The e-stop button: latch the planner's stop, or release it."""
         return [(self.keys.planner_estop, EStop(stamp=float(now), latched=latched, source=f"hmi/{self.keys.hid}",

@@ -76,5 +76,5 @@ def _cmd_track(args) -> int:
     print(json.dumps({"scans": summary.scans, "tracked": summary.tracked, "skipped_no_odom": summary.skipped_no_odom,
                       "track_rows": summary.track_rows, "detection_rows": summary.detection_rows, "frame": summary.frame,
                       "dropped_inconsistent": summary.tracker_stats.get("dropped_inconsistent", 0),
-                      "dropped_backwards": summary.tracker_stats.get("dropped_backwards", 0)}))
+                      "dropped_out_of_sequence": summary.tracker_stats.get("dropped_out_of_sequence", 0)}))
     return 0

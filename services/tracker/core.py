@@ -9,12 +9,17 @@ the laser's map pose is the robot pose at the scan's stamp composed with the sca
 (the simulator stamps pose and scan alike; a scan that arrives before its pose waits for it, at
 most until the next scan; poses of a localiser at another rate are interpolated). `LegDetector`
 finds people, `MultiTracker` updates the tracks, `PartnerIdentifier` says which one is the
-partner. A new ``episode_id`` on ``keys.episode_state`` resets the tracks and looks for the
-partner beside the robot again.
+partner. A new episode on ``keys.episode_state`` (`common.contract.episodes.EpisodeWatch`: not an
+idle simulator, a late message or another run's) resets the tracks and looks for the partner
+beside the robot again.
 
 Bad input never crashes the core and never leaks NaN: scans whose beam count disagrees with their
-angles, scans whose stamp goes backwards and scans before any pose are dropped and counted in
-`stats()`; a track whose state stops being finite is deleted and counted.
+angles, scans before any pose, and scans or poses out of sequence — stamped back, or more than
+`common.contract.clock.MAX_JUMP` ahead — are dropped and counted in `stats()` (and logged the
+1st, 10th, 100th... time); a track whose state stops being finite is deleted and counted. A jump
+that the next stamps confirm (`StampGuard`: a restarted simulator or localiser) is followed: the
+pose history starts over, and after a jump of more than `RESTART_AFTER_JUMP` the tracks too, so
+one scan stamped 1e9 costs one scan, never the episode.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from common.contract.clock import StampGuard
+from common.contract.episodes import EpisodeWatch
 from common.contract.keys import Keys
 from common.contract.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, PersonTrack, Pose2D
 from common.runtime.core import Core, Output, Subscription
@@ -39,6 +46,9 @@ log = logging.getLogger("srs.tracker")
 POSE_HISTORY = 100
 # A pose this much older than a scan still counts as the scan's own (clock rounding between publishers).
 POSE_STAMP_SLACK_S = 1e-6
+# A confirmed jump of the scans' time by more than this [s] starts the tracks over (a new run); a
+# smaller one (a simulator resumed from its last checkpoint) keeps them.
+RESTART_AFTER_JUMP = 10.0
 
 
 class TrackerCore(Core):
@@ -64,18 +74,20 @@ class TrackerCore(Core):
         ]
         self.poses: deque[Pose2D] = deque(maxlen=POSE_HISTORY)
         self.pending_scan: LaserScan | None = None
-        self.episode_id: str | None = None
-        self.last_scan_stamp: float | None = None
+        self.episode = EpisodeWatch()
+        self.scan_stamps = StampGuard()
+        self.pose_stamps = StampGuard()
         self.last_detections = Detections()
-        self.counters = {"scans": 0, "published": 0, "dropped_inconsistent": 0, "dropped_backwards": 0,
-                         "dropped_no_pose": 0, "tracks_nonfinite": 0, "episodes": 0,
-                         "poses_backwards": 0, "bad_partner_choice": 0}
+        self.counters = {"scans": 0, "published": 0, "dropped_inconsistent": 0, "dropped_out_of_sequence": 0,
+                         "dropped_no_pose": 0, "tracks_nonfinite": 0, "episodes": 0, "scan_time_jumps": 0,
+                         "poses_out_of_sequence": 0, "pose_time_jumps": 0, "bad_partner_choice": 0}
 
     # --- Core interface ---------------------------------------------------------------------------
 
     def on_message(self, key: str, msg: Any, now: float) -> Output:
         if key == self.keys.robot_pose:
-            self._add_pose(msg)
+            if not self._add_pose(msg):
+                return []
             if self.pending_scan is not None and msg.stamp >= self.pending_scan.stamp - POSE_STAMP_SLACK_S:
                 return self._publish(self._process(self._take_pending()))
             return []
@@ -86,8 +98,7 @@ class TrackerCore(Core):
                 self.set_partner(msg.track_id)
             return []
         if key == self.keys.episode_state:
-            if msg.episode_id != self.episode_id:
-                self.episode_id = msg.episode_id
+            if self.episode.update(msg) == "new":
                 self.reset(msg.stamp - msg.elapsed)
             return []
         if key == self.keys.robot_scan:
@@ -108,7 +119,7 @@ class TrackerCore(Core):
         return []
 
     def stats(self) -> dict[str, Any]:
-        return dict(self.counters, tracks=len(self.tracker.tracks), merges=self.tracker.merges,
+        return dict(self.counters, **self.episode.counters, tracks=len(self.tracker.tracks), merges=self.tracker.merges,
                     partner_id=self.partner.partner_id, partner_reacquisitions=self.partner.reacquisitions)
 
     # --- API --------------------------------------------------------------------------------------
@@ -119,7 +130,7 @@ class TrackerCore(Core):
         self.partner.start_episode(stamp)
         if self.background is not None:
             self.background = BackgroundModel(self.params)
-        self.last_scan_stamp = None
+        self.scan_stamps.reset()
         self.pending_scan = None  # a scan of the old episode is not tracked into the new one
         self.counters["episodes"] += 1
 
@@ -159,17 +170,31 @@ class TrackerCore(Core):
         if problem:
             self._drop("dropped_inconsistent", f"scan at {scan.stamp}: {problem}")
             return False
-        if self.last_scan_stamp is not None and scan.stamp < self.last_scan_stamp:
-            self._drop("dropped_backwards", f"scan at {scan.stamp} is older than the last one ({self.last_scan_stamp})")
+        last = self.scan_stamps.last
+        verdict = self.scan_stamps.check(scan.stamp)
+        if verdict == "refused":
+            self._drop("dropped_out_of_sequence", f"scan at {scan.stamp:.6g} s: out of sequence after {last:.6g} s")
             return False
-        self.last_scan_stamp = scan.stamp
+        if verdict == "jump":
+            self.counters["scan_time_jumps"] += 1
+            log.info("the scans' time jumped from %.3f to %.3f s: following it", last, scan.stamp)
+            self.pending_scan = None
+            if abs(scan.stamp - last) > RESTART_AFTER_JUMP:
+                self.reset(scan.stamp)
+                self.scan_stamps.check(scan.stamp)
         return True
 
-    def _add_pose(self, pose: Pose2D) -> None:
-        if self.poses and pose.stamp < self.poses[-1].stamp:
-            self.counters["poses_backwards"] += 1  # a localiser restart: start the history over
+    def _add_pose(self, pose: Pose2D) -> bool:
+        last = self.pose_stamps.last
+        verdict = self.pose_stamps.check(pose.stamp)
+        if verdict == "refused":
+            self._drop("poses_out_of_sequence", f"pose at {pose.stamp:.6g} s: out of sequence after {last:.6g} s")
+            return False
+        if verdict == "jump":
+            self.counters["pose_time_jumps"] += 1  # a localiser restart: start the history over
             self.poses.clear()
         self.poses.append(pose)
+        return True
 
     def _take_pending(self) -> LaserScan:
         scan, self.pending_scan = self.pending_scan, None
@@ -196,7 +221,9 @@ class TrackerCore(Core):
 
     def _drop(self, counter: str, why: str) -> None:
         self.counters[counter] += 1
-        log.warning("dropped %s (%d so far)", why, self.counters[counter])
+        count = self.counters[counter]
+        if count in (1, 10, 100) or count % 1000 == 0:  # a stream of bad scans is not a stream of log lines
+            log.warning("dropped %s (%d so far)", why, count)
         return None
 
     def _drop_nonfinite_tracks(self) -> None:
