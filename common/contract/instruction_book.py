@@ -29,7 +29,9 @@ The rules, the same for both consumers:
 * a cancel of a held instruction ends it as ``cancelled``; of any other, it is counted
   (``cancel_of_unknown_instruction``);
 * the set is authoritative for what it predates: a held instruction missing from a set stamped at or
-  after it ends as ``expired`` or ``cancelled`` (one newer than the set may not be in it yet);
+  after it ends as ``expired`` or ``cancelled`` (one newer than the set may not be in it yet); a set
+  stamped more than `common.contract.clock.MAX_JUMP` ahead of the consumer's clock is refused and
+  counted (``instruction_sets_from_the_future``): one set stamped 1e12 would otherwise end them all;
 * every answer is an `InstructionStatus` on the instruction's own status key.
 """
 
@@ -42,6 +44,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from common.contract import instructions
+from common.contract.clock import MAX_JUMP
 from common.contract.keys import Keys
 from common.contract.messages import (INSTRUCTION_BURST, INSTRUCTIONS_PER_S_PER_AUTHOR, Instruction, InstructionSet,
                                       InstructionStatus)
@@ -121,6 +124,9 @@ class InstructionBook:
         return self._add(instruction, now)
 
     def on_set(self, active: InstructionSet, now: float) -> Outputs:
+        if active.stamp > now + MAX_JUMP:
+            self.counters["instruction_sets_from_the_future"] += 1
+            return []
         out: Outputs = []
         listed = {i.id for i in active.instructions}
         for instruction in active.instructions:
@@ -162,7 +168,7 @@ class InstructionBook:
 
     def restore(self, held: list[Instruction], answered: dict[str, str], now: float) -> None:
         """Take back a saved state: the instructions in force (still accepted) and every answer given."""
-        self.answered = dict(answered)
+        self.answered = dict(list(answered.items())[-MAX_ANSWERED:])
         for instruction in held:
             if not self.mine(instruction) or instructions.kind(instruction.kind).place_error(instruction.shape):
                 continue

@@ -16,13 +16,16 @@ and from them the belief B (uniform over cells neither explored nor claimed) and
 fields O, I, S, R (`services.explorer.reward`, DESIGN.md §2.4). The explorer acts on the kinds that
 declare a belief effect (`common.contract.instructions`) and ignores the others; every one it acts
 on is answered on its status key (accepted, refused with a reason, expired, cancelled), with the
-bookkeeping shared with the planner (`common.contract.instruction_book`). A new episode id resets
-the belief.
+bookkeeping shared with the planner (`common.contract.instruction_book`). A new episode resets
+the belief, and only a new episode: `common.contract.episodes.EpisodeWatch` decides, so an idle
+simulator (restarted after a crash), a late message or another run's while this one still runs
+changes nothing (counted).
 
 The state is written through a `StateStore` before every publication that changes it and at once
 after an instruction is answered, so whatever the explorer has published or answered survives a
 crash. It is adopted at construction when the file is for the same grid; the first episode state
-then keeps it (same episode) or resets it (another one).
+then keeps it (same episode) or resets it (another episode, or another run's: the restored one's
+run has not been heard since).
 
     core = ExplorerCore(search, keys, cfg["explorer"], cfg["search"], store=StateStore(path))
     runner = LocalRunner([core]); runner.publish(keys.robot_pose, Pose2D(stamp=0.0, x=5, y=5, theta=0))
@@ -39,6 +42,7 @@ from typing import Any, Callable
 import numpy as np
 
 from common.contract import instructions
+from common.contract.episodes import EpisodeWatch
 from common.contract.instruction_book import InstructionBook
 from common.contract.keys import Keys
 from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, EpisodeState,
@@ -102,7 +106,7 @@ class ExplorerCore(Core):
         self._publish_pending = False
         self._save_pending = False
         self._save_urgent = False
-        self.episode_id = ""
+        self.episode = EpisodeWatch()
         self.explored = np.zeros(search.n_cells, dtype=np.uint8)
         self.claimed = np.zeros(search.n_cells, dtype=bool)
         self.fields: SearchFields | None = None
@@ -130,10 +134,15 @@ class ExplorerCore(Core):
         return out
 
     def stats(self) -> dict[str, Any]:
-        return {"episode_id": self.episode_id, "progress": self.progress, "claimed_cells": int(self.claimed.sum()),
+        return {"episode_id": self.episode_id, **self.episode.counters, "progress": self.progress, "claimed_cells": int(self.claimed.sum()),
                 "active_instructions": len(self.instruction_book),
                 "last_update_ms": round(self.last_update_ms, 3), "state_writes": self.store.writes if self.store else 0,
                 **dict(self.counters)}
+
+    @property
+    def episode_id(self) -> str:
+        """The episode the belief belongs to ('' before the first)."""
+        return self.episode.episode_id
 
     @property
     def progress(self) -> float:
@@ -218,10 +227,13 @@ class ExplorerCore(Core):
 
     # ----- episodes and persistence --------------------------------------------------------------------
     def _on_episode(self, episode: EpisodeState, now: float) -> Output:
-        if episode.episode_id == self.episode_id:
+        was = self.episode_id
+        verdict = self.episode.update(episode)
+        if verdict == "ignored":
             return []
-        log.info("episode %r: belief reset (was %r)", episode.episode_id, self.episode_id)
-        self.episode_id = episode.episode_id
+        if verdict == "same":
+            return []
+        log.info("episode %r: belief reset (was %r)", episode.episode_id, was)
         self.explored[:] = 0
         self.instruction_book.clear()
         self._apply_instruction_effects()
@@ -236,12 +248,16 @@ class ExplorerCore(Core):
         if saved.grid_hash != self.search.hash or saved.explored.shape != (self.search.n_cells,):
             log.warning("state file %s is for another grid: starting fresh", self.store.path)
             return
-        self.episode_id = saved.episode_id
+        self.episode = EpisodeWatch(saved.episode_id, restored=True)
         self.explored = saved.explored.copy()
         self.instruction_book.restore(saved.instructions, saved.answered, now=0.0)
         self._apply_instruction_effects()
         self.counters["restored"] += 1
         log.info("restored episode %r from %s: %.1f %% explored", self.episode_id, self.store.path, 100 * self.progress)
+
+    def on_clock_jump(self, now: float) -> Output:
+        self._last_publish = -math.inf  # publish on the new clock at once
+        return []
 
     def _changed(self, urgent: bool) -> None:
         self._publish_pending = True

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+from common.contract.episodes import EpisodeWatch
 from common.contract.keys import Keys
 from common.contract.messages import (
     EpisodeState,
@@ -97,7 +98,8 @@ class HmiCore(Core):
         self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi), id_prefix=id_prefix)
         self.subscriptions = self.inputs.subscriptions() + [
             Subscription(keys.instruction_status, InstructionStatus, latest_only=False)]
-        self._episode_id: str | None = None
+        self.episode = EpisodeWatch()
+        self._first_episode = True
         self.counters = {"commands": 0, "commands_clamped": 0, "placed": 0, "refused_here": 0}
 
     @property
@@ -110,16 +112,22 @@ class HmiCore(Core):
             self.study.on_message(key, msg, now)
         if isinstance(msg, InstructionStatus):
             return self.manager.on_status(msg, now)
+        verdict = self.episode.update(msg) if isinstance(msg, EpisodeState) else ""
+        if verdict == "ignored":  # an idle simulator, a late message, another run's: not the person's episode
+            return []
         self.inputs.update(key, msg)
-        if isinstance(msg, EpisodeState) and msg.episode_id != self._episode_id:
-            first = self._episode_id is None
-            self._episode_id = msg.episode_id
+        if verdict == "new":
+            first = self._first_episode
+            self._first_episode = False
             if not first:  # a new episode starts with no instructions from the last one
                 return self.manager.clear(now)
         return []
 
     def tick(self, now: float) -> Output:
         return self.manager.tick(now)
+
+    def on_clock_jump(self, now: float) -> Output:
+        return self.manager.restart_timers(now)
 
     def on_stop(self, now: float) -> Output:
         """Leaving: a page that drove leaves the avatar stopped (a spectator's page publishes nothing)."""

@@ -36,6 +36,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from common.contract import instructions
+from common.contract.episodes import EpisodeWatch
 from common.contract.keys import Keys
 from common.contract.messages import EpisodeState, HumanCommand, InstructionStatus, Shape
 from common.runtime import Core, Output, Subscription
@@ -137,6 +138,11 @@ class ParticipantBehaviour:
         self.body_clearance = BODY_SHARE * float(hmi["participant_clearance"])
         self.obs = search.obs(self.radius)
         self.reset()
+
+    def restart_timers(self) -> None:
+        """The clock jumped: what was due at a time of the old clock is due now."""
+        self.next_replan = self.next_instruction = self.careful_until = -math.inf
+        self.progress_mark = None
 
     def reset(self) -> None:
         self.target: int | None = None
@@ -351,17 +357,21 @@ class ParticipantCore(Core):
                                           id_prefix=id_prefix or f"{keys.hid}-p{seed}")
         self.subscriptions = self.inputs.subscriptions() + [
             Subscription(keys.instruction_status, InstructionStatus, latest_only=False)]
-        self._episode_id: str | None = None
+        self.episode = EpisodeWatch()
+        self._first_episode = True
         self.last_view: View | None = None
         self.counters = {"ticks": 0, "moving_ticks": 0}
 
     def on_message(self, key: str, msg, now: float) -> Output:
         if isinstance(msg, InstructionStatus):
             return self.manager.on_status(msg, now)
+        verdict = self.episode.update(msg) if isinstance(msg, EpisodeState) else ""
+        if verdict == "ignored":  # an idle simulator, a late message, another run's: not this episode
+            return []
         self.inputs.update(key, msg)
-        if isinstance(msg, EpisodeState) and msg.episode_id != self._episode_id:
-            first = self._episode_id is None
-            self._episode_id = msg.episode_id
+        if verdict == "new":
+            first = self._first_episode
+            self._first_episode = False
             self.behaviour.reset()
             if not first:
                 return self.manager.clear(now)
@@ -370,6 +380,10 @@ class ParticipantCore(Core):
     def _running(self) -> bool:
         episode = self.inputs.episode
         return episode is None or episode.phase == "running"
+
+    def on_clock_jump(self, now: float) -> Output:
+        self.behaviour.restart_timers()
+        return self.manager.restart_timers(now)
 
     def on_stop(self, now: float) -> Output:
         """Leaving: the avatar stops now, not after the simulator's watchdog."""

@@ -38,6 +38,7 @@ from typing import Any, Callable
 import numpy as np
 
 from common.contract import instructions
+from common.contract.episodes import EpisodeWatch
 from common.contract.instruction_book import Held, InstructionBook
 from common.contract.instructions import Motion
 from common.contract.keys import Keys
@@ -101,6 +102,7 @@ class PlannerCore(Core):
         self.people: list[tuple[float, float]] = []
         self.estop: EStop | None = None
         self.episode: EpisodeState | None = None
+        self.episode_watch = EpisodeWatch()
         self.path: np.ndarray | None = None
         self.target: np.ndarray | None = None
         self.goal_kind = ""
@@ -194,7 +196,11 @@ class PlannerCore(Core):
         return []
 
     def _on_episode(self, msg: EpisodeState, now: float) -> Output:
-        if self.episode is not None and msg.episode_id != self.episode.episode_id:
+        verdict = self.episode_watch.update(msg)
+        if verdict == "ignored":  # an idle simulator, a late message, another run's: not ours
+            self.counters["episode_states_ignored"] += 1
+            return []
+        if verdict == "new" and self.episode is not None:
             self.path = self.target = None
             self.follower.reset()
             self.last_plan = -math.inf
@@ -333,13 +339,17 @@ class PlannerCore(Core):
     def _estopped(self) -> bool:
         return self.estop is not None and self.estop.latched
 
+    def _fresh(self, msg: Pose2D | LaserScan | None, now: float) -> bool:
+        """Stamped within stale_limit of now, either way: a stamp from the future is no fresher than an old one."""
+        return msg is not None and abs(now - msg.stamp) <= self.p["stale_limit"]
+
     def stop_reason(self, now: float) -> str:
         """Why the robot must stand still now ('' if it may move)."""
         if self._estopped():
             return "stopped: e-stop"
-        if self.pose is None or now - self.pose.stamp > self.p["stale_limit"]:
+        if not self._fresh(self.pose, now):
             return "stopped: stale pose"
-        if self.scan is None or now - self.scan.stamp > self.p["stale_limit"]:
+        if not self._fresh(self.scan, now):
             return "stopped: stale scan"
         if not self._episode_running():
             return f"stopped: episode {self.episode.phase}"
@@ -360,9 +370,16 @@ class PlannerCore(Core):
         """A stopping planner leaves the robot standing, not coasting until a watchdog notices."""
         return self._publish_stop(now, "stopped: planner shut down")
 
+    def on_clock_jump(self, now: float) -> Output:
+        """A new clock: replan at once, and time dwelling inside places again from now."""
+        self.last_plan = self.last_cmd_time = -math.inf
+        for held in self.instruction_book.held.values():
+            held.inside_since = math.nan
+        return []
+
     def tick(self, now: float) -> Output:
         out = self._instruction_upkeep(now)
-        fresh_pose = self.pose is not None and now - self.pose.stamp <= self.p["stale_limit"]
+        fresh_pose = self._fresh(self.pose, now)
         since = now - self.last_plan
         due = since >= 1.0 / self.p["replan_hz"] - 1e-9 or (
             self.book.version != self.planned_version and since >= self.p["min_replan_interval"] - 1e-9)

@@ -114,6 +114,7 @@ class SimCore(Core):
         self.found = False
         self.found_by = ""
         self.found_time = math.nan
+        self.ended = ""  # why the episode finished: found, coverage, timeout, or "aborted: <why>"
         self.object_cell = -1
         self.explored = np.zeros(search.n_cells, dtype=np.uint8)
         self.first_seen_time = np.full(search.n_cells, np.inf)
@@ -188,6 +189,7 @@ class SimCore(Core):
         self.mode, self.setup, self.origin_label, self.seed, self.timeout = mode, setup, origin, seed, timeout
         self.t_start = self.t
         self.found, self.found_by, self.found_time = False, "", math.nan
+        self.ended = ""
         self.explored[:] = 0
         self.first_seen_time[:] = np.inf
         self.first_seen_by[:] = 0
@@ -203,8 +205,7 @@ class SimCore(Core):
         if mode == "task":
             hidden = np.flatnonzero(self.explored == 0)
             if hidden.size == 0:
-                self.phase = "finished"
-                self._state_changed = True
+                self._finish("nothing to hide the object in")
                 return True, "everything is visible from the start: nothing to hide the object in"
             self.object_cell = int(np.random.default_rng([seed, 0]).choice(hidden))
         self.phase = "running"
@@ -379,15 +380,21 @@ class SimCore(Core):
 
     def _check_end(self) -> None:
         if self.mode == "task" and self.found:
-            self._finish()
+            self._finish("found")
         elif self.mode == "coverage" and self.progress >= self.cfg["coverage_target"]:
-            self._finish()
+            self._finish("coverage")
         elif self.elapsed >= self.timeout - 1e-9:
-            self._finish()
+            self._finish("timeout")
 
-    def _finish(self) -> None:
+    def _finish(self, why: str) -> None:
         self.phase = "finished"
+        self.ended = why
         self._state_changed = True
+
+    def abort(self, why: str) -> None:
+        """End the running (or paused) episode without a result: ``ended`` says "aborted: <why>"."""
+        if self.phase in ("running", "paused"):
+            self._finish(f"aborted: {why}")
 
     # ----- messages -----------------------------------------------------------------------------
     def _queue_outputs(self, laser: bool, truth: bool) -> None:
@@ -460,7 +467,7 @@ class SimCore(Core):
                             setup=self.setup, origin=self.origin_label, seed=self.seed, found=self.found,
                             found_by=self.found_by, found_time=self.found_time, progress=self.progress,
                             elapsed=self.elapsed if self.phase != "idle" else 0.0, timeout=self.timeout,
-                            world=self.grid.name)
+                            world=self.grid.name, run_id=self.run_id, number=self.episode_number, ended=self.ended)
 
     # ----- control ------------------------------------------------------------------------------
     def control(self, request: ControlRequest) -> ControlReply:
