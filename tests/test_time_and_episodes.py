@@ -162,3 +162,19 @@ def test_the_planner_stops_on_a_pose_from_the_future_and_replans_after_a_clock_j
     assert rig.core.plans == plans + 1 and any(key == KEYS.robot_cmd_vel for key, _ in out)
     ignored = rig.core.on_message(KEYS.episode_state, EpisodeState(stamp=1.0, episode_id="", phase="idle"), 1.0)
     assert ignored == [] and rig.core.counters["episode_states_ignored"] == 1
+
+
+def test_a_huge_place_around_a_wall_is_answered_at_once():
+    """A go-to centred in a wall with a 5 km radius: the free spot is searched on the map only."""
+    import time
+
+    from tests.test_planner_core import Rig
+
+    rig = Rig()
+    grid = rig.core.grid
+    iy, ix = np.argwhere(~grid.free)[0]
+    x, y = grid.origin[0] + (ix + 0.5) * grid.resolution, grid.origin[1] + (iy + 0.5) * grid.resolution
+    started = time.perf_counter()
+    rig.instruct("go_to", x, y, 5000.0, "huge")
+    rig.run(0.1)
+    assert rig.states("huge") and time.perf_counter() - started < 2.0
