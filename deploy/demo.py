@@ -9,6 +9,12 @@ Rerun server), resets an episode in task mode through the simulator's control qu
 until the object is found (or the timeout), prints the result — who found it and when, the
 progress and each agent's contribution, E[T] from the observed progress curve — and where the
 recording is, then stops everything and exits 0.
+
+Services that crash are restarted by the launcher, the simulator resuming the episode from its
+checkpoint. The demo ends with a clear message and exit code 1 when the episode cannot finish:
+the simulator ended it as aborted or came back without it, or the demo's overall deadline
+(``--deadline``; by default the start-up time plus twice the episode's timeout at the chosen
+speed) passed.
 """
 
 from __future__ import annotations
@@ -60,7 +66,13 @@ def expected_time(times: list[float], progress: list[float]) -> float:
     return area / (1 - p[0])
 
 
+def demo_deadline(args: argparse.Namespace) -> float:
+    """Wall seconds the whole demo may take: start-up, then twice the episode at its speed (lockstep as real time)."""
+    return args.startup_timeout + 2.0 * args.timeout / (args.speed if args.speed > 0 else 1.0) + 30.0
+
+
 def run_demo(args: argparse.Namespace) -> int:
+    from common.contract.episodes import episode_lost
     from common.contract.keys import Keys
     from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Truth
     from common.transport.bus import Bus, BusConfig
@@ -87,6 +99,8 @@ def run_demo(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
 
     keys = Keys()
+    overall = args.deadline or demo_deadline(args)
+    give_up_at = time.monotonic() + overall
     launcher.start()
     bus = Bus(BusConfig(connect=[endpoint]), "demo", "cli", keys)
     curve_t: list[float] = []
@@ -132,9 +146,19 @@ def run_demo(args: argparse.Namespace) -> int:
         log.info("episode %s: world %s, origin %s, level %d, seed %d", episode, args.world, args.origin, args.level, args.seed)
         last_report = 0.0
         state = None
+        seen = False
         while not stop.is_set():
             launcher.supervise_once()
             truth, state = latest.get("truth"), latest.get("state")
+            seen = seen or (isinstance(state, EpisodeState) and state.episode_id == episode)
+            lost = episode_lost(state, episode) if seen else ""
+            if lost:
+                log.error("episode %s cannot finish: %s", episode, lost)
+                return 1
+            if time.monotonic() > give_up_at:
+                where = f" (at t = {state.elapsed:.0f} s of it)" if isinstance(state, EpisodeState) and seen else ""
+                log.error("episode %s did not finish within the demo's deadline of %.0f s%s", episode, overall, where)
+                return 1
             if isinstance(state, EpisodeState) and state.episode_id == episode:
                 if isinstance(truth, Truth) and (not curve_t or state.elapsed > curve_t[-1]):
                     curve_t.append(state.elapsed)
@@ -201,6 +225,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", help="folder for result.json and the recording (default out/demo-<time>)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for every service")
+    p.add_argument("--deadline", type=float, default=0.0,
+                   help="wall seconds the whole demo may take before it gives up with exit code 1 (default 0: the "
+                        "start-up timeout plus twice the episode timeout at --speed, plus 30 s)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="config override passed to every service")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])

@@ -24,7 +24,9 @@ address), and relative paths are taken from the launch file's folder.
 
 Each service runs as its own OS process in its own process group, connected to its host's router
 (``--set bus.connect=[...]`` is added to srs commands, and ``SRS_BUS_CONNECT`` is set for any
-program); its output is prefixed with its name. A service that exits is restarted after a backoff
+program); its output is prefixed with its name. ``SRS_LAUNCH_ID`` names the launch (random, or
+the one in the launcher's environment): a restarted simulator resumes the episode it checkpointed
+under the same launch (`services.sim.node`). A service that exits is restarted after a backoff
 that doubles up to 10 s and resets once it has run for 30 s. Ctrl-C (or SIGTERM) stops everything
 within 3 s: SIGTERM to every process group, SIGKILL after 2 s. Children also get SIGKILL if the
 launcher itself dies (PR_SET_PDEATHSIG), so nothing is orphaned.
@@ -43,6 +45,7 @@ import sys
 import threading
 import time
 import tomllib
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -258,6 +261,7 @@ class Launcher:
         self.procs: list[Supervised] = []
         self._overrides = list(overrides or [])
         self._env = dict(env or {})
+        self.launch_id = os.environ.get("SRS_LAUNCH_ID") or uuid.uuid4().hex[:12]
 
     def _router_for(self, host: str) -> HostSpec:
         return self.plan.hosts[host]
@@ -280,7 +284,7 @@ class Launcher:
             endpoints = [_client_endpoint(e) for e in self.plan.hosts[spec.host].listen]
             connect_arg = "bus.connect=[" + ", ".join(f'"{e}"' for e in endpoints) + "]"
             extra = ["--set", connect_arg] + [a for o in self._overrides for a in ("--set", o)]
-            env = dict(self._env, SRS_BUS_CONNECT=",".join(endpoints))
+            env = dict(self._env, SRS_BUS_CONNECT=",".join(endpoints), SRS_LAUNCH_ID=self.launch_id)
             sup = Supervised(spec, extra, env, self.out)
             self.procs.append(sup)
             sup.start()

@@ -137,6 +137,7 @@ def live_overrides(spec: EpisodeSpec, exp: dict, base_overrides: list[str]) -> l
 
 def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, base_overrides: list[str]
                      ) -> tuple[dict, dict, dict]:
+    from common.contract.episodes import episode_lost
     from common.contract.keys import Keys
     from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Instruction, Truth
     from common.transport.bus import Bus, BusConfig
@@ -189,9 +190,14 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
         started = time.perf_counter()
         # Wall-time guard: the sim runs at live_speed, so the episode needs timeout / speed plus slack.
         limit = spec.timeout / exp["live_speed"] * 3 + 30.0
+        seen = False
         while True:
             launcher.supervise_once()
             state = rec.state
+            seen = seen or (state is not None and state.episode_id == rec.episode_id)
+            lost = episode_lost(state, rec.episode_id) if seen else ""
+            if lost:  # a crashed simulator that could not resume it: no result to record
+                raise RuntimeError(f"episode {spec.episode_id} cannot finish: {lost}")
             if state is not None and state.episode_id == rec.episode_id and state.phase == "finished":
                 time.sleep(2.0 / cfg["sim"]["truth_hz"])  # the last Truth of the episode
                 break

@@ -22,6 +22,8 @@ Episode ids carry their simulator run (`EpisodeState.run_id`, `number`). The rul
   and another one runs); otherwise "ignored": the current run is still alive.
 
 ``counters`` count what was ignored and why (``episode_idle``, ``episode_late``, ``episode_foreign``).
+`episode_lost` tells a runner waiting for an episode (the demo, live experiments) that it will
+never finish normally.
 """
 
 from __future__ import annotations
@@ -78,3 +80,14 @@ class EpisodeWatch:
         self._challenger = None
         self.counters["episodes"] += 1
         return "new"
+
+
+def episode_lost(state: EpisodeState, episode_id: str) -> str:
+    """Why the episode a runner waits for will never finish normally, from the simulator's latest state
+    ('' while it may): ended as aborted, or the simulator came back without it. Call it only once
+    the episode has been seen (states from before its reset name no episode or another one)."""
+    if state.episode_id == episode_id:
+        return state.ended if state.ended.startswith("aborted") else ""
+    if state.phase == "idle":
+        return "the simulator came back idle: it lost the episode"
+    return f"the simulator runs another episode ({state.episode_id})"

@@ -9,12 +9,20 @@ The map is the simulator's own (``--map`` or ``[sim] world``), and it answers th
     run(cfg, "plaza")                          # an episode from [sim] origin, until SIGINT/SIGTERM
     run(cfg, "plain.yaml", start_pose=(3.0, 2.0))   # from a pose (a map without named origins)
     run(cfg, autostart=False)                  # idle until a reset on the control queryable
+
+Under a launcher (``SRS_LAUNCH_ID`` set, ``[sim] recover``) the node keeps a checkpoint of the
+episode (`services.sim.recovery`: every ``checkpoint_period`` s of wall time while it runs, and at
+each phase change). A simulator restarted by the same launch after a crash resumes from it before
+it opens the bus, so it comes back with the same episode, time, world and truth instead of idle;
+one that cannot resume it ends that episode explicitly (finished, aborted) instead of starting
+another. A clean stop removes the checkpoint: nobody will resume that episode.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 import uuid
@@ -23,6 +31,7 @@ from common.runtime.node import Adapter
 from common.runtime.pacing import SourcePacing
 from common.runtime.service import ServiceSetup, StartError, run_service
 from services.sim.core import SimCore
+from services.sim.recovery import CheckpointError, CheckpointStore, abort_from, capture, checkpoint_path, resume
 
 log = logging.getLogger("srs.sim")
 
@@ -37,7 +46,14 @@ def run(cfg: dict, map_spec: str | None = None, autostart: bool = True, start_po
     def build(setup: ServiceSetup) -> SimCore:
         core = SimCore(setup.grid, setup.search, sim, cfg["search"], setup.keys, run_id=uuid.uuid4().hex[:8])
         core.warm_up()  # before the bus opens: nobody sees the simulator until its first reset is quick
-        if autostart:
+        launch_id = os.environ.get("SRS_LAUNCH_ID", "")
+        store = None
+        if launch_id and sim["recover"]:
+            store = CheckpointStore(checkpoint_path(sim["state_dir"], setup.keys.rid, launch_id))
+            setup.attach(Checkpoints(core, store, launch_id, sim["checkpoint_period"]))
+        if store is not None and recover(core, store, launch_id):
+            pass  # the episode of before the crash, resumed or ended: not a new one
+        elif autostart:
             where = ("", *start_pose, 0.0)[:4] if start_pose else (sim["origin"],)
             ok, message = core.reset(*where, seed=sim["seed"], setup=sim["setup"], mode=sim["mode"], timeout=sim["timeout"])
             if not ok:
@@ -50,6 +66,55 @@ def run(cfg: dict, map_spec: str | None = None, autostart: bool = True, start_po
         return core
 
     return run_service("sim", build, cfg, map_spec=map_spec or sim["world"], stop=stop)
+
+
+def recover(core: SimCore, store: CheckpointStore, launch_id: str) -> bool:
+    """Resume the checkpoint's episode, or end it explicitly; False if there was none to speak of."""
+    try:
+        checkpoint = store.load()
+    except CheckpointError as exc:
+        log.error("%s: its episode is lost, starting without it", exc)
+        return False
+    if checkpoint is None:
+        return False
+    problem = resume(core, checkpoint, launch_id)
+    if not problem:
+        log.warning("resumed episode %s (%s) at t = %.2f s from %s", core.episode_id, core.phase, core.t, store.path)
+        return True
+    if abort_from(core, checkpoint, problem):
+        log.error("cannot resume episode %s from %s (%s): it ends as aborted", core.episode_id, store.path, problem)
+        return True
+    log.error("cannot resume from %s: %s", store.path, problem)
+    return False
+
+
+class Checkpoints(Adapter):
+    """Writes the core's checkpoint every ``period`` s of wall time while an episode runs, and at each phase change."""
+
+    def __init__(self, sim: SimCore, store: CheckpointStore, launch_id: str, period: float):
+        self.sim, self.store, self.launch_id, self.period = sim, store, launch_id, period
+        self._phase = ""  # written at the first turn whatever the phase: a resumed episode is saved at once
+        self._steps = -1
+        self._written_at = -math.inf
+        self.errors = 0
+
+    def turn(self, now: float) -> None:
+        sim, wall = self.sim, time.monotonic()
+        if sim.phase == "idle" and self._phase in ("", "idle"):
+            self._phase = sim.phase
+            return
+        due = sim.phase in ("running", "paused") and wall - self._written_at >= self.period and sim.steps != self._steps
+        if sim.phase != self._phase or due:
+            try:
+                self.store.save(capture(sim, self.launch_id))
+            except OSError as exc:
+                self.errors += 1
+                if self.errors in (1, 10, 100):
+                    log.warning("cannot write the checkpoint %s (%d times): %s", self.store.path, self.errors, exc)
+            self._phase, self._steps, self._written_at = sim.phase, sim.steps, wall
+
+    def stop(self) -> None:
+        self.store.remove()
 
 
 class EpisodeLog(Adapter):

@@ -50,4 +50,10 @@ SIM = declare("sim", [
     Param("coverage_target", 0.99, "", (0.01, 1.0), "coverage mode ends when the explored fraction reaches this"),
     Param("truth_hz", 10.0, "Hz", (0.1, 1000.0), "rate of the ground-truth message"),
     Param("episode_state_hz", 1.0, "Hz", (0.1, 100.0), "episode state is published on change and at this rate"),
+    # --- crash recovery ---
+    Param("recover", True, "", None,
+          "under a launcher (SRS_LAUNCH_ID set) keep a checkpoint of the running episode, and resume from it after a crash"),
+    Param("checkpoint_period", 0.25, "s", (0.02, 60.0), "wall seconds between checkpoints of a running episode (and at each phase change)"),
+    Param("state_dir", "", "", None,
+          "directory of the checkpoints <robot id>-<launch id>.npz; empty: $SRS_STATE_DIR/sim, else ~/.cache/srs-search/sim"),
 ])
