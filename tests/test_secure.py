@@ -114,6 +114,9 @@ def test_cores_publish_read_and_answer_only_what_their_identity_may():
                 assert allowed(name, "query", sub.key), f"{name} fetches the latest {sub.key}"
         for q in getattr(core, "queryables", []):
             assert allowed(name, "serve", q.key), f"{name} answers {q.key}"
+        for expr in core.liveliness:
+            assert allowed(name, "watch", expr), f"{name} watches {expr}"
+    assert cores["sim"].liveliness == [KEYS.alive("planner", "r1")] == cores["bridge"].liveliness
 
 
 def test_secure_init_writes_keys_configs_and_refuses_to_overwrite(tmp_path, monkeypatch):

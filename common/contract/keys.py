@@ -57,7 +57,7 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("episode_state", "{ns}/episode/state", "EpisodeState", "pub", "sim", "all", True, "episode phase, setup, result"),
     KeyInfo("map", "{ns}/map", "MapData", "query", "sim or map serve", "all", False, "the occupancy grid (queryable)"),
     KeyInfo("sim_control", "{ns}/sim/control", "ControlRequest", "query", "sim", "hmi, launcher, experiments", False, "reset / pause / resume / step / speed (queryable, replies ControlReply)"),
-    KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status, launcher", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
+    KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status, launcher, sim, bridge", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
     # Last: `Keys.info` returns the first entry that matches, and this one matches every key.
     KeyInfo("everything", "{ns}/**", "", "wildcard", "every service", "srs record, hmi --study", False, "every key of the namespace"),
 )

@@ -40,11 +40,19 @@ class Core:
     tick_hz: float = 0.0  # 0: the core only reacts to messages
     subscriptions: list[Subscription] = []
     queryables: list[Queryable] = []
+    # Liveliness tokens (key expressions) the core wants to hear of: on_liveliness when one appears
+    # or vanishes. A process killed with SIGKILL loses its token within milliseconds, long before
+    # any timeout on its messages would notice. In process (LocalRunner) nobody comes or goes.
+    liveliness: list[str] = []
 
     def on_message(self, key: str, msg: Any, now: float) -> Output:
         return []
 
     def tick(self, now: float) -> Output:
+        return []
+
+    def on_liveliness(self, key: str, alive: bool, now: float) -> Output:
+        """The token ``key`` (one of ``liveliness``) appeared (alive) or vanished."""
         return []
 
     def on_clock_jump(self, now: float) -> Output:

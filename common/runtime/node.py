@@ -209,6 +209,8 @@ class ServiceLoop:
         try:
             fetch = [(self.subscribe(s.key, s.msg_type, self.core.on_message, latest_only=s.latest_only), s)
                      for s in self.core.subscriptions]
+            for expr in self.core.liveliness:
+                self._watch(expr)
             self.pacing.start(self)
             for q in self.core.queryables:
                 self.bus.serve(q.key, lambda payload, q=q: self._query_via_loop(q, payload))
@@ -278,6 +280,12 @@ class ServiceLoop:
                 "core_errors": self.core_errors, "inbox_dropped": self.inbox.dropped, **self.pacing.stats()}
 
     # --- internals --------------------------------------------------------------------------------
+
+    def _watch(self, expr: str) -> None:
+        """Hand the core each appearance and disappearance of a token on expr, in order, as an event."""
+        index = len(self._inputs)
+        self._inputs.append(_Input(None, lambda key, up, now: self.core.on_liveliness(key, up == b"up", now), False))
+        self.bus.watch_alive(lambda key, alive: self.inbox.put(index, key, b"up" if alive else b"down", False), key=expr)
 
     def _is_latched(self, key: str) -> bool:
         return any(key_matches(self.keys._fill(info.pattern), key) for info in self._latched)

@@ -346,13 +346,14 @@ class Bus:
             found -= {k for k, up in heard.items() if not up}
         return sorted(found)
 
-    def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
-        """callback(token key, alive) on every token appearing (True) or vanishing (False)."""
+    def watch_alive(self, callback: Callable[[str, bool], None], key: str | None = None) -> None:
+        """callback(token key, alive) on every token appearing (True) or vanishing (False) on key
+        (default: every token of the namespace); the tokens already there are heard at once."""
 
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        self._declared.append(self.session.liveliness().declare_subscriber(self.keys.alive_all, on_sample, history=True))
+        self._declared.append(self.session.liveliness().declare_subscriber(key or self.keys.alive_all, on_sample, history=True))
 
     def close(self) -> None:
         for entity in self._declared:

@@ -7,11 +7,13 @@ Out: the planner's Twist -> geometry_msgs/Twist or TwistStamped on /cmd_vel, the
 nav_msgs/Path, PeopleTracks -> visualization_msgs/MarkerArray.
 
 Safety on real hardware: a command is forwarded only while it is fresh (received within
-``cmd_timeout``), no e-stop is latched on `keys.planner_estop` and the Zenoh router is reachable; it
-is re-sent at ``cmd_rate_hz`` while fresh. The moment any of these fails — the planner stops or
-dies, an e-stop latches, the router goes, the bridge shuts down — the gate sends ``zero_repeats``
-zero Twists (the first at once or on the next tick), so the base stops within
-``cmd_timeout + 1/cmd_rate_hz`` (0.25 s by default) of the planner's last command::
+``cmd_timeout``), no e-stop is latched on `keys.planner_estop`, the Zenoh router is reachable and
+the commander's liveliness token (``commander``, the planner's) has not vanished; it is re-sent at
+``cmd_rate_hz`` while fresh. The moment any of these fails — the planner stops or dies, an e-stop
+latches, the router goes, the bridge shuts down — the gate sends ``zero_repeats`` zero Twists (the
+first at once or on the next tick), so the base stops within ``cmd_timeout + 1/cmd_rate_hz``
+(0.25 s by default) of the planner's last command, and within milliseconds of a planner killed
+outright (its token goes with its process)::
 
     core = BridgeCore(cfg["bridge"], keys)
     core.ros_subscriptions          # [(endpoint, zenoh key pattern)] the node subscribes to
@@ -109,6 +111,8 @@ class BridgeCore(Core):
         if self.people_out:
             self.subscriptions.append(Subscription(keys.tracker_people, PeopleTracks))
         self.tick_hz = section["cmd_rate_hz"]
+        self.liveliness = [keys.alive(section["commander"], keys.rid)] if section["commander"] else []
+        self.commander_alive: bool | None = None  # None: never heard of (no liveliness in process)
         self.mount = (section["laser_x"], section["laser_y"], section["laser_theta"])
         self.poses = PoseEstimator(section["pose_source"], section["pose_horizon"], section["pose_max_extrapolation"])
         # Gate state.
@@ -196,6 +200,9 @@ class BridgeCore(Core):
 
     def on_message(self, key: str, msg: Any, now: float) -> list[tuple[RosEndpoint, bytes]]:
         if key == self.keys.robot_cmd_vel:
+            if self.commander_alive is False:  # sent before the planner died, delivered after: nobody behind it
+                self._count("cmd_without_commander")
+                return []
             v = min(max(msg.v, -self.cfg["max_v"]), self.cfg["max_v"])
             w = min(max(msg.w, -self.cfg["max_w"]), self.cfg["max_w"])
             if (v, w) != (msg.v, msg.w):
@@ -235,6 +242,15 @@ class BridgeCore(Core):
             self._count("stale_stop")
             return self._stop(now, "stale")
         return self._pending_zeros(now)
+
+    def on_liveliness(self, key: str, alive: bool, now: float) -> list[tuple[RosEndpoint, bytes]]:
+        """The commander's token came or went: gone, the base gets zero Twists now, not at the timeout."""
+        self.commander_alive = alive
+        if alive:
+            return []
+        self._count("commander_lost")
+        self._cmd = None
+        return self._stop(now, "commander")
 
     def set_link(self, up: bool, now: float) -> list[tuple[RosEndpoint, bytes]]:
         """The node reports whether the Zenoh router is reachable."""

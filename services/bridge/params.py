@@ -40,6 +40,9 @@ BRIDGE = declare("bridge", [
     Param("qos_depth", 10, "", (1, 1000), "history depth we advertise"),
     # safety (DESIGN.md: only fresh commands reach the wheels)
     Param("cmd_timeout", 0.2, "s", (0.05, 1.0), "a planner command older than this is not forwarded"),
+    Param("commander", "planner", "", None,
+          "service whose liveliness token the bridge watches: when it vanishes (the process died) the base gets zero "
+          "Twists at once and commands are not forwarded until the token is back ('' = watch nobody)"),
     Param("cmd_rate_hz", 20.0, "Hz", (5.0, 100.0),
           "rate cmd_vel is re-sent while fresh (and the staleness check runs): stop within timeout + 1/rate"),
     Param("max_v", 0.7, "m/s", (0.0, 5.0), "commands are clamped to this forward speed (the paper's Pioneer: 0.7)"),

@@ -28,6 +28,7 @@ Passers-by (``walkers``) take part in every setup.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Callable
 
@@ -81,6 +82,10 @@ class SimCore(Core):
         self.robot_radius_detect = search_params["robot_detection_radius"]
         self.human_radius_detect = search_params["human_detection_radius"]
         self.limits = RobotLimits.from_config(sim)
+        self.brake_limits = dataclasses.replace(self.limits, max_acc=sim["robot_brake_acc"], max_alpha=sim["robot_brake_alpha"])
+        # The commander's token (the planner's): gone means nobody drives, brake now, not after the watchdog.
+        self.liveliness = [keys.alive(sim["commander"], keys.rid)] if sim["commander"] else []
+        self.commander_alive: bool | None = None  # None: never heard of (in process, or another commander)
         self.laser = Laser(grid, LaserSpec.from_config(sim))
         self.clearance_px = np.ascontiguousarray(grid.clearance / grid.resolution, dtype=np.float64)
         self._main_region = grid.largest_free_region()
@@ -97,7 +102,7 @@ class SimCore(Core):
         self._driven_until: float | None = None
         self.steps = 0
         self.counters = {"bad_robot_commands": 0, "bad_human_commands": 0, "refused_controls": 0, "resets": 0,
-                         "person_contacts": 0}
+                         "person_contacts": 0, "commander_lost": 0, "commands_without_commander": 0}
         self.last_refusal = ""
         # Episode state (set by reset).
         self.phase = "idle"
@@ -266,8 +271,24 @@ class SimCore(Core):
             self.counters["bad_robot_commands"] += 1
             self.last_refusal = f"robot command v={v!r} w={w!r} rejected: not finite or beyond {factor:g}x the limits"
             return False
+        if self.commander_alive is False:
+            # Sent before the commander died, delivered after its token went: nobody stands behind it.
+            self.counters["commands_without_commander"] += 1
+            return False
         self._robot_cmd = (float(v), float(w), self.t)
+        if self.robot is not None:
+            self.robot.limits = self.limits
         return True
+
+    def on_liveliness(self, key: str, alive: bool, now: float) -> Output:
+        """The commander's token came or went: gone, the robot brakes at once (``robot_brake_acc``)."""
+        self.commander_alive = alive
+        if not alive:
+            self.counters["commander_lost"] += 1
+            self._robot_cmd = (0.0, 0.0, self.t)
+            if self.robot is not None:
+                self.robot.limits = self.brake_limits
+        return []
 
     def command_human(self, vx: float, vy: float) -> bool:
         """Set the partner's map-frame velocity command; False if rejected."""

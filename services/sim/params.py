@@ -21,6 +21,11 @@ SIM = declare("sim", [
     Param("robot_max_alpha", 3.0, "rad/s²", (0.01, 50.0), "robot angular acceleration limit"),
     Param("robot_radius", 0.30, "m", (0.05, 2.0), "radius of the robot's circular footprint"),
     Param("watchdog", 0.5, "s", (0.05, 10.0), "without a command for this long, robot and partner decelerate to a stop"),
+    Param("commander", "planner", "", None,
+          "service whose liveliness token the simulator watches: when it vanishes (the process died) the robot brakes "
+          "at once and its commands are ignored until the token is back ('' = watch nobody)"),
+    Param("robot_brake_acc", 2.5, "m/s²", (0.01, 20.0), "linear deceleration when the commander dies (0.7 m/s to 0 in 0.28 s)"),
+    Param("robot_brake_alpha", 7.0, "rad/s²", (0.01, 50.0), "angular deceleration when the commander dies"),
     Param("bad_command_factor", 10.0, "", (1.0, 1000.0), "a command beyond this many times the limits is absurd: rejected"),
     # --- laser (Hokuyo UTM-30LX-like) ---
     Param("laser_fov_deg", 270.0, "deg", (1.0, 360.0), "laser field of view, centred on the robot heading"),
