@@ -18,6 +18,8 @@ import re
 from dataclasses import dataclass
 
 _ID = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
+# Characters of an id that becomes a key chunk: a key built from a megabyte id aborts Zenoh itself.
+MAX_ID = 64
 
 
 @dataclass(frozen=True)
@@ -55,13 +57,16 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("episode_state", "{ns}/episode/state", "EpisodeState", "pub", "sim", "all", True, "episode phase, setup, result"),
     KeyInfo("map", "{ns}/map", "MapData", "query", "sim or map serve", "all", False, "the occupancy grid (queryable)"),
     KeyInfo("sim_control", "{ns}/sim/control", "ControlRequest", "query", "sim", "hmi, launcher, experiments", False, "reset / pause / resume / step / speed (queryable, replies ControlReply)"),
-    KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status, launcher", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
+    KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status, launcher, sim, bridge", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
     # Last: `Keys.info` returns the first entry that matches, and this one matches every key.
     KeyInfo("everything", "{ns}/**", "", "wildcard", "every service", "srs record, hmi --study", False, "every key of the namespace"),
 )
 
 
 def _check_id(name: str, value: str) -> str:
+    if not isinstance(value, str) or len(value) > MAX_ID:
+        shown = f"{value[:20]!r}... ({len(value)} characters)" if isinstance(value, str) else repr(value)
+        raise ValueError(f"{name} {shown}: at most {MAX_ID} characters")
     if not _ID.match(value):
         raise ValueError(f"{name} {value!r}: use lowercase letters, digits, '_' or '-'")
     return value

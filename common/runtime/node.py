@@ -186,13 +186,21 @@ class ServiceLoop:
 
     def tick(self, now: float) -> None:
         """The core's tick, published; a tick that raises is counted and logged (for the pacing)."""
+        self._run_core(self.core.tick, now, "tick")
+
+    def clock_jumped(self, now: float) -> None:
+        """The run's clock jumped (for the pacing): the core resets what it timed on the old clock."""
+        self.log.info("the clock jumped to %.3f s: timers start again from there", now)
+        self._run_core(self.core.on_clock_jump, now, "clock jump")
+
+    def _run_core(self, step: Callable[[float], Output], now: float, what: str) -> None:
         try:
-            self.publish(self.core.tick(now))
+            self.publish(step(now))
         except Exception:
             self.core_errors += 1
             if time.monotonic() - self._last_tick_failure_log >= TICK_FAILURE_LOG_S:
                 self._last_tick_failure_log = time.monotonic()
-                self.log.exception("core tick failed (%d core errors so far)", self.core_errors)
+                self.log.exception("core %s failed (%d core errors so far)", what, self.core_errors)
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -201,6 +209,8 @@ class ServiceLoop:
         try:
             fetch = [(self.subscribe(s.key, s.msg_type, self.core.on_message, latest_only=s.latest_only), s)
                      for s in self.core.subscriptions]
+            for expr in self.core.liveliness:
+                self._watch(expr)
             self.pacing.start(self)
             for q in self.core.queryables:
                 self.bus.serve(q.key, lambda payload, q=q: self._query_via_loop(q, payload))
@@ -270,6 +280,12 @@ class ServiceLoop:
                 "core_errors": self.core_errors, "inbox_dropped": self.inbox.dropped, **self.pacing.stats()}
 
     # --- internals --------------------------------------------------------------------------------
+
+    def _watch(self, expr: str) -> None:
+        """Hand the core each appearance and disappearance of a token on expr, in order, as an event."""
+        index = len(self._inputs)
+        self._inputs.append(_Input(None, lambda key, up, now: self.core.on_liveliness(key, up == b"up", now), False))
+        self.bus.watch_alive(lambda key, alive: self.inbox.put(index, key, b"up" if alive else b"down", False), key=expr)
 
     def _is_latched(self, key: str) -> bool:
         return any(key_matches(self.keys._fill(info.pattern), key) for info in self._latched)

@@ -28,6 +28,7 @@ Passers-by (``walkers``) take part in every setup.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Callable
 
@@ -81,6 +82,10 @@ class SimCore(Core):
         self.robot_radius_detect = search_params["robot_detection_radius"]
         self.human_radius_detect = search_params["human_detection_radius"]
         self.limits = RobotLimits.from_config(sim)
+        self.brake_limits = dataclasses.replace(self.limits, max_acc=sim["robot_brake_acc"], max_alpha=sim["robot_brake_alpha"])
+        # The commander's token (the planner's): gone means nobody drives, brake now, not after the watchdog.
+        self.liveliness = [keys.alive(sim["commander"], keys.rid)] if sim["commander"] else []
+        self.commander_alive: bool | None = None  # None: never heard of (in process, or another commander)
         self.laser = Laser(grid, LaserSpec.from_config(sim))
         self.clearance_px = np.ascontiguousarray(grid.clearance / grid.resolution, dtype=np.float64)
         self._main_region = grid.largest_free_region()
@@ -97,7 +102,7 @@ class SimCore(Core):
         self._driven_until: float | None = None
         self.steps = 0
         self.counters = {"bad_robot_commands": 0, "bad_human_commands": 0, "refused_controls": 0, "resets": 0,
-                         "person_contacts": 0}
+                         "person_contacts": 0, "commander_lost": 0, "commands_without_commander": 0}
         self.last_refusal = ""
         # Episode state (set by reset).
         self.phase = "idle"
@@ -114,6 +119,7 @@ class SimCore(Core):
         self.found = False
         self.found_by = ""
         self.found_time = math.nan
+        self.ended = ""  # why the episode finished: found, coverage, timeout, or "aborted: <why>"
         self.object_cell = -1
         self.explored = np.zeros(search.n_cells, dtype=np.uint8)
         self.first_seen_time = np.full(search.n_cells, np.inf)
@@ -188,6 +194,7 @@ class SimCore(Core):
         self.mode, self.setup, self.origin_label, self.seed, self.timeout = mode, setup, origin, seed, timeout
         self.t_start = self.t
         self.found, self.found_by, self.found_time = False, "", math.nan
+        self.ended = ""
         self.explored[:] = 0
         self.first_seen_time[:] = np.inf
         self.first_seen_by[:] = 0
@@ -203,8 +210,7 @@ class SimCore(Core):
         if mode == "task":
             hidden = np.flatnonzero(self.explored == 0)
             if hidden.size == 0:
-                self.phase = "finished"
-                self._state_changed = True
+                self._finish("nothing to hide the object in")
                 return True, "everything is visible from the start: nothing to hide the object in"
             self.object_cell = int(np.random.default_rng([seed, 0]).choice(hidden))
         self.phase = "running"
@@ -265,8 +271,24 @@ class SimCore(Core):
             self.counters["bad_robot_commands"] += 1
             self.last_refusal = f"robot command v={v!r} w={w!r} rejected: not finite or beyond {factor:g}x the limits"
             return False
+        if self.commander_alive is False:
+            # Sent before the commander died, delivered after its token went: nobody stands behind it.
+            self.counters["commands_without_commander"] += 1
+            return False
         self._robot_cmd = (float(v), float(w), self.t)
+        if self.robot is not None:
+            self.robot.limits = self.limits
         return True
+
+    def on_liveliness(self, key: str, alive: bool, now: float) -> Output:
+        """The commander's token came or went: gone, the robot brakes at once (``robot_brake_acc``)."""
+        self.commander_alive = alive
+        if not alive:
+            self.counters["commander_lost"] += 1
+            self._robot_cmd = (0.0, 0.0, self.t)
+            if self.robot is not None:
+                self.robot.limits = self.brake_limits
+        return []
 
     def command_human(self, vx: float, vy: float) -> bool:
         """Set the partner's map-frame velocity command; False if rejected."""
@@ -379,15 +401,21 @@ class SimCore(Core):
 
     def _check_end(self) -> None:
         if self.mode == "task" and self.found:
-            self._finish()
+            self._finish("found")
         elif self.mode == "coverage" and self.progress >= self.cfg["coverage_target"]:
-            self._finish()
+            self._finish("coverage")
         elif self.elapsed >= self.timeout - 1e-9:
-            self._finish()
+            self._finish("timeout")
 
-    def _finish(self) -> None:
+    def _finish(self, why: str) -> None:
         self.phase = "finished"
+        self.ended = why
         self._state_changed = True
+
+    def abort(self, why: str) -> None:
+        """End the running (or paused) episode without a result: ``ended`` says "aborted: <why>"."""
+        if self.phase in ("running", "paused"):
+            self._finish(f"aborted: {why}")
 
     # ----- messages -----------------------------------------------------------------------------
     def _queue_outputs(self, laser: bool, truth: bool) -> None:
@@ -460,7 +488,7 @@ class SimCore(Core):
                             setup=self.setup, origin=self.origin_label, seed=self.seed, found=self.found,
                             found_by=self.found_by, found_time=self.found_time, progress=self.progress,
                             elapsed=self.elapsed if self.phase != "idle" else 0.0, timeout=self.timeout,
-                            world=self.grid.name)
+                            world=self.grid.name, run_id=self.run_id, number=self.episode_number, ended=self.ended)
 
     # ----- control ------------------------------------------------------------------------------
     def control(self, request: ControlRequest) -> ControlReply:

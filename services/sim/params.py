@@ -21,6 +21,11 @@ SIM = declare("sim", [
     Param("robot_max_alpha", 3.0, "rad/s²", (0.01, 50.0), "robot angular acceleration limit"),
     Param("robot_radius", 0.30, "m", (0.05, 2.0), "radius of the robot's circular footprint"),
     Param("watchdog", 0.5, "s", (0.05, 10.0), "without a command for this long, robot and partner decelerate to a stop"),
+    Param("commander", "planner", "", None,
+          "service whose liveliness token the simulator watches: when it vanishes (the process died) the robot brakes "
+          "at once and its commands are ignored until the token is back ('' = watch nobody)"),
+    Param("robot_brake_acc", 2.5, "m/s²", (0.01, 20.0), "linear deceleration when the commander dies (0.7 m/s to 0 in 0.28 s)"),
+    Param("robot_brake_alpha", 7.0, "rad/s²", (0.01, 50.0), "angular deceleration when the commander dies"),
     Param("bad_command_factor", 10.0, "", (1.0, 1000.0), "a command beyond this many times the limits is absurd: rejected"),
     # --- laser (Hokuyo UTM-30LX-like) ---
     Param("laser_fov_deg", 270.0, "deg", (1.0, 360.0), "laser field of view, centred on the robot heading"),
@@ -50,4 +55,10 @@ SIM = declare("sim", [
     Param("coverage_target", 0.99, "", (0.01, 1.0), "coverage mode ends when the explored fraction reaches this"),
     Param("truth_hz", 10.0, "Hz", (0.1, 1000.0), "rate of the ground-truth message"),
     Param("episode_state_hz", 1.0, "Hz", (0.1, 100.0), "episode state is published on change and at this rate"),
+    # --- crash recovery ---
+    Param("recover", True, "", None,
+          "under a launcher (SRS_LAUNCH_ID set) keep a checkpoint of the running episode, and resume from it after a crash"),
+    Param("checkpoint_period", 0.25, "s", (0.02, 60.0), "wall seconds between checkpoints of a running episode (and at each phase change)"),
+    Param("state_dir", "", "", None,
+          "directory of the checkpoints <robot id>-<launch id>.npz; empty: $SRS_STATE_DIR/sim, else ~/.cache/srs-search/sim"),
 ])
