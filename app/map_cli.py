@@ -5,10 +5,12 @@
     srs map show ../shared/maps/tb3_world/map.yaml --out tb3.png --cell 0.25
     srs map info plaza                                 # the same facts as JSON
     srs map from-mesh BRL_final.obj --res 0.1 --out maps/brl --seed 30,40   # 3-D model -> map_server map
+    srs map generate indoor --seed 3 --out maps/indoor_3   # a building of rooms, doors and corridors
 
 ``show`` prints a one-line summary (name, size, resolution, free area,
 explorable cells). ``from-mesh`` imports a Wavefront OBJ model (see
-:mod:`common.world.mesh_import`). The top-level CLI calls :func:`register`; each subcommand's
+:mod:`common.world.mesh_import`). ``generate indoor`` writes a building by seed (see
+:mod:`common.world.indoor`) as a vector world with origins, a map_server map and its layout. The top-level CLI calls :func:`register`; each subcommand's
 ``func`` takes the parsed namespace and returns the exit code.
 """
 
@@ -41,14 +43,14 @@ ORIGIN_MARKER_M = 0.6
 
 
 def register(subparsers) -> None:
-    """Add ``map show``, ``map info`` and ``map from-mesh`` to the top-level CLI's subparsers."""
+    """Add ``map show``, ``map info``, ``map from-mesh`` and ``map generate`` to the top-level CLI's subparsers."""
     worlds = ", ".join(sorted(p.stem for p in WORLDS_DIR.glob("*.toml")))
     group = subparsers.add_parser(
         "map",
         help="inspect maps (built-in worlds, map_server .yaml, vector .toml)",
         description=f"Inspect a map: a built-in world ({worlds}), a ROS map_server .yaml, or a vector world .toml.",
     )
-    commands = group.add_subparsers(dest="map_command", required=True, metavar="{show,info,from-mesh,serve}")
+    commands = group.add_subparsers(dest="map_command", required=True, metavar="{show,info,from-mesh,generate,serve}")
 
     show = commands.add_parser(
         "show",
@@ -92,6 +94,22 @@ def register(subparsers) -> None:
                            help="drop flat faces lying wholly below this z instead of detecting a base slab")
     from_mesh.add_argument("--name", help="map name: file stem of the .pgm/.yaml (default: the model's stem)")
     from_mesh.set_defaults(func=_from_mesh)
+
+    generate = commands.add_parser(
+        "generate",
+        help="generate a world by seed (indoor: rooms, doors, corridors)",
+        description="Generate a world by seed. indoor: rooms of 3-6 m joined by 1.0-1.2 m doors, along 1.5-2 m "
+        "corridors (style 'corridors') or as a grid of rooms with doors only (style 'suites'); origins A-D in four "
+        "far-apart rooms. Writes OUT/NAME.toml (vector world with origins: srs sim --map OUT/NAME.toml), "
+        "OUT/NAME.yaml + .pgm (map_server) and OUT/NAME.layout.json (rooms, corridors, doors).",
+    )
+    generate.add_argument("kind", choices=["indoor"], help="what to generate")
+    generate.add_argument("--seed", type=int, required=True, help="the same seed gives the same world")
+    generate.add_argument("--out", required=True, metavar="DIR", help="folder to write into (created)")
+    generate.add_argument("--style", choices=["corridors", "suites"], help="layout style (default: the seed chooses)")
+    generate.add_argument("--resolution", type=float, default=0.05, help="metres per pixel (default: 0.05)")
+    generate.add_argument("--name", help="world name and file stem (default: indoor_SEED)")
+    generate.set_defaults(func=_generate)
 
     from services.bridge.map_server import add_map_serve_parser  # `srs map serve MAP` (docs/real_robot.md)
 
@@ -217,4 +235,27 @@ def _from_mesh(args) -> int:
         f"({result.origin[0]:g}, {result.origin[1]:g}), free {result.free_area_m2:.0f} m², {z_range}, "
         f"{time.perf_counter() - started:.1f} s -> {yaml_path}"
     )
+    return 0
+
+
+def _generate(args) -> int:
+    from common.world.indoor import IndoorSpec, generate_indoor, world_toml
+    from common.world.maps import MapError, save_map_server
+
+    try:
+        layout = generate_indoor(args.seed, IndoorSpec(resolution=args.resolution), style=args.style, name=args.name)
+        grid = layout.grid()
+    except MapError as exc:
+        print(f"srs map generate: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = layout.world.name
+    (out / f"{name}.toml").write_text(world_toml(layout.world))
+    save_map_server(grid, out / f"{name}.yaml")
+    (out / f"{name}.layout.json").write_text(json.dumps(layout.to_json(), indent=2) + "\n")
+    x0, y0, x1, y1 = layout.world.bounds
+    print(f"{name}: {layout.style}, {x1 - x0:.1f} x {y1 - y0:.1f} m, {len(layout.rooms)} rooms, {len(layout.corridors)} corridors, "
+          f"{len(layout.doors)} doors, free {grid.free_area_m2:.0f} m², origins {', '.join(layout.world.origins)} -> "
+          f"{out}/{name}.toml, .yaml, .layout.json")
     return 0
