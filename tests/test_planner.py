@@ -89,8 +89,11 @@ def test_models_evaluate_vectorised_with_their_formulas():
     np.testing.assert_allclose(f.magnitude([[0.6, 0.4], [3.4, 2.6], [1.5, 2.5], [9.0, 9.0]], 0.0), [0.0, 11.0, 9.0, 0.0])
     grid = open_grid()
     obstacle = social.obstacle_source(grid, P)
-    near_wall, open_space = obstacle.value([[P["robot_radius"] + P["clearance_margin"], 5.0], [10.0, 5.0]], 0.0)
-    assert near_wall == pytest.approx(P["obstacle_amplitude"], rel=0.2) and open_space == 0.0
+    limit = P["robot_radius"] + P["clearance_margin"]
+    near_wall, open_space = obstacle.value([[limit, 5.0], [10.0, 5.0]], 0.0)
+    beyond = max(float(grid.clearance_at([[limit, 5.0]])[0]) - limit, 0.0)  # the raster's clearance at that pixel
+    expected = P["obstacle_amplitude"] * (1 + beyond / P["obstacle_r0"]) ** -P["obstacle_k"]
+    assert near_wall == pytest.approx(expected, rel=1e-5) and beyond < grid.resolution and open_space == 0.0
 
 
 def test_dynamics_move_decay_and_expire():
@@ -293,17 +296,24 @@ def test_length_only_path_approaches_the_any_angle_shortest_path():
 def test_avoid_zone_is_skirted_when_the_detour_is_cheaper_and_crossed_when_not(amplitude, skirted):
     grid = open_grid(20.0, 12.0)
     planner = SRRTStar(grid, P)
-    start, goal, centre, radius = (2.0, 6.0), (18.0, 6.0), (10.0, 6.0), 2.5
+    start, goal, centre, radius = (2.0, 6.0), (18.0, 6.0), np.array([10.0, 6.0]), 2.5
     book = goal_book(*goal)
     book.put(social.avoid_source(instruction("avoid", *centre, radius), dict(P, avoid_amplitude=amplitude)))
-    result = plan_and_select(planner, book, [start, goal], start, 0.0, nodes=3000, seed=2)
-    nearest = np.linalg.norm(densified(result.selection.path) - centre, axis=1).min()
-    if skirted:
-        # An edge is charged by its child node's density (DESIGN.md §2.2), so a 2 m edge between two
-        # nodes outside may clip the rim: allow the sagitta of a steer step and a node on the edge.
-        assert nearest >= radius - 0.5, nearest
-    else:
-        assert nearest <= 1.0, nearest
+    for seed in (2, 3, 4):
+        path = plan_and_select(planner, book, [start, goal], start, 0.0, nodes=3000, seed=seed).selection.path
+        nearest = np.linalg.norm(densified(path) - centre, axis=1).min()
+        if skirted:
+            # An edge is charged by its child node's density (DESIGN.md §2.2): the path's nodes stay
+            # out of the zone, and an edge between two of them may clip its rim by at most the
+            # sagitta of that edge (edges are up to neighbour_radius long).
+            assert np.linalg.norm(path - centre, axis=1).min() >= radius - grid.resolution
+            for a, b in zip(path[:-1], path[1:]):
+                closest = np.linalg.norm(densified(np.array([a, b])) - centre, axis=1).min()
+                half = np.linalg.norm(b - a) / 2
+                assert closest >= math.sqrt(max(radius**2 - half**2, 0.0)) - grid.resolution, (seed, a, b)
+            assert nearest >= radius - 1.0, nearest  # the longest edge's sagitta on this circle
+        else:
+            assert nearest <= 1.0, nearest
 
 
 def test_pass_through_pulls_the_path_through_its_place():

@@ -111,10 +111,10 @@ class PlannerCore(Core):
         self.counters: Counter = Counter()
 
     def warm_up(self) -> None:
-        """Load the compiled kernels and build the static obstacle layer before the first real plan."""
+        """Load the compiled kernels and build the static obstacle layer and the route guide before the first real plan."""
         if self.planner.sample_pool.size:
-            start = self.planner.sample(np.random.default_rng(0), 1)[0]
-            plan_and_select(self.planner, self.book, [start], start, 0.0, nodes=20, seed=0)
+            start, other = self.planner.sample(np.random.default_rng(0), 2)
+            plan_and_select(self.planner, self.book, [start, other], start, 0.0, nodes=20, seed=0)
 
     # ----- inputs -----------------------------------------------------------------------------------
     def on_message(self, key: str, msg: Any, now: float) -> Output:

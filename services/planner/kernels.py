@@ -13,7 +13,9 @@ Cost bookkeeping (DESIGN.md §2.2), per node n with parent p:
 
 A rewire or merge changes a node's path, so ``propagate`` recomputes its whole subtree.
 Neighbour queries use one grid of spatial bins per tree (linked lists through ``node_next``), so
-growth costs about linear time in the node count instead of quadratic.
+growth costs about linear time in the node count instead of quadratic. A new node's neighbours are
+the ``max_neighbours`` nearest of its own tree (choose parent, rewire) and, kept apart, the nearest
+of the other trees (merge): where a tree is dense its own nodes would crowd out the other tree.
 
 Clearance: a node needs ``clearance >= r_safe``; an edge is checked by sphere tracing on the
 clearance raster (clearance is 1-Lipschitz, so the stretch of ``c - limit`` ahead of a point with
@@ -193,10 +195,54 @@ def nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, bx0, by0, bin_size):
 
 
 @njit(cache=True)
+def keep_nearest(idx, dist, m, k, node, d):
+    """Offer ``node`` at distance ``d`` to the k nearest, kept as a max-heap in idx/dist[:m]; returns m."""
+    if m < k:
+        j = m
+        m += 1
+    elif d < dist[0]:
+        j = 0
+        # Drop the furthest (the root) and sift the newcomer down from there.
+        while True:
+            left = 2 * j + 1
+            if left >= m:
+                break
+            child = left + 1 if left + 1 < m and dist[left + 1] > dist[left] else left
+            if dist[child] <= d:
+                break
+            idx[j], dist[j] = idx[child], dist[child]
+            j = child
+        idx[j], dist[j] = node, d
+        return m
+    else:
+        return m
+    while j > 0:
+        up = (j - 1) // 2
+        if dist[up] >= d:
+            break
+        idx[j], dist[j] = idx[up], dist[up]
+        j = up
+    idx[j], dist[j] = node, d
+    return m
+
+
+@njit(cache=True)
+def order_by(values, order, m):
+    """order[:m] = the indices 0..m-1 sorted by values (insertion sort: m is at most max_neighbours)."""
+    for j in range(m):
+        v = values[j]
+        k = j
+        while k > 0 and values[order[k - 1]] > v:
+            order[k] = order[k - 1]
+            k -= 1
+        order[k] = j
+
+
+@njit(cache=True)
 def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_child, next_sib, prev_sib,
          label_alive, samples, n, n_max, clear, density, cons, ox, oy, res, r_safe, step, r_max, gamma,
-         max_neighbours, min_factor, scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark,
-         bin_head, node_next, bx0, by0, bin_size):
+         max_neighbours, min_factor, scratch_idx, scratch_d, scratch_c, scratch_ok, scratch_order, other_idx,
+         other_d, stack, mark, bin_head, node_next, bx0, by0, bin_size):
     """Grow the trees with ``samples`` [S, 2] until n_max nodes; returns (n, samples used, merges).
 
     For each sample and each live tree (label): steer from the tree's nearest node, choose the
@@ -245,6 +291,9 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
             nbx = bin_head.shape[2]
             lo_x, lo_y = bin_of(nx - radius, ny - radius, bx0, by0, bin_size, nbx, nby)
             hi_x, hi_y = bin_of(nx + radius, ny + radius, bx0, by0, bin_size, nbx, nby)
+            # The nearest of this tree (choose parent, rewire) and, apart, of the others (merge):
+            # in a dense tree the nearest would all be its own, and the other tree never met.
+            m_other = 0
             for u in range(n_labels):
                 if not label_alive[u]:
                     continue
@@ -256,17 +305,15 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
                             dy = xy[i, 1] - ny
                             d2 = dx * dx + dy * dy
                             if d2 <= r2:
-                                scratch_idx[m] = i
-                                scratch_d[m] = math.sqrt(d2)
-                                m += 1
+                                if u == t:
+                                    m = keep_nearest(scratch_idx, scratch_d, m, max_neighbours, i, d2)
+                                else:
+                                    m_other = keep_nearest(other_idx, other_d, m_other, max_neighbours, i, d2)
                             i = node_next[i]
-            if m > max_neighbours:
-                order = np.argsort(scratch_d[:m])[:max_neighbours]
-                keep_i = scratch_idx[:m][order].copy()
-                keep_d = scratch_d[:m][order].copy()
-                m = max_neighbours
-                scratch_idx[:m] = keep_i
-                scratch_d[:m] = keep_d
+            for j in range(m):
+                scratch_d[j] = math.sqrt(scratch_d[j])
+            for j in range(m_other):
+                other_d[j] = math.sqrt(other_d[j])
             # The values of the sources at the new node.
             new = n
             fac = max(1.0 + raster_at(density, ox, oy, res, nx, ny), min_factor)
@@ -276,19 +323,14 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
             for j in range(m):
                 i = scratch_idx[j]
                 scratch_ok[j] = -1
-                if label[i] != t:
-                    scratch_c[j] = math.inf
-                    continue
                 c = cm[i] + fac * scratch_d[j]
                 for k in range(n_cons):
                     c += csign[k] * max(cbest[i, k], cval[new, k])
                 scratch_c[j] = c
-            order = np.argsort(scratch_c[:m])
+            order_by(scratch_c, scratch_order, m)
             chosen = -1
             for jj in range(m):
-                j = order[jj]
-                if scratch_c[j] == math.inf:
-                    break
+                j = scratch_order[jj]
                 i = scratch_idx[j]
                 ok = i == near or segment_free(clear, ox, oy, res, xy[i, 0], xy[i, 1], nx, ny, min(limit[i], r_safe))
                 scratch_ok[j] = 1 if ok else 0
@@ -317,7 +359,7 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
                 a = parent[a]
             for j in range(m):
                 i = scratch_idx[j]
-                if label[i] != t or mark[i] == new:
+                if mark[i] == new:
                     continue
                 c = cm[new] + factor[i] * scratch_d[j]
                 for k in range(n_cons):
@@ -338,12 +380,12 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
                     continue
                 link = -1
                 link_d = math.inf
-                for j in range(m):
-                    i = scratch_idx[j]
-                    if label[i] == u and scratch_d[j] < link_d:
+                for j in range(m_other):
+                    i = other_idx[j]
+                    if label[i] == u and other_d[j] < link_d:
                         if segment_free(clear, ox, oy, res, nx, ny, xy[i, 0], xy[i, 1], min(limit[i], r_safe)):
                             link = i
-                            link_d = scratch_d[j]
+                            link_d = other_d[j]
                 if link < 0:
                     continue
                 survivor = min(t, u)

@@ -18,8 +18,11 @@ either budget is spent; without a wall clock (lockstep runs) only the node budge
     choice = planner.select(tree, selection_values(book, tree.points, now, 0.05), robot_xy=(x, y))
     choice.path            # [[x, y], ...] from the robot to the chosen end node
 
-The hot loop is `services.planner.kernels.grow` (numba); this module draws the samples
-(uniform over the pixels with enough clearance), owns the arrays and does the selection.
+The hot loop is `services.planner.kernels.grow` (numba); this module draws the samples, owns
+the arrays and does the selection. Samples lie where the robot fits (pixels with clearance >=
+robot radius + margin): with go-to roots, first the waypoints of the route to each (so the robot's
+tree follows it through doors and corridors), then ``guide_fraction`` of them near the routes and
+the rest uniform (`services.planner.guide`); without, all uniform.
 """
 
 from __future__ import annotations
@@ -33,6 +36,12 @@ import numpy as np
 from common.world.maps import OccupancyGrid
 from services.planner import kernels
 from services.planner.costs import GenFields, SelectionValues
+from services.planner.guide import RouteGuide
+
+# The least jitter of a guided sample [m]: the route's cells are coarse, a door's opening is not.
+GUIDE_MIN_SPREAD = 0.1
+# Waypoints along a route are this fraction of a steer step apart (so each is reached in one step).
+WAYPOINT_STEP = 0.95
 
 
 @dataclass
@@ -131,17 +140,50 @@ class SRRTStar:
         # Spatial bins for neighbour queries: half the largest radius keeps a query to ~5 x 5 bins.
         self.bin_size = max(0.5 * float(params["neighbour_radius"]), grid.resolution)
         self.bins = (max(1, math.ceil(grid.height_m / self.bin_size)), max(1, math.ceil(grid.width_m / self.bin_size)))
+        self.guide: RouteGuide | None = None  # built at the first plan with a go-to root
 
-    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
-        """Uniform points over the pixels whose clearance admits the robot."""
-        if self.sample_pool.size == 0:
-            return np.zeros((0, 2))
+    def routes(self, roots: np.ndarray) -> list[np.ndarray]:
+        """The guide's routes from the robot (roots[0]) to every other root (guide.py); none if disabled."""
+        if self.p["guide_fraction"] <= 0.0 or len(roots) < 2:
+            return []
+        if self.guide is None:
+            self.guide = RouteGuide(self.grid, self.r_safe, float(self.p["guide_cell"]))
+        routes = [self.guide.route(roots[0], root) for root in roots[1:]]
+        return [route for route in routes if route is not None and len(route) > 1]
+
+    def _uniform(self, rng: np.random.Generator, count: int) -> np.ndarray:
         idx = self.sample_pool[rng.integers(0, self.sample_pool.size, count)]
         iy, ix = np.divmod(idx, self.grid.shape[1])
         jitter = rng.random((count, 2))
         ox, oy = self.grid.origin
         res = self.grid.resolution
         return np.stack([ox + (ix + jitter[:, 0]) * res, oy + (iy + jitter[:, 1]) * res], axis=1)
+
+    def sample(self, rng: np.random.Generator, count: int, routes=()) -> np.ndarray:
+        """Points where the robot fits: ``guide_fraction`` of them near the routes, the rest uniform.
+
+        A guided point is a random point of a route jittered by the route's clearance there (beyond
+        the robot's), between GUIDE_MIN_SPREAD and ``guide_spread``; where the robot does not fit,
+        a uniform point takes its place.
+        """
+        if self.sample_pool.size == 0:
+            return np.zeros((0, 2))
+        out = self._uniform(rng, count)
+        guided = int(round(count * float(self.p["guide_fraction"]))) if len(routes) else 0
+        if guided == 0:
+            return out
+        which = rng.integers(0, len(routes), guided)
+        picks = np.empty((guided, 2))
+        for r, route in enumerate(routes):
+            mine = which == r
+            picks[mine] = route[rng.integers(0, len(route), int(mine.sum()))]
+        # Narrow where the route is narrow: a door's samples stay on its axis, a room's spread out.
+        spread = np.clip(self.grid.clearance_at(picks) - self.r_safe, GUIDE_MIN_SPREAD, float(self.p["guide_spread"]))
+        picks += rng.normal(0.0, 1.0, picks.shape) * spread[:, None]
+        fits = self.grid.clearance_at(picks) >= self.r_safe
+        slots = rng.permutation(count)[:guided]
+        out[slots[fits]] = picks[fits]
+        return out
 
     def plan(self, roots, fields: GenFields, nodes: int, seed: int, *, time_budget: float | None = None,
              timer: Callable[[], float] | None = None, grow=kernels.grow) -> Tree:
@@ -176,9 +218,16 @@ class SRRTStar:
         scratch_d = np.zeros(capacity)
         scratch_c = np.zeros(capacity)
         scratch_ok = np.zeros(capacity, dtype=np.int64)
+        scratch_order = np.zeros(capacity, dtype=np.int64)
+        other_idx = np.zeros(capacity, dtype=np.int64)
+        other_d = np.zeros(capacity)
         stack = np.zeros(capacity, dtype=np.int64)
         mark = np.full(capacity, -1, dtype=np.int64)
         start = timer() if timer is not None else 0.0
+        routes = self.routes(roots)
+        # The routes' waypoints come first: the robot's tree follows them through the doors.
+        step = float(self.p["steer_step"])
+        pending = [self.guide.waypoints(route, self.clear, self.r_safe, WAYPOINT_STEP * step) for route in routes]
         chunk = int(self.p["sample_chunk"])
         # Give up when samples stop producing nodes (e.g. a robot boxed in by obstacles).
         max_samples = 50 * capacity + 10000
@@ -190,14 +239,17 @@ class SRRTStar:
             if tree.samples_used >= max_samples or self.sample_pool.size == 0:
                 tree.stopped_by = "samples"
                 break
-            samples = self.sample(rng, chunk)
+            samples = self.sample(rng, chunk, routes)
+            if pending:
+                samples = np.concatenate(pending + [samples])
+                pending = []
             n, used, merges = grow(
                 tree.xy, tree.parent, tree.label, tree.limit, tree.factor, tree.cval, tree.csign, tree.cm, tree.cbest,
                 tree.cost, tree.first_child, tree.next_sib, tree.prev_sib, tree.label_alive, samples, tree.n, capacity,
                 self.clear, fields.density, fields.consumables, ox, oy, res, self.r_safe, float(self.p["steer_step"]),
                 float(self.p["neighbour_radius"]), self.gamma, int(self.p["max_neighbours"]), float(self.p["min_edge_factor"]),
-                scratch_idx, scratch_d, scratch_c, scratch_ok, stack, mark, tree.bin_head, tree.node_next, ox, oy,
-                self.bin_size)
+                scratch_idx, scratch_d, scratch_c, scratch_ok, scratch_order, other_idx, other_d, stack, mark, tree.bin_head,
+                tree.node_next, ox, oy, self.bin_size)
             tree.n = int(n)
             tree.samples_used += int(used)
             tree.merges += int(merges)
@@ -236,10 +288,12 @@ class SRRTStar:
         best = int(np.argmin(masked))
         kept = False
         if previous_target is not None:
+            # The current target is a neighbourhood of the previous end: its cheapest node stands for it
+            # (the nearest one could lie just outside a go-to's place the previous end was inside).
             d = np.linalg.norm(pts - np.asarray(previous_target, dtype=float), axis=1)
-            d = np.where(selectable, d, np.inf)
-            near = int(np.argmin(d))
-            if d[near] <= self.p["target_keep_radius"]:
+            around = np.where(d <= self.p["target_keep_radius"], masked, np.inf)
+            near = int(np.argmin(around))
+            if np.isfinite(around[near]):
                 keep_cost = masked[near]
                 if masked[best] > keep_cost - self.p["selection_hysteresis"] * abs(keep_cost):
                     best, kept = near, True
