@@ -42,7 +42,14 @@ def raster_at(raster, ox, oy, res, x, y):
 
 @njit(cache=True)
 def segment_free(clear, ox, oy, res, ax, ay, bx, by, limit):
-    """True iff every point of a -> b keeps clearance >= limit (sphere tracing on the raster)."""
+    """True iff every point of a -> b keeps clearance >= limit (sphere tracing on the raster).
+
+    Traced from the lower endpoint (by x, then y) whichever way it is asked: a trace can step over
+    a sliver below the limit, and an edge must get the same answer both ways (reversed by a merge,
+    checked again by `SRRTStar.path_clearance_ok`).
+    """
+    if bx < ax or (bx == ax and by < ay):
+        ax, ay, bx, by = bx, by, ax, ay
     dx = bx - ax
     dy = by - ay
     length = math.sqrt(dx * dx + dy * dy)

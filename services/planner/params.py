@@ -40,7 +40,9 @@ PLANNER = declare("planner", [
     Param("target_keep_radius", 1.0, "m", (0.05, 10.0), "a node within this of the previous target counts as the current target"),
     # --- the source set ---------------------------------------------------------------------------
     Param("go_to_amplitude", 500.0, "m", (1.0, 1e6), "go-to reward (final, attractive): must exceed w_R * log 2 and the travel to the target"),
-    Param("go_to_r0", 20.0, "m", (0.1, 1000.0), "go-to reward fall-off outside its place, A / (1 + d / r0): its slope beats travel out to ~4 r0"),
+    Param("go_to_r0", 5.0, "m", (0.1, 1000.0),
+          "go-to reward fall-off outside its place, A / (1 + d / r0): its slope beats travel out to ~9 r0, and a node d = 2 m "
+          "away behind a wall loses A d / (r0 + d) = 143 m of reward (a detour shorter than that reaches the place)"),
     Param("go_to_dwell", 2.0, "s", (0.0, 60.0), "a go-to completes once the robot stayed inside its place this long"),
     Param("pass_through_amplitude", 20.0, "m", (0.0, 1e5), "pass-through reward (consumable, attractive): the detour it is worth"),
     Param("avoid_amplitude", 5.0, "", (0.0, 1e4), "avoid density (cumulative, repulsive): extra metres of cost per metre driven inside"),
