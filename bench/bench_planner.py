@@ -14,11 +14,11 @@ equal node counts (and S-RRT* with only the length cost and the goal, for the li
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
 from bench.common import report, timeit
+from bench.ompl_peer import ompl_available, rrtstar
 from common.contract.config import load_config
 from common.contract.messages import Instruction, PeopleTracks, PersonTrack, Shape
 from common.world.map_source import search_grid_for
@@ -78,57 +78,14 @@ def bench_srrt(grid, p, book, nodes: int, repeat: int) -> tuple[dict, float]:
 
 
 def bench_ompl(grid, p, nodes: int, repeat: int) -> None:
-    try:
-        from ompl import base as ob
-        from ompl import geometric as og
-        from ompl import util as ou
-    except ImportError:
+    if not ompl_available():
         print('{"name": "ompl_rrtstar", "skipped": "ompl not importable (optional: pip install ompl)"}')
         return
     r_safe = p["robot_radius"] + p["clearance_margin"]
-    clear = grid.clearance
-    ox, oy = grid.origin
-    res = grid.resolution
-    h, w = clear.shape
-
-    def valid(state) -> bool:
-        ix, iy = int((state[0] - ox) / res), int((state[1] - oy) / res)
-        return bool(0 <= ix < w and 0 <= iy < h and clear[iy, ix] >= r_safe)  # a numpy bool is a bad_cast in C++
-
-    ou.setLogLevel(ou.LOG_WARN)
-    times, lengths, vertices = [], [], []
-    for rep in range(repeat):
-        space = ob.RealVectorStateSpace(2)
-        bounds = ob.RealVectorBounds(2)
-        x0, y0, x1, y1 = grid.bounds
-        bounds.setLow(0, x0); bounds.setHigh(0, x1); bounds.setLow(1, y0); bounds.setHigh(1, y1)  # noqa: E702
-        space.setBounds(bounds)
-        ss = og.SimpleSetup(space)
-        ss.setStateValidityChecker(valid)
-        si = ss.getSpaceInformation()
-        # Motion checks every map pixel (the fraction is of the space's extent), like our sphere tracing.
-        si.setStateValidityCheckingResolution(res / max(x1 - x0, y1 - y0))
-        start, goal = space.allocState(), space.allocState()
-        start[0], start[1] = grid.origins[START][:2]
-        goal[0], goal[1] = GOAL
-        ss.setStartAndGoalStates(start, goal)
-        planner = og.RRTstar(si)
-        planner.setRange(p["steer_step"])
-        ss.setPlanner(planner)
-        ss.setup()
-        t0 = time.perf_counter()
-        while True:
-            ss.solve(0.01)  # RRTstar keeps its tree between calls: poll the vertex count
-            data = ob.PlannerData(si)
-            planner.getPlannerData(data)
-            if data.numVertices() >= nodes or time.perf_counter() - t0 > 30:
-                break
-        times.append(time.perf_counter() - t0)
-        vertices.append(data.numVertices())
-        if ss.haveExactSolutionPath():
-            lengths.append(ss.getSolutionPath().length())
-        ss.clear()
-    report(f"ompl_rrtstar_{nodes}", times, unit="ms", sizes={"nodes": nodes, "map": grid.name, "vertices": int(np.median(vertices))},
+    runs = [rrtstar(grid, r_safe, grid.origins[START][:2], GOAL, nodes, p["steer_step"]) for _ in range(repeat)]
+    lengths = [run.length_m for run in runs if run.length_m is not None]
+    report(f"ompl_rrtstar_{nodes}", [run.time_s for run in runs], unit="ms",
+           sizes={"nodes": nodes, "map": grid.name, "vertices": int(np.median([run.vertices for run in runs]))},
            path_length_m=round(float(np.median(lengths)), 2) if lengths else None, peer=True,
            note="OMPL RRTstar, length objective, Python validity checker on the same clearance raster, polled every 10 ms")
 
