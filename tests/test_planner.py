@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy import sparse
-from scipy.sparse import csgraph
 
+from bench.reference_paths import GridReference
 from common.contract import codec
 from common.contract.config import load_config
 from common.contract.messages import Instruction, PeopleTracks, PersonTrack, Shape, SourceSet
@@ -244,48 +243,11 @@ def test_no_edge_of_the_tree_violates_clearance(seed):
         assert grid.clearance_at(seg).min() >= planner.r_safe - tolerance, f"edge to node {node}"
 
 
-def shortened_grid_path_length(grid, r_safe, start, goal):
-    """8-connected shortest path over pixels with clearance, then greedy line-of-sight shortening."""
-    ok = grid.clearance >= r_safe
-    h, w = ok.shape
-    idx = np.arange(h * w).reshape(h, w)
-    rows, cols, weights = [], [], []
-    ys, xs = np.nonzero(ok)
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        ty, tx = ys + dy, xs + dx
-        inside = (ty < h) & (tx >= 0) & (tx < w)
-        both = inside.copy()
-        both[inside] = ok[ty[inside], tx[inside]]
-        rows.append(idx[ys[both], xs[both]])
-        cols.append(idx[ty[both], tx[both]])
-        weights.append(np.full(int(both.sum()), math.hypot(dx, dy)))
-    graph = sparse.coo_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(h * w, h * w))
-    siy, six = grid.world_to_pixel(np.asarray(start))
-    giy, gix = grid.world_to_pixel(np.asarray(goal))
-    _, pred = csgraph.dijkstra(graph, directed=False, indices=int(idx[siy, six]), return_predecessors=True)
-    chain = [int(idx[giy, gix])]
-    while chain[-1] != idx[siy, six]:
-        chain.append(int(pred[chain[-1]]))
-    pts = grid.pixel_center(*np.divmod(np.array(chain[::-1]), w))
-    pts[0], pts[-1] = start, goal
-    planner_clear = grid.clearance.astype(np.float32)
-    ox, oy = grid.origin
-    short, i = [pts[0]], 0
-    while i < len(pts) - 1:
-        j = len(pts) - 1
-        while j > i + 1 and not kernels.segment_free(planner_clear, ox, oy, grid.resolution, *pts[i], *pts[j], r_safe - grid.resolution):
-            j -= 1
-        short.append(pts[j])
-        i = j
-    short = np.array(short)
-    return float(np.sum(np.linalg.norm(np.diff(short, axis=0), axis=1)))
-
-
 def test_length_only_path_approaches_the_any_angle_shortest_path():
     grid = load_map("plaza")
     planner = SRRTStar(grid, P)
     start, goal = (1.5, 1.5), (21.0, 16.0)
-    reference = shortened_grid_path_length(grid, planner.r_safe, start, goal)
+    reference = GridReference(grid, planner.r_safe).shortened_length(start, goal)
     result = plan_and_select(planner, goal_book(*goal), [start, goal], start, 0.0, nodes=5000, seed=0)
     assert np.allclose(result.selection.path[-1], goal)
     assert result.selection.length_m <= 1.10 * reference, (result.selection.length_m, reference)

@@ -24,10 +24,13 @@ PLANNER = declare("planner", [
     Param("rewire_factor", 1.1, "", (0.1, 10.0), "multiplies the RRT* optimal radius gamma* = 2 sqrt(1.5 A_free / pi) (OMPL's default 1.1)"),
     Param("max_neighbours", 40, "", (1, 1000), "at most this many nearest neighbours are considered for choose-parent and rewire"),
     Param("seed", 0, "", (0, 2**31 - 1), "random seed; plan k uses seed + k so runs repeat exactly"),
-    Param("guide_fraction", 0.7, "", (0.0, 1.0),
-          "share of the samples drawn near the routes to the go-to roots (the rest uniform over the free space; 0: all uniform)"),
+    Param("guide_fraction", 0.5, "", (0.0, 1.0),
+          "share of the samples drawn near the routes to the go-to roots, after the routes' waypoints (the rest uniform "
+          "over the free space; 0: all uniform, no waypoints)"),
     Param("guide_cell", 0.3, "m", (0.05, 2.0), "cell of the coarse free space the routes to the go-to roots are found on"),
-    Param("guide_spread", 1.0, "m", (0.05, 20.0), "standard deviation of a guided sample around its route point"),
+    Param("guide_spread", 1.0, "m", (0.05, 20.0),
+          "largest standard deviation of a guided sample around its route point (less where the route is narrow: its clearance "
+          "beyond the robot's)"),
     Param("sample_chunk", 256, "", (1, 100000), "samples drawn per call of the growth kernel (the time budget is checked between calls)"),
     # --- geometry -------------------------------------------------------------------------------
     Param("robot_radius", 0.30, "m", (0.05, 2.0), "robot footprint radius (Pioneer P3-DX with luggage carrier)"),
