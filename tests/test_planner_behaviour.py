@@ -1,11 +1,12 @@
-"""The behaviour the paper is about: the robot alone searches, sim + explorer + planner in one process.
+"""The behaviour the paper is about: the robot alone searches (sim + explorer + planner in one process),
+and drives to a go-to through the doors of a building (sim + planner).
 
 `robot_alone` is the harness (also used by `tests/test_courtyard.py`, where the issue's 2x
 requirement is checked on an open world). Here it runs on the plaza as the narrow-passage check.
 The sweep bound (A - A0) / (2 r v_max) assumes a 2r = 10 m wide strip seen per metre driven; the
 plaza is made of 3-4 m wide passages: its outer ring alone is ~96 m (~137 s at 0.7 m/s) against a
 bound of ~65 s, so twice the bound leaves almost no room for any tour. Measured with the default
-parameters (docs/planner.md), S-RRT* reaches 90 % at 2.25-2.33 times the bound from origins A, B
+parameters (docs/planner.md), S-RRT* reaches 90 % at 2.02-2.34 times the bound from origins A, B
 and C, so the plaza test asks for 2.5 times and that the robot is never still for more than 5 s
 while reward is left, and never collides. A planner that wanders, dithers or stalls fails it.
 Cores are stepped deterministically with `LocalRunner`.
@@ -20,8 +21,10 @@ import numpy as np
 
 from common.contract.config import load_config
 from common.contract.keys import Keys
+from common.contract.messages import Instruction, Shape
 import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
+from common.world.indoor import generate_indoor
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from services.explorer.core import ExplorerCore
@@ -98,3 +101,38 @@ def robot_alone(world: str, origin: str, bound_factor: float) -> RobotRun:
 def test_robot_alone_covers_the_plaza_within_a_small_multiple_of_the_sweep_bound():
     run = robot_alone("plaza", "A", PLAZA_BOUND_FACTOR)
     assert run.failure(PLAZA_BOUND_FACTOR) is None, run.failure(PLAZA_BOUND_FACTOR)
+
+
+def test_the_robot_drives_to_a_go_to_through_the_doors_of_a_building():
+    """A suite of rooms (a maze of doors): the go-to is in the far corner room, ~60 m and ~18 doors away."""
+    from bench.reference_paths import GridReference
+
+    cfg = load_config(None, ["sim.laser_hz=20.0", "sim.laser_beams=541"])
+    layout = generate_indoor(3, style="suites")
+    grid = layout.grid()
+    search = search_grid_for(grid, cfg["search"])
+    sim = SimCore(grid, search, cfg["sim"], cfg["search"], KEYS)
+    ok, why = sim.reset(origin="A", seed=0, setup="robot_only", mode="coverage", timeout=1000.0)
+    assert ok, why
+    planner = PlannerCore(grid, search, KEYS, cfg["planner"])
+    runner = LocalRunner([sim, planner])
+    states = []
+    runner.taps.append(lambda key, msg, now: states.append(msg.state) if key == KEYS.instruction_status_for("g1") else None)
+    runner.step(DT)
+    start, goal = np.array(grid.origins["A"][:2]), np.array(grid.origins["B"][:2])
+    ref = GridReference(grid, planner.planner.r_safe)
+    shortest = ref.shortened_length(start, goal)
+    assert shortest >= 50.0 and len(layout.doors_crossed(ref.pixel_path(start, goal))) >= 10
+    runner.publish(KEYS.hmi_instruction, Instruction("g1", "h1", "go_to", "add", Shape("circle", x=goal[0], y=goal[1], r=1.0),
+                                                     stamp=runner.now))
+    driven, last, still, longest_still = 0.0, start, 0.0, 0.0
+    while "completed" not in states and runner.now < 4 * shortest / cfg["planner"]["max_v"]:
+        runner.step(runner.now + DT)
+        here = np.array([sim.robot.x, sim.robot.y])
+        step = float(np.linalg.norm(here - last))
+        driven, last = driven + step, here
+        still = still + DT if step < 1e-3 else 0.0
+        longest_still = max(longest_still, still)
+    assert states[:1] == ["accepted"] and "completed" in states, (states, here, planner.stats())
+    assert sim.robot.collisions == 0 and longest_still <= STILL_LIMIT_S
+    assert driven <= 1.25 * shortest, (driven, shortest)

@@ -1,20 +1,23 @@
-"""Where S-RRT* samples: the free space the robot fits in, and tubes along the routes to its go-to roots.
+"""Where S-RRT* samples: the free space the robot fits in, and the routes to its go-to roots.
 
 Uniform samples over the map find rooms and doors only by luck: in a building most of them land in
 rooms the path never enters, and a door's opening is a sliver of the free space. So when a plan has
-go-to roots, part of the samples (``guide_fraction``) follow the route from the robot to each of
-them: the geodesic shortest path over a coarse copy of the free space (``guide_cell`` cells, a cell
-passable when any of its pixels admits the robot), jittered by ``guide_spread`` and kept only where
-the robot fits. The route only says where to look; the trees, their costs (all the sources) and
-every collision check are S-RRT*'s own, so a person or an avoid zone across the route is still
-avoided (the uniform share of the samples finds the way around).
+go-to roots, the samples follow the route from the robot to each of them: the geodesic shortest
+path over a coarse copy of the free space (``guide_cell`` cells, a cell passable when any of its
+pixels admits the robot), through each cell's point with the most clearance (on a door's axis in
+a door). `SRRTStar` offers the route's waypoints first (``waypoints``: each a steer step from the
+last, so the robot's tree follows the route through every door), then ``guide_fraction`` of the
+samples near the route and the rest uniform. The route only says where to look; the trees, their
+costs (all the sources) and every collision check are S-RRT*'s own, so a person or an avoid zone
+across the route is still avoided (the uniform share of the samples finds the way around).
 
 A route comes from the go-to's cost-to-go field (Dijkstra, 8-connected, no corner cutting), which
 depends only on the map and the go-to, so it is built once per go-to and kept (``RouteGuide``)::
 
-    guide = RouteGuide(grid, r_safe=0.35, cell=0.25)
+    guide = RouteGuide(grid, r_safe=0.4, cell=0.3)
     route = guide.route(robot_xy, goal_xy)        # [K, 2] points from the robot to the goal, or None
     guide.field(goal_xy)                          # the cost-to-go [m] on the coarse cells (inf: unreachable)
+    guide.waypoints(route, clear, 0.4, 1.9)       # the route shortened, in pieces of at most 1.9 m
 
 The kernels are numba; ``geodesic.py_func`` is the same code interpreted (the tests compare both
 with scipy's Dijkstra).
