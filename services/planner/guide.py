@@ -38,6 +38,8 @@ from services.planner import kernels
 FIELD_CACHE_SIZE = 8
 # A start off the passable cells (the robot grazing a wall) looks this many cells around for one.
 START_SEARCH_CELLS = 4
+# A local search between two route points that do not see each other spans their box plus this many cells.
+LOCAL_WAY_PAD_CELLS = 3
 SQRT2 = math.sqrt(2.0)
 
 
@@ -224,19 +226,49 @@ class RouteGuide:
         """The route shortened where straight lines keep ``limit`` of clearance, then cut into steps.
 
         Offered first to the trees, one after the other, these grow the robot's tree along the
-        route (each within a steer step of the last); a stretch that is not free stays as it was.
+        route (each within a steer step of the last). Where two neighbouring route points do not
+        see each other (a tight turn through a door: the coarse cells' best points cut the jamb),
+        the pixels between them are searched for a way (`local_way`); without one the stretch stays.
         """
-        ox, oy = self.grid.origin
-        res = self.grid.resolution
-        kept = [0]
-        while kept[-1] < len(route) - 1:
-            i, j = kept[-1], kept[-1] + 1
-            while j + 1 < len(route) and kernels.segment_free(clear, ox, oy, res, *route[i], *route[j + 1], limit):
-                j += 1
-            kept.append(j)
-        corners = route[kept]
+        free = lambda a, b: kernels.segment_free(clear, *self.grid.origin, self.grid.resolution, *a, *b, limit)  # noqa: E731
+        corners = _shortened(route, free)
+        kept = [corners[0]]
+        for a, b in zip(corners[:-1], corners[1:]):
+            way = None if free(a, b) else self.local_way(a, b, clear, limit)
+            kept.extend(_shortened(way, free)[1:] if way is not None else [b])
+        corners = np.array(kept)
         out = [corners[:1]]
         for a, b in zip(corners[:-1], corners[1:]):
             pieces = max(1, math.ceil(np.linalg.norm(b - a) / step))
             out.append(a + (b - a) * (np.arange(1, pieces + 1) / pieces)[:, None])
         return np.concatenate(out)[1:]
+
+    def local_way(self, a, b, clear: np.ndarray, limit: float) -> np.ndarray | None:
+        """Pixel centres from a to b over the pixels with clearance >= limit near both (None: none there)."""
+        grid = self.grid
+        pad = LOCAL_WAY_PAD_CELLS * self.factor
+        (ay, ax), (by, bx) = (grid.world_to_pixel(np.asarray(p, dtype=float)) for p in (a, b))
+        y0, x0 = max(min(ay, by) - pad, 0), max(min(ax, bx) - pad, 0)
+        y1, x1 = min(max(ay, by) + pad + 1, clear.shape[0]), min(max(ax, bx) + pad + 1, clear.shape[1])
+        fits = np.ascontiguousarray(clear[y0:y1, x0:x1] >= limit)
+        if not (0 <= ay - y0 < fits.shape[0] and 0 <= ax - x0 < fits.shape[1] and 0 <= by - y0 < fits.shape[0]
+                and 0 <= bx - x0 < fits.shape[1]) or not (fits[ay - y0, ax - x0] and fits[by - y0, bx - x0]):
+            return None
+        dist = geodesic(fits, by - y0, bx - x0)
+        if not math.isfinite(dist[ay - y0, ax - x0]):
+            return None
+        cells = descend(dist, fits, 1.0, ay - y0, ax - x0)
+        way = grid.pixel_center(cells[:, 0] + y0, cells[:, 1] + x0)
+        way[0], way[-1] = a, b
+        return way
+
+
+def _shortened(points: np.ndarray, free) -> np.ndarray:
+    """Greedy line-of-sight shortcut: from each kept point, on to the furthest next point it sees."""
+    kept = [0]
+    while kept[-1] < len(points) - 1:
+        i, j = kept[-1], kept[-1] + 1
+        while j + 1 < len(points) and free(points[i], points[j + 1]):
+            j += 1
+        kept.append(j)
+    return points[kept]
