@@ -231,7 +231,7 @@ class ObstacleProximity(SourceModel):
     params = (ModelParam("r0", 0.5, 1e-3, 1e3, "decay length [m]"),
               ModelParam("k", 2.0, 0.01, 20.0, "exponent"),
               ModelParam("reach", 3.0, 0.0, 1e3, "zero this far past the clearance limit [m]"),
-              ModelParam("offset", 0.55, 0.0, 10.0, "clearance limit: robot radius + margin [m]"))
+              ModelParam("offset", 0.4, 0.0, 10.0, "clearance limit: robot radius + margin [m]"))
 
     def __init__(self, grid=None, **values):
         super().__init__(**values)
