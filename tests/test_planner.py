@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy import sparse
-from scipy.sparse import csgraph
 
+from bench.reference_paths import GridReference
 from common.contract import codec, instructions
 from common.contract.config import load_config
 from common.contract.messages import Instruction, PeopleTracks, PersonTrack, Shape, SourceSet
@@ -89,8 +88,11 @@ def test_models_evaluate_vectorised_with_their_formulas():
     np.testing.assert_allclose(f.magnitude([[0.6, 0.4], [3.4, 2.6], [1.5, 2.5], [9.0, 9.0]], 0.0), [0.0, 11.0, 9.0, 0.0])
     grid = open_grid()
     obstacle = social.obstacle_source(grid, P)
-    near_wall, open_space = obstacle.value([[P["robot_radius"] + P["clearance_margin"], 5.0], [10.0, 5.0]], 0.0)
-    assert near_wall == pytest.approx(P["obstacle_amplitude"], rel=0.2) and open_space == 0.0
+    limit = P["robot_radius"] + P["clearance_margin"]
+    near_wall, open_space = obstacle.value([[limit, 5.0], [10.0, 5.0]], 0.0)
+    beyond = max(float(grid.clearance_at([[limit, 5.0]])[0]) - limit, 0.0)  # the raster's clearance at that pixel
+    expected = P["obstacle_amplitude"] * (1 + beyond / P["obstacle_r0"]) ** -P["obstacle_k"]
+    assert near_wall == pytest.approx(expected, rel=1e-5) and beyond < grid.resolution and open_space == 0.0
 
 
 def test_dynamics_move_decay_and_expire():
@@ -241,48 +243,11 @@ def test_no_edge_of_the_tree_violates_clearance(seed):
         assert grid.clearance_at(seg).min() >= planner.r_safe - tolerance, f"edge to node {node}"
 
 
-def shortened_grid_path_length(grid, r_safe, start, goal):
-    """8-connected shortest path over pixels with clearance, then greedy line-of-sight shortening."""
-    ok = grid.clearance >= r_safe
-    h, w = ok.shape
-    idx = np.arange(h * w).reshape(h, w)
-    rows, cols, weights = [], [], []
-    ys, xs = np.nonzero(ok)
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        ty, tx = ys + dy, xs + dx
-        inside = (ty < h) & (tx >= 0) & (tx < w)
-        both = inside.copy()
-        both[inside] = ok[ty[inside], tx[inside]]
-        rows.append(idx[ys[both], xs[both]])
-        cols.append(idx[ty[both], tx[both]])
-        weights.append(np.full(int(both.sum()), math.hypot(dx, dy)))
-    graph = sparse.coo_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(h * w, h * w))
-    siy, six = grid.world_to_pixel(np.asarray(start))
-    giy, gix = grid.world_to_pixel(np.asarray(goal))
-    _, pred = csgraph.dijkstra(graph, directed=False, indices=int(idx[siy, six]), return_predecessors=True)
-    chain = [int(idx[giy, gix])]
-    while chain[-1] != idx[siy, six]:
-        chain.append(int(pred[chain[-1]]))
-    pts = grid.pixel_center(*np.divmod(np.array(chain[::-1]), w))
-    pts[0], pts[-1] = start, goal
-    planner_clear = grid.clearance.astype(np.float32)
-    ox, oy = grid.origin
-    short, i = [pts[0]], 0
-    while i < len(pts) - 1:
-        j = len(pts) - 1
-        while j > i + 1 and not kernels.segment_free(planner_clear, ox, oy, grid.resolution, *pts[i], *pts[j], r_safe - grid.resolution):
-            j -= 1
-        short.append(pts[j])
-        i = j
-    short = np.array(short)
-    return float(np.sum(np.linalg.norm(np.diff(short, axis=0), axis=1)))
-
-
 def test_length_only_path_approaches_the_any_angle_shortest_path():
     grid = load_map("plaza")
     planner = SRRTStar(grid, P)
     start, goal = (1.5, 1.5), (21.0, 16.0)
-    reference = shortened_grid_path_length(grid, planner.r_safe, start, goal)
+    reference = GridReference(grid, planner.r_safe).shortened_length(start, goal)
     result = plan_and_select(planner, goal_book(*goal), [start, goal], start, 0.0, nodes=5000, seed=0)
     assert np.allclose(result.selection.path[-1], goal)
     assert result.selection.length_m <= 1.10 * reference, (result.selection.length_m, reference)
@@ -293,17 +258,24 @@ def test_length_only_path_approaches_the_any_angle_shortest_path():
 def test_avoid_zone_is_skirted_when_the_detour_is_cheaper_and_crossed_when_not(amplitude, skirted):
     grid = open_grid(20.0, 12.0)
     planner = SRRTStar(grid, P)
-    start, goal, centre, radius = (2.0, 6.0), (18.0, 6.0), (10.0, 6.0), 2.5
+    start, goal, centre, radius = (2.0, 6.0), (18.0, 6.0), np.array([10.0, 6.0]), 2.5
     book = goal_book(*goal)
     book.put(social.instruction_source(instruction("avoid", *centre, radius), dict(P, avoid_amplitude=amplitude)))
-    result = plan_and_select(planner, book, [start, goal], start, 0.0, nodes=3000, seed=2)
-    nearest = np.linalg.norm(densified(result.selection.path) - centre, axis=1).min()
-    if skirted:
-        # An edge is charged by its child node's density (DESIGN.md §2.2), so a 2 m edge between two
-        # nodes outside may clip the rim: allow the sagitta of a steer step and a node on the edge.
-        assert nearest >= radius - 0.5, nearest
-    else:
-        assert nearest <= 1.0, nearest
+    for seed in (2, 3, 4):
+        path = plan_and_select(planner, book, [start, goal], start, 0.0, nodes=3000, seed=seed).selection.path
+        nearest = np.linalg.norm(densified(path) - centre, axis=1).min()
+        if skirted:
+            # An edge is charged by its child node's density (DESIGN.md §2.2): the path's nodes stay
+            # out of the zone, and an edge between two of them may clip its rim by at most the
+            # sagitta of that edge (edges are up to neighbour_radius long).
+            assert np.linalg.norm(path - centre, axis=1).min() >= radius - grid.resolution
+            for a, b in zip(path[:-1], path[1:]):
+                closest = np.linalg.norm(densified(np.array([a, b])) - centre, axis=1).min()
+                half = np.linalg.norm(b - a) / 2
+                assert closest >= math.sqrt(max(radius**2 - half**2, 0.0)) - grid.resolution, (seed, a, b)
+            assert nearest >= radius - 1.0, nearest  # the longest edge's sagitta on this circle
+        else:
+            assert nearest <= 1.0, nearest
 
 
 def test_pass_through_pulls_the_path_through_its_place():

@@ -24,10 +24,17 @@ PLANNER = declare("planner", [
     Param("rewire_factor", 1.1, "", (0.1, 10.0), "multiplies the RRT* optimal radius gamma* = 2 sqrt(1.5 A_free / pi) (OMPL's default 1.1)"),
     Param("max_neighbours", 40, "", (1, 1000), "at most this many nearest neighbours are considered for choose-parent and rewire"),
     Param("seed", 0, "", (0, 2**31 - 1), "random seed; plan k uses seed + k so runs repeat exactly"),
+    Param("guide_fraction", 0.5, "", (0.0, 1.0),
+          "share of the samples drawn near the routes to the go-to roots, after the routes' waypoints (the rest uniform "
+          "over the free space; 0: all uniform, no waypoints)"),
+    Param("guide_cell", 0.3, "m", (0.05, 2.0), "cell of the coarse free space the routes to the go-to roots are found on"),
+    Param("guide_spread", 1.0, "m", (0.05, 20.0),
+          "largest standard deviation of a guided sample around its route point (less where the route is narrow: its clearance "
+          "beyond the robot's)"),
     Param("sample_chunk", 256, "", (1, 100000), "samples drawn per call of the growth kernel (the time budget is checked between calls)"),
     # --- geometry -------------------------------------------------------------------------------
     Param("robot_radius", 0.30, "m", (0.05, 2.0), "robot footprint radius (Pioneer P3-DX with luggage carrier)"),
-    Param("clearance_margin", 0.25, "m", (0.0, 2.0), "extra clearance for tree nodes and edges on top of the robot radius"),
+    Param("clearance_margin", 0.10, "m", (0.0, 2.0), "extra clearance for tree nodes and edges on top of the robot radius (0.1: a 0.6 m robot passes 1.0 m doors)"),
     # --- cost scale (DESIGN.md §2.3) ------------------------------------------------------------
     Param("w_R", 50.0, "m", (0.0, 10000.0), "weight of the search reward: metres of travel worth one unit of R"),
     Param("min_edge_factor", 0.05, "", (0.0, 1.0), "cumulative densities are clamped so that an edge costs at least this times its length (>= 0 keeps RRT* sound)"),
@@ -36,7 +43,9 @@ PLANNER = declare("planner", [
     Param("target_keep_radius", 1.0, "m", (0.05, 10.0), "a node within this of the previous target counts as the current target"),
     # --- the source set ---------------------------------------------------------------------------
     Param("go_to_amplitude", 500.0, "m", (1.0, 1e6), "go-to reward (final, attractive): must exceed w_R * log 2 and the travel to the target"),
-    Param("go_to_r0", 20.0, "m", (0.1, 1000.0), "go-to reward fall-off outside its place, A / (1 + d / r0): its slope beats travel out to ~4 r0"),
+    Param("go_to_r0", 5.0, "m", (0.1, 1000.0),
+          "go-to reward fall-off outside its place, A / (1 + d / r0): its slope beats travel out to ~9 r0, and a node d = 2 m "
+          "away behind a wall loses A d / (r0 + d) = 143 m of reward (a detour shorter than that reaches the place)"),
     Param("go_to_dwell", 2.0, "s", (0.0, 60.0), "a go-to completes once the robot stayed inside its place this long"),
     Param("pass_through_amplitude", 20.0, "m", (0.0, 1e5), "pass-through reward (consumable, attractive): the detour it is worth"),
     Param("avoid_amplitude", 5.0, "", (0.0, 1e4), "avoid density (cumulative, repulsive): extra metres of cost per metre driven inside"),
