@@ -138,13 +138,13 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
     from common.transport.bus import Bus, BusConfig
     from common.transport.net import free_tcp_port
     from common.world.map_source import search_grid_for
-    from common.world.maps import load_map
+    from common.world.world import load_world
     from deploy.launch import Launcher
 
     cfg = episode_config(base_config, base_overrides, spec)
     exp = cfg["experiment"]
     setup = SETUPS[spec.setup]
-    grid = load_map(spec.world)
+    grid = load_world(spec.world, cfg["sim"]["clutter"]).map  # the map the simulator serves
     search = search_grid_for(grid, cfg["search"])
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     # [experiment] is the runner's own section: the services neither need nor (before it is registered) know it.

@@ -140,12 +140,15 @@ def episode_config(base_config: str | None, base_overrides: list[str], spec: Epi
     return effective_config(argparse.Namespace(config=base_config, overrides=overrides))
 
 
-def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys) -> dict[str, Any]:
-    """Fresh cores for the episode's setup, by role (sim first: it is the clock; the person last)."""
+def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys, world=None) -> dict[str, Any]:
+    """Fresh cores for the episode's setup, by role (sim first: it is the clock; the person last).
+
+    grid is the served map; world (`common.world.world.World`, grid = world.map) adds its clutter to the simulator.
+    """
     from services.sim.core import SimCore
 
     setup = SETUPS[spec.setup]
-    cores: dict[str, Any] = {"sim": SimCore(grid, search, cfg["sim"], cfg["search"], keys)}
+    cores: dict[str, Any] = {"sim": SimCore(grid, search, cfg["sim"], cfg["search"], keys, world=world)}
     if setup.robot is not None:
         from services.explorer.core import ExplorerCore
         from services.tracker.core import TrackerCore
@@ -259,14 +262,15 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     from common.contract.messages import Instruction
     from common.runtime import LocalRunner
     from common.world.map_source import search_grid_for
-    from common.world.maps import load_map
+    from common.world.world import load_world
 
     cfg = episode_config(base_config, base_overrides or [], spec)
     exp = cfg["experiment"]
     keys = Keys()
-    grid = load_map(spec.world)
+    world = load_world(spec.world, cfg["sim"]["clutter"])
+    grid = world.map
     search = search_grid_for(grid, cfg["search"])
-    cores = build_cores(spec, cfg, grid, search, keys)
+    cores = build_cores(spec, cfg, grid, search, keys, world=world)
     sim = cores["sim"]
     ok, why = sim.reset(origin=spec.origin, seed=spec.seed, setup=SETUPS[spec.setup].sim_setup, mode="coverage",
                         timeout=spec.timeout)

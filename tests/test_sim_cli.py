@@ -95,3 +95,16 @@ def test_sim_starts_at_a_pose_on_a_map_without_origins(tmp_path):
     core = build_core(load_config(), str(tmp_path / "plain.yaml"))
     ok, why = core.reset("", x, y, 1.0)
     assert ok, why
+
+
+def test_scan_shows_the_world_s_clutter_when_it_is_on(tmp_path, capsys):
+    bare, cluttered = tmp_path / "bare.npz", tmp_path / "cluttered.npz"
+    # From the middle passage of the plaza, facing east: a bench, a bin and an outdoor table ahead.
+    for out, clutter in ((bare, "none"), (cluttered, "all")):
+        assert main(["sim", "scan", "plaza", "--pose", "15.5,11.0,0", "--noise", "0", "--clutter", clutter,
+                     "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "clutter none: 0 items" in text and "clutter all: 16 items" in text
+    with np.load(bare) as a, np.load(cluttered) as b:
+        nearer = b["ranges"] < a["ranges"] - 0.05
+    assert 30 < nearer.sum() < 600  # benches and a bin in front of the walls, not a wall of clutter

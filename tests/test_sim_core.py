@@ -335,3 +335,48 @@ def test_control_reset_at_a_pose_takes_its_heading():
     reply = LocalRunner([core]).query(KEYS.sim_control, ControlRequest(op="reset", origin="", x=x, y=y, theta=1.25))
     assert reply.ok, reply.message
     assert (core.robot.x, core.robot.y, core.robot.theta) == pytest.approx((x, y, 1.25))
+
+
+def make_world_core(world, *overrides: str) -> SimCore:
+    cfg = load_config(None, list(overrides), sections=["search", "sim"])
+    return SimCore(world.map, search_grid_for(world.map, cfg["search"]), cfg["sim"], cfg["search"], KEYS, world=world)
+
+
+def test_the_robot_collides_with_unmapped_clutter_that_the_served_map_does_not_show():
+    from common.world.clutter import distance_to, make_items
+    from common.world.world import world_with_clutter
+
+    world = world_with_clutter(room(), make_items("bin", 9.0, 4.0, r=0.25), "all")
+    core = make_world_core(world)
+    assert core.grid.is_free(np.array([9.0, 4.0]))  # not on the map the robot is served ...
+    assert core.reset("", 6.0, 4.0, 0.0, setup="robot_only")[0]
+    scan = dict(core.flush())[KEYS.robot_scan]
+    assert scan.ranges[540] == pytest.approx(9.0 - 0.25 - 6.0, abs=0.05)  # ... but in the laser, dead ahead
+    for _ in range(200):
+        core.command_robot(0.7, 0.0)
+        core.step()
+    assert core.robot.v == 0.0 and core.robot.collisions == 1 and core.counters["clutter_collisions"] == 1
+    gap = distance_to(world.clutter, [(core.robot.x, core.robot.y)])[0] - 0.30
+    assert 0.0 <= gap <= 0.1 + 1e-9  # stopped at the bin's pixels, never inside the bin
+    assert core.stats()["clutter_items"] == 1
+
+
+def test_walkers_and_the_robot_never_enter_clutter_and_walk_round_it():
+    from common.world.clutter import distance_to
+    from common.world.world import load_world
+
+    world = load_world("plaza", "all")
+    core = make_world_core(world, "sim.walkers=8", "sim.physics_hz=20.0", "sim.laser_hz=20.0")
+    assert core.reset("A", seed=4, setup="robot_only", mode="coverage", timeout=10_000.0)[0]
+    last, travelled = core.people.pos.copy(), np.zeros(8)
+    rng = np.random.default_rng(5)
+    for i in range(round(120.0 / core.dt)):
+        if i % 20 == 0:
+            core.command_robot(float(rng.uniform(0.0, 0.7)), float(rng.uniform(-1.0, 1.0)))
+        core.step()
+        if i % 10 == 0:
+            assert distance_to(world.clutter, core.people.pos).min() >= 0.25 - 1e-9
+            assert distance_to(world.clutter, [(core.robot.x, core.robot.y)])[0] >= 0.30 - 1e-9
+            travelled += np.hypot(*(core.people.pos - last).T)
+            last = core.people.pos.copy()
+    assert np.all(travelled > 20.0), travelled

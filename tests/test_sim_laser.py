@@ -167,3 +167,60 @@ def test_beam_through_a_pixel_corner_is_stopped_by_a_diagonal_wall():
     slow = scan_reference(grid, spec, pose)
     assert fast[0] == pytest.approx(3.0 * math.hypot(1.0, slope), abs=1e-9)
     assert slow[0] == pytest.approx(fast[0], abs=1e-9)
+
+
+def ray_segment(ox, oy, c, s, x0, y0, x1, y1) -> float:
+    """Distance along (c, s) to the segment, by the line equations (inf if missed)."""
+    ex, ey = x1 - x0, y1 - y0
+    den = c * ey - s * ex
+    if abs(den) < 1e-15:
+        return math.inf
+    t = ((x0 - ox) * ey - (y0 - oy) * ex) / den
+    u = ((x0 - ox) * s - (y0 - oy) * c) / den
+    return t if t > 0 and 0 <= u <= 1 else math.inf
+
+
+def test_clutter_edges_and_circles_are_seen_exactly():
+    from common.world.clutter import make_items, segments_of
+
+    spec = LaserSpec(noise=0.0)
+    bench = make_items("bench", 4.5, 6.0, theta=0.4, length=1.8, depth=0.5)
+    chair = make_items("chair", 2.0, 6.5)
+    edges = segments_of(bench)
+    circles = chair[0].circles
+    laser = Laser(box_room(), spec, circles, edges)
+    pose = (2.5, 2.5, 1.2)
+    ranges = laser.scan(pose)
+    expected = []
+    for a in pose[2] + spec.angles():
+        c, s = math.cos(a), math.sin(a)
+        d = min([ray_room_wall(pose[0], pose[1], c, s), ray_box(pose[0], pose[1], c, s, BLOCK)]
+                + [ray_circle(pose[0], pose[1], c, s, *leg) for leg in circles]
+                + [ray_segment(pose[0], pose[1], c, s, *e) for e in edges])
+        expected.append(d)
+    np.testing.assert_allclose(ranges, np.array(expected), rtol=0, atol=1e-5)
+    hits_bench = np.isclose(ranges, [min(ray_segment(pose[0], pose[1], math.cos(a), math.sin(a), *e) for e in edges)
+                                     for a in pose[2] + spec.angles()], atol=1e-5)
+    assert hits_bench.sum() > 40  # the bench is really in the scan, not only the room
+
+
+@pytest.mark.parametrize("fov, beams", [(270.0, 1081), (360.0, 360)])
+def test_kernel_equals_numpy_reference_with_clutter(fov, beams):
+    from common.world.world import generate_clutter, world_with_clutter
+
+    spec = LaserSpec(fov_deg=fov, beams=beams, range_max=12.0, noise=0.0)
+    walls = load_map("plaza")
+    world = world_with_clutter(walls, generate_clutter(walls, 3, 25), "all")
+    laser = Laser(world.walls, spec, world.circles(), world.segments())
+    rng = np.random.default_rng(11)
+    free_pixels = np.argwhere(world.physical.free)
+    for _ in range(3):
+        iy, ix = free_pixels[rng.integers(len(free_pixels))]
+        x, y = walls.pixel_center(iy, ix)
+        pose = (float(x), float(y), float(rng.uniform(-math.pi, math.pi)))
+        legs = np.column_stack([x + rng.uniform(-4, 4, 6), y + rng.uniform(-4, 4, 6), np.full(6, 0.06)])
+        fast = laser.distances(pose, legs)
+        slow = scan_reference(walls, spec, pose, np.vstack([legs, world.circles()]), world.segments())
+        np.testing.assert_array_equal(np.isinf(fast), np.isinf(slow))
+        both = np.isfinite(fast)
+        np.testing.assert_allclose(fast[both], slow[both], rtol=0, atol=1e-9)

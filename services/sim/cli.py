@@ -2,8 +2,10 @@
 
     srs sim                                   # campus world, episode at origin A, real time
     srs sim --map plaza --setup robot_only --seed 3 --speed 0     # lockstep, as fast as possible
+    srs sim --map plaza --clutter all         # with the world's clutter, unmapped items too
     srs sim --map ../shared/maps/brl_upc_campus_nord/brl_upc_campus_nord.yaml --no-autostart
     srs sim scan plaza --pose 13,16.5,0 --leg 15,16.5 --noise 0 --out scan.npz
+    srs sim scan campus --pose 41.75,39.25,0 --clutter all --out scan.npz     # with the world's clutter
 
 ``scan`` writes an .npz with ``ranges`` (float32, REP-117: +inf no return, -inf too close),
 ``angle_min``, ``angle_increment``, ``range_min``, ``range_max``: beam i points at
@@ -34,6 +36,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, help="episode seed (default: [sim] seed)")
     p.add_argument("--speed", type=float, help="sim seconds per wall second, 0 = lockstep (default: [sim] speed)")
     p.add_argument("--timeout", type=float, help="episode time limit in sim seconds (default: [sim] timeout)")
+    p.add_argument("--clutter", choices=("none", "mapped", "all"),
+                   help="the world's clutter: none, mapped items only, or all, unmapped too (default: [sim] clutter)")
     p.add_argument("--autostart", action=argparse.BooleanOptionalAction, default=True,
                    help="start an episode right away (default); --no-autostart waits for a reset on the control queryable")
     add_config_options(p)
@@ -42,7 +46,8 @@ def register(subparsers) -> None:
 
     s = commands.add_parser(
         "scan", help="render what the laser sees from a pose into an .npz",
-        description="Render one laser scan on a map from a pose, optionally with leg circles, into an .npz with ranges "
+        description="Render one laser scan on a map from a pose, optionally with leg circles and the world's clutter, "
+                    "into an .npz with ranges "
                     "(float32, +inf no return, -inf too close), angle_min, angle_increment, range_min, range_max. "
                     "Beam i points at angle_min + i * angle_increment from the heading.")
     s.add_argument("map", metavar="MAP", help="built-in world, map_server .yaml or vector .toml")
@@ -54,6 +59,8 @@ def register(subparsers) -> None:
     s.add_argument("--beams", type=int, help="beam count (default: [sim] laser_beams)")
     s.add_argument("--fov", type=float, metavar="DEG", help="field of view (default: [sim] laser_fov_deg)")
     s.add_argument("--range-max", type=float, metavar="M", help="maximum range (default: [sim] laser_range_max)")
+    s.add_argument("--clutter", choices=("none", "mapped", "all"),
+                   help="the world's clutter in the scan: none, mapped items only, or all (default: [sim] clutter)")
     s.add_argument("--out", required=True, help="the .npz file to write")
     add_config_options(s)
     s.set_defaults(func=_cmd_scan)
@@ -74,13 +81,15 @@ def _cmd_scan(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from common.world.maps import MapError, load_map
+    from common.world.maps import MapError
+    from common.world.world import load_world
     from services.sim.laser import Laser, LaserSpec
 
     setup_logging(args.log_level, "sim")
     overrides = {"laser_beams": args.beams, "laser_fov_deg": args.fov, "laser_range_max": args.range_max,
-                 "laser_noise": args.noise}
-    args.overrides = list(args.overrides) + [f"sim.{k}={v!r}" for k, v in overrides.items() if v is not None]
+                 "laser_noise": args.noise, "clutter": args.clutter}
+    args.overrides = list(args.overrides) + [f"sim.{k}={v!r}" if not isinstance(v, str) else f'sim.{k}="{v}"'
+                                             for k, v in overrides.items() if v is not None]
     cfg = effective_config(args)["sim"]
     try:
         x, y, theta = _numbers(args.pose, (3,), "--pose")
@@ -90,18 +99,19 @@ def _cmd_scan(args: argparse.Namespace) -> int:
             legs.append(values if len(values) == 3 else values + [cfg["leg_radius"]])
         if not all(math.isfinite(v) for v in (x, y, theta)) or any(not r > 0 for *_, r in legs):
             raise ValueError("--pose must be finite and every leg radius > 0")
-        grid = load_map(args.map)
+        world = load_world(args.map, cfg["clutter"])
     except (ValueError, MapError) as exc:
         print(f"srs sim scan: error: {exc}", file=sys.stderr)
         return 2
+    grid = world.map
     if not grid.in_bounds(np.array([x, y])):
         print(f"srs sim scan: error: pose ({x}, {y}) is outside map {grid.name!r} (bounds {grid.bounds})", file=sys.stderr)
         return 2
-    if not grid.is_free(np.array([x, y])):
+    if not world.physical.is_free(np.array([x, y])):
         print(f"srs sim scan: error: pose ({x}, {y}) is inside an obstacle of map {grid.name!r}", file=sys.stderr)
         return 2
     spec = LaserSpec.from_config(cfg)
-    laser = Laser(grid, spec)
+    laser = Laser(world.walls, spec, world.circles(), world.segments())
     rng = np.random.default_rng(args.seed) if spec.noise > 0 else None
     ranges = laser.scan((x, y, theta), np.array(legs, dtype=np.float64).reshape(-1, 3), rng)
     np.savez(args.out, ranges=ranges, angle_min=spec.angle_min, angle_increment=spec.angle_increment,
@@ -109,7 +119,8 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     finite = ranges[np.isfinite(ranges)]
     nearest = f", nearest {finite.min():.3f} m" if finite.size else ""
     print(f"{args.out}: {spec.beams} beams over {spec.fov_deg:g}°, {finite.size} returns, "
-          f"{int(np.sum(ranges == np.inf))} +inf, {int(np.sum(ranges == -np.inf))} -inf{nearest}")
+          f"{int(np.sum(ranges == np.inf))} +inf, {int(np.sum(ranges == -np.inf))} -inf{nearest}; "
+          f"clutter {world.mode}: {len(world.clutter)} items")
     return 0
 
 
@@ -128,7 +139,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
             return 2
         args.origin = None
     options = {"origin": args.origin, "setup": args.setup, "mode": args.mode, "seed": args.seed, "speed": args.speed,
-               "timeout": args.timeout}
+               "timeout": args.timeout, "clutter": args.clutter}
     args.overrides = list(args.overrides) + [f"sim.{k}={v!r}" if not isinstance(v, str) else f'sim.{k}="{v}"'
                                              for k, v in options.items() if v is not None]
     cfg = effective_config(args)

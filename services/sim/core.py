@@ -35,7 +35,9 @@ import numpy as np
 from common.contract.config import ConfigError
 from common.contract.keys import Keys
 from common.world.map_source import map_to_message
+from common.world.clutter import distance_to
 from common.world.maps import OccupancyGrid
+from common.world.world import World
 from common.contract.messages import (
     SETUPS, Clock, ControlReply, ControlRequest, EpisodeState, HumanCommand, Odometry, PersonTruth, Pose2D, Truth, Twist,
 )
@@ -64,10 +66,14 @@ class SimCore(Core):
     name = "sim"
 
     def __init__(self, grid: OccupancyGrid, search, sim: dict[str, Any], search_params: dict[str, Any], keys: Keys,
-                 run_id: str = ""):
+                 run_id: str = "", world: World | None = None):
         # run_id makes episode ids unique across simulator runs (the node passes a random one), so a
         # service restoring its state from disk never mistakes an old run's episode for the current one.
         self.run_id = run_id
+        # grid is the map served to the robot; the world (if any) adds the clutter it serves or hides.
+        self.world = world if world is not None else World.bare(grid)
+        if self.world.map is not grid:
+            raise ValueError("SimCore: grid must be the world's served map (world.map)")
         self.grid = grid
         self.search = search
         self.cfg = dict(sim)
@@ -80,8 +86,10 @@ class SimCore(Core):
         self.robot_radius_detect = search_params["robot_detection_radius"]
         self.human_radius_detect = search_params["human_detection_radius"]
         self.limits = RobotLimits.from_config(sim)
-        self.laser = Laser(grid, LaserSpec.from_config(sim))
-        self.clearance_px = np.ascontiguousarray(grid.clearance / grid.resolution, dtype=np.float64)
+        self.laser = Laser(self.world.walls, LaserSpec.from_config(sim), self.world.circles(), self.world.segments())
+        # Bodies collide with the physical world: the walls and every active clutter item, mapped or not.
+        self.physical = self.world.physical
+        self.clearance_px = np.ascontiguousarray(self.physical.clearance / grid.resolution, dtype=np.float64)
         self._main_region = grid.largest_free_region()
         self._map_message = map_to_message(grid)
         self.subscriptions = [Subscription(keys.robot_cmd_vel, Twist), Subscription(keys.human_cmd_vel, HumanCommand)]
@@ -96,7 +104,7 @@ class SimCore(Core):
         self._driven_until: float | None = None
         self.steps = 0
         self.counters = {"bad_robot_commands": 0, "bad_human_commands": 0, "refused_controls": 0, "resets": 0,
-                         "person_contacts": 0}
+                         "person_contacts": 0, "clutter_collisions": 0}
         self.last_refusal = ""
         # Episode state (set by reset).
         self.phase = "idle"
@@ -164,8 +172,8 @@ class SimCore(Core):
         has_robot = setup != "person_only"
         has_partner = setup != "robot_only"
         rng_world = np.random.default_rng([seed, 1])
-        robot = Robot(self.grid, self.clearance_px, self.limits, (x, y, theta)) if has_robot else None
-        people = People(self.grid, self.clearance_px, self.cfg, rng_world)
+        robot = Robot(self.physical, self.clearance_px, self.limits, (x, y, theta)) if has_robot else None
+        people = People(self.physical, self.clearance_px, self.cfg, rng_world)
         if self.people is not None:
             people.share_map_data(self.people)
         if robot is not None and not robot.fits(x, y, np.zeros((0, 2)), 0.0):
@@ -293,7 +301,8 @@ class SimCore(Core):
             v, w, at = self._robot_cmd
             if self.t - at > watchdog:
                 v, w = 0.0, 0.0
-            self.robot.step(dt, v, w, people_xy, self.cfg["person_radius"])
+            if self.robot.step(dt, v, w, people_xy, self.cfg["person_radius"]) and self.world.clutter:
+                self._count_clutter_contact()
         if self.people is not None and self.people.count:
             vx, vy, at = self._human_cmd
             if self.t - at > watchdog:
@@ -305,6 +314,12 @@ class SimCore(Core):
             self._observe(self.elapsed)
             self._check_end()
         self._queue_outputs(laser=self.steps % self.laser_every == 0, truth=self.steps % self.truth_every == 0)
+
+    def _count_clutter_contact(self) -> None:
+        """A collision that began at a clutter item (within a map pixel of the footprint) is also a clutter collision."""
+        reach = self.limits.radius + self.grid.resolution * 1.5
+        if distance_to(self.world.clutter, [(self.robot.x, self.robot.y)])[0] <= reach:
+            self.counters["clutter_collisions"] += 1
 
     def _track_distance(self) -> None:
         if self.robot is not None and self.people is not None and self.people.count:
@@ -473,5 +488,6 @@ class SimCore(Core):
 
     def stats(self) -> dict[str, Any]:
         return {"t": self.t, "steps": self.steps, "phase": self.phase, "episode": self.episode_id,
+                "clutter_items": len(self.world.clutter), "clutter_mode": self.world.mode,
                 "collisions": self.robot.collisions if self.robot is not None else 0,
                 "progress": self.progress, **self.counters, "last_refusal": self.last_refusal}

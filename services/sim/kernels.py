@@ -6,19 +6,19 @@ are blocked. `services.sim.laser` holds the pure NumPy reference the tests compa
 
 Ray cast (`cast_scan`): for every beam, the exact distance to the first blocked pixel along the
 ray — Amanatides & Woo's traversal, the hit at the exact parameter where the ray enters the pixel
-boundary — and to the first leg circle (exact ray–circle intersection). Two accelerations keep it
+boundary — and to the first leg circle or clutter edge (exact ray–circle and ray–segment intersections). Two accelerations keep it
 well inside the 0.5 ms budget without giving up exactness:
 
 * sphere jumps: from a pixel whose clearance (centre to nearest blocked centre) is c pixels, no
   blocked pixel lies within c - sqrt(2) of any point of it, so the walk skips ``c - JUMP_MARGIN``
   at once in open space and resumes the exact traversal near walls;
-* legs are tested only by the beams inside their angular window (precomputed per leg), and the
-  nearest leg hit bounds the grid walk.
+* legs (and clutter: circles and straight edges) are tested only by the beams inside their
+  angular window, and the nearest hit bounds the grid walk.
 
 Usage::
 
     dist = np.empty(n)
-    cast_scan(grid.free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, legs_px, dist)
+    cast_scan(grid.free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, legs_px, segs_px, dist)
     ok = circle_clear(grid.free, clearance_px, cx, cy, r)      # footprint touches no blocked pixel
 """
 
@@ -88,8 +88,48 @@ def cast_ray(free, clearance_px, px, py, c, s, t_max):
 
 
 @njit(cache=True)
-def cast_scan(free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, legs_px, out):
-    """Distances (pixel units, inf = nothing within max_px) for len(out) beams; legs_px [K, 3] = (x, y, r)."""
+def _cast_segments(px, py, theta, angle_min, angle_inc, segs_px, out):
+    """Lower out[i] to the nearest crossing of beam i with the segments [S, 4] (x0, y0, x1, y1)."""
+    n = out.shape[0]
+    span = angle_inc * (n - 1)
+    two_pi = 2.0 * math.pi
+    for k in range(segs_px.shape[0]):
+        ax = segs_px[k, 0] - px
+        ay = segs_px[k, 1] - py
+        ex = segs_px[k, 2] - segs_px[k, 0]
+        ey = segs_px[k, 3] - segs_px[k, 1]
+        # The beams between the bearings of the two ends (the shorter way round).
+        rel_a = (math.atan2(ay, ax) - theta - angle_min) % two_pi
+        sweep = (math.atan2(ay + ey, ax + ex) - math.atan2(ay, ax) + math.pi) % two_pi - math.pi
+        lo0 = rel_a + min(0.0, sweep)
+        hi0 = rel_a + max(0.0, sweep)
+        for shift in (-two_pi, 0.0, two_pi):
+            lo = lo0 + shift
+            hi = hi0 + shift
+            if hi < 0.0 or lo > span:
+                continue
+            i_lo = max(0, int(math.floor(lo / angle_inc)) - 1)
+            i_hi = min(n - 1, int(math.ceil(hi / angle_inc)) + 1)
+            for i in range(i_lo, i_hi + 1):
+                a = theta + angle_min + i * angle_inc
+                c = math.cos(a)
+                s = math.sin(a)
+                den = c * ey - s * ex
+                if den == 0.0:
+                    continue
+                t = (ax * ey - ay * ex) / den
+                u = (ax * s - ay * c) / den
+                if t > 0.0 and 0.0 <= u <= 1.0 and t < out[i]:
+                    out[i] = t
+
+
+@njit(cache=True)
+def cast_scan(free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, legs_px, segs_px, out):
+    """Distances (pixel units, inf = nothing within max_px) for len(out) beams.
+
+    legs_px [K, 3] = (x, y, r): circles (people's legs, round clutter); segs_px [S, 4] = (x0, y0, x1, y1):
+    straight edges (clutter polygons).
+    """
     n = out.shape[0]
     for i in range(n):
         out[i] = math.inf
@@ -129,6 +169,7 @@ def cast_scan(free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, l
                 t = along - math.sqrt(gap)
                 if t < out[i]:
                     out[i] = t
+    _cast_segments(px, py, theta, angle_min, angle_inc, segs_px, out)
     for i in range(n):
         leg = out[i]
         t_max = min(max_px, leg)

@@ -1,18 +1,20 @@
-"""The simulated 2D laser: exact ranges to the map and to people's legs, REP-117 no-returns.
+"""The simulated 2D laser: exact ranges to the map, to people's legs and to clutter; REP-117 no-returns.
 
 A Hokuyo UTM-30LX-like scanner by default (270°, 1081 beams, 0.1-30 m, sigma 0.01 m). Beam i
 points at ``angle_min + i * angle_increment`` from the robot heading; a beam returns the exact
 distance to the first blocked map pixel it enters (sub-pixel: the hit lies on the pixel's
-boundary) or to the first leg circle it meets, whichever is nearer. Then Gaussian noise, then
-REP-117: below range_min -> -inf ("too close"), nothing within range_max -> +inf::
+boundary), to the first leg circle, or to the first clutter circle or edge it meets (clutter is
+cast exactly, not its pixels: `common.world.world`), whichever is nearest. Then Gaussian noise,
+then REP-117: below range_min -> -inf ("too close"), nothing within range_max -> +inf::
 
-    laser = Laser(grid, LaserSpec.from_config(cfg["sim"]))
+    laser = Laser(world.walls, LaserSpec.from_config(cfg["sim"]), world.circles(), world.segments())
     ranges = laser.scan((x, y, theta), legs=np.array([[2.0, 0.5, 0.06]]), rng=np.random.default_rng(0))
     exact = laser.distances((x, y, theta), legs)             # metres, inf = no return, no noise
-    same = scan_reference(grid, laser.spec, (x, y, theta), legs)   # pure NumPy, for the tests
+    same = scan_reference(grid, laser.spec, (x, y, theta), np.vstack([legs, laser.circles]), laser.segments)
 
 The hot loop is the numba kernel `services.sim.kernels.cast_scan`; `scan_reference` computes the
-same thing independently (every axis crossing listed and sorted, every leg against every beam).
+same thing independently (every axis crossing listed and sorted, every circle and edge against
+every beam).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from common.world.maps import OccupancyGrid
 from services.sim import kernels
 
 NO_LEGS = np.zeros((0, 3))
+NO_SEGMENTS = np.zeros((0, 4))
 
 
 @dataclass(frozen=True)
@@ -79,28 +82,38 @@ def apply_rep117(distances: np.ndarray, spec: LaserSpec, rng: np.random.Generato
 
 
 class Laser:
-    """A laser on a fixed map; `scan` is the numba path."""
+    """A laser on a fixed map and fixed clutter (circles [K, 3], edges [S, 4], metres); `scan` is the numba path."""
 
-    def __init__(self, grid: OccupancyGrid, spec: LaserSpec):
+    def __init__(self, grid: OccupancyGrid, spec: LaserSpec, circles: np.ndarray = NO_LEGS,
+                 segments: np.ndarray = NO_SEGMENTS):
         self.grid = grid
         self.spec = spec
         self._free = np.ascontiguousarray(grid.free)
         self._clearance_px = np.ascontiguousarray(grid.clearance / grid.resolution, dtype=np.float64)
         self._origin = np.asarray(grid.origin, dtype=np.float64)
         self._out = np.empty(spec.beams)
+        self.circles = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
+        self.segments = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+        self._circles_px = self._to_px(self.circles)
+        self._segments_px = np.ascontiguousarray(
+            (self.segments - np.tile(self._origin, 2)) / grid.resolution, dtype=np.float64)
+
+    def _to_px(self, circles: np.ndarray) -> np.ndarray:
+        out = np.empty((len(circles), 3))
+        out[:, :2] = (circles[:, :2] - self._origin) / self.grid.resolution
+        out[:, 2] = circles[:, 2] / self.grid.resolution
+        return out
 
     def distances(self, pose, legs: np.ndarray = NO_LEGS) -> np.ndarray:
         """Exact distances in metres (inf: nothing within range_max), before noise and REP-117."""
         res = self.grid.resolution
         px = (pose[0] - self._origin[0]) / res
         py = (pose[1] - self._origin[1]) / res
-        legs_px = np.empty((len(legs), 3))
-        if len(legs):
-            legs = np.asarray(legs, dtype=np.float64)
-            legs_px[:, :2] = (legs[:, :2] - self._origin) / res
-            legs_px[:, 2] = legs[:, 2] / res
+        circles_px = self._to_px(np.asarray(legs, dtype=np.float64).reshape(-1, 3))
+        if len(self._circles_px):
+            circles_px = np.concatenate([circles_px, self._circles_px])
         kernels.cast_scan(self._free, self._clearance_px, px, py, float(pose[2]), self.spec.angle_min,
-                          self.spec.angle_increment, self.spec.range_max / res, legs_px, self._out)
+                          self.spec.angle_increment, self.spec.range_max / res, circles_px, self._segments_px, self._out)
         return self._out * res
 
     def scan(self, pose, legs: np.ndarray = NO_LEGS, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -142,8 +155,26 @@ def _wall_distance_reference(free: np.ndarray, px: float, py: float, c: float, s
     return min(hits) if hits else math.inf
 
 
-def scan_reference(grid: OccupancyGrid, spec: LaserSpec, pose, legs: np.ndarray = NO_LEGS) -> np.ndarray:
-    """Exact distances in metres (inf: nothing within range_max), computed without the kernel."""
+def _segment_distance_reference(segments: np.ndarray, x: float, y: float, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Nearest crossing (metres) of each beam (unit directions c, s from (x, y)) with the segments [S, 4]."""
+    if len(segments) == 0:
+        return np.full(len(c), np.inf)
+    ax, ay = segments[None, :, 0] - x, segments[None, :, 1] - y
+    ex, ey = segments[None, :, 2] - segments[None, :, 0], segments[None, :, 3] - segments[None, :, 1]
+    den = c[:, None] * ey - s[:, None] * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ax * ey - ay * ex) / den
+        u = (ax * s[:, None] - ay * c[:, None]) / den
+    hit = (den != 0) & (t > 0) & (u >= 0) & (u <= 1)
+    return np.where(hit, t, np.inf).min(axis=1)
+
+
+def scan_reference(grid: OccupancyGrid, spec: LaserSpec, pose, legs: np.ndarray = NO_LEGS,
+                   segments: np.ndarray = NO_SEGMENTS) -> np.ndarray:
+    """Exact distances in metres (inf: nothing within range_max), computed without the kernel.
+
+    legs: every circle (people's legs and round clutter); segments: clutter edges [S, 4].
+    """
     res = grid.resolution
     px = (pose[0] - grid.origin[0]) / res
     py = (pose[1] - grid.origin[1]) / res
@@ -162,6 +193,8 @@ def scan_reference(grid: OccupancyGrid, spec: LaserSpec, pose, legs: np.ndarray 
     inside = np.hypot(dx, dy) <= r
     t_leg = np.where(inside, 0.0, t_leg)
     leg = t_leg.min(axis=1) if legs.size else np.full(spec.beams, np.inf)
+    leg = np.minimum(leg, _segment_distance_reference(np.asarray(segments, dtype=np.float64).reshape(-1, 4), pose[0],
+                                                      pose[1], c, s) / res)
     max_px = spec.range_max / res
     out = np.empty(spec.beams)
     for i in range(spec.beams):

@@ -28,7 +28,7 @@ from common.contract.keys import Keys
 from common.runtime.node import NodeRunner, install_stop_signals
 from common.transport.bus import Bus
 from common.world.map_source import search_grid_for
-from common.world.maps import load_map
+from common.world.world import load_world
 from services.sim.core import SimCore
 
 log = logging.getLogger("srs.sim")
@@ -42,12 +42,13 @@ MAX_STEPS_PER_TURN = 10
 
 
 def build_core(cfg: dict, map_spec: str | None = None) -> SimCore:
-    """The simulator core for a config, on ``map_spec`` (default ``[sim] world``)."""
+    """The simulator core for a config, on ``map_spec`` (default ``[sim] world``) with ``[sim] clutter``."""
     from common.transport.bus import keys_from_section
 
-    grid = load_map(map_spec or cfg["sim"]["world"])
-    search = search_grid_for(grid, cfg["search"])
-    return SimCore(grid, search, cfg["sim"], cfg["search"], keys_from_section(cfg["bus"]), run_id=uuid.uuid4().hex[:8])
+    world = load_world(map_spec or cfg["sim"]["world"], cfg["sim"]["clutter"])
+    search = search_grid_for(world.map, cfg["search"])
+    return SimCore(world.map, search, cfg["sim"], cfg["search"], keys_from_section(cfg["bus"]),
+                   run_id=uuid.uuid4().hex[:8], world=world)
 
 
 class SimNode(NodeRunner):

@@ -12,6 +12,9 @@ from common.contract.config import Param, declare
 SIM = declare("sim", [
     # --- world and time ---
     Param("world", "campus", "", None, "map: a built-in world name, a map_server .yaml or a vector .toml (--map overrides)"),
+    Param("clutter", "none", "", ("none", "mapped", "all"),
+          "the world's clutter (chairs, tables, benches, bins, bollards, trees): none; mapped (only the items on the "
+          "served map); all (also the unmapped ones, seen by the laser and hit by bodies but not on the map)"),
     Param("physics_hz", 40.0, "Hz", (10.0, 1000.0), "physics rate; a whole multiple of laser_hz (truth and episode state are decimated to the nearest step)"),
     Param("speed", 1.0, "", (0.0, 1000.0), "sim seconds per wall second; 0 = lockstep, as fast as possible"),
     # --- robot (Pioneer P3-DX with a luggage carrier) ---
