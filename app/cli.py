@@ -175,8 +175,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Two-word commands whose first word is also a command with a positional argument (``srs track BAG``):
+# argparse cannot tell ``srs track train`` from a bag named "train", so the pair names its own parser.
+TWO_WORD_COMMANDS = {("track", "train"): "track-train"}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if tuple(argv[:2]) in TWO_WORD_COMMANDS:
+        argv[:2] = [TWO_WORD_COMMANDS[tuple(argv[:2])]]
     args = parser.parse_args(argv)
     if getattr(args, "command", None) == "router" and not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]

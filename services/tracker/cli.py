@@ -4,9 +4,11 @@
     srs tracker --map plaza                   # map from a built-in world or a map_server .yaml
     srs tracker --no-map                      # no map: static background is learnt from the scans
     srs track run.bag --scan-topic /scan --odom-topic /odom --out tracks.csv --detections detections.csv
+    srs track train --positives legs.bag --negatives empty.bag:/scan --out my_legs.npz   # train the leg model
 
 ``srs track`` reads ROS 1 bags and ROS 2 bags (folder or .mcap) with the ``rosbags`` library: tracks
-are in the odometry's frame with ``--odom-topic``, in the laser frame without it.
+are in the odometry's frame with ``--odom-topic``, in the laser frame without it. ``srs track train``
+(`services.tracker.training`) trains the learned leg detector on a user's own bags or .npz files.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import json
 import sys
 
 from app.cli import add_config_options, effective_config, setup_logging
+
+WEDGE_DEFAULT = (15.0, 5.0)  # leg_tracker's positives: every cluster within ±15° and 5 m is a leg
 
 
 def register(subparsers) -> None:
@@ -45,6 +49,30 @@ def register(subparsers) -> None:
                    help="laser pose in the odometry's body frame (m, m, rad; default 0,0,0)")
     add_config_options(t)
     t.set_defaults(func=_cmd_track)
+
+    tr = subparsers.add_parser(
+        "track-train", prog="srs track train", help="train the learned leg detector (srs track train ...)",
+        description="Train the learned leg detector (tracker.detector = \"learned\") on labelled scans: every segment "
+                    "inside the wedge of a positive file is a leg (segments outside it are not used), every segment of "
+                    "a negative file is not, nor is the steady background of a background file (a static laser with "
+                    "people walking past); --sim-layouts adds simulated clutter and people. Files are ROS 1/2 bags or "
+                    ".npz, FILE:TOPIC picks the scan topic. Writes the model (.npz, arrays only) and its training report "
+                    "(.json: data, features, cross-validation by file, the tracker on --evaluate files).")
+    tr.add_argument("--positives", nargs="+", required=True, metavar="FILE[:TOPIC]", help="scans whose wedge holds only legs")
+    tr.add_argument("--negatives", nargs="+", default=[], metavar="FILE[:TOPIC]", help="scans with no people in them")
+    tr.add_argument("--background", nargs="*", default=[], metavar="FILE[:TOPIC]",
+                    help="a static laser's scans with people walking past: their steady background is not legs")
+    tr.add_argument("--sim-layouts", type=int, default=0, metavar="N",
+                    help="add N simulated clutter layouts with people (seeds from common.world.world.TRAINING_SEEDS)")
+    tr.add_argument("--evaluate", nargs="*", default=[], metavar="FILE[:TOPIC]",
+                    help="scans with no people, not trained on: report the tracker's confirmed (phantom) tracks per scan")
+    tr.add_argument("--wedge", default=f"{WEDGE_DEFAULT[0]:g},{WEDGE_DEFAULT[1]:g}", metavar="DEG,M",
+                    help="the positives' wedge: half angle either side of the laser's axis and range (default %(default)s)")
+    tr.add_argument("--seed", type=int, default=0, help="the forest's random seed")
+    tr.add_argument("--out", required=True, metavar="MODEL_NPZ", help="model file to write (use it with --set tracker.leg_model=...)")
+    tr.add_argument("--report", metavar="REPORT_JSON", help="training report to write (default: the model's name with .json)")
+    add_config_options(tr)
+    tr.set_defaults(func=_cmd_train)
 
 
 def _cmd_node(args) -> int:
@@ -78,3 +106,47 @@ def _cmd_track(args) -> int:
                       "dropped_inconsistent": summary.tracker_stats.get("dropped_inconsistent", 0),
                       "dropped_backwards": summary.tracker_stats.get("dropped_backwards", 0)}))
     return 0
+
+
+def _cmd_train(args) -> int:
+    from pathlib import Path
+
+    from services.tracker.training import TrainingError, train
+
+    cfg = effective_config(args)
+    setup_logging(args.log_level, "track-train")
+    try:
+        wedge = tuple(float(v) for v in args.wedge.split(","))
+        if len(wedge) != 2 or not (0 < wedge[0] <= 90 and wedge[1] > 0):
+            raise ValueError
+    except ValueError:
+        print(f"srs track train: --wedge {args.wedge!r}: expected DEG,M with 0 < DEG <= 90 and M > 0", file=sys.stderr)
+        return 2
+    if args.sim_layouts < 0:
+        print("srs track train: --sim-layouts must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        model, report = train(args.positives, args.negatives, args.background, args.sim_layouts, cfg["tracker"],
+                              evaluate=args.evaluate, wedge=wedge, seed=args.seed,
+                              log=lambda text: print(text, file=sys.stderr))
+    except TrainingError as exc:
+        print(f"srs track train: {exc}", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    report_path = Path(args.report) if args.report else out.with_suffix(".json")
+    report["command"] = "srs track train " + " ".join(_quoted_args(args))
+    model.save(out)
+    report_path.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
+    print(json.dumps({"model": str(out), "report": str(report_path), "trees": model.trees, "nodes": model.nodes,
+                      "cross_validation": report["cross_validation"]["pooled_segments"]}))
+    return 0
+
+
+def _quoted_args(args) -> list[str]:
+    """The training command's arguments as written to the report (file names as given)."""
+    parts = ["--positives", *args.positives]
+    for flag, values in (("--negatives", args.negatives), ("--background", args.background), ("--evaluate", args.evaluate)):
+        if values:
+            parts += [flag, *values]
+    parts += ["--sim-layouts", str(args.sim_layouts), "--wedge", args.wedge, "--seed", str(args.seed), "--out", args.out]
+    return parts + [f"--set {o}" for o in args.overrides]

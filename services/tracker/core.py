@@ -30,6 +30,7 @@ from common.contract.keys import Keys
 from common.contract.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, PersonTrack, Pose2D
 from common.runtime.core import Core, Output, Subscription
 from services.tracker.detection import BackgroundModel, Detections, LegDetector
+from services.tracker.leg_model import LegModel
 from services.tracker.partner import PartnerIdentifier
 from services.tracker.tracking import MultiTracker
 
@@ -45,11 +46,12 @@ class TrackerCore(Core):
     name = "tracker"
     tick_hz = 0.0  # publishes once per processed scan
 
-    def __init__(self, params: dict[str, Any], keys: Keys, grid=None):
+    def __init__(self, params: dict[str, Any], keys: Keys, grid=None, leg_model: LegModel | None = None):
         self.params = dict(params)
         self.keys = keys
         self.grid = grid if params["static_removal"] else None
-        self.detector = LegDetector(self.params)
+        # leg_model: a model in memory instead of the file tracker.leg_model names (training evaluates one).
+        self.detector = LegDetector(self.params, leg_model)
         # Without a map, motion is what tells people from leg-like background.
         travel = 0.0 if self.grid is not None else params["unmapped_confirm_travel"]
         self.tracker = MultiTracker(self.params, require_travel=travel)

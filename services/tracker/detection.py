@@ -32,6 +32,8 @@ from typing import Any, Callable
 import numpy as np
 
 from common.contract.messages import LaserScan
+from services.tracker.features import LEG_DIAMETER_M, features_of
+from services.tracker.leg_model import LegModel, load_leg_model
 
 # Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
 RANGE_NOISE_M = 0.005
@@ -39,8 +41,6 @@ RANGE_NOISE_M = 0.005
 OCCLUSION_MARGIN_M = 0.1
 # Width, curvature and circle fits mean something from this many returns on; fewer pass unjudged.
 SHAPE_MIN_POINTS = 3
-# The leg diameter used to predict how many beams a leg spans at a range.
-LEG_DIAMETER_M = 0.12
 
 
 @dataclass
@@ -138,11 +138,70 @@ class BackgroundModel:
         return static
 
 
-class LegDetector:
-    """Detects legs and people in LaserScans with the ``[tracker]`` thresholds."""
+@dataclass
+class ScanCut:
+    """The returns of one scan that are not background, in beam order, cut into segments."""
 
-    def __init__(self, params: dict[str, Any]):
+    beams: np.ndarray  # beam index of each kept return
+    r: np.ndarray  # its range [m]
+    x: np.ndarray  # its position in the output frame
+    y: np.ndarray
+    starts: np.ndarray  # index (into the kept returns) of each segment's first return
+    ranges: np.ndarray  # the whole scan's ranges (float64), for the segments' edges
+    valid: np.ndarray  # the whole scan's valid returns
+    laser_xy: tuple[float, float]  # the laser's position in the output frame
+    static_returns: int = 0
+    returns: int = 0
+
+
+def segment_scan(scan: LaserScan, laser_pose, p: dict[str, Any], grid=None,
+                 background: BackgroundModel | None = None) -> ScanCut:
+    """Drop background returns (map or learnt background) and cut the rest into segments."""
+    ranges = np.asarray(scan.ranges, dtype=np.float64)
+    valid = valid_returns(scan)
+    lx, ly, lth = laser_pose
+    # Returns beyond leg range cannot be legs; dropping them also keeps map lookups in range.
+    beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
+    empty = np.zeros(0)
+    if beams.size == 0:
+        return ScanCut(beams, empty, empty, empty, np.zeros(0, dtype=np.int64), ranges, valid, (lx, ly),
+                       returns=int(valid.sum()))
+    world_angles = scan.angle_min + scan.angle_increment * beams + lth
+    r = ranges[beams]
+    x = lx + r * np.cos(world_angles)
+    y = ly + r * np.sin(world_angles)
+    static = np.zeros(beams.size, dtype=bool)
+    if grid is not None and p["static_removal"]:
+        static = _clearance_at(grid, np.stack([x, y], axis=1)) <= p["static_tolerance"]
+    elif background is not None:
+        static = background.update(np.stack([x, y], axis=1), scan.stamp)
+    keep = ~static
+    # Background returns between two kept returns split them: count static returns seen so far.
+    static_before = np.cumsum(static)[keep]
+    beams, r, x, y = beams[keep], r[keep], x[keep], y[keep]
+    if beams.size == 0:
+        starts = np.zeros(0, dtype=np.int64)
+    else:
+        gaps = np.hypot(np.diff(x), np.diff(y))
+        jump = p["jump_base"] + p["jump_per_m"] * np.minimum(r[:-1], r[1:])
+        breaks = (gaps > jump) | (np.diff(static_before) > 0)
+        starts = np.concatenate([[0], np.flatnonzero(breaks) + 1])
+    return ScanCut(beams, r, x, y, starts, ranges, valid, (lx, ly), int(np.count_nonzero(static)), int(valid.sum()))
+
+
+class LegDetector:
+    """Detects legs and people in LaserScans with the ``[tracker]`` thresholds.
+
+    ``detector = "learned"`` classifies segments with the leg model (`services.tracker.leg_model`;
+    ``leg_model`` names its file, "" the one shipped), ``"geometric"`` with `LEG_RULES`.
+    """
+
+    def __init__(self, params: dict[str, Any], model: LegModel | None = None):
         self.params = dict(params)
+        if model is None and params["detector"] == "learned":
+            model = load_leg_model(params["leg_model"] or None)
+        self.model = model if params["detector"] == "learned" else None
+        self.last_probability = np.zeros(0)  # the learned model's leg probability per segment of the last scan
 
     def detect(self, scan: LaserScan, laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0), grid=None,
                background: BackgroundModel | None = None, anchors: np.ndarray | None = None) -> Detections:
@@ -152,39 +211,13 @@ class LegDetector:
         anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired.
         """
         p = self.params
-        ranges = np.asarray(scan.ranges, dtype=np.float64)
-        valid = valid_returns(scan)
-        # Returns beyond leg range cannot be legs; dropping them also keeps map lookups in range.
-        beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
-        if beams.size == 0:
-            return Detections()
-        angles = scan.angle_min + scan.angle_increment * beams
-        r = ranges[beams]
-        lx, ly, lth = laser_pose
-        world_angles = angles + lth
-        x = lx + r * np.cos(world_angles)
-        y = ly + r * np.sin(world_angles)
-        static = np.zeros(beams.size, dtype=bool)
-        if grid is not None and p["static_removal"]:
-            static = _clearance_at(grid, np.stack([x, y], axis=1)) <= p["static_tolerance"]
-        elif background is not None:
-            static = background.update(np.stack([x, y], axis=1), scan.stamp)
-        keep = ~static
-        n_static = int(np.count_nonzero(static))
-        # Background returns between two kept returns split them: count static returns seen so far.
-        static_before = np.cumsum(static)[keep]
-        beams, r, x, y = beams[keep], r[keep], x[keep], y[keep]
-        result = Detections(static_returns=n_static, returns=int(valid.sum()))
-        if beams.size == 0:
+        cut = segment_scan(scan, laser_pose, p, grid, background)
+        result = Detections(static_returns=cut.static_returns, returns=cut.returns)
+        if cut.beams.size == 0:
             return result
-        gaps = np.hypot(np.diff(x), np.diff(y))
-        jump = p["jump_base"] + p["jump_per_m"] * np.minimum(r[:-1], r[1:])
-        breaks = (gaps > jump) | (np.diff(static_before) > 0)
-        starts = np.concatenate([[0], np.flatnonzero(breaks) + 1])
-        segments = self._features(starts, beams, r, x, y, ranges, valid, scan.angle_increment)
-        is_leg = np.ones(len(segments), dtype=bool)
-        for rule in LEG_RULES.values():
-            is_leg &= rule(segments, p)
+        segments = self._features(cut.starts, cut.beams, cut.r, cut.x, cut.y, cut.ranges, cut.valid,
+                                  scan.angle_increment)
+        is_leg = self.classify(cut, segments, scan.angle_increment)
         legs = segments.centroid[is_leg]
         owner = None
         if anchors is not None and len(anchors) and len(legs):
@@ -194,6 +227,20 @@ class LegDetector:
         people, single = pair_legs(legs, p["leg_pair_distance"], owner)
         result.legs, result.people, result.single, result.segments = legs, people, single, segments
         return result
+
+    def classify(self, cut: "ScanCut", segments: Segments, angle_increment: float) -> np.ndarray:
+        """Which segments are legs: the learned model's probability, or the hand-tuned rules."""
+        p = self.params
+        if self.model is not None:
+            features = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid, angle_increment,
+                                   cut.laser_xy)
+            self.last_probability = self.model.probability(features)
+            return ((segments.count >= p["learned_min_points"]) & (segments.count <= p["segment_max_points"])
+                    & (segments.mean_range <= p["leg_max_range"]) & (self.last_probability >= p["leg_probability"]))
+        is_leg = np.ones(len(segments), dtype=bool)
+        for rule in LEG_RULES.values():
+            is_leg &= rule(segments, p)
+        return is_leg
 
     @staticmethod
     def _features(starts, beams, r, x, y, ranges, valid, angle_increment) -> Segments:

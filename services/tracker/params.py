@@ -29,7 +29,14 @@ TRACKER = declare("tracker", [
     Param("leg_min_beam_fraction", 0.4, "", (0.0, 1.0),
           "... and at least this share of the beams a leg spans at its range (far legs get 1-2 beams)"),
     Param("segment_max_points", 200, "", (2, 10000), "segments with more returns are background"),
-    # --- leg classifier (hand-tuned on the real data) --------------------------------------------------
+    # --- leg classifier: the learned model, or the hand-tuned rules below ------------------------------
+    Param("detector", "geometric", "", ("learned", "geometric"),
+          "how segments are judged legs: the learned model (a random forest over segment shape features, trained on "
+          "real scans and simulated clutter) or the hand-tuned geometric rules"),
+    Param("leg_model", "", "", None, "the learned model's .npz (srs track train writes one); empty: the model shipped"),
+    Param("leg_probability", 0.5, "", (0.0, 1.0), "learned: a segment is a leg when the model gives it at least this"),
+    Param("learned_min_points", 2, "", (1, 100), "learned: segments with fewer returns have no shape to judge: never legs"),
+    # --- geometric leg rules (hand-tuned on the real data) ----------------------------------------------
     Param("leg_min_width", 0.03, "m", (0.0, 1.0), "narrowest leg segment (first to last return)"),
     Param("leg_max_width", 0.40, "m", (0.05, 2.0), "widest leg segment (two legs side by side merge into one and still pass)"),
     Param("leg_max_range", 30.0, "m", (0.5, 100.0), "legs farther than this are not looked for"),
