@@ -124,7 +124,7 @@ def test_features_of_a_leg_arc_and_of_a_wall():
     idx = beams[hit]
     r = ranges[idx]
     a = -np.pi / 2 + inc * idx
-    f = features_of(r * np.cos(a), r * np.sin(a), r, idx, np.array([0]), ranges, valid, inc, (0.0, 0.0))[0]
+    f = features_of(r * np.cos(a), r * np.sin(a), r, idx, np.array([0]), ranges, valid, inc, (0.0, 0.0))[0][0]
     named = dict(zip(FEATURES, f))
     assert named["radius"] == pytest.approx(0.06, abs=0.005) and named["circularity"] < 1e-3
     behind = min(ranges[idx[0] - 1] - ranges[idx[0]], ranges[idx[-1] + 1] - ranges[idx[-1]])  # the wall, ~1 m back
@@ -133,7 +133,7 @@ def test_features_of_a_leg_arc_and_of_a_wall():
     straight = beams[:15]
     r = wall[:15]
     a = -np.pi / 2 + inc * straight
-    f = features_of(r * np.cos(a), r * np.sin(a), r, straight, np.array([0]), ranges, valid, inc, (0.0, 0.0))[0]
+    f = features_of(r * np.cos(a), r * np.sin(a), r, straight, np.array([0]), ranges, valid, inc, (0.0, 0.0))[0][0]
     named = dict(zip(FEATURES, f))
     assert named["linearity"] < 1e-9 and named["radius"] == 2.0 and abs(named["convexity"]) < 1e-9
     assert named["edge_gap_far"] == 2.0  # no return beyond the first beam: open

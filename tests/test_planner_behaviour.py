@@ -23,7 +23,7 @@ from common.contract.keys import Keys
 import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
 from common.world.map_source import search_grid_for
-from common.world.maps import load_map
+from common.world.world import load_world
 from services.explorer.core import ExplorerCore
 import services.explorer.params  # noqa: F401
 from services.planner.core import PlannerCore
@@ -64,12 +64,16 @@ class RobotRun:
         return None
 
 
-def robot_alone(world: str, origin: str, bound_factor: float) -> RobotRun:
-    """Run the robot alone on `world` from `origin` until COVERAGE or `bound_factor` times the bound."""
-    cfg = load_config(None, ["sim.laser_hz=20.0", "sim.laser_beams=541", "explorer.persist=false"])
-    grid = load_map(world)
+def robot_alone(world: str, origin: str, bound_factor: float, overrides: tuple[str, ...] = (), extra_clutter=()) -> RobotRun:
+    """Run the robot alone on `world` from `origin` until COVERAGE or `bound_factor` times the bound.
+
+    overrides: config, e.g. sim.clutter; extra_clutter: more clutter items (`common.world.world.generate_clutter`).
+    """
+    cfg = load_config(None, ["sim.laser_hz=20.0", "sim.laser_beams=541", "explorer.persist=false", *overrides])
+    world_ = load_world(world, cfg["sim"]["clutter"], extra=extra_clutter)
+    grid = world_.map
     search = search_grid_for(grid, cfg["search"])
-    sim = SimCore(grid, search, cfg["sim"], cfg["search"], KEYS)
+    sim = SimCore(grid, search, cfg["sim"], cfg["search"], KEYS, world=world_)
     ok, why = sim.reset(origin=origin, seed=0, setup="robot_only", mode="coverage", timeout=1000.0)
     assert ok, why
     explorer = ExplorerCore(search, KEYS, cfg["explorer"], cfg["search"])
@@ -92,9 +96,32 @@ def robot_alone(world: str, origin: str, bound_factor: float) -> RobotRun:
         if moved or not reward_left:
             still_since = runner.now
         longest_still = max(longest_still, runner.now - still_since)
-    return RobotRun(sim.progress, runner.now, bound, longest_still, sim.robot.collisions, planner.stats())
+    return RobotRun(sim.progress, runner.now, bound, longest_still, sim.robot.collisions,
+                    {**planner.stats(), "clutter_collisions": sim.counters["clutter_collisions"]})
 
 
 def test_robot_alone_covers_the_plaza_within_a_small_multiple_of_the_sweep_bound():
     run = robot_alone("plaza", "A", PLAZA_BOUND_FACTOR)
     assert run.failure(PLAZA_BOUND_FACTOR) is None, run.failure(PLAZA_BOUND_FACTOR)
+
+
+def test_robot_alone_among_unmapped_clutter_plans_round_it_never_stalls_and_never_hits_it():
+    """plaza with its clutter on and 12 more unmapped items (a layout the tests own, not a training one).
+
+    The served map shows only the mapped items; the planner sees the others through the laser
+    (planner.laser_obstacles). Without that it stops in front of the first chair on its path for
+    good (measured: 21 % after 3 times the bound, standing 106 s). Clutter makes the tours longer:
+    90 % takes ~4.8 times the bound here against ~2.3 without clutter (docs/planner.md).
+    """
+    from common.world.world import TRAINING_SEEDS, generate_clutter
+
+    seed = 5
+    assert seed not in TRAINING_SEEDS
+    walls = load_world("plaza").walls
+    extra = generate_clutter(walls, seed, 12, among=load_world("plaza", "all").clutter)
+    run = robot_alone("plaza", "A", 3.0, ('sim.clutter="all"', "planner.laser_obstacles=true"), extra)
+    print(f"progress {run.progress:.3f} after {run.ratio:.2f}x the bound; longest still {run.longest_still_s:.1f} s; "
+          f"planner {run.planner_stats}")
+    assert run.collisions == 0 and run.planner_stats["clutter_collisions"] == 0
+    assert run.longest_still_s <= STILL_LIMIT_S
+    assert run.progress >= 0.7

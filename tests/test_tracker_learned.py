@@ -49,7 +49,8 @@ def corner_scan(seed: int):
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_the_learned_detector_finds_the_people_and_not_the_furniture(seed):
     world, scan = corner_scan(seed)
-    learned = LegDetector(cfg('tracker.detector="learned"')).detect(scan, LASER, world.map)
+    detector = LegDetector(cfg('tracker.detector="learned"'))
+    learned = detector.detect(scan, LASER, world.map)
     geometric = LegDetector(cfg()).detect(scan, LASER, world.map)
     people = PEOPLE[:, :2]
 
@@ -64,7 +65,8 @@ def test_the_learned_detector_finds_the_people_and_not_the_furniture(seed):
     assert found(learned.people) == 3
     assert false(learned.people) <= 1
     assert false(geometric.people) >= 3  # the furniture does fool the hand-tuned rules
-    assert learned.segments is not None and len(LegDetector(cfg('tracker.detector="learned"')).model.roots) > 0
+    # The forest judged only plausible segments (narrow enough, enough returns); the others read 0.
+    assert 0 < np.count_nonzero(detector.last_probability) < len(detector.last_probability)
 
 
 def test_the_detector_is_chosen_in_config_and_a_missing_model_is_a_clear_error(tmp_path):

@@ -14,7 +14,9 @@ the e-stop and the episode state. At the control rate (its tick) it
    episode is not running; no forward motion while the laser shows an obstacle within
    ``safety_distance`` of the front (turning on the spot towards the path stays allowed, so a
    robot that stopped facing a wall can face its next path); otherwise pure pursuit
-   (`services.planner.follower`).
+   (`services.planner.follower`). With ``laser_obstacles`` the plans also keep clear of what the
+   laser sees and the map does not (`services.planner.obstacles`), and an obstacle appearing on
+   the current path replans at once.
 
 A scan with an obstacle ahead and an e-stop answer at once (``on_message``), not at the next tick.
 The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); without one
@@ -41,6 +43,7 @@ from common.contract.messages import (PLANNER_INSTRUCTIONS, EpisodeState, EStop,
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social
 from services.planner.follower import Follower, free_distance_ahead
+from services.planner.obstacles import LaserObstacles
 from services.planner.sources import SourceBook
 from services.planner.srrt import SRRTStar, plan_and_select
 
@@ -54,6 +57,8 @@ EARLY_REPLAN_MIN_INTERVAL = 0.25
 # The driven trajectory between two ticks is checked against pass-through places this finely [m].
 TRAJECTORY_STEP = 0.05
 MIN_POLYGON_POINTS = 3
+# A laser obstacle this much beyond the footprint from the current path blocks it (new plans keep r_safe).
+BLOCKED_PATH_MARGIN = 0.05
 
 
 @dataclass
@@ -78,6 +83,7 @@ class PlannerCore(Core):
         self.tick_hz = float(params["control_hz"])
         self.planner = SRRTStar(grid, self.p)
         self.follower = Follower(self.p)
+        self.obstacles = LaserObstacles(grid, self.p) if self.p["laser_obstacles"] else None
         self.book = SourceBook()
         self.book.put(social.obstacle_source(grid, self.p))
         self.subscriptions = [
@@ -149,6 +155,8 @@ class PlannerCore(Core):
         self.scan = msg
         self.gap = free_distance_ahead(msg, self.p["robot_radius"])
         self.counters["scans"] += 1
+        if self.obstacles is not None and self.pose is not None:
+            self.obstacles.add_scan(msg, self.pose, now)
         if self.gap <= self.p["safety_distance"] and self.follower.v > 0.0:
             # Do not wait for the next tick: stop now.
             return self._publish_stop(now, OBSTACLE_AHEAD)
@@ -197,6 +205,8 @@ class PlannerCore(Core):
             self.path = self.target = None
             self.follower.reset()
             self.last_plan = -math.inf
+            if self.obstacles is not None:
+                self.obstacles.reset()
         self.episode = msg
         return []
 
@@ -331,6 +341,8 @@ class PlannerCore(Core):
         seed = self.p["seed"] + self.plans
         self.plans += 1
         robot = (self.pose.x, self.pose.y)
+        if self.obstacles is not None:
+            self.planner.set_obstacles(self.obstacles.points(now))
         result = plan_and_select(self.planner, self.book, self._roots(), robot, now, nodes=self.p["nodes"], seed=seed,
                                  previous_target=self.target, timer=self.timer,
                                  time_budget=self.p["time_budget"] if self.timer is not None else None)
@@ -411,6 +423,9 @@ class PlannerCore(Core):
             # Nearly there: the end is about to become unselectable, pick the next one before braking.
             near_end = math.hypot(self.target[0] - self.pose.x, self.target[1] - self.pose.y)
             due |= near_end <= self.p["selection_min_distance"] + self.p["lookahead"]
+        if self.obstacles is not None and since >= self.p["min_replan_interval"] - 1e-9:
+            # Something the map does not show stands on the path: do not wait for the next plan.
+            due |= self.obstacles.blocks(self.path, self.p["robot_radius"] + BLOCKED_PATH_MARGIN, now)
         if fresh_pose and self._episode_running() and due:
             out += self._replan(now)
         why = self.stop_reason(now)

@@ -57,6 +57,20 @@ def segment_free(clear, ox, oy, res, ax, ay, bx, by, limit):
 
 
 @njit(cache=True)
+def stamp_obstacles(clear, iy, ix, radius_px, res):
+    """Lower ``clear`` to the distance (metres, pixel centre to pixel centre) to each obstacle pixel, within radius_px."""
+    h, w = clear.shape
+    r = int(math.ceil(radius_px))
+    for k in range(iy.shape[0]):
+        cy, cx = iy[k], ix[k]
+        for y in range(max(cy - r, 0), min(cy + r + 1, h)):
+            for x in range(max(cx - r, 0), min(cx + r + 1, w)):
+                d = res * math.sqrt((y - cy) ** 2 + (x - cx) ** 2)
+                if d < clear[y, x]:
+                    clear[y, x] = d
+
+
+@njit(cache=True)
 def add_child(first_child, next_sib, prev_sib, p, c):
     head = first_child[p]
     next_sib[c] = head

@@ -58,6 +58,13 @@ PLANNER = declare("planner", [
     Param("max_alpha", 3.0, "rad/s^2", (0.01, 50.0), "turn-rate acceleration limit"),
     Param("turn_in_place_angle", 1.0, "rad", (0.1, 3.1416), "heading error above which the robot turns on the spot"),
     Param("safety_distance", 0.20, "m", (0.0, 5.0), "stop if the laser sees an obstacle this close to the robot's front (inside its width)"),
+    Param("laser_obstacles", False, "", None,
+          "plan around what the laser sees and the map does not (unmapped clutter, moved furniture); off by default "
+          "this round (it changes the plans), to be turned on with sim.clutter = \"all\""),
+    Param("laser_obstacle_range", 8.0, "m", (0.5, 100.0), "laser obstacles: returns farther from the robot are not kept"),
+    Param("laser_obstacle_memory", 3.0, "s", (0.0, 600.0), "laser obstacles: a scan's returns are remembered this long"),
+    Param("laser_obstacle_tolerance", 0.15, "m", (0.0, 2.0),
+          "laser obstacles: a return this close to a blocked map pixel is the map itself (localisation error)"),
     Param("people_slow_distance", 2.0, "m", (0.0, 20.0), "start slowing down when a person is this close"),
     Param("people_stop_distance", 0.7, "m", (0.0, 10.0), "stop moving towards a person this close (never drive into the partner)"),
     Param("stale_limit", 0.2, "s", (0.01, 10.0), "stop when the latest pose or scan is older than this"),

@@ -34,6 +34,9 @@ from common.world.maps import OccupancyGrid
 from services.planner import kernels
 from services.planner.costs import GenFields, SelectionValues
 
+# Laser obstacles lower the clearance raster exactly this far around them (and cap it there elsewhere).
+OBSTACLE_REACH_M = 2.0
+
 
 @dataclass
 class Tree:
@@ -122,7 +125,8 @@ class SRRTStar:
         self.grid = grid
         self.p = params
         self.r_safe = float(params["robot_radius"] + params["clearance_margin"])
-        self.clear = np.ascontiguousarray(grid.clearance, dtype=np.float32)
+        self.map_clear = np.ascontiguousarray(grid.clearance, dtype=np.float32)
+        self.clear = self.map_clear  # the map's clearance, lowered around laser obstacles by set_obstacles
         pool = np.flatnonzero(self.clear.ravel() >= self.r_safe)
         self.sample_pool = pool
         free_area = max(pool.size * grid.resolution**2, 1.0)
@@ -131,6 +135,24 @@ class SRRTStar:
         # Spatial bins for neighbour queries: half the largest radius keeps a query to ~5 x 5 bins.
         self.bin_size = max(0.5 * float(params["neighbour_radius"]), grid.resolution)
         self.bins = (max(1, math.ceil(grid.height_m / self.bin_size)), max(1, math.ceil(grid.width_m / self.bin_size)))
+
+    def set_obstacles(self, points: np.ndarray) -> None:
+        """Plan around these obstacle points too (map frame; empty: the map alone).
+
+        Edges are checked by sphere tracing, which needs a raster that never exceeds the true
+        distance to an obstacle: the distances are exact within `OBSTACLE_REACH_M` of each point,
+        and every pixel is capped at that reach (no point is nearer than it outside the windows).
+        """
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if len(points) == 0:
+            self.clear = self.map_clear
+            return
+        clear = np.minimum(self.map_clear, np.float32(OBSTACLE_REACH_M))
+        iy, ix = self.grid.world_to_pixel(points)
+        inside = (iy >= 0) & (iy < self.grid.shape[0]) & (ix >= 0) & (ix < self.grid.shape[1])
+        kernels.stamp_obstacles(clear, iy[inside], ix[inside], OBSTACLE_REACH_M / self.grid.resolution,
+                                self.grid.resolution)
+        self.clear = clear
 
     def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """Uniform points over the pixels whose clearance admits the robot."""

@@ -9,8 +9,10 @@ The pipeline, all vectorised NumPy over the scan's returns (no Python loop over 
     segments  consecutive returns break where they are farther apart than
               jump_base + jump_per_m * range (the beam spread grows with range) or where a
               background return lies between them
-    features  point count, width (first to last), fitted-circle radius, curvature, occluded edges
-    legs      hand-tuned thresholds on those features (`LEG_RULES`, each a named rule)
+    legs      detector = "learned": the leg model's probability (`leg_model`, a random forest over the
+              shape features of `features`, numba) for segments narrow enough and with enough returns;
+              detector = "geometric": hand-tuned thresholds (`LEG_RULES`, each a named rule) on point
+              count, width, fitted-circle radius, curvature, occluded edges
     people    legs closer than `leg_pair_distance` pair greedily (nearest first) into a person at
               their midpoint, except legs nearest to two different predicted tracks (people side by
               side); unpaired legs stay single-leg detections (the other leg is occluded)
@@ -32,7 +34,7 @@ from typing import Any, Callable
 import numpy as np
 
 from common.contract.messages import LaserScan
-from services.tracker.features import LEG_DIAMETER_M, features_of
+from services.tracker.features import FEATURES, LEG_DIAMETER_M, features_of
 from services.tracker.leg_model import LegModel, load_leg_model
 
 # Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
@@ -67,7 +69,7 @@ class Detections:
     legs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     people: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     single: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    segments: Segments | None = None
+    segments: Segments | None = None  # the geometric detector's per-segment features (None with the learned one)
     static_returns: int = 0
     returns: int = 0
 
@@ -215,32 +217,36 @@ class LegDetector:
         result = Detections(static_returns=cut.static_returns, returns=cut.returns)
         if cut.beams.size == 0:
             return result
-        segments = self._features(cut.starts, cut.beams, cut.r, cut.x, cut.y, cut.ranges, cut.valid,
-                                  scan.angle_increment)
-        is_leg = self.classify(cut, segments, scan.angle_increment)
-        legs = segments.centroid[is_leg]
+        if self.model is not None:
+            legs = self._learned_legs(cut, scan.angle_increment)
+        else:
+            segments = self._features(cut.starts, cut.beams, cut.r, cut.x, cut.y, cut.ranges, cut.valid,
+                                      scan.angle_increment)
+            is_leg = np.ones(len(segments), dtype=bool)
+            for rule in LEG_RULES.values():
+                is_leg &= rule(segments, p)
+            legs, result.segments = segments.centroid[is_leg], segments
         owner = None
         if anchors is not None and len(anchors) and len(legs):
             d = np.hypot(legs[:, None, 0] - anchors[None, :, 0], legs[:, None, 1] - anchors[None, :, 1])
             nearest = np.argmin(d, axis=1)
             owner = np.where(d[np.arange(len(legs)), nearest] <= p["leg_owner_radius"], nearest, -1)
         people, single = pair_legs(legs, p["leg_pair_distance"], owner)
-        result.legs, result.people, result.single, result.segments = legs, people, single, segments
+        result.legs, result.people, result.single = legs, people, single
         return result
 
-    def classify(self, cut: "ScanCut", segments: Segments, angle_increment: float) -> np.ndarray:
-        """Which segments are legs: the learned model's probability, or the hand-tuned rules."""
+    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> np.ndarray:
+        """Centroids of the segments the model calls legs; the forest only judges plausible candidates."""
         p = self.params
-        if self.model is not None:
-            features = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid, angle_increment,
-                                   cut.laser_xy)
-            self.last_probability = self.model.probability(features)
-            return ((segments.count >= p["learned_min_points"]) & (segments.count <= p["segment_max_points"])
-                    & (segments.mean_range <= p["leg_max_range"]) & (self.last_probability >= p["leg_probability"]))
-        is_leg = np.ones(len(segments), dtype=bool)
-        for rule in LEG_RULES.values():
-            is_leg &= rule(segments, p)
-        return is_leg
+        features, geometry = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid,
+                                         angle_increment, cut.laser_xy)
+        count, mean_range = geometry[:, 2], geometry[:, 3]
+        candidate = ((count >= p["learned_min_points"]) & (count <= p["segment_max_points"])
+                     & (mean_range <= p["leg_max_range"]) & (features[:, FEATURES.index("width")] <= p["leg_max_width"]))
+        probability = np.zeros(len(count))
+        probability[candidate] = self.model.probability(features[candidate])
+        self.last_probability = probability
+        return geometry[candidate & (probability >= p["leg_probability"]), :2]
 
     @staticmethod
     def _features(starts, beams, r, x, y, ranges, valid, angle_increment) -> Segments:

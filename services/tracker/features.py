@@ -6,8 +6,7 @@ with two changes so that one model serves lasers of other angular resolutions: t
 is divided by the beams a leg would span at that range (`count_ratio`), and the edges are
 described by how far the neighbouring beams reach behind them (`edge_gap_*`)::
 
-    out = np.empty((len(starts), len(FEATURES)))
-    segment_features(x, y, r, beams, starts, ranges, valid, angle_increment, laser_x, laser_y, out)
+    features, geometry = features_of(x, y, r, beams, starts, ranges, valid, angle_increment, (laser_x, laser_y))
 
 x, y, r: the kept returns (in any fixed frame, laser position laser_x, laser_y in it), in beam
 order; beams: their beam indices into ``ranges`` / ``valid`` (the whole scan, for the edges);
@@ -55,8 +54,9 @@ def _edge_gap(edge_range, neighbour, ranges, valid):
 
 
 @njit(cache=True)
-def segment_features(x, y, r, beams, starts, ranges, valid, angle_increment, laser_x, laser_y, out):
-    """Fill out[S, N_FEATURES] with the features of the S segments (see FEATURES for the order)."""
+def segment_features(x, y, r, beams, starts, ranges, valid, angle_increment, laser_x, laser_y, out, geometry):
+    """Fill out[S, N_FEATURES] with the features of the S segments (see FEATURES for the order) and
+    geometry[S, 4] with their centroid x, y, return count and mean range."""
     n_all = x.shape[0]
     n_seg = starts.shape[0]
     inc = abs(angle_increment)
@@ -193,14 +193,20 @@ def segment_features(x, y, r, beams, starts, ranges, valid, angle_increment, las
         out[s, 11] = math.sqrt(max(sz, 0.0))
         out[s, 12] = min(g1, g2)
         out[s, 13] = max(g1, g2)
+        geometry[s, 0] = mx
+        geometry[s, 1] = my
+        geometry[s, 2] = n
+        geometry[s, 3] = mr
 
 
-def features_of(x, y, r, beams, starts, ranges, valid, angle_increment, laser_xy) -> np.ndarray:
-    """The [S, N_FEATURES] feature matrix of the segments (float64)."""
+def features_of(x, y, r, beams, starts, ranges, valid, angle_increment, laser_xy) -> tuple[np.ndarray, np.ndarray]:
+    """The [S, N_FEATURES] feature matrix of the segments and their [S, 4] centroid x, y, count, mean range."""
     out = np.empty((len(starts), N_FEATURES))
+    geometry = np.empty((len(starts), 4))
     if len(starts):
         segment_features(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
                          np.ascontiguousarray(r, dtype=np.float64), np.ascontiguousarray(beams, dtype=np.int64),
                          np.ascontiguousarray(starts, dtype=np.int64), np.ascontiguousarray(ranges, dtype=np.float64),
-                         np.ascontiguousarray(valid), float(angle_increment), float(laser_xy[0]), float(laser_xy[1]), out)
-    return out
+                         np.ascontiguousarray(valid), float(angle_increment), float(laser_xy[0]), float(laser_xy[1]), out,
+                         geometry)
+    return out, geometry

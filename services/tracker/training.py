@@ -46,7 +46,7 @@ CLUTTER_MARGIN_M = 0.05
 SIM_SHARE = 0.5  # ... and a segment is clutter (a leg) when this share of its returns are
 SIM_WORLDS = {"plaza": 18, "courtyard": 30, "campus": 80}  # world: clutter items per layout (room for them)
 # Forest: small and fast to evaluate, yet enough to learn the shape of legs.
-FOREST = {"n_estimators": 40, "max_depth": 12, "min_samples_leaf": 3, "max_features": "sqrt", "n_jobs": 1}
+FOREST = {"n_estimators": 30, "max_depth": 12, "min_samples_leaf": 3, "max_features": "sqrt", "n_jobs": 1}
 
 
 class TrainingError(ValueError):
@@ -142,11 +142,11 @@ def scan_segments(scan: LaserScan, params: dict[str, Any], pose=(0.0, 0.0, 0.0))
     cut = segment_scan(scan, pose, params)
     if cut.beams.size == 0:
         return ScanSegments(np.zeros((0, N_FEATURES)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64), [])
-    features = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid, scan.angle_increment,
-                           cut.laser_xy)
+    features, geometry = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid,
+                                     scan.angle_increment, cut.laser_xy)
     ends = np.concatenate([cut.starts[1:], [len(cut.beams)]])
     count = ends - cut.starts
-    centroid = np.column_stack([np.add.reduceat(cut.x, cut.starts) / count, np.add.reduceat(cut.y, cut.starts) / count])
+    centroid = geometry[:, :2]
     keep = count >= params["learned_min_points"]
     beams = [cut.beams[a:b] for a, b, k in zip(cut.starts, ends, keep) if k]
     return ScanSegments(features[keep], centroid[keep], count[keep], beams)
