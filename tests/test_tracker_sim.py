@@ -25,6 +25,7 @@ from common.runtime import LocalRunner
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from services.tracker.core import TrackerCore
+from services.tracker.scenes import GATE_M, MIN_BEAMS, beams_per_person, standing_scene
 
 mm = pytest.importorskip("motmetrics")
 from services.sim import params as _sim_params  # noqa: E402,F401  (declares [sim])
@@ -33,27 +34,10 @@ from services.tracker import params as _tracker_params  # noqa: E402,F401  (decl
 
 DURATION_S = 60.0
 SEED = 11
-GATE_M2 = 0.5 ** 2
-MIN_BEAMS = 3
-HIT_TOLERANCE_M = 0.05  # 5 sigma of the simulated range noise
+GATE_M2 = GATE_M ** 2
 ROUTE = np.array([(13.0, 16.5), (13.0, 22.5), (28.0, 22.5), (28.0, 11.0), (17.0, 11.0), (13.0, 13.3), (13.0, 16.5)])
 ROBOT_SPEED = 0.5
 PARTNER_OFFSET = np.array([-0.6, 1.0])  # behind-left of the robot, in the robot frame
-
-
-def beams_per_person(ranges: np.ndarray, angles: np.ndarray, pose, legs: np.ndarray) -> np.ndarray:
-    """How many beams end on each person's legs (legs rows 2i, 2i+1 are person i's)."""
-    x, y, th = pose
-    dx, dy = np.cos(angles + th), np.sin(angles + th)
-    cx, cy, r = legs[:, 0] - x, legs[:, 1] - y, legs[:, 2]
-    proj = dx[:, None] * cx[None] + dy[:, None] * cy[None]
-    disc = proj ** 2 - (cx * cx + cy * cy - r * r)[None]
-    with np.errstate(invalid="ignore"):
-        t = np.where((disc >= 0) & (proj > 0), proj - np.sqrt(np.maximum(disc, 0)), np.inf)
-    nearest = np.argmin(t, axis=1)
-    t_min = t[np.arange(len(angles)), nearest]
-    hit = np.isfinite(t_min) & (np.abs(ranges - t_min) < HIT_TOLERANCE_M)
-    return np.bincount(nearest[hit] // 2, minlength=len(legs) // 2)
 
 
 def steer(pose, waypoint_index: int) -> tuple[float, float, int]:
@@ -127,3 +111,18 @@ def test_clear_mot_on_a_sim_scene_with_the_partner_and_eight_passers_by():
     assert frames >= DURATION_S * 20 * 0.95
     assert row.mota >= 0.85 and row.idf1 >= 0.80
     assert partner_visible > 0.5 * frames and partner_share >= 0.95
+
+
+def test_clear_mot_among_unmapped_clutter_with_the_robot_standing_learned_against_geometric():
+    """campus with its clutter (unmapped cafe sets, bins; mapped benches, trees, bollards), 8 passers-by, 60 s.
+
+    The clutter layout is the world's own, not one the leg model was trained on. docs/tracker.md
+    lists more seeds and plaza (bench/bench_tracker_scenes.py).
+    """
+    learned = standing_scene("campus", clutter="all", walkers=8, seed=3, detector="learned", duration=60.0)
+    geometric = standing_scene("campus", clutter="all", walkers=8, seed=3, detector="geometric", duration=60.0)
+    print("learned", learned, "\ngeometric", geometric)
+    assert learned["frames"] >= 60 * 20 * 0.95 and learned["objects"] > 1000
+    assert learned["mota"] >= 0.75 and learned["false_positives"] <= 0.02 * learned["objects"]
+    assert geometric["mota"] <= 0.3  # chair and table legs fool the hand-tuned rules: the learned model is needed
+    assert learned["sim_collisions"] == 0

@@ -178,10 +178,11 @@ def _extent(item: ClutterItem) -> float:
 
 
 def generate_clutter(walls: OccupancyGrid, seed: int, count: int, mapped: bool = False,
-                     kinds: dict = GENERATED_KINDS) -> tuple[ClutterItem, ...]:
+                     kinds: dict = GENERATED_KINDS, among=()) -> tuple[ClutterItem, ...]:
     """A seeded layout of ``count`` items placed in open space, each with room for a body around it.
 
-    Raises MapError if the map has no room for that many.
+    among: items already in the world (its declared clutter) that the new ones keep the same room
+    from. Raises MapError if the map has no room for that many.
     """
     rng = np.random.default_rng([seed, 77])
     names = list(kinds)
@@ -190,6 +191,7 @@ def generate_clutter(walls: OccupancyGrid, seed: int, count: int, mapped: bool =
     if pool_iy.size == 0:
         raise MapError(f"{walls.name}: no open space for clutter")
     origins = np.array([(x, y) for x, y, _ in walls.origins.values()]).reshape(-1, 2)
+    present = [(item, _extent(item)) for item in among]
     placed: list[tuple[ClutterItem, float]] = []
     for n in range(count):
         kind = names[int(rng.choice(len(names), p=weights / weights.sum()))]
@@ -205,7 +207,7 @@ def generate_clutter(walls: OccupancyGrid, seed: int, count: int, mapped: bool =
                 continue
             if len(origins) and np.min(np.hypot(*(origins - xy).T)) < extent + ORIGIN_CLEAR_M:
                 continue
-            if any(math.hypot(o.x - item.x, o.y - item.y) < extent + e + GENERATED_GAP_M for o, e in placed):
+            if any(math.hypot(o.x - item.x, o.y - item.y) < extent + e + GENERATED_GAP_M for o, e in present + placed):
                 continue
             placed.append((item, extent))
             break
