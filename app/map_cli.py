@@ -29,7 +29,7 @@ if TYPE_CHECKING:  # the map modules pull in numba and scipy: import them only w
     from common.world.maps import OccupancyGrid
     from common.world.search_grid import SearchGrid
 
-WORLDS_DIR = Path(__file__).resolve().parent / "worlds"  # the built-in worlds (see common.world.maps.builtin_worlds)
+WORLDS_DIR = Path(__file__).resolve().parents[1] / "common" / "world" / "worlds"  # as common.world.maps.builtin_worlds
 
 FREE_RGB = (255, 255, 255)
 BLOCKED_RGB = (48, 48, 48)
