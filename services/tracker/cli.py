@@ -18,8 +18,6 @@ import sys
 
 from app.cli import add_config_options, effective_config, setup_logging
 
-WEDGE_DEFAULT = (15.0, 5.0)  # leg_tracker's positives: every cluster within ±15° and 5 m is a leg
-
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -66,8 +64,9 @@ def register(subparsers) -> None:
                     help="add N simulated clutter layouts with people (seeds from common.world.world.TRAINING_SEEDS)")
     tr.add_argument("--evaluate", nargs="*", default=[], metavar="FILE[:TOPIC]",
                     help="scans with no people, not trained on: report the tracker's confirmed (phantom) tracks per scan")
-    tr.add_argument("--wedge", default=f"{WEDGE_DEFAULT[0]:g},{WEDGE_DEFAULT[1]:g}", metavar="DEG,M",
-                    help="the positives' wedge: half angle either side of the laser's axis and range (default %(default)s)")
+    tr.add_argument("--wedge", metavar="DEG,M",
+                    help="the positives' wedge: half angle either side of the laser's axis and range "
+                         "(default 15,5: leg_tracker's positives)")
     tr.add_argument("--seed", type=int, default=0, help="the forest's random seed")
     tr.add_argument("--out", required=True, metavar="MODEL_NPZ", help="model file to write (use it with --set tracker.leg_model=...)")
     tr.add_argument("--report", metavar="REPORT_JSON", help="training report to write (default: the model's name with .json)")
@@ -111,10 +110,11 @@ def _cmd_track(args) -> int:
 def _cmd_train(args) -> int:
     from pathlib import Path
 
-    from services.tracker.training import TrainingError, train
+    from services.tracker.training import WEDGE_HALF_ANGLE_DEG, WEDGE_RANGE_M, TrainingError, train
 
     cfg = effective_config(args)
     setup_logging(args.log_level, "track-train")
+    args.wedge = args.wedge or f"{WEDGE_HALF_ANGLE_DEG:g},{WEDGE_RANGE_M:g}"
     try:
         wedge = tuple(float(v) for v in args.wedge.split(","))
         if len(wedge) != 2 or not (0 < wedge[0] <= 90 and wedge[1] > 0):

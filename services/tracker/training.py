@@ -10,15 +10,15 @@ Segments are cut and described exactly as the tracker does online (`detection.se
 * **background**: scans from a static laser with people walking past; segments lying on the
   steady background (beams that return the same range most of the time) are non-legs, the rest
   is not used.
-* **simulated clutter**: scans in the simulator of seeded clutter layouts (`TRAINING_SEEDS` of
-  `common.world.world`) on the built-in worlds; segments mostly on clutter are non-legs.
+* **simulated scenes**: the simulator's laser on seeded clutter layouts (`TRAINING_SEEDS` of
+  `common.world.world`) on the built-in worlds, with people standing or walking about; segments
+  mostly on clutter are non-legs, segments mostly on the people's legs are legs.
 
 Files are ROS 1/2 bags or .npz (``<topic>_ranges`` etc., as ../shared/laser/leg_tracker_bsd);
 ``FILE:TOPIC`` picks a topic, else the file's only scan topic is taken::
 
-    data = collect(positives=["positive_1.npz"], negatives=["negative_2.npz:left_scan"], params=cfg["tracker"])
-    forest = fit_forest(data.X, data.y)
-    model = LegModel.from_forest(forest, meta)
+    model, report = train(["positive_1.npz"], ["negative_2.npz:left_scan"], sim_layouts=20, params=cfg["tracker"])
+    model.save("legs.npz")                         # report: data, cross-validation by file, ...
 """
 
 from __future__ import annotations
