@@ -202,9 +202,15 @@ class TrackerCore(Core):
         return None
 
     def _drop_nonfinite_tracks(self) -> None:
-        good = [t for t in self.tracker.tracks if np.all(np.isfinite(t.x)) and np.all(np.isfinite(t.P))]
-        self.counters["tracks_nonfinite"] += len(self.tracker.tracks) - len(good)
-        self.tracker.tracks = good
+        tracks = self.tracker.tracks
+        if not tracks:
+            return
+        # One check over all states at once (per-track np.all calls cost more than the tracking itself).
+        finite = np.isfinite(np.stack([t.x for t in tracks])).all(axis=1) & \
+            np.isfinite(np.stack([t.P for t in tracks])).all(axis=(1, 2))
+        if not finite.all():
+            self.counters["tracks_nonfinite"] += int(np.count_nonzero(~finite))
+            self.tracker.tracks = [t for t, ok in zip(tracks, finite) if ok]
 
     def _message(self, stamp: float, frame_id: str) -> PeopleTracks:
         partner_id = self.partner.partner_id

@@ -46,7 +46,7 @@ CLUTTER_MARGIN_M = 0.05
 SIM_SHARE = 0.5  # ... and a segment is clutter (a leg) when this share of its returns are
 SIM_WORLDS = {"plaza": 18, "courtyard": 30, "campus": 80}  # world: clutter items per layout (room for them)
 # Forest: small and fast to evaluate, yet enough to learn the shape of legs.
-FOREST = {"n_estimators": 30, "max_depth": 12, "min_samples_leaf": 3, "max_features": "sqrt", "n_jobs": 1}
+FOREST = {"n_estimators": 20, "max_depth": 12, "min_samples_leaf": 3, "max_features": "sqrt", "n_jobs": 1}
 
 
 class TrainingError(ValueError):
