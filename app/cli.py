@@ -182,11 +182,17 @@ def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> li
         out.append(token)
         i += 1
     return out
+# Two-word commands whose first word is also a command with a positional argument (``srs track BAG``):
+# argparse cannot tell ``srs track train`` from a bag named "train", so the pair names its own parser.
+TWO_WORD_COMMANDS = {("track", "train"): "track-train"}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(join_negative_values(parser, sys.argv[1:] if argv is None else list(argv)))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if tuple(argv[:2]) in TWO_WORD_COMMANDS:
+        argv[:2] = [TWO_WORD_COMMANDS[tuple(argv[:2])]]
+    args = parser.parse_args(join_negative_values(parser, argv))
     if getattr(args, "command", None) == "router" and not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]
     if not hasattr(args, "func"):

@@ -28,12 +28,15 @@ from services.sim.truth import EpisodeMetrics, TruthSnapshot
 FINDERS = {0: "", SEEN_BY_ROBOT: "robot", SEEN_BY_PERSON: "person", SEEN_BY_ROBOT | SEEN_BY_PERSON: "both"}  # by first-seen bits
 
 
-def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys) -> dict[str, Any]:
-    """Fresh cores for the episode's setup, by role (sim first: it is the clock; the person last)."""
+def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys, world=None) -> dict[str, Any]:
+    """Fresh cores for the episode's setup, by role (sim first: it is the clock; the person last).
+
+    grid is the served map; world (`common.world.world.World`, grid = world.map) adds its clutter to the simulator.
+    """
     from services.sim.core import SimCore
 
     setup = SETUPS[spec.setup]
-    cores: dict[str, Any] = {"sim": SimCore(grid, search, cfg["sim"], cfg["search"], keys)}
+    cores: dict[str, Any] = {"sim": SimCore(grid, search, cfg["sim"], cfg["search"], keys, world=world)}
     if setup.robot is not None:
         from services.explorer.core import ExplorerCore
         from services.tracker.core import TrackerCore
@@ -115,20 +118,28 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
 
     With a ``timer``, extras["costs"] has the seconds each core and the runner's routing took (`LocalRunner`).
     ``cfg`` (the episode's effective config) and ``grid`` (its map) replace reading them from the
-    config file and ``spec.world``: a cluster worker gets both with the task (`experiments.cluster`).
+    config file and ``spec.world``: a cluster worker gets both with the task (`experiments.cluster`);
+    such a grid has no clutter, so it is refused with ``[sim] clutter`` on.
     """
     from common.contract.keys import Keys
     from common.contract.messages import Instruction
     from common.runtime import LocalRunner
     from common.world.map_source import search_grid_for
-    from common.world.maps import load_map
+    from common.world.world import World, load_world
 
     cfg = episode_config(base_config, base_overrides or [], spec) if cfg is None else cfg
     exp = cfg["experiment"]
     keys = Keys()
-    grid = load_map(spec.world) if grid is None else grid
+    if grid is None:
+        world = load_world(spec.world, cfg["sim"]["clutter"])
+    elif cfg["sim"]["clutter"] == "none":
+        world = World.bare(grid)
+    else:
+        raise ValueError(f"episode {spec.episode_id}: a map given as a grid has no clutter (sim.clutter = "
+                         f"{cfg['sim']['clutter']!r}): give its world instead")
+    grid = world.map
     search = search_grid_for(grid, cfg["search"])
-    cores = build_cores(spec, cfg, grid, search, keys)
+    cores = build_cores(spec, cfg, grid, search, keys, world=world)
     sim = cores["sim"]
     ok, why = sim.reset(**spec.start(), seed=spec.seed, setup=SETUPS[spec.setup].sim_setup, mode="coverage",
                         timeout=spec.timeout)

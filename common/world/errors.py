@@ -1,4 +1,4 @@
-"""The world layer's one error type."""
+"""The error every map and world loader raises (`common.world.maps`, `vector_world`, `clutter`, `world`)."""
 
 
 class MapError(ValueError):

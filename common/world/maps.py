@@ -35,8 +35,8 @@ Named start poses, which the format has no place for, may sit beside the YAML in
 ``NAME.origins.toml`` (``[origins]`` then ``A = [x, y, theta]``, theta optional), as in vector
 worlds; `save_map_server` writes one when the grid has named origins.
 
-Vector worlds (the project's own TOML maps, ``common/world/worlds``) are parsed by
-`common.world.vector_world` and rasterised here.
+Vector worlds (the project's own maps, ``common/world/worlds/*.toml``) are parsed by
+`common.world.vector_world`, which documents their format; `load_map` rasterises them.
 """
 
 from __future__ import annotations
@@ -44,7 +44,6 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -459,7 +458,7 @@ def map_files(spec: str | Path) -> dict[str, bytes]:
 
 
 def rasterise(world: VectorWorld, resolution: float | None = None) -> OccupancyGrid:
-    """Rasterise ``world``: a pixel is blocked iff its centre is covered by an obstacle."""
+    """Rasterise ``world`` (`vector_world.rasterise_free`) into a grid with its named origins."""
     resolution = world.resolution if resolution is None else float(resolution)
     where = world.source or world.name
     free = rasterise_free(world, resolution)
@@ -477,16 +476,20 @@ def builtin_worlds() -> list[str]:
     return sorted(p.stem for p in WORLDS_DIR.glob("*.toml"))
 
 
-def load_map(spec: str | Path) -> OccupancyGrid:
-    """Load a built-in world by name, a map_server ``.yaml`` or a vector world ``.toml``."""
+def vector_world_path(spec: str | Path) -> Path | None:
+    """The TOML file of a built-in world name or a ``.toml`` path; None for anything else."""
     if isinstance(spec, str) and spec in builtin_worlds():
-        return load_vector_world(WORLDS_DIR / f"{spec}.toml")
-    path = Path(spec)
-    suffix = path.suffix.lower()
-    if suffix in (".yaml", ".yml"):
-        return load_map_server(path)
-    if suffix == ".toml":
-        return load_vector_world(path)
+        return WORLDS_DIR / f"{spec}.toml"
+    return Path(spec) if Path(spec).suffix.lower() == ".toml" else None
+
+
+def load_map(spec: str | Path) -> OccupancyGrid:
+    """Load a built-in world by name, a map_server ``.yaml`` or a vector world ``.toml`` (without its clutter)."""
+    toml_path = vector_world_path(spec)
+    if toml_path is not None:
+        return load_vector_world(toml_path)
+    if Path(spec).suffix.lower() in (".yaml", ".yml"):
+        return load_map_server(Path(spec))
     raise MapError(
         f"{spec}: not a map (expected a built-in world {', '.join(builtin_worlds())}, a .yaml or a .toml file)"
     )

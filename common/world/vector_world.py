@@ -1,7 +1,6 @@
-"""Vector worlds: the project's own maps, shapes in metres in a TOML file.
+"""Vector worlds: the project's own maps, shapes in metres in a TOML file, and their clutter.
 
 The format (``common/world/worlds/*.toml``; `common.world.maps.load_map` rasterises it)::
-
 
     name = "campus"
     resolution = 0.1                   # metres per pixel when rasterised
@@ -24,11 +23,17 @@ The format (``common/world/worlds/*.toml``; `common.world.maps.load_map` rasteri
     y = 5.0
     r = 0.5
 
+    [[clutter]]                        # chairs, tables, benches, bins, bollards, trees: common.world.clutter
+    kind = "bench"
+    x = 6.0
+    y = 1.0
+
     [origins]                          # named start poses, must be in free space
     A = [x, y, theta]
 
-A pixel is blocked when its centre lies inside (or on the edge of) an obstacle. Errors name the
-file, the obstacle index (0-based, in file order) and the problem.
+A pixel is blocked when its centre lies inside (or on the edge of) an obstacle. Clutter is not
+part of the rasterised map: `common.world.world` adds it when a world is loaded with clutter on.
+Errors name the file, the obstacle or clutter index (0-based, in file order) and the problem.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.world.clutter import ClutterItem, parse_clutter
 from common.world.errors import MapError
 
 
@@ -95,9 +101,10 @@ class VectorWorld:
     obstacles: tuple[Obstacle, ...]
     origins: dict[str, tuple[float, float, float]]
     source: str = ""
+    clutter: tuple[ClutterItem, ...] = ()
 
 
-_WORLD_KEYS = {"name", "resolution", "bounds", "obstacles", "origins"}
+_WORLD_KEYS = {"name", "resolution", "bounds", "obstacles", "clutter", "origins"}
 _OBSTACLE_FIELDS = {"rect": ("x0", "y0", "x1", "y1"), "circle": ("x", "y", "r"), "polygon": ("points",)}
 
 
@@ -176,15 +183,19 @@ def read_vector_world(toml_path) -> VectorWorld:
         if values is None:
             raise MapError(f"{path}: origin {label!r} must be [x, y, theta] finite numbers, got {pose!r}")
         origins[label] = (values[0], values[1], values[2])
-    return VectorWorld(name, resolution[0], tuple(bounds), obstacles, origins, source=str(path))
+    clutter_entries = document.get("clutter", [])
+    if not isinstance(clutter_entries, list):
+        raise MapError(f"{path}: clutter must be an array of tables ([[clutter]])")
+    clutter = tuple(item for index, entry in enumerate(clutter_entries)
+                    for item in parse_clutter(entry, f"{path}: clutter {index}"))
+    return VectorWorld(name, resolution[0], tuple(bounds), obstacles, origins, source=str(path), clutter=clutter)
 
 
 def rasterise_free(world: VectorWorld, resolution: float | None = None) -> np.ndarray:
-    """bool [rows, cols], row 0 the lowest y: a pixel is free iff its centre is covered by no obstacle."""
+    """The free pixels of ``world`` (row 0 = lowest y): a pixel is blocked iff its centre is covered by an obstacle."""
     resolution = world.resolution if resolution is None else float(resolution)
-    where = world.source or world.name
     if not (math.isfinite(resolution) and resolution > 0):
-        raise MapError(f"{where}: resolution must be > 0, got {resolution!r}")
+        raise MapError(f"{world.source or world.name}: resolution must be > 0, got {resolution!r}")
     x_min, y_min, x_max, y_max = world.bounds
     # Round, not ceil: bounds that are whole multiples of the resolution must not grow a sliver column.
     width = max(1, round((x_max - x_min) / resolution))

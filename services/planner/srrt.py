@@ -43,6 +43,9 @@ GUIDE_MIN_SPREAD = 0.1
 # Waypoints along a route are this fraction of a steer step apart (so each is reached in one step).
 WAYPOINT_STEP = 0.95
 
+# Laser obstacles lower the clearance raster exactly this far around them (and cap it there elsewhere).
+OBSTACLE_REACH_M = 2.0
+
 
 @dataclass
 class Tree:
@@ -131,7 +134,8 @@ class SRRTStar:
         self.grid = grid
         self.p = params
         self.r_safe = float(params["robot_radius"] + params["clearance_margin"])
-        self.clear = np.ascontiguousarray(grid.clearance, dtype=np.float32)
+        self.map_clear = np.ascontiguousarray(grid.clearance, dtype=np.float32)
+        self.clear = self.map_clear  # the map's clearance, lowered around laser obstacles by set_obstacles
         pool = np.flatnonzero(self.clear.ravel() >= self.r_safe)
         self.sample_pool = pool
         free_area = max(pool.size * grid.resolution**2, 1.0)
@@ -150,6 +154,24 @@ class SRRTStar:
             self.guide = RouteGuide(self.grid, self.r_safe, float(self.p["guide_cell"]))
         routes = [self.guide.route(roots[0], root) for root in roots[1:]]
         return [route for route in routes if route is not None and len(route) > 1]
+
+    def set_obstacles(self, points: np.ndarray) -> None:
+        """Plan around these obstacle points too (map frame; empty: the map alone).
+
+        Edges are checked by sphere tracing, which needs a raster that never exceeds the true
+        distance to an obstacle: the distances are exact within `OBSTACLE_REACH_M` of each point,
+        and every pixel is capped at that reach (no point is nearer than it outside the windows).
+        """
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if len(points) == 0:
+            self.clear = self.map_clear
+            return
+        clear = np.minimum(self.map_clear, np.float32(OBSTACLE_REACH_M))
+        iy, ix = self.grid.world_to_pixel(points)
+        inside = (iy >= 0) & (iy < self.grid.shape[0]) & (ix >= 0) & (ix < self.grid.shape[1])
+        kernels.stamp_obstacles(clear, iy[inside], ix[inside], OBSTACLE_REACH_M / self.grid.resolution,
+                                self.grid.resolution)
+        self.clear = clear
 
     def _uniform(self, rng: np.random.Generator, count: int) -> np.ndarray:
         idx = self.sample_pool[rng.integers(0, self.sample_pool.size, count)]

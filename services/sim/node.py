@@ -4,7 +4,8 @@ The core makes time instead of following it, so it runs with `common.runtime.pac
 physics steps at ``speed`` x wall time (re-anchored when the speed changes, after a pause, or when the
 loop falls behind), or, at speed 0 (lockstep), one step after another as fast as the machine allows;
 while time stands still the Clock and EpisodeState are republished once a second for late joiners.
-The map is the simulator's own (``--map`` or ``[sim] world``), and it answers the map queryable::
+The map is the simulator's own (``--map`` or ``[sim] world``, with ``[sim] clutter``), and it answers the map
+queryable::
 
     run(cfg, "plaza")                          # an episode from [sim] origin, until SIGINT/SIGTERM
     run(cfg, "plain.yaml", start_pose=(3.0, 2.0))   # from a pose (a map without named origins)
@@ -30,6 +31,8 @@ import uuid
 from common.runtime.node import Adapter
 from common.runtime.pacing import SourcePacing
 from common.runtime.service import ServiceSetup, StartError, run_service
+from common.world.map_source import search_grid_for
+from common.world.world import World, load_world
 from services.sim.core import SimCore
 from services.sim.recovery import CheckpointError, CheckpointStore, abort_from, capture, checkpoint_path, resume
 
@@ -44,7 +47,11 @@ def run(cfg: dict, map_spec: str | None = None, autostart: bool = True, start_po
     sim = cfg["sim"]
 
     def build(setup: ServiceSetup) -> SimCore:
-        core = SimCore(setup.grid, setup.search, sim, cfg["search"], setup.keys, run_id=uuid.uuid4().hex[:8])
+        # The world's clutter ([sim] clutter): the map the simulator serves holds its mapped items.
+        world = load_world(map_spec or sim["world"], sim["clutter"]) if sim["clutter"] != "none" else World.bare(setup.grid)
+        search = setup.search if world.map is setup.grid else search_grid_for(world.map, cfg["search"])
+        core = SimCore(world.map, search, sim, cfg["search"], setup.keys,
+                       run_id=uuid.uuid4().hex[:8], world=world)
         core.warm_up()  # before the bus opens: nobody sees the simulator until its first reset is quick
         launch_id = os.environ.get("SRS_LAUNCH_ID", "")
         store = None

@@ -37,6 +37,7 @@ from common.contract.keys import Keys
 from common.contract.messages import EpisodeState, LaserScan, PartnerChoice, PeopleTracks, PersonTrack, Pose2D
 from common.runtime.core import Core, Output, Subscription
 from services.tracker.detection import BackgroundModel, Detections, LegDetector
+from services.tracker.leg_model import LegModel
 from services.tracker.partner import PartnerIdentifier
 from services.tracker.tracking import MultiTracker
 
@@ -55,11 +56,12 @@ class TrackerCore(Core):
     name = "tracker"
     tick_hz = 0.0  # publishes once per processed scan
 
-    def __init__(self, params: dict[str, Any], keys: Keys, grid=None):
+    def __init__(self, params: dict[str, Any], keys: Keys, grid=None, leg_model: LegModel | None = None):
         self.params = dict(params)
         self.keys = keys
         self.grid = grid if params["static_removal"] else None
-        self.detector = LegDetector(self.params)
+        # leg_model: a model in memory instead of the file tracker.leg_model names (training evaluates one).
+        self.detector = LegDetector(self.params, leg_model)
         # Without a map, motion is what tells people from leg-like background.
         travel = 0.0 if self.grid is not None else params["unmapped_confirm_travel"]
         self.tracker = MultiTracker(self.params, require_travel=travel)
@@ -227,9 +229,15 @@ class TrackerCore(Core):
         return None
 
     def _drop_nonfinite_tracks(self) -> None:
-        good = [t for t in self.tracker.tracks if np.all(np.isfinite(t.x)) and np.all(np.isfinite(t.P))]
-        self.counters["tracks_nonfinite"] += len(self.tracker.tracks) - len(good)
-        self.tracker.tracks = good
+        tracks = self.tracker.tracks
+        if not tracks:
+            return
+        # One check over all states at once (per-track np.all calls cost more than the tracking itself).
+        finite = np.isfinite(np.stack([t.x for t in tracks])).all(axis=1) & \
+            np.isfinite(np.stack([t.P for t in tracks])).all(axis=(1, 2))
+        if not finite.all():
+            self.counters["tracks_nonfinite"] += int(np.count_nonzero(~finite))
+            self.tracker.tracks = [t for t, ok in zip(tracks, finite) if ok]
 
     def _message(self, stamp: float, frame_id: str) -> PeopleTracks:
         partner_id = self.partner.partner_id

@@ -9,8 +9,10 @@ The pipeline, all vectorised NumPy over the scan's returns (no Python loop over 
     segments  consecutive returns break where they are farther apart than
               jump_base + jump_per_m * range (the beam spread grows with range) or where a
               background return lies between them
-    features  point count, width (first to last), fitted-circle radius, curvature, occluded edges
-    legs      hand-tuned thresholds on those features (`LEG_RULES`, each a named rule)
+    legs      detector = "learned": the leg model's probability (`leg_model`, a random forest over the
+              shape features of `features`, numba) for segments narrow enough and with enough returns;
+              detector = "geometric": hand-tuned thresholds (`LEG_RULES`, each a named rule) on point
+              count, width, fitted-circle radius, curvature, occluded edges
     people    legs closer than `leg_pair_distance` pair greedily (nearest first) into a person at
               their midpoint, except legs nearest to two different predicted tracks (people side by
               side); unpaired legs stay single-leg detections (the other leg is occluded)
@@ -32,6 +34,8 @@ from typing import Any, Callable
 import numpy as np
 
 from common.contract.messages import LaserScan
+from services.tracker.features import FEATURES, LEG_DIAMETER_M, features_of
+from services.tracker.leg_model import LegModel, load_leg_model
 
 # Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
 RANGE_NOISE_M = 0.005
@@ -39,8 +43,6 @@ RANGE_NOISE_M = 0.005
 OCCLUSION_MARGIN_M = 0.1
 # Width, curvature and circle fits mean something from this many returns on; fewer pass unjudged.
 SHAPE_MIN_POINTS = 3
-# The leg diameter used to predict how many beams a leg spans at a range.
-LEG_DIAMETER_M = 0.12
 
 
 @dataclass
@@ -67,7 +69,7 @@ class Detections:
     legs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     people: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     single: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    segments: Segments | None = None
+    segments: Segments | None = None  # the geometric detector's per-segment features (None with the learned one)
     static_returns: int = 0
     returns: int = 0
 
@@ -131,11 +133,70 @@ class BackgroundModel:
         return static
 
 
-class LegDetector:
-    """Detects legs and people in LaserScans with the ``[tracker]`` thresholds."""
+@dataclass
+class ScanCut:
+    """The returns of one scan that are not background, in beam order, cut into segments."""
 
-    def __init__(self, params: dict[str, Any]):
+    beams: np.ndarray  # beam index of each kept return
+    r: np.ndarray  # its range [m]
+    x: np.ndarray  # its position in the output frame
+    y: np.ndarray
+    starts: np.ndarray  # index (into the kept returns) of each segment's first return
+    ranges: np.ndarray  # the whole scan's ranges (float64), for the segments' edges
+    valid: np.ndarray  # the whole scan's valid returns
+    laser_xy: tuple[float, float]  # the laser's position in the output frame
+    static_returns: int = 0
+    returns: int = 0
+
+
+def segment_scan(scan: LaserScan, laser_pose, p: dict[str, Any], grid=None,
+                 background: BackgroundModel | None = None) -> ScanCut:
+    """Drop background returns (map or learnt background) and cut the rest into segments."""
+    ranges = np.asarray(scan.ranges, dtype=np.float64)
+    valid = scan.valid_returns()
+    lx, ly, lth = laser_pose
+    # Returns beyond leg range cannot be legs; dropping them also keeps map lookups in range.
+    beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
+    empty = np.zeros(0)
+    if beams.size == 0:
+        return ScanCut(beams, empty, empty, empty, np.zeros(0, dtype=np.int64), ranges, valid, (lx, ly),
+                       returns=int(valid.sum()))
+    world_angles = scan.angle_min + scan.angle_increment * beams + lth
+    r = ranges[beams]
+    x = lx + r * np.cos(world_angles)
+    y = ly + r * np.sin(world_angles)
+    static = np.zeros(beams.size, dtype=bool)
+    if grid is not None and p["static_removal"]:
+        static = _clearance_at(grid, np.stack([x, y], axis=1)) <= p["static_tolerance"]
+    elif background is not None:
+        static = background.update(np.stack([x, y], axis=1), scan.stamp)
+    keep = ~static
+    # Background returns between two kept returns split them: count static returns seen so far.
+    static_before = np.cumsum(static)[keep]
+    beams, r, x, y = beams[keep], r[keep], x[keep], y[keep]
+    if beams.size == 0:
+        starts = np.zeros(0, dtype=np.int64)
+    else:
+        gaps = np.hypot(np.diff(x), np.diff(y))
+        jump = p["jump_base"] + p["jump_per_m"] * np.minimum(r[:-1], r[1:])
+        breaks = (gaps > jump) | (np.diff(static_before) > 0)
+        starts = np.concatenate([[0], np.flatnonzero(breaks) + 1])
+    return ScanCut(beams, r, x, y, starts, ranges, valid, (lx, ly), int(np.count_nonzero(static)), int(valid.sum()))
+
+
+class LegDetector:
+    """Detects legs and people in LaserScans with the ``[tracker]`` thresholds.
+
+    ``detector = "learned"`` classifies segments with the leg model (`services.tracker.leg_model`;
+    ``leg_model`` names its file, "" the one shipped), ``"geometric"`` with `LEG_RULES`.
+    """
+
+    def __init__(self, params: dict[str, Any], model: LegModel | None = None):
         self.params = dict(params)
+        if model is None and params["detector"] == "learned":
+            model = load_leg_model(params["leg_model"] or None)
+        self.model = model if params["detector"] == "learned" else None
+        self.last_probability = np.zeros(0)  # the learned model's leg probability per segment of the last scan
 
     def detect(self, scan: LaserScan, laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0), grid=None,
                background: BackgroundModel | None = None, anchors: np.ndarray | None = None) -> Detections:
@@ -145,48 +206,40 @@ class LegDetector:
         anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired.
         """
         p = self.params
-        ranges = np.asarray(scan.ranges, dtype=np.float64)
-        valid = scan.valid_returns()
-        # Returns beyond leg range cannot be legs; dropping them also keeps map lookups in range.
-        beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
-        if beams.size == 0:
-            return Detections()
-        angles = scan.angle_min + scan.angle_increment * beams
-        r = ranges[beams]
-        lx, ly, lth = laser_pose
-        world_angles = angles + lth
-        x = lx + r * np.cos(world_angles)
-        y = ly + r * np.sin(world_angles)
-        static = np.zeros(beams.size, dtype=bool)
-        if grid is not None and p["static_removal"]:
-            static = _clearance_at(grid, np.stack([x, y], axis=1)) <= p["static_tolerance"]
-        elif background is not None:
-            static = background.update(np.stack([x, y], axis=1), scan.stamp)
-        keep = ~static
-        n_static = int(np.count_nonzero(static))
-        # Background returns between two kept returns split them: count static returns seen so far.
-        static_before = np.cumsum(static)[keep]
-        beams, r, x, y = beams[keep], r[keep], x[keep], y[keep]
-        result = Detections(static_returns=n_static, returns=int(valid.sum()))
-        if beams.size == 0:
+        cut = segment_scan(scan, laser_pose, p, grid, background)
+        result = Detections(static_returns=cut.static_returns, returns=cut.returns)
+        if cut.beams.size == 0:
             return result
-        gaps = np.hypot(np.diff(x), np.diff(y))
-        jump = p["jump_base"] + p["jump_per_m"] * np.minimum(r[:-1], r[1:])
-        breaks = (gaps > jump) | (np.diff(static_before) > 0)
-        starts = np.concatenate([[0], np.flatnonzero(breaks) + 1])
-        segments = self._features(starts, beams, r, x, y, ranges, valid, scan.angle_increment)
-        is_leg = np.ones(len(segments), dtype=bool)
-        for rule in LEG_RULES.values():
-            is_leg &= rule(segments, p)
-        legs = segments.centroid[is_leg]
+        if self.model is not None:
+            legs = self._learned_legs(cut, scan.angle_increment)
+        else:
+            segments = self._features(cut.starts, cut.beams, cut.r, cut.x, cut.y, cut.ranges, cut.valid,
+                                      scan.angle_increment)
+            is_leg = np.ones(len(segments), dtype=bool)
+            for rule in LEG_RULES.values():
+                is_leg &= rule(segments, p)
+            legs, result.segments = segments.centroid[is_leg], segments
         owner = None
         if anchors is not None and len(anchors) and len(legs):
             d = np.hypot(legs[:, None, 0] - anchors[None, :, 0], legs[:, None, 1] - anchors[None, :, 1])
             nearest = np.argmin(d, axis=1)
             owner = np.where(d[np.arange(len(legs)), nearest] <= p["leg_owner_radius"], nearest, -1)
         people, single = pair_legs(legs, p["leg_pair_distance"], owner)
-        result.legs, result.people, result.single, result.segments = legs, people, single, segments
+        result.legs, result.people, result.single = legs, people, single
         return result
+
+    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> np.ndarray:
+        """Centroids of the segments the model calls legs; the forest only judges plausible candidates."""
+        p = self.params
+        features, geometry = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid,
+                                         angle_increment, cut.laser_xy)
+        count, mean_range = geometry[:, 2], geometry[:, 3]
+        candidate = ((count >= p["learned_min_points"]) & (count <= p["segment_max_points"])
+                     & (mean_range <= p["leg_max_range"]) & (features[:, FEATURES.index("width")] <= p["leg_max_width"]))
+        probability = np.zeros(len(count))
+        probability[candidate] = self.model.probability(features[candidate])
+        self.last_probability = probability
+        return geometry[candidate & (probability >= p["leg_probability"]), :2]
 
     @staticmethod
     def _features(starts, beams, r, x, y, ranges, valid, angle_increment) -> Segments:
