@@ -106,7 +106,7 @@ def go_to_book(grid: OccupancyGrid, p: dict, goal, sources: str) -> SourceBook:
     book = SourceBook()
     if sources == "core":
         book.put(social.obstacle_source(grid, p))
-    book.put(social.go_to_source(Instruction("goal", "bench", "go_to", "add", Shape("circle", x=float(goal[0]), y=float(goal[1]), r=0.0)), p))
+    book.put(social.instruction_source(Instruction("goal", "bench", "go_to", "add", Shape("circle", x=float(goal[0]), y=float(goal[1]), r=0.0)), p))
     return book
 
 

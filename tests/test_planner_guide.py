@@ -85,7 +85,7 @@ def test_the_kernel_keeps_the_k_nearest_and_orders_by_cost(d, k):
 
 def go_to(goal) -> SourceBook:
     book = SourceBook()
-    book.put(social.go_to_source(Instruction("g", "h1", "go_to", "add", Shape("circle", x=float(goal[0]), y=float(goal[1]), r=0.0)), P))
+    book.put(social.instruction_source(Instruction("g", "h1", "go_to", "add", Shape("circle", x=float(goal[0]), y=float(goal[1]), r=0.0)), P))
     return book
 
 

@@ -33,7 +33,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from common.world.maps import MapError, OccupancyGrid, RectObstacle, VectorWorld, rasterise
+from common.world.errors import MapError
+from common.world.maps import OccupancyGrid, rasterise
+from common.world.vector_world import RectObstacle, VectorWorld
 
 # A door keeps this much wall between its opening and the walls meeting its own [m].
 DOOR_CORNER_GAP = 0.3

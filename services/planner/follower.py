@@ -33,7 +33,7 @@ def _beam_directions(beams: int, angle_min: float, angle_increment: float, mount
     return cos, sin
 
 
-def _valid_xy(scan: LaserScan) -> tuple[np.ndarray, np.ndarray]:
+def scan_xy(scan: LaserScan) -> tuple[np.ndarray, np.ndarray]:
     """x and y of the scan's valid returns in the robot frame (through the laser's mounting pose)."""
     ranges = np.asarray(scan.ranges, dtype=np.float64)
     cos, sin = _beam_directions(len(ranges), scan.angle_min, scan.angle_increment, scan.mount_theta)
@@ -44,7 +44,7 @@ def _valid_xy(scan: LaserScan) -> tuple[np.ndarray, np.ndarray]:
 
 def free_distance_ahead(scan: LaserScan, robot_radius: float) -> float:
     """Distance from the robot's front to the nearest return inside its width, straight ahead."""
-    x, y = _valid_xy(scan)
+    x, y = scan_xy(scan)
     ahead = x[(x > 0.0) & (np.abs(y) <= robot_radius)]
     if ahead.size == 0:
         return math.inf

@@ -24,7 +24,7 @@ import numpy as np
 
 from common.contract.messages import LaserScan, Pose2D
 from common.world.maps import OccupancyGrid
-from services.planner.follower import scan_points
+from services.planner.follower import scan_xy
 
 
 class LaserObstacles:
@@ -42,7 +42,7 @@ class LaserObstacles:
 
     def add_scan(self, scan: LaserScan, pose: Pose2D, now: float) -> None:
         """Keep the scan's unexplained returns (map frame) seen from ``pose``."""
-        pts = scan_points(scan)
+        pts = np.column_stack(scan_xy(scan))
         pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= self.range]
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         world = np.column_stack([pose.x + c * pts[:, 0] - s * pts[:, 1], pose.y + s * pts[:, 0] + c * pts[:, 1]])
