@@ -93,13 +93,18 @@ def run_reference_episode(world: str, seconds: float, setup: str, origin: str, s
     }
 
 
-def record(reference: Reference) -> None:
+def clean_commit() -> str:
+    """The commit HEAD names, refusing a checkout with changes (a reference names the commit it was recorded on)."""
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
                             cwd=DATA).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
                            check=True, cwd=DATA).stdout.strip()
     if dirty:
         raise SystemExit("record on a clean checkout: the file names the commit it was recorded on")
+    return commit
+
+
+def record(reference: Reference, commit: str) -> None:
     episodes = [{"setup": s, "origin": o, "seed": seed, "overrides": list(ov),
                  **run_reference_episode(reference.world, reference.seconds, s, o, seed, ov)}
                 for s, o, seed, ov in reference.episodes]
@@ -113,5 +118,6 @@ if __name__ == "__main__":
     parser.add_argument("--world", choices=sorted(REFERENCES), help="only this reference (default: all)")
     args = parser.parse_args()
     if args.record:
+        commit = clean_commit()  # once: the first reference written makes the checkout dirty
         for name in [args.world] if args.world else list(REFERENCES):
-            record(REFERENCES[name])
+            record(REFERENCES[name], commit)
