@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import ExitStack, closing
 
 import pytest
 
@@ -25,6 +26,13 @@ from tests.test_launch import _Lines
 
 KEYS = Keys()
 SERVICES = {"sim", "tracker", "explorer", "planner", "hmi"}
+
+
+@pytest.fixture
+def stack():
+    """Sessions a test opens are closed when it ends: an open session's threads keep pytest from exiting."""
+    with ExitStack() as sessions:
+        yield sessions
 
 
 @pytest.fixture(scope="module")
@@ -92,9 +100,10 @@ def _travelled(witness: Witness) -> float:
 
 
 @pytest.mark.parametrize("who", ["anonymous client", "peer without credentials", "plain tcp"])
-def test_nobody_without_credentials_reads_or_drives(system, who, tmp_path):
+def test_nobody_without_credentials_reads_or_drives(system, who, tmp_path, stack):
     folder, endpoint = system["folder"], system["endpoint"]
-    witness = Witness(session(folder / "hmi.json5", endpoint), KEYS.robot_cmd_vel)
+    hmi = stack.enter_context(closing(session(folder / "hmi.json5", endpoint)))
+    witness = Witness(hmi, KEYS.robot_cmd_vel)
     ca_only = tmp_path / "ca-only.json5"  # it trusts our CA, so only its own missing identity stops it
     ca_only.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(folder / "ca.pem")}}}}))
     profile, mode = {"anonymous client": (ca_only, "client"), "peer without credentials": (ca_only, "peer"),
@@ -113,9 +122,9 @@ def test_nobody_without_credentials_reads_or_drives(system, who, tmp_path):
         intruder.close()
 
 
-def test_the_observer_reads_everything_and_puts_nothing(system):
+def test_the_observer_reads_everything_and_puts_nothing(system, stack):
     folder, endpoint, observer = system["folder"], system["endpoint"], system["observer"]
-    witness = Witness(session(folder / "hmi.json5", endpoint), "srs/**")  # the HMI reads every key
+    witness = Witness(stack.enter_context(closing(session(folder / "hmi.json5", endpoint))), "srs/**")  # reads every key
     pub_keys = [getattr(KEYS, info.attr) for info in KEY_TABLE if info.kind == "pub" and "*" not in info.pattern]
     for key in pub_keys:
         try_put(observer, key, b"observer was here", times=3, period=0.05)
@@ -133,9 +142,9 @@ def test_the_observer_reads_everything_and_puts_nothing(system):
         hmi.close()
 
 
-def test_an_operator_cannot_drive_the_robot_and_the_planner_can(system):
+def test_an_operator_cannot_drive_the_robot_and_the_planner_can(system, stack):
     folder, endpoint = system["folder"], system["endpoint"]
-    witness = Witness(session(folder / "hmi.json5", endpoint), "srs/**")
+    witness = Witness(stack.enter_context(closing(session(folder / "hmi.json5", endpoint))), "srs/**")
     operator = session(folder / "operator.json5", endpoint)
     planner = session(folder / "planner.json5", endpoint)
     observer_as_peer = session(folder / "observer.json5", endpoint, mode="peer")  # the router sees a peer's puts too
