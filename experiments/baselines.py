@@ -32,7 +32,7 @@ from common.contract.keys import Keys
 from common.contract.messages import EpisodeState, ExplorationMap, LaserScan, Path, Pose2D, Twist
 from common.runtime import Core, Output, Subscription
 from services.hmi.participant import Walker
-from services.planner.follower import Follower, free_distance_ahead
+from services.planner.follower import Follower, scan_xy
 
 REPLAN_PERIOD = 1.0  # s: the goal is re-evaluated about as often as the SRS planner replans (replan_hz = 1)
 NBV_TRAVEL_OFFSET = 1.0  # m: a view right here is not infinitely better than one a step away
@@ -66,7 +66,7 @@ class GridExplorerCore(Core):
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
         ]
         self.pose: Pose2D | None = None
-        self.gap = math.inf
+        self.returns = None  # the latest scan's returns in the robot frame (the follower's arcs)
         self.explored: np.ndarray | None = None
         self.episode: EpisodeState | None = None
         self.counters = {"goals": 0, "stuck": 0, "bad_maps": 0, "ticks": 0}
@@ -89,7 +89,7 @@ class GridExplorerCore(Core):
         if key == self.keys.robot_pose:
             self.pose = msg
         elif key == self.keys.robot_scan:
-            self.gap = free_distance_ahead(msg, float(self.p["robot_radius"]))
+            self.returns = scan_xy(msg)
         elif key == self.keys.explorer_map:
             if msg.grid_hash != self.search.hash or msg.explored.shape != (self.search.n_cells,):
                 self.counters["bad_maps"] += 1
@@ -178,7 +178,7 @@ class GridExplorerCore(Core):
         path = self._path_from(xy)
         # An obstacle inside the safety distance stops forward motion (the follower brakes to
         # sqrt(2 a (gap - safety)) = 0) but not turning on the spot, so the robot can face a way out.
-        (v, w), _ = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), path, self.gap, [], dt)
+        (v, w), _ = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), path, self.returns, [], dt)
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
         return [(self.keys.robot_cmd_vel, Twist(stamp=float(now), v=v, w=w)),
                 (self.keys.planner_path, Path(stamp=float(now), points=path, length_m=length, goal_kind=self.kind))]

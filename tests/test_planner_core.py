@@ -16,7 +16,7 @@ from common.contract.messages import (EpisodeState, EStop, Instruction, Instruct
 import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
 from services.planner.core import PlannerCore
-from services.planner.follower import Follower, free_distance_ahead
+from services.planner.follower import Follower, free_distance_ahead, free_distance_along
 import services.planner.params  # noqa: F401
 
 CFG = load_config(None, [])
@@ -266,5 +266,35 @@ def test_free_distance_ahead_equals_its_definition_bit_for_bit():
 def test_pure_pursuit_turns_on_the_spot_for_a_target_behind():
     follower = Follower(CFG["planner"])
     path = np.array([[5.0, 5.0], [3.0, 5.0]])
-    (v, w), why = follower.command((5.0, 5.0, 0.0), path, math.inf, [], 0.1)
+    (v, w), why = follower.command((5.0, 5.0, 0.0), path, None, [], 0.1)
     assert why == "turning" and v == 0.0 and w > 0.0
+
+
+def test_an_arc_meets_the_returns_its_disc_sweeps_and_passes_those_beside_a_straight_drive():
+    radius = 0.3
+    # A bollard 1 m ahead and 0.6 m to the right: clear of the straight corridor, on a right turn's way.
+    bollard = (np.array([1.0]), np.array([-0.6]))
+    assert free_distance_along(bollard, radius, 0.0) == math.inf
+    turn_radius = (1.0**2 + 0.6**2) / (2 * 0.6)  # the circle through the robot and the bollard, centre (0, -R)
+    met = free_distance_along(bollard, radius, -1.0 / turn_radius)
+    bearing = math.atan2(1.0, turn_radius - 0.6)  # the bollard's angle from the centre, from the robot's
+    assert met == pytest.approx(turn_radius * bearing - radius)
+    assert free_distance_along(bollard, radius, 1.0 / turn_radius) == math.inf  # a left turn leaves it
+    # Returns behind the robot on the circle (more than half a turn away) do not count.
+    behind = (np.array([-0.5]), np.array([0.05]))
+    assert free_distance_along(behind, radius, 0.5) == math.inf
+    # A tiny curvature agrees with the straight corridor.
+    ahead = (np.array([2.0, 3.0]), np.array([0.1, -0.2]))
+    assert free_distance_along(ahead, radius, 1e-6) == pytest.approx(free_distance_along(ahead, radius, 0.0), abs=1e-5)
+
+
+def test_the_follower_slows_for_a_return_on_its_arc_that_a_straight_corridor_misses():
+    follower = Follower(CFG["planner"])
+    follower.v = CFG["planner"]["max_v"]
+    path = np.array([[0.0, 0.0], [1.0, -0.6], [1.5, -1.5]])  # curving right, past a bollard on the curve
+    clear = (np.array([10.0]), np.array([0.0]))
+    bollard = (np.array([0.6]), np.array([-0.45]))  # outside the straight corridor (|y| > 0.3 m)
+    (v_clear, _), why_clear = follower.command((0.0, 0.0, 0.0), path, clear, [], 0.1)
+    follower.v = CFG["planner"]["max_v"]
+    (v_blocked, _), why = follower.command((0.0, 0.0, 0.0), path, bollard, [], 0.1)
+    assert why == "obstacle" and v_blocked < v_clear

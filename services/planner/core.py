@@ -49,7 +49,7 @@ from common.contract.messages import (EpisodeState, EStop, Instruction, Instruct
                                       PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Shape, Twist)
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social
-from services.planner.follower import Follower, free_distance_ahead
+from services.planner.follower import Follower, free_distance_along, scan_xy
 from services.planner.obstacles import LaserObstacles
 from services.planner.sources import SourceBook
 from services.planner.srrt import SRRTStar, plan_and_select
@@ -104,7 +104,8 @@ class PlannerCore(Core):
         ]
         self.pose: Pose2D | None = None
         self.scan: LaserScan | None = None
-        self.gap = math.inf
+        self.gap = math.inf  # free corridor straight ahead [m]: the e-stop's
+        self.returns = None  # the latest scan's returns in the robot frame: the follower's arcs
         self.people: list[tuple[float, float]] = []
         self.estop: EStop | None = None
         self.episode: EpisodeState | None = None
@@ -156,7 +157,8 @@ class PlannerCore(Core):
         if why:
             return self._bad("scan", why)
         self.scan = msg
-        self.gap = free_distance_ahead(msg, self.p["robot_radius"])
+        self.returns = scan_xy(msg)
+        self.gap = free_distance_along(self.returns, self.p["robot_radius"], 0.0)
         self.counters["scans"] += 1
         if self.obstacles is not None and self.pose is not None:
             self.obstacles.add_scan(msg, self.pose, now)
@@ -411,7 +413,7 @@ class PlannerCore(Core):
         dt = min(max(now - self.last_cmd_time, 0.0), 1.0 / self.tick_hz) if math.isfinite(self.last_cmd_time) else 1.0 / self.tick_hz
         if why and why != OBSTACLE_AHEAD:
             return out + self._publish_stop(now, why)
-        (v, w), status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), self.path, self.gap,
+        (v, w), status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), self.path, self.returns,
                                                self.people, dt)
         if why == OBSTACLE_AHEAD:
             # No forward motion, but turning on the spot stays allowed: a round base sweeps nothing

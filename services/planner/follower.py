@@ -1,11 +1,14 @@
 """Following the selected path safely: pure pursuit within the Pioneer's limits, and the stops.
 
     follower = Follower(cfg["planner"])
-    gap = free_distance_ahead(scan, robot_radius)       # metres of free corridor in front (inf: clear)
-    cmd, why = follower.command(pose=(x, y, theta), path=points, gap=gap, people=[(px, py), ...], dt=0.1)
+    returns = scan_xy(scan)                             # the scan's returns in the robot frame
+    gap = free_distance_ahead(scan, robot_radius)       # metres of free corridor straight ahead (inf: clear)
+    cmd, why = follower.command(pose=(x, y, theta), path=points, returns=returns, people=[(px, py), ...], dt=0.1)
 
 Speed is the smallest of: the limit, the braking speed towards the path's end and towards the
-nearest laser return in the robot's corridor (sqrt(2 a d)), a ramp near people in front (zero at
+nearest laser return on the arc the robot is about to drive (sqrt(2 a d), `free_distance_along`:
+a straight corridor checks nothing beside the robot, and an arc sweeps the returns at its side into
+its footprint), a ramp near people in front (zero at
 ``people_stop_distance``: the robot never drives into the partner), and what keeps the
 pure-pursuit turn rate within ``max_w``. Acceleration limits smooth every change except a slow-down
 for safety (people, laser returns ahead), which is immediate. A heading error above ``turn_in_place_angle`` turns on the spot.
@@ -45,10 +48,31 @@ def scan_xy(scan: LaserScan) -> tuple[np.ndarray, np.ndarray]:
 def free_distance_ahead(scan: LaserScan, robot_radius: float) -> float:
     """Distance from the robot's front to the nearest return inside its width, straight ahead."""
     x, y = scan_xy(scan)
-    ahead = x[(x > 0.0) & (np.abs(y) <= robot_radius)]
-    if ahead.size == 0:
+    return free_distance_along((x, y), robot_radius, 0.0)
+
+
+def free_distance_along(returns: tuple[np.ndarray, np.ndarray], robot_radius: float, curvature: float) -> float:
+    """Distance the robot can drive along an arc of ``curvature`` [1/m] before its disc meets a return, less a radius.
+
+    Straight (curvature 0): the nearest return ahead inside the robot's width, less the radius. On
+    an arc of radius R = 1/curvature about (0, R) in the robot frame, a return is in the swept band
+    when its distance to the centre is within the robot's radius of |R|, and it is met after the arc
+    length to its bearing from the centre (less the radius, as straight); only the half turn ahead counts.
+    """
+    x, y = returns
+    if abs(curvature) < 1e-9:
+        ahead = x[(x > 0.0) & (np.abs(y) <= robot_radius)]
+        return float(ahead.min() - robot_radius) if ahead.size else math.inf
+    radius = 1.0 / curvature
+    dy = y - radius
+    in_band = np.abs(np.hypot(x, dy) - abs(radius)) <= robot_radius
+    if not in_band.any():
         return math.inf
-    return float(ahead.min() - robot_radius)
+    # Bearing from the centre, measured from the robot's own (at -pi/2 for a left turn) in the turn's sense.
+    sweep = np.mod(np.sign(curvature) * (np.arctan2(dy[in_band], x[in_band]) + math.copysign(math.pi / 2, curvature)),
+                   2.0 * math.pi)
+    ahead = sweep[sweep < math.pi]
+    return float(abs(radius) * ahead.min() - robot_radius) if ahead.size else math.inf
 
 
 def _lookahead_point(path: np.ndarray, xy: np.ndarray, lookahead: float) -> tuple[np.ndarray, float]:
@@ -82,8 +106,11 @@ class Follower:
         self.v = self.w = 0.0
         return 0.0, 0.0
 
-    def command(self, pose, path: np.ndarray, gap: float, people, dt: float) -> tuple[tuple[float, float], str]:
-        """(v, w) towards the path and what limits it ('following', 'arrived', 'turning', 'people', 'obstacle')."""
+    def command(self, pose, path: np.ndarray, returns, people, dt: float) -> tuple[tuple[float, float], str]:
+        """(v, w) towards the path and what limits it ('following', 'arrived', 'turning', 'people', 'obstacle').
+
+        returns: the latest scan's returns in the robot frame (`scan_xy`), None before the first scan.
+        """
         p = self.p
         x, y, theta = pose
         xy = np.array([x, y])
@@ -99,10 +126,16 @@ class Follower:
         fx, fy = c * dx + s * dy, -s * dx + c * dy  # target in the robot frame
         alpha = math.atan2(fy, fx)
         why = "following"
+        distance = max(math.hypot(fx, fy), 1e-6)
+        curvature = 2.0 * math.sin(alpha) / distance
+        turning = abs(alpha) > p["turn_in_place_angle"]
+        # Turning on the spot, the robot still coasts along its current arc until the ramp has stopped it.
+        arc = (self.w / self.v if self.v > 1e-6 else 0.0) if turning else curvature
+        gap = math.inf if returns is None else free_distance_along(returns, p["robot_radius"], arc)
         # Safety limits (people, laser returns ahead) cut the speed at once; the rest ramps.
-        v_safe = min(self._people_limit(xy, theta, people),
-                     math.sqrt(2.0 * p["max_accel"] * max(gap - p["safety_distance"], 0.0)) if math.isfinite(gap) else math.inf)
-        if abs(alpha) > p["turn_in_place_angle"]:
+        v_obstacle = math.sqrt(2.0 * p["max_accel"] * max(gap - p["safety_distance"], 0.0)) if math.isfinite(gap) else math.inf
+        v_safe = min(self._people_limit(xy, theta, people), v_obstacle)
+        if turning:
             v_want = 0.0
             w_want = math.copysign(p["max_w"], alpha) * min(1.0, abs(alpha) / p["turn_in_place_angle"])
             why = "turning"
@@ -110,14 +143,11 @@ class Follower:
             v_want = p["max_v"]
             v_brake = math.sqrt(2.0 * p["max_accel"] * max(min(remaining, to_end + p["lookahead"]), 0.0))
             v_want = min(v_want, v_brake)
-            v_obstacle = math.sqrt(2.0 * p["max_accel"] * max(gap - p["safety_distance"], 0.0)) if math.isfinite(gap) else math.inf
             if v_obstacle < v_want:
                 v_want, why = v_obstacle, "obstacle"
             v_people = self._people_limit(xy, theta, people)
             if v_people < v_want:
                 v_want, why = v_people, "people"
-            distance = max(math.hypot(fx, fy), 1e-6)
-            curvature = 2.0 * math.sin(alpha) / distance
             if abs(curvature) * v_want > p["max_w"]:
                 v_want = p["max_w"] / abs(curvature)
             w_want = v_want * curvature
