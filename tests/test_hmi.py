@@ -194,6 +194,26 @@ def test_an_invalid_instruction_is_refused_with_a_reason_and_publishes_nothing(p
     assert list(result.outputs) == [] and m.entries() == [] and m.stats()["rejected"] == 1
 
 
+def test_lifetimes_mean_what_people_mean_and_a_wrong_one_is_refused_with_the_reason(plaza):
+    grid, _, _ = plaza
+    m = manager(grid, default_ttl=120.0, max_ttl=3600.0)
+    places = {"go_to": (1.5, 11.0), "pass_through": (13.0, 22.5), "been_here": (13.0, 1.5), "avoid": (21.0, 11.0),
+              "going_to": (28.5, 11.0)}
+    given = {kind: m.add(kind, Shape("circle", x=x, y=y, r=1.0), now=0.0, level=3).instruction
+             for kind, (x, y) in places.items()}
+    # Orders last until done, what was searched the episode long; the informative rest the page's default.
+    assert {k: i.ttl_s for k, i in given.items()} == {"go_to": 0.0, "pass_through": 0.0, "been_here": 0.0,
+                                                      "avoid": 120.0, "going_to": 120.0}
+    assert [i.id for i in m.tick(10_000.0)[-1][1].instructions] == [given[k].id for k in ("go_to", "pass_through",
+                                                                                            "been_here")]
+    for ttl, reason in ((-1.0, ">= 0"), (1e12, "longer than 3600 s"), (math.nan, ">= 0"), (math.inf, ">= 0")):
+        before = m.entries()
+        result = m.add("avoid", Shape("circle", x=21.0, y=11.0, r=1.0), now=1.0, level=3, ttl_s=ttl)
+        assert not result.ok and reason in result.error and list(result.outputs) == [] and m.entries() == before
+    chosen = m.add("avoid", Shape("circle", x=21.0, y=11.0, r=1.0), now=1.0, level=3, ttl_s=45.0).instruction
+    assert chosen.ttl_s == 45.0
+
+
 def test_cancel_expiry_and_the_periodic_republication(plaza):
     grid, _, _ = plaza
     m = manager(grid, republish_period=1.0)

@@ -221,6 +221,39 @@ def test_each_instruction_publishes_its_message_and_an_invalid_one_shows_an_erro
     page.close()
 
 
+def test_a_lifetime_set_on_the_page_reaches_the_bus_and_a_wrong_one_is_refused_visibly(system):
+    listener = system["listener"]
+    page = _open(system, 3)
+    page.click(".tool[data-kind=avoid]")
+    assert page.input_value("#lifetime") == "120"  # avoid's: the page's default
+    page.click(".tool[data-kind=avoid]")  # off again
+    page.click(".tool[data-kind=go_to]")
+    assert page.input_value("#lifetime") == "0"  # an order lasts until done
+    page.click(".tool[data-kind=go_to]")
+    for typed, reason in (("-1", ">= 0"), ("1e12", "longer than")):
+        since = time.monotonic()
+        page.click(".tool[data-kind=avoid]")
+        page.fill("#lifetime", typed)
+        cx, cy = _client_xy(page, *PLACES["avoid"])
+        page.mouse.click(cx, cy)
+        page.wait_for_function(f"document.getElementById('error').textContent.includes({json.dumps(reason)})")
+        time.sleep(0.3)
+        assert listener.messages(KEYS.hmi_instruction, since) == [], typed
+        page.click(".tool[data-kind=avoid]")
+    since = time.monotonic()
+    page.click(".tool[data-kind=avoid]")
+    page.fill("#lifetime", "45")
+    cx, cy = _client_xy(page, *PLACES["avoid"])
+    page.mouse.click(cx, cy)
+    assert wait_for(lambda: listener.messages(KEYS.hmi_instruction, since), 3.0)
+    (event,) = listener.messages(KEYS.hmi_instruction, since)
+    assert (event.kind, event.op, event.ttl_s) == ("avoid", "add", 45.0)
+    page.wait_for_function("[...document.querySelectorAll('#instructions li.active')].some("
+                           "li => / s left/.test(li.textContent))")
+    page.click("#instructions li.active button.cancel")
+    page.close()
+
+
 def test_level_1_hides_the_path_the_belief_and_the_tools_even_on_the_wire(system):
     frames: list = []
     page = _open(system, 1, frames)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import threading
 import time
@@ -299,10 +300,12 @@ def test_a_kind_added_in_one_file_works_end_to_end(with_inspect, tmp_path):
         router.close()
         saved = finalize()
     assert saved == rrd
-    # Drawn in Rerun: the instruction in its kind's colour and label, the planner's source, the explorer's claim.
+    # Drawn in Rerun: the instruction in its kind's colour and label (with the life it has left: inspect's
+    # default is 90 s), the planner's source, the explorer's claim.
     drawn = [(label, colour) for row in _rows(rrd, "world/instructions")
              for label, colour in zip(row.get("LineStrips2D:labels") or [], row.get("LineStrips2D:colors") or [])]
-    assert (f"Inspect ({iid})", _packed(with_inspect.colour)) in drawn
+    assert any(re.fullmatch(rf"Inspect \({iid}, \d+ s left\)", label) and colour == _packed(with_inspect.colour)
+               for label, colour in drawn), drawn
     sources = [(label, colour) for row in _rows(rrd, "world/planner/sources")
                for label, colour in zip(row.get("LineStrips2D:labels") or [], row.get("LineStrips2D:colors") or [])]
     assert (f"{sid} (gaussian, final)", _packed(SOURCE_COLORS[("attractive", "final")][:3])) in sources

@@ -120,7 +120,9 @@ class InstructionKind:
     button: str  # the page's tool ("Go to this place")
     colour: tuple[int, int, int]  # RGB, on the page and in the viewer
     shapes: ShapeRule = ShapeRule()
-    default_ttl_s: float | None = None  # lifetime when the person gives none (0: until cancelled); None: [hmi] default_ttl
+    # Lifetime when the person gives none (0: until done or cancelled); None: [hmi] default_ttl, which the page lets
+    # the person change per instruction.
+    default_ttl_s: float | None = None
     source: PlannerSource | None = None  # set: the planner acts on it with this source
     completion: CompletionRule | None = None  # planner kinds: when it is done (None: only cancel or expiry end it)
     belief: Literal["claim", "explored"] | None = None  # set: the explorer acts on it with this effect
@@ -177,12 +179,12 @@ def driven_through(instruction: Any, motion: Motion) -> str:
 
 BUILT_IN = (
     InstructionKind("go_to", "Go to", "Go to this place", (0, 170, 0),
-                    ShapeRule(polygon=False, free_centre=True),
+                    ShapeRule(polygon=False, free_centre=True), default_ttl_s=0.0,  # an order: until done
                     source=PlannerSource("attractive", "sel", "final", "power_decay", "go_to_amplitude",
                                          {"r0": "go_to_r0", "k": 1.0, "reach": 1e5}, tree_root=True),
                     completion=stayed_inside),
     InstructionKind("pass_through", "Pass through", "Pass through this place", (30, 90, 230),
-                    ShapeRule(polygon=False, free_centre=True),
+                    ShapeRule(polygon=False, free_centre=True), default_ttl_s=0.0,
                     source=PlannerSource("attractive", "both", "consumable", "uniform", "pass_through_amplitude"),
                     completion=driven_through),
     InstructionKind("avoid", "Avoid", "Avoid this place", (220, 30, 30),
@@ -190,7 +192,8 @@ BUILT_IN = (
                     participant="keep_robot_away"),
     InstructionKind("going_to", "I'm going to", "I'm going to this place", (140, 90, 40),
                     belief="claim", participant="claim_target"),
-    InstructionKind("been_here", "I've been here", "I've already been here", (128, 128, 128),
+    # What the person searched stays searched: the episode long, unless cancelled.
+    InstructionKind("been_here", "I've been here", "I've already been here", (128, 128, 128), default_ttl_s=0.0,
                     belief="explored", participant="report_cleared"),
 )
 

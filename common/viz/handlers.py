@@ -280,12 +280,19 @@ def _log_instructions(viz, key: str, msg, stamp: float) -> None:
     strips = [map_to_view(o) for o in outlines]
     kinds = [instructions.kind(i.kind) for i in active]  # each kind's colour and label (common.contract.instructions)
     colors = rgba32([(*k.colour, 255) for k in kinds])
-    labels = [f"{k.label} ({i.id})" for k, i in zip(kinds, active)]
+    labels = [f"{k.label} ({i.id}, {_lifetime(i, stamp)})" for k, i in zip(kinds, active)]
     rr = viz.rr
     viz.style("world/instructions", lambda: rr.LineStrips2D.from_fields(radii=LINE_RADIUS * 1.5, draw_order=DRAW_ORDER["shapes"]))
     viz.emit("world/instructions", stamp, viz.params["light_max_hz"], lambda: viz.log_entity(
         "world/instructions", rr.LineStrips2D.from_fields(strips=strips, colors=colors, labels=labels)),
         digest=_shapes_digest([(label, o.round(3).tolist()) for label, o in zip(labels, outlines)]))
+
+
+def _lifetime(instruction, now: float) -> str:
+    """What is left of an instruction's life, as the page says it."""
+    if instruction.ttl_s <= 0:
+        return "until done or cancelled"
+    return f"{max(instruction.stamp + instruction.ttl_s - now, 0.0):.0f} s left"
 
 
 @handles("Instruction")

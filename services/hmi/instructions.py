@@ -43,6 +43,7 @@ class InstructionLimits:
     max_radius: float = 10.0
     max_area_m2: float = 400.0
     default_ttl: float = 120.0
+    max_ttl: float = 3600.0
     max_active: int = 16
     republish_period: float = 1.0
     history: int = 20
@@ -50,7 +51,7 @@ class InstructionLimits:
     @classmethod
     def from_section(cls, hmi: dict) -> "InstructionLimits":
         return cls(min_radius=hmi["min_radius"], max_radius=hmi["max_radius"], max_area_m2=hmi["max_area_m2"],
-                   default_ttl=hmi["default_ttl"], max_active=hmi["max_active"],
+                   default_ttl=hmi["default_ttl"], max_ttl=hmi["max_ttl"], max_active=hmi["max_active"],
                    republish_period=hmi["republish_period"], history=hmi["history"])
 
 
@@ -99,7 +100,9 @@ class InstructionManager:
         if spec is None:
             return f"unknown instruction {kind!r}; known: {', '.join(instructions.names())}"
         if not (isinstance(ttl_s, (int, float)) and math.isfinite(ttl_s) and ttl_s >= 0):
-            return f"time to live {ttl_s!r} must be a number of seconds >= 0 (0: until cancelled)"
+            return f"the lifetime {ttl_s!r} must be a number of seconds >= 0 (0: until done or cancelled)"
+        if ttl_s > self.limits.max_ttl:
+            return f"the lifetime {ttl_s:g} s is longer than {self.limits.max_ttl:g} s (0: until done or cancelled)"
         if len(self.active()) >= self.limits.max_active:
             return f"already {self.limits.max_active} active instructions: cancel one first"
         why = spec.place_error(shape)

@@ -25,7 +25,10 @@ HMI = declare("hmi", [
     Param("min_radius", 0.5, "m", (0.1, 10.0), "smallest instruction radius (about one search cell)"),
     Param("max_radius", 10.0, "m", (0.5, 50.0), "largest instruction radius"),
     Param("max_area_m2", 400.0, "m2", (1.0, 100000.0), "largest polygon area for an instruction"),
-    Param("default_ttl", 120.0, "s", (0.0, 3600.0), "time to live of an instruction (0: until cancelled)"),
+    Param("default_ttl", 120.0, "s", (0.0, 3600.0),
+          "time to live of an instruction whose kind has no lifetime of its own (avoid, I'm going to; 0: until "
+          "cancelled); the page starts from it and the person may change it"),
+    Param("max_ttl", 3600.0, "s", (1.0, 86400.0), "longest lifetime a person may give an instruction (0 is always allowed)"),
     Param("max_active", 16, "", (1, 100), "active instructions at most (the list must stay readable)"),
     Param("republish_period", 1.0, "s", (0.1, 30.0), "period of the latched instruction-set republication"),
     Param("history", 20, "", (0, 200), "finished instructions kept on the page with their last status"),

@@ -223,7 +223,7 @@ class HmiServer(Adapter):
         await ws.send_str(json.dumps({"type": "config", "teleop_hz": self.hmi["teleop_hz"],
                                       "max_speed": self.hmi["max_speed"], "min_radius": self.hmi["min_radius"],
                                       "max_radius": self.hmi["max_radius"], "setups": list(SETUPS),
-                                      "kinds": kind_catalogue(), "study": self.study is not None}))
+                                      "kinds": kind_catalogue(self.hmi["default_ttl"]), "max_ttl": self.hmi["max_ttl"], "study": self.study is not None}))
         if self.last_frame is not None:
             await ws.send_str(json.dumps(self.last_frame))
         try:

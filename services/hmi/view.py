@@ -16,7 +16,7 @@ leaves the server (DESIGN.md §2.5, the paper's levels):
     view.path                  # [k, 2] at level >= 2, None at level 1
     frame = to_frame(view)     # JSON-ready dict for the websocket; hidden parts are absent
     first = map_frame(grid, search)   # sent once per connection: the map PNG and the cell geometry
-    kinds = kind_catalogue()          # the page's tools and legend: every instruction kind, from the registry
+    kinds = kind_catalogue(120.0)     # the page's tools and legend: every instruction kind, from the registry
 
 Explored cells are per compact `SearchGrid` cell and travel as packed bits (numpy ``packbits``,
 most significant bit first), so a campus-size frame stays a few kilobytes.
@@ -202,16 +202,21 @@ def to_frame(view: View) -> dict:
         frame["instructions"] = [
             {"id": iv.instruction.id, "kind": iv.instruction.kind, "shape": _shape_json(iv.instruction.shape),
              "ttl_s": iv.instruction.ttl_s, "stamp": iv.instruction.stamp, "active": iv.active,
+             "expires_in_s": (max(iv.instruction.stamp + iv.instruction.ttl_s - view.stamp, 0.0)
+                              if iv.instruction.ttl_s > 0 else None),
              "statuses": {c: {"state": s, "reason": r} for c, (s, r) in iv.statuses.items()}, "in_planner": iv.in_planner}
             for iv in view.instructions]
     return frame
 
 
-def kind_catalogue() -> list[dict]:
-    """How the page shows each instruction kind (its tool button, its legend entry, its colour), in registry order."""
+def kind_catalogue(default_ttl: float) -> list[dict]:
+    """How the page shows each instruction kind (its tool button, its legend entry, its colour, the lifetime it
+    starts from: the kind's own, else ``default_ttl``), in registry order."""
     return [{"kind": k.name, "label": k.label, "button": k.button, "colour": "#{:02x}{:02x}{:02x}".format(*k.colour),
              "circle": k.shapes.circle, "polygon": k.shapes.polygon, "min_radius": k.shapes.min_radius,
-             "max_radius": k.shapes.max_radius if math.isfinite(k.shapes.max_radius) else None}
+             "max_radius": k.shapes.max_radius if math.isfinite(k.shapes.max_radius) else None,
+             "default_ttl_s": k.default_ttl_s if k.default_ttl_s is not None else default_ttl,
+             "until_done": k.completion is not None}
             for k in instruction_kinds.all_kinds()]
 
 

@@ -171,6 +171,7 @@ function renderInstructions(list) {
     kind.className = "kind"; kind.style.color = kindColour(ins.kind); kind.textContent = kindLabel(ins.kind);
     text.append(kind, " ");
     text.append(answers.length ? answers.join(", ") : "waiting for the robot…");
+    if (ins.active) text.append(" — " + lifetimeText(ins));
     li.append(text);
     if (ins.active) {
       const b = document.createElement("button");
@@ -180,6 +181,13 @@ function renderInstructions(list) {
     }
     ul.append(li);
   }
+}
+
+// What is left of an instruction's life (the server counts it down: expires_in_s, null when it has no end).
+function lifetimeText(ins) {
+  if (ins.expires_in_s === null || ins.expires_in_s === undefined)
+    return (state.kinds[ins.kind] || {}).until_done ? "until done or cancelled" : "until cancelled";
+  return `${Math.round(ins.expires_in_s)} s left`;
 }
 
 // --- the socket --------------------------------------------------------------------------------------------
@@ -292,6 +300,7 @@ function onKinds(kinds) {
     b.onclick = () => {
       state.tool = state.tool === k.kind ? null : k.kind;
       document.querySelectorAll(".tool").forEach((o) => o.classList.toggle("selected", o.dataset.kind === state.tool));
+      if (state.tool) $("lifetime").value = k.default_ttl_s; // the kind's lifetime, which the person may change
     };
     tools.append(b);
   }
@@ -320,7 +329,10 @@ window.addEventListener("mouseup", () => {
   const d = state.drag;
   state.drag = null;
   const r = d.r < DRAG_THRESHOLD ? Math.max(CLICK_RADIUS, state.kinds[state.tool].min_radius) : d.r;
-  send({ type: "place", kind: state.tool, shape: { kind: "circle", x: d.x, y: d.y, r } });
+  // The lifetime as typed: the server checks it (a number, >= 0, <= its limit) and says what is wrong.
+  const typed = $("lifetime").value.trim();
+  send({ type: "place", kind: state.tool, shape: { kind: "circle", x: d.x, y: d.y, r },
+         ttl_s: typed === "" ? null : Number(typed) });
   draw();
 });
 
