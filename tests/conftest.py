@@ -1,11 +1,20 @@
-"""Shared fixtures: a real in-process Zenoh router on a free loopback port, and configs for it."""
+"""Shared fixtures: a real in-process Zenoh router on a free loopback port, and configs for it; the
+command line that runs `srs` from this checkout."""
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import pytest
 
 from common.transport.bus import BusConfig, open_router
 from common.transport.net import free_tcp_port as free_port
+
+REPO = Path(__file__).resolve().parents[1]
+# `srs` from this checkout (run with cwd=REPO): the venv's console script imports the checkout the venv
+# was installed from, which in a shared venv or a second worktree is not the code under test.
+SRS = (sys.executable, "-m", "app.cli")
 
 
 @pytest.fixture

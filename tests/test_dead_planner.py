@@ -13,10 +13,8 @@ import time
 from pathlib import Path
 
 from common.runtime.node import wait_for
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 from tests.test_bridge_node import FakeRos
-
-SRS = str(Path(sys.executable).with_name("srs"))
 
 # A stand-in planner: the planner's liveliness name, a 0.4 m/s command at the control rate.
 PLANNER = textwrap.dedent("""
@@ -32,7 +30,7 @@ PLANNER = textwrap.dedent("""
 
 
 def planner(endpoint: str) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", PLANNER, endpoint], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", PLANNER, endpoint], cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "up"
     return proc
 
@@ -41,8 +39,8 @@ def test_the_bridge_stops_the_base_at_once_when_the_planner_is_killed(router_end
     log = tmp_path / "bridge.log"
     # A 1 s command timeout: a stop sooner than that can only come from the liveliness token.
     with open(log, "w") as out:
-        bridge = subprocess.Popen([SRS, "bridge", "ros2", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
-                                   "--set", "bridge.cmd_timeout=1.0"], stdout=out, stderr=subprocess.STDOUT, text=True)
+        bridge = subprocess.Popen([*SRS, "bridge", "ros2", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
+                                   "--set", "bridge.cmd_timeout=1.0"], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, text=True)
     fake = FakeRos(router_endpoint)
     procs = []
     try:

@@ -5,10 +5,8 @@ from __future__ import annotations
 import math
 import os
 import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
@@ -16,16 +14,15 @@ from common.contract.keys import Keys
 from common.contract.messages import Clock, ControlReply, ControlRequest, LaserScan, MapData, Twist
 from common.runtime.node import wait_for
 from common.transport.bus import Bus
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 
-SRS = Path(sys.executable).with_name("srs")
 KEYS = Keys()
 
 
 @pytest.fixture
 def sim_process(router_endpoint):
-    proc = subprocess.Popen([str(SRS), "sim", "--map", "plaza", "--seed", "1", *bus_overrides(router_endpoint)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    proc = subprocess.Popen([*SRS, "sim", "--map", "plaza", "--seed", "1", *bus_overrides(router_endpoint)],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     yield proc
     proc.terminate()
     try:
@@ -109,8 +106,8 @@ def test_on_a_clean_machine_the_simulator_appears_only_once_its_first_reset_is_q
     timed out ("query on srs/map timed out in the core loop") and a retried reset started a second episode.
     """
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), SRS_CACHE_DIR=str(tmp_path / "obs"))
-    proc = subprocess.Popen([str(SRS), "sim", "--map", "plaza", "--no-autostart", *bus_overrides(router_endpoint)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen([*SRS, "sim", "--map", "plaza", "--no-autostart", *bus_overrides(router_endpoint)],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     bus = Bus(bus_config, "test", "sim-clean", KEYS)
     try:
         alive = lambda: any("/@alive/sim/" in k for k in bus.alive(timeout=0.2))  # noqa: E731
