@@ -118,16 +118,22 @@ class Checkpoints(Adapter):
 
 
 class EpisodeLog(Adapter):
-    """The simulator's log: each change of episode phase, and rejected commands (at most once a second)."""
+    """The simulator's log: each change of episode phase, the commander's death, and rejected commands
+    (at most once a second)."""
 
     def __init__(self, sim: SimCore):
         self.sim = sim
         self._phase = sim.phase
         self._rejected_seen = 0
         self._rejected_logged_at = -math.inf
+        self._commander_lost = 0
 
     def turn(self, now: float) -> None:
         sim = self.sim
+        if sim.counters["commander_lost"] != self._commander_lost:
+            self._commander_lost = sim.counters["commander_lost"]
+            log.warning("%s is gone (its liveliness token vanished): the robot brakes at t = %.3f s", sim.cfg["commander"],
+                        sim.t)
         rejected = sim.counters["bad_robot_commands"] + sim.counters["bad_human_commands"]
         if rejected > self._rejected_seen and time.monotonic() - self._rejected_logged_at >= REJECTION_LOG_S:
             log.warning("%s (%d rejected so far)", sim.last_refusal, rejected)

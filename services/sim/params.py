@@ -24,8 +24,10 @@ SIM = declare("sim", [
     Param("commander", "planner", "", None,
           "service whose liveliness token the simulator watches: when it vanishes (the process died) the robot brakes "
           "at once and its commands are ignored until the token is back ('' = watch nobody)"),
-    Param("robot_brake_acc", 2.5, "m/s²", (0.01, 20.0), "linear deceleration when the commander dies (0.7 m/s to 0 in 0.28 s)"),
-    Param("robot_brake_alpha", 7.0, "rad/s²", (0.01, 50.0), "angular deceleration when the commander dies"),
+    Param("robot_brake_acc", 4.0, "m/s²", (0.01, 20.0),
+          "emergency deceleration when the commander dies: 0.7 m/s to rest in 0.18 s, so the robot stands within 0.5 s "
+          "of the planner's death even when noticing it takes 0.3 s"),
+    Param("robot_brake_alpha", 10.0, "rad/s²", (0.01, 50.0), "emergency angular deceleration when the commander dies"),
     Param("bad_command_factor", 10.0, "", (1.0, 1000.0), "a command beyond this many times the limits is absurd: rejected"),
     # --- laser (Hokuyo UTM-30LX-like) ---
     Param("laser_fov_deg", 270.0, "deg", (1.0, 360.0), "laser field of view, centred on the robot heading"),
