@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import io
 import json
 import math
@@ -284,7 +285,7 @@ def test_page_requests_are_parsed_or_refused_with_the_reason():
 async def _session_frames(server: HmiServer, requests: list[dict], wait_views: int = 3) -> list[dict]:
     got = []
     async with ClientSession() as session:
-        async with session.ws_connect(server.url + "ws") as ws:
+        async with session.ws_connect(server.url + "ws", params={"token": server.access.token}) as ws:
             for request in requests:
                 await ws.send_str(json.dumps(request))
             while sum(1 for f in got if f["type"] == "view") < wait_views or \
@@ -293,9 +294,11 @@ async def _session_frames(server: HmiServer, requests: list[dict], wait_views: i
     return got
 
 
-def _serve(plaza, bus_config, level: int, requests: list[dict]):
+@contextlib.contextmanager
+def serving(plaza, bus_config, level: int = 3, **hmi_values):
+    """The HMI's service loop with its server on a free port, on the test router: (server, published)."""
     grid, search, cfg = plaza
-    hmi = dict(cfg["hmi"], port=0, level=level, level_from_setup=False, view_hz=20.0)
+    hmi = dict(cfg["hmi"], port=0, level=level, level_from_setup=False, view_hz=20.0, **hmi_values)
     # The view's topics as their publishers' latest values: the HMI fetches them before its first frame.
     peer = Bus(bus_config, "test", "inputs", KEYS)
     for key, msg in ((KEYS.sim_truth, truth_for(search, [3, 4])), (KEYS.explorer_map, belief_for(search)),
@@ -311,13 +314,18 @@ def _serve(plaza, bus_config, level: int, requests: list[dict]):
     thread.start()
     try:
         assert wait_for(lambda: server.url, 10.0), "the page is not served"
-        frames = asyncio.run(_session_frames(server, requests))
+        yield server, published
     finally:
         loop.stop.set()
         thread.join(10.0)
         loop.bus.close()
         peer.close()
     assert not thread.is_alive()
+
+
+def _serve(plaza, bus_config, level: int, requests: list[dict]):
+    with serving(plaza, bus_config, level) as (server, published):
+        frames = asyncio.run(_session_frames(server, requests))
     return frames, published
 
 
@@ -369,14 +377,14 @@ def test_the_episode_clock_runs_between_state_messages_and_stops_when_paused(pla
 def test_a_port_in_use_is_a_clear_error_and_the_service_ends(router_endpoint):
     import socket
     import subprocess
-    import sys
-    from pathlib import Path
+
+    from tests.conftest import REPO, SRS
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        proc = subprocess.run([str(Path(sys.executable).with_name("srs")), "hmi", "--map", "plaza", "--port", str(port),
-                               "--set", f'bus.connect=["{router_endpoint}"]'], capture_output=True, text=True, timeout=60)
+        proc = subprocess.run([*SRS, "hmi", "--map", "plaza", "--port", str(port), "--set", f'bus.connect=["{router_endpoint}"]'],
+                              cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert f"srs hmi: error: cannot serve the page on 127.0.0.1:{port}" in proc.stderr

@@ -2,19 +2,22 @@
 
 Processes: a router in this process, ``srs sim --map plaza`` and two ``srs hmi`` pages (level 3
 and level 1) as subprocesses; Debian's chromium driven by Playwright (no browser download). The
-test listens on the bus for what the page publishes. Without chromium the tests skip and say why
-(`.ci/run` installs it).
+test listens on the bus for what the page publishes. Each page is opened at the address its
+``srs hmi`` printed, with the token; without it, and from a page of another origin, nothing is
+served. Without chromium the tests skip and say why (`.ci/run` installs it).
 """
 
 from __future__ import annotations
 
+import http.server
 import json
 import os
 import subprocess
-import sys
 import threading
 import time
+import urllib.request
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
@@ -23,12 +26,11 @@ from common.contract.keys import Keys
 from common.contract.messages import ExplorationMap, HumanCommand, Instruction, Path as PlannedPath, Truth
 from common.runtime.node import wait_for
 from common.transport.bus import Bus, BusConfig, open_router
-from tests.conftest import bus_overrides, free_port
+from tests.conftest import REPO, SRS, bus_overrides, free_port
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run"]
-SRS = Path(sys.executable).with_name("srs")
 KEYS = Keys()
 # Free places on plaza for each instruction (the west, north, east strips and the south strip).
 PLACES = {"go_to": (1.5, 11.0), "pass_through": (13.0, 22.5), "avoid": (21.0, 11.0), "going_to": (28.5, 11.0),
@@ -66,7 +68,8 @@ class Listener:
 def _start(args: list[str], endpoint: str, log: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with open(log, "w") as out:  # the child keeps its own copy of the descriptor
-        return subprocess.Popen([str(SRS), *args, *bus_overrides(endpoint)], stdout=out, stderr=subprocess.STDOUT, env=env)
+        return subprocess.Popen([*SRS, *args, *bus_overrides(endpoint)], cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                                env=env)
 
 
 def _wait_serving(proc: subprocess.Popen, log: Path, timeout: float = 20.0) -> str:
@@ -246,3 +249,71 @@ def test_closing_the_tab_stops_the_avatar(system):
     stopped = listener.partner()
     time.sleep(0.5)
     assert np.hypot(*(listener.partner() - stopped)) < 0.02
+
+
+def _stats(url: str) -> dict:
+    with urllib.request.urlopen(url.replace("/?token=", "/api/stats?token="), timeout=5) as response:
+        return json.load(response)
+
+
+def test_without_the_token_the_page_is_refused(system):
+    page = system["browser"].new_page()
+    url = system["urls"][3]
+    response = page.goto(url.split("?")[0])
+    assert response.status == 401 and "access token" in page.inner_text("body")
+    page.goto(url)  # the token once: the page, at its address without the token, kept by a cookie
+    page.wait_for_function("document.getElementById('map').dataset.loaded === '1'", timeout=10000)
+    assert page.url == url.split("?")[0]
+    assert page.goto(page.url).status == 200
+    page.close()
+
+
+class _OtherSite:
+    """Another site's page, from another port of the same host (so sharing the host's cookies), served
+    for real: a page the browser did not load from this host is not let at the loopback at all."""
+
+    def __init__(self):
+        class Page(http.server.BaseHTTPRequestHandler):
+            def do_GET(self):
+                body = b"<html><body>another site</body></html>"
+                self.send_response(200)
+                self.send_header("Content-Type", "text/html")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def log_message(self, *args):
+                pass
+
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+        self.thread.join(5)
+
+
+def test_a_page_of_another_origin_cannot_open_the_websocket_even_with_the_cookie(system):
+    url = system["urls"][3]
+    context = system["browser"].new_context()
+    other = _OtherSite()
+    try:
+        page = context.new_page()
+        page.goto(url)  # the person's page: its cookie is in this browser now
+        page.wait_for_function("window.srs.frames > 1", timeout=10000)
+        before = _stats(url)["refused_origin"]
+        intruder = context.new_page()
+        intruder.goto(other.url)
+        outcome = intruder.evaluate("""(target) => new Promise((done) => {
+            const ws = new WebSocket(target);
+            ws.onopen = () => done("open");
+            ws.onclose = () => done("refused");
+        })""", f"ws://{urlsplit(url).netloc}/ws")
+        assert outcome == "refused"
+        assert _stats(url)["refused_origin"] == before + 1, {k: v for k, v in _stats(url).items() if "refused_" in k}
+    finally:
+        context.close()
+        other.close()

@@ -41,8 +41,8 @@ from common.viz.style import SOURCE_COLORS
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from services.hmi.instructions import InstructionLimits, InstructionManager
-from tests.conftest import bus_overrides
-from tests.test_hmi_browser import CHROMIUM, CHROMIUM_ARGS, SRS, _place, _wait_serving
+from tests.conftest import SRS, bus_overrides
+from tests.test_hmi_browser import CHROMIUM, CHROMIUM_ARGS, _place, _wait_serving
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = Keys()
@@ -171,7 +171,7 @@ class Bus_:
 
 def _start(args: list[str], endpoint: str, log: Path, env: dict) -> subprocess.Popen:
     with open(log, "w") as out:
-        return subprocess.Popen([str(SRS), *args, *bus_overrides(endpoint), *REGISTRATION], stdout=out,
+        return subprocess.Popen([*SRS, *args, *bus_overrides(endpoint), *REGISTRATION], stdout=out,
                                 stderr=subprocess.STDOUT, env=env, cwd=REPO)
 
 

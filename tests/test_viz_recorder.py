@@ -13,9 +13,9 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -26,11 +26,9 @@ from common.viz.server import verify_rrd
 from common.viz.recorder import EpisodeRecorder, recording_name
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-from tests.conftest import bus_overrides, free_port
+from tests.conftest import REPO, SRS, bus_overrides, free_port
 
 KEYS = Keys()
-SRS = Path(sys.executable).with_name("srs")
-
 
 def timeline_rows(path: Path) -> tuple[dict[str, int], float, float]:
     """Temporal rows per entity and the range of sim_time (seconds) in a recording."""
@@ -151,7 +149,8 @@ def test_existing_recordings_are_never_overwritten_and_failures_never_raise(tmp_
 def _start(args: list[str], endpoint: str, log: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with open(log, "w") as out:  # the child keeps its own copy of the descriptor
-        return subprocess.Popen([str(SRS), *args, *bus_overrides(endpoint)], stdout=out, stderr=subprocess.STDOUT, env=env)
+        return subprocess.Popen([*SRS, *args, *bus_overrides(endpoint)], cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                                env=env)
 
 
 def _wait_for_line(proc: subprocess.Popen, log: Path, text: str, timeout: float = 30.0) -> str:
@@ -170,7 +169,8 @@ async def _begin_session(url: str) -> dict:
     import aiohttp
 
     async with aiohttp.ClientSession() as client:
-        async with client.ws_connect(url.replace("http://", "ws://") + "ws") as ws:
+        page = urlsplit(url)  # http://host:port/?token=...
+        async with client.ws_connect(f"ws://{page.netloc}/ws?{page.query}") as ws:
             await ws.send_str(json.dumps({"type": "study", "action": "begin", "participant": "p01", "age": 30,
                                           "knowledge": 4}))
             async for message in ws:

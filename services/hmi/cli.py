@@ -1,6 +1,6 @@
 """``srs hmi`` (the person's web page) and ``srs participant`` (the virtual participant).
 
-    srs hmi                                  # http://127.0.0.1:8080/, map from the srs/map queryable
+    srs hmi                                  # prints http://127.0.0.1:8080/?token=..., map from the srs/map queryable
     srs hmi --map plaza --level 1 --port 0   # a fixed level (ignores the episode's setup), any free port
     srs hmi --study study/                   # study mode: participant id, counterbalanced setups, questions
     srs participant --level 3 --seed 7       # a simulated person at level 3 (instead of the page)

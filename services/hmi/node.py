@@ -8,7 +8,7 @@ episode into the session's folder (`EpisodeRecording`: a subscription to the who
 callback only enqueues, drained by a thread that does nothing but feed a
 `common.viz.recorder.EpisodeRecorder`, so that recording never slows the core's loop)::
 
-    run(cfg, map_spec=None)                # serves http://127.0.0.1:8080/ until SIGINT/SIGTERM
+    run(cfg, map_spec=None)                # serves http://127.0.0.1:8080/?token=... until SIGINT/SIGTERM
     run_participant(cfg, level=3, seed=7)
 """
 

@@ -7,13 +7,33 @@
 The web page (`srs hmi`) and the virtual participant (`srs participant`) read the same section:
 both see the world through `services.hmi.view` at a communication level, and both place
 instructions through `services.hmi.instructions`, so their limits are the same numbers.
+
+The page is not open to whoever reaches its port: ``token`` (a random one at each start unless
+set) is asked for once in the address (``/?token=...``, printed at start) and kept in a cookie; a
+websocket from another origin, a frame over ``max_frame_bytes`` and a tab over ``max_clients``
+are refused (`services.hmi.access`).
 """
 
+import re
+
 from common.contract.config import Param, declare
+
+TOKEN_FORMAT = re.compile(r"^[A-Za-z0-9_-]{16,128}$")
+
+
+def check_token(token: str) -> None:
+    """A configured token goes into addresses and cookies as it is, and must not be guessable."""
+    if token and not TOKEN_FORMAT.match(token):
+        raise ValueError("16 to 128 characters among letters, digits, '_' and '-' (or '' for a random one)")
 
 HMI = declare("hmi", [
     Param("host", "127.0.0.1", "", None, "address the web page is served on (loopback: nothing exposed by default)"),
     Param("port", 8080, "", (0, 65535), "TCP port of the web page (0: any free port, printed at start)"),
+    Param("token", "", "", None, "access token of the page, given once as /?token=... then kept in a cookie "
+          "('': a random one at each start; the address with it is printed and logged at start)", validate=check_token),
+    Param("max_clients", 8, "", (1, 1000), "websockets (open tabs) at most; one more is refused (503)"),
+    Param("max_frame_bytes", 65536, "B", (1024, 16 * 1024 * 1024),
+          "largest websocket message a page may send (a 64-point polygon is ~3 kB); a larger one closes its socket"),
     Param("level", 3, "", (1, 3), "communication level when the episode's setup does not name one "
           "(1: progress + robot location, 2: + robot belief and path, 3: + the five instructions)"),
     Param("level_from_setup", True, "", None, "follow the episode's setup (collab_l1/l2/l3) for the level"),

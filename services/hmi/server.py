@@ -9,8 +9,16 @@ what the core returns goes out through the loop's ``publish``. Control requests 
 (``loop.query`` on its control queryable) run in an executor.
 
     server = HmiServer(core, grid, search, cfg["hmi"])
-    setup.attach(server)            # run_service starts it with the loop: http://host:port/ ; server.url
-                                    # and stops it after the core's goodbye (a page that drove: a zero command)
+    setup.attach(server)            # run_service starts it with the loop: server.url is http://host:port/,
+                                    # server.page_url the address with the token (printed and logged);
+                                    # it stops after the core's goodbye (a page that drove: a zero command)
+
+Access (`services.hmi.access`): every request but the icon carries the page's token, in the
+address or in the cookie the page's first load sets (``/?token=...`` answers with the cookie and a
+redirect to ``/``); without it: 401. A websocket whose Origin is another site's (403), one more
+than ``max_clients`` (503) and a frame over ``max_frame_bytes`` (its socket closed, 1009) are
+refused; each refusal is counted (``refused_token``, ``_origin``, ``_clients``, ``_frames`` in
+/api/stats) and logged, once and then at most every 10 s per kind.
 
 Websocket protocol (JSON objects with a "type"):
 
@@ -44,10 +52,11 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from aiohttp import WSMsgType, web
+from aiohttp import WSCloseCode, WSMsgType, web
 
 from common.contract.messages import SETUPS, ControlReply, ControlRequest, Shape
 from common.runtime.node import Adapter, ServiceLoop, ServiceStopped, StartError
+from services.hmi.access import Access, Refusals, same_origin
 from services.hmi.core import HmiCore
 from services.hmi.view import kind_catalogue, map_frame, to_frame
 
@@ -57,6 +66,8 @@ STATIC = Path(__file__).resolve().parent / "static"
 CONTROL_OPS = ("reset", "pause", "resume", "status")
 MODES = ("task", "coverage")
 STOP_TIMEOUT_S = 10.0  # closing the tabs and the site, at most
+NO_TOKEN = ("This page needs its access token: open the address `srs hmi` printed at start "
+            "(http://<host>:<port>/?token=...), or the one its log shows.\n")
 
 
 class _Tab:
@@ -80,13 +91,16 @@ class HmiServer(Adapter):
         self._runner: web.AppRunner | None = None
         self._pump_task: asyncio.Task | None = None
         self.url = ""
+        self.page_url = ""  # url with the token: what the person opens
+        self.access: Access | None = None  # made when the port is known (the cookie is named after it)
+        self.refusals = Refusals(log, ("token", "origin", "clients", "frames"))
         self.last_frame: dict | None = None
         self.counters = {"frames": 0, "bad_requests": 0, "zeroed": 0}
 
     # --- lifecycle (the Adapter side, in the service loop's thread) -------------------------------------
 
     def app(self) -> web.Application:
-        app = web.Application()
+        app = web.Application(middlewares=[self._gate])
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/api/view", self._api_view)
@@ -105,8 +119,8 @@ class HmiServer(Adapter):
         except OSError as exc:
             self._end_thread()
             raise StartError(f"cannot serve the page on {self.hmi['host']}:{self.hmi['port']}: {exc}") from exc
-        log.info("HMI at %s (level %d)", self.url, self.core.level)
-        print(f"HMI serving on {self.url}", flush=True)
+        log.info("HMI at %s (level %d)", self.page_url, self.core.level)
+        print(f"HMI serving on {self.page_url}", flush=True)
 
     def stop(self) -> None:
         """After the loop's goodbye (HmiCore.on_stop stops an avatar a page drove): close the tabs and the site."""
@@ -133,6 +147,8 @@ class HmiServer(Adapter):
             await self._runner.cleanup()
             raise
         port = site._server.sockets[0].getsockname()[1]
+        self.access = Access(self.hmi["token"], port)
+        self.page_url = self.access.url(f"http://{self.hmi['host']}:{port}/")
         self._pump_task = asyncio.create_task(self._pump())
         return f"http://{self.hmi['host']}:{port}/"
 
@@ -142,7 +158,8 @@ class HmiServer(Adapter):
             with contextlib.suppress(asyncio.CancelledError):
                 await self._pump_task
         for tab in list(self.tabs):
-            await tab.ws.close()
+            if tab.ws.prepared:
+                await tab.ws.close()
         if self._runner is not None:
             await self._runner.cleanup()
 
@@ -172,7 +189,7 @@ class HmiServer(Adapter):
                 self.last_frame = frame
                 text = json.dumps(frame)
                 for tab in list(self.tabs):
-                    if not tab.ws.closed:
+                    if tab.ws.prepared and not tab.ws.closed:
                         await tab.ws.send_str(text)
                 self.counters["frames"] += 1
             except asyncio.CancelledError:
@@ -201,6 +218,23 @@ class HmiServer(Adapter):
 
     # --- HTTP -------------------------------------------------------------------------------------
 
+    @web.middleware
+    async def _gate(self, request: web.Request, handler: Callable) -> web.StreamResponse:
+        """The page's token, in the address or the cookie; the page's own address with it sets the cookie."""
+        if request.path == "/favicon.ico":
+            return await handler(request)
+        given, kept = request.query.get("token"), request.cookies.get(self.access.cookie)
+        if not self.access.allows(given, kept):
+            self.refusals.refuse("token", f"refused {request.method} {request.path} from {request.remote}: "
+                                 f"{'a wrong token' if given or kept else 'no token'} (the page's address is printed at start)")
+            return web.Response(status=401, text=NO_TOKEN)
+        if given is not None and request.path == "/":
+            # Kept in a cookie, and out of the address bar, the history and any screen share.
+            response = web.Response(status=303, headers={"Location": "/"})
+            response.set_cookie(self.access.cookie, self.access.token, path="/", httponly=True, samesite="Strict")
+            return response
+        return await handler(request)
+
     async def _index(self, request: web.Request) -> web.Response:
         return web.FileResponse(STATIC / "index.html")
 
@@ -212,22 +246,36 @@ class HmiServer(Adapter):
 
     async def _api_stats(self, request: web.Request) -> web.Response:
         stats = await self._in_loop(lambda now: self.core.stats())
-        return web.json_response(dict(stats, **self.counters, tabs=len(self.tabs)))
+        return web.json_response(dict(stats, **self.counters, **self.refusals.counts, tabs=len(self.tabs)))
 
-    async def _websocket(self, request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(heartbeat=5.0)
-        await ws.prepare(request)
+    async def _websocket(self, request: web.Request) -> web.StreamResponse:
+        origin = request.headers.get("Origin")
+        if not same_origin(origin, request.host):
+            self.refusals.refuse("origin", f"refused a websocket from {request.remote} opened by a page of {origin}, "
+                                 f"not of this page ({request.host})")
+            return web.Response(status=403, text="A page of another site may not use this page's websocket.\n")
+        if len(self.tabs) >= self.hmi["max_clients"]:
+            self.refusals.refuse("clients", f"refused a websocket from {request.remote}: {len(self.tabs)} tabs are open, "
+                                 f"[hmi] max_clients = {self.hmi['max_clients']}")
+            return web.Response(status=503, text=f"{len(self.tabs)} tabs are open already: close one.\n")
+        ws = web.WebSocketResponse(heartbeat=5.0, max_msg_size=self.hmi["max_frame_bytes"])
         tab = _Tab(ws)
-        self.tabs.add(tab)
-        await ws.send_str(self._map_frame)
-        await ws.send_str(json.dumps({"type": "config", "teleop_hz": self.hmi["teleop_hz"],
-                                      "max_speed": self.hmi["max_speed"], "min_radius": self.hmi["min_radius"],
-                                      "max_radius": self.hmi["max_radius"], "setups": list(SETUPS),
-                                      "kinds": kind_catalogue(), "study": self.study is not None}))
-        if self.last_frame is not None:
-            await ws.send_str(json.dumps(self.last_frame))
+        self.tabs.add(tab)  # before the first await: the count is what the next request sees
         try:
+            await ws.prepare(request)
+            await ws.send_str(self._map_frame)
+            await ws.send_str(json.dumps({"type": "config", "teleop_hz": self.hmi["teleop_hz"],
+                                          "max_speed": self.hmi["max_speed"], "min_radius": self.hmi["min_radius"],
+                                          "max_radius": self.hmi["max_radius"], "setups": list(SETUPS),
+                                          "kinds": kind_catalogue(), "study": self.study is not None}))
+            if self.last_frame is not None:
+                await ws.send_str(json.dumps(self.last_frame))
             async for message in ws:
+                if message.type == WSMsgType.ERROR:
+                    if getattr(message.data, "code", None) == WSCloseCode.MESSAGE_TOO_BIG:
+                        self.refusals.refuse("frames", f"closed the websocket of {request.remote}: it sent a frame over "
+                                             f"[hmi] max_frame_bytes = {self.hmi['max_frame_bytes']} B")
+                    break
                 if message.type != WSMsgType.TEXT:
                     continue
                 reply = await self._handle(tab, message.data)
