@@ -221,7 +221,8 @@ def register(subparsers) -> None:
                    help="episode timeout in sim seconds (default 1800: the campus takes two agents 10-20 min to clear)")
     add_viewer_options(p, "save")
     p.add_argument("--hmi-port", type=int, default=0,
-                   help="also serve the person's page on this port, to watch (default 0: no page; the participant drives)")
+                   help="also serve the person's page on this port, to watch: open the address its [hmi] line prints, "
+                        "with the page's token (default 0: no page; the participant drives)")
     p.add_argument("--out", help="folder for result.json and the recording (default out/demo-<time>)")
     p.add_argument("--port", type=int, default=0, help="router port (default: a free one)")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for every service")
