@@ -1,7 +1,8 @@
 """Who may use the HMI page: its token, the websocket's origin, the frame size and the number of tabs.
 
 The real aiohttp server, in-process as the adapter of the HMI core's loop on the test router
-(`tests.test_hmi.serving`), asked with real HTTP requests and websockets by an aiohttp client.
+(`tests.test_hmi.serving`), asked with real HTTP requests and websockets by an aiohttp client; and
+`srs hmi` as a process under a launch id, killed with SIGKILL and started again: same address.
 """
 
 from __future__ import annotations
@@ -9,14 +10,20 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
+import signal
+import stat
+import subprocess
 
 import aiohttp
 import pytest
 from aiohttp import ClientSession, CookieJar, WSMsgType
 
 from common.contract.config import ConfigError, load_config
-from services.hmi.access import Access, same_origin
+from services.hmi.access import Access, kept_token, same_origin, token_path
+from tests.conftest import REPO, SRS, bus_overrides, free_port
 from tests.test_hmi import plaza, serving  # noqa: F401  (plaza: the fixture)
+from tests.test_hmi_browser import _wait_serving
 
 TOKEN = "test-token-0123456789abcdef"
 
@@ -142,3 +149,56 @@ def test_one_tab_over_the_limit_is_refused_until_one_closes(plaza, bus_config, c
         stats = run(visit(server))
     assert stats["refused_clients"] == 1
     assert any("2 tabs are open, [hmi] max_clients = 2" in r.getMessage() for r in caplog.records)
+
+
+def test_a_launch_keeps_its_random_token_in_a_file_only_its_user_reads(tmp_path, monkeypatch):
+    monkeypatch.setenv("SRS_STATE_DIR", str(tmp_path / "state"))
+    path = token_path("", "h1", "launch1")
+    assert path == tmp_path / "state" / "hmi" / "h1-launch1.token"
+    token = kept_token(path)
+    assert kept_token(path) == token and stat.S_IMODE(path.stat().st_mode) == 0o600
+    path.write_text("not a token\n")
+    assert kept_token(path) not in (token, "not a token") and sorted(p.name for p in path.parent.iterdir()) == [path.name]
+    assert token_path(str(tmp_path / "own"), "h2", "l") == tmp_path / "own" / "h2-l.token"
+
+
+def test_an_hmi_killed_under_a_launcher_comes_back_at_the_same_address(tmp_path, router_endpoint):
+    env = dict(os.environ, PYTHONUNBUFFERED="1", SRS_LAUNCH_ID="launch1", SRS_STATE_DIR=str(tmp_path / "state"))
+    port = free_port()
+    path = tmp_path / "state" / "hmi" / "h1-launch1.token"
+
+    def start(n: int) -> subprocess.Popen:
+        with open(tmp_path / f"hmi{n}.log", "w") as out:
+            return subprocess.Popen([*SRS, "hmi", "--map", "plaza", "--port", str(port), *bus_overrides(router_endpoint)],
+                                    cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT)
+
+    async def reconnects(url: str, restart) -> None:
+        async with ClientSession(cookie_jar=CookieJar(unsafe=True)) as tab:
+            async with tab.get(url) as response:
+                assert response.status == 200
+            async with tab.ws_connect(url.split("?")[0] + "ws") as ws:
+                await ws.receive()
+            await asyncio.get_running_loop().run_in_executor(None, restart)
+            async with tab.ws_connect(url.split("?")[0] + "ws") as ws:  # the cookie of before
+                assert json.loads((await ws.receive()).data)["type"] == "map"
+
+    procs = [start(0)]
+    try:
+        url = _wait_serving(procs[0], tmp_path / "hmi0.log", timeout=60.0)
+        assert path.read_text().strip() in url
+
+        def restart():
+            procs[0].send_signal(signal.SIGKILL)
+            procs[0].wait(10)
+            procs.append(start(1))
+            assert _wait_serving(procs[1], tmp_path / "hmi1.log", timeout=60.0) == url
+
+        asyncio.run(asyncio.wait_for(reconnects(url, restart), 90.0))
+        procs[1].send_signal(signal.SIGTERM)
+        assert procs[1].wait(20) == 0, (tmp_path / "hmi1.log").read_text()
+        assert not path.exists(), "a clean stop removes the launch's token"
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(10)

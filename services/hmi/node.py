@@ -6,7 +6,9 @@ server (`services.hmi.server.HmiServer`, an adapter around the core's loop); `ru
 `ParticipantCore`, which stops the avatar when it leaves. In study mode the node also records every
 episode into the session's folder (`EpisodeRecording`: a subscription to the whole namespace whose
 callback only enqueues, drained by a thread that does nothing but feed a
-`common.viz.recorder.EpisodeRecorder`, so that recording never slows the core's loop)::
+`common.viz.recorder.EpisodeRecorder`, so that recording never slows the core's loop). Under a
+launcher (``SRS_LAUNCH_ID``) a random page token is kept for the launch (`services.hmi.access`,
+`TokenFile` removes it at a clean stop), so an HMI restarted after a crash has the same address::
 
     run(cfg, map_spec=None)                # serves http://127.0.0.1:8080/?token=... until SIGINT/SIGTERM
     run_participant(cfg, level=3, seed=7)
@@ -15,14 +17,17 @@ callback only enqueues, drained by a thread that does nothing but feed a
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
+from pathlib import Path
 
 from common.contract.messages import EpisodeState
 from common.runtime.node import Adapter, ServiceLoop
 from common.runtime.service import ServiceSetup, run_service
 from common.transport.bus import keys_from_section
+from services.hmi.access import kept_token, token_path
 from services.hmi.core import HmiCore
 from services.hmi.participant import ParticipantCore
 from services.hmi.server import HmiServer
@@ -99,6 +104,31 @@ class EpisodeRecording(Adapter):
         log.info("episode recordings: %s, %d samples dropped", self.recorder.stats(), self.dropped)
 
 
+class TokenFile(Adapter):
+    """The launch's kept page token: removed at a clean stop (no HMI of this launch will need it again)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def stop(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+def _launch_token(hmi: dict, setup: ServiceSetup) -> str:
+    """The configured token; under a launcher, else, the launch's kept one; '' : a random one for this process."""
+    launch_id = os.environ.get("SRS_LAUNCH_ID", "")
+    if hmi["token"] or not launch_id:
+        return hmi["token"]
+    path = token_path(hmi["state_dir"], setup.keys.hid, launch_id)
+    try:
+        token = kept_token(path)
+    except OSError as exc:
+        log.warning("cannot keep the page's token in %s (%s): a restarted HMI will have another address", path, exc)
+        return ""
+    setup.attach(TokenFile(path))
+    return token
+
+
 def run(cfg: dict, map_spec: str | None = None, study_folder: str | None = None,
         stop: threading.Event | None = None) -> int:
     hmi = cfg["hmi"]
@@ -113,7 +143,8 @@ def run(cfg: dict, map_spec: str | None = None, study_folder: str | None = None,
         # A restarted HMI must not reuse the ids of the instructions it gave before.
         core = HmiCore(setup.grid, setup.search, setup.keys, hmi, detection_radius=cfg["search"]["human_detection_radius"],
                        id_prefix=f"{setup.keys.hid}-{int(time.time()) % 10**8}", study=study)
-        setup.attach(HmiServer(core, setup.grid, setup.search, hmi, study=study))
+        page = dict(hmi, token=_launch_token(hmi, setup))
+        setup.attach(HmiServer(core, setup.grid, setup.search, page, study=study))
         return core
 
     return run_service("hmi", build, cfg, map_spec=map_spec or hmi["world"] or None,

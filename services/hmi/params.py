@@ -11,7 +11,8 @@ instructions through `services.hmi.instructions`, so their limits are the same n
 The page is not open to whoever reaches its port: ``token`` (a random one at each start unless
 set) is asked for once in the address (``/?token=...``, printed at start) and kept in a cookie; a
 websocket from another origin, a frame over ``max_frame_bytes`` and a tab over ``max_clients``
-are refused (`services.hmi.access`).
+are refused (`services.hmi.access`). Under a launcher a random token is kept for the launch, so
+a restarted HMI has the same address and open tabs reconnect by themselves.
 """
 
 import re
@@ -31,6 +32,8 @@ HMI = declare("hmi", [
     Param("port", 8080, "", (0, 65535), "TCP port of the web page (0: any free port, printed at start)"),
     Param("token", "", "", None, "access token of the page, given once as /?token=... then kept in a cookie "
           "('': a random one at each start; the address with it is printed and logged at start)", validate=check_token),
+    Param("state_dir", "", "", None, "under a launcher the random token is kept in <human id>-<launch id>.token here "
+          "(readable by its user only) for a restarted HMI; empty: $SRS_STATE_DIR/hmi, else ~/.cache/srs-search/hmi"),
     Param("max_clients", 8, "", (1, 1000), "websockets (open tabs) at most; one more is refused (503)"),
     Param("max_frame_bytes", 65536, "B", (1024, 16 * 1024 * 1024),
           "largest websocket message a page may send (a 64-point polygon is ~3 kB); a larger one closes its socket"),
