@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,9 +19,8 @@ from common.runtime.node import wait_for
 from common.transport.bus import Bus
 from services.bridge import ros2
 from services.bridge.ros2 import Attachment, RosTypes
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 
-SRS = str(Path(sys.executable).with_name("srs"))
 KEYS = Keys()
 ROS = RosTypes("jazzy")
 
@@ -84,8 +81,8 @@ class FakeRos:
 def bridge(router_endpoint, tmp_path):
     log = tmp_path / "bridge.log"
     with open(log, "w") as out:
-        proc = subprocess.Popen([SRS, "bridge", "ros2", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
-                                 "--set", "bridge.laser_x=0.15"], stdout=out, stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen([*SRS, "bridge", "ros2", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
+                                 "--set", "bridge.laser_x=0.15"], cwd=REPO, stdout=out, stderr=subprocess.STDOUT, text=True)
     proc.log = log
     yield proc
     if proc.poll() is None:
@@ -203,8 +200,8 @@ def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint,
     from services.tracker.synthetic import Room, synth_scan
 
     with open(tmp_path / "tracker.log", "w") as out:
-        tracker = subprocess.Popen([SRS, "tracker", "--no-map", *bus_overrides(router_endpoint),
-                                    "--set", "bus.use_sim_time=false"], stdout=out, stderr=subprocess.STDOUT)
+        tracker = subprocess.Popen([*SRS, "tracker", "--no-map", *bus_overrides(router_endpoint),
+                                    "--set", "bus.use_sim_time=false"], cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
     fake = FakeRos(router_endpoint)
     robot = (2.0, 4.0, 0.3)  # where amcl has the robot; the laser sits 0.15 m ahead on the base
     # amcl publishes once, transient-local, before the bridge is up (it only publishes again once the
@@ -260,8 +257,8 @@ def test_losing_the_router_stops_the_base(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router([endpoint])
     with open(tmp_path / "bridge.log", "w") as out:
-        proc = subprocess.Popen([SRS, "bridge", "ros2", *bus_overrides(endpoint), "--set", "bus.use_sim_time=false",
-                                 "--set", "bridge.silent_input_hint=1.0"], stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([*SRS, "bridge", "ros2", *bus_overrides(endpoint), "--set", "bus.use_sim_time=false",
+                                 "--set", "bridge.silent_input_hint=1.0"], cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
     fake = FakeRos(endpoint)
     bus = Bus(BusConfig(connect=[endpoint]), "test", "t1", KEYS)
     try:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -21,10 +20,8 @@ from common.contract.messages import (EpisodeState, ExplorationMap, Instruction,
                              Pose2D, RewardField, Shape)
 from common.runtime.node import wait_for
 from common.world.search_grid import SearchGrid
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 
-REPO = Path(__file__).resolve().parents[1]
-SRS = Path(sys.executable).parent / "srs"
 KEYS = Keys()
 START_TIMEOUT = 60.0  # a cold start imports numba kernels and loads the plaza's observability graph
 
@@ -52,11 +49,10 @@ class Listener:
 
 
 def start_explorer(endpoint: str, state_dir: Path, log: Path, map_spec: str | None) -> subprocess.Popen:
-    srs = [str(SRS)] if SRS.exists() else [sys.executable, "-m", "app.cli"]
     map_args = ["--map", map_spec] if map_spec else []  # none: the explorer asks the srs/map queryable
     with open(log, "w") as stderr:  # the child keeps its own descriptor
         return subprocess.Popen(
-            [*srs, "explorer", *map_args, *bus_overrides(endpoint), "--set", "bus.use_sim_time=false",
+            [*SRS, "explorer", *map_args, *bus_overrides(endpoint), "--set", "bus.use_sim_time=false",
              "--set", f'explorer.state_dir="{state_dir}"', "--log-level", "WARNING"],
             cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr)
 

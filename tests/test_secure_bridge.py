@@ -24,7 +24,8 @@ from common.transport.bus import open_router
 from common.transport.net import free_tcp_port
 from services.bridge import ros2
 from tests.secure_helpers import REPO, Witness, config, secure_folder, session
-from tests.test_bridge_node import ROS, SRS, FakeRos, key_of
+from tests.conftest import SRS
+from tests.test_bridge_node import ROS, FakeRos, key_of
 
 KEYS = Keys()
 
@@ -44,9 +45,9 @@ def test_bridge_and_ros_nodes_through_the_robots_secure_router(tmp_path, monkeyp
     planner, observer = session(folder / "planner.json5", endpoint), session(folder / "observer.json5", endpoint)
     log = tmp_path / "bridge.log"
     with open(log, "w") as out:
-        bridge = subprocess.Popen([SRS, "bridge", "ros2", "--set", f"bus.zenoh_config={folder / 'bridge.json5'}",
+        bridge = subprocess.Popen([*SRS, "bridge", "ros2", "--set", f"bus.zenoh_config={folder / 'bridge.json5'}",
                                    "--set", f'bus.connect=["{endpoint}"]', "--set", "bus.use_sim_time=false"],
-                                  stdout=out, stderr=subprocess.STDOUT, text=True)
+                                  cwd=REPO, stdout=out, stderr=subprocess.STDOUT, text=True)
     try:
         poses, scans = Witness(observer, KEYS.robot_pose), Witness(observer, KEYS.robot_scan)
 

@@ -6,7 +6,6 @@ import csv
 import json
 import math
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,9 +18,8 @@ from common.contract.messages import PeopleTracks, Pose2D
 from common.transport.bus import Bus
 from common.world.map_source import map_to_message
 from services.tracker.synthetic import Room, synth_scan
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 
-SRS = str(Path(sys.executable).with_name("srs"))
 ROOM = Room(bounds=(0.0, 0.0, 20.0, 15.0))
 DT = 0.05
 PERSON_START, PERSON_V = np.array([8.0, 4.0]), np.array([0.0, 0.6])
@@ -97,7 +95,7 @@ def read_csv(path: Path) -> tuple[list[str], list[dict]]:
 
 
 def srs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([SRS, *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([*SRS, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.mark.parametrize("kind", ["ros1", "ros2_sqlite3", "ros2_mcap_file"])
@@ -172,8 +170,8 @@ def test_srs_tracker_node_fetches_the_map_and_tracks_over_zenoh(tmp_path, router
     map_server.serve(keys.map, lambda payload: map_bytes)
     log = tmp_path / "tracker.log"
     with log.open("w") as log_file:
-        node = subprocess.Popen([SRS, "tracker", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false"],
-                                stdout=subprocess.DEVNULL, stderr=log_file)
+        node = subprocess.Popen([*SRS, "tracker", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false"],
+                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=log_file)
     bus = Bus(bus_config, "test", "cli", keys)
     got: list[PeopleTracks] = []
     try:
