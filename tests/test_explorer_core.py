@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +23,8 @@ from common.world.search_grid import SearchGrid
 from services.explorer.core import ExplorerCore
 from services.explorer.reward import search_fields, uniform_belief
 from services.explorer.state import StateStore, default_state_path
+from tests.conftest import REPO, SRS
 
-REPO = Path(__file__).resolve().parents[1]
-SRS = Path(sys.executable).parent / "srs"
 KEYS = Keys()
 # Free spots of the plaza world (30 x 24 m, blocks in a 2 x 2 layout with a court): far apart.
 ROBOT_XY = (2.0, 2.0)
@@ -288,10 +286,9 @@ def test_fields_command_writes_the_documented_arrays(search, tmp_path):
     disc = np.hypot(search.centers[:, 0] - 5.0, search.centers[:, 1] - 6.0) <= 4.0
     mask[iy[disc], ix[disc]] = True
     np.save(tmp_path / "mask.npy", mask)
-    srs = [str(SRS)] if SRS.exists() else [sys.executable, "-m", "app.cli"]
     # The same explored cells given both ways; the PNG is drawn once (matplotlib is slow to import).
     for explored in (["--explored", str(tmp_path / "mask.npy"), "--png", str(png)], ["--explored-disc", "5,6,4"]):
-        done = subprocess.run([*srs, "explorer", "fields", "plaza", *explored, "--cell", "0.5", "--radius", "5",
+        done = subprocess.run([*SRS, "explorer", "fields", "plaza", *explored, "--cell", "0.5", "--radius", "5",
                                "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=60)
         assert done.returncode == 0, done.stderr
         assert json.loads(done.stdout.strip().splitlines()[-1])["cells"] == search.n_cells
@@ -307,7 +304,7 @@ def test_fields_command_writes_the_documented_arrays(search, tmp_path):
             y, x = np.divmod(search.flat[cell], search.shape[1])
             assert fields["O"][y, x] == expected.observability[cell]
         assert png.stat().st_size > 10_000
-    bad = subprocess.run([*srs, "explorer", "fields", "plaza", "--origin", "7,7", "--out", str(out)], cwd=REPO,
+    bad = subprocess.run([*SRS, "explorer", "fields", "plaza", "--origin", "7,7", "--out", str(out)], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "not in free space" in bad.stderr
 

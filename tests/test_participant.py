@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,7 +21,7 @@ from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from services.hmi.participant import ParticipantCore
 from services.sim.core import SimCore
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 
 KEYS = Keys()
 DT = 0.05
@@ -32,7 +30,6 @@ COVERAGE = 0.9
 # The 2x lives on the open courtyard (tests/test_courtyard.py); plaza's 3-4 m passages cap the
 # sweep rate well below 2·r·v, so here it is the narrow-passage check: measured 1.87-2.11x (docs/hmi.md).
 PLAZA_SWEEP_FACTOR = 2.4
-SRS = Path(sys.executable).with_name("srs")
 
 
 def participant_world(name: str):
@@ -162,7 +159,7 @@ def test_as_a_process_it_drives_the_avatar_of_the_simulator(tmp_path, router_end
         for args, name in ((["sim", "--map", "plaza", "--setup", "person_only", "--mode", "coverage"], "sim"),
                            (["participant", "--level", "1", "--seed", "0", "--map", "plaza"], "participant")):
             with open(tmp_path / f"{name}.log", "w") as log:
-                procs.append(subprocess.Popen([str(SRS), *args, *bus_overrides(router_endpoint)], stdout=log,
+                procs.append(subprocess.Popen([*SRS, *args, *bus_overrides(router_endpoint)], cwd=REPO, stdout=log,
                                               stderr=subprocess.STDOUT))
         truths: list[Truth] = []
         commands: list[HumanCommand] = []

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,9 +22,8 @@ from services.planner.costs import GenFields, bake, path_cost, selection_values
 import services.planner.params  # noqa: F401
 from services.planner.sources import MODELS, Dynamics, Source, SourceBook, SourceError, make_model
 from services.planner.srrt import SRRTStar, plan_and_select, recompute_costs_reference
+from tests.conftest import REPO, SRS
 
-REPO = Path(__file__).resolve().parents[1]
-SRS = str(REPO / ".venv" / "bin" / "srs")
 P = load_config(None, [])["planner"]
 
 
@@ -346,7 +344,7 @@ def test_time_budget_stops_growth_only_with_a_timer():
 # ----- srs plan --------------------------------------------------------------------------------------------
 
 def run_srs(*args):
-    return subprocess.run([SRS, *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([*SRS, *args], cwd=REPO, capture_output=True, text=True, timeout=120)
 
 
 def test_srs_plan_writes_plan_json_with_a_goal(tmp_path):

@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -19,9 +17,8 @@ from common.runtime.node import wait_for
 from common.transport.bus import Bus
 from common.world.map_source import map_to_message
 from common.world.maps import load_map
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 
-SRS = Path(sys.executable).parent / "srs"
 KEYS = Keys()
 START_TIMEOUT = 60.0  # a cold start loads the numba kernels from their cache
 START = (6.0, 1.5, 0.0)
@@ -54,8 +51,8 @@ def test_planner_node_drives_to_a_go_to_and_holds_the_estop(bus_config, router_e
 
     log = tmp_path / "planner.log"
     with open(log, "w") as stderr:
-        proc = subprocess.Popen([str(SRS), "planner", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
-                                 "--log-level", "WARNING"], stderr=stderr)
+        proc = subprocess.Popen([*SRS, "planner", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
+                                 "--log-level", "WARNING"], cwd=REPO, stderr=stderr)
     feeder = threading.Thread(target=feed, daemon=True)
     feeder.start()
     try:

@@ -18,17 +18,16 @@ from common.contract.messages import Clock, LaserScan, MapData, Pose2D, Twist
 from common.runtime.node import wait_for
 from common.transport.bus import Bus
 from services.bridge.record import open_recording
-from tests.conftest import bus_overrides
+from tests.conftest import REPO, SRS, bus_overrides
 from tests.shared_data import shared_path
 
-SRS = str(Path(sys.executable).with_name("srs"))
 KEYS = Keys()
 DEMO_BAG = "laser/leg_tracker_bsd/bags/demo_stationary_simple_environment.bag"
 
 
 def start(args: list[str], endpoint: str, log: Path) -> subprocess.Popen:
     with open(log, "w") as out:
-        proc = subprocess.Popen([SRS, *args, *bus_overrides(endpoint)], stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([*SRS, *args, *bus_overrides(endpoint)], cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
     proc.log = log
     return proc
 
@@ -156,7 +155,7 @@ def test_map_serve_answers_the_map_queryable(router_endpoint, bus_config, tmp_pa
         "-c", "import argparse, sys; from services.bridge.map_server import add_map_serve_parser; "
               "p = argparse.ArgumentParser(); add_map_serve_parser(p.add_subparsers()); "
               "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))"]
-    argv = ([SRS, "map"] if has_serve else [sys.executable, *runner]) + ["serve", "plaza", *bus_overrides(router_endpoint)]
+    argv = ([*SRS, "map"] if has_serve else [sys.executable, *runner]) + ["serve", "plaza", *bus_overrides(router_endpoint)]
     with open(tmp_path / "map.log", "w") as out:
         proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=Path(__file__).resolve().parents[1])
     bus = Bus(bus_config, "test", "t1", KEYS)
