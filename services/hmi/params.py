@@ -31,7 +31,8 @@ HMI = declare("hmi", [
     Param("host", "127.0.0.1", "", None, "address the web page is served on (loopback: nothing exposed by default)"),
     Param("port", 8080, "", (0, 65535), "TCP port of the web page (0: any free port, printed at start)"),
     Param("token", "", "", None, "access token of the page, given once as /?token=... then kept in a cookie "
-          "('': a random one at each start; the address with it is printed and logged at start)", validate=check_token),
+          "('': a random one, made at start or, under a launcher, kept for the launch; the address with it is printed "
+          "and logged at start)", validate=check_token),
     Param("state_dir", "", "", None, "under a launcher the random token is kept in <human id>-<launch id>.token here "
           "(readable by its user only) for a restarted HMI; empty: $SRS_STATE_DIR/hmi, else ~/.cache/srs-search/hmi"),
     Param("max_clients", 8, "", (1, 1000), "websockets (open tabs) at most; one more is refused (503)"),
