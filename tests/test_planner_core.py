@@ -10,11 +10,12 @@ import pytest
 from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.world.map_source import search_grid_for
-from common.world.maps import load_map
+from common.world.maps import OccupancyGrid, load_map
 from common.contract.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, PeopleTracks, PersonTrack, Pose2D,
                              RewardField, Shape)
 import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
+from services.planner import reach
 from services.planner.core import PlannerCore
 from services.planner.follower import Follower, free_distance_ahead
 import services.planner.params  # noqa: F401
@@ -36,8 +37,8 @@ def scan(stamp, obstacle_at=None, beams=361):
 class Rig:
     """A planner core in a LocalRunner, fed a fixed pose and scans as a simulator would."""
 
-    def __init__(self, params=None):
-        grid = load_map("plaza")
+    def __init__(self, params=None, grid=None):
+        grid = grid if grid is not None else load_map("plaza")
         self.search = search_grid_for(grid, CFG["search"])
         self.core = PlannerCore(grid, self.search, KEYS, dict(CFG["planner"], **(params or {})))
         self.runner = LocalRunner([self.core])
@@ -72,6 +73,9 @@ class Rig:
 
     def states(self, iid):
         return [state for i, state, _ in self.statuses if i == iid]
+
+    def reason(self, iid):
+        return [why for i, _, why in self.statuses if i == iid][-1]
 
 
 @pytest.fixture
@@ -206,6 +210,45 @@ def test_instructions_expire_and_bad_places_are_refused_with_a_reason():
     assert rig.states("a1") == ["accepted", "expired"]
     assert rig.states("g-wall") == ["refused"] and "free space" in rig.statuses[[s[0] for s in rig.statuses].index("g-wall")][2]
     assert rig.states("g-far") == ["refused"] and rig.states("b1") == []
+    assert rig.reason("g-far") == reach.OUTSIDE and rig.reason("g-wall") == reach.NO_ROOM
+    assert rig.core.counters["instructions_unreachable"] == 2
+
+
+def closed_pocket():
+    """The plaza with its north-east pocket walled off at its mouth (y = 13, x 17-25): unreachable from outside."""
+    plaza = load_map("plaza")
+    free = plaza.free.copy()
+    (y0, x0), (y1, x1) = plaza.world_to_pixel(np.array([17.0, 12.8])), plaza.world_to_pixel(np.array([25.0, 13.2]))
+    free[y0:y1 + 1, x0:x1 + 1] = False
+    return OccupancyGrid(free, plaza.resolution, plaza.origin, name="plaza-closed")
+
+
+def test_a_go_to_or_pass_through_the_robot_cannot_reach_is_refused_as_unreachable_at_once():
+    rig = Rig(grid=closed_pocket())
+    rig.run(0.1)
+    rig.instruct("go_to", 21.0, 16.0, 0.5, "g-pocket")
+    rig.instruct("pass_through", 21.0, 17.0, 1.0, "p-pocket")
+    rig.instruct("go_to", 21.0, 11.0, 0.5, "g-mouth")  # just outside the wall: reachable
+    rig.run(0.05)  # answered at the message, no planning or waiting involved
+    assert rig.states("g-pocket") == ["refused"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
+    assert rig.states("p-pocket") == ["refused"] and rig.reason("p-pocket") == reach.NOT_CONNECTED
+    assert rig.states("g-mouth") == ["accepted"]
+    assert {s.sid for s in rig.core.book} == {"obstacles", "go_to-g-mouth"}
+    assert rig.core.counters["instructions_unreachable"] == 2
+    rig.run(1.0)
+    assert rig.runner.latest[KEYS.planner_path].goal_kind == "go_to" and rig.v > 0.0
+
+
+def test_an_instruction_that_arrives_before_the_first_pose_is_checked_once_the_pose_arrives():
+    rig = Rig(grid=closed_pocket())
+    rig.feed = False
+    rig.instruct("go_to", 21.0, 16.0, 0.5, "g-pocket")
+    rig.run(0.2)
+    assert rig.states("g-pocket") == ["accepted"]  # the map alone allows it
+    rig.feed = True
+    rig.run(0.2)
+    assert rig.states("g-pocket") == ["accepted", "refused"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
+    assert "go_to-g-pocket" not in rig.core.book
 
 
 def test_the_instruction_set_restores_instructions_once_and_drops_what_left_it():

@@ -1,5 +1,5 @@
 """The planner as a real process over Zenoh: it gets the map from the queryable, answers a go-to,
-drives towards it, stops for the e-stop until released, and serves its path to a late joiner."""
+drives towards it, refuses an unreachable one, stops for the e-stop until released, and serves its path to a late joiner."""
 
 from __future__ import annotations
 
@@ -21,7 +21,9 @@ from common.world.map_source import map_to_message
 from common.world.maps import load_map
 from tests.conftest import bus_overrides
 
-SRS = Path(sys.executable).parent / "srs"
+# `python -m app.cli` from the repository: the code under test, not an installed copy of the package.
+SRS = [sys.executable, "-m", "app.cli"]
+REPO = Path(__file__).resolve().parents[1]
 KEYS = Keys()
 START_TIMEOUT = 60.0  # a cold start loads the numba kernels from their cache
 START = (6.0, 1.5, 0.0)
@@ -54,8 +56,8 @@ def test_planner_node_drives_to_a_go_to_and_holds_the_estop(bus_config, router_e
 
     log = tmp_path / "planner.log"
     with open(log, "w") as stderr:
-        proc = subprocess.Popen([str(SRS), "planner", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
-                                 "--log-level", "WARNING"], stderr=stderr)
+        proc = subprocess.Popen([*SRS, "planner", *bus_overrides(router_endpoint), "--set", "bus.use_sim_time=false",
+                                 "--log-level", "WARNING"], stderr=stderr, cwd=REPO)
     feeder = threading.Thread(target=feed, daemon=True)
     feeder.start()
     try:
@@ -64,6 +66,13 @@ def test_planner_node_drives_to_a_go_to_and_holds_the_estop(bus_config, router_e
         bus.publish(KEYS.hmi_instruction, goal)
         assert wait_for(lambda: any(s.instruction_id == "g1" and s.state == "accepted" for s in statuses), 10.0)
         assert wait_for(lambda: cmds[-1].v > 0.3, 10.0), log.read_text()
+        # A go-to inside a block is refused on its status key, with the reason the HMI shows.
+        bus.publish(KEYS.hmi_instruction, Instruction("g-wall", "h1", "go_to", "add", Shape("circle", x=7.0, y=6.0, r=0.5),
+                                                      stamp=time.time()))
+        assert wait_for(lambda: any(s.instruction_id == "g-wall" for s in statuses), 5.0)
+        with lock:
+            answer = [s for s in statuses if s.instruction_id == "g-wall"]
+        assert [s.state for s in answer] == ["refused"] and answer[0].reason.startswith("unreachable: ")
         paths = bus.get(KEYS.planner_path, PathMsg)  # latched: a late joiner gets the current plan
         assert paths and paths[0].valid and np.linalg.norm(paths[0].points[-1] - (14.0, 1.5)) <= 0.5
         bus.publish(KEYS.planner_estop, EStop(stamp=time.time(), latched=True, source="test"))

@@ -4,6 +4,8 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). Inputs: pose, scan, odo
 tracks, the explorer's reward field, the HMI's instructions (the latest set and single events),
 the e-stop and the episode state. At the control rate (its tick) it
 
+0. on arrival, refuses a go-to or pass-through the robot cannot reach ('unreachable: <why>',
+   `services.planner.reach`: outside the map, no room for the robot, not connected to its free space);
 1. drops expired instructions, completes a go-to the robot has stayed inside for ``go_to_dwell``
    and a pass-through its driven trajectory has entered (each answered on its status key);
 2. replans when ``1 / replan_hz`` has passed, the source set changed, or the robot is about to
@@ -41,6 +43,7 @@ from common.contract.messages import (PLANNER_INSTRUCTIONS, EpisodeState, EStop,
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social
 from services.planner.follower import Follower, free_distance_ahead
+from services.planner.reach import Reach
 from services.planner.sources import SourceBook
 from services.planner.srrt import SRRTStar, plan_and_select
 
@@ -54,6 +57,9 @@ EARLY_REPLAN_MIN_INTERVAL = 0.25
 # The driven trajectory between two ticks is checked against pass-through places this finely [m].
 TRAJECTORY_STEP = 0.05
 MIN_POLYGON_POINTS = 3
+# Instructions naming a place the robot must reach: refused as unreachable when it cannot (`Reach`).
+REACH_KINDS = ("go_to", "pass_through")
+UNREACHABLE = "unreachable"
 
 
 @dataclass
@@ -62,6 +68,8 @@ class Owned:
 
     instruction: Instruction
     sid: str
+    root: np.ndarray | None = None  # go_to: where its tree grows from (`Reach.check`)
+    connected: bool = False  # checked against the robot's free space (not yet if there was no pose)
     inside_since: float = math.nan  # go_to: when the robot entered the place
 
 
@@ -77,6 +85,7 @@ class PlannerCore(Core):
         self.timer = timer
         self.tick_hz = float(params["control_hz"])
         self.planner = SRRTStar(grid, self.p)
+        self.reach = Reach(grid, self.planner.r_safe, float(self.p["steer_step"]))
         self.follower = Follower(self.p)
         self.book = SourceBook()
         self.book.put(social.obstacle_source(grid, self.p))
@@ -207,39 +216,19 @@ class PlannerCore(Core):
         return [(self.keys.instruction_status_for(iid),
                  InstructionStatus(stamp=now, instruction_id=iid, consumer=CONSUMER, state=state, reason=reason))]
 
-    def _place_error(self, instr: Instruction) -> str:
+    def _shape_error(self, instr: Instruction) -> str:
         shape = instr.shape
         if shape.kind == "circle":
             if not (math.isfinite(shape.x) and math.isfinite(shape.y) and math.isfinite(shape.r) and shape.r >= 0):
                 return "circle needs finite x, y and r >= 0"
         elif len(shape.points) < MIN_POLYGON_POINTS or not np.all(np.isfinite(shape.points)):
             return f"polygon needs at least {MIN_POLYGON_POINTS} finite points"
-        centre = np.array(shape.centroid())
-        if not bool(self.grid.in_bounds(centre)):
+        if instr.kind not in REACH_KINDS and not bool(self.grid.in_bounds(np.array(shape.centroid()))):
             return "the place is outside the map"
-        if instr.kind in social.TREE_ORIGIN_KINDS and self._reachable_point(instr) is None:
-            return "no free space the robot fits in inside the place"
         return ""
 
-    def _reachable_point(self, instr: Instruction) -> np.ndarray | None:
-        """Where a go-to's tree grows from: its centre, or the place's pixel with the most clearance."""
-        shape = instr.shape
-        centre = np.array(shape.centroid())
-        if self.grid.clearance_at(centre) >= self.planner.r_safe:
-            return centre
-        x0, y0, x1, y1 = (shape.x - shape.r, shape.y - shape.r, shape.x + shape.r, shape.y + shape.r) if shape.kind == "circle" \
-            else (*shape.points.min(axis=0), *shape.points.max(axis=0))
-        xs = np.arange(x0, x1 + 1e-9, self.grid.resolution)
-        ys = np.arange(y0, y1 + 1e-9, self.grid.resolution)
-        if xs.size == 0 or ys.size == 0:
-            return None
-        pts = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-        pts = pts[shape.contains(pts)]
-        if pts.size == 0:
-            return None
-        clear = self.grid.clearance_at(pts)
-        best = int(np.argmax(clear))
-        return pts[best] if clear[best] >= self.planner.r_safe else None
+    def _robot_xy(self) -> tuple[float, float] | None:
+        return None if self.pose is None else (self.pose.x, self.pose.y)
 
     def _add(self, instr: Instruction, now: float) -> Output:
         if instr.kind not in PLANNER_INSTRUCTIONS:
@@ -252,12 +241,17 @@ class PlannerCore(Core):
             return self._bad("instruction", str(exc))
         if instr.expired(now):
             return self._status(instr.id, "expired", now)
-        why = self._place_error(instr)
+        why = self._shape_error(instr)
+        root = None
+        if not why and instr.kind in REACH_KINDS:
+            root, why = self.reach.check(instr.shape, self._robot_xy())
         if why:
+            self.counters["instructions_unreachable" if why.startswith(UNREACHABLE) else "instructions_refused"] += 1
+            log.info("planner: refused %s %s: %s", instr.kind, instr.id, why)
             return self._status(instr.id, "refused", now, why)
         source = social.INSTRUCTION_SOURCES[instr.kind](instr, self.p)
         self.book.put(source)
-        self.owned[instr.id] = Owned(instr, source.sid)
+        self.owned[instr.id] = Owned(instr, source.sid, root=root, connected=self.pose is not None)
         log.info("planner: accepted %s %s", instr.kind, instr.id)
         return self._status(instr.id, "accepted", now)
 
@@ -298,6 +292,15 @@ class PlannerCore(Core):
                 continue
             if self.pose is None:
                 continue
+            if not owned.connected and instr.kind in REACH_KINDS:
+                # Accepted before the first pose: the connection to the robot is checked once, now.
+                owned.connected = True
+                owned.root, why = self.reach.check(instr.shape, self._robot_xy())
+                if why:
+                    self.counters["instructions_unreachable"] += 1
+                    log.info("planner: refused %s %s: %s", instr.kind, iid, why)
+                    out += self._drop(iid, "refused", now, why)
+                    continue
             here = np.array([self.pose.x, self.pose.y])
             inside = bool(instr.shape.contains(here))
             if instr.kind == "pass_through" and (inside or bool(instr.shape.contains(self._driven_since_last_tick(here)).any())):
@@ -320,10 +323,8 @@ class PlannerCore(Core):
     def _roots(self) -> list:
         roots = [(self.pose.x, self.pose.y)]
         for owned in self.owned.values():
-            if owned.instruction.kind in social.TREE_ORIGIN_KINDS:
-                point = self._reachable_point(owned.instruction)
-                if point is not None:
-                    roots.append(tuple(point))
+            if owned.instruction.kind in social.TREE_ORIGIN_KINDS and owned.root is not None:
+                roots.append(tuple(owned.root))
         return roots
 
     def _replan(self, now: float) -> Output:
