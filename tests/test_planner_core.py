@@ -26,10 +26,12 @@ START = (6.0, 1.5, 0.0)  # the plaza's south strip, facing east along it
 DT = 0.05
 
 
-def scan(stamp, obstacle_at=None, beams=361):
+def scan(stamp, obstacle_at=None, beams=361, behind_at=None):
     ranges = np.full(beams, np.inf, dtype=np.float32)
     if obstacle_at is not None:
         ranges[beams // 2 - 3: beams // 2 + 4] = obstacle_at  # straight ahead
+    if behind_at is not None:
+        ranges[:4] = ranges[-4:] = behind_at  # straight behind
     return LaserScan(stamp=stamp, angle_min=-math.pi, angle_max=math.pi, angle_increment=2 * math.pi / (beams - 1),
                      range_min=0.05, range_max=30.0, ranges=ranges)
 
@@ -44,9 +46,13 @@ class Rig:
         self.runner = LocalRunner([self.core])
         self.pose = START
         self.obstacle = None
+        self.behind = None
         self.feed = True
+        self.drive = False  # True: the pose follows the commands (a unicycle), unless pinned
+        self.pinned = False
         self.cmds = []
         self.statuses = []
+        self.stats = []
         self.runner.taps.append(self._tap)
 
     def _tap(self, key, msg, now):
@@ -54,13 +60,19 @@ class Rig:
             self.cmds.append((now, msg.v, msg.w))
         elif key.startswith(KEYS.instruction_status[:-1]):
             self.statuses.append((msg.instruction_id, msg.state, msg.reason))
+        elif key == KEYS.planner_stats:
+            self.stats.append((now, msg.status))
 
     def run(self, seconds):
         for _ in range(int(round(seconds / DT))):
             now = self.runner.now + DT
+            if self.drive and not self.pinned and self.cmds:
+                x, y, theta = self.pose
+                _, v, w = self.cmds[-1]
+                self.pose = (x + v * DT * math.cos(theta), y + v * DT * math.sin(theta), theta + w * DT)
             if self.feed:
                 self.runner.publish(KEYS.robot_pose, Pose2D(stamp=now, x=self.pose[0], y=self.pose[1], theta=self.pose[2]))
-                self.runner.publish(KEYS.robot_scan, scan(now, self.obstacle))
+                self.runner.publish(KEYS.robot_scan, scan(now, self.obstacle, behind_at=self.behind))
             self.runner.step(now)
 
     def instruct(self, kind, x, y, r, iid, ttl=0.0):
@@ -292,3 +304,50 @@ def test_pure_pursuit_turns_on_the_spot_for_a_target_behind():
     path = np.array([[5.0, 5.0], [3.0, 5.0]])
     (v, w), why = follower.command((5.0, 5.0, 0.0), path, math.inf, [], 0.1)
     assert why == "turning" and v == 0.0 and w > 0.0
+
+
+def test_a_pinned_robot_recovers_backs_off_avoids_its_target_for_a_while_and_moves_on():
+    """Pinned (the pose does not follow the commands) while driving to a go-to: after stuck_time it backs off,
+    marks the target unreachable, replans elsewhere; once free it moves, and after unreachable_time it reaches the go-to."""
+    p = CFG["planner"]
+    rig = Rig(params={"unreachable_time": 5.0})
+    rig.drive, rig.pinned = True, True
+    rig.instruct("go_to", 14.0, 1.5, 0.5, "g1")
+    rig.run(1.5)
+    target = rig.core.target.copy()
+    assert rig.v > 0.3 and rig.core.counters["recoveries"] == 0
+    rig.run(p["stuck_time"] - 2.0)  # pinned since the first plan, at ~0.05 s
+    assert rig.core.counters["recoveries"] == 0, "not before stuck_time without progress"
+    rig.run(1.5)
+    assert rig.core.counters["recoveries"] == 1
+    started, status = next((t, s) for t, s in rig.stats if s.startswith("recovering"))
+    assert "no progress" in status and "backing off" in status and "avoided for 5 s" in status
+    assert rig.core.last_status == "recovering: backing off"
+    backing = [v for t, v, _ in rig.cmds if started <= t < started + p["recovery_time"]]
+    assert min(backing) == pytest.approx(-p["recovery_speed"]) and max(backing) <= 0.0
+    rig.pinned = False
+    rig.run(p["recovery_time"] + 0.5)
+    path = rig.runner.latest[KEYS.planner_path]
+    assert path.valid and np.linalg.norm(path.points[-1] - target) > p["unreachable_radius"], "the marked target is avoided"
+    assert rig.stats[-1][1] == "ok"
+    here = np.array(rig.pose[:2])
+    assert np.linalg.norm(here - START[:2]) > 0.1  # backed off, then on again
+    rig.run(2.0)
+    assert np.linalg.norm(np.array(rig.pose[:2]) - here) > 0.5, "it moves on"
+    rig.run(20.0)
+    assert rig.states("g1") == ["accepted", "completed"] and rig.core.counters["recoveries"] == 1
+
+
+def test_recovery_turns_on_the_spot_without_room_behind_and_not_while_stopped_for_another_reason():
+    p = CFG["planner"]
+    rig = Rig()
+    rig.instruct("go_to", 14.0, 1.5, 0.5, "g1")
+    rig.runner.publish(KEYS.episode_state, EpisodeState(stamp=0.0, episode_id="e1", phase="paused"))
+    rig.run(p["stuck_time"] + 1.0)
+    assert rig.core.counters["recoveries"] == 0, "standing still for a reason is not being stuck"
+    rig.behind = 0.3 + 0.1  # a wall 0.1 m behind the robot's back: no room to back off
+    rig.runner.publish(KEYS.episode_state, EpisodeState(stamp=rig.runner.now, episode_id="e1", phase="running"))
+    rig.run(p["stuck_time"] + 0.5)
+    assert rig.core.counters["recoveries"] == 1 and rig.core.last_status == "recovering: turning"
+    recent = rig.cmds[-3:]
+    assert all(v == 0.0 for _, v, _ in recent) and all(w != 0.0 for _, _, w in recent)

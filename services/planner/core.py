@@ -28,6 +28,7 @@ The wall-time budget needs a timer the node injects (``timer=time.perf_counter``
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import Counter
@@ -42,8 +43,9 @@ from common.contract.messages import (PLANNER_INSTRUCTIONS, EpisodeState, EStop,
                              LaserScan, Odometry, Path, PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Twist)
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social
-from services.planner.follower import Follower, free_distance_ahead
+from services.planner.follower import Follower, free_distance_ahead, path_remaining
 from services.planner.reach import Reach
+from services.planner.recovery import Recovery, room_around
 from services.planner.sources import SourceBook
 from services.planner.srrt import SRRTStar, plan_and_select
 
@@ -87,6 +89,7 @@ class PlannerCore(Core):
         self.planner = SRRTStar(grid, self.p)
         self.reach = Reach(grid, self.planner.r_safe, float(self.p["steer_step"]))
         self.follower = Follower(self.p)
+        self.recovery = Recovery(self.p)
         self.book = SourceBook()
         self.book.put(social.obstacle_source(grid, self.p))
         self.subscriptions = [
@@ -117,6 +120,7 @@ class PlannerCore(Core):
         self.last_cmd_time = -math.inf
         self._last_xy: np.ndarray | None = None
         self.last_status = "starting"
+        self.last_stats: PlannerStats | None = None
         self.counters: Counter = Counter()
 
     def warm_up(self) -> None:
@@ -205,6 +209,7 @@ class PlannerCore(Core):
         if self.episode is not None and msg.episode_id != self.episode.episode_id:
             self.path = self.target = None
             self.follower.reset()
+            self.recovery.reset()
             self.last_plan = -math.inf
         self.episode = msg
         return []
@@ -332,9 +337,10 @@ class PlannerCore(Core):
         seed = self.p["seed"] + self.plans
         self.plans += 1
         robot = (self.pose.x, self.pose.y)
+        exclude = (lambda pts: self.recovery.near_blocked(pts, now)) if len(self.recovery.blocked(now)) else None
         result = plan_and_select(self.planner, self.book, self._roots(), robot, now, nodes=self.p["nodes"], seed=seed,
                                  previous_target=self.target, timer=self.timer,
-                                 time_budget=self.p["time_budget"] if self.timer is not None else None)
+                                 time_budget=self.p["time_budget"] if self.timer is not None else None, exclude=exclude)
         self.last_plan = now
         self.planned_version = self.book.version
         sel = result.selection
@@ -353,6 +359,7 @@ class PlannerCore(Core):
         self.counters["plans"] += 1
         stats = PlannerStats(stamp=now, nodes=int(result.tree.n), plan_time_s=float(result.time_s), best_cost=float(best),
                              status=self._plan_status(now, sel is not None), estop=self._estopped())
+        self.last_stats = stats
         return [(self.keys.planner_path, path_msg), (self.keys.planner_tree, PlannerTree(stamp=now, nodes=nodes, parents=parents)),
                 (self.keys.planner_sources, self.book.to_message(now)), (self.keys.planner_stats, stats)]
 
@@ -402,8 +409,34 @@ class PlannerCore(Core):
         """A stopping planner leaves the robot standing, not coasting until a watchdog notices."""
         return self._publish_stop(now, "stopped: planner shut down")
 
+    def _recovering(self, now: float, dt: float) -> Output:
+        """The recovery manoeuvre's command (`services.planner.recovery`)."""
+        v, w = self.recovery.command(dt, room_around(self.scan, self.p["robot_radius"])[0])
+        self.last_status = f"recovering: {self.recovery.mode}"
+        self.last_cmd_time = now
+        return [(self.keys.robot_cmd_vel, Twist(stamp=now, v=v, w=w))]
+
+    def _start_recovery(self, now: float, dt: float) -> Output:
+        """No progress for stuck_time: mark the target, announce it (stats status, an event in the log), back off or turn."""
+        back, side = room_around(self.scan, self.p["robot_radius"])
+        target = self.target
+        mode = self.recovery.start(now, target, back, side)
+        self.counters["recoveries"] += 1
+        self.follower.stop()
+        status = (f"recovering: no progress for {self.p['stuck_time']:g} s, {mode}; target ({target[0]:.1f}, {target[1]:.1f}) "
+                  f"avoided for {self.p['unreachable_time']:g} s")
+        log.warning("planner: %s", status)
+        stats = dataclasses.replace(self.last_stats, stamp=now, status=status, estop=self._estopped())
+        return [(self.keys.planner_stats, stats)] + self._recovering(now, dt)
+
     def tick(self, now: float) -> Output:
         out = self._instruction_upkeep(now)
+        if self.recovery.mode and not self.recovery.active(now):
+            # The manoeuvre is over: replan at once from where the robot is now, without the target it got stuck on.
+            self.recovery.finish()
+            self.follower.stop()
+            self.last_plan, self.target = -math.inf, None
+        recovering = self.recovery.active(now)
         fresh_pose = self.pose is not None and now - self.pose.stamp <= self.p["stale_limit"]
         since = now - self.last_plan
         due = since >= 1.0 / self.p["replan_hz"] - 1e-9 or (
@@ -412,14 +445,23 @@ class PlannerCore(Core):
             # Nearly there: the end is about to become unselectable, pick the next one before braking.
             near_end = math.hypot(self.target[0] - self.pose.x, self.target[1] - self.pose.y)
             due |= near_end <= self.p["selection_min_distance"] + self.p["lookahead"]
-        if fresh_pose and self._episode_running() and due:
+        if fresh_pose and self._episode_running() and due and not recovering:
             out += self._replan(now)
         why = self.stop_reason(now)
         dt = min(max(now - self.last_cmd_time, 0.0), 1.0 / self.tick_hz) if math.isfinite(self.last_cmd_time) else 1.0 / self.tick_hz
         if why and why != OBSTACLE_AHEAD:
+            self.recovery.idle()
+            if recovering:
+                self.recovery.finish()
             return out + self._publish_stop(now, why)
+        if recovering:
+            return out + self._recovering(now, dt)
         (v, w), status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), self.path, self.gap,
                                                self.people, dt)
+        if status == "arrived":
+            self.recovery.idle()
+        elif self.recovery.watch(now, self.plans, path_remaining(self.path, (self.pose.x, self.pose.y))):
+            return out + self._start_recovery(now, dt)
         if why == OBSTACLE_AHEAD:
             # No forward motion, but turning on the spot stays allowed: a round base sweeps nothing
             # when it turns, and a robot that stopped facing a wall must be able to face its new path.

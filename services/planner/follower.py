@@ -58,6 +58,15 @@ def _lookahead_point(path: np.ndarray, xy: np.ndarray, lookahead: float) -> tupl
     return a[j] + f * ab[j], remaining
 
 
+def path_remaining(path: np.ndarray, xy) -> float:
+    """Length of the path left past the robot's closest point on it (the distance to the end for a single point)."""
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 2)
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(path) < 2:
+        return float(np.linalg.norm(path[-1] - xy))
+    return _lookahead_point(path, xy, 0.0)[1]
+
+
 class Follower:
     def __init__(self, params: dict):
         self.p = params

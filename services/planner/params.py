@@ -71,5 +71,15 @@ PLANNER = declare("planner", [
     Param("people_stop_distance", 0.7, "m", (0.0, 10.0), "stop moving towards a person this close (never drive into the partner)"),
     Param("stale_limit", 0.2, "s", (0.01, 10.0), "stop when the latest pose or scan is older than this"),
     Param("goal_tolerance", 0.3, "m", (0.01, 5.0), "the path's end counts as reached within this distance"),
+    # --- recovery when stuck (services/planner/recovery.py; the baselines too) -----------------------
+    Param("stuck_time", 6.0, "s", (0.5, 600.0),
+          "no progress this long while the robot has a plan and may move starts a recovery (turning on the spot to face a path "
+          "takes ~2 s)"),
+    Param("stuck_progress", 0.2, "m", (0.01, 10.0), "progress: the path left to the target got this much shorter"),
+    Param("recovery_time", 1.5, "s", (0.1, 30.0), "how long the robot backs off (or turns on the spot) before replanning"),
+    Param("recovery_speed", 0.15, "m/s", (0.01, 1.0), "backing-off speed (only with room behind: safety_distance + the distance backed off)"),
+    Param("recovery_turn_rate", 0.8, "rad/s", (0.05, 10.0), "turn rate on the spot when there is no room behind (at most max_w)"),
+    Param("unreachable_time", 30.0, "s", (0.0, 3600.0), "a target the robot got stuck on is not selected again for this long"),
+    Param("unreachable_radius", 1.0, "m", (0.05, 50.0), "end nodes within this of a target marked unreachable are not selected"),
     Param("tree_view_nodes", 1500, "", (0, 100000), "at most this many tree nodes are published for viewing (decimated)"),
 ])

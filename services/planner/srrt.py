@@ -266,12 +266,14 @@ class SRRTStar:
                                      np.ascontiguousarray(values.signs), n, stack)
         return cost + values.final
 
-    def select(self, tree: Tree, values: SelectionValues, robot_xy, previous_target=None) -> Selection | None:
+    def select(self, tree: Tree, values: SelectionValues, robot_xy, previous_target=None,
+               exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> Selection | None:
         """eval_rrt: the node of the robot's tree minimising C_sel, with hysteresis on the target.
 
         Ends within ``selection_min_distance`` of the robot are skipped, and so are ends with nothing
         to gain: no better than staying put (C_sel of the root) and no more final reward than the
-        robot's own place. With nothing to gain anywhere there is no plan (None).
+        robot's own place, and ends ``exclude`` (points -> bool) names: targets marked unreachable
+        (`services.planner.recovery`). With nothing to gain anywhere there is no plan (None).
         """
         costs = self.selection_costs(tree, values)
         pts = tree.points
@@ -282,6 +284,8 @@ class SRRTStar:
         # final source rewards its end more than where the robot is: far reward that does not pay
         # for the travel is still reward, and standing still would never collect it.
         selectable &= (costs < costs[0]) | (values.final < values.final[0] - 1e-9)
+        if exclude is not None:
+            selectable &= ~exclude(pts)
         if not selectable.any():
             return None
         masked = np.where(selectable, costs, np.inf)
@@ -344,7 +348,7 @@ class PlanResult:
 
 def plan_and_select(planner: SRRTStar, book, roots, robot_xy, now: float, *, nodes: int, seed: int,
                     previous_target=None, timer: Callable[[], float] | None = None,
-                    time_budget: float | None = None) -> PlanResult:
+                    time_budget: float | None = None, exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> PlanResult:
     """One S-RRT* cycle on the current sources: bake the generation fields, grow, select."""
     from services.planner.costs import bake, selection_values
 
@@ -352,6 +356,6 @@ def plan_and_select(planner: SRRTStar, book, roots, robot_xy, now: float, *, nod
     fields = bake(book, planner.grid, now)
     tree = planner.plan(roots, fields, nodes, seed, time_budget=time_budget, timer=timer)
     values = selection_values(book, tree.points, now, planner.p["min_edge_factor"])
-    selection = planner.select(tree, values, robot_xy, previous_target)
+    selection = planner.select(tree, values, robot_xy, previous_target, exclude)
     elapsed = timer() - start if timer is not None else 0.0
     return PlanResult(tree=tree, selection=selection, gen_sources=fields.sources, sel_sources=values.sources, time_s=elapsed)
