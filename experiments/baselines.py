@@ -14,15 +14,18 @@ difference in E[T] comes from where they choose to go::
   new observable cells = |obs(c) ∩ unexplored| with the robot's detection radius.
 
 A goal is chosen again when it is reached, when it stops being worth going to (the frontier cell
-got explored, the view has nothing new), when the robot is stuck (then that goal is given up),
-and at most every `REPLAN_PERIOD` s otherwise (NBV keeps its goal unless a new one is `SWITCH_GAIN` times better,
+got explored, the view has nothing new), after a recovery, and at most every `REPLAN_PERIOD` s otherwise (NBV keeps its goal unless a new one is `SWITCH_GAIN` times better,
 like the planner's selection hysteresis). The route is the Dijkstra path over walkable cells
 (8-connected, no corner cutting: `services.hmi.participant.Walker`), with straight shortcuts where
-the robot's body fits.
+the robot's body fits. A robot that makes no progress along its route recovers as the planner's
+does (`services.planner.recovery`, the same ``[planner]`` parameters): after ``stuck_time`` it
+backs off or turns on the spot for ``recovery_time``, the goal is not chosen for
+``unreachable_time`` (cells within ``unreachable_radius`` of it), and a goal is chosen again.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
@@ -33,12 +36,13 @@ from common.contract.messages import EpisodeState, ExplorationMap, LaserScan, Pa
 from common.runtime import Core, Output, Subscription
 from services.hmi.participant import Walker
 from services.planner.follower import Follower, free_distance_ahead
+from services.planner.recovery import Recovery, room_around
+
+log = logging.getLogger("srs.baseline")
 
 REPLAN_PERIOD = 1.0  # s: the goal is re-evaluated about as often as the SRS planner replans (replan_hz = 1)
 NBV_TRAVEL_OFFSET = 1.0  # m: a view right here is not infinitely better than one a step away
 SWITCH_GAIN = 1.10  # NBV: a new goal must score 10 % better (the planner's selection_hysteresis)
-STUCK_WINDOW = 5.0  # s: moved less than STUCK_DISTANCE in this long with a goal -> choose another
-STUCK_DISTANCE = 0.3  # m
 SHORTCUT_SAMPLE = 0.1  # m: spacing of clearance checks along a shortcut
 CONTROL_DT_MAX = 0.2  # s: ramp limit for the first command after a pause
 
@@ -54,6 +58,7 @@ class GridExplorerCore(Core):
         self.p = dict(planner)
         self.tick_hz = float(planner["control_hz"])
         self.follower = Follower(self.p)
+        self.recovery = Recovery(self.p)
         # The route keeps the planner's clearance (robot radius + margin) from walls where the map allows.
         self.clearance = float(planner["robot_radius"]) + float(planner["clearance_margin"])
         self.walker = Walker(grid, search, self.clearance)
@@ -66,29 +71,32 @@ class GridExplorerCore(Core):
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
         ]
         self.pose: Pose2D | None = None
+        self.scan: LaserScan | None = None
         self.gap = math.inf
         self.explored: np.ndarray | None = None
         self.episode: EpisodeState | None = None
-        self.counters = {"goals": 0, "stuck": 0, "bad_maps": 0, "ticks": 0}
+        self.counters = {"goals": 0, "recoveries": 0, "bad_maps": 0, "ticks": 0}
         self._reset_goal()
 
     def _reset_goal(self) -> None:
         self.goal: int | None = None
-        # Goals reached or given up (stuck on the way) stay out of the choice: standing at one and seeing
-        # it still score (its view is taken from the robot's exact position, not the cell centre), or
-        # pushing into the same corner again, must not hold the robot there.
+        # Goals reached stay out of the choice: standing at one and seeing it still score (its view is
+        # taken from the robot's exact position, not the cell centre) must not hold the robot there.
+        # Goals the robot got stuck on stay out for unreachable_time (`Recovery.near_blocked`).
         self.excluded = np.zeros(self.search.n_cells, dtype=bool)
         self.route: np.ndarray | None = None
+        self.routes = 0  # routes chosen: a new one restarts the progress comparison
         self.next_choice = -math.inf
         self.last_tick = math.nan
-        self.stuck_mark: tuple[float, float, float] | None = None
         self.follower.reset()
+        self.recovery.reset()
 
     # --- inputs ---------------------------------------------------------------------------------------
     def on_message(self, key: str, msg: Any, now: float) -> Output:
         if key == self.keys.robot_pose:
             self.pose = msg
         elif key == self.keys.robot_scan:
+            self.scan = msg
             self.gap = free_distance_ahead(msg, float(self.p["robot_radius"]))
         elif key == self.keys.explorer_map:
             if msg.grid_hash != self.search.hash or msg.explored.shape != (self.search.n_cells,):
@@ -119,6 +127,8 @@ class GridExplorerCore(Core):
         dist, pred = self.walker.from_cell(here)
         scores = self.score(unexplored, dist)
         scores[~self.walker.walkable | ~np.isfinite(dist) | self.excluded] = 0.0
+        if len(self.recovery.blocked(self.last_tick)):
+            scores[self.recovery.near_blocked(self.search.centers, self.last_tick)] = 0.0
         best = int(np.argmax(scores))
         if scores[best] <= 0:
             self.goal, self.route = None, None
@@ -129,6 +139,7 @@ class GridExplorerCore(Core):
             self.counters["goals"] += 1
         self.goal = best
         self.route = self.search.centers[Walker.route(pred, best)]
+        self.routes += 1
 
     def _fits(self, p: np.ndarray, q: np.ndarray) -> bool:
         samples = max(2, int(math.ceil(float(np.hypot(*(q - p))) / SHORTCUT_SAMPLE)) + 1)
@@ -159,42 +170,51 @@ class GridExplorerCore(Core):
         self.last_tick = now
         running = self.episode is None or self.episode.phase == "running"
         if not running or self.pose is None or self.explored is None:
+            self.recovery.idle()
+            self.recovery.finish()
             return self._zero(now)
+        if self.recovery.active(now):
+            v, w = self.recovery.command(dt, room_around(self.scan, float(self.p["robot_radius"]))[0])
+            return [(self.keys.robot_cmd_vel, Twist(stamp=float(now), v=v, w=w))]
+        if self.recovery.mode:  # the manoeuvre is over: choose a goal again from here
+            self.recovery.finish()
+            self.follower.stop()
+            self.next_choice = -math.inf
         xy = np.array([self.pose.x, self.pose.y])
         unexplored = ~self.explored
         reached = self.goal is not None and \
             float(np.hypot(*(self.search.centers[self.goal] - xy))) <= self.p["goal_tolerance"]
         stale = self.goal is not None and not self.worth(unexplored, self.goal)
-        stuck = self._stuck(xy, now)
-        if self.goal is None or reached or stale or stuck or now >= self.next_choice:
-            if reached or stuck:
+        if self.goal is None or reached or stale or now >= self.next_choice:
+            if reached:
                 self.excluded[self.goal] = True
-            if reached or stale or stuck:
+            if reached or stale:
                 self.goal = None
             self._choose(self.walker.nearest_walkable(xy), unexplored)
             self.next_choice = now + REPLAN_PERIOD
         if self.route is None:
+            self.recovery.idle()
             return self._zero(now)
         path = self._path_from(xy)
         # An obstacle inside the safety distance stops forward motion (the follower brakes to
         # sqrt(2 a (gap - safety)) = 0) but not turning on the spot, so the robot can face a way out.
-        (v, w), _ = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), path, self.gap, [], dt)
+        (v, w), status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), path, self.gap, [], dt)
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
+        if status == "arrived" or self.scan is None:
+            self.recovery.idle()
+        elif self.recovery.watch(now, self.routes, length):
+            self.counters["recoveries"] += 1
+            back, side = room_around(self.scan, float(self.p["robot_radius"]))
+            goal_xy = self.search.centers[self.goal]
+            mode = self.recovery.start(now, goal_xy, back, side)
+            log.warning("%s: recovering: no progress for %g s, %s; goal (%.1f, %.1f) avoided for %g s", self.name,
+                        self.p["stuck_time"], mode, goal_xy[0], goal_xy[1], self.p["unreachable_time"])
+            self.follower.stop()
+            self.goal, self.route = None, None
+            v, w = self.recovery.command(dt, back)
+            return [(self.keys.robot_cmd_vel, Twist(stamp=float(now), v=v, w=w))]
         return [(self.keys.robot_cmd_vel, Twist(stamp=float(now), v=v, w=w)),
                 (self.keys.planner_path, Path(stamp=float(now), points=path, length_m=length, goal_kind=self.kind))]
-
-    def _stuck(self, xy: np.ndarray, now: float) -> bool:
-        if self.stuck_mark is None or self.goal is None:
-            self.stuck_mark = (now, float(xy[0]), float(xy[1]))
-            return False
-        t0, x0, y0 = self.stuck_mark
-        if now - t0 < STUCK_WINDOW:
-            return False
-        self.stuck_mark = (now, float(xy[0]), float(xy[1]))
-        if math.hypot(xy[0] - x0, xy[1] - y0) < STUCK_DISTANCE:
-            self.counters["stuck"] += 1
-            return True
-        return False
 
     def stats(self) -> dict[str, Any]:
         return dict(self.counters, goal=-1 if self.goal is None else self.goal)

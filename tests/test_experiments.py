@@ -144,3 +144,42 @@ def test_frontier_cells_are_unexplored_cells_next_to_explored_ones():
     neighbours = np.flatnonzero(np.max(np.abs(search.centers - search.centers[centre]), axis=1) <= search.cell * 1.01)
     assert set(np.flatnonzero(front)) == set(neighbours) - {centre}
     assert not core.frontier(np.zeros(search.n_cells, dtype=bool)).any()  # all explored: no frontier
+
+
+def test_a_pinned_baseline_recovers_like_the_planner_and_avoids_its_goal_for_a_while():
+    from common.contract.config import load_config
+    from common.contract.keys import Keys
+    from common.contract.messages import ExplorationMap, LaserScan, Pose2D
+    import common.contract.params  # noqa: F401
+    from common.runtime import LocalRunner
+    from common.world.map_source import search_grid_for
+    from common.world.maps import load_map
+    from experiments.baselines import FrontierCore
+    import services.planner.params  # noqa: F401
+
+    cfg = load_config(None, [])
+    p = cfg["planner"]
+    keys = Keys()
+    grid = load_map("plaza")
+    search = search_grid_for(grid, cfg["search"])
+    core = FrontierCore(grid, search, keys, p, cfg["search"])
+    runner = LocalRunner([core])
+    cmds = []
+    runner.taps.append(lambda key, msg, now: cmds.append((now, msg.v, msg.w)) if key == keys.robot_cmd_vel else None)
+    explored = (np.linalg.norm(search.centers - (6.0, 1.5), axis=1) < 3.0).astype(np.uint8)
+    runner.publish(keys.explorer_map, ExplorationMap(stamp=0.0, grid_hash=search.hash, explored=explored,
+                                                     claimed=np.zeros(search.n_cells, dtype=np.uint8)))
+    dt = 0.05
+    for k in range(int((p["stuck_time"] + 1.0) / dt)):  # pinned at (6, 1.5): the pose never follows the commands
+        now = (k + 1) * dt
+        runner.publish(keys.robot_pose, Pose2D(stamp=now, x=6.0, y=1.5, theta=0.0))
+        runner.publish(keys.robot_scan, LaserScan(stamp=now, angle_min=-math.pi, angle_max=math.pi, angle_increment=math.pi / 180,
+                                                  range_min=0.05, range_max=30.0, ranges=np.full(361, np.inf, dtype=np.float32)))
+        runner.step(now)
+        if k == 10:
+            first = core.goal
+    assert core.counters["recoveries"] == 1 and first is not None
+    assert min(v for _, v, _ in cmds) == pytest.approx(-p["recovery_speed"]), "it backs off"
+    blocked = core.recovery.blocked(runner.now)
+    assert np.allclose(blocked, [search.centers[first]])
+    assert core.recovery.near_blocked(search.centers[first], runner.now).all()
