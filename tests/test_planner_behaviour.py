@@ -1,5 +1,5 @@
 """The behaviour the paper is about: the robot alone searches (sim + explorer + planner in one process),
-and drives to a go-to through the doors of a building (sim + planner).
+and drives to a go-to through the doors of a building (sim + planner), and recovers when a person blocks its way.
 
 `robot_alone` is the harness (also used by `tests/test_courtyard.py`, where the issue's 2x
 requirement is checked on an open world). Here it runs on the plaza as the narrow-passage check.
@@ -21,7 +21,7 @@ import numpy as np
 
 from common.contract.config import load_config
 from common.contract.keys import Keys
-from common.contract.messages import Instruction, Shape
+from common.contract.messages import HumanCommand, Instruction, Shape
 import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
 from common.world.indoor import generate_indoor
@@ -136,3 +136,54 @@ def test_the_robot_drives_to_a_go_to_through_the_doors_of_a_building():
     assert states[:1] == ["accepted"] and "completed" in states, (states, here, planner.stats())
     assert sim.robot.collisions == 0 and longest_still <= STILL_LIMIT_S
     assert driven <= 1.25 * shortest, (driven, shortest)
+
+
+def test_a_robot_blocked_by_a_person_recovers_and_reaches_its_goal_once_the_way_opens():
+    """The partner stands in the plaza's south strip between the robot and its go-to (the planner has no people
+    tracker here: it sees the person only in the laser, so its paths run through her and the robot stops before
+    her). After stuck_time the robot backs off and avoids its target; once she steps aside into the gap between
+    the blocks, it drives on and completes the go-to."""
+    cfg = load_config(None, ["sim.laser_hz=20.0", "sim.laser_beams=541", "planner.unreachable_time=10.0"])
+    p = cfg["planner"]
+    grid = load_map("plaza")
+    search = search_grid_for(grid, cfg["search"])
+    sim = SimCore(grid, search, cfg["sim"], cfg["search"], KEYS)
+    ok, why = sim.reset(origin="C", seed=0, setup="collab_l3", mode="coverage", timeout=1000.0)
+    assert ok, why
+    planner = PlannerCore(grid, search, KEYS, cfg["planner"])
+    runner = LocalRunner([sim, planner])
+    states, statuses = [], []
+    runner.taps.append(lambda key, msg, now: states.append(msg.state) if key == KEYS.instruction_status_for("g1") else None)
+    runner.taps.append(lambda key, msg, now: statuses.append((now, msg.status)) if key == KEYS.planner_stats else None)
+
+    def walk_partner_to(xy, limit_s):
+        """The partner walks (HumanCommand, as the gamepad would) to xy; the robot keeps its own course meanwhile."""
+        end = runner.now + limit_s
+        while runner.now < end:
+            gap = np.asarray(xy) - sim.people.pos[0]
+            if np.linalg.norm(gap) < 0.05:
+                break
+            vx, vy = gap * min(1.0, 0.8 / max(np.linalg.norm(gap), 1e-9))
+            runner.publish(KEYS.human_cmd_vel, HumanCommand(stamp=runner.now, vx=float(vx), vy=float(vy)))
+            runner.step(runner.now + DT)
+        runner.publish(KEYS.human_cmd_vel, HumanCommand(stamp=runner.now, vx=0.0, vy=0.0))
+
+    runner.step(DT)
+    walk_partner_to((12.5, 1.5), 30.0)
+    assert np.linalg.norm(sim.people.pos[0] - (12.5, 1.5)) < 0.1
+    goal = (20.0, 1.5)
+    runner.publish(KEYS.hmi_instruction, Instruction("g1", "h1", "go_to", "add", Shape("circle", x=goal[0], y=goal[1], r=0.5),
+                                                     stamp=runner.now))
+    while planner.counters["recoveries"] == 0 and runner.now < 60.0:
+        runner.step(runner.now + DT)
+    assert planner.counters["recoveries"] >= 1, planner.stats()
+    assert sim.robot.x < 12.5 and any(s.startswith("recovering: no progress") for _, s in statuses)
+    stuck_at = runner.now
+    for _ in range(int(p["recovery_time"] / DT)):
+        runner.step(runner.now + DT)
+    assert np.linalg.norm(sim.people.pos[0] - (12.5, 1.5)) < 0.1  # she stayed: the robot backed off, no contact
+    walk_partner_to((13.0, 6.0), 15.0)  # the way opens
+    while "completed" not in states and runner.now < stuck_at + 60.0:
+        runner.step(runner.now + DT)
+    assert states[:1] == ["accepted"] and "completed" in states, (states, (sim.robot.x, sim.robot.y), planner.stats())
+    assert sim.robot.collisions == 0 and sim.counters["person_contacts"] == 0
