@@ -217,6 +217,30 @@ def test_compiled_growth_matches_the_interpreted_kernel():
     np.testing.assert_allclose(compiled.cost[:150], interpreted.cost[:150], rtol=1e-12)
 
 
+@pytest.mark.parametrize("seed, two_trees", [(0, False), (5, True), (11, True)])
+def test_a_plan_grown_in_slices_equals_the_plan_grown_at_once(seed, two_trees):
+    """Time-sliced planning (the node loop handles messages between slices) does not change the tree."""
+    grid = open_grid(12.0, 8.0, res=0.2, walls=[(5.0, 0.0, 6.0, 5.0)])
+    fields = random_fields(grid, np.random.default_rng(seed), 2)
+    params = dict(P, steer_step=1.0, neighbour_radius=2.5, sample_chunk=16)
+    planner = SRRTStar(grid, params)
+    roots = [(1.5, 1.5), (10.5, 1.5)] if two_trees else [(1.5, 1.5)]
+    whole = planner.plan(roots, fields, 300, seed)
+    clock = iter(np.arange(0.0, 1e4, 0.01))  # every reading 10 ms later: a slice of 25 ms holds a few chunks
+    timer = lambda: float(next(clock))  # noqa: E731
+    growth = planner.begin(roots, fields, 300, seed, timer=timer)
+    slices = 0
+    while not growth.advance(until=timer() + 0.025):
+        slices += 1
+    sliced = growth.tree
+    assert slices >= 5 and sliced.n == whole.n == 300 and sliced.stopped_by == "nodes"
+    np.testing.assert_array_equal(sliced.parent[:300], whole.parent[:300])
+    np.testing.assert_array_equal(sliced.xy[:300], whole.xy[:300])
+    np.testing.assert_array_equal(sliced.cost[:300], whole.cost[:300])
+    check_tree_structure(sliced)
+    np.testing.assert_allclose(sliced.cost[:300], recompute_costs_reference(sliced), rtol=1e-9, atol=1e-9)
+
+
 def test_two_trees_merge_into_the_robots_tree_with_a_valid_path():
     grid = load_map("plaza")
     planner = SRRTStar(grid, P)

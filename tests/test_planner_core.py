@@ -351,3 +351,47 @@ def test_recovery_turns_on_the_spot_without_room_behind_and_not_while_stopped_fo
     assert rig.core.counters["recoveries"] == 1 and rig.core.last_status == "recovering: turning"
     recent = rig.cmds[-3:]
     assert all(v == 0.0 for _, v, _ in recent) and all(w != 0.0 for _, _, w in recent)
+
+
+def test_an_obstacle_stops_the_robot_while_a_5000_node_plan_grows_in_slices():
+    """As the node runs it (wall-clock timer, `work` slices between messages): the scan is answered with a
+    zero Twist while the plan is still growing, and the plan then finishes and is published."""
+    import time
+
+    grid = load_map("plaza")
+    search = search_grid_for(grid, CFG["search"])
+    core = PlannerCore(grid, search, KEYS, dict(CFG["planner"], nodes=5000, time_budget=60.0, plan_slice=0.002),
+                       timer=time.perf_counter)
+    core.warm_up()
+    out, t = [], 0.0
+
+    def feed(obstacle=None):
+        core.on_message(KEYS.robot_pose, Pose2D(stamp=t, x=START[0], y=START[1], theta=START[2]), t)
+        return core.on_message(KEYS.robot_scan, scan(t, obstacle), t)
+
+    feed()
+    core.on_message(KEYS.hmi_instruction, Instruction("g1", "h1", "go_to", "add", Shape("circle", x=14.0, y=1.5, r=0.5)), t)
+    while t < 1.5:  # drive off: ticks at 10 Hz, each plan finished by slices as the node loop would
+        t += 0.1
+        feed()
+        out += core.tick(t)
+        while core.busy():
+            out += core.work(t)
+    assert core.follower.v > 0.3 and core.plans >= 2
+    t = core.last_plan + 1.0  # the next replan is due
+    feed()
+    out = core.tick(t)
+    assert core.busy() and not any(k == KEYS.planner_path for k, _ in out), "the plan grows in slices, not at once"
+    stop = feed(obstacle=0.3 + 0.1)
+    assert core.busy(), "the plan is still growing"
+    assert [(k, m.v, m.w) for k, m in stop] == [(KEYS.robot_cmd_vel, 0.0, 0.0)]
+    slices = 0
+    while core.busy():
+        out += core.work(t)
+        slices += 1
+    paths = [m for k, m in out if k == KEYS.planner_path]
+    stats = [m for k, m in out if k == KEYS.planner_stats]
+    assert slices >= 3 and len(paths) == 1 and paths[0].valid and stats[-1].nodes == 5000
+    t += 0.1
+    feed(obstacle=0.3 + 0.1)
+    assert [m.v for k, m in core.tick(t) if k == KEYS.robot_cmd_vel] == [0.0]

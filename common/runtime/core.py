@@ -47,6 +47,14 @@ class Core:
     def tick(self, now: float) -> Output:
         return []
 
+    def busy(self) -> bool:
+        """Whether `work` has more to do (a core that works in slices between messages)."""
+        return False
+
+    def work(self, now: float) -> Output:
+        """One slice (a few ms) of longer work; runners call it between message deliveries while `busy`."""
+        return []
+
     def on_stop(self, now: float) -> Output:
         """Last messages when the service stops (e.g. a zero velocity command)."""
         return []

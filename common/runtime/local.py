@@ -43,7 +43,7 @@ class LocalRunner:
         raise KeyError(f"no core answers queries on {key}")
 
     def step(self, now: float) -> None:
-        """Deliver pending messages to each core in order, then tick it if due."""
+        """Deliver pending messages to each core in order, tick it if due, then let it finish any sliced work."""
         self.now = now
         for core in self.cores:
             inbox = self._inbox[id(core)]
@@ -56,6 +56,8 @@ class LocalRunner:
                 # Keep a fixed phase; if the runner's dt is coarser than the period, catch up.
                 self._next_tick[id(core)] = nxt if nxt > now else now + period
                 self._route(core.tick(now))
+            while core.busy():  # lockstep: work started in this step ends in it
+                self._route(core.work(now))
 
     def run(self, until: float, dt: float, stop: Callable[[], bool] | None = None) -> float:
         """Step from the current time to ``until`` in steps of dt; returns the final time."""

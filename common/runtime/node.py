@@ -5,7 +5,9 @@
 
 Zenoh callbacks only put raw payloads in the core's inbox (latest-only slots for state topics,
 a bounded FIFO for events) and wake the loop; the loop decodes, calls ``on_message`` and
-``tick`` at the core's rate on the run's clock, and publishes what the core returns. Queries are
+``tick`` at the core's rate on the run's clock, and publishes what the core returns. A core that
+is `busy` gets a `work` slice between deliveries (the planner grows a plan in slices of a few ms,
+so a scan or an e-stop waits at most one slice). Queries are
 handed to the loop too, so core state is only ever touched by one thread. Keys marked latched in
 `common.contract.keys` get a latest-value queryable the first time the core publishes on them.
 """
@@ -191,6 +193,14 @@ class NodeRunner:
                 except Exception:
                     self.core_errors += 1
                     self._log_tick_failure()
+            if self.core.busy():
+                # Sliced work (a plan growing): one slice, then the messages that arrived meanwhile.
+                try:
+                    self.publish(self.core.work(self.clock.now()))
+                except Exception:
+                    self.core_errors += 1
+                    self._log_tick_failure()
+                continue
             self._viz_map(now)
             wait = 0.01 if period == math.inf else min(0.01, max(0.0, next_tick - self.clock.now()))
             self.inbox.wake.wait(wait)

@@ -47,7 +47,7 @@ from services.planner.follower import Follower, free_distance_ahead, path_remain
 from services.planner.reach import Reach
 from services.planner.recovery import Recovery, room_around
 from services.planner.sources import SourceBook
-from services.planner.srrt import SRRTStar, plan_and_select
+from services.planner.srrt import PlanJob, PlanResult, SRRTStar, plan_and_select
 
 log = logging.getLogger("srs.planner")
 
@@ -117,6 +117,8 @@ class PlannerCore(Core):
         self.last_plan = -math.inf
         self.planned_version = -1
         self.plans = 0
+        self.path_version = 0  # plans finished: a new path restarts the recovery's progress comparison
+        self.job: PlanJob | None = None  # the plan growing in slices (node runs)
         self.last_cmd_time = -math.inf
         self._last_xy: np.ndarray | None = None
         self.last_status = "starting"
@@ -208,6 +210,7 @@ class PlannerCore(Core):
     def _on_episode(self, msg: EpisodeState, now: float) -> Output:
         if self.episode is not None and msg.episode_id != self.episode.episode_id:
             self.path = self.target = None
+            self.job = None
             self.follower.reset()
             self.recovery.reset()
             self.last_plan = -math.inf
@@ -338,11 +341,34 @@ class PlannerCore(Core):
         self.plans += 1
         robot = (self.pose.x, self.pose.y)
         exclude = (lambda pts: self.recovery.near_blocked(pts, now)) if len(self.recovery.blocked(now)) else None
-        result = plan_and_select(self.planner, self.book, self._roots(), robot, now, nodes=self.p["nodes"], seed=seed,
-                                 previous_target=self.target, timer=self.timer,
-                                 time_budget=self.p["time_budget"] if self.timer is not None else None, exclude=exclude)
+        job = PlanJob(self.planner, self.book, self._roots(), robot, now, nodes=self.p["nodes"], seed=seed,
+                      previous_target=self.target, timer=self.timer,
+                      time_budget=self.p["time_budget"] if self.timer is not None else None, exclude=exclude)
         self.last_plan = now
         self.planned_version = self.book.version
+        if self.timer is None or self.p["plan_slice"] <= 0.0:
+            return self._plan_done(job.result(), now)
+        self.job = job  # grown in slices by `work`, between message handling
+        return self.work(now)
+
+    def busy(self) -> bool:
+        return self.job is not None
+
+    def work(self, now: float) -> Output:
+        """Grow the plan in progress for ``plan_slice`` of wall time; publish it once it is done."""
+        job = self.job
+        try:
+            if not job.step(self.timer() + self.p["plan_slice"]):
+                return []
+            result = job.result()
+        except Exception:
+            self.job = None  # a failing plan is dropped (the node logs it), not retried at every slice
+            raise
+        self.job = None
+        return self._plan_done(result, now)
+
+    def _plan_done(self, result: PlanResult, now: float) -> Output:
+        self.path_version += 1
         sel = result.selection
         if sel is None:
             self.path = self.target = None
@@ -421,6 +447,7 @@ class PlannerCore(Core):
         back, side = room_around(self.scan, self.p["robot_radius"])
         target = self.target
         mode = self.recovery.start(now, target, back, side)
+        self.job = None  # a plan still growing from before: the recovery replans afterwards
         self.counters["recoveries"] += 1
         self.follower.stop()
         status = (f"recovering: no progress for {self.p['stuck_time']:g} s, {mode}; target ({target[0]:.1f}, {target[1]:.1f}) "
@@ -445,7 +472,7 @@ class PlannerCore(Core):
             # Nearly there: the end is about to become unselectable, pick the next one before braking.
             near_end = math.hypot(self.target[0] - self.pose.x, self.target[1] - self.pose.y)
             due |= near_end <= self.p["selection_min_distance"] + self.p["lookahead"]
-        if fresh_pose and self._episode_running() and due and not recovering:
+        if fresh_pose and self._episode_running() and due and not recovering and self.job is None:
             out += self._replan(now)
         why = self.stop_reason(now)
         dt = min(max(now - self.last_cmd_time, 0.0), 1.0 / self.tick_hz) if math.isfinite(self.last_cmd_time) else 1.0 / self.tick_hz
@@ -460,7 +487,7 @@ class PlannerCore(Core):
                                                self.people, dt)
         if status == "arrived":
             self.recovery.idle()
-        elif self.recovery.watch(now, self.plans, path_remaining(self.path, (self.pose.x, self.pose.y))):
+        elif self.recovery.watch(now, self.path_version, path_remaining(self.path, (self.pose.x, self.pose.y))):
             return out + self._start_recovery(now, dt)
         if why == OBSTACLE_AHEAD:
             # No forward motion, but turning on the spot stays allowed: a round base sweeps nothing

@@ -31,6 +31,9 @@ PLANNER = declare("planner", [
     Param("guide_spread", 1.0, "m", (0.05, 20.0),
           "largest standard deviation of a guided sample around its route point (less where the route is narrow: its clearance "
           "beyond the robot's)"),
+    Param("plan_slice", 0.005, "s", (0.0, 1.0),
+          "a plan grows in slices of this much wall time, with the messages that arrived meanwhile handled between them "
+          "(bounds the stop latency; 0: each plan at once; lockstep runs always plan at once)"),
     Param("sample_chunk", 256, "", (1, 100000), "samples drawn per call of the growth kernel (the time budget is checked between calls)"),
     # --- geometry -------------------------------------------------------------------------------
     Param("robot_radius", 0.30, "m", (0.05, 2.0), "robot footprint radius (Pioneer P3-DX with luggage carrier)"),

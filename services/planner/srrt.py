@@ -124,6 +124,73 @@ def _empty_tree(capacity: int, n_cons: int, n_roots: int, bins: tuple[int, int])
         roots=np.arange(n_roots, dtype=np.int64))
 
 
+class Growth:
+    """A plan in progress: the forest and everything its growth needs to resume (`SRRTStar.begin`).
+
+    ``advance`` grows ``sample_chunk`` samples at a time until the node budget, the samples or the
+    time budget is spent, or — when given — until the timer reaches ``until`` (a slice: the node
+    loop handles messages between slices). The chunks and their samples do not depend on the slices,
+    so a tree grown in slices equals the tree grown at once (node budget).
+    """
+
+    def __init__(self, planner: "SRRTStar", tree: Tree, fields: GenFields, rng: np.random.Generator, capacity: int, grow,
+                 timer: Callable[[], float] | None, time_budget: float | None):
+        self.planner, self.tree, self.fields, self.rng = planner, tree, fields, rng
+        self.capacity, self.grow, self.timer, self.time_budget = capacity, grow, timer, time_budget
+        self.routes: list[np.ndarray] = []
+        self.pending: list[np.ndarray] = []
+        self.spent = 0.0  # wall time spent growing so far (0 without a timer)
+        self.done = False
+        # Give up when samples stop producing nodes (e.g. a robot boxed in by obstacles).
+        self.max_samples = 50 * capacity + 10000
+        self.scratch = (np.zeros(capacity, dtype=np.int64), np.zeros(capacity), np.zeros(capacity),
+                        np.zeros(capacity, dtype=np.int64), np.zeros(capacity, dtype=np.int64),
+                        np.zeros(capacity, dtype=np.int64), np.zeros(capacity), np.zeros(capacity, dtype=np.int64),
+                        np.full(capacity, -1, dtype=np.int64))
+        tree.stopped_by = "nodes"
+
+    def advance(self, until: float | None = None) -> bool:
+        """Grow until done, or until the timer reaches ``until``; True once the tree is done."""
+        tree, planner, timer = self.tree, self.planner, self.timer
+        p = planner.p
+        ox, oy = planner.grid.origin
+        res = planner.grid.resolution
+        start = timer() if timer is not None else 0.0
+        scratch_idx, scratch_d, scratch_c, scratch_ok, scratch_order, other_idx, other_d, stack, mark = self.scratch
+        while not self.done:
+            if tree.n >= self.capacity:
+                self.done = True
+                break
+            if timer is not None:
+                now = timer()
+                if self.time_budget is not None and self.spent + now - start >= self.time_budget:
+                    tree.stopped_by, self.done = "time", True
+                    break
+                if until is not None and now >= until:
+                    break
+            if tree.samples_used >= self.max_samples or planner.sample_pool.size == 0:
+                tree.stopped_by, self.done = "samples", True
+                break
+            samples = planner.sample(self.rng, int(p["sample_chunk"]), self.routes)
+            if self.pending:
+                samples = np.concatenate(self.pending + [samples])
+                self.pending = []
+            n, used, merges = self.grow(
+                tree.xy, tree.parent, tree.label, tree.limit, tree.factor, tree.cval, tree.csign, tree.cm, tree.cbest,
+                tree.cost, tree.first_child, tree.next_sib, tree.prev_sib, tree.label_alive, samples, tree.n, self.capacity,
+                planner.clear, self.fields.density, self.fields.consumables, ox, oy, res, planner.r_safe, float(p["steer_step"]),
+                float(p["neighbour_radius"]), planner.gamma, int(p["max_neighbours"]), float(p["min_edge_factor"]),
+                scratch_idx, scratch_d, scratch_c, scratch_ok, scratch_order, other_idx, other_d, stack, mark, tree.bin_head,
+                tree.node_next, ox, oy, planner.bin_size)
+            tree.n = int(n)
+            tree.samples_used += int(used)
+            tree.merges += int(merges)
+        if timer is not None:
+            self.spent += timer() - start
+            tree.grow_time_s = self.spent
+        return self.done
+
+
 class SRRTStar:
     """The planner over one map; ``plan`` grows trees, ``select`` picks the path (see the module docstring)."""
 
@@ -191,8 +258,15 @@ class SRRTStar:
 
         ``timer`` (seconds, e.g. time.perf_counter) enables the time budget; a core passes none in
         lockstep runs so that only the node budget counts. ``grow`` may be the interpreted kernel
-        (``kernels.grow.py_func``) for the tests.
+        (``kernels.grow.py_func``) for the tests. The same as `begin` and `Growth.advance` to the end.
         """
+        growth = self.begin(roots, fields, nodes, seed, time_budget=time_budget, timer=timer, grow=grow)
+        growth.advance()
+        return growth.tree
+
+    def begin(self, roots, fields: GenFields, nodes: int, seed: int, *, time_budget: float | None = None,
+              timer: Callable[[], float] | None = None, grow=kernels.grow) -> Growth:
+        """Set the forest up at ``roots`` for `Growth.advance` (a plan that grows in slices)."""
         roots = np.asarray(roots, dtype=np.float64).reshape(-1, 2)
         n_roots = len(roots)
         capacity = max(int(nodes), n_roots)
@@ -213,49 +287,15 @@ class SRRTStar:
             tree.cost[r] = float(np.sum(tree.csign * tree.cbest[r]))
             kernels.bin_insert(tree.bin_head, tree.node_next, r, r, x, y, ox, oy, self.bin_size)
         tree.n = n_roots
-        rng = np.random.default_rng(seed)
-        scratch_idx = np.zeros(capacity, dtype=np.int64)
-        scratch_d = np.zeros(capacity)
-        scratch_c = np.zeros(capacity)
-        scratch_ok = np.zeros(capacity, dtype=np.int64)
-        scratch_order = np.zeros(capacity, dtype=np.int64)
-        other_idx = np.zeros(capacity, dtype=np.int64)
-        other_d = np.zeros(capacity)
-        stack = np.zeros(capacity, dtype=np.int64)
-        mark = np.full(capacity, -1, dtype=np.int64)
+        growth = Growth(self, tree, fields, np.random.default_rng(seed), capacity, grow, timer, time_budget)
         start = timer() if timer is not None else 0.0
-        routes = self.routes(roots)
+        growth.routes = self.routes(roots)
         # The routes' waypoints come first: the robot's tree follows them through the doors.
         step = float(self.p["steer_step"])
-        pending = [self.guide.waypoints(route, self.clear, self.r_safe, WAYPOINT_STEP * step) for route in routes]
-        chunk = int(self.p["sample_chunk"])
-        # Give up when samples stop producing nodes (e.g. a robot boxed in by obstacles).
-        max_samples = 50 * capacity + 10000
-        tree.stopped_by = "nodes"
-        while tree.n < capacity:
-            if timer is not None and time_budget is not None and timer() - start >= time_budget:
-                tree.stopped_by = "time"
-                break
-            if tree.samples_used >= max_samples or self.sample_pool.size == 0:
-                tree.stopped_by = "samples"
-                break
-            samples = self.sample(rng, chunk, routes)
-            if pending:
-                samples = np.concatenate(pending + [samples])
-                pending = []
-            n, used, merges = grow(
-                tree.xy, tree.parent, tree.label, tree.limit, tree.factor, tree.cval, tree.csign, tree.cm, tree.cbest,
-                tree.cost, tree.first_child, tree.next_sib, tree.prev_sib, tree.label_alive, samples, tree.n, capacity,
-                self.clear, fields.density, fields.consumables, ox, oy, res, self.r_safe, float(self.p["steer_step"]),
-                float(self.p["neighbour_radius"]), self.gamma, int(self.p["max_neighbours"]), float(self.p["min_edge_factor"]),
-                scratch_idx, scratch_d, scratch_c, scratch_ok, scratch_order, other_idx, other_d, stack, mark, tree.bin_head,
-                tree.node_next, ox, oy, self.bin_size)
-            tree.n = int(n)
-            tree.samples_used += int(used)
-            tree.merges += int(merges)
+        growth.pending = [self.guide.waypoints(route, self.clear, self.r_safe, WAYPOINT_STEP * step) for route in growth.routes]
         if timer is not None:
-            tree.grow_time_s = timer() - start
-        return tree
+            growth.spent = timer() - start
+        return growth
 
     def selection_costs(self, tree: Tree, values: SelectionValues) -> np.ndarray:
         """C_sel of every node (DESIGN.md §2.2), from the selection sources at the nodes."""
@@ -346,16 +386,57 @@ class PlanResult:
     time_s: float  # wall time of baking, growth and selection (0 without a timer)
 
 
+class PlanJob:
+    """One S-RRT* cycle on the current sources that can run in slices: bake the generation fields, grow, select.
+
+    ``step(until)`` grows until the tree is done or the timer reaches ``until`` (never stops early
+    without a timer); ``result()`` selects once it is done. ``time_s`` counts only the time spent
+    in the job, not the time between slices.
+    """
+
+    def __init__(self, planner: SRRTStar, book, roots, robot_xy, now: float, *, nodes: int, seed: int,
+                 previous_target=None, timer: Callable[[], float] | None = None, time_budget: float | None = None,
+                 exclude: Callable[[np.ndarray], np.ndarray] | None = None):
+        from services.planner.costs import bake
+
+        self.planner, self.book, self.robot_xy, self.now = planner, book, robot_xy, now
+        self.previous_target, self.timer, self.exclude = previous_target, timer, exclude
+        start = timer() if timer is not None else 0.0
+        self.fields = bake(book, planner.grid, now)
+        self.growth = planner.begin(roots, self.fields, nodes, seed, time_budget=time_budget, timer=timer)
+        self.time_s = timer() - start if timer is not None else 0.0
+
+    @property
+    def done(self) -> bool:
+        return self.growth.done
+
+    def step(self, until: float | None = None) -> bool:
+        """Grow (a slice, with ``until``); True once the tree is done."""
+        start = self.timer() if self.timer is not None else 0.0
+        done = self.growth.advance(until if self.timer is not None else None)
+        if self.timer is not None:
+            self.time_s += self.timer() - start
+        return done
+
+    def result(self) -> PlanResult:
+        """Select on the grown tree (grows the rest first if needed)."""
+        from services.planner.costs import selection_values
+
+        if not self.done:
+            self.step()
+        start = self.timer() if self.timer is not None else 0.0
+        tree = self.growth.tree
+        values = selection_values(self.book, tree.points, self.now, self.planner.p["min_edge_factor"])
+        selection = self.planner.select(tree, values, self.robot_xy, self.previous_target, self.exclude)
+        if self.timer is not None:
+            self.time_s += self.timer() - start
+        return PlanResult(tree=tree, selection=selection, gen_sources=self.fields.sources, sel_sources=values.sources,
+                          time_s=self.time_s)
+
+
 def plan_and_select(planner: SRRTStar, book, roots, robot_xy, now: float, *, nodes: int, seed: int,
                     previous_target=None, timer: Callable[[], float] | None = None,
                     time_budget: float | None = None, exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> PlanResult:
-    """One S-RRT* cycle on the current sources: bake the generation fields, grow, select."""
-    from services.planner.costs import bake, selection_values
-
-    start = timer() if timer is not None else 0.0
-    fields = bake(book, planner.grid, now)
-    tree = planner.plan(roots, fields, nodes, seed, time_budget=time_budget, timer=timer)
-    values = selection_values(book, tree.points, now, planner.p["min_edge_factor"])
-    selection = planner.select(tree, values, robot_xy, previous_target, exclude)
-    elapsed = timer() - start if timer is not None else 0.0
-    return PlanResult(tree=tree, selection=selection, gen_sources=fields.sources, sel_sources=values.sources, time_s=elapsed)
+    """One S-RRT* cycle on the current sources at once: bake the generation fields, grow, select (`PlanJob`)."""
+    return PlanJob(planner, book, roots, robot_xy, now, nodes=nodes, seed=seed, previous_target=previous_target, timer=timer,
+                   time_budget=time_budget, exclude=exclude).result()
