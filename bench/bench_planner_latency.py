@@ -2,8 +2,10 @@
 
     .venv/bin/python -m bench.bench_planner_latency                 # plaza, 60 stops, p99 budget 50 ms
     .venv/bin/python -m bench.bench_planner_latency --map campus    # plans take longer there
+    .venv/bin/python -m bench.bench_planner_latency --set planner.nodes=5000 --set planner.plan_slice=0   # plans at once
 
-Hosts a router on loopback, starts `srs planner --map MAP` as its own process (wall clock),
+Hosts a router on loopback, starts `srs planner --map MAP` (``python -m app.cli`` from this checkout,
+with the ``--set`` overrides) as its own process (wall clock),
 feeds it a pose (see START_BY_MAP) and clear scans at 20 Hz and a go-to 8 m ahead until it drives, then publishes one
 scan with a return 0.1 m in front of the robot and times the first Twist with v = 0 after it
 (publish to receive, both stamps on this process's clock). Clear scans resume, the robot starts
@@ -49,6 +51,8 @@ def main() -> int:
     parser.add_argument("--stops", type=int, default=60)
     parser.add_argument("--map", default="plaza", help="built-in world (the robot starts at its origin A, on the plaza "
                                                         "in the south strip)")
+    parser.add_argument("--set", action="append", default=[], metavar="planner.KEY=VALUE",
+                        help="override a parameter of the planner process (repeatable), e.g. --set planner.nodes=5000")
     args = parser.parse_args()
     x, y, theta = START_BY_MAP.get(args.map) or load_map(args.map).origins["A"]
     start = (x, y, theta)
@@ -56,8 +60,9 @@ def main() -> int:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = open_router([endpoint])
     keys = Keys()
-    proc = subprocess.Popen([str(REPO / ".venv" / "bin" / "srs"), "planner", "--map", args.map, "--log-level", "WARNING",
-                             "--set", f'bus.connect=["{endpoint}"]', "--set", "bus.use_sim_time=false"])
+    overrides = [arg for item in args.set for arg in ("--set", item)]
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "planner", "--map", args.map, "--log-level", "WARNING",
+                             "--set", f'bus.connect=["{endpoint}"]', "--set", "bus.use_sim_time=false", *overrides], cwd=REPO)
     bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"]), "bench", "latency", keys)
     lock = threading.Lock()
     cmds: list[tuple[float, float]] = []  # (receive time, v)
@@ -123,7 +128,8 @@ def main() -> int:
         bus.close()
         router.close()
     report("planner_obstacle_to_zero_cmd_vel", latencies, unit="ms", budget=50.0,
-           sizes={"stops": len(latencies), "beams": BEAMS, "map": args.map, "transport": "zenoh tcp loopback"},
+           sizes={"stops": len(latencies), "beams": BEAMS, "map": args.map, "transport": "zenoh tcp loopback",
+                  "overrides": args.set},
            budget_is="p99")
     return 0
 

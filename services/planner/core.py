@@ -348,8 +348,8 @@ class PlannerCore(Core):
         self.planned_version = self.book.version
         if self.timer is None or self.p["plan_slice"] <= 0.0:
             return self._plan_done(job.result(), now)
-        self.job = job  # grown in slices by `work`, between message handling
-        return self.work(now)
+        self.job = job  # set up and grown in slices by `work`, between message handling
+        return []
 
     def busy(self) -> bool:
         return self.job is not None

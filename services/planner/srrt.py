@@ -42,6 +42,10 @@ from services.planner.guide import RouteGuide
 GUIDE_MIN_SPREAD = 0.1
 # Waypoints along a route are this fraction of a steer step apart (so each is reached in one step).
 WAYPOINT_STEP = 0.95
+# A slice offers the samples of a chunk this many at a time, checking its end between (a chunk of
+# 256 takes up to ~10 ms on the campus at 5,000 nodes; 32 about 1 ms). The kernel keeps no state
+# between calls, so the tree is the same.
+SLICE_PIECE = 32
 
 
 @dataclass
@@ -128,9 +132,10 @@ class Growth:
     """A plan in progress: the forest and everything its growth needs to resume (`SRRTStar.begin`).
 
     ``advance`` grows ``sample_chunk`` samples at a time until the node budget, the samples or the
-    time budget is spent, or — when given — until the timer reaches ``until`` (a slice: the node
-    loop handles messages between slices). The chunks and their samples do not depend on the slices,
-    so a tree grown in slices equals the tree grown at once (node budget).
+    time budget is spent (checked between chunks, as without slices), or — when given — until the
+    timer reaches ``until`` (a slice: the node loop handles messages between slices; checked every
+    `SLICE_PIECE` samples). The chunks and their samples do not depend on the slices, so a tree
+    grown in slices equals the tree grown at once (node budget).
     """
 
     def __init__(self, planner: "SRRTStar", tree: Tree, fields: GenFields, rng: np.random.Generator, capacity: int, grow,
@@ -139,6 +144,7 @@ class Growth:
         self.capacity, self.grow, self.timer, self.time_budget = capacity, grow, timer, time_budget
         self.routes: list[np.ndarray] = []
         self.pending: list[np.ndarray] = []
+        self.queue = np.zeros((0, 2))  # the current chunk's samples not offered yet
         self.spent = 0.0  # wall time spent growing so far (0 without a timer)
         self.done = False
         # Give up when samples stop producing nodes (e.g. a robot boxed in by obstacles).
@@ -161,20 +167,21 @@ class Growth:
             if tree.n >= self.capacity:
                 self.done = True
                 break
-            if timer is not None:
-                now = timer()
-                if self.time_budget is not None and self.spent + now - start >= self.time_budget:
+            if timer is not None and until is not None and timer() >= until:
+                break
+            if len(self.queue) == 0:
+                if timer is not None and self.time_budget is not None and self.spent + timer() - start >= self.time_budget:
                     tree.stopped_by, self.done = "time", True
                     break
-                if until is not None and now >= until:
+                if tree.samples_used >= self.max_samples or planner.sample_pool.size == 0:
+                    tree.stopped_by, self.done = "samples", True
                     break
-            if tree.samples_used >= self.max_samples or planner.sample_pool.size == 0:
-                tree.stopped_by, self.done = "samples", True
-                break
-            samples = planner.sample(self.rng, int(p["sample_chunk"]), self.routes)
-            if self.pending:
-                samples = np.concatenate(self.pending + [samples])
-                self.pending = []
+                self.queue = planner.sample(self.rng, int(p["sample_chunk"]), self.routes)
+                if self.pending:
+                    self.queue = np.concatenate(self.pending + [self.queue])
+                    self.pending = []
+            samples = self.queue if until is None else self.queue[:SLICE_PIECE]
+            self.queue = self.queue[len(samples):]
             n, used, merges = self.grow(
                 tree.xy, tree.parent, tree.label, tree.limit, tree.factor, tree.cval, tree.csign, tree.cm, tree.cbest,
                 tree.cost, tree.first_child, tree.next_sib, tree.prev_sib, tree.label_alive, samples, tree.n, self.capacity,
@@ -389,6 +396,7 @@ class PlanResult:
 class PlanJob:
     """One S-RRT* cycle on the current sources that can run in slices: bake the generation fields, grow, select.
 
+    The first ``step`` bakes the fields and sets the forest up (the guide's routes); each further
     ``step(until)`` grows until the tree is done or the timer reaches ``until`` (never stops early
     without a timer); ``result()`` selects once it is done. ``time_s`` counts only the time spent
     in the job, not the time between slices.
@@ -401,28 +409,37 @@ class PlanJob:
 
         self.planner, self.book, self.robot_xy, self.now = planner, book, robot_xy, now
         self.previous_target, self.timer, self.exclude = previous_target, timer, exclude
-        start = timer() if timer is not None else 0.0
-        self.fields = bake(book, planner.grid, now)
-        self.growth = planner.begin(roots, self.fields, nodes, seed, time_budget=time_budget, timer=timer)
-        self.time_s = timer() - start if timer is not None else 0.0
+        self.roots, self.nodes, self.seed, self.time_budget = roots, nodes, seed, time_budget
+        self.fields: GenFields | None = None
+        self.growth: Growth | None = None
+        self.time_s = 0.0
 
     @property
     def done(self) -> bool:
-        return self.growth.done
+        return self.growth is not None and self.growth.done
 
     def step(self, until: float | None = None) -> bool:
-        """Grow (a slice, with ``until``); True once the tree is done."""
+        """Bake and set up (the first slice), or grow (a slice, with ``until``); True once the tree is done."""
+        from services.planner.costs import bake
+
         start = self.timer() if self.timer is not None else 0.0
-        done = self.growth.advance(until if self.timer is not None else None)
+        if self.growth is None:
+            self.fields = bake(self.book, self.planner.grid, self.now)
+            self.growth = self.planner.begin(self.roots, self.fields, self.nodes, self.seed, time_budget=self.time_budget,
+                                             timer=self.timer)
+            if until is None:
+                self.growth.advance()
+        else:
+            self.growth.advance(until if self.timer is not None else None)
         if self.timer is not None:
             self.time_s += self.timer() - start
-        return done
+        return self.done
 
     def result(self) -> PlanResult:
         """Select on the grown tree (grows the rest first if needed)."""
         from services.planner.costs import selection_values
 
-        if not self.done:
+        while not self.done:
             self.step()
         start = self.timer() if self.timer is not None else 0.0
         tree = self.growth.tree
