@@ -353,6 +353,18 @@ def test_recovery_turns_on_the_spot_without_room_behind_and_not_while_stopped_fo
     assert all(v == 0.0 for _, v, _ in recent) and all(w != 0.0 for _, _, w in recent)
 
 
+def test_a_laser_that_does_not_look_back_shows_no_room_to_back_off():
+    from services.planner.recovery import room_around
+
+    beams = 541
+    front = LaserScan(stamp=0.0, angle_min=-math.radians(135), angle_max=math.radians(135),
+                      angle_increment=math.radians(270) / (beams - 1), range_min=0.05, range_max=30.0,
+                      ranges=np.full(beams, np.inf, dtype=np.float32))
+    assert room_around(front, 0.3)[0] == 0.0
+    assert room_around(scan(0.0), 0.3)[0] == math.inf
+    assert room_around(scan(0.0, behind_at=1.0), 0.3)[0] == pytest.approx(0.7, abs=0.01)
+
+
 def test_an_obstacle_stops_the_robot_while_a_5000_node_plan_grows_in_slices():
     """As the node runs it (wall-clock timer, `work` slices between messages): the scan is answered with a
     zero Twist while the plan is still growing, and the plan then finishes and is published."""

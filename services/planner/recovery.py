@@ -11,8 +11,8 @@ recovery:
 1. the target is marked unreachable for ``unreachable_time`` (ends within ``unreachable_radius``
    of it are not selected: `blocked`);
 2. for ``recovery_time`` the robot backs off at ``recovery_speed`` when the laser shows room
-   behind it (``safety_distance`` plus the distance it backs off), else turns on the spot at
-   ``recovery_turn_rate`` towards the side with more room;
+   behind it (``safety_distance`` plus the distance it backs off; a laser that does not look back
+   shows none), else turns on the spot at ``recovery_turn_rate`` towards the side with more room;
 3. then the planner replans at once.
 
 The planner core and the baselines (`experiments.baselines`) use it alike::
@@ -32,12 +32,23 @@ import numpy as np
 
 from services.planner.follower import scan_points
 
+# A beam within ~8 degrees of straight back counts as seeing behind the robot.
+REAR_COS = 0.99
+
 
 def room_around(scan, robot_radius: float) -> tuple[float, float]:
-    """(free distance behind the robot's back inside its width, +1 / -1: the side with more room, left / right)."""
+    """(free distance behind the robot's back inside its width, +1 / -1: the side with more room, left / right).
+
+    A laser that does not look straight back (a 270 degree scanner) shows no room behind: 0.
+    """
     pts = scan_points(scan)
+    angles = scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges)) + scan.mount_theta
+    sees_back = bool(np.any(np.cos(angles) <= -REAR_COS))
     behind = pts[(pts[:, 0] < 0.0) & (np.abs(pts[:, 1]) <= robot_radius)]
-    back = math.inf if behind.size == 0 else float(-behind[:, 0].max() - robot_radius)
+    if not sees_back:
+        back = 0.0
+    else:
+        back = math.inf if behind.size == 0 else float(-behind[:, 0].max() - robot_radius)
     left, right = pts[pts[:, 1] > 0.0], pts[pts[:, 1] < 0.0]
     near_left = float(np.hypot(*left.T).min()) if left.size else math.inf
     near_right = float(np.hypot(*right.T).min()) if right.size else math.inf
