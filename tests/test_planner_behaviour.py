@@ -141,8 +141,9 @@ def test_the_robot_drives_to_a_go_to_through_the_doors_of_a_building():
 def test_a_robot_blocked_by_a_person_recovers_and_reaches_its_goal_once_the_way_opens():
     """The partner stands in the plaza's south strip between the robot and its go-to (the planner has no people
     tracker here: it sees the person only in the laser, so its paths run through her and the robot stops before
-    her). After stuck_time the robot backs off and avoids its target; once she steps aside into the gap between
-    the blocks, it drives on and completes the go-to."""
+    her). After stuck_time the robot recovers (the sim's 270 degree laser does not look back, so it turns on the
+    spot rather than backing off) and avoids its target; once she steps aside into the gap between the blocks, it
+    drives on and completes the go-to."""
     cfg = load_config(None, ["sim.laser_hz=20.0", "sim.laser_beams=541", "planner.unreachable_time=10.0"])
     p = cfg["planner"]
     grid = load_map("plaza")
@@ -177,11 +178,11 @@ def test_a_robot_blocked_by_a_person_recovers_and_reaches_its_goal_once_the_way_
     while planner.counters["recoveries"] == 0 and runner.now < 60.0:
         runner.step(runner.now + DT)
     assert planner.counters["recoveries"] >= 1, planner.stats()
-    assert sim.robot.x < 12.5 and any(s.startswith("recovering: no progress") for _, s in statuses)
+    assert sim.robot.x < 12.5 and any(s.startswith("recovering: no progress") and "turning" in s for _, s in statuses)
     stuck_at = runner.now
     for _ in range(int(p["recovery_time"] / DT)):
         runner.step(runner.now + DT)
-    assert np.linalg.norm(sim.people.pos[0] - (12.5, 1.5)) < 0.1  # she stayed: the robot backed off, no contact
+    assert np.linalg.norm(sim.people.pos[0] - (12.5, 1.5)) < 0.1  # she stayed put: no contact, no push
     walk_partner_to((13.0, 6.0), 15.0)  # the way opens
     while "completed" not in states and runner.now < stuck_at + 60.0:
         runner.step(runner.now + DT)

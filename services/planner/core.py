@@ -19,8 +19,11 @@ the e-stop and the episode state. At the control rate (its tick) it
    (`services.planner.follower`).
 
 A scan with an obstacle ahead and an e-stop answer at once (``on_message``), not at the next tick.
-The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); without one
-(lockstep runs) only the node budget counts and ``plan_time_s`` is 0::
+The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); with one, a
+plan also grows in slices of ``plan_slice`` (`busy` / `work`: the node loop handles messages
+between slices) while the robot follows the previous path. Without one (lockstep runs) each plan
+is made at once in the tick, only the node budget counts and ``plan_time_s`` is 0. A robot that
+makes no progress recovers (`services.planner.recovery`)::
 
     core = PlannerCore(grid, search, keys, cfg["planner"])
     runner = LocalRunner([sim, explorer, core]); runner.run(until=60.0, dt=0.025)
