@@ -60,7 +60,6 @@ class Recovery:
 
     def __init__(self, params: dict):
         self.p = params
-        self.count = 0
         self.reset()
 
     def reset(self) -> None:
@@ -98,7 +97,6 @@ class Recovery:
     def start(self, now: float, target, room_behind: float, turn_sign: float) -> str:
         """Mark the target, begin the manoeuvre; returns what the robot does ('backing off' or 'turning')."""
         p = self.p
-        self.count += 1
         if target is not None:
             self.marks.append((float(target[0]), float(target[1]), now + p["unreachable_time"]))
         self.until = now + p["recovery_time"]
