@@ -10,11 +10,12 @@ import pytest
 from common.contract.config import load_config
 from common.contract.keys import Keys
 from common.world.map_source import search_grid_for
-from common.world.maps import load_map
+from common.world.maps import OccupancyGrid, load_map
 from common.contract.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, PeopleTracks, PersonTrack, Pose2D,
                              RewardField, Shape)
 import common.contract.params  # noqa: F401
 from common.runtime import LocalRunner
+from services.planner import reach
 from services.planner.core import PlannerCore
 from services.planner.follower import Follower, free_distance_ahead, free_distance_along
 import services.planner.params  # noqa: F401
@@ -25,10 +26,12 @@ START = (6.0, 1.5, 0.0)  # the plaza's south strip, facing east along it
 DT = 0.05
 
 
-def scan(stamp, obstacle_at=None, beams=361):
+def scan(stamp, obstacle_at=None, beams=361, behind_at=None):
     ranges = np.full(beams, np.inf, dtype=np.float32)
     if obstacle_at is not None:
         ranges[beams // 2 - 3: beams // 2 + 4] = obstacle_at  # straight ahead
+    if behind_at is not None:
+        ranges[:4] = ranges[-4:] = behind_at  # straight behind
     return LaserScan(stamp=stamp, angle_min=-math.pi, angle_max=math.pi, angle_increment=2 * math.pi / (beams - 1),
                      range_min=0.05, range_max=30.0, ranges=ranges)
 
@@ -36,16 +39,20 @@ def scan(stamp, obstacle_at=None, beams=361):
 class Rig:
     """A planner core in a LocalRunner, fed a fixed pose and scans as a simulator would."""
 
-    def __init__(self, params=None):
-        grid = load_map("plaza")
+    def __init__(self, params=None, grid=None):
+        grid = grid if grid is not None else load_map("plaza")
         self.search = search_grid_for(grid, CFG["search"])
         self.core = PlannerCore(grid, self.search, KEYS, dict(CFG["planner"], **(params or {})))
         self.runner = LocalRunner([self.core])
         self.pose = START
         self.obstacle = None
+        self.behind = None
         self.feed = True
+        self.drive = False  # True: the pose follows the commands (a unicycle), unless pinned
+        self.pinned = False
         self.cmds = []
         self.statuses = []
+        self.stats = []
         self.runner.taps.append(self._tap)
 
     def _tap(self, key, msg, now):
@@ -53,13 +60,19 @@ class Rig:
             self.cmds.append((now, msg.v, msg.w))
         elif key.startswith(KEYS.instruction_status[:-1]):
             self.statuses.append((msg.instruction_id, msg.state, msg.reason))
+        elif key == KEYS.planner_stats:
+            self.stats.append((now, msg.status))
 
     def run(self, seconds):
         for _ in range(int(round(seconds / DT))):
             now = self.runner.now + DT
+            if self.drive and not self.pinned and self.cmds:
+                x, y, theta = self.pose
+                _, v, w = self.cmds[-1]
+                self.pose = (x + v * DT * math.cos(theta), y + v * DT * math.sin(theta), theta + w * DT)
             if self.feed:
                 self.runner.publish(KEYS.robot_pose, Pose2D(stamp=now, x=self.pose[0], y=self.pose[1], theta=self.pose[2]))
-                self.runner.publish(KEYS.robot_scan, scan(now, self.obstacle))
+                self.runner.publish(KEYS.robot_scan, scan(now, self.obstacle, behind_at=self.behind))
             self.runner.step(now)
 
     def instruct(self, kind, x, y, r, iid, ttl=0.0):
@@ -72,6 +85,9 @@ class Rig:
 
     def states(self, iid):
         return [state for i, state, _ in self.statuses if i == iid]
+
+    def reason(self, iid):
+        return [why for i, _, why in self.statuses if i == iid][-1]
 
 
 @pytest.fixture
@@ -206,6 +222,45 @@ def test_instructions_expire_and_bad_places_are_refused_with_a_reason():
     assert rig.states("a1") == ["accepted", "expired"]
     assert rig.states("g-wall") == ["refused"] and "free space" in rig.statuses[[s[0] for s in rig.statuses].index("g-wall")][2]
     assert rig.states("g-far") == ["refused"] and rig.states("b1") == []
+    assert rig.reason("g-far") == reach.OUTSIDE and rig.reason("g-wall") == reach.NO_ROOM
+    assert rig.core.counters["instructions_unreachable"] == 2
+
+
+def closed_pocket():
+    """The plaza with its north-east pocket walled off at its mouth (y = 13, x 17-25): unreachable from outside."""
+    plaza = load_map("plaza")
+    free = plaza.free.copy()
+    (y0, x0), (y1, x1) = plaza.world_to_pixel(np.array([17.0, 12.8])), plaza.world_to_pixel(np.array([25.0, 13.2]))
+    free[y0:y1 + 1, x0:x1 + 1] = False
+    return OccupancyGrid(free, plaza.resolution, plaza.origin, name="plaza-closed")
+
+
+def test_a_go_to_or_pass_through_the_robot_cannot_reach_is_refused_as_unreachable_at_once():
+    rig = Rig(grid=closed_pocket())
+    rig.run(0.1)
+    rig.instruct("go_to", 21.0, 16.0, 0.5, "g-pocket")
+    rig.instruct("pass_through", 21.0, 17.0, 1.0, "p-pocket")
+    rig.instruct("go_to", 21.0, 11.0, 0.5, "g-mouth")  # just outside the wall: reachable
+    rig.run(0.05)  # answered at the message, no planning or waiting involved
+    assert rig.states("g-pocket") == ["refused"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
+    assert rig.states("p-pocket") == ["refused"] and rig.reason("p-pocket") == reach.NOT_CONNECTED
+    assert rig.states("g-mouth") == ["accepted"]
+    assert {s.sid for s in rig.core.book} == {"obstacles", "go_to-g-mouth"}
+    assert rig.core.counters["instructions_unreachable"] == 2
+    rig.run(1.0)
+    assert rig.runner.latest[KEYS.planner_path].goal_kind == "go_to" and rig.v > 0.0
+
+
+def test_an_instruction_that_arrives_before_the_first_pose_is_checked_once_the_pose_arrives():
+    rig = Rig(grid=closed_pocket())
+    rig.feed = False
+    rig.instruct("go_to", 21.0, 16.0, 0.5, "g-pocket")
+    rig.run(0.2)
+    assert rig.states("g-pocket") == ["accepted"]  # the map alone allows it
+    rig.feed = True
+    rig.run(0.2)
+    assert rig.states("g-pocket") == ["accepted", "refused"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
+    assert "go_to-g-pocket" not in rig.core.book
 
 
 def test_the_instruction_set_restores_instructions_once_and_drops_what_left_it():
@@ -298,3 +353,106 @@ def test_the_follower_slows_for_a_return_on_its_arc_that_a_straight_corridor_mis
     follower.v = CFG["planner"]["max_v"]
     (v_blocked, _), why = follower.command((0.0, 0.0, 0.0), path, bollard, [], 0.1)
     assert why == "obstacle" and v_blocked < v_clear
+
+
+def test_a_pinned_robot_recovers_backs_off_avoids_its_target_for_a_while_and_moves_on():
+    """Pinned (the pose does not follow the commands) while driving to a go-to: after stuck_time it backs off,
+    marks the target unreachable, replans elsewhere; once free it moves, and after unreachable_time it reaches the go-to."""
+    p = CFG["planner"]
+    rig = Rig(params={"unreachable_time": 5.0})
+    rig.drive, rig.pinned = True, True
+    rig.instruct("go_to", 14.0, 1.5, 0.5, "g1")
+    rig.run(1.5)
+    target = rig.core.target.copy()
+    assert rig.v > 0.3 and rig.core.counters["recoveries"] == 0
+    rig.run(p["stuck_time"] - 2.0)  # pinned since the first plan, at ~0.05 s
+    assert rig.core.counters["recoveries"] == 0, "not before stuck_time without progress"
+    rig.run(1.5)
+    assert rig.core.counters["recoveries"] == 1
+    started, status = next((t, s) for t, s in rig.stats if s.startswith("recovering"))
+    assert "no progress" in status and "backing off" in status and "avoided for 5 s" in status
+    assert rig.core.last_status == "recovering: backing off"
+    backing = [v for t, v, _ in rig.cmds if started <= t < started + p["recovery_time"]]
+    assert min(backing) == pytest.approx(-p["recovery_speed"]) and max(backing) <= 0.0
+    rig.pinned = False
+    rig.run(p["recovery_time"] + 0.5)
+    path = rig.runner.latest[KEYS.planner_path]
+    assert path.valid and np.linalg.norm(path.points[-1] - target) > p["unreachable_radius"], "the marked target is avoided"
+    assert rig.stats[-1][1] == "ok"
+    here = np.array(rig.pose[:2])
+    assert np.linalg.norm(here - START[:2]) > 0.1  # backed off, then on again
+    rig.run(2.0)
+    assert np.linalg.norm(np.array(rig.pose[:2]) - here) > 0.5, "it moves on"
+    rig.run(20.0)
+    assert rig.states("g1") == ["accepted", "completed"] and rig.core.counters["recoveries"] == 1
+
+
+def test_recovery_turns_on_the_spot_without_room_behind_and_not_while_stopped_for_another_reason():
+    p = CFG["planner"]
+    rig = Rig()
+    rig.instruct("go_to", 14.0, 1.5, 0.5, "g1")
+    rig.runner.publish(KEYS.episode_state, EpisodeState(stamp=0.0, episode_id="e1", phase="paused"))
+    rig.run(p["stuck_time"] + 1.0)
+    assert rig.core.counters["recoveries"] == 0, "standing still for a reason is not being stuck"
+    rig.behind = 0.3 + 0.1  # a wall 0.1 m behind the robot's back: no room to back off
+    rig.runner.publish(KEYS.episode_state, EpisodeState(stamp=rig.runner.now, episode_id="e1", phase="running"))
+    rig.run(p["stuck_time"] + 0.5)
+    assert rig.core.counters["recoveries"] == 1 and rig.core.last_status == "recovering: turning"
+    recent = rig.cmds[-3:]
+    assert all(v == 0.0 for _, v, _ in recent) and all(w != 0.0 for _, _, w in recent)
+
+
+def test_a_laser_that_does_not_look_back_shows_no_room_to_back_off():
+    from services.planner.recovery import room_around
+
+    beams = 541
+    front = LaserScan(stamp=0.0, angle_min=-math.radians(135), angle_max=math.radians(135),
+                      angle_increment=math.radians(270) / (beams - 1), range_min=0.05, range_max=30.0,
+                      ranges=np.full(beams, np.inf, dtype=np.float32))
+    assert room_around(front, 0.3)[0] == 0.0
+    assert room_around(scan(0.0), 0.3)[0] == math.inf
+    assert room_around(scan(0.0, behind_at=1.0), 0.3)[0] == pytest.approx(0.7, abs=0.01)
+
+
+def test_an_obstacle_stops_the_robot_while_a_5000_node_plan_grows_in_slices():
+    """As the node runs it (wall-clock timer, `work` slices between messages): the scan is answered with a
+    zero Twist while the plan is still growing, and the plan then finishes and is published."""
+    import time
+
+    grid = load_map("plaza")
+    search = search_grid_for(grid, CFG["search"])
+    core = PlannerCore(grid, search, KEYS, dict(CFG["planner"], nodes=5000, time_budget=60.0, plan_slice=0.002),
+                       timer=time.perf_counter)
+    core.warm_up()
+    out, t = [], 0.0
+
+    def feed(obstacle=None):
+        core.on_message(KEYS.robot_pose, Pose2D(stamp=t, x=START[0], y=START[1], theta=START[2]), t)
+        return core.on_message(KEYS.robot_scan, scan(t, obstacle), t)
+
+    feed()
+    core.on_message(KEYS.hmi_instruction, Instruction("g1", "h1", "go_to", "add", Shape("circle", x=14.0, y=1.5, r=0.5)), t)
+    while t < 1.5:  # drive off: ticks at 10 Hz, each plan finished by slices as the node loop would
+        t += 0.1
+        feed()
+        out += core.tick(t)
+        while core.busy():
+            out += core.work(t)
+    assert core.follower.v > 0.3 and core.plans >= 2
+    t = core.last_plan + 1.0  # the next replan is due
+    feed()
+    out = core.tick(t)
+    assert core.busy() and not any(k == KEYS.planner_path for k, _ in out), "the plan grows in slices, not at once"
+    stop = feed(obstacle=0.3 + 0.1)
+    assert core.busy(), "the plan is still growing"
+    assert [(k, m.v, m.w) for k, m in stop] == [(KEYS.robot_cmd_vel, 0.0, 0.0)]
+    slices = 0
+    while core.busy():
+        out += core.work(t)
+        slices += 1
+    paths = [m for k, m in out if k == KEYS.planner_path]
+    stats = [m for k, m in out if k == KEYS.planner_stats]
+    assert slices >= 3 and len(paths) == 1 and paths[0].valid and stats[-1].nodes == 5000
+    t += 0.1
+    feed(obstacle=0.3 + 0.1)
+    assert [m.v for k, m in core.tick(t) if k == KEYS.robot_cmd_vel] == [0.0]

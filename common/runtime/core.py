@@ -60,6 +60,14 @@ class Core:
         timed on the old clock (the next replan, republication, expiry) must start again from ``now``."""
         return []
 
+    def busy(self) -> bool:
+        """Whether `work` has more to do (a core that works in slices between messages)."""
+        return False
+
+    def work(self, now: float) -> Output:
+        """One slice (a few ms) of longer work; runners call it between message deliveries while `busy`."""
+        return []
+
     def on_stop(self, now: float) -> Output:
         """Last messages when the service stops (e.g. a zero velocity command)."""
         return []

@@ -20,7 +20,9 @@ So core state is touched by one thread only. Everything a core returns goes thro
 to a route a node declared for another middleware (the bridge's ROS topics), or to the bus — keys
 marked latched in `common.contract.keys` get a latest-value queryable the first time — and then to
 the taps (the visualisation). A payload that fails to decode is counted per key (``bus.bad``) and
-dropped; a core that raises is counted (``core_errors``), logged and keeps running.
+dropped; a core that raises is counted (``core_errors``), logged and keeps running. A core that
+is `busy` gets one `work` slice per turn instead of the turn's sleep (the planner grows a plan in
+slices of a few ms, so a scan or an e-stop waits at most one slice).
 """
 
 from __future__ import annotations
@@ -229,7 +231,12 @@ class ServiceLoop:
                 self.deliver(now)
                 for adapter in self.adapters:
                     adapter.turn(now)
-                self.inbox.wake.wait(self.pacing.turn(self, now))
+                wait = self.pacing.turn(self, now)
+                if self.core.busy():
+                    # Sliced work (a plan growing): one slice, then the messages that arrived meanwhile.
+                    self._run_core(self.core.work, self.pacing.now(), "work")
+                else:
+                    self.inbox.wake.wait(wait)
             self.log.info("stopping")
         finally:
             self.say_goodbye(self.pacing.now())

@@ -4,6 +4,8 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). Inputs: pose, scan, odo
 tracks, the explorer's reward field, the HMI's instructions (the latest set and single events),
 the e-stop and the episode state. At the control rate (its tick) it
 
+0. on arrival, refuses a go-to or pass-through the robot cannot reach ('unreachable: <why>',
+   `services.planner.reach`: outside the map, no room for the robot, not connected to its free space);
 1. drops expired instructions and completes those whose kind's completion rule says so (a go-to
    the robot has stayed inside for ``go_to_dwell``, a pass-through its driven trajectory has
    entered; `common.contract.instructions`), each answered on its status key. Instructions of the
@@ -23,8 +25,11 @@ the e-stop and the episode state. At the control rate (its tick) it
    the current path replans at once.
 
 A scan with an obstacle ahead and an e-stop answer at once (``on_message``), not at the next tick.
-The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); without one
-(lockstep runs) only the node budget counts and ``plan_time_s`` is 0::
+The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); with one, a
+plan also grows in slices of ``plan_slice`` (`busy` / `work`: the node loop handles messages
+between slices) while the robot follows the previous path. Without one (lockstep runs) each plan
+is made at once in the tick, only the node budget counts and ``plan_time_s`` is 0. A robot that
+makes no progress recovers (`services.planner.recovery`)::
 
     core = PlannerCore(grid, search, keys, cfg["planner"])
     runner = LocalRunner([sim, explorer, core]); runner.run(until=60.0, dt=0.025)
@@ -32,6 +37,7 @@ The wall-time budget needs a timer the node injects (``timer=time.perf_counter``
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import Counter
@@ -49,10 +55,12 @@ from common.contract.messages import (EpisodeState, EStop, Instruction, Instruct
                                       PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Shape, Twist)
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social
-from services.planner.follower import Follower, free_distance_along, scan_xy
+from services.planner.follower import Follower, free_distance_along, path_remaining, scan_xy
 from services.planner.obstacles import LaserObstacles
+from services.planner.reach import Reach
+from services.planner.recovery import Recovery, room_around
 from services.planner.sources import SourceBook
-from services.planner.srrt import SRRTStar, plan_and_select
+from services.planner.srrt import PlanJob, PlanResult, SRRTStar, plan_and_select
 
 log = logging.getLogger("srs.planner")
 
@@ -79,12 +87,15 @@ class PlannerCore(Core):
         self.timer = timer
         self.tick_hz = float(params["control_hz"])
         self.planner = SRRTStar(grid, self.p)
+        self.reach = Reach(grid, self.planner.r_safe, float(self.p["steer_step"]))
         self.follower = Follower(self.p)
         self.obstacles = LaserObstacles(grid, self.p) if self.p["laser_obstacles"] else None
+        self.recovery = Recovery(self.p)
         self.book = SourceBook()
         self.book.put(social.obstacle_source(grid, self.p))
         self.counters: Counter = Counter()
         # Accepted instructions; each one's payload is the id of the source it became.
+        self._reach: dict[str, tuple[np.ndarray | None, bool]] = {}  # reach kinds: (tree root, connection checked)
         self.instruction_book = InstructionBook(CONSUMER, keys, accept=self._accept,
                                                 release=lambda held: self.book.remove(held.payload), counters=self.counters)
         # Each planner kind's source is built once now: a kind naming a parameter or a model value that
@@ -116,9 +127,12 @@ class PlannerCore(Core):
         self.last_plan = -math.inf
         self.planned_version = -1
         self.plans = 0
+        self.path_version = 0  # plans finished: a new path restarts the recovery's progress comparison
+        self.job: PlanJob | None = None  # the plan growing in slices (node runs)
         self.last_cmd_time = -math.inf
         self._last_xy: np.ndarray | None = None
         self.last_status = "starting"
+        self.last_stats: PlannerStats | None = None
 
     def warm_up(self) -> None:
         """Load the compiled kernels and build the static obstacle layer and the route guide before the first real plan."""
@@ -212,7 +226,9 @@ class PlannerCore(Core):
             return []
         if verdict == "new" and self.episode is not None:
             self.path = self.target = None
+            self.job = None
             self.follower.reset()
+            self.recovery.reset()
             self.last_plan = -math.inf
             if self.obstacles is not None:
                 self.obstacles.reset()
@@ -221,38 +237,48 @@ class PlannerCore(Core):
 
     # ----- instructions ---------------------------------------------------------------------------
     def _accept(self, instr: Instruction, now: float) -> tuple[str | None, str]:
-        """The source an instruction becomes (its id), or why its place cannot be one."""
-        centre = np.array(instr.shape.centroid())
-        if not bool(self.grid.in_bounds(centre)):
+        """The source an instruction becomes (its id), or why its place cannot be one.
+
+        A place the robot must reach (a kind with a completion rule, or a tree root) is checked once,
+        now (`Reach`): outside the map, no room for the robot, not connected to its free space
+        ('unreachable: ...'); before the first pose, the connection waits for it (`_check_reach`).
+        """
+        spec = instructions.kind(instr.kind)
+        if spec.completion is not None or spec.source.tree_root:
+            root, why = self.reach.check(instr.shape, self._robot_xy())
+            if why:
+                self.counters["instructions_unreachable"] += 1
+                log.info("planner: refused %s %s: %s", instr.kind, instr.id, why)
+                return None, why
+            self._reach[instr.id] = (root, self.pose is not None)
+        elif not bool(self.grid.in_bounds(np.array(instr.shape.centroid()))):
             return None, "the place is outside the map"
-        if instructions.kind(instr.kind).source.tree_root and self._reachable_point(instr) is None:
-            return None, "no free space the robot fits in inside the place"
         source = social.instruction_source(instr, self.p)
         self.book.put(source)
         return source.sid, ""
 
-    def _reachable_point(self, instr: Instruction) -> np.ndarray | None:
-        """Where a tree root's tree grows from: the place's centre, or its pixel with the most clearance."""
-        shape = instr.shape
-        centre = np.array(shape.centroid())
-        if self.grid.clearance_at(centre) >= self.planner.r_safe:
-            return centre
-        x0, y0, x1, y1 = (shape.x - shape.r, shape.y - shape.r, shape.x + shape.r, shape.y + shape.r) if shape.kind == "circle" \
-            else (*shape.points.min(axis=0), *shape.points.max(axis=0))
-        # Only the map's part of the place: a circle of 1 km around a point in a wall is not a 10^8-point grid.
-        bx0, by0, bx1, by1 = self.grid.bounds
-        x0, y0, x1, y1 = max(x0, bx0), max(y0, by0), min(x1, bx1), min(y1, by1)
-        xs = np.arange(x0, x1 + 1e-9, self.grid.resolution)
-        ys = np.arange(y0, y1 + 1e-9, self.grid.resolution)
-        if xs.size == 0 or ys.size == 0:
-            return None
-        pts = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-        pts = pts[shape.contains(pts)]
-        if pts.size == 0:
-            return None
-        clear = self.grid.clearance_at(pts)
-        best = int(np.argmax(clear))
-        return pts[best] if clear[best] >= self.planner.r_safe else None
+    def _robot_xy(self) -> tuple[float, float] | None:
+        return None if self.pose is None else (self.pose.x, self.pose.y)
+
+    def _check_reach(self, now: float) -> Output:
+        """Places accepted before the first pose: their connection to the robot is checked once, at the first tick with one."""
+        out: Output = []
+        for iid in [i for i in self._reach if i not in self.instruction_book.held]:
+            del self._reach[iid]  # ended: completed, cancelled, expired
+        if self.pose is None:
+            return out
+        for iid, (root, connected) in list(self._reach.items()):
+            if connected:
+                continue
+            held = self.instruction_book.held[iid]
+            root, why = self.reach.check(held.instruction.shape, self._robot_xy())
+            if why:
+                self.counters["instructions_unreachable"] += 1
+                log.info("planner: refused %s %s: %s", held.instruction.kind, iid, why)
+                out += self.instruction_book.end(iid, "refused", why, now)
+            else:
+                self._reach[iid] = (root, True)
+        return out
 
     def _on_instruction(self, msg: Instruction, now: float) -> Output:
         return self.instruction_book.on_instruction(msg, now)
@@ -299,11 +325,10 @@ class PlannerCore(Core):
 
     def _roots(self) -> list:
         roots = [(self.pose.x, self.pose.y)]
-        for held in self.instruction_book.held.values():
-            if instructions.kind(held.instruction.kind).source.tree_root:
-                point = self._reachable_point(held.instruction)
-                if point is not None:
-                    roots.append(tuple(point))
+        for iid, held in self.instruction_book.held.items():
+            root = self._reach.get(iid, (None, False))[0]
+            if instructions.kind(held.instruction.kind).source.tree_root and root is not None:
+                roots.append(tuple(root))
         return roots
 
     def _replan(self, now: float) -> Output:
@@ -313,11 +338,35 @@ class PlannerCore(Core):
         robot = (self.pose.x, self.pose.y)
         if self.obstacles is not None:
             self.planner.set_obstacles(self.obstacles.points(now))
-        result = plan_and_select(self.planner, self.book, self._roots(), robot, now, nodes=self.p["nodes"], seed=seed,
-                                 previous_target=self.target, timer=self.timer,
-                                 time_budget=self.p["time_budget"] if self.timer is not None else None)
+        exclude = (lambda pts: self.recovery.near_blocked(pts, now)) if len(self.recovery.blocked(now)) else None
+        job = PlanJob(self.planner, self.book, self._roots(), robot, now, nodes=self.p["nodes"], seed=seed,
+                      previous_target=self.target, timer=self.timer,
+                      time_budget=self.p["time_budget"] if self.timer is not None else None, exclude=exclude)
         self.last_plan = now
         self.planned_version = self.book.version
+        if self.timer is None or self.p["plan_slice"] <= 0.0:
+            return self._plan_done(job.result(), now)
+        self.job = job  # set up and grown in slices by `work`, between message handling
+        return []
+
+    def busy(self) -> bool:
+        return self.job is not None
+
+    def work(self, now: float) -> Output:
+        """Grow the plan in progress for ``plan_slice`` of wall time; publish it once it is done."""
+        job = self.job
+        try:
+            if not job.step(self.timer() + self.p["plan_slice"]):
+                return []
+            result = job.result()
+        except Exception:
+            self.job = None  # a failing plan is dropped (the node logs it), not retried at every slice
+            raise
+        self.job = None
+        return self._plan_done(result, now)
+
+    def _plan_done(self, result: PlanResult, now: float) -> Output:
+        self.path_version += 1
         sel = result.selection
         if sel is None:
             self.path = self.target = None
@@ -334,6 +383,7 @@ class PlannerCore(Core):
         self.counters["plans"] += 1
         stats = PlannerStats(stamp=now, nodes=int(result.tree.n), plan_time_s=float(result.time_s), best_cost=float(best),
                              status=self._plan_status(now, sel is not None), estop=self._estopped())
+        self.last_stats = stats
         return [(self.keys.planner_path, path_msg), (self.keys.planner_tree, PlannerTree(stamp=now, nodes=nodes, parents=parents)),
                 (self.keys.planner_sources, self.book.to_message(now)), (self.keys.planner_stats, stats)]
 
@@ -387,15 +437,45 @@ class PlannerCore(Core):
         """A stopping planner leaves the robot standing, not coasting until a watchdog notices."""
         return self._publish_stop(now, "stopped: planner shut down")
 
+    def _recovering(self, now: float, dt: float) -> Output:
+        """The recovery manoeuvre's command (`services.planner.recovery`)."""
+        v, w = self.recovery.command(dt, room_around(self.scan, self.p["robot_radius"])[0])
+        self.last_status = f"recovering: {self.recovery.mode}"
+        self.last_cmd_time = now
+        return [(self.keys.robot_cmd_vel, Twist(stamp=now, v=v, w=w))]
+
+    def _start_recovery(self, now: float, dt: float) -> Output:
+        """No progress for stuck_time: mark the target, announce it (stats status, an event in the log), back off or turn."""
+        back, side = room_around(self.scan, self.p["robot_radius"])
+        target = self.target
+        mode = self.recovery.start(now, target, back, side)
+        self.job = None  # a plan still growing from before: the recovery replans afterwards
+        self.counters["recoveries"] += 1
+        self.follower.stop()
+        status = (f"recovering: no progress for {self.p['stuck_time']:g} s, {mode}; target ({target[0]:.1f}, {target[1]:.1f}) "
+                  f"avoided for {self.p['unreachable_time']:g} s")
+        log.warning("planner: %s", status)
+        stats = dataclasses.replace(self.last_stats, stamp=now, status=status, estop=self._estopped())
+        return [(self.keys.planner_stats, stats)] + self._recovering(now, dt)
+
     def on_clock_jump(self, now: float) -> Output:
-        """A new clock: replan at once, and time dwelling inside places again from now."""
+        """A new clock: replan at once (a plan growing on the old clock is dropped), time dwelling inside places
+        and the robot's progress again from now."""
         self.last_plan = self.last_cmd_time = -math.inf
+        self.job = None
+        self.recovery.reset()
         for held in self.instruction_book.held.values():
             held.inside_since = math.nan
         return []
 
     def tick(self, now: float) -> Output:
-        out = self._instruction_upkeep(now)
+        out = self._check_reach(now) + self._instruction_upkeep(now)
+        if self.recovery.mode and not self.recovery.active(now):
+            # The manoeuvre is over: replan at once from where the robot is now, without the target it got stuck on.
+            self.recovery.finish()
+            self.follower.stop()
+            self.last_plan, self.target = -math.inf, None
+        recovering = self.recovery.active(now)
         fresh_pose = self._fresh(self.pose, now)
         since = now - self.last_plan
         due = since >= 1.0 / self.p["replan_hz"] - 1e-9 or (
@@ -407,14 +487,23 @@ class PlannerCore(Core):
         if self.obstacles is not None and since >= self.p["min_replan_interval"] - 1e-9:
             # Something the map does not show stands on the path: do not wait for the next plan.
             due |= self.obstacles.blocks(self.path, self.p["robot_radius"] + BLOCKED_PATH_MARGIN, now)
-        if fresh_pose and self._episode_running() and due:
+        if fresh_pose and self._episode_running() and due and not recovering and self.job is None:
             out += self._replan(now)
         why = self.stop_reason(now)
         dt = min(max(now - self.last_cmd_time, 0.0), 1.0 / self.tick_hz) if math.isfinite(self.last_cmd_time) else 1.0 / self.tick_hz
         if why and why != OBSTACLE_AHEAD:
+            self.recovery.idle()
+            if recovering:
+                self.recovery.finish()
             return out + self._publish_stop(now, why)
+        if recovering:
+            return out + self._recovering(now, dt)
         (v, w), status = self.follower.command((self.pose.x, self.pose.y, self.pose.theta), self.path, self.returns,
                                                self.people, dt)
+        if status == "arrived":
+            self.recovery.idle()
+        elif self.recovery.watch(now, self.path_version, path_remaining(self.path, (self.pose.x, self.pose.y))):
+            return out + self._start_recovery(now, dt)
         if why == OBSTACLE_AHEAD:
             # No forward motion, but turning on the spot stays allowed: a round base sweeps nothing
             # when it turns, and a robot that stopped facing a wall must be able to face its new path.
