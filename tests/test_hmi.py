@@ -185,6 +185,8 @@ def test_each_valid_instruction_publishes_the_event_and_the_latched_set(plaza):
     ("pass_through", Shape("polygon", points=np.array([[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]])), 3, "give a circle"),
     ("been_here", Shape("polygon", points=np.array([[1.0, 1.0], [2.0, 1.0]])), 3, "3 to 64 points"),
     ("been_here", Shape("polygon", points=np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]])), 3, "degenerate"),
+    ("been_here", Shape("polygon", points=np.array([[1.0, 1.0], [6.0, 1.0], [1.0, 2.5], [6.0, 2.5]])), 3, "crosses itself"),
+    ("avoid", Shape("polygon", points=np.random.default_rng(0).uniform(1.0, 5.0, (10_000, 2))), 3, "3 to 64 points"),
     ("going_to", Shape("polygon", points=np.array([[1.0, 1.0], [35.0, 1.0], [3.0, 5.0]])), 3, "outside the map"),
 ])
 def test_an_invalid_instruction_is_refused_with_a_reason_and_publishes_nothing(plaza, kind, shape, level, reason):

@@ -257,6 +257,59 @@ def test_a_lifetime_set_on_the_page_reaches_the_bus_and_a_wrong_one_is_refused_v
     page.close()
 
 
+AREA = [(0.8, 9.0), (2.2, 9.0), (2.2, 13.0), (0.8, 13.0)]  # in the west strip (in view: the south edge is not), in order
+
+
+def _area_by(page, corners, tap: bool) -> None:
+    """Click (or tap) each corner, then close: a double click, or a tap on the first corner."""
+    for x, y in corners:
+        cx, cy = _client_xy(page, x, y)
+        page.touchscreen.tap(cx, cy) if tap else page.mouse.click(cx, cy)
+        time.sleep(0.05)  # two taps in quick succession would be a double tap
+    fx, fy = _client_xy(page, *corners[0])
+    if tap:
+        time.sleep(0.4)
+        page.touchscreen.tap(fx, fy)
+    else:
+        lx, ly = _client_xy(page, *corners[-1])
+        page.mouse.dblclick(lx, ly)
+
+
+@pytest.mark.parametrize("tap", [False, True], ids=["clicks", "touch"])
+def test_an_area_drawn_by_clicks_or_by_touch_is_placed_a_crossed_one_refused_and_one_cancelled(system, tap):
+    listener = system["listener"]
+    page = system["browser"].new_page(has_touch=True)
+    page.goto(system["urls"][3])
+    page.wait_for_function("document.getElementById('map').dataset.loaded === '1' && window.srs.frames > 1", timeout=10000)
+    page.click(".tool[data-kind=been_here]")
+    page.check("#shape-polygon")
+    since = time.monotonic()
+    _area_by(page, AREA, tap)
+    assert wait_for(lambda: listener.messages(KEYS.hmi_instruction, since), 3.0), (page.inner_text("#error"), page.evaluate("window.srs.corners"))
+    (event,) = listener.messages(KEYS.hmi_instruction, since)
+    assert (event.kind, event.op, event.shape.kind) == ("been_here", "add", "polygon")
+    np.testing.assert_allclose(event.shape.points, AREA, atol=0.15)
+    # Corners out of order: the outline crosses itself, the page says so and nothing is sent.
+    since = time.monotonic()
+    _area_by(page, [AREA[0], AREA[2], AREA[1], AREA[3]], tap)
+    page.wait_for_function("document.getElementById('error').textContent.includes('crosses itself')")
+    time.sleep(0.3)
+    assert listener.messages(KEYS.hmi_instruction, since) == []
+    # Two corners, then Cancel area: nothing drawn remains, nothing is sent.
+    since = time.monotonic()
+    for x, y in AREA[:2]:
+        cx, cy = _client_xy(page, x, y)
+        page.touchscreen.tap(cx, cy) if tap else page.mouse.click(cx, cy)
+        time.sleep(0.4)
+    assert page.evaluate("window.srs.corners.length") == 2
+    page.click("#cancel-area")
+    assert page.evaluate("window.srs.corners.length") == 0
+    time.sleep(0.3)
+    assert listener.messages(KEYS.hmi_instruction, since) == []
+    page.click("#instructions li.active button.cancel")
+    page.close()
+
+
 def test_level_1_hides_the_path_the_belief_and_the_tools_even_on_the_wire(system):
     frames: list = []
     page = _open(system, 1, frames)

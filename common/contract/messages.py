@@ -252,6 +252,26 @@ class RewardField:
 MIN_POLYGON_POINTS, MAX_POLYGON_POINTS = 3, 64
 
 
+def _self_crossing(points: np.ndarray) -> tuple[int, int] | None:
+    """The first two edges of the closed outline that cross (edge i runs from corner i to i + 1), or None.
+
+    Edges that share a corner never count; at most 64 corners, so the pairs are checked directly.
+    """
+    n = len(points)
+    a, b = points, np.roll(points, -1, axis=0)
+
+    def side(p, q, r) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    for i in range(n):
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue  # neighbours through the closing corner
+            if side(a[j], b[j], a[i]) * side(a[j], b[j], b[i]) < 0 and side(a[i], b[i], a[j]) * side(a[i], b[i], b[j]) < 0:
+                return i, j
+    return None
+
+
 @message(1)
 class Shape:
     """A place: circle (x, y, r) or polygon (points, metres, map frame)."""
@@ -300,6 +320,9 @@ class Shape:
                 return f"an area needs {MIN_POLYGON_POINTS} to {MAX_POLYGON_POINTS} points, got {len(points)}"
             if not np.all(np.isfinite(points)):
                 return "the area has a coordinate that is not a number"
+            crossing = _self_crossing(points)
+            if crossing:
+                return f"the area's outline crosses itself (edges {crossing[0]} and {crossing[1]}): draw its corners in order"
             return ""
         return f"unknown shape {self.kind!r}; use a circle or a polygon"
 

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from services.planner.follower import scan_points
+from services.planner.follower import scan_xy
 
 # A beam within ~8 degrees of straight back counts as seeing behind the robot.
 REAR_COS = 0.99
@@ -41,7 +41,7 @@ def room_around(scan, robot_radius: float) -> tuple[float, float]:
 
     A laser that does not look straight back (a 270 degree scanner) shows no room behind: 0.
     """
-    pts = scan_points(scan)
+    pts = np.column_stack(scan_xy(scan))
     angles = scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges)) + scan.mount_theta
     sees_back = bool(np.any(np.cos(angles) <= -REAR_COS))
     behind = pts[(pts[:, 0] < 0.0) & (np.abs(pts[:, 1]) <= robot_radius)]

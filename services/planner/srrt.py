@@ -427,8 +427,6 @@ class PlanJob:
     def __init__(self, planner: SRRTStar, book, roots, robot_xy, now: float, *, nodes: int, seed: int,
                  previous_target=None, timer: Callable[[], float] | None = None, time_budget: float | None = None,
                  exclude: Callable[[np.ndarray], np.ndarray] | None = None):
-        from services.planner.costs import bake
-
         self.planner, self.book, self.robot_xy, self.now = planner, book, robot_xy, now
         self.previous_target, self.timer, self.exclude = previous_target, timer, exclude
         self.roots, self.nodes, self.seed, self.time_budget = roots, nodes, seed, time_budget

@@ -6,6 +6,8 @@
 
 const CLICK_RADIUS = 1.5;   // m: a click without a drag places this radius (or the kind's smallest)
 const DRAG_THRESHOLD = 0.2; // m: less than this is a click
+const CLOSE_PX = 12;        // a corner placed this near the first one closes the area (a tap on a touch screen)
+const MAX_CORNERS = 64;     // what the contract takes (common.contract.messages.MAX_POLYGON_POINTS)
 const DEADZONE = 0.15;      // gamepad stick
 const ZERO_REPEATS = 3;     // a stop is sent a few times: one lost message must not leave the avatar walking
 
@@ -15,7 +17,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   ws: null, map: null, mapImage: null, cells: null, frame: null, config: { teleop_hz: 20, max_speed: 1.0 },
-  keys: new Set(), zerosLeft: 0, tool: null, drag: null, frames: 0, estop: false, kinds: {},
+  keys: new Set(), zerosLeft: 0, tool: null, drag: null, corners: [], frames: 0, estop: false, kinds: {},
 };
 window.srs = state; // for tests and the curious: the last frame, the map, counters
 
@@ -122,6 +124,19 @@ function draw() {
     }
   }
   if (state.drag) drawShape({ kind: "circle", x: state.drag.x, y: state.drag.y, r: state.drag.r }, kindColour(state.tool));
+  if (state.corners.length) drawCorners(state.corners, kindColour(state.tool));
+}
+
+// An area being drawn: its corners so far, joined, the first one ringed (placing a corner there closes it).
+function drawCorners(corners, colour) {
+  ctx.save();
+  ctx.strokeStyle = colour; ctx.fillStyle = colour; ctx.lineWidth = 2; ctx.setLineDash([6, 4]);
+  ctx.beginPath();
+  corners.forEach(([x, y], i) => { const [px, py] = toCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
+  ctx.stroke();
+  const [fx, fy] = toCanvas(corners[0][0], corners[0][1]);
+  ctx.setLineDash([]); ctx.beginPath(); ctx.arc(fx, fy, CLOSE_PX, 0, 2 * Math.PI); ctx.stroke();
+  ctx.restore();
 }
 
 function drawAgent(a, colour, radius) {
@@ -279,8 +294,9 @@ window.addEventListener("blur", stopNow);
 document.addEventListener("visibilitychange", () => { if (document.hidden) stopNow(); });
 window.addEventListener("pagehide", stopNow);
 
-// --- instruction tools: click to place, drag to set the radius ----------------------------------------------------
-// One button per kind the page can place (circles; polygons come from other clients) and one legend entry per kind.
+// --- instruction tools: click to place, drag to set the radius; or click an area's corners -------------------------
+// One button per kind the page can place and one legend entry per kind. In "Area" mode each click (or tap) is a
+// corner; a double click, a click on the first corner or Enter closes the area, Escape or "Cancel area" drops it.
 function onKinds(kinds) {
   state.kinds = {};
   const tools = $("tool-list"), legend = $("legend-kinds");
@@ -301,6 +317,7 @@ function onKinds(kinds) {
       state.tool = state.tool === k.kind ? null : k.kind;
       document.querySelectorAll(".tool").forEach((o) => o.classList.toggle("selected", o.dataset.kind === state.tool));
       if (state.tool) $("lifetime").value = k.default_ttl_s; // the kind's lifetime, which the person may change
+      cancelArea();
     };
     tools.append(b);
   }
@@ -311,30 +328,83 @@ function eventWorld(e) {
   const rect = canvas.getBoundingClientRect();
   return toWorld((e.clientX - rect.left) * canvas.width / rect.width, (e.clientY - rect.top) * canvas.height / rect.height);
 }
-canvas.addEventListener("mousedown", (e) => {
+function eventCanvas(e) {
+  const rect = canvas.getBoundingClientRect();
+  return [(e.clientX - rect.left) * canvas.width / rect.width, (e.clientY - rect.top) * canvas.height / rect.height];
+}
+function areaMode() { return $("shape-polygon").checked; }
+function lifetime() {
+  // The lifetime as typed: the server checks it (a number, >= 0, <= its limit) and says what is wrong.
+  const typed = $("lifetime").value.trim();
+  return typed === "" ? null : Number(typed);
+}
+function place(shape) { send({ type: "place", kind: state.tool, shape, ttl_s: lifetime() }); }
+function cancelArea() { state.corners = []; draw(); }
+// Close the area being drawn: corners a double click or a second tap put on top of each other count once.
+function closeArea() {
+  const corners = [];
+  for (const c of state.corners) {
+    const last = corners[corners.length - 1];
+    if (!last || Math.hypot(...toCanvas(...c).map((v, i) => v - toCanvas(...last)[i])) > 4) corners.push(c);
+  }
+  state.corners = [];
+  if (corners.length < 3) $("error").textContent = "an area needs at least 3 corners";
+  else place({ kind: "polygon", points: corners });
+  draw();
+}
+
+// Pointer events: the mouse, a finger on a touch screen and a pen alike (the canvas takes no touch scrolling).
+canvas.addEventListener("pointerdown", (e) => {
   canvas.focus({ preventScroll: true }); // a scroll now would move the map under the pointer
   if (!state.tool || !state.map) return;
+  e.preventDefault();
   const [x, y] = eventWorld(e);
+  if (areaMode()) {
+    if (!state.kinds[state.tool].polygon) { $("error").textContent = `${kindLabel(state.tool)} takes a circle, not an area`; return; }
+    const first = state.corners[0];
+    if (state.corners.length >= 3) {
+      const [fx, fy] = toCanvas(first[0], first[1]), [px, py] = eventCanvas(e);
+      if (Math.hypot(px - fx, py - fy) <= CLOSE_PX) { closeArea(); return; }
+    }
+    if (state.corners.length >= MAX_CORNERS) { $("error").textContent = `an area has at most ${MAX_CORNERS} corners: close it`; return; }
+    state.corners.push([x, y]);
+    $("error").textContent = "";
+    draw();
+    return;
+  }
   state.drag = { x, y, r: 0 };
 });
+// A double click closes the area where its two clicks put two corners on one spot (two quick clicks at two
+// corners are two corners, however quick).
+canvas.addEventListener("dblclick", () => {
+  const n = state.corners.length;
+  if (!areaMode() || n < 2) return;
+  const [ax, ay] = toCanvas(...state.corners[n - 1]), [bx, by] = toCanvas(...state.corners[n - 2]);
+  if (Math.hypot(ax - bx, ay - by) <= 4) closeArea();
+});
 // Move and release are watched on the whole window: a drag may leave the map.
-window.addEventListener("mousemove", (e) => {
+window.addEventListener("pointermove", (e) => {
   if (!state.drag) return;
   const [x, y] = eventWorld(e);
   state.drag.r = Math.hypot(x - state.drag.x, y - state.drag.y);
   draw();
 });
-window.addEventListener("mouseup", () => {
+window.addEventListener("pointerup", () => {
   if (!state.drag) return;
   const d = state.drag;
   state.drag = null;
   const r = d.r < DRAG_THRESHOLD ? Math.max(CLICK_RADIUS, state.kinds[state.tool].min_radius) : d.r;
-  // The lifetime as typed: the server checks it (a number, >= 0, <= its limit) and says what is wrong.
-  const typed = $("lifetime").value.trim();
-  send({ type: "place", kind: state.tool, shape: { kind: "circle", x: d.x, y: d.y, r },
-         ttl_s: typed === "" ? null : Number(typed) });
+  place({ kind: "circle", x: d.x, y: d.y, r });
   draw();
 });
+window.addEventListener("pointercancel", () => { state.drag = null; draw(); });
+window.addEventListener("keydown", (e) => {
+  if (!state.corners.length || ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName)) return;
+  if (e.key === "Escape") cancelArea();
+  else if (e.key === "Enter") closeArea();
+});
+$("cancel-area").onclick = cancelArea;
+$("shape-circle").onchange = $("shape-polygon").onchange = cancelArea;
 
 // --- study mode: demographics, the counterbalanced episodes, the two 7-point questions -----------------------------
 function onStudy(s) {
