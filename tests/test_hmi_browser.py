@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import http.server
 import json
+import math
 import os
 import subprocess
 import threading
@@ -185,6 +186,36 @@ def test_held_keys_move_the_avatar_and_releasing_them_stops_it(system):
     stopped = listener.partner()
     time.sleep(0.5)
     assert np.hypot(*(listener.partner() - stopped)) < 0.02
+    page.close()
+
+
+def test_a_gamepad_stick_moves_the_avatar_at_ten_hertz_or_more_and_centring_it_stops(system):
+    """A DualShock-like pad, scripted: navigator.getGamepads() returns a pad whose left stick the test sets."""
+    listener = system["listener"]
+    page = system["browser"].new_page()
+    page.add_init_script("""
+        window.testStick = [0, 0];
+        navigator.getGamepads = () => [{ id: "scripted DualShock 3", index: 0, connected: true, mapping: "standard",
+                                         axes: [window.testStick[0], window.testStick[1], 0, 0], buttons: [] }];
+    """)
+    page.goto(system["urls"][3])
+    page.wait_for_function("document.getElementById('map').dataset.loaded === '1' && window.srs.frames > 1", timeout=10000)
+    page.click("#map")  # the page has the focus (commands only go out from a focused page)
+    start = listener.partner()
+    since = time.monotonic()
+    page.evaluate("window.testStick = [0.9, 0.05]")  # right, inside the deadzone sideways
+    time.sleep(1.2)
+    page.evaluate("window.testStick = [0.05, 0.1]")  # back to the centre (inside the deadzone)
+    held = time.monotonic() - since
+    commands = [c for c in listener.messages(KEYS.human_cmd_vel, since) if c.vx or c.vy]
+    assert len(commands) >= 10 * (held - 0.2), (len(commands), held)  # >= 10 Hz while the stick is pushed
+    speed = math.hypot(commands[-1].vx, commands[-1].vy)
+    assert commands[-1].vx > 0 and speed == pytest.approx(0.9 * math.hypot(1.0, 0.05 / 0.9), rel=0.02)
+    time.sleep(0.8)
+    moved = listener.partner()
+    assert moved[0] - start[0] > 0.5, (start, moved)
+    time.sleep(0.4)
+    assert np.hypot(*(listener.partner() - moved)) < 0.02, "centring the stick stops the avatar"
     page.close()
 
 
