@@ -97,7 +97,8 @@ def test_latest_value_queryable_and_liveliness_across_processes(bus_config, rout
         proc.kill()  # liveliness must vanish when the process dies
         proc.wait()
         assert wait_for(lambda: (keys.alive("peer", "p1"), False) in events, timeout=5)
-        assert keys.alive("peer", "p1") not in bus.alive()
+        # The router answers liveliness queries from its own table, which may lag the event by a moment.
+        assert wait_for(lambda: keys.alive("peer", "p1") not in bus.alive(), timeout=5)
     finally:
         if proc.poll() is None:
             proc.kill()
