@@ -341,6 +341,33 @@ def test_an_area_drawn_by_clicks_or_by_touch_is_placed_a_crossed_one_refused_and
     page.close()
 
 
+def test_all_five_instructions_can_be_placed_from_the_keyboard_alone(system):
+    listener = system["listener"]
+    page = _open(system, 3)
+    for kind, (x, y) in PLACES.items():
+        since = time.monotonic()
+        page.focus(f".tool[data-kind={kind}]")
+        page.keyboard.press("Enter")  # a focused button is pressed with Enter
+        page.focus("#place-x")
+        for value in (x, y, 2.0):  # x, y, radius: each field's old value replaced, then Tab to the next
+            page.keyboard.press("Control+A")
+            page.keyboard.type(str(value))
+            page.keyboard.press("Tab")
+        page.focus("#place-r")
+        page.keyboard.press("Enter")  # submits the form
+        assert wait_for(lambda: listener.messages(KEYS.hmi_instruction, since), 3.0), (kind, page.inner_text("#error"))
+        (event,) = listener.messages(KEYS.hmi_instruction, since)
+        assert (event.kind, event.shape.x, event.shape.y, event.shape.r) == (kind, x, y, 2.0)
+        page.focus(f".tool[data-kind={kind}]")
+        page.keyboard.press("Enter")  # the tool off again
+    page.wait_for_function("document.querySelectorAll('#instructions li.active').length >= 5")
+    for _ in range(5):
+        page.focus("#instructions li.active button.cancel")
+        page.keyboard.press("Enter")
+        time.sleep(0.3)
+    page.close()
+
+
 def test_level_1_hides_the_path_the_belief_and_the_tools_even_on_the_wire(system):
     frames: list = []
     page = _open(system, 1, frames)

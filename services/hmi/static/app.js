@@ -404,6 +404,16 @@ window.addEventListener("keydown", (e) => {
   else if (e.key === "Enter") closeArea();
 });
 $("cancel-area").onclick = cancelArea;
+// From the keyboard (or a screen reader): the chosen tool at typed coordinates, in metres on the map.
+$("place-form").onsubmit = (e) => {
+  e.preventDefault();
+  if (!state.tool) { $("error").textContent = "pick an instruction first"; return; }
+  const [x, y, r] = ["place-x", "place-y", "place-r"].map((id) => Number($(id).value));
+  if (![x, y, r].every(Number.isFinite) || $("place-x").value === "" || $("place-y").value === "") {
+    $("error").textContent = "give x, y and a radius in metres"; return;
+  }
+  place({ kind: "circle", x, y, r });
+};
 $("shape-circle").onchange = $("shape-polygon").onchange = cancelArea;
 
 // --- study mode: demographics, the counterbalanced episodes, the two 7-point questions -----------------------------
