@@ -175,25 +175,25 @@ def driven_through(instruction: Any, motion: Motion) -> str:
     return ""
 
 
-# --- the five kinds of the paper (Fig. 4c, in its colours) -------------------------------------------
+# --- the five kinds of the paper (Fig. 4c), in the Okabe–Ito palette: told apart also with a colour-blind eye ---
 
 BUILT_IN = (
-    InstructionKind("go_to", "Go to", "Go to this place", (0, 170, 0),
+    InstructionKind("go_to", "Go to", "Go to this place", (0, 158, 115),
                     ShapeRule(polygon=False, free_centre=True), default_ttl_s=0.0,  # an order: until done
                     source=PlannerSource("attractive", "sel", "final", "power_decay", "go_to_amplitude",
                                          {"r0": "go_to_r0", "k": 1.0, "reach": 1e5}, tree_root=True),
                     completion=stayed_inside),
-    InstructionKind("pass_through", "Pass through", "Pass through this place", (30, 90, 230),
+    InstructionKind("pass_through", "Pass through", "Pass through this place", (0, 114, 178),
                     ShapeRule(polygon=False, free_centre=True), default_ttl_s=0.0,
                     source=PlannerSource("attractive", "both", "consumable", "uniform", "pass_through_amplitude"),
                     completion=driven_through),
-    InstructionKind("avoid", "Avoid", "Avoid this place", (220, 30, 30),
+    InstructionKind("avoid", "Avoid", "Avoid this place", (213, 94, 0),
                     source=PlannerSource("repulsive", "both", "cumulative", "uniform", "avoid_amplitude"),
                     participant="keep_robot_away"),
-    InstructionKind("going_to", "I'm going to", "I'm going to this place", (140, 90, 40),
+    InstructionKind("going_to", "I'm going to", "I'm going to this place", (230, 159, 0),
                     belief="claim", participant="claim_target"),
     # What the person searched stays searched: the episode long, unless cancelled.
-    InstructionKind("been_here", "I've been here", "I've already been here", (128, 128, 128), default_ttl_s=0.0,
+    InstructionKind("been_here", "I've been here", "I've already been here", (86, 180, 233), default_ttl_s=0.0,
                     belief="explored", participant="report_cleared"),
 )
 

@@ -70,7 +70,7 @@ LAYER_CLASSES: dict[str, list[tuple[int, str, tuple]]] = {
     "world/map": [(0, "blocked", (70, 70, 70, 255)), (1, "free", (235, 235, 235, 255))],
     "world/belief/explored": _bit_classes(_BELIEF_BITS),
     "world/truth/explored": _bit_classes(_TRUTH_BITS),
-    "world/belief/claimed": [(0, "free", TRANSPARENT), (1, "claimed by the person", (140, 90, 40, 150))],
+    "world/belief/claimed": [(0, "free", TRANSPARENT), (1, "claimed by the person", (230, 159, 0, 150))],
     "world/reward": [(0, "no reward", TRANSPARENT)] + [(i + 1, f"R {i + 1}/{HEAT_LEVELS} of log 2", tuple(int(c) for c in rgba))
                                                       for i, rgba in enumerate(heat_palette())],
 }
