@@ -1,6 +1,7 @@
 """Benchmark: a scan showing an obstacle inside the safety distance -> a zero cmd_vel, over Zenoh.
 
-    .venv/bin/python -m bench.bench_planner_latency                 # plaza, 60 stops, p99 budget 50 ms
+    .venv/bin/python -m bench.bench_planner_latency                 # plaza, 60 stops, p99 budget 20 ms
+    .venv/bin/python -m bench.bench_planner_latency --load 2        # beside two busy-loop processes (issue 16)
     .venv/bin/python -m bench.bench_planner_latency --map campus    # plans take longer there
     .venv/bin/python -m bench.bench_planner_latency --set planner.nodes=5000 --set planner.plan_slice=0   # plans at once
 
@@ -9,7 +10,8 @@ with the ``--set`` overrides) as its own process (wall clock),
 feeds it a pose (see START_BY_MAP) and clear scans at 20 Hz and a go-to 8 m ahead until it drives, then publishes one
 scan with a return 0.1 m in front of the robot and times the first Twist with v = 0 after it
 (publish to receive, both stamps on this process's clock). Clear scans resume, the robot starts
-again, and the next stop is timed.
+again, and the next stop is timed. With ``--load N``, N processes spinning in a busy loop share the
+machine meanwhile. The budget is issue 16's p99 of 20 ms (DESIGN.md §6 allows 50 ms).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ def main() -> int:
     parser.add_argument("--stops", type=int, default=60)
     parser.add_argument("--map", default="plaza", help="built-in world (the robot starts at its origin A, on the plaza "
                                                         "in the south strip)")
+    parser.add_argument("--load", type=int, default=0, metavar="N", help="busy-loop processes beside the planner")
     parser.add_argument("--set", action="append", default=[], metavar="planner.KEY=VALUE",
                         help="override a parameter of the planner process (repeatable), e.g. --set planner.nodes=5000")
     args = parser.parse_args()
@@ -63,6 +66,7 @@ def main() -> int:
     overrides = [arg for item in args.set for arg in ("--set", item)]
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "planner", "--map", args.map, "--log-level", "WARNING",
                              "--set", f'bus.connect=["{endpoint}"]', "--set", "bus.use_sim_time=false", *overrides], cwd=REPO)
+    load = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
     bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"]), "bench", "latency", keys)
     lock = threading.Lock()
     cmds: list[tuple[float, float]] = []  # (receive time, v)
@@ -125,11 +129,14 @@ def main() -> int:
         feeder.join(timeout=1.0)
         proc.terminate()
         proc.wait(timeout=10)
+        for busy in load:
+            busy.kill()
+            busy.wait()
         bus.close()
         router.close()
-    report("planner_obstacle_to_zero_cmd_vel", latencies, unit="ms", budget=50.0,
+    report("planner_obstacle_to_zero_cmd_vel", latencies, unit="ms", budget=20.0,
            sizes={"stops": len(latencies), "beams": BEAMS, "map": args.map, "transport": "zenoh tcp loopback",
-                  "overrides": args.set},
+                  "busy_loops": args.load, "overrides": args.set},
            budget_is="p99")
     return 0
 
