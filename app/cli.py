@@ -187,12 +187,17 @@ def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> li
 TWO_WORD_COMMANDS = {("track", "train"): "track-train"}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    argv = list(sys.argv[1:] if argv is None else argv)
+def parse_args(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
+    """argv as people type it: two-word commands named, negative values joined to their options."""
+    argv = list(argv)
     if tuple(argv[:2]) in TWO_WORD_COMMANDS:
         argv[:2] = [TWO_WORD_COMMANDS[tuple(argv[:2])]]
-    args = parser.parse_args(join_negative_values(parser, argv))
+    return parser.parse_args(join_negative_values(parser, argv))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parse_args(parser, sys.argv[1:] if argv is None else argv)
     if getattr(args, "command", None) == "router" and not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]
     if not hasattr(args, "func"):

@@ -6,7 +6,7 @@ import re
 import shlex
 from pathlib import Path
 
-from app.cli import build_parser
+from app.cli import build_parser, parse_args
 from common.contract.keys import key_table_markdown
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
@@ -33,7 +33,7 @@ def test_every_srs_command_shown_parses():
     for argv in commands:
         if argv == ["--help"]:
             continue
-        args = parser.parse_args(argv)  # SystemExit (test failure) on an unknown command or option
+        args = parse_args(parser, argv)  # as srs reads it; SystemExit (test failure) on an unknown command or option
         assert hasattr(args, "func"), f"`srs {' '.join(argv)}` does not name a runnable command"
 
 
