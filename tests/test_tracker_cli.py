@@ -38,10 +38,12 @@ def person(t: float) -> np.ndarray:
     return np.array([[xy[0], xy[1], math.pi / 2, 2 * math.pi * 0.9 * t]])
 
 
-def write_bag(path: Path, version: int, duration: float = 4.0, storage: str = "sqlite3") -> None:
+def write_bag(path: Path, version: int, duration: float = 4.0, storage: str = "sqlite3", room: Room = ROOM,
+              odom_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
     """A bag with /scan (sensor_msgs/LaserScan) at 20 Hz and /odom (nav_msgs/Odometry) at 50 Hz.
 
     version 1: a ROS 1 .bag file; version 2: a ROS 2 bag folder with ``storage`` sqlite3 or mcap.
+    odom_origin: where the odometry frame's origin lies in the room (the odometry is relative to it).
     """
     from rosbags.typesys import Stores, get_typestore
 
@@ -54,7 +56,10 @@ def write_bag(path: Path, version: int, duration: float = 4.0, storage: str = "s
         return Header(seq=0, stamp=stamp, frame_id=frame) if version == 1 else Header(stamp=stamp, frame_id=frame)
 
     def odom(t: float):  # t from the start; stamps are T0 + t
-        x, y, yaw = robot_pose(t)
+        ox, oy, oth = odom_origin
+        rx, ry, yaw = robot_pose(t)
+        c, s = math.cos(oth), math.sin(oth)
+        x, y, yaw = c * (rx - ox) + s * (ry - oy), -s * (rx - ox) + c * (ry - oy), yaw - oth
         pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
                                            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
         zero = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
@@ -82,7 +87,7 @@ def write_bag(path: Path, version: int, duration: float = 4.0, storage: str = "s
             if kind == "odom":
                 writer.write(c_odom, int((T0 + t) * 1e9), serialize(odom(t), "nav_msgs/msg/Odometry"))
             else:
-                s = synth_scan(ROOM, robot_pose(t), person(t), stamp=T0 + t, rng=rng)
+                s = synth_scan(room, robot_pose(t), person(t), stamp=T0 + t, rng=rng)
                 msg = T["sensor_msgs/msg/LaserScan"](
                     header=header(T0 + t, "laser"), angle_min=s.angle_min, angle_max=s.angle_max,
                     angle_increment=s.angle_increment, time_increment=0.0, scan_time=DT, range_min=s.range_min,
@@ -145,6 +150,45 @@ def test_srs_track_without_odometry_is_in_the_laser_frame_and_bad_topics_are_err
     expected = (math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy)
     assert math.hypot(float(r["x"]) - expected[0], float(r["y"]) - expected[1]) < 0.25
 
+
+
+def test_srs_track_with_a_map_removes_static_posts_and_tracks_in_the_map_frame(tmp_path, capsys):
+    """Leg-sized posts on the map, the robot driving and turning: only the person is tracked, in map coordinates.
+
+    The odometry frame starts 1 m along, 0.5 m up and turned 0.2 rad in the map (--map-offset).
+    """
+    from app.cli import main
+    from common.world.maps import save_map_server
+
+    posts = [(x, y, x + 0.12, y + 0.12) for x, y in ((5.0, 9.0), (5.4, 9.1), (7.0, 5.0), (11.0, 8.0), (12.0, 4.5))]
+    room = Room(bounds=ROOM.bounds, pillars=posts)
+    offset = (1.0, 0.5, 0.2)
+    bag = tmp_path / "run.bag"
+    write_bag(bag, 1, room=room, odom_origin=offset)
+    save_map_server(room.grid(resolution=0.05), tmp_path / "room.yaml")
+    tracks, dets = tmp_path / "tracks.csv", tmp_path / "detections.csv"
+    assert main(["track", str(bag), "--scan-topic", "/scan", "--odom-topic", "/odom", "--out", str(tracks),
+                 "--detections", str(dets), "--map", str(tmp_path / "room.yaml"), "--map-offset", "1,0.5,0.2"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["frame"] == "map" and summary["tracked"] == 80 and summary["static_returns"] > 80 * 500
+    _, rows = read_csv(tracks)
+    assert len(rows) > 40 and len({r["track_id"] for r in rows}) == 1  # the person, never a post
+    for r in rows[-10:]:
+        truth = PERSON_START + PERSON_V * (float(r["stamp"]) - T0)
+        assert math.hypot(float(r["x"]) - truth[0], float(r["y"]) - truth[1]) < 0.2
+    _, det_rows = read_csv(dets)  # no leg is ever found on a post: its returns are the map's
+    centres = np.array([(0.5 * (a + c), 0.5 * (b + d)) for a, b, c, d in posts])
+    legs = np.array([(float(r["x"]), float(r["y"])) for r in det_rows if r["kind"] == "leg"])
+    assert np.min(np.hypot(*(legs[:, None] - centres[None]).transpose(2, 0, 1))) > 0.3
+
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("image: missing.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    for spec in (str(broken), str(tmp_path / "absent.yaml"), "no_such_world"):
+        assert main(["track", str(bag), "--scan-topic", "/scan", "--out", str(tracks), "--map", spec]) == 2
+        err = capsys.readouterr().err
+        assert "--map" in err and "does not load" in err
+    assert main(["track", str(bag), "--scan-topic", "/scan", "--out", str(tracks), "--map-offset", "1,nan,0"]) == 2
+    assert "--map-offset" in capsys.readouterr().err
 
 
 def test_srs_track_names_what_is_wrong_with_the_bag(tmp_path, capsys):

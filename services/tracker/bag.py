@@ -1,13 +1,19 @@
 """Offline tracking of a recorded bag: ROS 1 .bag or ROS 2 folder / .mcap, via ``rosbags``.
 
-The scans (sensor_msgs/LaserScan) go through the same `TrackerCore` as online, without a map (so
-the learnt background does static removal). With an odometry topic (nav_msgs/Odometry) the laser's
-pose in the odometry's fixed frame is interpolated at each scan's stamp (header stamps; yaw
-unwrapped first) and tracks are in that frame (REP-105: odom); without it they are in the laser
-frame. The odometry is taken as the laser's pose unless a mount offset is given (`mount`)::
+The scans (sensor_msgs/LaserScan) go through the same `TrackerCore` as online. With an odometry
+topic (nav_msgs/Odometry) the laser's pose in the odometry's fixed frame is interpolated at each
+scan's stamp (header stamps; yaw unwrapped first) and tracks are in that frame (REP-105: odom);
+without it they are in the laser frame. The odometry is taken as the laser's pose unless a mount
+offset is given (`mount`).
+
+With a map (``grid``), static removal is the live tracker's: returns on the map's blocked pixels
+are background, each scan judged at its own interpolated pose. The odometry frame is the map
+frame unless ``map_offset`` (the odometry frame's origin in the map: x, y, theta) says otherwise;
+tracks are then in the map frame. Without a map the learnt background does static removal::
 
     summary = track_bag("run.bag", "/scan", odom_topic="/odom", tracks_csv="tracks.csv",
                         detections_csv="detections.csv", params=cfg["tracker"])
+    summary = track_bag(..., grid=load_map("site.yaml"), map_offset=(2.0, -1.0, 0.1))
 
 tracks.csv: ``stamp,track_id,x,y,vx,vy,partner`` (one row per confirmed track per scan; partner
 0/1, the person beside the laser at the start, see `services.tracker.partner`).
@@ -45,6 +51,7 @@ class BagSummary:
     skipped_no_odom: int = 0
     track_rows: int = 0
     detection_rows: int = 0
+    static_returns: int = 0  # returns found to be background (on the map, or learnt)
     frame: str = "laser"
     tracker_stats: dict[str, Any] = field(default_factory=dict)
 
@@ -114,21 +121,32 @@ def read_odometry(reader, topic: str) -> OdomTrack:
     return OdomTrack(stamps, xs, ys, yaws, frame)
 
 
+def compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Pose ``b`` (given in the frame of pose ``a``) in ``a``'s parent frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
 def track_bag(bag: str | Path, scan_topic: str, *, tracks_csv: str | Path, params: dict[str, Any],
               odom_topic: str | None = None, detections_csv: str | Path | None = None,
-              mount: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> BagSummary:
-    """Track people through a bag and write the CSV files; returns counts."""
+              mount: tuple[float, float, float] = (0.0, 0.0, 0.0), grid=None,
+              map_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> BagSummary:
+    """Track people through a bag and write the CSV files; returns counts.
+
+    grid: the map (an `OccupancyGrid`) for static removal, tracks in its frame; map_offset: the
+    odometry frame (or, without odometry, the laser) in the map frame.
+    """
     from rosbags.highlevel import AnyReader, AnyReaderError
 
     path = Path(bag)
     if not path.exists():
         raise BagError(f"{path}: no such bag")
-    core = TrackerCore(params, Keys(), grid=None)
+    core = TrackerCore(params, Keys(), grid=grid)
     summary = BagSummary()
     try:
         with AnyReader([path]) as reader:
             odom = read_odometry(reader, odom_topic) if odom_topic else None
-            summary.frame = odom.frame if odom is not None else ""
+            summary.frame = "map" if grid is not None else odom.frame if odom is not None else ""
             scan_conns = _connections(reader, scan_topic, "scan")
             with open(tracks_csv, "w", newline="") as tf, _maybe_open(detections_csv) as df:
                 tracks_out = csv.writer(tf)
@@ -148,12 +166,15 @@ def track_bag(bag: str | Path, scan_topic: str, *, tracks_csv: str | Path, param
                     else:
                         pose = (0.0, 0.0, 0.0)
                         summary.frame = summary.frame or scan.frame_id
+                    if grid is not None:
+                        pose = compose(map_offset, pose)
                     core.on_message(core.keys.robot_pose, Pose2D(stamp=scan.stamp, x=pose[0], y=pose[1], theta=pose[2],
                                                                  frame_id=summary.frame), scan.stamp)
                     out = core.process_scan(scan)
                     if out is None:
                         continue
                     summary.tracked += 1
+                    summary.static_returns += core.last_detections.static_returns
                     stamp = f"{out.stamp:.6f}"
                     for t in out.tracks:
                         if t.state == "confirmed":

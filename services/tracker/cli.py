@@ -4,10 +4,12 @@
     srs tracker --map plaza                   # map from a built-in world or a map_server .yaml
     srs tracker --no-map                      # no map: static background is learnt from the scans
     srs track run.bag --scan-topic /scan --odom-topic /odom --out tracks.csv --detections detections.csv
+    srs track run.bag --scan-topic /scan --odom-topic /odom --map site.yaml --map-offset 2,-1,0.1 --out tracks.csv
     srs track train --positives legs.bag --negatives empty.bag:/scan --out my_legs.npz   # train the leg model
 
 ``srs track`` reads ROS 1 bags and ROS 2 bags (folder or .mcap) with the ``rosbags`` library: tracks
-are in the odometry's frame with ``--odom-topic``, in the laser frame without it. ``srs track train``
+are in the odometry's frame with ``--odom-topic``, in the laser frame without it; with ``--map`` static
+removal is the live tracker's and tracks are in the map frame. ``srs track train``
 (`services.tracker.training`) trains the learned leg detector on a user's own bags or .npz files.
 """
 
@@ -35,7 +37,8 @@ def register(subparsers) -> None:
         "track", help="track people in a recorded ROS 1/ROS 2 bag and write CSV",
         description="Track people through a bag's sensor_msgs/LaserScan topic (ROS 1 .bag, ROS 2 folder or .mcap). With "
                     "--odom-topic (nav_msgs/Odometry), the laser pose is interpolated at each scan stamp and tracks are in "
-                    "the odometry frame; without it they are in the laser frame. Writes tracks.csv "
+                    "the odometry frame; without it they are in the laser frame. With --map, returns on the map's "
+                    "blocked pixels are background (as in the live tracker) and tracks are in the map frame. Writes tracks.csv "
                     "(stamp,track_id,x,y,vx,vy,partner; one row per confirmed track per scan) and optionally "
                     "detections.csv (stamp,kind,x,y; kind leg|person). Prints a JSON summary.")
     t.add_argument("bag", metavar="BAG", help="ROS 1 .bag file, ROS 2 bag folder or .mcap file")
@@ -45,6 +48,9 @@ def register(subparsers) -> None:
     t.add_argument("--detections", metavar="DETECTIONS_CSV", help="also write the per-scan detections")
     t.add_argument("--laser-mount", metavar="X,Y,THETA", default="0,0,0",
                    help="laser pose in the odometry's body frame (m, m, rad; default 0,0,0)")
+    t.add_argument("--map", metavar="MAP", help="map for static removal: map_server .yaml, vector .toml or built-in world")
+    t.add_argument("--map-offset", metavar="X,Y,THETA", default="0,0,0",
+                   help="the odometry frame's origin in the map frame (m, m, rad; default 0,0,0: odom is the map frame)")
     add_config_options(t)
     t.set_defaults(func=_cmd_track)
 
@@ -87,24 +93,45 @@ def _cmd_track(args) -> int:
 
     cfg = effective_config(args)
     setup_logging(args.log_level, "track")
-    try:
-        mount = tuple(float(v) for v in args.laser_mount.split(","))
-        if len(mount) != 3:
-            raise ValueError
-    except ValueError:
-        print(f"srs track: --laser-mount {args.laser_mount!r}: expected X,Y,THETA", file=sys.stderr)
-        return 2
+    mount, offset = _pose_arg(args.laser_mount), _pose_arg(args.map_offset)
+    for flag, value, parsed in (("--laser-mount", args.laser_mount, mount), ("--map-offset", args.map_offset, offset)):
+        if parsed is None:
+            print(f"srs track: {flag} {value!r}: expected X,Y,THETA (three finite numbers)", file=sys.stderr)
+            return 2
+    grid = None
+    if args.map is not None:
+        from common.world.errors import MapError
+        from common.world.maps import load_map
+
+        try:
+            grid = load_map(args.map)
+        except (MapError, OSError, ValueError) as exc:
+            print(f"srs track: --map {args.map}: the map does not load: {exc}", file=sys.stderr)
+            return 2
     try:
         summary = track_bag(args.bag, args.scan_topic, odom_topic=args.odom_topic, tracks_csv=args.out,
-                            detections_csv=args.detections, params=cfg["tracker"], mount=mount)
+                            detections_csv=args.detections, params=cfg["tracker"], mount=mount, grid=grid,
+                            map_offset=offset)
     except BagError as exc:
         print(f"srs track: {exc}", file=sys.stderr)
         return 1
     print(json.dumps({"scans": summary.scans, "tracked": summary.tracked, "skipped_no_odom": summary.skipped_no_odom,
                       "track_rows": summary.track_rows, "detection_rows": summary.detection_rows, "frame": summary.frame,
+                      "static_returns": summary.static_returns,
                       "dropped_inconsistent": summary.tracker_stats.get("dropped_inconsistent", 0),
                       "dropped_out_of_sequence": summary.tracker_stats.get("dropped_out_of_sequence", 0)}))
     return 0
+
+
+def _pose_arg(text: str) -> tuple[float, float, float] | None:
+    """X,Y,THETA as three finite floats, None if it is not that."""
+    import math
+
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        return None
+    return values if len(values) == 3 and all(math.isfinite(v) for v in values) else None
 
 
 def _cmd_train(args) -> int:
