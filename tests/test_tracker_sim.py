@@ -25,7 +25,7 @@ from common.runtime import LocalRunner
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from services.tracker.core import TrackerCore
-from services.tracker.scenes import GATE_M, MIN_BEAMS, beams_per_person, standing_scene
+from services.tracker.scenes import GATE_M, MIN_BEAMS, beams_per_person, scene
 
 mm = pytest.importorskip("motmetrics")
 from services.sim import params as _sim_params  # noqa: E402,F401  (declares [sim])
@@ -119,8 +119,8 @@ def test_clear_mot_among_unmapped_clutter_with_the_robot_standing_learned_agains
     The clutter layout is the world's own, not one the leg model was trained on. docs/tracker.md
     lists more seeds and plaza (bench/bench_tracker_scenes.py).
     """
-    learned = standing_scene("campus", clutter="all", walkers=8, seed=3, detector="learned", duration=60.0)
-    geometric = standing_scene("campus", clutter="all", walkers=8, seed=3, detector="geometric", duration=60.0)
+    learned = scene("campus", clutter="all", walkers=8, seed=3, detector="learned", duration=60.0)
+    geometric = scene("campus", clutter="all", walkers=8, seed=3, detector="geometric", duration=60.0)
     print("learned", learned, "\ngeometric", geometric)
     assert learned["frames"] >= 60 * 20 * 0.95 and learned["objects"] > 1000
     assert learned["mota"] >= 0.75 and learned["false_positives"] <= 0.02 * learned["objects"]

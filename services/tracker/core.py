@@ -38,6 +38,7 @@ from common.contract.messages import EpisodeState, LaserScan, PartnerChoice, Peo
 from common.runtime.core import Core, Output, Subscription
 from services.tracker.detection import BackgroundModel, Detections, LegDetector
 from services.tracker.leg_model import LegModel
+from services.tracker.motion import RecentScans
 from services.tracker.partner import PartnerIdentifier
 from services.tracker.tracking import MultiTracker
 
@@ -68,6 +69,7 @@ class TrackerCore(Core):
         self.partner = PartnerIdentifier(self.params)
         self.partner.tracker = self.tracker
         self.background = BackgroundModel(self.params) if self.grid is None and params["learn_background"] else None
+        self.recent = RecentScans(self.params) if self.grid is not None and params["far_by_motion"] else None
         self.subscriptions = [
             Subscription(keys.robot_scan, LaserScan, latest_only=True),
             Subscription(keys.robot_pose, Pose2D, latest_only=True),
@@ -132,6 +134,8 @@ class TrackerCore(Core):
         self.partner.start_episode(stamp)
         if self.background is not None:
             self.background = BackgroundModel(self.params)
+        if self.recent is not None:
+            self.recent.clear()
         self.scan_stamps.reset()
         self.pending_scan = None  # a scan of the old episode is not tracked into the new one
         self.counters["episodes"] += 1
@@ -211,11 +215,17 @@ class TrackerCore(Core):
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         laser_pose = (pose.x + c * scan.mount_x - s * scan.mount_y, pose.y + s * scan.mount_x + c * scan.mount_y,
                       pose.theta + scan.mount_theta)
-        det = self.detector.detect(scan, laser_pose, self.grid, self.background,
-                                   anchors=self.tracker.predicted_positions(scan.stamp))
+        anchors = self.tracker.predicted_positions(scan.stamp)
+        followed = None
+        if self.recent is not None:
+            followed = anchors[[t.state != "tentative" for t in self.tracker.tracks]] if len(anchors) else anchors
+        det = self.detector.detect(scan, laser_pose, self.grid, self.background, anchors=anchors, recent=self.recent,
+                                   followed=followed)
         self.last_detections = det
+        if self.recent is not None:
+            self.recent.add(scan, laser_pose)
         self.tracker.protected_id = self.partner.partner_id
-        self.tracker.step(scan.stamp, det.people, det.single)
+        self.tracker.step(scan.stamp, det.people, det.single, det.far)
         self._drop_nonfinite_tracks()
         self.partner.update(scan.stamp, self.tracker.tracks, (pose.x, pose.y))
         self.counters["published"] += 1

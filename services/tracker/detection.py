@@ -16,6 +16,13 @@ The pipeline, all vectorised NumPy over the scan's returns (no Python loop over 
     people    legs closer than `leg_pair_distance` pair greedily (nearest first) into a person at
               their midpoint, except legs nearest to two different predicted tracks (people side by
               side); unpaired legs stay single-leg detections (the other leg is occluded)
+    far       with `far_by_motion` and a map: beyond `far_min_range` shape says nothing (1-2 beams a
+              leg), so every blob there at most `far_max_width` wide — all its returns in mapped free
+              space, static removal has dropped the rest — is a candidate (blobs within
+              `leg_pair_distance` pair) if the recent scans saw through its place (it moved there:
+              `services.tracker.motion`; unmapped clutter that stays put never is seen through);
+              ``det.far`` marks them, and the tracker confirms their tracks only once they have
+              moved `far_confirm_travel` (`services.tracker.tracking`)
 
     detector = LegDetector(cfg["tracker"])
     det = detector.detect(scan, laser_pose=(x, y, theta), grid=grid)   # grid=None: no static removal
@@ -36,6 +43,7 @@ import numpy as np
 from common.contract.messages import LaserScan
 from services.tracker.features import FEATURES, LEG_DIAMETER_M, features_of
 from services.tracker.leg_model import LegModel, load_leg_model
+from services.tracker.motion import RecentScans
 
 # Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
 RANGE_NOISE_M = 0.005
@@ -69,6 +77,7 @@ class Detections:
     legs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     people: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     single: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    far: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # people[i] is a far blob (needs motion)
     segments: Segments | None = None  # the geometric detector's per-segment features (None with the learned one)
     static_returns: int = 0
     returns: int = 0
@@ -199,11 +208,15 @@ class LegDetector:
         self.last_probability = np.zeros(0)  # the learned model's leg probability per segment of the last scan
 
     def detect(self, scan: LaserScan, laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0), grid=None,
-               background: BackgroundModel | None = None, anchors: np.ndarray | None = None) -> Detections:
+               background: BackgroundModel | None = None, anchors: np.ndarray | None = None,
+               recent: RecentScans | None = None, followed: np.ndarray | None = None) -> Detections:
         """Detect legs and people; positions in the frame laser_pose is given in.
 
         grid: the map for static removal; background: a learnt background used instead (no map);
-        anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired.
+        anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired;
+        recent: with far_by_motion and a map, the recent scans that must have seen through a far blob's place
+        strictly, or once, within gate_max_distance of ``followed`` [F, 2] (confirmed tracks' predictions: a
+        person already tracked need prove less).
         """
         p = self.params
         cut = segment_scan(scan, laser_pose, p, grid, background)
@@ -225,7 +238,22 @@ class LegDetector:
             nearest = np.argmin(d, axis=1)
             owner = np.where(d[np.arange(len(legs)), nearest] <= p["leg_owner_radius"], nearest, -1)
         people, single = pair_legs(legs, p["leg_pair_distance"], owner)
-        result.legs, result.people, result.single = legs, people, single
+        far = np.zeros(len(people), dtype=bool)
+        if p["far_by_motion"] and grid is not None:
+            near = np.hypot(people[:, 0] - cut.laser_xy[0], people[:, 1] - cut.laser_xy[1]) <= p["far_min_range"]
+            blobs = far_blobs(cut, p)
+            if recent is not None:
+                keep = recent.free_before(blobs, scan.stamp)
+                if followed is not None and len(followed) and len(blobs):
+                    beside = np.min(np.hypot(blobs[:, None, 0] - followed[None, :, 0], blobs[:, None, 1] - followed[None, :, 1]),
+                                    axis=1) <= p["gate_max_distance"]
+                    keep |= beside & recent.free_before(blobs, scan.stamp, strict=False)
+                blobs = blobs[keep]
+            blob_people, _ = pair_legs(blobs, p["leg_pair_distance"])
+            people = np.vstack([people[near], blob_people])
+            single = np.concatenate([single[near], np.ones(len(blob_people), dtype=bool)])
+            far = np.concatenate([np.zeros(int(near.sum()), dtype=bool), np.ones(len(blob_people), dtype=bool)])
+        result.legs, result.people, result.single, result.far = legs, people, single, far
         return result
 
     def _learned_legs(self, cut: ScanCut, angle_increment: float) -> np.ndarray:
@@ -281,6 +309,19 @@ class LegDetector:
         expected = LEG_DIAMETER_M / np.maximum(mean_range * abs(angle_increment), 1e-9)
         return Segments(count=count, centroid=np.stack([mx, my], axis=1), width=width, mean_range=mean_range,
                         radius=radius, curvature=curvature, occluded_edges=occluded, expected_points=expected)
+
+
+def far_blobs(cut: ScanCut, p: dict[str, Any]) -> np.ndarray:
+    """Centroids [B, 2] of the segments beyond `far_min_range` at most `far_max_width` wide."""
+    if cut.starts.size == 0:
+        return np.zeros((0, 2))
+    n = len(cut.beams)
+    ends = np.concatenate([cut.starts[1:], [n]]) - 1
+    count = ends - cut.starts + 1
+    sx, sy, sr = np.add.reduceat(np.stack([cut.x, cut.y, cut.r]), cut.starts, axis=1)
+    width = np.hypot(cut.x[ends] - cut.x[cut.starts], cut.y[ends] - cut.y[cut.starts])
+    keep = (sr / count > p["far_min_range"]) & (width <= p["far_max_width"]) & (count <= p["segment_max_points"])
+    return np.stack([sx[keep] / count[keep], sy[keep] / count[keep]], axis=1)
 
 
 def _clearance_at(grid, xy: np.ndarray) -> np.ndarray:

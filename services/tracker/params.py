@@ -48,6 +48,20 @@ TRACKER = declare("tracker", [
     Param("leg_pair_distance", 0.8, "m", (0.1, 2.0), "two legs this close (centre to centre) are one person ..."),
     Param("leg_owner_radius", 0.35, "m", (0.0, 2.0),
           "... unless they lie within this of two different tracks' predictions (people side by side)"),
+    # --- far people by motion against the map -------------------------------------------------------
+    Param("far_by_motion", False, "", None,
+          "with a map, beyond far_min_range every small blob of returns in mapped free space is a person candidate, "
+          "confirmed only once its track has moved far_confirm_travel (clutter that stays put never does)"),
+    Param("far_min_range", 9.0, "m", (1.0, 100.0),
+          "beyond this a 0.12 m leg spans fewer than 3 beams of a 0.25° laser: legs cannot be told from posts by shape"),
+    Param("far_max_width", 0.8, "m", (0.1, 3.0), "widest far blob (two legs at 30 m merge into one segment)"),
+    Param("far_confirm_travel", 1.0, "m", (0.0, 20.0), "a track born from far blobs is confirmed once it has moved this far"),
+    Param("far_lookback", 0.5, "s", (0.05, 5.0),
+          "a far blob is a candidate only where the scans this long and twice this long ago saw through (it moved there)"),
+    Param("far_free_margin", 0.3, "m", (0.0, 5.0), "... reaching at least this much beyond it (beam jitter, the body's depth)"),
+    Param("far_confirm_time", 1.0, "s", (0.0, 60.0),
+          "... and is this old (a track hopping between static blobs travels fast and briefly; people walk on)"),
+    Param("far_max_misses", 6, "", (0, 100), "a tentative far track survives this many scans in a row without a blob (1-2 beams flicker)"),
     # --- tracking: constant-velocity Kalman filter in the map frame ---------------------------------
     Param("process_noise", 0.2, "m²/s³", (0.001, 100.0),
           "spectral density of a walking person's white-noise acceleration (velocity variance grows this much per second)"),

@@ -10,7 +10,9 @@ offline). Per scan::
     birth     an unassigned detection farther than `min_track_separation` from every track starts a
               tentative track
     life      tentative → confirmed once it has `confirm_hits` detections in its last `confirm_window`
-              scans (and, if `require_travel` > 0, has moved that far: background never walks);
+              scans (and, if `require_travel` > 0, has moved that far: background never walks; a
+              track born from a far blob must have moved `far_confirm_travel` and be
+              `far_confirm_time` old);
               confirmed → coasting on a miss; coasting → confirmed on a hit; deleted after
               `coast_time` without detection or when its position sigma exceeds `max_position_sigma`;
               a tentative track missed `tentative_max_misses` scans in a row is deleted.
@@ -48,6 +50,7 @@ class Track:
     misses: int = 0  # scans in a row without a detection
     travelled: float = 0.0  # farthest distance from the birth position [m]
     updated_now: bool = True  # a detection updated it in the latest scan
+    needs_travel: float = 0.0  # born from a far blob: confirmed only once it has moved this far [m]
 
     @property
     def xy(self) -> np.ndarray:
@@ -77,8 +80,12 @@ class MultiTracker:
 
     # --- one scan ---------------------------------------------------------------------------------
 
-    def step(self, stamp: float, people: np.ndarray, single: np.ndarray) -> np.ndarray:
-        """Advance to ``stamp`` and absorb the detections; returns the track id of each detection (-1 none)."""
+    def step(self, stamp: float, people: np.ndarray, single: np.ndarray, far: np.ndarray | None = None) -> np.ndarray:
+        """Advance to ``stamp`` and absorb the detections; returns the track id of each detection (-1 none).
+
+        far [P]: detections that are far blobs (no shape evidence): tracks born from them must move
+        `far_confirm_travel` before they are confirmed, and survive `far_max_misses` misses meanwhile.
+        """
         dt = 0.0 if self.last_stamp is None else max(0.0, stamp - self.last_stamp)
         self.last_stamp = stamp
         self._predict(dt)
@@ -103,7 +110,7 @@ class MultiTracker:
                 track.misses += 1
         self._advance_states(stamp)
         self._merge_duplicates(stamp)
-        self._birth(stamp, people, meas_var, track_of_det)
+        self._birth(stamp, people, meas_var, track_of_det, far)
         return track_of_det
 
     # --- Kalman filter ----------------------------------------------------------------------------
@@ -174,9 +181,10 @@ class MultiTracker:
         for t in self.tracks:
             hits = bin(t.history).count("1")
             if t.state == "tentative":
-                if t.misses > p["tentative_max_misses"]:
+                if t.misses > (p["far_max_misses"] if t.needs_travel > 0 else p["tentative_max_misses"]):
                     continue
-                if hits >= p["confirm_hits"] and t.travelled >= self.require_travel:
+                if hits >= p["confirm_hits"] and t.travelled >= max(self.require_travel, t.needs_travel) and \
+                        (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
                     t.state = "confirmed"
             elif t.updated_now:
                 t.state = "confirmed"
@@ -213,7 +221,8 @@ class MultiTracker:
             self.tracks = [t for t in self.tracks if not any(t is r for r in removed)]
             self._close_since = {k: v for k, v in self._close_since.items() if k[0] not in touched and k[1] not in touched}
 
-    def _birth(self, stamp: float, people: np.ndarray, meas_var: np.ndarray, track_of_det: np.ndarray) -> None:
+    def _birth(self, stamp: float, people: np.ndarray, meas_var: np.ndarray, track_of_det: np.ndarray,
+               far: np.ndarray | None) -> None:
         free = np.flatnonzero(track_of_det < 0)
         if free.size == 0:
             return
@@ -226,12 +235,13 @@ class MultiTracker:
             P = np.diag([meas_var[j], meas_var[j], self.p["initial_speed_sigma"] ** 2, self.p["initial_speed_sigma"] ** 2])
             # Velocity starts at zero with a wide sigma: a new person may walk any way.
             track = Track(id=self.next_id, x=np.array([z[0], z[1], 0.0, 0.0]), P=P, born=stamp,
-                          birth_xy=z.copy(), last_detection=stamp)
+                          birth_xy=z.copy(), last_detection=stamp,
+                          needs_travel=self.p["far_confirm_travel"] if far is not None and far[j] else 0.0)
             self.next_id += 1
             self.tracks.append(track)
             track_of_det[j] = track.id
             existing = np.vstack([existing, z[None]])
-            if self.p["confirm_hits"] <= 1 and self.require_travel <= 0:
+            if self.p["confirm_hits"] <= 1 and self.require_travel <= 0 and track.needs_travel <= 0:
                 track.state = "confirmed"
 
     def predicted_positions(self, stamp: float) -> np.ndarray:
