@@ -35,19 +35,20 @@ def test_a_place_seen_through_before_is_motion_a_static_post_is_not_also_from_a_
     n = 181  # 1 degree beams over 180 degrees, the laser looking along +x
     post = np.array([20.0, 0.0])  # always there
     walker_now = np.array([20.0, 5.0])  # there now; 0.5 and 1 s ago the beams passed it (wall at 28 m)
-    assert not recent.free_before(np.array([post, walker_now]), 1.0).any()  # no earlier scans: no evidence
-    for k, stamp in enumerate((0.0, 0.5)):
-        laser = (0.5 * k, 0.2 * k, 0.01 * k)  # the robot drives and turns between the scans
+    assert not recent.free_before(np.array([post, walker_now]), 2.0).any()  # no earlier scans: no evidence
+    for k in range(8):  # 0 to 1.75 s, the robot driving and turning
+        stamp = 0.25 * k
+        laser = (0.3 * k, 0.1 * k, 0.01 * k)
         ranges = np.full(n, 28.0)
         bearings = -math.pi / 2 + np.arange(n) * math.pi / (n - 1) + laser[2]
         to_post = math.atan2(post[1] - laser[1], post[0] - laser[0])
         near = np.abs(bearings - to_post) < math.radians(1.5)
         ranges[near] = math.hypot(post[0] - laser[0], post[1] - laser[1])
         recent.add(scan_of(ranges, stamp), laser)
-    moved = recent.free_before(np.array([post, walker_now]), 1.0)
+    moved = recent.free_before(np.array([post, walker_now]), 2.0)
     assert moved.tolist() == [False, True]
     # Behind a wall at 28 m nothing was seen through.
-    assert not recent.free_before(np.array([[29.0, 0.0]]), 1.0).any()
+    assert not recent.free_before(np.array([[29.0, 0.0]]), 2.0).any()
 
 
 @pytest.mark.parametrize("detector", ["geometric", "learned"])

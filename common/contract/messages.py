@@ -201,6 +201,10 @@ class PeopleTracks:
     frame_id: str = text(MAX_NAME, "map")
     partner_id: int = -1  # -1: no partner track
     partner_seen: bool = False  # the partner's track was updated by a detection in this scan
+    # How sure the tracker is that partner_id is the partner, in [0, 1] (0: no partner; 1: followed
+    # since the start or named; after a re-identification, that candidate's share of the likelihood).
+    # Payloads from before this field decode with 0.
+    partner_confidence: float = 0.0
 
 
 @message(1)

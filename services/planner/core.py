@@ -175,7 +175,7 @@ class PlannerCore(Core):
             self._bad("tracks", "non-finite track position")
         # A copy: in one process the same message object reaches the other cores too.
         tracks = PeopleTracks(stamp=msg.stamp, tracks=good, frame_id=msg.frame_id, partner_id=msg.partner_id,
-                              partner_seen=msg.partner_seen)
+                              partner_seen=msg.partner_seen, partner_confidence=msg.partner_confidence)
         self.people = [(t.x, t.y) for t in good]
         self.book.update_tracks(tracks, lambda tid: social.person_source(tid, self.p))
         return []

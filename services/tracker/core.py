@@ -40,6 +40,7 @@ from services.tracker.detection import BackgroundModel, Detections, LegDetector
 from services.tracker.leg_model import LegModel
 from services.tracker.motion import RecentScans
 from services.tracker.partner import PartnerIdentifier
+from services.tracker.reach import Reachability
 from services.tracker.tracking import MultiTracker
 
 log = logging.getLogger("srs.tracker")
@@ -66,7 +67,10 @@ class TrackerCore(Core):
         # Without a map, motion is what tells people from leg-like background.
         travel = 0.0 if self.grid is not None else params["unmapped_confirm_travel"]
         self.tracker = MultiTracker(self.params, require_travel=travel)
-        self.partner = PartnerIdentifier(self.params)
+        reach = None
+        if params["partner_reacquire"] == "reachable" and self.grid is not None:
+            reach = Reachability(self.grid, params["partner_reach_cell"])
+        self.partner = PartnerIdentifier(self.params, reach)
         self.partner.tracker = self.tracker
         self.background = BackgroundModel(self.params) if self.grid is None and params["learn_background"] else None
         self.recent = RecentScans(self.params) if self.grid is not None and params["far_by_motion"] else None
@@ -124,7 +128,8 @@ class TrackerCore(Core):
 
     def stats(self) -> dict[str, Any]:
         return dict(self.counters, **self.episode.counters, tracks=len(self.tracker.tracks), merges=self.tracker.merges,
-                    partner_id=self.partner.partner_id, partner_reacquisitions=self.partner.reacquisitions)
+                    partner_id=self.partner.partner_id, partner_reacquisitions=self.partner.reacquisitions,
+                    partner_switches=self.partner.switches, partner_undone=self.partner.undone)
 
     # --- API --------------------------------------------------------------------------------------
 
@@ -258,4 +263,4 @@ class TrackerCore(Core):
             for t in self.tracker.tracks
         ]
         return PeopleTracks(stamp=stamp, tracks=tracks, frame_id=frame_id, partner_id=partner_id,
-                            partner_seen=self.partner.seen)
+                            partner_seen=self.partner.seen, partner_confidence=self.partner.confidence)

@@ -18,11 +18,12 @@ The pipeline, all vectorised NumPy over the scan's returns (no Python loop over 
               side); unpaired legs stay single-leg detections (the other leg is occluded)
     far       with `far_by_motion` and a map: beyond `far_min_range` shape says nothing (1-2 beams a
               leg), so every blob there at most `far_max_width` wide — all its returns in mapped free
-              space, static removal has dropped the rest — is a candidate (blobs within
-              `leg_pair_distance` pair) if the recent scans saw through its place (it moved there:
+              space, static removal has dropped the rest, and no person the legs gave — is a
+              candidate (blobs within `leg_pair_distance` pair) if the recent scans saw through its place (it moved there:
               `services.tracker.motion`; unmapped clutter that stays put never is seen through);
-              ``det.far`` marks them, and the tracker confirms their tracks only once they have
-              moved `far_confirm_travel` (`services.tracker.tracking`)
+              ``det.far`` marks them and the leg detector's people beyond `far_min_range`, and
+              the tracker confirms tracks born from those only once they have moved
+              `far_confirm_travel` (`services.tracker.tracking`)
 
     detector = LegDetector(cfg["tracker"])
     det = detector.detect(scan, laser_pose=(x, y, theta), grid=grid)   # grid=None: no static removal
@@ -240,19 +241,16 @@ class LegDetector:
         people, single = pair_legs(legs, p["leg_pair_distance"], owner)
         far = np.zeros(len(people), dtype=bool)
         if p["far_by_motion"] and grid is not None:
-            near = np.hypot(people[:, 0] - cut.laser_xy[0], people[:, 1] - cut.laser_xy[1]) <= p["far_min_range"]
-            blobs = far_blobs(cut, p)
-            if recent is not None:
-                keep = recent.free_before(blobs, scan.stamp)
-                if followed is not None and len(followed) and len(blobs):
-                    beside = np.min(np.hypot(blobs[:, None, 0] - followed[None, :, 0], blobs[:, None, 1] - followed[None, :, 1]),
-                                    axis=1) <= p["gate_max_distance"]
-                    keep |= beside & recent.free_before(blobs, scan.stamp, strict=False)
-                blobs = blobs[keep]
+            # Beyond far_min_range the legs' shape proves nothing: their tracks too must move.
+            far = np.hypot(people[:, 0] - cut.laser_xy[0], people[:, 1] - cut.laser_xy[1]) > p["far_min_range"]
+            blobs = far_blobs(cut, p, recent, scan.stamp, followed)
             blob_people, _ = pair_legs(blobs, p["leg_pair_distance"])
-            people = np.vstack([people[near], blob_people])
-            single = np.concatenate([single[near], np.ones(len(blob_people), dtype=bool)])
-            far = np.concatenate([np.zeros(int(near.sum()), dtype=bool), np.ones(len(blob_people), dtype=bool)])
+            if len(people) and len(blob_people):  # a person the leg detector found is not a far blob too
+                d = np.hypot(blob_people[:, None, 0] - people[None, :, 0], blob_people[:, None, 1] - people[None, :, 1])
+                blob_people = blob_people[d.min(axis=1) > p["leg_pair_distance"]]
+            far = np.concatenate([far, np.ones(len(blob_people), dtype=bool)])
+            people = np.vstack([people, blob_people])
+            single = np.concatenate([single, np.ones(len(blob_people), dtype=bool)])
         result.legs, result.people, result.single, result.far = legs, people, single, far
         return result
 
@@ -311,8 +309,14 @@ class LegDetector:
                         radius=radius, curvature=curvature, occluded_edges=occluded, expected_points=expected)
 
 
-def far_blobs(cut: ScanCut, p: dict[str, Any]) -> np.ndarray:
-    """Centroids [B, 2] of the segments beyond `far_min_range` at most `far_max_width` wide."""
+def far_blobs(cut: ScanCut, p: dict[str, Any], recent: RecentScans | None = None, stamp: float = 0.0,
+              followed: np.ndarray | None = None) -> np.ndarray:
+    """Centroids [B, 2] of the segments beyond `far_min_range` at most `far_max_width` wide.
+
+    With ``recent``: only those most of whose returns the recent scans saw through (strictly; once
+    for a segment within gate_max_distance of a ``followed`` track). Returns, not centroids: the
+    centroid of two static posts lies in the gap between them, which beams do pass through.
+    """
     if cut.starts.size == 0:
         return np.zeros((0, 2))
     n = len(cut.beams)
@@ -321,7 +325,23 @@ def far_blobs(cut: ScanCut, p: dict[str, Any]) -> np.ndarray:
     sx, sy, sr = np.add.reduceat(np.stack([cut.x, cut.y, cut.r]), cut.starts, axis=1)
     width = np.hypot(cut.x[ends] - cut.x[cut.starts], cut.y[ends] - cut.y[cut.starts])
     keep = (sr / count > p["far_min_range"]) & (width <= p["far_max_width"]) & (count <= p["segment_max_points"])
-    return np.stack([sx[keep] / count[keep], sy[keep] / count[keep]], axis=1)
+    centroids = np.stack([sx / count, sy / count], axis=1)
+    if recent is None or not keep.any():
+        return centroids[keep]
+    segments = np.flatnonzero(keep)
+    returns = np.repeat(keep, count)
+    xy = np.stack([cut.x[returns], cut.y[returns]], axis=1)
+    sub_starts = np.concatenate([[0], np.cumsum(count[segments])[:-1]])
+    moved = np.add.reduceat(recent.free_before(xy, stamp).astype(np.int64), sub_starts)
+    ok = 2 * moved > count[segments]
+    if followed is not None and len(followed):
+        c = centroids[segments]
+        beside = np.min(np.hypot(c[:, None, 0] - followed[None, :, 0], c[:, None, 1] - followed[None, :, 1]),
+                        axis=1) <= p["gate_max_distance"]
+        if beside.any():
+            once = np.add.reduceat(recent.free_before(xy, stamp, strict=False).astype(np.int64), sub_starts)
+            ok |= beside & (2 * once > count[segments])
+    return centroids[segments[ok]]
 
 
 def _clearance_at(grid, xy: np.ndarray) -> np.ndarray:

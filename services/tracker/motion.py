@@ -11,11 +11,13 @@ judged from its own laser pose, so ego-motion is undone exactly as far as the po
     moved = recent.free_before(points_xy, stamp)   # [N] bool, before this scan is added
     recent.add(scan, laser_pose)
 
-A new candidate counts as moved when, in each of the scans about `far_lookback` and 2 ×
-`far_lookback` before, the beam nearest its bearing and both neighbours returned at least
-`far_free_margin` beyond it (a no-return counts as beyond). Three beams, not one, because a thin
-static post far away falls between beams now and then; two looks back because it may do so once.
-A blob beside a person already followed need only have been seen through once (``strict=False``).
+A new candidate counts as moved when, in each of the scans `LOOKS` × `far_lookback` before
+(0.5 to 1.5 s: longer than a walking foot stays on the ground), the beam nearest its bearing and
+both neighbours returned at least `far_free_margin` beyond it (a no-return counts as beyond).
+Three beams and five looks, because a thin static post far away falls between beams now and
+then: at 17 m a chair leg is missed by a 0.25° beam more often than hit, but not five times in a
+row. A blob beside a person already followed need only have been seen through once, by the
+nearest beam (``strict=False``).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from typing import Any
 import numpy as np
 
 from common.contract.messages import LaserScan
+
+LOOKS = (1.0, 1.5, 2.0, 2.5, 3.0)  # how far back to look, in far_lookback
 
 
 class RecentScans:
@@ -38,7 +42,7 @@ class RecentScans:
         ranges = np.asarray(scan.ranges, dtype=np.float64)
         beyond = np.where(scan.valid_returns(), ranges, np.inf)  # a no-return saw through to the laser's range
         self.scans.append((scan.stamp, laser_pose, scan.angle_min, scan.angle_increment, beyond))
-        while self.scans and scan.stamp - self.scans[0][0] > 2.5 * self.lookback:
+        while self.scans and scan.stamp - self.scans[0][0] > (LOOKS[-1] + 0.5) * self.lookback:
             self.scans.popleft()
 
     def free_before(self, xy: np.ndarray, stamp: float, strict: bool = True) -> np.ndarray:
@@ -49,8 +53,8 @@ class RecentScans:
         """
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         moved = np.full(len(xy), strict)
-        for back in (self.lookback, 2.0 * self.lookback):
-            then = self._scan_near(stamp - back)
+        for look in LOOKS:
+            then = self._scan_near(stamp - look * self.lookback)
             if then is None:
                 if strict:
                     return np.zeros(len(xy), dtype=bool)
@@ -68,9 +72,9 @@ class RecentScans:
         return moved
 
     def _scan_near(self, stamp: float):
-        """The kept scan nearest ``stamp`` if within half a look back of it."""
+        """The kept scan nearest ``stamp`` if within a quarter look back of it."""
         best = min(self.scans, key=lambda s: abs(s[0] - stamp), default=None)
-        return best if best is not None and abs(best[0] - stamp) <= 0.5 * self.lookback else None
+        return best if best is not None and abs(best[0] - stamp) <= 0.25 * self.lookback else None
 
     def clear(self) -> None:
         self.scans.clear()
