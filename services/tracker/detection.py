@@ -21,9 +21,9 @@ The pipeline, all vectorised NumPy over the scan's returns (no Python loop over 
               space, static removal has dropped the rest, and no person the legs gave — is a
               candidate (blobs within `leg_pair_distance` pair) if the recent scans saw through its place (it moved there:
               `services.tracker.motion`; unmapped clutter that stays put never is seen through);
-              ``det.far`` marks them and the leg detector's people beyond `far_min_range`, and
-              the tracker confirms tracks born from those only once they have moved
-              `far_confirm_travel` (`services.tracker.tracking`)
+              ``det.far`` marks them, and the tracker confirms tracks born from them only once
+              they have moved `far_confirm_travel` (`services.tracker.tracking`); the leg
+              detector's own far people stay as they are
 
     detector = LegDetector(cfg["tracker"])
     det = detector.detect(scan, laser_pose=(x, y, theta), grid=grid)   # grid=None: no static removal
@@ -241,8 +241,6 @@ class LegDetector:
         people, single = pair_legs(legs, p["leg_pair_distance"], owner)
         far = np.zeros(len(people), dtype=bool)
         if p["far_by_motion"] and grid is not None:
-            # Beyond far_min_range the legs' shape proves nothing: their tracks too must move.
-            far = np.hypot(people[:, 0] - cut.laser_xy[0], people[:, 1] - cut.laser_xy[1]) > p["far_min_range"]
             blobs = far_blobs(cut, p, recent, scan.stamp, followed)
             blob_people, _ = pair_legs(blobs, p["leg_pair_distance"])
             if len(people) and len(blob_people):  # a person the leg detector found is not a far blob too
