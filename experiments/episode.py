@@ -74,8 +74,14 @@ class SeriesRecorder:
         self.period = period
         self.next_t = 0.0
         self.rows: dict[str, list] = {k: [] for k in ("t", "robot_explored", "person_explored", "robot", "person",
-                                                      "instructions_active", "instructions")}
+                                                      "partner_track", "instructions_active", "instructions")}
         self.pending_instructions: list[str] = []
+        self.partner_track = (math.nan, math.nan, 0.0)  # the tracker's partner: x, y, confidence (NaN: none)
+
+    def on_people(self, msg) -> None:
+        """The tracker's latest PeopleTracks: where it believes the partner is (the report's identification share)."""
+        track = next((t for t in msg.tracks if t.track_id == msg.partner_id), None) if msg.partner_id >= 0 else None
+        self.partner_track = (track.x, track.y, msg.partner_confidence) if track is not None else (math.nan, math.nan, 0.0)
 
     def due(self, elapsed: float) -> bool:
         return elapsed >= self.next_t - 1e-9
@@ -88,6 +94,7 @@ class SeriesRecorder:
         r["person_explored"].append(snapshot.fraction(SEEN_BY_PERSON))
         r["robot"].append(tuple(snapshot.robot_pose) if snapshot.robot_pose is not None else (math.nan,) * 3)
         r["person"].append(tuple(snapshot.partner_pose) if snapshot.partner_pose is not None else (math.nan,) * 3)
+        r["partner_track"].append(self.partner_track)
         r["instructions_active"].append(active_instructions)
         r["instructions"].append(";".join(self.pending_instructions))
         self.pending_instructions = []
@@ -97,7 +104,9 @@ class SeriesRecorder:
         r = self.rows
         robot = np.asarray(r["robot"], dtype=np.float64).reshape(-1, 3)
         person = np.asarray(r["person"], dtype=np.float64).reshape(-1, 3)
-        return {"t": np.asarray(r["t"]), "robot_explored": np.asarray(r["robot_explored"]),
+        tracked = np.asarray(r["partner_track"], dtype=np.float64).reshape(-1, 3)
+        return {"partner_track_x": tracked[:, 0], "partner_track_y": tracked[:, 1], "partner_confidence": tracked[:, 2],
+                "t": np.asarray(r["t"]), "robot_explored": np.asarray(r["robot_explored"]),
                 "person_explored": np.asarray(r["person_explored"]), "robot_x": robot[:, 0], "robot_y": robot[:, 1],
                 "robot_theta": robot[:, 2], "person_x": person[:, 0], "person_y": person[:, 1],
                 "person_theta": person[:, 2], "instructions_active": np.asarray(r["instructions_active"]),
@@ -150,6 +159,8 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     instructions: list[dict[str, Any]] = []
 
     def tap(key: str, msg: Any, now: float) -> None:
+        if key == keys.tracker_people:
+            recorder.on_people(msg)
         if key == keys.hmi_instruction and isinstance(msg, Instruction):
             recorder.pending_instructions.append(f"{msg.kind}:{msg.op}")
             shape = msg.shape

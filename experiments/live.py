@@ -103,6 +103,10 @@ class BusRecorder:
             self.instructions.append({"t": msg.stamp - self.t_start, "id": msg.id, "kind": msg.kind, "op": msg.op,
                                       "shape": s.kind, "x": s.x, "y": s.y, "r": s.r, "ttl_s": msg.ttl_s})
 
+    def on_people(self, key: str, msg) -> None:
+        with self.lock:
+            self.recorder.on_people(msg)
+
     def on_truth(self, key: str, msg) -> None:
         with self.lock:
             if not math.isfinite(self.t_start) or not self.t_start - 1e-9 <= msg.stamp <= self.end_stamp + 1e-9:
@@ -139,7 +143,7 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
                      ) -> tuple[dict, dict, dict]:
     from common.contract.episodes import episode_lost
     from common.contract.keys import Keys
-    from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Instruction, Truth
+    from common.contract.messages import ControlReply, ControlRequest, EpisodeState, Instruction, PeopleTracks, Truth
     from common.transport.bus import Bus, BusConfig
     from common.transport.net import free_tcp_port
     from common.world.map_source import search_grid_for
@@ -175,6 +179,7 @@ def run_live_episode(spec: EpisodeSpec, cfg_run: dict, base_config: str | None, 
         bus.subscribe_decoded(keys.episode_state, EpisodeState, rec.on_state)
         bus.subscribe_decoded(keys.sim_truth, Truth, rec.on_truth)
         bus.subscribe_decoded(keys.hmi_instruction, Instruction, rec.on_instruction)
+        bus.subscribe_decoded(keys.tracker_people, PeopleTracks, rec.on_people)
         # Its queryables follow the liveliness token: ask for the status until it answers, then reset once.
         while not bus.get(keys.sim_control, ControlReply, request=ControlRequest(op="status")):
             if time.monotonic() > deadline:

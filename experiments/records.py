@@ -29,7 +29,8 @@ from experiments.setups import SETUPS, EpisodeSpec, ExperimentPlan
 REPO = Path(__file__).resolve().parents[1]
 SERIES_FIELDS = ("t", "progress", "robot_contribution", "person_contribution", "robot_explored", "person_explored",
                  "robot_x", "robot_y", "robot_theta", "person_x", "person_y", "person_theta",
-                 "robot_active", "person_active", "instructions_active", "instructions")
+                 "robot_active", "person_active", "instructions_active", "instructions",
+                 "partner_track_x", "partner_track_y", "partner_confidence")
 RESULT_FIELDS = ("episode", "world", "setup", "origin", "seed", "mode", "end", "duration", "timeout", "p0",
                  "p_end", "unexplored_end", "expected_time", "physical_limit", "time_to_50", "time_to_90",
                  "object_cell", "found_time", "found_by", "robot_contribution", "person_contribution",

@@ -30,6 +30,8 @@ from experiments.claims import claims_section
 from experiments.records import read_results, read_series, write_results_csv
 from experiments.setups import SETUPS
 
+PARTNER_DETECTABLE_M = 20.0  # the partner is detectable within this of the robot (issue 13's target range)
+PARTNER_MATCH_M = 1.0  # the tracker's partner track is the partner when this close to the person
 PAPER_SPEEDS = {"robot": 0.53, "person": 0.83}  # m/s: the paper's measured mean speeds
 CURVE_STEP = 1.0  # s: resolution of the averaged progress curves
 CONCURRENT_SMOOTH_S = 30.0  # s: moving-mean window of the concurrent-activity curve
@@ -307,6 +309,42 @@ def _survival_table(rows: list[dict], series: dict) -> list[str]:
     return lines
 
 
+def _partner_table(rows: list[dict], series: dict, world: str) -> list[str]:
+    """Per setup: of the samples in which the tracker could see the partner (in the laser's 270° and line of
+    sight, within PARTNER_DETECTABLE_M), the share with the partner identified (the tracker's partner track
+    within PARTNER_MATCH_M of the person) and the share with a wrong partner (a partner track farther)."""
+    from common.world.maps import load_map
+
+    grid = load_map(world)
+    lines = [f"Samples with the partner in the laser's view (270°, line of sight, within {PARTNER_DETECTABLE_M:g} m); "
+             f"identified: the tracker's partner track within {PARTNER_MATCH_M:g} m of the person; wrong: farther.", "",
+             "| setup | episodes | detectable samples | identified (%) | wrong partner (%) |", "|---|---|---|---|---|"]
+    for setup in _ordered(r["setup"] for r in rows):
+        chosen = [series[r["episode"]] for r in rows if r["setup"] == setup and r["episode"] in series
+                  and "partner_track_x" in series[r["episode"]]]
+        detectable = identified = wrong = 0
+        for s in chosen:
+            robot = np.stack([s["robot_x"], s["robot_y"]], axis=1)
+            person = np.stack([s["person_x"], s["person_y"]], axis=1)
+            d = np.hypot(*(person - robot).T)
+            bearing = np.arctan2(person[:, 1] - robot[:, 1], person[:, 0] - robot[:, 0]) - s["robot_theta"]
+            ahead = np.abs((bearing + np.pi) % (2 * np.pi) - np.pi) <= np.radians(135.0)
+            near = np.isfinite(d) & (d <= PARTNER_DETECTABLE_M) & ahead
+            seen = np.zeros(len(d), dtype=bool)
+            if near.any():
+                seen[near] = grid.line_of_sight_many(robot[near], person[near])
+            error = np.hypot(s["partner_track_x"] - person[:, 0], s["partner_track_y"] - person[:, 1])
+            detectable += int(seen.sum())
+            identified += int((seen & (error <= PARTNER_MATCH_M)).sum())
+            wrong += int((seen & np.isfinite(error) & (error > PARTNER_MATCH_M)).sum())
+        if not chosen or not detectable:
+            lines.append(f"| {setup} | {len(chosen)} | {detectable} | – | – |")
+            continue
+        lines.append(f"| {setup} | {len(chosen)} | {detectable} | {_fmt(100 * identified / detectable)} "
+                     f"| {_fmt(100 * wrong / detectable)} |")
+    return lines
+
+
 def write_report(results: Path, study: Path | None = None) -> Path:
     """report.md and the plots in ``results``; returns the report's path."""
     results = Path(results)
@@ -344,6 +382,7 @@ def write_report(results: Path, study: Path | None = None) -> Path:
                              ("person_contribution", "person first-seen (%)", 100, 1),
                              *[(k, f"{h} (%)", 1, 1) for k, h in FLUENCY]]),
               "", "![fluency](fluency.png)", "",
+              "## Partner identification", "", *_partner_table(rows, series, world), "",
               "## Safety, speeds and run time", "",
               *_table(rows, [("collisions", "collisions", 1, 1), ("min_robot_person_distance", "min robot–person (m)", 1, 2),
                              ("robot_speed", "robot speed (m/s)", 1, 2), ("person_speed", "person speed (m/s)", 1, 2),

@@ -82,6 +82,13 @@ def test_tiny_protocol_writes_records_and_the_report(protocol):
     assert "| collab_l3 | A | 2 |" in report and "E[T]" in report
     assert "| L2 | 1 | 4.00 (sd 0.00) | 3.00 (sd 0.00) |" in report
     assert "avoid × 1" in report and "been_here × 1" in report
+    # The partner identification table: collab_l3 has a partner the tracker could see, robot_only none.
+    assert "## Partner identification" in report
+    partner_row = next(line for line in report.splitlines() if line.startswith("| collab_l3 | 2 |"))
+    detectable, identified, wrong = partner_row.split("|")[3:6]
+    assert int(detectable) > 0 and 0.0 <= float(identified) <= 100.0 and 0.0 <= float(wrong) <= 100.0
+    assert "| robot_only | 2 | 0 | – | – |" in report
+    assert np.all((series["partner_confidence"] >= 0) & (series["partner_confidence"] <= 1))
     for png in ("progress_A.png", "expected_time.png", "fluency.png", "survey.png", "instructions.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
