@@ -26,15 +26,17 @@ Rules (all thresholds in ``[tracker]``):
   Candidates are weighed by likelihood: reaching their birth point faster than the partner
   walked is less likely (Gaussian in the excess speed, `partner_pace_sigma`), and so is walking
   at another pace than the partner did (the laser's one gait cue; judged in full after
-  `partner_pace_time` of walking). The likeliest is adopted under the partner's id at once, and
-  for `partner_review_time` the choice is reviewed every scan: a candidate `partner_switch_ratio`
-  times likelier takes over (the wrongly adopted track gets a new id), and a choice whose
+  `partner_pace_time` of walking). The likeliest is adopted under the partner's id once its share
+  of the likelihood (below) reaches `partner_adopt_confidence` — every other newcomer since the
+  loss, gone or out of reach, counts as a stranger of weight `partner_stranger_weight` against
+  it, so in a crowd nobody is taken on reach alone — and for `partner_review_time` the choice is
+  reviewed every scan: a candidate `partner_switch_ratio` times likelier (and with that share) takes over (the wrongly adopted track gets a new id), and a choice whose
   likelihood falls below `partner_reject_likelihood` is undone (the partner is lost again, since
   the original loss).
 * **Confidence** (``confidence``, in [0, 1], carried by PeopleTracks.partner_confidence): 1 for
   a partner followed since the start or named; after a re-identification the chosen
-  candidate's share of the likelihood among the candidates and "not back yet" (weight 0.5,
-  fading over the review time); 0 with no partner.
+  candidate's share of the likelihood among the candidates, "not back yet" (weight 0.5, fading
+  over the review time) and the strangers; 0 with no partner.
 
     partner = PartnerIdentifier(cfg["tracker"], reach=Reachability(grid, cell))   # reach: "reachable" only
     partner.start_episode(stamp)
@@ -74,6 +76,7 @@ class PartnerIdentifier:
         self.partner_id, self.seen, self.episode_start = -1, False, stamp
         self.requested_id: int | None = None
         self._reach_from = None  # the last-seen point the reach field was started from
+        self.newcomers: set[int] = set()  # ids of the tracks confirmed since the partner's loss
         self.switches = self.undone = 0
         self.lost_id = -1  # the partner's last track id, kept after its track is deleted
         self.named = False  # set_partner() was applied: the start rule no longer decides
@@ -134,6 +137,7 @@ class PartnerIdentifier:
         if partner is not None and partner.updated_now and self.lost is None:
             self._remember(partner)
             self._walked(partner)
+            self.newcomers.clear()
         if self.lost is not None and stamp - self.reidentified_at <= self.p["partner_review_time"]:
             self._review(stamp, tracks, by_id)
         elif self.lost is not None:  # the review is over: the choice stands
@@ -146,8 +150,10 @@ class PartnerIdentifier:
             scored = self._candidates(loss, tracks)
             if scored:
                 best, likelihood = max(scored, key=lambda c: c[1])
-                self._reidentify(stamp, best, by_id, loss)
-                self.confidence = self._share(stamp, likelihood, scored)
+                share = self._share(stamp, likelihood, scored, fresh_loss=True)
+                if share >= self.p["partner_adopt_confidence"]:
+                    self._reidentify(stamp, best, by_id, loss)
+                    self.confidence = share
         partner = by_id.get(self.partner_id)
         self.seen = bool(partner is not None and partner.updated_now)
         if self.partner_id < 0:
@@ -163,7 +169,8 @@ class PartnerIdentifier:
             return
         others = [(t, lk) for t, lk in scored if t.id != self.partner_id]
         best = max(others, key=lambda c: c[1], default=None)
-        if best is not None and best[1] > self.p["partner_switch_ratio"] * mine:
+        if best is not None and best[1] > self.p["partner_switch_ratio"] * mine and \
+                self._share(stamp, best[1], scored) >= self.p["partner_adopt_confidence"]:
             loss = self.lost
             self._undo(by_id, keep_track=True)
             self._reidentify(stamp, best[0], by_id, loss)
@@ -177,8 +184,10 @@ class PartnerIdentifier:
     def _reidentify(self, stamp: float, track: Track, by_id: dict[int, Track], loss: tuple) -> None:
         if self.lost_id >= 0:
             pace = self.pace.pop(track.id, (0.0, 0.0))
+            self.newcomers.discard(track.id)
             track = self._keep_id(track, by_id)
             self.pace[track.id] = pace
+            self.newcomers.add(track.id)
         self.partner_id = track.id
         self.lost_id = track.id
         self.lost, self.reidentified_at = loss, stamp
@@ -189,7 +198,9 @@ class PartnerIdentifier:
         track = by_id.get(self.partner_id)
         if keep_track and track is not None and self.tracker is not None:
             by_id.pop(track.id, None)
+            self.newcomers.discard(track.id)
             track.id = self.tracker.next_id
+            self.newcomers.add(track.id)
             self.tracker.next_id += 1
             by_id[track.id] = track
             self.pace[track.id] = self.pace.pop(self.partner_id, (0.0, 0.0))
@@ -202,6 +213,7 @@ class PartnerIdentifier:
         p = self.p
         lost_at, lost_xy, _ = loss
         fresh = [t for t in tracks if t.state != "tentative" and t.born > lost_at]
+        self.newcomers.update(t.id for t in fresh)
         if not fresh:
             return []
         key = (float(lost_xy[0]), float(lost_xy[1]))
@@ -225,9 +237,12 @@ class PartnerIdentifier:
             out.append((t, likelihood))
         return out
 
-    def _share(self, stamp: float, likelihood: float, scored: list[tuple[Track, float]]) -> float:
-        fade = math.exp(-(stamp - self.reidentified_at) / max(self.p["partner_review_time"], 1e-9))
-        total = sum(lk for _, lk in scored) + NOT_BACK_WEIGHT * fade
+    def _share(self, stamp: float, likelihood: float, scored: list[tuple[Track, float]], fresh_loss: bool = False) -> float:
+        """The candidate's share of the likelihood among the candidates, "not back yet" (fading over the
+        review) and every other newcomer since the loss who has gone or is out of reach (a stranger each)."""
+        fade = 1.0 if fresh_loss else math.exp(-(stamp - self.reidentified_at) / max(self.p["partner_review_time"], 1e-9))
+        strangers = len(self.newcomers - {t.id for t, _ in scored})
+        total = sum(lk for _, lk in scored) + NOT_BACK_WEIGHT * fade + self.p["partner_stranger_weight"] * strangers
         return float(min(1.0, max(0.0, likelihood / total))) if total > 0 else 0.0
 
     def _update_paces(self, stamp: float, tracks: list[Track]) -> None:
