@@ -113,7 +113,8 @@ def test_same_seed_same_results_in_process():
     timing = {"wall_s", "real_time_factor", "cpu_s", "real_time_factor_cpu"}
     assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
     for name in SERIES_FIELDS:
-        assert np.array_equal(series_a[name], series_b[name]), name
+        # NaN (no partner track at that sample) equals NaN here
+        assert np.array_equal(series_a[name], series_b[name], equal_nan=series_a[name].dtype.kind == "f"), name
     assert extras_a["instructions"] == extras_b["instructions"]
 
 
