@@ -82,6 +82,13 @@ def test_tiny_protocol_writes_records_and_the_report(protocol):
     assert "| collab_l3 | A | 2 |" in report and "E[T]" in report
     assert "| L2 | 1 | 4.00 (sd 0.00) | 3.00 (sd 0.00) |" in report
     assert "avoid × 1" in report and "been_here × 1" in report
+    # The partner identification table: collab_l3 has a partner the tracker could see, robot_only none.
+    assert "## Partner identification" in report
+    partner_row = next(line for line in report.splitlines() if line.startswith("| collab_l3 | 2 |"))
+    detectable, identified, wrong = partner_row.split("|")[3:6]
+    assert int(detectable) > 0 and 0.0 <= float(identified) <= 100.0 and 0.0 <= float(wrong) <= 100.0
+    assert "| robot_only | 2 | 0 | – | – |" in report
+    assert np.all((series["partner_confidence"] >= 0) & (series["partner_confidence"] <= 1))
     for png in ("progress_A.png", "expected_time.png", "fluency.png", "survey.png", "instructions.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -106,7 +113,8 @@ def test_same_seed_same_results_in_process():
     timing = {"wall_s", "real_time_factor", "cpu_s", "real_time_factor_cpu"}
     assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
     for name in SERIES_FIELDS:
-        assert np.array_equal(series_a[name], series_b[name]), name
+        # NaN (no partner track at that sample) equals NaN here
+        assert np.array_equal(series_a[name], series_b[name], equal_nan=series_a[name].dtype.kind == "f"), name
     assert extras_a["instructions"] == extras_b["instructions"]
 
 
