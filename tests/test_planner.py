@@ -217,6 +217,27 @@ def test_compiled_growth_matches_the_interpreted_kernel():
     np.testing.assert_allclose(compiled.cost[:150], interpreted.cost[:150], rtol=1e-12)
 
 
+@pytest.mark.parametrize("limit", [1, 7, 40, 10000])
+def test_decimated_tree_equals_its_definition_bit_for_bit(limit):
+    grid = open_grid(12.0, 8.0, res=0.2, walls=[(5.0, 0.0, 6.0, 5.0)])
+    tree = SRRTStar(grid, P).plan([(1.5, 1.5), (10.5, 1.5)], random_fields(grid, np.random.default_rng(3), 1), 300,
+                                  seed=5)
+    xy, parents = tree.decimated(limit)
+    # The definition: every kept node's nearest kept ancestor, walked up in plain Python.
+    keep = np.zeros(tree.n, dtype=bool)
+    keep[::max(1, math.ceil(tree.n / limit))] = True
+    keep[: len(tree.roots)] = True
+    kept = [int(i) for i in np.flatnonzero(keep)]
+    expected = []
+    for node in kept:
+        p = int(tree.parent[node])
+        while p >= 0 and not keep[p]:
+            p = int(tree.parent[p])
+        expected.append(kept.index(p) if p >= 0 else -1)
+    assert parents.dtype == np.int32 and parents.tolist() == expected
+    np.testing.assert_array_equal(xy, tree.xy[kept].astype(np.float32))
+
+
 def test_two_trees_merge_into_the_robots_tree_with_a_valid_path():
     grid = load_map("plaza")
     planner = SRRTStar(grid, P)

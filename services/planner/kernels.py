@@ -448,3 +448,13 @@ def path_costs(xy, parent, first_child, next_sib, roots, factor, cval, csign, n,
             propagate(xy, parent, first_child, next_sib, factor, cval, csign, cm, cbest, cost, c, stack)
             c = next_sib[c]
     return cm, cost
+
+
+@njit(cache=True)
+def kept_parents(parent, keep, index, kept, out):
+    """out[j] = index of kept[j]'s nearest kept ancestor (-1: none), for `Tree.decimated` (a plan's every view)."""
+    for j in range(kept.shape[0]):
+        p = parent[kept[j]]
+        while p >= 0 and not keep[p]:
+            p = parent[p]
+        out[j] = index[p] if p >= 0 else -1

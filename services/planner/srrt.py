@@ -98,11 +98,7 @@ class Tree:
         kept = np.flatnonzero(keep)
         index[kept] = np.arange(kept.size)
         parents = np.empty(kept.size, dtype=np.int32)
-        for j, node in enumerate(kept):
-            p = parent[node]
-            while p >= 0 and not keep[p]:
-                p = parent[p]
-            parents[j] = index[p] if p >= 0 else -1
+        kernels.kept_parents(parent, keep, index, kept, parents)
         return self.xy[kept].astype(np.float32), parents
 
 
