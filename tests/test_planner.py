@@ -386,10 +386,11 @@ def test_binned_nearest_and_neighbours_match_a_brute_force_search(seed, count, b
     node_next = np.full(count, -1, dtype=np.int64)
     for i in range(count):
         kernels.bin_insert(bin_head, node_next, labels[i], i, xy[i, 0], xy[i, 1], 0.0, 0.0, bin_size)
+    box = kernels.bin_boxes(bin_head)
     for qx, qy in rng.uniform([-2.0, -2.0], [22.0, 14.0], size=(10, 2)):
         d2 = ((xy - (qx, qy)) ** 2).sum(axis=1)
         for lab in (0, 1):
-            best, best_d2 = kernels.nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, 0.0, 0.0, bin_size)
+            best, best_d2 = kernels.nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, 0.0, 0.0, bin_size, box)
             mine = d2[labels == lab]
             if mine.size == 0:
                 assert best == -1
@@ -402,6 +403,47 @@ def test_binned_nearest_and_neighbours_match_a_brute_force_search(seed, count, b
             listed.append(int(head))
             head = node_next[head]
     assert sorted(listed) == list(range(count)) and np.all(bin_head[1] == -1)
+
+
+def _nearest_by_whole_rings(bin_head, node_next, xy, lab, qx, qy, bin_size):
+    """The definition of the binned nearest: every bin of every ring, rows up then columns right, first best kept."""
+    nby, nbx = bin_head.shape[1:]
+    cx = min(max(math.floor(qx / bin_size), 0), nbx - 1)
+    cy = min(max(math.floor(qy / bin_size), 0), nby - 1)
+    best, best_d2 = -1, math.inf
+    for ring in range(max(nbx, nby) + 1):
+        for iy in range(cy - ring, cy + ring + 1):
+            columns = range(cx - ring, cx + ring + 1) if iy in (cy - ring, cy + ring) else sorted({cx - ring, cx + ring})
+            for ix in columns:
+                if 0 <= iy < nby and 0 <= ix < nbx:
+                    node = bin_head[lab, iy, ix]
+                    while node >= 0:
+                        d2 = (xy[node, 0] - qx) ** 2 + (xy[node, 1] - qy) ** 2
+                        if d2 < best_d2:
+                            best, best_d2 = int(node), d2
+                        node = node_next[node]
+        if best >= 0 and best_d2 <= (ring * bin_size) ** 2:
+            break
+    return best, best_d2
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), count=st.integers(0, 200), bin_size=st.sampled_from([0.5, 1.0, 2.0]))
+def test_nearest_in_its_box_equals_the_whole_ring_search_bit_for_bit(seed, count, bin_size):
+    rng = np.random.default_rng(seed)
+    # Points on a lattice, some in a cluster: equal distances (ties) are common, as in a young tree.
+    xy = np.round(np.concatenate([rng.uniform([0.0, 0.0], [40.0, 30.0], size=(count // 4, 2)),
+                                  rng.uniform([5.0, 5.0], [9.0, 8.0], size=(count - count // 4, 2))]) * 2) / 2
+    labels = rng.integers(0, 3, size=count)
+    bin_head = np.full((3, math.ceil(30.0 / bin_size), math.ceil(40.0 / bin_size)), -1, dtype=np.int64)
+    node_next = np.full(count, -1, dtype=np.int64)
+    for i in range(count):
+        kernels.bin_insert(bin_head, node_next, labels[i], i, xy[i, 0], xy[i, 1], 0.0, 0.0, bin_size)
+    box = kernels.bin_boxes(bin_head)
+    for qx, qy in np.round(rng.uniform([-5.0, -5.0], [45.0, 35.0], size=(20, 2)) * 2) / 2:
+        for lab in range(3):
+            got = kernels.nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, 0.0, 0.0, bin_size, box)
+            assert (int(got[0]), got[1]) == _nearest_by_whole_rings(bin_head, node_next, xy, lab, qx, qy, bin_size)
 
 
 def test_segment_check_agrees_with_dense_sampling_of_the_clearance():

@@ -181,22 +181,55 @@ def bin_splice(bin_head, node_next, absorbed, survivor):
 
 
 @njit(cache=True)
-def nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, bx0, by0, bin_size):
-    """Nearest node of tree ``lab`` to (qx, qy) by rings of bins: (index or -1, squared distance)."""
+def bin_boxes(bin_head):
+    """[labels, 4]: (ix_lo, iy_lo, ix_hi, iy_hi) of the bins holding nodes of each tree (lo > hi: none)."""
+    n_labels, nby, nbx = bin_head.shape
+    box = np.empty((n_labels, 4), dtype=np.int64)
+    for t in range(n_labels):
+        box[t, 0], box[t, 1], box[t, 2], box[t, 3] = nbx, nby, -1, -1
+        for iy in range(nby):
+            for ix in range(nbx):
+                if bin_head[t, iy, ix] >= 0:
+                    extend_box(box, t, ix, iy)
+    return box
+
+
+@njit(cache=True)
+def extend_box(box, t, ix, iy):
+    """Tree t now has a node in bin (ix, iy)."""
+    box[t, 0] = min(box[t, 0], ix)
+    box[t, 1] = min(box[t, 1], iy)
+    box[t, 2] = max(box[t, 2], ix)
+    box[t, 3] = max(box[t, 3], iy)
+
+
+@njit(cache=True)
+def nearest_in_tree(bin_head, node_next, xy, lab, qx, qy, bx0, by0, bin_size, box):
+    """Nearest node of tree ``lab`` to (qx, qy) by rings of bins: (index or -1, squared distance).
+
+    Only the bins inside the tree's box (`bin_boxes`) are visited, in the order of the whole
+    rings (rows up, then columns right): the bins left out are empty, so the same nodes are met in
+    the same order and the answer is the same, ties included. Campus samples fall far from a young
+    tree, and the empty rings in between were most of the cost.
+    """
     nby = bin_head.shape[1]
     nbx = bin_head.shape[2]
-    cx, cy = bin_of(qx, qy, bx0, by0, bin_size, nbx, nby)
+    x_lo, y_lo, x_hi, y_hi = box[lab, 0], box[lab, 1], box[lab, 2], box[lab, 3]
     best = -1
     best_d2 = math.inf
-    for ring in range(max(nbx, nby) + 1):
-        for iy in range(cy - ring, cy + ring + 1):
-            if iy < 0 or iy >= nby:
-                continue
+    if x_lo > x_hi:
+        return best, best_d2
+    cx, cy = bin_of(qx, qy, bx0, by0, bin_size, nbx, nby)
+    first = max(x_lo - cx, cx - x_hi, y_lo - cy, cy - y_hi, 0)  # the rings before it miss the box
+    for ring in range(first, max(nbx, nby) + 1):
+        for iy in range(max(cy - ring, y_lo), min(cy + ring, y_hi) + 1):
             edge = iy == cy - ring or iy == cy + ring
             step = 1 if edge else 2 * ring
             ix = cx - ring
-            while ix <= cx + ring:
-                if 0 <= ix < nbx:
+            if edge:
+                ix = max(ix, x_lo)
+            while ix <= min(cx + ring, x_hi):
+                if ix >= x_lo:
                     node = bin_head[lab, iy, ix]
                     while node >= 0:
                         dx = xy[node, 0] - qx
@@ -277,6 +310,7 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
     used = 0
     merges = 0
     n_cons = cval.shape[1]
+    box = bin_boxes(bin_head)
     for s in range(samples.shape[0]):
         if n >= n_max:
             break
@@ -287,7 +321,7 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
             best_i[t] = -1
             best_d[t] = math.inf
             if label_alive[t]:
-                best_i[t], best_d[t] = nearest_in_tree(bin_head, node_next, xy, t, qx, qy, bx0, by0, bin_size)
+                best_i[t], best_d[t] = nearest_in_tree(bin_head, node_next, xy, t, qx, qy, bx0, by0, bin_size, box)
         for t in range(n_labels):
             if n >= n_max:
                 break
@@ -318,8 +352,8 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
             for u in range(n_labels):
                 if not label_alive[u]:
                     continue
-                for iy in range(lo_y, hi_y + 1):
-                    for ix in range(lo_x, hi_x + 1):
+                for iy in range(max(lo_y, box[u, 1]), min(hi_y, box[u, 3]) + 1):  # the rest of the bins are empty
+                    for ix in range(max(lo_x, box[u, 0]), min(hi_x, box[u, 2]) + 1):
                         i = bin_head[u, iy, ix]
                         while i >= 0:
                             dx = xy[i, 0] - nx
@@ -370,6 +404,8 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
             add_child(first_child, next_sib, prev_sib, chosen, new)
             set_from_parent(xy, parent, factor, cval, csign, cm, cbest, cost, new)
             bin_insert(bin_head, node_next, t, new, nx, ny, bx0, by0, bin_size)
+            new_bx, new_by = bin_of(nx, ny, bx0, by0, bin_size, nbx, nby)
+            extend_box(box, t, new_bx, new_by)
             n += 1
             # Rewire: a neighbour of this tree gets the new node as parent if that is cheaper.
             # Ancestors of the new node are skipped (consumables make costs non-monotone along a
@@ -421,6 +457,8 @@ def grow(xy, parent, label, limit, factor, cval, csign, cm, cbest, cost, first_c
                     if label[i] == absorbed:
                         label[i] = survivor
                 bin_splice(bin_head, node_next, absorbed, survivor)
+                extend_box(box, survivor, box[absorbed, 0], box[absorbed, 1])
+                extend_box(box, survivor, box[absorbed, 2], box[absorbed, 3])
                 label_alive[absorbed] = False
                 propagate(xy, parent, first_child, next_sib, factor, cval, csign, cm, cbest, cost, start, stack)
                 merges += 1
