@@ -10,7 +10,8 @@ import pytest
 from common.contract.config import load_config
 from common.contract.messages import LaserScan
 from services.tracker import params as _params  # noqa: F401  (declares [tracker])
-from services.tracker.detection import BackgroundModel, LegDetector, _clearance_at, pair_legs
+from services.tracker import kernels
+from services.tracker.detection import BackgroundModel, LegDetector, pair_legs, segment_scan
 from services.tracker.synthetic import LEG_SPREAD, Room, legs_of, synth_scan
 
 ROOM = Room(bounds=(0.0, 0.0, 20.0, 15.0), pillars=[(9.0, 6.0, 10.0, 7.0)])
@@ -110,6 +111,54 @@ def test_garbage_ranges_never_make_nan_detections(cfg, grid):
         assert np.all(np.isfinite(det.people)) and np.all(np.isfinite(det.legs))
 
 
-def test_the_fast_clearance_lookup_matches_the_map_s(grid):
+def test_static_returns_on_the_map_equal_the_map_s_clearance_lookup(grid):
     xy = np.random.default_rng(2).uniform(-3.0, 23.0, (2000, 2))  # inside and outside the map
-    assert np.array_equal(_clearance_at(grid, xy), grid.clearance_at(xy))
+    # Tolerances on the raster's values (multiples of pixel distances) decide by their float32 rounding.
+    for tolerance in (0.0, 0.05, 0.15, 0.3, float(np.sqrt(2.0) * 0.05)):
+        fast = kernels.static_on_map(grid.clearance, *map(float, grid.origin), grid.resolution, xy[:, 0], xy[:, 1],
+                                     np.float32(tolerance))
+        assert np.array_equal(fast, grid.clearance_at(xy) <= tolerance)
+
+
+def _segment_scan_numpy(scan, laser_pose, p, grid):
+    """The definition of segment_scan's cut in NumPy (map or no static removal): beams, r, x, y, starts, valid, static count."""
+    ranges = np.asarray(scan.ranges, dtype=np.float64)
+    valid = scan.valid_returns()
+    lx, ly, lth = laser_pose
+    beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
+    world_angles = scan.angle_min + scan.angle_increment * beams + lth
+    r = ranges[beams]
+    x, y = lx + r * np.cos(world_angles), ly + r * np.sin(world_angles)
+    static = np.zeros(beams.size, dtype=bool)
+    if grid is not None:
+        static = grid.clearance_at(np.stack([x, y], axis=1)) <= p["static_tolerance"]
+    static_before = np.cumsum(static)[~static]
+    beams, r, x, y = beams[~static], r[~static], x[~static], y[~static]
+    starts = np.zeros(0, dtype=np.int64)
+    if beams.size:
+        gaps = np.hypot(np.diff(x), np.diff(y))
+        jump = p["jump_base"] + p["jump_per_m"] * np.minimum(r[:-1], r[1:])
+        starts = np.concatenate([[0], np.flatnonzero((gaps > jump) | (np.diff(static_before) > 0)) + 1])
+    return beams, r, x, y, starts, valid, int(np.count_nonzero(static))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_segment_scan_equals_its_numpy_definition_bit_for_bit(cfg, grid, seed):
+    rng = np.random.default_rng(seed)
+    people = [(float(rng.uniform(2, 18)), float(rng.uniform(2, 13)), float(rng.uniform(-3, 3))) for _ in range(4)]
+    pose = (float(rng.uniform(3, 17)), float(rng.uniform(3, 12)), float(rng.uniform(-3, 3)))
+    scans = [synth_scan(ROOM, pose, people, rng=rng)]
+    garbage = rng.uniform(-5, 40, 1081).astype(np.float32)  # and returns of every kind REP-117 knows
+    garbage[rng.random(1081) < 0.2] = np.nan
+    garbage[rng.random(1081) < 0.1] = np.inf
+    garbage[rng.random(1081) < 0.1] = 0.0
+    scans.append(LaserScan(stamp=0.0, angle_min=-2.35, angle_max=2.35, angle_increment=4.7 / 1080, range_min=0.1,
+                           range_max=30.0, ranges=garbage))
+    for scan in scans:
+        for g in (grid, None):
+            cut = segment_scan(scan, pose, cfg, g)
+            beams, r, x, y, starts, valid, static_count = _segment_scan_numpy(scan, pose, cfg, g)
+            for got, expected in ((cut.beams, beams), (cut.r, r), (cut.x, x), (cut.y, y), (cut.starts, starts),
+                                  (cut.valid, valid), (cut.ranges, np.asarray(scan.ranges, dtype=np.float64))):
+                assert got.dtype == expected.dtype and np.array_equal(got, expected, equal_nan=True)
+            assert cut.static_returns == static_count and cut.returns == int(valid.sum())

@@ -1,6 +1,6 @@
 """People detection in one 2D laser scan: static removal, segmentation, leg classification, pairing.
 
-The pipeline, all vectorised NumPy over the scan's returns (no Python loop over beams)::
+The pipeline (numba loops over the scan's returns, `services.tracker.kernels`, and vectorised NumPy)::
 
     returns   ranges inside [range_min, range_max] (REP-117: 0, ±inf, NaN are no-returns)
     static    with a map and the laser's map pose, a return within `static_tolerance` of a blocked
@@ -34,6 +34,7 @@ from typing import Any, Callable
 import numpy as np
 
 from common.contract.messages import LaserScan
+from services.tracker import kernels
 from services.tracker.features import FEATURES, LEG_DIAMETER_M, features_of
 from services.tracker.leg_model import LegModel, load_leg_model
 
@@ -151,12 +152,14 @@ class ScanCut:
 
 def segment_scan(scan: LaserScan, laser_pose, p: dict[str, Any], grid=None,
                  background: BackgroundModel | None = None) -> ScanCut:
-    """Drop background returns (map or learnt background) and cut the rest into segments."""
-    ranges = np.asarray(scan.ranges, dtype=np.float64)
-    valid = scan.valid_returns()
-    lx, ly, lth = laser_pose
+    """Drop background returns (map or learnt background) and cut the rest into segments.
+
+    The loops over returns are `services.tracker.kernels` (numba); the beam directions' cos and sin NumPy.
+    """
     # Returns beyond leg range cannot be legs; dropping them also keeps map lookups in range.
-    beams = np.flatnonzero(valid & (ranges <= p["leg_max_range"]))
+    ranges, valid, beams = kernels.scan_returns(np.asarray(scan.ranges, dtype=np.float32), scan.range_min,
+                                                scan.range_max, p["leg_max_range"])
+    lx, ly, lth = laser_pose
     empty = np.zeros(0)
     if beams.size == 0:
         return ScanCut(beams, empty, empty, empty, np.zeros(0, dtype=np.int64), ranges, valid, (lx, ly),
@@ -165,23 +168,18 @@ def segment_scan(scan: LaserScan, laser_pose, p: dict[str, Any], grid=None,
     r = ranges[beams]
     x = lx + r * np.cos(world_angles)
     y = ly + r * np.sin(world_angles)
-    static = np.zeros(beams.size, dtype=bool)
     if grid is not None and p["static_removal"]:
-        static = _clearance_at(grid, np.stack([x, y], axis=1)) <= p["static_tolerance"]
+        ox, oy = grid.origin
+        static = kernels.static_on_map(grid.clearance, float(ox), float(oy), float(grid.resolution), x, y,
+                                       np.float32(p["static_tolerance"]))
     elif background is not None:
         static = background.update(np.stack([x, y], axis=1), scan.stamp)
-    keep = ~static
-    # Background returns between two kept returns split them: count static returns seen so far.
-    static_before = np.cumsum(static)[keep]
-    beams, r, x, y = beams[keep], r[keep], x[keep], y[keep]
-    if beams.size == 0:
-        starts = np.zeros(0, dtype=np.int64)
     else:
-        gaps = np.hypot(np.diff(x), np.diff(y))
-        jump = p["jump_base"] + p["jump_per_m"] * np.minimum(r[:-1], r[1:])
-        breaks = (gaps > jump) | (np.diff(static_before) > 0)
-        starts = np.concatenate([[0], np.flatnonzero(breaks) + 1])
-    return ScanCut(beams, r, x, y, starts, ranges, valid, (lx, ly), int(np.count_nonzero(static)), int(valid.sum()))
+        static = np.zeros(beams.size, dtype=bool)
+    # Background returns between two kept returns split them.
+    keep, starts = kernels.cut(x, y, r, static, float(p["jump_base"]), float(p["jump_per_m"]))
+    return ScanCut(beams[keep], r[keep], x[keep], y[keep], starts, ranges, valid, (lx, ly),
+                   beams.size - keep.size, int(valid.sum()))
 
 
 class LegDetector:
@@ -281,20 +279,6 @@ class LegDetector:
         expected = LEG_DIAMETER_M / np.maximum(mean_range * abs(angle_increment), 1e-9)
         return Segments(count=count, centroid=np.stack([mx, my], axis=1), width=width, mean_range=mean_range,
                         radius=radius, curvature=curvature, occluded_edges=occluded, expected_points=expected)
-
-
-def _clearance_at(grid, xy: np.ndarray) -> np.ndarray:
-    """Metres from each point to the map's nearest blocked pixel (0 outside the map).
-
-    `OccupancyGrid.clearance_at` with a mask instead of its two np.clip calls (~3x slower than
-    plain indexing here); the tests check both give the same values.
-    """
-    iy, ix = grid.world_to_pixel(xy)
-    h, w = grid.shape
-    inside = (iy >= 0) & (iy < h) & (ix >= 0) & (ix < w)
-    out = np.zeros(len(xy), dtype=np.float32)
-    out[inside] = grid.clearance[iy[inside], ix[inside]]
-    return out
 
 
 def pair_legs(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
