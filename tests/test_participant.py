@@ -24,8 +24,8 @@ from common.runtime.node import wait_for
 from common.transport.bus import Bus
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-from services.hmi.participant import (MIN_GAIN_CELLS, ROUTE_CANDIDATES, SEGMENT_SAMPLE, TRAVEL_OFFSET, ParticipantCore,
-                                     VisibleUnexplored)
+from services.hmi.participant import (MIN_GAIN_CELLS, ROUTE_CANDIDATES, ROUTE_SAMPLE, SEGMENT_SAMPLE, TRAVEL_OFFSET,
+                                     ParticipantCore, VisibleUnexplored)
 from services.hmi.view import AgentView, View
 from services.sim.core import SimCore
 from tests.conftest import bus_overrides
@@ -189,6 +189,18 @@ def test_its_candidate_targets_are_those_of_the_full_scores(world, cooperative):
         assert candidates == expected
         assert np.array_equal(away[candidates], expected_away[candidates])
         assert len(candidates) >= 1 or trial == 11
+
+
+def test_a_walk_s_gain_equals_its_definition_exactly(world):
+    _, search, cfg = world
+    behaviour = participant(world, level=1).behaviour
+    obs, rng = behaviour.obs, np.random.default_rng(6)
+    for _ in range(50):
+        unexplored = rng.random(search.n_cells) < rng.uniform(0.1, 0.9)
+        route = [int(c) for c in rng.integers(0, search.n_cells, int(rng.integers(1, 40)))]
+        rows = route[::ROUTE_SAMPLE] + [route[-1]]  # the definition: every cell seen from the sampled walk, once
+        seen = np.unique(np.concatenate([obs.indices[obs.indptr[r]:obs.indptr[r + 1]] for r in rows]))
+        assert behaviour._route_gain(route, unexplored) == int(np.count_nonzero(unexplored[seen]))
 
 
 def test_the_walks_it_steers_along_fit_as_each_walk_checked_alone(world):

@@ -42,6 +42,7 @@ from common.contract.episodes import EpisodeWatch
 from common.contract.keys import Keys
 from common.contract.messages import EpisodeState, HumanCommand, InstructionStatus, Shape
 from common.runtime import Core, Output, Subscription
+from services.hmi import kernels
 from services.hmi.core import ViewInputs
 from services.hmi.instructions import InstructionLimits, InstructionManager
 from services.hmi.view import INSTRUCTION_LEVEL, View
@@ -146,10 +147,8 @@ class VisibleUnexplored:
         if changed is None or changed.size > self.FULL_SHARE * unexplored.size:
             self.gain = self.obs @ unexplored.astype(np.float64)
         elif changed.size:
-            rows = self.obs[changed]
-            sign = np.where(unexplored[changed], 1.0, -1.0)
-            self.gain += np.bincount(rows.indices, weights=np.repeat(sign, np.diff(rows.indptr)),
-                                     minlength=unexplored.size)
+            kernels.add_rows(self.obs.indptr, self.obs.indices, changed, np.where(unexplored[changed], 1.0, -1.0),
+                             self.gain)
         self.unexplored = unexplored.copy()
         return self.gain
 
@@ -271,10 +270,8 @@ class ParticipantBehaviour:
 
     def _route_gain(self, route: list[int], unexplored: np.ndarray) -> int:
         """Unexplored cells seen along the walk to a target, not only from it: a walk down an unseen passage pays."""
-        rows = route[::ROUTE_SAMPLE] + [route[-1]]
-        obs = self.obs
-        seen = np.concatenate([obs.indices[obs.indptr[r]:obs.indptr[r + 1]] for r in rows])
-        return int(np.count_nonzero(unexplored[np.unique(seen)]))
+        rows = np.array(route[::ROUTE_SAMPLE] + [route[-1]], dtype=np.int64)
+        return kernels.route_gain(self.obs.indptr, self.obs.indices, rows, unexplored)
 
     # --- walking ---------------------------------------------------------------------------------------
 
@@ -322,22 +319,15 @@ class ParticipantBehaviour:
     def _fitting_prefix(self, p: np.ndarray, targets: list[np.ndarray]) -> int:
         """How many of the first targets q the straight walk p -> q reaches with the body clear of walls.
 
-        (A point's line of sight is not enough at corners.) The clearance along every walk is looked
-        up at once: one map lookup per tick instead of one per waypoint.
+        (A point's line of sight is not enough at corners.) The walks are sampled every
+        `SEGMENT_SAMPLE` and looked up on the clearance raster in one kernel call per tick.
         """
         if not targets:
             return 0
-        walks = []
-        for q in targets:
-            samples = max(2, int(math.ceil(np.hypot(*(q - p)) / SEGMENT_SAMPLE)) + 1)
-            walks.append(p + np.linspace(0.0, 1.0, samples)[:, None] * (q - p))
-        clear = self.grid.clearance_at(np.concatenate(walks)) >= self.body_clearance
-        start = 0
-        for k, walk in enumerate(walks):
-            if not clear[start:start + len(walk)].all():
-                return k
-            start += len(walk)
-        return len(targets)
+        ox, oy = self.grid.origin
+        return kernels.fitting_prefix(self.grid.clearance, float(ox), float(oy), float(self.grid.resolution),
+                                      float(p[0]), float(p[1]), np.asarray(targets, dtype=np.float64).reshape(-1, 2),
+                                      SEGMENT_SAMPLE, np.float32(self.body_clearance))
 
     def act(self, view: View, now: float) -> tuple[float, float]:
         """The velocity command for this view (zero when there is nothing to do or nobody to move)."""
