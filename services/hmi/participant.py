@@ -128,12 +128,12 @@ class VisibleUnexplored:
 
     A change of u at cell j changes gain by ±1 on the cells that see j, which (A is symmetric) are
     A's row j: an update touches only the rows of the changed cells instead of all of A's ~10^7
-    campus entries. The counts are integers held exactly in float64, so every update equals
-    ``obs @ u.astype(float64)`` (the definition) bit for bit.
+    campus entries, and the first starts from everything explored (gain 0) with every unexplored
+    cell changed, which is cheaper than the product itself (SciPy casts A's ~10^7 booleans to
+    float64 for it). A's stored entries are all 1 (a visibility graph) and the counts are integers
+    held exactly in float64, so every update equals ``obs @ u.astype(float64)`` (the definition) bit
+    for bit.
     """
-
-    # Above this share of the cells changed (a new episode), the full product is as cheap.
-    FULL_SHARE = 0.25
 
     def __init__(self, obs):
         self.obs = obs
@@ -142,11 +142,12 @@ class VisibleUnexplored:
 
     def update(self, unexplored: np.ndarray) -> np.ndarray:
         """The gain for this unexplored mask (bool [n_cells]); read-only, valid until the next update."""
-        previous = self.unexplored
-        changed = None if previous is None else np.flatnonzero(unexplored != previous)
-        if changed is None or changed.size > self.FULL_SHARE * unexplored.size:
-            self.gain = self.obs @ unexplored.astype(np.float64)
-        elif changed.size:
+        if self.unexplored is None:
+            self.gain = np.zeros(unexplored.size)
+            changed = np.flatnonzero(unexplored)
+        else:
+            changed = np.flatnonzero(unexplored != self.unexplored)
+        if changed.size:
             kernels.add_rows(self.obs.indptr, self.obs.indices, changed, np.where(unexplored[changed], 1.0, -1.0),
                              self.gain)
         self.unexplored = unexplored.copy()
