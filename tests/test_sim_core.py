@@ -312,6 +312,27 @@ def test_legs_stand_side_by_side_when_still_and_swing_when_walking():
     assert max(apart) > 0.25 and min(apart) < -0.25  # fore-aft swing in antiphase, both ways
 
 
+def test_legs_equal_their_numpy_definition_bit_for_bit():
+    from services.sim.people import GAIT_FULL_SPEED
+
+    core = make_core(room(), "sim.walkers=3")
+    assert core.reset("", 3.0, 2.0, 0.0, setup="collab_l3")[0]
+    people, rng = core.people, np.random.default_rng(12)
+    assert people.count == 4
+    for _ in range(50):
+        people.heading[:] = rng.uniform(-4.0, 4.0, people.count)
+        people.phase[:] = rng.uniform(0.0, 2 * math.pi, people.count)
+        people.vel[:] = rng.normal(0.0, 0.6, (people.count, 2)) * rng.integers(0, 2)  # standing still too
+        forward = np.stack([np.cos(people.heading), np.sin(people.heading)], axis=-1)
+        lateral = np.stack([-forward[:, 1], forward[:, 0]], axis=-1)
+        swing = 0.5 * people.stride_amplitude * np.sin(people.phase) * np.minimum(
+            1.0, np.hypot(*people.vel.T) / GAIT_FULL_SPEED)
+        offset = lateral * (people.leg_spacing / 2) + forward * swing[:, None]
+        expected = np.empty((2 * people.count, 3))
+        expected[0::2, :2], expected[1::2, :2], expected[:, 2] = people.pos + offset, people.pos - offset, people.leg_radius
+        assert np.array_equal(people.legs(), expected)
+
+
 def test_control_refuses_bad_requests_with_a_reason():
     core = make_core(load_map("plaza"))
     runner = LocalRunner([core])

@@ -182,6 +182,33 @@ def cast_scan(free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, l
 
 
 @njit(cache=True)
+def leg_circles(pos, vel, heading, phase, half_spacing, half_stride, full_speed, radius):
+    """[2 N, 3] leg circles (x, y, r) of N people: `People.legs`, in the order of NumPy's expressions.
+
+    forward f = (cos h, sin h), lateral l = (-f_y, f_x); swing = half_stride * sin(phase) *
+    min(1, |v| / full_speed); the legs at pos ± (l * half_spacing + f * swing).
+    """
+    n = pos.shape[0]
+    out = np.empty((2 * n, 3))
+    for k in range(n):
+        fx = math.cos(heading[k])
+        fy = math.sin(heading[k])
+        gait = math.hypot(vel[k, 0], vel[k, 1]) / full_speed
+        if gait > 1.0:
+            gait = 1.0
+        swing = half_stride * math.sin(phase[k]) * gait
+        dx = -fy * half_spacing + fx * swing
+        dy = fx * half_spacing + fy * swing
+        out[2 * k, 0] = pos[k, 0] + dx
+        out[2 * k, 1] = pos[k, 1] + dy
+        out[2 * k + 1, 0] = pos[k, 0] - dx
+        out[2 * k + 1, 1] = pos[k, 1] - dy
+        out[2 * k, 2] = radius
+        out[2 * k + 1, 2] = radius
+    return out
+
+
+@njit(cache=True)
 def circle_clear(free, clearance_px, cx, cy, r):
     """True iff the disc (cx, cy, r) overlaps no blocked pixel (touching is allowed), in pixel units."""
     ix = int(math.floor(cx))

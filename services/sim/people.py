@@ -288,19 +288,13 @@ class People:
 
     # ----- what the laser sees ------------------------------------------------------------------
     def legs(self) -> np.ndarray:
-        """Two leg circles per person, [2 N, 3] rows (x, y, r)."""
-        if not self.count:
-            return np.zeros((0, 3))
-        forward = np.stack([np.cos(self.heading), np.sin(self.heading)], axis=-1)
-        lateral = np.stack([-forward[:, 1], forward[:, 0]], axis=-1)
-        speed = np.hypot(*self.vel.T)
-        swing = 0.5 * self.stride_amplitude * np.sin(self.phase) * np.minimum(1.0, speed / GAIT_FULL_SPEED)
-        offset = lateral * (self.leg_spacing / 2) + forward * swing[:, None]
-        out = np.empty((2 * self.count, 3))
-        out[0::2, :2] = self.pos + offset
-        out[1::2, :2] = self.pos - offset
-        out[:, 2] = self.leg_radius
-        return out
+        """Two leg circles per person, [2 N, 3] rows (x, y, r) (`kernels.leg_circles`, every laser scan).
+
+        Legs stand leg_spacing apart across the heading and swing fore and aft, in antiphase, by
+        stride_amplitude / 2 * sin(phase) * min(1, speed / GAIT_FULL_SPEED).
+        """
+        return kernels.leg_circles(self.pos, self.vel, self.heading, self.phase, self.leg_spacing / 2,
+                                   0.5 * self.stride_amplitude, GAIT_FULL_SPEED, self.leg_radius)
 
 
 class RouteGraph:
