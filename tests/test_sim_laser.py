@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.world.maps import OccupancyGrid, load_map
-from services.sim.laser import Laser, LaserSpec, scan_reference
+from services.sim.laser import Laser, LaserSpec, apply_rep117, apply_rep117_reference, scan_reference
 
 RES = 0.1
 ROOM_W, ROOM_H = 10.0, 8.0
@@ -122,6 +122,24 @@ def test_noise_is_gaussian_with_the_configured_sigma():
     error = noisy - analytic(pose, spec)
     assert abs(error.mean()) < 0.002
     assert 0.008 < error.std() < 0.012
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01, 0.3])
+def test_rep117_kernel_equals_its_numpy_definition_bit_for_bit(noise):
+    rng = np.random.default_rng(3)
+    distances = rng.uniform(-0.5, 35.0, 1081)  # below range_min, inside, beyond range_max after noise or not
+    distances[rng.random(1081) < 0.2] = np.inf
+    distances[:4] = [0.1, 30.0, np.nextafter(0.1, 0.0), np.nextafter(30.0, 40.0)]  # the limits themselves
+    spec = LaserSpec(noise=noise)
+    for seed in (None, 7):
+        got = apply_rep117(distances, spec, None if seed is None else np.random.default_rng(seed))
+        expected = apply_rep117_reference(distances, spec, None if seed is None else np.random.default_rng(seed))
+        assert got.dtype == np.float32 and np.array_equal(got, expected)
+    # The same draws, in the same order: the generator is left where the definition leaves it.
+    a, b = np.random.default_rng(9), np.random.default_rng(9)
+    apply_rep117(distances, LaserSpec(noise=0.01), a)
+    apply_rep117_reference(distances, LaserSpec(noise=0.01), b)
+    assert a.random() == b.random()
 
 
 def random_map(seed: int) -> OccupancyGrid:

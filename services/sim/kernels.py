@@ -182,6 +182,34 @@ def cast_scan(free, clearance_px, px, py, theta, angle_min, angle_inc, max_px, l
 
 
 @njit(cache=True)
+def finite_count(values):
+    """How many of the values are finite (the laser's returns, before noise)."""
+    count = 0
+    for v in values:
+        if math.isfinite(v):
+            count += 1
+    return count
+
+
+@njit(cache=True)
+def rep117(distances, noise, range_min, range_max):
+    """float32 ranges: noise[j] added to the j-th finite distance (none if noise is empty), then REP-117 no-returns."""
+    out = np.empty(distances.shape[0], dtype=np.float32)
+    j = 0
+    for i in range(distances.shape[0]):
+        r = distances[i]
+        if noise.shape[0] and math.isfinite(r):
+            r += noise[j]
+            j += 1
+        if r < range_min:
+            r = -math.inf
+        elif r > range_max:
+            r = math.inf
+        out[i] = np.float32(r)
+    return out
+
+
+@njit(cache=True)
 def leg_circles(pos, vel, heading, phase, half_spacing, half_stride, full_speed, radius):
     """[2 N, 3] leg circles (x, y, r) of N people: `People.legs`, in the order of NumPy's expressions.
 

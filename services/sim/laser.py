@@ -31,6 +31,7 @@ from services.sim import kernels
 
 NO_LEGS = np.zeros((0, 3))
 NO_SEGMENTS = np.zeros((0, 4))
+NO_NOISE = np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -70,15 +71,16 @@ class LaserSpec:
 
 
 def apply_rep117(distances: np.ndarray, spec: LaserSpec, rng: np.random.Generator | None) -> np.ndarray:
-    """Noise (if rng and spec.noise > 0) then REP-117 no-returns, as float32."""
-    ranges = distances.astype(np.float64, copy=True)
+    """Noise (if rng and spec.noise > 0) then REP-117 no-returns, as float32.
+
+    One normal draw per finite distance, in beam order, added to it; then below range_min -> -inf,
+    above range_max -> +inf. `kernels.rep117` does it in one pass (a scan a step: NumPy's masks
+    cost more than the arithmetic); `apply_rep117_reference` is the same in NumPy.
+    """
+    noise = NO_NOISE
     if rng is not None and spec.noise > 0:
-        hit = np.isfinite(ranges)
-        ranges[hit] += rng.normal(0.0, spec.noise, int(np.count_nonzero(hit)))
-    with np.errstate(invalid="ignore"):
-        ranges[ranges < spec.range_min] = -np.inf
-        ranges[ranges > spec.range_max] = np.inf
-    return ranges.astype(np.float32)
+        noise = rng.normal(0.0, spec.noise, kernels.finite_count(distances))
+    return kernels.rep117(distances, noise, spec.range_min, spec.range_max)
 
 
 class Laser:
@@ -122,6 +124,18 @@ class Laser:
 
 
 # ----- pure NumPy reference ---------------------------------------------------------------------
+
+def apply_rep117_reference(distances: np.ndarray, spec: LaserSpec, rng: np.random.Generator | None) -> np.ndarray:
+    """`apply_rep117` in NumPy (the definition the kernel is tested against)."""
+    ranges = distances.astype(np.float64, copy=True)
+    if rng is not None and spec.noise > 0:
+        hit = np.isfinite(ranges)
+        ranges[hit] += rng.normal(0.0, spec.noise, int(np.count_nonzero(hit)))
+    with np.errstate(invalid="ignore"):
+        ranges[ranges < spec.range_min] = -np.inf
+        ranges[ranges > spec.range_max] = np.inf
+    return ranges.astype(np.float32)
+
 
 def _wall_distance_reference(free: np.ndarray, px: float, py: float, c: float, s: float, t_max: float) -> float:
     """First blocked pixel along the ray in pixel units: list every crossing, test the pixels between them."""
