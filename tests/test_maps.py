@@ -161,6 +161,17 @@ def test_world_pixel_round_trip_and_bounds():
     assert grid.is_free(corners).tolist() == [True, True, False, False]
 
 
+def test_one_point_in_bounds_equals_the_vectorised_test():
+    grid = small_grid(np.ones((30, 40), bool))
+    rng = np.random.default_rng(5)
+    points = np.concatenate([rng.uniform([1.0, -2.0], [7.0, 3.0], (2000, 2)),
+                             [[2.0, -1.0], [6.0, 2.0], [np.nextafter(6.0, 0.0), np.nextafter(2.0, 0.0)],
+                              [np.nextafter(2.0, 0.0), 0.0], [np.nan, 0.0], [np.inf, 0.0], [3.0, -np.inf]]])
+    with np.errstate(invalid="ignore"):
+        expected = grid.in_bounds(points).tolist()
+    assert [grid.point_in_bounds(float(x), float(y)) for x, y in points] == expected
+
+
 def test_clearance_is_the_distance_to_the_nearest_blocked_pixel_or_the_outside():
     height, width, wall = 20, 30, (10, 15)
     free = np.ones((height, width), bool)

@@ -142,6 +142,14 @@ class OccupancyGrid:
         iy, ix = self.world_to_pixel(xy)
         return (iy >= 0) & (iy < self.shape[0]) & (ix >= 0) & (ix < self.shape[1])
 
+    def point_in_bounds(self, x: float, y: float) -> bool:
+        """`in_bounds` of one point in plain Python, the same arithmetic (the explorer asks for every pose, 40 a second)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return False  # NumPy's floor of a non-finite value casts to an index outside the map
+        ix = math.floor((x - self.origin[0]) / self.resolution)
+        iy = math.floor((y - self.origin[1]) / self.resolution)
+        return 0 <= iy < self.shape[0] and 0 <= ix < self.shape[1]
+
     def is_free(self, xy) -> np.ndarray:
         return self._lookup(self.free, xy, outside=False)
 

@@ -152,7 +152,7 @@ class ExplorerCore(Core):
     def _on_pose(self, pose: Pose2D, now: float) -> Output:
         if pose.frame_id != "map":
             return self._reject("pose", f"frame {pose.frame_id!r}, expected 'map'")
-        if not self.search.grid.in_bounds((pose.x, pose.y)):
+        if not self.search.grid.point_in_bounds(pose.x, pose.y):
             return self._reject("pose", f"({pose.x:.2f}, {pose.y:.2f}) is outside the map")
         self._mark(self.search.visible_from((pose.x, pose.y), self.robot_radius), EXPLORED_BY_ROBOT)
         return []
@@ -171,7 +171,7 @@ class ExplorerCore(Core):
             # Flagged as seen, but no detection backs it: inferring from a predicted position would invent coverage.
             self.counters["partner_not_detected"] += 1
             return []
-        if not self.search.grid.in_bounds((partner.x, partner.y)):
+        if not self.search.grid.point_in_bounds(partner.x, partner.y):
             return self._reject("people", f"partner at ({partner.x:.2f}, {partner.y:.2f}) is outside the map")
         self._mark(self.search.visible_from((partner.x, partner.y), self.human_radius), EXPLORED_BY_PARTNER)
         return []
