@@ -25,6 +25,7 @@ from functools import lru_cache
 import numpy as np
 
 from common.contract.messages import LaserScan
+from services.planner import kernels
 
 
 @lru_cache(maxsize=8)
@@ -37,12 +38,11 @@ def _beam_directions(beams: int, angle_min: float, angle_increment: float, mount
 
 
 def scan_xy(scan: LaserScan) -> tuple[np.ndarray, np.ndarray]:
-    """x and y of the scan's valid returns in the robot frame (through the laser's mounting pose)."""
-    ranges = np.asarray(scan.ranges, dtype=np.float64)
+    """x and y of the scan's valid returns in the robot frame (through the laser's mounting pose; a kernel, every scan)."""
+    ranges = np.asarray(scan.ranges, dtype=np.float32)
     cos, sin = _beam_directions(len(ranges), scan.angle_min, scan.angle_increment, scan.mount_theta)
-    valid = scan.valid_returns()
-    r = ranges[valid]
-    return scan.mount_x + r * cos[valid], scan.mount_y + r * sin[valid]
+    return kernels.scan_points(ranges, float(scan.range_min), float(scan.range_max), float(scan.mount_x),
+                               float(scan.mount_y), cos, sin)
 
 
 def free_distance_ahead(scan: LaserScan, robot_radius: float) -> float:
@@ -61,8 +61,8 @@ def free_distance_along(returns: tuple[np.ndarray, np.ndarray], robot_radius: fl
     """
     x, y = returns
     if abs(curvature) < 1e-9:
-        ahead = x[(x > 0.0) & (np.abs(y) <= robot_radius)]
-        return float(ahead.min() - robot_radius) if ahead.size else math.inf
+        nearest = kernels.nearest_ahead(x, y, robot_radius)
+        return float(nearest - robot_radius) if math.isfinite(nearest) else math.inf
     radius = 1.0 / curvature
     dy = y - radius
     in_band = np.abs(np.hypot(x, dy) - abs(radius)) <= robot_radius

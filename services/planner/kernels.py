@@ -496,3 +496,29 @@ def kept_parents(parent, keep, index, kept, out):
         while p >= 0 and not keep[p]:
             p = parent[p]
         out[j] = index[p] if p >= 0 else -1
+
+
+@njit(cache=True)
+def scan_points(ranges32, range_min, range_max, mount_x, mount_y, cos, sin):
+    """(x, y) in the robot frame of a scan's valid returns (REP-117, as `LaserScan.valid_returns`), in beam order."""
+    n = ranges32.shape[0]
+    x = np.empty(n)
+    y = np.empty(n)
+    m = 0
+    for i in range(n):
+        r = np.float64(ranges32[i])
+        if math.isfinite(r) and r >= range_min and r <= range_max and r > 0:
+            x[m] = mount_x + r * cos[i]
+            y[m] = mount_y + r * sin[i]
+            m += 1
+    return x[:m], y[:m]
+
+
+@njit(cache=True)
+def nearest_ahead(x, y, half_width):
+    """The smallest x > 0 among the points with |y| <= half_width (inf if none)."""
+    best = math.inf
+    for k in range(x.shape[0]):
+        if x[k] > 0.0 and abs(y[k]) <= half_width and x[k] < best:
+            best = x[k]
+    return best
