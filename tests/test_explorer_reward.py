@@ -9,7 +9,7 @@ import pytest
 
 from common.world.maps import OccupancyGrid, load_map
 from common.world.search_grid import SearchGrid
-from services.explorer.reward import REWARD_MAX, SearchReward, search_fields, uniform_belief
+from services.explorer.reward import REWARD_MAX, SearchReward, quantise, search_fields, uniform_belief
 from tests.shared_data import shared_path
 
 W_O, W_I = 0.8, 0.2
@@ -171,3 +171,49 @@ def test_belief_must_fit_the_graph():
         search_fields(search.obs(1.0), np.ones(5))
     with pytest.raises(ValueError, match="to_search has shape"):
         SearchReward(search.obs(1.0)).set_to_search(np.ones(2, dtype=bool))
+
+
+def test_probabilistic_belief_incremental_matches_plain_loops():
+    """Eqs. (1a)-(1d) with B ∝ (1 − q_r)(1 − q_h): the integer incremental form against the loops on u_q/Σu_q."""
+    search = SearchGrid(load_map("plaza"), cell=0.5)
+    obs = search.obs(5.0)
+    rng = np.random.default_rng(11)
+    explored = partial_exploration(search, 5.0, seed=5)
+    reward = SearchReward(obs, W_O, W_I)
+    reward.set_to_search(~explored)
+    person = np.zeros(search.n_cells)
+    for _ in range(30):  # the person's probability grows in patches, now and then corrected down
+        cells = search.visible_from(search.centers[rng.integers(search.n_cells)], 3.0)
+        person[cells] = np.clip(person[cells] + rng.uniform(-0.3, 0.6), 0.0, 1.0)
+        weights = quantise((1.0 - explored) * (1.0 - person))
+        reward.set_weights(weights)
+    assert reward.incremental_updates > 10
+    reference = loop_fields(obs, weights / weights.sum())
+    fields = reward.fields()
+    for got, expected in zip((fields.observability, fields.isolation, fields.score, fields.reward), reference):
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+    fresh = SearchReward(obs, W_O, W_I)
+    fresh.set_weights(weights)
+    np.testing.assert_array_equal(fresh.seen_count, reward.seen_count)
+    np.testing.assert_array_equal(fresh.neighbourhood_count, reward.neighbourhood_count)
+
+
+def test_binary_weights_are_the_papers_belief():
+    search = tiny_corridor()
+    reward = SearchReward(search.obs(1.0))
+    reward.set_weights(quantise(np.array([0.0, 1.0, 1.0])))
+    expected = search_fields(search.obs(1.0), uniform_belief(np.array([False, True, True])))
+    np.testing.assert_allclose(reward.fields().reward, expected.reward, rtol=0, atol=1e-12)
+    # A half-searched cell weighs half: O(0) = B(1) = 0.5/1.5.
+    reward.set_weights(quantise(np.array([0.0, 0.5, 1.0])))
+    assert reward.fields().observability[0] == pytest.approx(0.5 / 1.5, abs=1e-12)
+
+
+def test_weights_must_be_quantised_probabilities():
+    reward = SearchReward(tiny_corridor().obs(1.0))
+    with pytest.raises(ValueError, match="integers in"):
+        reward.set_weights(np.array([0, 1, 5000]))
+    with pytest.raises(ValueError, match="integers in"):
+        reward.set_weights(np.array([0.0, 0.5, 1.0]))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        quantise(np.array([0.0, np.nan, 1.0]))

@@ -1,20 +1,34 @@
-"""The collaborative-search reward (DESIGN.md §2.4, the paper's eqs. 1a-1d) on the shared search grid.
+"""The collaborative-search reward (DESIGN.md §2.4, the paper's eqs. 1a-1d; §2.5b) on the shared search grid.
 
 With A the observability graph ``SearchGrid.obs(radius)`` (symmetric, diagonal set) and B the
-belief, uniform over the cells still to search (unexplored and not claimed by the person):
+belief that the object is at a cell:
 
     O = A·B                                  (1a) observability
     I = (|obs| / (A·O)) ⊙ O,  I = 0 where A·O = 0      (1b) isolation
     S = w_o·O/max O + w_i·I/max I            (1c) search score
     R = log(S/max S + 1)                     (1d) reward in [0, log 2]; R ≡ 0 when all is explored
 
+The belief (§2.5b): with q_r(c) ∈ {0, 1} "the robot has observed c", q_h(c) ∈ [0, 1] the
+probability that the person has searched c, and k(c) ∈ {0, 1} "c is claimed by the person",
+
+    B(c) = u(c) / Σ u,   u(c) = (1 − q_r(c))·(1 − q_h(c))·(1 − k(c))
+
+(the object is where nobody has looked, in proportion to how likely nobody has). With q_h binary,
+u is the 0/1 "still to search" indicator and B is the paper's uniform prior over it. Since O and
+A·O are both linear in u and the normalisation Σu cancels in I, only u's integer form matters:
+u is quantised to ``u_q = round(LEVELS·u)`` ∈ {0, …, LEVELS} (a probability resolution of
+1/LEVELS, far below the belief's own error), so
+
+    O = (A·u_q)/Σu_q,   I = |obs|·(A·u_q)/(A·A·u_q)
+
+and the binary case u_q ∈ {0, LEVELS} gives exactly the paper's numbers (LEVELS cancels).
+
 Two ways to get them, which agree exactly:
 
 * :func:`search_fields` evaluates the equations from a belief with sparse products (the
   definition; offline tools and tests use it);
-* :class:`SearchReward` keeps the integer counts ``A·u`` and ``A·(A·u)`` of the 0/1 "still to
-  search" indicator u up to date when a few cells change, touching only the rows around them.
-  Because B = u/N, O = (A·u)/N and I = |obs|·(A·u)/(A·A·u): the counts are exact integers, so an
+* :class:`SearchReward` keeps the integer counts ``A·u_q`` and ``A·(A·u_q)`` up to date when a few
+  cells change, touching only the rows around them. The counts are exact integers, so an
   incremental update never drifts from a full recomputation. This is what keeps an update after a
   new observation within the 20 ms budget on a BRL-size map (a full product over its ~10^7 graph
   entries costs about as much on its own).
@@ -23,6 +37,7 @@ Usage::
 
     reward = SearchReward(grid.obs(5.0), w_o=0.8, w_i=0.2)
     reward.set_to_search(unexplored & ~claimed)     # bool [n_cells]; cheap when few cells change
+    reward.set_weights(quantise(u))                 # the same with a probabilistic u [n_cells] in [0, 1]
     fields = reward.fields()                        # SearchFields(O, I, S, R), float64 [n_cells]
     fields = search_fields(grid.obs(5.0), belief)   # the same from any belief vector
 """
@@ -38,6 +53,9 @@ from scipy import sparse
 
 # R's ceiling: log(S/max S + 1) with S/max S <= 1.
 REWARD_MAX = math.log(2.0)
+
+# Quantisation of u = P(nobody has searched the cell): integer counts keep the incremental form exact.
+LEVELS = 1024
 
 # Above this share of a full recomputation's work (two passes over the graph), recompute instead.
 INCREMENTAL_SHARE_LIMIT = 0.25
@@ -87,6 +105,14 @@ def uniform_belief(to_search: np.ndarray) -> np.ndarray:
     return to_search / count if count else np.zeros(to_search.shape)
 
 
+def quantise(unsearched: np.ndarray) -> np.ndarray:
+    """u_q = round(LEVELS·u) for u [n_cells] in [0, 1] (int64); a value outside [0, 1] or NaN is an error."""
+    unsearched = np.asarray(unsearched, dtype=np.float64)
+    if not np.all((unsearched >= 0.0) & (unsearched <= 1.0)):
+        raise ValueError("u must lie in [0, 1] (no NaN)")
+    return np.rint(unsearched * LEVELS).astype(np.int64)
+
+
 def _pattern_csr(obs: sparse.spmatrix) -> sparse.csr_matrix:
     # The graph is boolean; a float copy of its pattern lets scipy multiply without casting each call.
     obs = obs.tocsr()
@@ -94,7 +120,7 @@ def _pattern_csr(obs: sparse.spmatrix) -> sparse.csr_matrix:
 
 
 class SearchReward:
-    """Exact incremental O, I, S, R for a uniform belief over the cells still to search."""
+    """Exact incremental O, I, S, R for the belief B = u_q/Σu_q (the module docstring)."""
 
     def __init__(self, obs: sparse.csr_matrix, w_o: float = 0.8, w_i: float = 0.2):
         obs = obs.tocsr()
@@ -105,44 +131,59 @@ class SearchReward:
         self.n_cells = obs.shape[0]
         self.obs_size = np.diff(self.indptr)
         self.w_o, self.w_i = float(w_o), float(w_i)
-        self.to_search = np.zeros(self.n_cells, dtype=bool)
-        self.seen_count = np.zeros(self.n_cells, dtype=np.int64)  # A·u: cells to search in obs(p)
-        self.neighbourhood_count = np.zeros(self.n_cells, dtype=np.int64)  # A·(A·u)
+        self.weights = np.zeros(self.n_cells, dtype=np.int64)  # u_q
+        self.seen_count = np.zeros(self.n_cells, dtype=np.int64)  # A·u_q
+        self.neighbourhood_count = np.zeros(self.n_cells, dtype=np.int64)  # A·(A·u_q)
         self.full_updates = 0
         self.incremental_updates = 0
 
+    @property
+    def to_search(self) -> np.ndarray:
+        """The cells with some weight left (bool [n_cells])."""
+        return self.weights > 0
+
     def set_to_search(self, to_search: np.ndarray) -> int:
-        """Make u = ``to_search`` (bool [n_cells]); returns how many cells changed."""
+        """Make u = ``to_search`` (bool [n_cells], the paper's binary belief); returns how many cells changed."""
         to_search = np.asarray(to_search, dtype=bool)
         if to_search.shape != (self.n_cells,):
             raise ValueError(f"to_search has shape {to_search.shape}, expected ({self.n_cells},)")
-        changed = np.flatnonzero(to_search != self.to_search)
+        return self.set_weights(to_search.astype(np.int64) * LEVELS)
+
+    def set_weights(self, weights: np.ndarray) -> int:
+        """Make u_q = ``weights`` (int [n_cells] in [0, LEVELS], see `quantise`); returns how many cells changed."""
+        weights = np.asarray(weights)
+        if weights.shape != (self.n_cells,):
+            raise ValueError(f"weights have shape {weights.shape}, expected ({self.n_cells},)")
+        if weights.dtype.kind not in "iu" or weights.min(initial=0) < 0 or weights.max(initial=0) > LEVELS:
+            raise ValueError(f"weights must be integers in [0, {LEVELS}]")
+        weights = weights.astype(np.int64)
+        changed = np.flatnonzero(weights != self.weights)
         if changed.size == 0:
             return 0
-        delta = np.where(to_search[changed], 1, -1).astype(np.int64)
+        delta = weights[changed] - self.weights[changed]
         full_cost = 2 * self.indices.size
         first_pass = int(self.obs_size[changed].sum())
         if first_pass > INCREMENTAL_SHARE_LIMIT * full_cost:
-            self._recompute(to_search)
+            self._recompute(weights)
         else:
             d_seen = np.zeros(self.n_cells, dtype=np.int64)
             support = _scatter_rows(self.indptr, self.indices, changed, delta, d_seen)
             if first_pass + int(self.obs_size[support].sum()) > INCREMENTAL_SHARE_LIMIT * full_cost:
-                self._recompute(to_search)
+                self._recompute(weights)
             else:
                 _scatter_rows(self.indptr, self.indices, support, d_seen[support], self.neighbourhood_count)
                 self.seen_count += d_seen
                 self.incremental_updates += 1
-        self.to_search = to_search.copy()
+        self.weights = weights.copy()
         return int(changed.size)
 
-    def _recompute(self, to_search: np.ndarray) -> None:
-        self.seen_count = _row_sums(self.indptr, self.indices, to_search.astype(np.int64))
+    def _recompute(self, weights: np.ndarray) -> None:
+        self.seen_count = _row_sums(self.indptr, self.indices, weights)
         self.neighbourhood_count = _row_sums(self.indptr, self.indices, self.seen_count)
         self.full_updates += 1
 
     def fields(self) -> SearchFields:
-        remaining = int(np.count_nonzero(self.to_search))
+        remaining = int(self.weights.sum())
         if remaining == 0:
             zeros = np.zeros(self.n_cells)
             return combine(zeros, zeros.copy(), self.w_o, self.w_i)
