@@ -341,3 +341,27 @@ def test_each_world_keeps_its_own_state_file_in_a_shared_state_dir(search, tmp_p
         back, _ = explorer(search)
     assert back.episode_id == f"on-{search.grid.name}" and back.progress > 0
     assert not [r for r in caplog.records if r.levelname == "WARNING"], caplog.text
+
+
+def test_theory_of_mind_predicts_the_unseen_partner_and_weighs_the_reward(search, tmp_path):
+    core, runner = make(search, tmp_path, "explorer.theory_of_mind=true")
+    send(runner, KEYS.robot_pose, Pose2D(stamp=0.0, x=ROBOT_XY[0], y=ROBOT_XY[1], theta=0.0), 0.0)
+    send(runner, KEYS.tracker_people, people(0.0, PARTNER_XY), 0.1)
+    certain = (latest_map(runner).explored & EXPLORED_BY_PARTNER) != 0
+    before = core.partner_searched().copy()
+    np.testing.assert_array_equal(before > 0, certain)  # seen, nothing predicted yet
+    for k in range(1, 40):  # 20 s out of sight
+        send(runner, KEYS.tracker_people, people(k * 0.5, PARTNER_XY, seen=False), k * 0.5)
+    q = core.partner_searched()
+    predicted = (q > 0) & ~certain
+    assert predicted.sum() > 50 and np.all(q[certain] == 1.0) and q[~certain].max() < 1.0
+    # The reward's belief is B ∝ (1 − robot)(1 − q_h): the prediction lowers the observability there.
+    robot = (latest_map(runner).explored & EXPLORED_BY_ROBOT) != 0
+    u = (~robot) * (1.0 - q)
+    expected = search_fields(search.obs(5.0), u / u.sum())
+    reward = runner.latest[KEYS.explorer_reward]
+    np.testing.assert_allclose(reward.observability, expected.observability, rtol=0, atol=2e-3 * expected.observability.max())
+    # The paper's belief (theory of mind off) is untouched by the same messages.
+    plain, plain_runner = make(search, tmp_path / "plain")
+    send(plain_runner, KEYS.tracker_people, people(0.0, PARTNER_XY), 0.1)
+    np.testing.assert_array_equal(plain.partner_searched(), certain.astype(float))

@@ -13,7 +13,11 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). It owns, per search-gri
   place"): belief 0 while the claim lasts, released on cancel or expiry;
 
 and from them the belief B (uniform over cells neither explored nor claimed) and the reward
-fields O, I, S, R (`services.explorer.reward`, DESIGN.md §2.4). The explorer acts on the kinds that
+fields O, I, S, R. With ``theory_of_mind`` (DESIGN.md §2.5b) the person's part is a probability:
+q_h = 1 on the partner and instruction bits, else the prediction of
+`services.explorer.partner_belief` (walked forward before each publication, corrected by every
+sighting, by the robot not seeing the partner, and pulled by "I'm going to"), and the reward's
+belief is B ∝ (1 − robot bit)(1 − q_h)(1 − claimed) (`services.explorer.reward`); the reward (`services.explorer.reward`, DESIGN.md §2.4). The explorer acts on the kinds that
 declare a belief effect (`common.contract.instructions`) and ignores the others; every one it acts
 on is answered on its status key (accepted, refused with a reason, expired, cancelled), with the
 bookkeeping shared with the planner (`common.contract.instruction_book`). A new episode resets
@@ -49,7 +53,8 @@ from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTN
                                       ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D, RewardField)
 from common.runtime.core import Core, Output, Subscription
 from common.world.search_grid import SearchGrid
-from services.explorer.reward import SearchFields, SearchReward
+from services.explorer.partner_belief import PartnerBelief
+from services.explorer.reward import LEVELS, SearchFields, SearchReward, quantise
 from services.explorer.state import ExplorerState, StateStore
 
 log = logging.getLogger("srs.explorer")
@@ -101,6 +106,9 @@ class ExplorerCore(Core):
                                                 counters=self.counters)
         self.reward = SearchReward(search.obs(self.robot_radius), params["w_o"], params["w_i"])
         search.obs(self.human_radius)  # built (or loaded) now rather than at the first sighting
+        self.partner = PartnerBelief(search, params, self.human_radius) if params["theory_of_mind"] else None
+        self._robot_view = np.empty(0, np.int64)  # what the robot sees now: where the partner is not, if unseen
+        self._partner_seen_at = -math.inf
         self.last_update_ms = 0.0
         self._last_publish = -math.inf
         self._publish_pending = False
@@ -111,7 +119,7 @@ class ExplorerCore(Core):
         self.claimed = np.zeros(search.n_cells, dtype=bool)
         self.fields: SearchFields | None = None
         self._restore()
-        self._update_reward()
+        self._update_reward(0.0)  # no clock before the first message; no partner seen yet either
 
     # ----- the Core interface ---------------------------------------------------------------------
     def on_message(self, key: str, msg: Any, now: float) -> Output:
@@ -154,7 +162,8 @@ class ExplorerCore(Core):
             return self._reject("pose", f"frame {pose.frame_id!r}, expected 'map'")
         if not self.search.grid.in_bounds((pose.x, pose.y)):
             return self._reject("pose", f"({pose.x:.2f}, {pose.y:.2f}) is outside the map")
-        self._mark(self.search.visible_from((pose.x, pose.y), self.robot_radius), EXPLORED_BY_ROBOT)
+        self._robot_view = self.search.visible_from((pose.x, pose.y), self.robot_radius)
+        self._mark(self._robot_view, EXPLORED_BY_ROBOT)
         return []
 
     def _on_people(self, tracks: PeopleTracks, now: float) -> Output:
@@ -174,6 +183,13 @@ class ExplorerCore(Core):
         if not self.search.grid.in_bounds((partner.x, partner.y)):
             return self._reject("people", f"partner at ({partner.x:.2f}, {partner.y:.2f}) is outside the map")
         self._mark(self.search.visible_from((partner.x, partner.y), self.human_radius), EXPLORED_BY_PARTNER)
+        self._partner_seen_at = now
+        if self.partner is not None:
+            try:
+                self.partner.seen((partner.x, partner.y), (partner.vx, partner.vy), now)
+            except ValueError as exc:  # in bounds but off the explorable cells (inside a wall's cell)
+                return self._reject("partner_belief", str(exc))
+            self._changed(urgent=False)
         return []
 
     def _mark(self, cells: np.ndarray, bit: int) -> None:
@@ -208,6 +224,9 @@ class ExplorerCore(Core):
                 self.claimed[held.payload] = True
             elif effect == "explored":
                 self.explored[held.payload] |= EXPLORED_BY_INSTRUCTION
+        if self.partner is not None:
+            # "I'm going to" is where the person is heading: it pulls the prediction (not a certainty).
+            self.partner.set_goal(np.flatnonzero(self.claimed))
 
     def _area_cells(self, instruction: Instruction, now: float) -> tuple[np.ndarray, str]:
         """The explorable cells a place covers, or the reason it is refused."""
@@ -235,6 +254,8 @@ class ExplorerCore(Core):
             return []
         log.info("episode %r: belief reset (was %r)", episode.episode_id, was)
         self.explored[:] = 0
+        if self.partner is not None:
+            self.partner.reset()
         self.instruction_book.clear()
         self._apply_instruction_effects()
         self.counters["episode_resets"] += 1
@@ -284,9 +305,27 @@ class ExplorerCore(Core):
             log.warning("cannot write the state file %s: %s", self.store.path, exc)
 
     # ----- publication --------------------------------------------------------------------------------
-    def _update_reward(self) -> SearchFields:
+    def partner_searched(self) -> np.ndarray:
+        """q_h as the last reward update used it (float64 [n_cells]): 1 where certain, else the prediction (if any)."""
+        certain = (self.explored & (EXPLORED_BY_PARTNER | EXPLORED_BY_INSTRUCTION)) != 0
+        if self.partner is None:
+            return certain.astype(np.float64)
+        return np.maximum(certain, self.partner.probability())
+
+    def _to_search(self, now: float) -> np.ndarray:
+        """u_q of the reward: the paper's 0/1 (without theory of mind) or (1 − robot)(1 − q_h)(1 − claimed)."""
+        if self.partner is None:
+            return ((self.explored == 0) & ~self.claimed).astype(np.int64) * LEVELS
+        certain = (self.explored & (EXPLORED_BY_PARTNER | EXPLORED_BY_INSTRUCTION)) != 0
+        unseen = now - self._partner_seen_at > self.params["partner_seen_window"]
+        self.partner.advance(now, certain | ((self.explored & EXPLORED_BY_ROBOT) != 0),
+                             self._robot_view if unseen else None)
+        robot = (self.explored & EXPLORED_BY_ROBOT) == 0
+        return quantise(robot * (1.0 - self.partner_searched()) * ~self.claimed)
+
+    def _update_reward(self, now: float) -> SearchFields:
         started = self.timer() if self.timer is not None else 0.0
-        if self.reward.set_to_search((self.explored == 0) & ~self.claimed) or self.fields is None:
+        if self.reward.set_weights(self._to_search(now)) or self.fields is None:
             self.fields = self.reward.fields()
             if self.timer is not None:
                 self.last_update_ms = (self.timer() - started) * 1e3
@@ -295,7 +334,7 @@ class ExplorerCore(Core):
     def _publication(self, now: float) -> Output:
         self._publish_pending = False
         self._last_publish = now
-        fields = self._update_reward()
+        fields = self._update_reward(now)
         n = max(self.search.n_cells, 1)
         contributions = {name: float(np.count_nonzero(self.explored & bit)) / n for name, bit in CONTRIBUTION_BITS.items()}
         belief = ExplorationMap(stamp=now, grid_hash=self.search.hash, explored=self.explored.copy(),
