@@ -33,6 +33,11 @@ HMI = declare("hmi", [
     Param("world", "", "", None, "map to show ('' : fetch it from the map queryable)"),
     # --- the virtual participant --------------------------------------------------------------
     Param("participant_speed", 1.0, "m/s", (0.1, 1.0), "the virtual participant's walking speed"),
+    Param("participant_style", "greedy", "", None, "how the participant searches: greedy (nearest unexplored), "
+          "sweeper (lanes), wanderer (random targets, revisits), plan_follower (clear of the robot's plan), "
+          "by_seed (one of the four by seed; services.hmi.participant_styles)"),
+    Param("participant_speed_model", "constant", "", None, "constant (participant_speed) or paper (a speed per "
+          "target from the paper's participants: mean 0.83 m/s, top 1.0)"),
     Param("participant_clearance", 0.4, "m", (0.0, 2.0), "distance the participant keeps from walls"),
     Param("participant_cooperative", 0.5, "", (0.0, 1.0), "weight of staying away from the robot and its path "
           "(needs level >= 2 to see the path)"),

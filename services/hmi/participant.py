@@ -25,7 +25,9 @@ The best `ROUTE_CANDIDATES` cells by ``quick`` (near is evaluated only where a c
 them: its factor lies between 1/(1 + cooperative) and 1) are then scored by what the whole walk
 there reveals (the unexplored cells seen from its cells, not only from its end), over the same
 denominator. The current target keeps a (1 + independent) bonus: an independent person sticks to
-their plan, a cooperative one steers clear of the robot.
+their plan, a cooperative one steers clear of the robot. That is the ``greedy`` style, the default;
+``hmi.participant_style`` picks others (a sweeper, a wanderer, a plan follower) and
+``hmi.participant_speed_model`` the paper's speeds (`services.hmi.participant_styles`).
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ from common.contract.messages import EpisodeState, HumanCommand, InstructionStat
 from common.runtime import Core, Output, Subscription
 from services.hmi.core import ViewInputs
 from services.hmi.instructions import InstructionLimits, InstructionManager
+from services.hmi.participant_styles import (FOLLOWER_COOPERATIVE, FOLLOWER_REACH, draw_speed, resolve_style,
+                                             sweep_target, wander_target)
 from services.hmi.view import INSTRUCTION_LEVEL, View
 
 REPLAN_PERIOD = 1.0  # s: a person re-thinks their target about once a second
@@ -159,18 +163,25 @@ class ParticipantBehaviour:
 
     def __init__(self, grid, search, hmi: dict, detection_radius: float, seed: int = 0):
         self.grid, self.search = grid, search
-        self.speed = float(hmi["participant_speed"])
-        self.cooperative = float(hmi["participant_cooperative"])
+        self.style = resolve_style(hmi["participant_style"], seed)
+        self.speed_model = hmi["participant_speed_model"]
+        self.constant_speed = float(hmi["participant_speed"])
+        # Its own stream: drawing speeds must not change the choices' tie-breaks (the default draws none).
+        self.speed_rng = np.random.default_rng([seed, 1])
+        self.speed = draw_speed(self.speed_model, self.constant_speed, self.speed_rng)
+        following = self.style == "plan_follower"
+        self.cooperative = FOLLOWER_COOPERATIVE if following else float(hmi["participant_cooperative"])
         self.independent = float(hmi["participant_independent"])
         self.instruct_period = float(hmi["participant_instruct_period"])
         self.avoid_probability = float(hmi["participant_avoid_probability"])
         self.max_radius = float(hmi["max_radius"])
         self.min_radius = float(hmi["min_radius"])
         self.radius = float(detection_radius)
+        self.near_sigma = self.radius * (FOLLOWER_REACH if following else 1.0)
         # Beyond near_cutoff, cooperative·near(c) < 2^-54: 1 + cooperative·near rounds to exactly 1, so the
         # search for the nearest robot or path point may stop there without changing any choice.
         exponent = 54.0 * math.log(2.0) + math.log(self.cooperative) if self.cooperative > 0 else 0.0
-        self.near_cutoff = self.radius * math.sqrt(2.0 * max(exponent, 0.0))
+        self.near_cutoff = self.near_sigma * math.sqrt(2.0 * max(exponent, 0.0))
         self.away_min = 1.0 / (1.0 + self.cooperative)  # away(c) when c is right at the robot
         self.rng = np.random.default_rng(seed)
         self.walker = Walker(grid, search, float(hmi["participant_clearance"]))
@@ -214,7 +225,7 @@ class ParticipantBehaviour:
             return near  # with nothing to stay away from, or no wish to, every cell's away factor is 1
         distance, _ = cKDTree(np.concatenate(points, axis=0)).query(self.search.centers[cells],
                                                                     distance_upper_bound=self.near_cutoff)
-        near[cells] = np.exp(-distance**2 / (2 * self.radius**2))
+        near[cells] = np.exp(-distance**2 / (2 * self.near_sigma**2))
         return near
 
     def _candidates(self, view: View, gain: np.ndarray, dist: np.ndarray) -> tuple[list[int], np.ndarray]:
@@ -251,23 +262,42 @@ class ParticipantBehaviour:
         unexplored = ~view.joint_explored
         gain = self.visible_unexplored.update(unexplored)
         dist, pred = self.walker.from_cell(here)
-        candidates, away = self._candidates(view, gain, dist)
-        if not candidates:
-            self.target, self.route = None, None
-            return
-        best, best_score, best_route = None, -1.0, None
-        for cell in candidates:
-            route = Walker.route(pred, cell)
-            score = self._route_gain(route, unexplored) / (dist[cell] + TRAVEL_OFFSET) * away[cell]
-            if cell == self.target:
-                score *= 1.0 + self.independent  # sticking to one's plan
-            if score > best_score:
-                best, best_score, best_route = cell, score, route
+        if self.style in ("sweeper", "wanderer"):
+            best = self._styled_target(gain, dist)
+            if best < 0:
+                self.target, self.route = None, None
+                return
+            best_route = Walker.route(pred, best)
+        else:
+            candidates, away = self._candidates(view, gain, dist)
+            if not candidates:
+                self.target, self.route = None, None
+                return
+            best, best_score, best_route = None, -1.0, None
+            for cell in candidates:
+                route = Walker.route(pred, cell)
+                score = self._route_gain(route, unexplored) / (dist[cell] + TRAVEL_OFFSET) * away[cell]
+                if cell == self.target:
+                    score *= 1.0 + self.independent  # sticking to one's plan
+                if score > best_score:
+                    best, best_score, best_route = cell, score, route
         if best != self.target:
             self.replans += 1
             self.target_changed = True
+            self.speed = draw_speed(self.speed_model, self.constant_speed, self.speed_rng)
         self.target = best
         self.route = self.search.centers[best_route]
+
+    def _styled_target(self, gain: np.ndarray, dist: np.ndarray) -> int:
+        """The sweeper's or the wanderer's target (`services.hmi.participant_styles`); -1: nothing to do."""
+        reachable = self.walker.walkable & np.isfinite(dist)
+        if self.style == "sweeper":
+            return sweep_target(self.search, reachable & (gain >= MIN_GAIN_CELLS), self.radius)
+        if self.target is not None and reachable[self.target]:
+            return self.target  # a wanderer keeps going until it gets there
+        if not np.any(reachable & (gain >= MIN_GAIN_CELLS)):
+            return -1  # nothing left to find: a wanderer stops too
+        return wander_target(reachable, gain, self.rng)
 
     def _route_gain(self, route: list[int], unexplored: np.ndarray) -> int:
         """Unexplored cells seen along the walk to a target, not only from it: a walk down an unseen passage pays."""
