@@ -22,7 +22,9 @@ import numpy as np
 
 from common.contract.messages import SEEN_BY_PERSON, SEEN_BY_ROBOT
 from experiments import metrics
+from experiments.belief_score import FIELDS as BELIEF_FIELDS, BeliefScore
 from experiments.setups import SETUPS, EpisodeSpec, episode_config
+from services.hmi.participant_styles import mean_speed, resolve_style
 from services.sim.truth import EpisodeMetrics, TruthSnapshot
 
 FINDERS = {0: "", SEEN_BY_ROBOT: "robot", SEEN_BY_PERSON: "person", SEEN_BY_ROBOT | SEEN_BY_PERSON: "both"}  # by first-seen bits
@@ -157,6 +159,8 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
                                  "x": shape.x, "y": shape.y, "r": shape.r, "ttl_s": msg.ttl_s})
 
     runner.taps.append(tap)
+    score = BeliefScore(cores, cfg, search, keys)
+    runner.taps.append(score.tap)
     person = cores.get("person")
 
     def active_instructions() -> int:
@@ -169,10 +173,12 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
         runner.step(runner.now + dt)
         if recorder.due(sim.elapsed) or sim.phase != "running":
             recorder.sample(sim.truth_snapshot(), active_instructions())
+        if score.due(sim.elapsed):
+            score.sample(sim.truth_snapshot())
     wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     series = recorder.arrays()
     truth = sim.metrics()
-    row = summarise(spec, cfg, truth, series, search, instructions, wall, cpu=cpu)
+    row = summarise(spec, cfg, truth, series, search, instructions, wall, cpu=cpu, belief=score.row())
     stats = {name: core.stats() for name, core in cores.items()}
     extras = {"instructions": instructions, "stats": stats}
     if timer is not None:
@@ -181,8 +187,13 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
 
 
 def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[str, np.ndarray], search, instructions: list,
-              wall: float, live: bool = False, cpu: float = math.nan) -> dict[str, Any]:
-    """The result row from the per-cell first-seen times and the sampled series (adds the exact curves to series)."""
+              wall: float, live: bool = False, cpu: float = math.nan, belief: dict[str, float] | None = None,
+              ) -> dict[str, Any]:
+    """The result row from the per-cell first-seen times and the sampled series (adds the exact curves to series).
+
+    ``belief``: the Brier scores of the robot's belief of the person's search (`experiments.belief_score`; NaN without).
+    """
+
     exp = cfg["experiment"]
     setup = SETUPS[spec.setup]
     first, by = truth.first_seen_time, truth.first_seen_by
@@ -204,7 +215,8 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[
     found_time = float(first[cell]) if cell >= 0 and math.isfinite(first[cell]) else math.nan
     found_by = FINDERS[int(by[cell])] if cell >= 0 else ""
     agents = ([("robot", cfg["planner"]["max_v"], cfg["search"]["robot_detection_radius"])] if has_robot else []) + \
-        ([("person", cfg["hmi"]["participant_speed"], cfg["search"]["human_detection_radius"])] if has_person else [])
+        ([("person", mean_speed(cfg["hmi"]["participant_speed_model"], cfg["hmi"]["participant_speed"]),
+           cfg["search"]["human_detection_radius"])] if has_person else [])
     limit = metrics.physical_limit(search.area_m2, p0 * search.area_m2, [r for _, _, r in agents], [v for _, v, _ in agents])
     speed = {}
     for agent in ("robot", "person"):
@@ -214,6 +226,9 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[
     coverage_end = p_end >= cfg["sim"]["coverage_target"] - 1e-12
     return {
         "episode": spec.episode_id, "world": spec.world, "setup": spec.setup, "origin": spec.origin, "seed": spec.seed,
+        "participant_style": resolve_style(cfg["hmi"]["participant_style"], spec.seed) if has_person else "",
+        "theory_of_mind": bool(cfg["explorer"]["theory_of_mind"]) and has_robot,
+        **{name: (belief or {}).get(name, math.nan) for name in BELIEF_FIELDS},
         "mode": "coverage", "end": "coverage" if coverage_end else "timeout", "duration": duration,
         "timeout": spec.timeout, "p0": p0, "p_end": p_end, "unexplored_end": 1.0 - p_end,
         "expected_time": metrics.expected_time_exact(first, duration), "physical_limit": limit,

@@ -25,6 +25,8 @@ EXPERIMENT = declare("experiment", [
     Param("record_hz", 10.0, "Hz", (0.5, 100.0), "rate of the per-episode time series"),
     Param("activity_window", 2.0, "s", (0.1, 60.0),
           "an agent is active at t when it added new explored area during (t - window, t] (fluency metrics)"),
+    Param("belief_period", 5.0, "s", (0.1, 600.0), "how often the belief of the person's search is scored "
+          "against the truth (Brier; experiments.belief_score)"),
     Param("moving_speed", 0.05, "m/s", (0.0, 1.0), "an agent faster than this counts as moving (mean speed while moving)"),
     Param("jobs", 0, "", (0, 256), "parallel episodes (processes); 0 = os.cpu_count()"),
     Param("cluster", "", "", None,

@@ -30,7 +30,8 @@ REPO = Path(__file__).resolve().parents[1]
 SERIES_FIELDS = ("t", "progress", "robot_contribution", "person_contribution", "robot_explored", "person_explored",
                  "robot_x", "robot_y", "robot_theta", "person_x", "person_y", "person_theta",
                  "robot_active", "person_active", "instructions_active", "instructions")
-RESULT_FIELDS = ("episode", "world", "setup", "origin", "seed", "mode", "end", "duration", "timeout", "p0",
+RESULT_FIELDS = ("episode", "world", "setup", "origin", "seed", "participant_style", "theory_of_mind", "brier",
+                 "brier_seen_only", "brier_isotropic", "mode", "end", "duration", "timeout", "p0",
                  "p_end", "unexplored_end", "expected_time", "physical_limit", "time_to_50", "time_to_90",
                  "object_cell", "found_time", "found_by", "robot_contribution", "person_contribution",
                  "collisions", "person_contacts", "min_robot_person_distance", "robot_idle", "person_idle",
@@ -135,7 +136,7 @@ def write_results_csv(out: Path) -> Path:
 
 
 def read_results_csv(path: Path) -> list[dict[str, Any]]:
-    numeric = set(RESULT_FIELDS) - {"episode", "world", "setup", "origin", "mode", "end", "found_by"}
+    numeric = set(RESULT_FIELDS) - {"episode", "world", "setup", "origin", "participant_style", "mode", "end", "found_by"}
     with open(path, newline="") as f:
         return [{k: (float(v) if k in numeric and v != "" else v) for k, v in row.items()} for row in csv.DictReader(f)]
 

@@ -34,6 +34,7 @@ class Setup:
 
 NO_INFERENCE = ("explorer.partner_inference=false",)
 NO_ISOLATION = ("explorer.w_i=0.0",)
+TOM, NO_TOM = ("explorer.theory_of_mind=true",), ("explorer.theory_of_mind=false",)
 
 SETUPS: dict[str, Setup] = {s.name: s for s in (
     Setup("robot_only", "robot_only", "srrt", None, description="the SRS robot alone (paper)"),
@@ -49,6 +50,10 @@ SETUPS: dict[str, Setup] = {s.name: s for s in (
           description="ablation: L3 without the isolation term (w_i = 0)"),
     Setup("collab_l1_no_inference", "collab_l1", "srrt", 1, NO_INFERENCE,
           description="ablation: L1, the explorer infers nothing from the partner's track"),
+    Setup("collab_l1_tom", "collab_l1", "srrt", 1, TOM,
+          description="L1 with the belief of the person's search while out of sight (theory of mind)"),
+    Setup("collab_l1_no_tom", "collab_l1", "srrt", 1, NO_TOM,
+          description="L1 with the paper's seen-only belief of the person's search"),
     Setup("collab_l3_no_inference", "collab_l3", "srrt", 3, NO_INFERENCE,
           description="ablation: L3, the explorer infers nothing from the partner's track"),
 )}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.behaviour_reference import REFERENCES, run_reference_episode
+from tests.behaviour_reference import NEWER_FIELDS, REFERENCES, run_reference_episode
 
 CASES = [(ref.world, *episode) for ref in REFERENCES.values() for episode in ref.episodes]
 
@@ -19,7 +19,8 @@ def test_episode_matches_the_reference(recorded, world, setup, origin, seed, ove
     reference = recorded[world]
     expected = next(e for e in reference["episodes"] if (e["setup"], e["origin"], e["seed"]) == (setup, origin, seed))
     got = run_reference_episode(world, REFERENCES[world].seconds, setup, origin, seed, overrides)
-    assert got["row"] == expected["row"], f"result row differs from the reference of {reference['commit']}"
+    row = {k: v for k, v in got["row"].items() if k in expected["row"] or k not in NEWER_FIELDS}
+    assert row == expected["row"], f"result row differs from the reference of {reference['commit']}"
     assert len(got["first_seen_time"]) == len(expected["first_seen_time"])
     differing = [i for i, (a, b) in enumerate(zip(got["first_seen_time"], expected["first_seen_time"])) if a != b]
     assert not differing, f"{len(differing)} cells first seen at other times, e.g. cell {differing[0]}"

@@ -305,10 +305,13 @@ class ExplorerCore(Core):
             log.warning("cannot write the state file %s: %s", self.store.path, exc)
 
     # ----- publication --------------------------------------------------------------------------------
-    def partner_searched(self) -> np.ndarray:
-        """q_h as the last reward update used it (float64 [n_cells]): 1 where certain, else the prediction (if any)."""
+    def partner_searched(self, certain_only: bool = False) -> np.ndarray:
+        """q_h as the last reward update used it (float64 [n_cells]): 1 where certain, else the prediction (if any).
+
+        ``certain_only``: the seen-only belief (the paper's), whether or not a prediction is kept.
+        """
         certain = (self.explored & (EXPLORED_BY_PARTNER | EXPLORED_BY_INSTRUCTION)) != 0
-        if self.partner is None:
+        if self.partner is None or certain_only:
             return certain.astype(np.float64)
         return np.maximum(certain, self.partner.probability())
 
