@@ -307,6 +307,36 @@ def _survival_table(rows: list[dict], series: dict) -> list[str]:
     return lines
 
 
+def _partner_belief_table(rows: list[dict]) -> list[str]:
+    """Collaborative setups by participant style: E[T], the robot's first-seen and idle shares, the belief's Brier.
+
+    Brier skill against a baseline b is 1 − mean Brier / mean Brier_b over the same episodes
+    (`experiments.belief_score`); "–" where the baseline was not scored (isotropic: only with theory of mind).
+    """
+    collab = [r for r in rows if SETUPS.get(r["setup"]) is not None and SETUPS[r["setup"]].robot is not None
+              and SETUPS[r["setup"]].level is not None]
+    if not collab:
+        return []
+    lines = ["| setup | style | n | E[T] (s) | robot first-seen (%) | robot idle (%) | Brier | Brier seen-only "
+             "| Brier isotropic | skill vs seen-only | skill vs isotropic |", "|---|---|---|" + "---|" * 8]
+    cells = group(collab, "setup", "participant_style")
+    for setup in _ordered(r["setup"] for r in collab):
+        for style in sorted({str(r["participant_style"]) for r in collab}):
+            chosen = cells.get((setup, style))
+            if not chosen:
+                continue
+            mean = {k: metrics.summary(r[k] for r in chosen)["mean"] for k in ("brier", "brier_seen_only", "brier_isotropic")}
+            skill = [_fmt(1.0 - mean["brier"] / mean[b], 2) if math.isfinite(mean[b]) and mean[b] > 0 else "–"
+                     for b in ("brier_seen_only", "brier_isotropic")]
+            lines.append(f"| {setup} | {style} | {len(chosen)} "
+                         f"| {_stat_cell(metrics.summary(r['expected_time'] for r in chosen))} "
+                         f"| {_stat_cell(metrics.summary(100 * r['robot_contribution'] for r in chosen))} "
+                         f"| {_stat_cell(metrics.summary(r['robot_idle'] for r in chosen))} "
+                         f"| {_fmt(mean['brier'], 3)} | {_fmt(mean['brier_seen_only'], 3)} | {_fmt(mean['brier_isotropic'], 3)} "
+                         f"| {skill[0]} | {skill[1]} |")
+    return lines
+
+
 def write_report(results: Path, study: Path | None = None) -> Path:
     """report.md and the plots in ``results``; returns the report's path."""
     results = Path(results)
@@ -343,8 +373,11 @@ def write_report(results: Path, study: Path | None = None) -> Path:
               *_table(rows, [("robot_contribution", "robot first-seen (%)", 100, 1),
                              ("person_contribution", "person first-seen (%)", 100, 1),
                              *[(k, f"{h} (%)", 1, 1) for k, h in FLUENCY]]),
-              "", "![fluency](fluency.png)", "",
-              "## Safety, speeds and run time", "",
+              "", "![fluency](fluency.png)", ""]
+    belief = _partner_belief_table(rows)
+    if belief:
+        lines += ["## The robot's belief of the person's search", "", *belief, ""]
+    lines += ["## Safety, speeds and run time", "",
               *_table(rows, [("collisions", "collisions", 1, 1), ("min_robot_person_distance", "min robot–person (m)", 1, 2),
                              ("robot_speed", "robot speed (m/s)", 1, 2), ("person_speed", "person speed (m/s)", 1, 2),
                              ("real_time_factor", "real-time factor", 1, 1),

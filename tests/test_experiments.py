@@ -82,6 +82,10 @@ def test_tiny_protocol_writes_records_and_the_report(protocol):
     assert "| collab_l3 | A | 2 |" in report and "E[T]" in report
     assert "| L2 | 1 | 4.00 (sd 0.00) | 3.00 (sd 0.00) |" in report
     assert "avoid × 1" in report and "been_here × 1" in report
+    # The belief of the person's search, per collaborative setup and participant style (seen-only here: no ToM).
+    assert "## The robot's belief of the person's search" in report and "| collab_l3 | greedy | 2 |" in report
+    assert all(r["participant_style"] == "greedy" and math.isfinite(float(r["brier"])) for r in collab)
+    assert all(float(r["brier"]) == float(r["brier_seen_only"]) for r in collab)
     for png in ("progress_A.png", "expected_time.png", "fluency.png", "survey.png", "instructions.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -195,7 +195,8 @@ class PartnerBelief:
         """q̂_h (float64 [n_cells], read-only until the next change)."""
         if self._probability is None:
             w = self._weights()
-            self._probability = (w.astype(np.float32) @ self.marks).astype(np.float64)
+            # einsum, not BLAS: a threaded sgemv on a busy machine costs 10x more than this loop.
+            self._probability = np.einsum("k,kn->n", w.astype(np.float32), self.marks).astype(np.float64)
             np.clip(self._probability, 0.0, 1.0, out=self._probability)
         return self._probability
 
