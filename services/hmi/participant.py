@@ -292,7 +292,10 @@ class ParticipantBehaviour:
         """The sweeper's or the wanderer's target (`services.hmi.participant_styles`); -1: nothing to do."""
         reachable = self.walker.walkable & np.isfinite(dist)
         if self.style == "sweeper":
-            return sweep_target(self.search, reachable & (gain >= MIN_GAIN_CELLS), self.radius)
+            choosable = reachable & (gain >= MIN_GAIN_CELLS)
+            if self.target is not None and choosable[self.target]:
+                return self.target  # finish the lane's piece in hand: re-aiming at every new least key zigzags
+            return sweep_target(self.search, choosable, self.radius)
         if self.target is not None and reachable[self.target]:
             return self.target  # a wanderer keeps going until it gets there
         if not np.any(reachable & (gain >= MIN_GAIN_CELLS)):

@@ -7,7 +7,8 @@ behaviour it was not built from, so the participant (`services.hmi.participant`)
   quick(c) = gain(c)/(d(c) + D0) away from the robot (the participant's module docstring);
 * ``sweeper``: a systematic person who clears the map in lanes 2r wide, boustrophedon: the target
   is the choosable cell of least sweep key, key(c) = lane·W + (x if the lane is even else W − x),
-  lane = ⌊(y − y0)/2r⌋, W the map's width — walking distance does not matter to them;
+  lane = ⌊(y − y0)/2r⌋, W the map's width — walking distance does not matter to them; a target is
+  kept while it still shows unexplored cells;
 * ``wanderer``: walks to a random walkable cell drawn ∝ gain(c) + revisit·mean gain, so also to
   ground already seen (people revisit), keeping it until reached;
 * ``plan_follower``: greedy, and from level 2 (the robot's plan shown) it keeps clear of the
