@@ -46,8 +46,8 @@ from common.contract.messages import EpisodeState, HumanCommand, InstructionStat
 from common.runtime import Core, Output, Subscription
 from services.hmi.core import ViewInputs
 from services.hmi.instructions import InstructionLimits, InstructionManager
-from services.hmi.participant_styles import (FOLLOWER_COOPERATIVE, FOLLOWER_REACH, draw_speed, resolve_style,
-                                             sweep_target, wander_target)
+from services.hmi.participant_styles import (FOLLOWER_COOPERATIVE, FOLLOWER_REACH, SWEEP_MIN_GAIN, draw_speed,
+                                             resolve_style, sweep_target, wander_target)
 from services.hmi.view import INSTRUCTION_LEVEL, View
 
 REPLAN_PERIOD = 1.0  # s: a person re-thinks their target about once a second
@@ -292,10 +292,7 @@ class ParticipantBehaviour:
         """The sweeper's or the wanderer's target (`services.hmi.participant_styles`); -1: nothing to do."""
         reachable = self.walker.walkable & np.isfinite(dist)
         if self.style == "sweeper":
-            choosable = reachable & (gain >= MIN_GAIN_CELLS)
-            if self.target is not None and choosable[self.target]:
-                return self.target  # finish the lane's piece in hand: re-aiming at every new least key zigzags
-            return sweep_target(self.search, choosable, self.radius)
+            return sweep_target(self.search, reachable & (gain >= SWEEP_MIN_GAIN), self.radius)
         if self.target is not None and reachable[self.target]:
             return self.target  # a wanderer keeps going until it gets there
         if not np.any(reachable & (gain >= MIN_GAIN_CELLS)):

@@ -7,8 +7,8 @@ behaviour it was not built from, so the participant (`services.hmi.participant`)
   quick(c) = gain(c)/(d(c) + D0) away from the robot (the participant's module docstring);
 * ``sweeper``: a systematic person who clears the map in lanes 2r wide, boustrophedon: the target
   is the choosable cell of least sweep key, key(c) = lane·W + (x if the lane is even else W − x),
-  lane = ⌊(y − y0)/2r⌋, W the map's width — walking distance does not matter to them; a target is
-  kept while it still shows unexplored cells;
+  lane = ⌊(y − y0)/2r⌋, W the map's width, among the cells showing at least ``SWEEP_MIN_GAIN``
+  unexplored cells — walking distance does not matter to them;
 * ``wanderer``: walks to a random walkable cell drawn ∝ gain(c) + revisit·mean gain, so also to
   ground already seen (people revisit), keeping it until reached;
 * ``plan_follower``: greedy, and from level 2 (the robot's plan shown) it keeps clear of the
@@ -35,6 +35,9 @@ SPEED_MODELS = ("constant", "paper")
 PAPER_SPEED_MEAN = 0.83  # m/s, the paper's participants
 PAPER_SPEED_SD = 0.12  # m/s: their mean and top speed leave about this spread
 PAPER_SPEED_RANGE = (0.5, 1.0)  # m/s: the top is the gamepad's limit
+# Cells (~2.5 m² at 0.5 m) a sweeper's target must show: with 1 it chased stray cells behind corners
+# across the map in lane order (campus: 2-19 % of the area first seen by the person, idle 45-70 %).
+SWEEP_MIN_GAIN = 10
 WANDER_REVISIT = 0.5  # of the mean gain, added to every walkable cell's draw weight: seen ground is drawn too
 FOLLOWER_COOPERATIVE = 1.0  # the plan follower's wish to stay clear of the robot and its path (the param's top)
 FOLLOWER_REACH = 2.0  # the plan follower's clearance, in sight radii
