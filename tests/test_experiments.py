@@ -89,6 +89,10 @@ def test_tiny_protocol_writes_records_and_the_report(protocol):
     assert int(detectable) > 0 and 0.0 <= float(identified) <= 100.0 and 0.0 <= float(wrong) <= 100.0
     assert "| robot_only | 2 | 0 | – | – |" in report
     assert np.all((series["partner_confidence"] >= 0) & (series["partner_confidence"] <= 1))
+    # The belief of the person's search, per collaborative setup and participant style (seen-only here: no ToM).
+    assert "## The robot's belief of the person's search" in report and "| collab_l3 | greedy | 2 |" in report
+    assert all(r["participant_style"] == "greedy" and math.isfinite(float(r["brier"])) for r in collab)
+    assert all(float(r["brier"]) == float(r["brier_seen_only"]) for r in collab)
     for png in ("progress_A.png", "expected_time.png", "fluency.png", "survey.png", "instructions.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
