@@ -37,9 +37,11 @@ DASK = Path(sys.executable).parent / "dask"
 WORLD = "plaza_ms.yaml"  # relative: the client's folder has it, the workers' folders do not
 ORIGINS = "A=13,16.5;B=21,14,1.5708"
 PLAN = ["--world", WORLD, "--setups", "robot_only,collab_l3", "--origins", ORIGINS, "--episodes", "1",
-        "--timeout", "30"]
+        "--timeout", "60"]
 MACHINE_FIELDS = {"wall_s", "cpu_s", "real_time_factor", "real_time_factor_cpu"}
-KILL_AFTER_S = 1.0  # s after an episode started on a worker that the worker is killed
+# s after an episode started on a worker that the worker is killed: well inside a 60 s plaza episode, which
+# takes ~2 s of CPU at ~30x real time.
+KILL_AFTER_S = 0.3
 
 
 def srs(*argv: str) -> int:

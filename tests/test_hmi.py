@@ -323,8 +323,9 @@ def serving(plaza, bus_config, level: int = 3, **hmi_values):
     hmi = dict(cfg["hmi"], port=0, level=level, level_from_setup=False, view_hz=20.0, **hmi_values)
     # The view's topics as their publishers' latest values: the HMI fetches them before its first frame.
     peer = Bus(bus_config, "test", "inputs", KEYS)
-    for key, msg in ((KEYS.sim_truth, truth_for(search, [3, 4])), (KEYS.explorer_map, belief_for(search)),
-                     (KEYS.planner_path, PATH), (KEYS.episode_state, EpisodeState(1.0, "ep1", "running", setup="collab_l1"))):
+    inputs = ((KEYS.sim_truth, truth_for(search, [3, 4])), (KEYS.explorer_map, belief_for(search)),
+              (KEYS.planner_path, PATH), (KEYS.episode_state, EpisodeState(1.0, "ep1", "running", setup="collab_l1")))
+    for key, msg in inputs:
         peer.serve_latest(key)
         peer.publish(key, msg)
     core = HmiCore(grid, search, KEYS, hmi, id_prefix="h1-ws")
@@ -336,6 +337,8 @@ def serving(plaza, bus_config, level: int = 3, **hmi_values):
     thread.start()
     try:
         assert wait_for(lambda: server.url, 10.0), "the page is not served"
+        for key, msg in inputs:  # again, as their publishers would: a fetch at start may time out on a loaded machine
+            peer.publish(key, msg)
         yield server, published
     finally:
         loop.stop.set()
@@ -383,7 +386,8 @@ def test_level_3_socket_places_cancels_stops_and_zeroes_on_close(plaza, bus_conf
     assert events == [("add", "h1-ws-1"), ("cancel", "h1-ws-1")]
     assert [m.latched for k, m in published if k == KEYS.planner_estop] == [True]
     views = [f for f in frames if f["type"] == "view"]
-    assert views[-1]["tools"] == list(INSTRUCTION_KINDS) and "path" in views[-1] and "robot_explored" in views[-1]
+    assert views[-1]["tools"] == list(INSTRUCTION_KINDS) and "path" in views[-1] and "robot_explored" in views[-1], \
+        [sorted(v) for v in views]
 
 
 def test_the_episode_clock_runs_between_state_messages_and_stops_when_paused(plaza):
