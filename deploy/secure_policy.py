@@ -53,6 +53,7 @@ NAMES: dict[str, tuple[str, ...]] = {
     "srs record": ("observer",),
     "viz": (),  # the Rerun logging inside each service: no bus identity of its own
     "every service": IDENTITIES,
+    "every srs service": SERVICES,  # what a service's loop publishes itself (its heartbeat)
     "all": IDENTITIES,
     "all (sim time)": IDENTITIES,
 }

@@ -57,6 +57,7 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("episode_state", "{ns}/episode/state", "EpisodeState", "pub", "sim", "all", True, "episode phase, setup, result"),
     KeyInfo("map", "{ns}/map", "MapData", "query", "sim or map serve", "all", False, "the occupancy grid (queryable)"),
     KeyInfo("sim_control", "{ns}/sim/control", "ControlRequest", "query", "sim", "hmi, launcher, experiments", False, "reset / pause / resume / step / speed (queryable, replies ControlReply)"),
+    KeyInfo("heartbeat", "{ns}/health/*/*", "Heartbeat", "pub", "every srs service", "launcher, srs status", True, "loop progress {ns}/health/<service>/<instance>, about 1 Hz"),
     KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status, launcher, sim, bridge", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
     # Last: `Keys.info` returns the first entry that matches, and this one matches every key.
     KeyInfo("everything", "{ns}/**", "", "wildcard", "every service", "srs record, hmi --study", False, "every key of the namespace"),
@@ -87,6 +88,9 @@ class Keys:
 
     def instruction_status_for(self, instruction_id: str) -> str:
         return f"{self.namespace}/hmi/{self.hid}/instruction_status/{_check_id('instruction id', instruction_id)}"
+
+    def heartbeat_for(self, service: str, instance: str) -> str:
+        return f"{self.namespace}/health/{_check_id('service', service)}/{_check_id('instance', instance)}"
 
     def alive(self, service: str, instance: str) -> str:
         return f"{self.namespace}/@alive/{_check_id('service', service)}/{_check_id('instance', instance)}"
@@ -121,6 +125,7 @@ class Keys:
     episode_state: str
     map: str
     sim_control: str
+    heartbeat: str
     alive_all: str
     everything: str
 

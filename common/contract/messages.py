@@ -510,3 +510,25 @@ class MapData:
     origin_y: float
     free: np.ndarray = array("uint8", (None, None), max_shape=(MAX_MAP_SIDE, MAX_MAP_SIDE))
     origins: dict[str, list[float]] = entries(MAX_ORIGINS, MAX_ID, item_len=MAX_PARAMS)
+
+
+# --- supervision -----------------------------------------------------------------------------
+
+@message(1)
+class Heartbeat:
+    """A service loop's progress, published by the loop itself about once a second (`common.runtime.node`).
+
+    The loop publishes it between turns, so a loop that hangs (a core stuck in a tick, a frozen
+    process) stops it: the launcher restarts a service whose turns stopped growing, `srs status`
+    shows it stalled. ``stamp`` is wall-clock time (seconds since the epoch), not the run's clock:
+    a paused simulation is not a hang.
+    """
+
+    stamp: float
+    service: str = text(MAX_ID)
+    instance: str = text(MAX_ID)
+    pid: int = 0  # the process, so that a launcher knows which of its children this is
+    turns: int = 0  # turns of the loop since it started
+    handled: int = 0  # samples handed to the core
+    core_errors: int = 0  # core steps that raised
+

@@ -14,7 +14,11 @@ FIFO for events) and wake the loop. Each turn, in the loop's one thread:
    frames and hands in the page's requests this way);
 2. each adapter's ``turn`` (the bridge checks its router link, the simulator logs episode phases);
 3. the pacing runs what time has made due — ``tick`` at the core's rate on the run's clock
-   (`FollowClock`) or the simulator's physics steps (`SourcePacing`) — and says how long to sleep.
+   (`FollowClock`) or the simulator's physics steps (`SourcePacing`) — and says how long to sleep;
+4. about once a second (``HEARTBEAT_S``, wall clock; the turn's sleep is cut short for it) a
+   `Heartbeat` with the loop's turns, samples handled and core errors goes out on
+   ``{ns}/health/<service>/<instance>``. It comes from the loop's own thread on purpose: a core that
+   hangs, or a frozen process, stops it, and the launcher (`deploy.supervision`) restarts the service.
 
 So core state is touched by one thread only. Everything a core returns goes through ``publish``:
 to a route a node declared for another middleware (the bridge's ROS topics), or to the bus — keys
@@ -28,6 +32,7 @@ slices of a few ms, so a scan or an e-stop waits at most one slice).
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 import time
@@ -38,10 +43,12 @@ from typing import Any, Callable
 
 from common.contract import codec
 from common.contract.keys import KEY_TABLE, Keys, key_matches
+from common.contract.messages import Heartbeat
 from common.runtime.core import Core, Output
 from common.runtime.pacing import Pacing
 from common.transport.bus import Bus
 
+HEARTBEAT_S = 1.0  # wall seconds between two heartbeats of the loop
 FIFO_LIMIT = 1000  # events kept before the oldest are dropped (and counted)
 TICK_FAILURE_LOG_S = 5.0  # at most one traceback this often: a tick that fails at 40 Hz would drown the log
 
@@ -145,6 +152,9 @@ class ServiceLoop:
         self.taps: list[Callable[[str, Any], None]] = []
         self.published = 0
         self.core_errors = 0
+        self.turns = 0
+        self.handled = 0
+        self._next_beat = 0.0  # time.monotonic() of the next heartbeat
         self._inputs: list[_Input] = []
         self._latched = [k for k in KEY_TABLE if k.latched]
         self._served: set[str] = set()
@@ -232,11 +242,13 @@ class ServiceLoop:
                 for adapter in self.adapters:
                     adapter.turn(now)
                 wait = self.pacing.turn(self, now)
+                self.turns += 1
+                to_beat = self._beat()
                 if self.core.busy():
                     # Sliced work (a plan growing): one slice, then the messages that arrived meanwhile.
                     self._run_core(self.core.work, self.pacing.now(), "work")
                 else:
-                    self.inbox.wake.wait(wait)
+                    self.inbox.wake.wait(min(wait, to_beat))
             self.log.info("stopping")
         finally:
             self.say_goodbye(self.pacing.now())
@@ -260,6 +272,7 @@ class ServiceLoop:
                 except codec.DecodeError as exc:
                     self.bus.bad.record(key, exc)
                     continue
+            self.handled += 1
             try:
                 self.publish(source.handle(key, msg, now))
             except Exception as exc:  # a core bug on one message must not take the service down
@@ -284,9 +297,27 @@ class ServiceLoop:
     def summary(self) -> dict[str, Any]:
         """The core's counters with the loop's, for the stop log."""
         return {**self.core.stats(), "published": self.published, "bad_messages": self.bus.bad.total,
-                "core_errors": self.core_errors, "inbox_dropped": self.inbox.dropped, **self.pacing.stats()}
+                "core_errors": self.core_errors, "turns": self.turns, "handled": self.handled, "inbox_dropped": self.inbox.dropped, **self.pacing.stats()}
 
     # --- internals --------------------------------------------------------------------------------
+
+    def heartbeat(self) -> Heartbeat:
+        """The loop's progress as it stands (what `_beat` publishes)."""
+        return Heartbeat(stamp=time.time(), service=self.bus.service, instance=self.bus.instance, pid=os.getpid(),
+                         turns=self.turns, handled=self.handled, core_errors=self.core_errors)
+
+    def _beat(self) -> float:
+        """Publish the heartbeat when it is due (latched: `srs status` asks for it); seconds to the next one."""
+        left = self._next_beat - time.monotonic()
+        if left > 0:
+            return left
+        key = self.keys.heartbeat_for(self.bus.service, self.bus.instance)
+        if key not in self._served:
+            self.bus.serve_latest(key)
+            self._served.add(key)
+        self.bus.publish(key, self.heartbeat())
+        self._next_beat = time.monotonic() + HEARTBEAT_S
+        return HEARTBEAT_S
 
     def _watch(self, expr: str) -> None:
         """Hand the core each appearance and disappearance of a token on expr, in order, as an event."""

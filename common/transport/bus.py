@@ -180,12 +180,16 @@ def _cause(error: Exception) -> str:
 class Bus:
     """One Zenoh session with the project's conventions."""
 
-    def __init__(self, config: BusConfig, service: str, instance: str, keys: Keys | None = None, *, announce: bool = True):
+    def __init__(self, config: BusConfig, service: str, instance: str, keys: Keys | None = None, *, announce: bool = True,
+                 session: zenoh.Session | None = None):
         """``announce=False`` opens the session without the liveliness token: `announce` declares it later
-        (a service announces itself once it is ready, not while it still builds its core)."""
+        (a service announces itself once it is ready, not while it still builds its core). ``session``: use
+        this open session (the launcher's router, `open_router`) instead of opening one; close leaves it open."""
         self.config = config
+        self.service, self.instance = service, instance
         self.keys = keys or Keys()
-        self.session = zenoh.open(config.zenoh())
+        self._own_session = session is None
+        self.session = zenoh.open(config.zenoh()) if session is None else session
         self.bad = BadMessages(logging.getLogger(f"srs.{service}"))
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._latest: dict[str, bytes] = {}
@@ -316,6 +320,20 @@ class Bus:
 
         self._declared.append(self.session.declare_queryable(key, answer))
 
+    def serve_each(self, key: str, replies: Callable[[], list[tuple[str, bytes]]]) -> None:
+        """Answer queries on key (a pattern) with one reply per (concrete key, payload) that replies() lists."""
+
+        def answer(query: zenoh.Query) -> None:
+            try:
+                found = replies()
+            except Exception as exc:  # never raise into Zenoh
+                self.bad.record(key, exc)
+                return
+            for reply_key, payload in found:
+                query.reply(reply_key, payload, encoding=zenoh.Encoding(ENCODING))
+
+        self._declared.append(self.session.declare_queryable(key, answer))
+
     # --- liveliness ---------------------------------------------------------------------------
 
     def declare_token(self, key: str) -> None:
@@ -363,7 +381,8 @@ class Bus:
                 pass  # already gone with the session
         for token in [*self._tokens, *([self._token] if self._token is not None else [])]:
             token.undeclare()
-        self.session.close()
+        if self._own_session:
+            self.session.close()
 
 
 def open_router(listen: list[str], zenoh_config: str = "", connect: list[str] | None = None) -> zenoh.Session:
