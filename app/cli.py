@@ -2,7 +2,7 @@
 
     srs --help                 every subcommand, one line each
     srs router                 host a Zenoh router (what `srs launch` does for you)
-    srs status                 who is alive on the bus
+    srs status                 who is alive on the bus, running or stalled, and each one's last heartbeat
     srs keys                   the key-expression table
     srs config --show          the effective configuration with units, ranges and descriptions
 
@@ -26,6 +26,7 @@ import time
 
 from app.options import add_config_options, effective_config, setup_logging
 from common.contract.config import ConfigError, to_toml
+from deploy.params import LAUNCH
 
 # Modules that add subcommands, in the order `srs --help` lists them.
 COMMAND_MODULES = [
@@ -77,29 +78,46 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
+    from common.contract import codec
+    from common.contract.messages import Heartbeat
     from common.transport.bus import Bus, BusConfig, keys_from_section
+    from deploy.supervision import heartbeat_states, state
 
     cfg = effective_config(args)
     keys = keys_from_section(cfg["bus"])
     bus = Bus(BusConfig.from_section(cfg["bus"]), "status", "cli", keys)
     # A liveliness subscriber with history hears every token once the session has joined the
-    # router; a single `get` right after opening can run before that and see nobody.
+    # router; a single `get` right after opening can run before that and see nobody. Heartbeats:
+    # those heard meanwhile, and the latest ones the services (and a launcher, for a frozen one) keep.
     seen: dict[str, bool] = {}
+    beats: list[Heartbeat] = []
     try:
         bus.watch_alive(lambda key, alive: seen.__setitem__(key, alive))
+        bus.subscribe_decoded(keys.heartbeat, Heartbeat, lambda key, beat: beats.append(beat))
         time.sleep(args.timeout)
         alive = sorted(set(k for k, up in seen.items() if up) | set(bus.alive(timeout=args.timeout)))
         alive = [k for k in alive if not k.endswith("/status/cli")]
+        beats += bus.get(keys.heartbeat, Heartbeat, timeout=args.timeout)
     finally:
         bus.close()
     prefix = keys.alive_all[:-2]
-    entries = [k[len(prefix):].split("/", 1) for k in alive]
+    tokens = [tuple(k[len(prefix):].split("/", 1)) for k in alive]
+    health = heartbeat_states(beats, time.time())
+    # A frozen service's token may be gone while its launcher still holds its last heartbeat.
+    rows = []
+    for service, instance in tokens + sorted(set(health) - set(tokens)):
+        beat, age = health.get((service, instance), (None, None))
+        rows.append({"service": service, "instance": instance, "alive": (service, instance) in tokens,
+                     "state": state(age, args.stall_timeout), "heartbeat_age": None if age is None else round(age, 2),
+                     "turns": None if beat is None else beat.turns})
     if args.json:
-        print(json.dumps([{"service": s, "instance": i} for s, i in entries]))
+        print(json.dumps(rows))
     else:
-        print(f"{len(entries)} alive on {keys.namespace}:" if entries else f"nobody alive on {keys.namespace}")
-        for service, instance in entries:
-            print(f"  {service:12s} {instance}")
+        print(f"{len(rows)} on {keys.namespace}:" if rows else f"nobody alive on {keys.namespace}")
+        for row in rows:
+            age = "-" if row["heartbeat_age"] is None else f"{row['heartbeat_age']:.1f} s ago"
+            token = "" if row["alive"] else "  (liveliness token gone)"
+            print(f"  {row['service']:12s} {row['instance']:8s} {row['state']:12s} heartbeat {age}{token}")
     return 0
 
 
@@ -131,10 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("status", help="list the services alive on the bus",
-                       description="List the liveliness tokens srs/@alive/<service>/<instance> currently declared.")
+    p = sub.add_parser("status", help="list the services alive on the bus, running or stalled",
+                       description="List the liveliness tokens srs/@alive/<service>/<instance> currently declared, with "
+                                   "each service's state (running, stalled: no loop progress for --stall-timeout, or no "
+                                   "heartbeat) and the age of its last heartbeat.")
     p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for answers")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--stall-timeout", type=float, default=LAUNCH.params["stall_timeout"].default, metavar="S",
+                   help="call a service stalled when its last heartbeat is older than this (default: the launcher's)")
     add_config_options(p)
     p.set_defaults(func=_cmd_status)
 

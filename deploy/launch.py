@@ -7,6 +7,7 @@ A launch file is TOML::
 
     [launch]
     name = "local"
+    stall_timeout = 10                 # restart a service whose loop stopped (deploy.params; 0 = off)
     [hosts.local]                      # one router per host (the rmw_zenoh topology)
     listen = ["tcp/127.0.0.1:7447"]    # where this host's router listens
     connect = []                       # other hosts' routers it joins
@@ -27,7 +28,10 @@ Each service runs as its own OS process in its own process group, connected to i
 program); its output is prefixed with its name. ``SRS_LAUNCH_ID`` names the launch (random, or
 the one in the launcher's environment): a restarted simulator resumes the episode it checkpointed
 under the same launch (`services.sim.node`). A service that exits is restarted after a backoff
-that doubles up to 10 s and resets once it has run for 30 s. Ctrl-C (or SIGTERM) stops everything
+that doubles up to 10 s and resets once it has run for 30 s. A service whose loop has published no
+heartbeat with progress for ``stall_timeout`` (`deploy.supervision`: a hung core, a frozen process)
+is killed, with the reason in the log, and restarted the same way; one that never sent a heartbeat
+(a program that is not an srs service, or one still loading) is only restarted when it exits. Ctrl-C (or SIGTERM) stops everything
 within 3 s: SIGTERM to every process group, SIGKILL after 2 s. Children also get SIGKILL if the
 launcher itself dies (PR_SET_PDEATHSIG), so nothing is orphaned.
 """
@@ -49,6 +53,9 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
+
+from common.contract.config import ConfigError, parse_override
+from deploy.params import LAUNCH
 
 log = logging.getLogger("srs.launch")
 
@@ -102,6 +109,7 @@ class LaunchPlan:
     hosts: dict[str, HostSpec]
     services: list[ServiceSpec]
     path: Path
+    stall_timeout: float = LAUNCH.params["stall_timeout"].default
 
     def services_on(self, host: str | None) -> list[ServiceSpec]:
         return [s for s in self.services if host is None or s.host == host]
@@ -118,6 +126,11 @@ def read_launch_file(path: str | Path, check_files: bool = True) -> LaunchPlan:
     except tomllib.TOMLDecodeError as exc:
         raise LaunchError(f"launch file {path}: not valid TOML ({exc})") from None
     name = data.get("launch", {}).get("name", path.stem)
+    stall = LAUNCH.params["stall_timeout"]
+    try:
+        stall_timeout = stall.check(data.get("launch", {}).get("stall_timeout", stall.default), f"{path}: launch.stall_timeout")
+    except ConfigError as exc:
+        raise LaunchError(str(exc)) from None
     hosts = {}
     for host_name, h in data.get("hosts", {}).items():
         where = f"{path}: [hosts.{host_name}]"
@@ -158,7 +171,7 @@ def read_launch_file(path: str | Path, check_files: bool = True) -> LaunchPlan:
         if not isinstance(env, dict):
             raise LaunchError(f"{where} ({sname}): env must be a table")
         services.append(ServiceSpec(sname, host, argv, is_srs, bool(s.get("restart", True)), {k: str(v) for k, v in env.items()}))
-    return LaunchPlan(name, hosts, services, path)
+    return LaunchPlan(name, hosts, services, path, stall_timeout)
 
 
 def _die_with_parent() -> None:
@@ -184,6 +197,7 @@ class Supervised:
         self.backoff = BACKOFF_START_S
         self.next_start = 0.0
         self.starts = 0
+        self.stalled = ""  # why the launcher stopped the running process, if it did
         self._reader: threading.Thread | None = None
 
     def start(self) -> None:
@@ -206,14 +220,30 @@ class Supervised:
             self.out.write(prefix + line if line.endswith("\n") else prefix + line + "\n")
             self.out.flush()
 
-    def poll(self, now: float) -> None:
-        """Restart the process if it exited and its backoff has passed."""
+    def check_stall(self, now: float, watch, timeout: float) -> None:
+        """Kill the process if its loop made no progress for timeout s (poll then restarts it)."""
+        idle = watch.stalled_for(self.proc.pid, now) if self.alive() else None
+        if idle is None or idle <= timeout or self.stalled:
+            return
+        beat = watch.last(self.proc.pid)
+        self.stalled = (f"its loop made no progress for {idle:.1f} s (stall_timeout {timeout:g} s; last heartbeat: "
+                        f"{beat.turns} turns, {beat.handled} messages handled, {beat.core_errors} core errors)")
+        log.warning("%s (pid %d) stalled: %s; killing it", self.spec.name, self.proc.pid, self.stalled)
+        _kill_group(self.proc.pid)
+
+    def poll(self, now: float, watch=None) -> None:
+        """Restart the process if it exited (or was killed for stalling) and its backoff has passed."""
         if self.proc is not None and self.proc.poll() is not None:
             code = self.proc.returncode
             ran = now - self.started_at
             _kill_group(self.proc.pid)  # what the dead service left running in its group goes with it
             self.close_output()
+            if watch is not None:
+                watch.forget(self.proc.pid, until_replaced=bool(self.stalled))
             self.proc = None
+            if self.stalled:
+                code = f"{code} (stalled: {self.stalled})"
+                self.stalled = ""
             if not self.spec.restart:
                 log.warning("%s exited with code %s; not restarting (restart = false)", self.spec.name, code)
                 return
@@ -245,7 +275,8 @@ class Launcher:
     """Hosts a router and supervises services until stop() or a signal."""
 
     def __init__(self, plan: LaunchPlan, host: str | None = None, overrides: list[str] | None = None,
-                 env: dict[str, str] | None = None, out: IO[str] | None = None, router: bool = True):
+                 env: dict[str, str] | None = None, out: IO[str] | None = None, router: bool = True,
+                 stall_timeout: float | None = None):
         if host is not None and host not in plan.hosts:
             raise LaunchError(f"{plan.path}: host {host!r} is not one of {', '.join(plan.hosts)}")
         if host is None and router and len({h.zenoh_config for h in plan.hosts.values()}) > 1:
@@ -262,6 +293,9 @@ class Launcher:
         self._overrides = list(overrides or [])
         self._env = dict(env or {})
         self.launch_id = os.environ.get("SRS_LAUNCH_ID") or uuid.uuid4().hex[:12]
+        self.stall_timeout = plan.stall_timeout if stall_timeout is None else stall_timeout
+        self.watch = None  # deploy.supervision.HeartbeatWatch on the router's session, once started
+        self._watch_bus = None
 
     def _router_for(self, host: str) -> HostSpec:
         return self.plan.hosts[host]
@@ -278,6 +312,7 @@ class Launcher:
             zconf = next((self.plan.hosts[h].zenoh_config for h in hosts if self.plan.hosts[h].zenoh_config), "")
             self._router_session = open_router(listen, zconf, connect=connect)
             log.info("router listening on %s%s", ", ".join(listen), f", joining {', '.join(connect)}" if connect else "")
+            self._start_watch()
         for spec in self.plan.services:
             if spec.host not in hosts:
                 continue
@@ -289,11 +324,29 @@ class Launcher:
             self.procs.append(sup)
             sup.start()
 
+    def _start_watch(self) -> None:
+        """Hear the services' heartbeats on the router's own session (no credentials of its own needed)."""
+        from common.transport.bus import Bus, BusConfig, keys_from_section
+        from deploy.supervision import HeartbeatWatch
+
+        bus_section = {"namespace": "srs", "robot_id": "r1", "human_id": "h1"}
+        for item in self._overrides:
+            section, key, value = parse_override(item)
+            if section == "bus" and key in bus_section:
+                bus_section[key] = value
+        self._watch_bus = Bus(BusConfig(), "launch", "router", keys_from_section(bus_section), announce=False,
+                              session=self._router_session)
+        self.watch = HeartbeatWatch(self._watch_bus)
+        if self.stall_timeout > 0:
+            log.info("a service whose loop makes no progress for %g s is restarted", self.stall_timeout)
+
     def supervise_once(self) -> None:
-        """Restart whatever exited and is due (call this regularly when driving the launcher)."""
+        """Restart whatever exited, or stalled, and is due (call this regularly when driving the launcher)."""
         now = time.monotonic()
         for p in self.procs:
-            p.poll(now)
+            if self.watch is not None and self.stall_timeout > 0:
+                p.check_stall(now, self.watch, self.stall_timeout)
+            p.poll(now, self.watch)
 
     def run(self, until: float | None = None) -> None:
         """Supervise until stop() (or the deadline); then stop everything."""
@@ -324,6 +377,9 @@ class Launcher:
                 _kill_group(p.proc.pid)
                 p.proc.wait()
                 p.close_output()
+        if self._watch_bus is not None:
+            self._watch_bus.close()
+            self._watch_bus = None
         if self._router_session is not None:
             self._router_session.close()
             self._router_session = None
@@ -385,7 +441,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     try:
         plan = read_launch_file(args.file)
         env, finalize = viewer_env(viewer, args.viewer_arg, args.rerun_port or free_tcp_port())
-        launcher = Launcher(plan, host=args.host, overrides=args.overrides, env=env)
+        launcher = Launcher(plan, host=args.host, overrides=args.overrides, env=env, stall_timeout=args.stall_timeout)
     except (LaunchError, VizError) as exc:
         print(f"srs launch: {exc}", file=sys.stderr)
         return 2
@@ -402,6 +458,13 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stall_timeout(text: str) -> float:
+    try:
+        return LAUNCH.params["stall_timeout"].check(float(text), "--stall-timeout")
+    except (ValueError, ConfigError) as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("launch", help="host the router and start the services of a launch file",
                               description="Host a Zenoh router and start, supervise and restart the services a launch "
@@ -409,6 +472,9 @@ def register(subparsers) -> None:
     p.add_argument("file", nargs="?", default=str(Path(__file__).resolve().parent / "local.toml"),
                    help="launch file (default: deploy/local.toml)")
     p.add_argument("--host", help="start only the services assigned to this host (multi-machine launch files)")
+    p.add_argument("--stall-timeout", type=_stall_timeout, default=None, metavar="S",
+                   help="restart a service whose loop made no progress for S seconds (0: off; default: the launch "
+                        f"file's [launch] stall_timeout, else {LAUNCH.params['stall_timeout'].default:g})")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
     add_viewer_options(p, "none")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",

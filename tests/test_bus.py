@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import subprocess
 import sys
 import textwrap
@@ -139,7 +140,9 @@ def test_srs_status_lists_who_is_alive(bus_config, router_endpoint):
         out = subprocess.run([sys.executable, "-m", "app.cli", "status", "--json", "--set",
                               f'bus.connect=["{router_endpoint}"]'], capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr
-        assert '{"service": "planner", "instance": "r1"}' in out.stdout
+        rows = json.loads(out.stdout)
+        assert {"service": "planner", "instance": "r1", "alive": True, "state": "no heartbeat", "heartbeat_age": None,
+                "turns": None} in rows
     finally:
         bus.close()
 

@@ -1,0 +1,12 @@
+"""Parameters of the launcher (`srs launch`, and the launches of `srs demo` and `srs experiments live`), declared once.
+
+A launch file may set them in its ``[launch]`` table (``stall_timeout = 10``), ``srs launch
+--stall-timeout S`` overrides the file, and ``srs status`` judges "stalled" by the same default.
+"""
+
+from common.contract.config import Param, declare
+
+LAUNCH = declare("launch", [
+    Param("stall_timeout", 10.0, "s", (0.0, 3600.0), "restart a service whose loop has made no progress (no new "
+          "heartbeat) for this long; 0 = off (only services that exit are restarted)"),
+])
