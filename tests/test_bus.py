@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -13,9 +14,9 @@ import time
 import pytest
 
 from common.contract import codec
-from common.contract.clock import WallClock
+from common.contract.clock import SimClock, WallClock
 from common.contract.keys import Keys
-from common.contract.messages import Pose2D, Twist
+from common.contract.messages import Heartbeat, Pose2D, Twist
 from common.runtime import Core, Subscription
 from common.runtime.node import ServiceLoop, wait_for
 from common.runtime.pacing import FollowClock
@@ -187,3 +188,42 @@ def test_a_stopping_node_publishes_the_core_s_last_words(bus_config):
         runner.stop.set()
         thread.join(timeout=5)
         assert wait_for(lambda: replies[-1].v == 0.0, timeout=2), "the last command is a stop"
+
+
+def test_the_loop_publishes_its_heartbeat_and_a_follower_waiting_for_its_clock_does_not_spin(bus_config):
+    """About once a second, the loop's progress; before the simulator's first Clock a follower sleeps between turns."""
+    keys = Keys()
+
+    class Waiting(Core):
+        name = "waiting"
+        tick_hz = 10.0
+
+        def __init__(self):
+            self.subscriptions = [Subscription(keys.robot_pose, Pose2D)]
+
+    node_bus = Bus(bus_config, "waiting", "r1", keys)
+    loop = ServiceLoop(Waiting(), node_bus, keys, FollowClock(SimClock()))
+    client = Bus(bus_config, "test", "client", keys)
+    beats: list[Heartbeat] = []
+    client.subscribe_decoded(keys.heartbeat, Heartbeat, lambda k, m: beats.append(m))
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        assert wait_for(lambda: len(beats) >= 2, timeout=5)
+        client.publish(keys.robot_pose, Pose2D(stamp=1.0, x=0.5, y=0.0, theta=0.0))
+        assert wait_for(lambda: beats[-1].handled == 1, timeout=3)
+        last = beats[-1]
+        assert (last.service, last.instance, last.pid, last.core_errors) == ("waiting", "r1", os.getpid(), 0)
+        assert beats[-1].turns > beats[0].turns
+        assert abs(last.stamp - time.time()) < 2.0, "stamped on the wall clock"
+        # Latched: a late joiner (srs status) asks for it.
+        assert [b.service for b in client.get(keys.heartbeat_for("waiting", "r1"), Heartbeat)] == ["waiting"]
+        turns, t0 = loop.turns, time.monotonic()
+        time.sleep(1.0)
+        rate = (loop.turns - turns) / (time.monotonic() - t0)
+        assert rate < 300, f"{rate:.0f} turns/s with no clock yet: the loop spins"
+    finally:
+        loop.stop.set()
+        thread.join(timeout=5)
+        node_bus.close()
+        client.close()

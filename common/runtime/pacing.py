@@ -104,7 +104,9 @@ class FollowClock(Pacing):
             self._jumps_seen = jumps
             self._next_tick = -math.inf
             loop.clock_jumped(now)
-        if self.clock.ready() and now >= self._next_tick:
+        if not self.clock.ready():
+            return IDLE_POLL  # no Clock yet: nothing is due before one arrives (and wakes the loop)
+        if now >= self._next_tick:
             # Keep a fixed phase; after a stall (or a clock that jumped) start again from now.
             self._next_tick = now + period if now - self._next_tick > period else self._next_tick + period
             loop.tick(now)
