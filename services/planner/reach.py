@@ -52,6 +52,9 @@ class Reach:
         centre = np.array(shape.centroid())
         x0, y0, x1, y1 = (shape.x - shape.r, shape.y - shape.r, shape.x + shape.r, shape.y + shape.r) \
             if shape.kind == "circle" else (*shape.points.min(axis=0), *shape.points.max(axis=0))
+        # Only the map's pixels can hold the robot: a place of 5 km around a wall would be 10^10 points.
+        bx0, by0, bx1, by1 = self.grid.bounds
+        x0, y0, x1, y1 = max(x0, bx0), max(y0, by0), min(x1, bx1), min(y1, by1)
         xs = np.arange(x0, x1 + 1e-9, self.grid.resolution)
         ys = np.arange(y0, y1 + 1e-9, self.grid.resolution)
         pts = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
