@@ -9,7 +9,7 @@ import pytest
 
 from common.contract.config import load_config
 from common.contract.keys import Keys
-from common.contract.messages import EStop, LaserScan, Odometry, Path, PeopleTracks, Pose2D, Twist
+from common.contract.messages import EStop, LaserScan, Odometry, Path, PeopleTracks, PersonTrack, Pose2D, Twist
 from services.bridge import params as _params  # noqa: F401  (declares [bridge])
 from services.bridge import ros2
 from services.bridge.core import BridgeCore
@@ -136,6 +136,18 @@ def test_twist_stamped_and_outputs_for_ros_tools():
     assert ep.ros_type == ros2.PATH and len(core.ros.deserialize(data, ros2.PATH).poses) == 2
     (ep, data), = core.on_message(KEYS.tracker_people, PeopleTracks(stamp=1.0, tracks=[]), now=5.0)
     assert ep.ros_type == ros2.MARKER_ARRAY
+
+
+def test_what_ros_cannot_hold_is_refused_and_counted_not_raised():
+    """A stamp past 2038 (ROS Time.sec is an int32) or a track id whose marker id overflows int32 (found by fuzzing)."""
+    core = make_core()
+    assert core.on_message(KEYS.planner_path, Path(stamp=1e300, points=np.zeros((2, 2))), now=5.0) == []
+    huge_id = PeopleTracks(stamp=1.0, tracks=[PersonTrack(track_id=2**31 - 1, x=0.0, y=0.0, vx=0.0, vy=0.0)])
+    assert core.on_message(KEYS.tracker_people, huge_id, now=5.0) == []
+    assert core.counts["path_refused"] == 1 and core.counts["people_refused"] == 1
+    assert "int32" in core.last_error or "does not fit" in core.last_error
+    (ep, _), = core.on_message(KEYS.planner_path, Path(stamp=1.0, points=np.zeros((2, 2))), now=5.0)
+    assert ep.ros_type == ros2.PATH, "the next good message goes out"
 
 
 def test_liveliness_tokens_name_every_endpoint():

@@ -187,7 +187,7 @@ def test_bridge_against_a_fake_ros_robot(bridge, router_endpoint, bus_config):
         bridge.send_signal(signal.SIGTERM)
         assert bridge.wait(5) == 0, bridge.log.read_text()
         assert wait_for(lambda: fake.commands()[-1][1].v == 0.0, 1.0)
-        assert "bad ROS samples (1 so far): /scan: " in bridge.log.read_text()
+        assert "bad ROS samples, or messages ROS cannot hold (1 so far): /scan: " in bridge.log.read_text()
     finally:
         bus.close()
         fake.close()

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from common.contract.keys import Keys
 from common.contract.messages import EStop, Odometry, Path, PeopleTracks, Pose2D, Twist
@@ -219,10 +219,19 @@ class BridgeCore(Core):
                 return self._stop(now, "estop")
             return []
         if self.path_out and key == self.keys.planner_path:
-            return [self._out(self.path_out, ros2.path_to_ros(self.ros, msg, self.cfg["map_frame"]))]
+            return self._to_ros(self.path_out, lambda: ros2.path_to_ros(self.ros, msg, self.cfg["map_frame"]))
         if self.people_out and key == self.keys.tracker_people:
-            return [self._out(self.people_out, ros2.tracks_to_markers(self.ros, msg, self.cfg["map_frame"]))]
+            return self._to_ros(self.people_out, lambda: ros2.tracks_to_markers(self.ros, msg, self.cfg["map_frame"]))
         return []
+
+    def _to_ros(self, endpoint: RosEndpoint, convert: Callable[[], Any]) -> list[tuple[RosEndpoint, bytes]]:
+        """One message for ROS, or none (counted, with the reason) when ROS cannot hold it (a stamp past 2038)."""
+        try:
+            return [self._out(endpoint, convert())]
+        except (RosWireError, ValueError) as exc:
+            self._count(f"{endpoint.role}_refused")
+            self.last_error = f"{endpoint.topic}: {exc}"
+            return []
 
     @property
     def _estop_latched(self) -> bool:

@@ -97,9 +97,9 @@ class RosSide(Adapter):
                 log.warning("lost the Zenoh router: stopping the base" if was_up else
                             "the Zenoh router is back: fresh commands are forwarded again")
             loop.publish(core.set_link(up, now))
-        bad = sum(v for k, v in core.counts.items() if k.endswith("_bad"))
+        bad = sum(v for k, v in core.counts.items() if k.endswith(("_bad", "_refused")))
         if bad > self._reported_bad and now - self._bad_logged_at >= BAD_LOG_INTERVAL_S:
-            log.warning("bad ROS samples (%d so far): %s", bad, core.last_error)
+            log.warning("bad ROS samples, or messages ROS cannot hold (%d so far): %s", bad, core.last_error)
             self._reported_bad, self._bad_logged_at = bad, now
         if self._check_silent_at is not None and now >= self._check_silent_at:
             self._check_silent_at = None

@@ -93,7 +93,11 @@ class RosTypes:
         return dds_type_name(ros_type)
 
     def serialize(self, msg: Any, ros_type: str) -> bytes:
-        return bytes(self.store.serialize_cdr(msg, ros_type))
+        """Message object -> CDR bytes; RosWireError if a value does not fit its field (an id past int32)."""
+        try:
+            return bytes(self.store.serialize_cdr(msg, ros_type))
+        except (struct.error, OverflowError) as exc:
+            raise RosWireError(f"{ros_type}: a value does not fit its ROS field ({type(exc).__name__}: {exc})") from None
 
     def deserialize(self, payload: bytes, ros_type: str) -> Any:
         """CDR bytes -> message object; RosWireError if they are not a valid ros_type."""
@@ -277,7 +281,13 @@ def stamp_to_seconds(stamp: Any) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+ROS_TIME_MAX = 2**31  # builtin_interfaces/Time.sec is an int32: seconds from 0 to 2038
+
+
 def seconds_to_stamp(ros: RosTypes, t: float) -> Any:
+    """A ROS Time; ValueError for a time it cannot hold (negative, past 2038, not finite)."""
+    if not 0.0 <= t < ROS_TIME_MAX:
+        raise ValueError(f"stamp {t:.6g} s is outside ROS time (0 to {ROS_TIME_MAX} s)")
     ns = int(round(t * 1e9))
     return ros.make("builtin_interfaces/msg/Time", sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
