@@ -186,3 +186,14 @@ def test_to_image_has_row_0_at_the_lowest_y():
     assert (cells.to_image(np.ones(cells.n_cells), fill=-1.0)[~cells.explorable] == -1.0).all()
     with pytest.raises(ValueError, match="one per explorable cell"):
         cells.to_image(np.ones(3))
+
+
+def test_points_far_outside_or_not_numbers_are_outside_without_overflow():
+    """A pose at 1e300, ±inf or NaN (a hostile message; found by fuzzing) is outside the map and the
+    search grid: no overflowing cast (a RuntimeWarning per message) and no index that wraps into the map."""
+    grid = load_map("plaza")
+    search = SearchGrid(grid, 0.5)
+    far = np.array([[1e300, 0.0], [-1.7976931348623157e308, 1.0], [np.inf, 2.0], [np.nan, 3.0], [4.0, -1e308]])
+    with np.errstate(all="raise"):
+        assert not grid.in_bounds(far).any()
+        assert (search.cell_id(far) == -1).all()

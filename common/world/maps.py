@@ -69,6 +69,14 @@ DEFAULT_FREE_THRESH = 0.196
 
 # Cross-shaped structuring element: "connected" means 4-connected everywhere.
 FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
+FAR_INDEX = 2**40  # an index this far is outside every map, and still an int64 after any arithmetic on it
+
+
+def floor_index(units) -> np.ndarray:
+    """int64 floor of continuous grid coordinates: a point beyond ±`FAR_INDEX` cells becomes ±FAR_INDEX and
+    one that is not a number -1 (outside the map either way, no overflowing cast)."""
+    units = np.asarray(units, dtype=np.float64)
+    return np.floor(np.where(np.isnan(units), -1.0, np.clip(units, -FAR_INDEX, FAR_INDEX))).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,9 +128,11 @@ class OccupancyGrid:
         return ~self.free
 
     def world_to_pixel(self, xy) -> tuple[np.ndarray, np.ndarray]:
-        """(iy, ix) integer indices of the pixels containing ``xy`` [..., 2]; may be out of range."""
-        px = self.to_pixel_units(xy)
-        return np.floor(px[..., 1]).astype(np.int64), np.floor(px[..., 0]).astype(np.int64)
+        """(iy, ix) integer indices of the pixels containing ``xy`` [..., 2]; may be out of range (also for
+        points at 1e300 or NaN: `floor_index`)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            px = self.to_pixel_units(xy)
+        return floor_index(px[..., 1]), floor_index(px[..., 0])
 
     def pixel_center(self, iy, ix) -> np.ndarray:
         iy = np.asarray(iy, dtype=np.float64)

@@ -47,7 +47,7 @@ import numpy as np
 from scipy import sparse
 
 from common.world import kernels_grid
-from common.world.maps import MapError, OccupancyGrid
+from common.world.maps import MapError, OccupancyGrid, floor_index
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +130,8 @@ class SearchGrid:
     def cell_id(self, xy) -> np.ndarray:
         """Compact id of the cell containing each point of ``xy`` [..., 2]; -1 if not an explorable cell."""
         xy = np.asarray(xy, dtype=np.float64)
-        index = np.floor((xy - self._corner) / self.cell).astype(np.int64)
+        with np.errstate(over="ignore", invalid="ignore"):
+            index = floor_index((xy - self._corner) / self.cell)
         ix, iy = index[..., 0], index[..., 1]
         ny, nx = self.shape
         inside = (iy >= 0) & (iy < ny) & (ix >= 0) & (ix < nx)
