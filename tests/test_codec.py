@@ -272,3 +272,12 @@ def test_limits_are_data_a_fuzzer_can_read():
     data = codec.encode(at_limit)
     assert len(data) <= codec.max_payload(messages.Instruction)
     assert codec.decode(data, messages.Instruction).id == at_limit.id
+
+
+def test_a_scan_whose_angles_imply_too_many_beams_is_inconsistent_not_an_overflow():
+    """angle_min -1.8e308: (max - min) / increment is inf, which int() cannot take (found by fuzzing)."""
+    scan = dataclasses.replace(sample(messages.LaserScan), angle_min=-1.7976931348623157e308)
+    assert "beams" in scan.consistency_error()
+    scan = dataclasses.replace(sample(messages.LaserScan), angle_min=-1e6, angle_max=1e6)
+    assert "at most" in scan.consistency_error()
+

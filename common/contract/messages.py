@@ -117,6 +117,9 @@ class LaserScan:
             return "angle_increment is zero"
         if not (0 <= self.range_min < self.range_max):
             return f"range_min {self.range_min} / range_max {self.range_max} are not 0 <= min < max"
+        span = (self.angle_max - self.angle_min) / self.angle_increment
+        if not abs(span) <= MAX_BEAMS:  # also inf and NaN (angles of ±1e308)
+            return f"the angles imply {span:.6g} beams, at most {MAX_BEAMS} are allowed"
         expected = self.beam_count_expected()
         if abs(len(self.ranges) - expected) > 1:
             return f"{len(self.ranges)} beams, the angles imply {expected}"
