@@ -132,6 +132,14 @@ def test_a_grid_mismatch_shows_no_exploration_and_says_why(plaza):
     assert any("search grid" in note for note in view.notes)
 
 
+def test_a_person_or_robot_outside_the_map_is_not_shown_and_the_note_says_why(plaza):
+    """A truth with the partner at 4.6e18 m (found by fuzzing: the participant walked from there, overflowing)."""
+    _, search, _ = plaza
+    view = build_view(level=1, search=search, truth=truth_for(search, person=(4.6e18, 17.5), robot=(1e300, 0.0)))
+    assert view.person is None and view.robot is None
+    assert any("outside the map" in note for note in view.notes)
+
+
 def test_the_setup_chooses_the_level_unless_fixed():
     assert level_for("collab_l1", 3) == 1
     assert level_for("collab_l2", 1) == 2

@@ -116,9 +116,12 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
     progress = 0.0
     if truth is not None:
         partner = next((p for p in truth.people if p.is_partner), None)
-        if partner is not None:
+        # Someone outside the map is not somewhere the person can be or see (a hostile truth at 1e18 m).
+        if partner is not None and bool(search.grid.in_bounds((partner.x, partner.y))):
             person = AgentView(partner.x, partner.y, partner.theta)
-        if truth.robot is not None:
+        elif partner is not None:
+            notes.append("the simulator puts the person outside the map: not shown")
+        if truth.robot is not None and bool(search.grid.in_bounds((truth.robot.x, truth.robot.y))):
             robot = AgentView(truth.robot.x, truth.robot.y, truth.robot.theta)
         if truth.grid_hash == search.hash and truth.explored.shape == (search.n_cells,):
             joint = truth.explored != 0
