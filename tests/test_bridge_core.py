@@ -139,13 +139,17 @@ def test_twist_stamped_and_outputs_for_ros_tools():
 
 
 def test_what_ros_cannot_hold_is_refused_and_counted_not_raised():
-    """A stamp past 2038 (ROS Time.sec is an int32) or a track id whose marker id overflows int32 (found by fuzzing)."""
+    """A stamp past 2038 (ROS Time.sec is an int32), a track id whose marker id overflows int32, or path points
+    whose headings overflow (found by fuzzing)."""
     core = make_core()
     assert core.on_message(KEYS.planner_path, Path(stamp=1e300, points=np.zeros((2, 2))), now=5.0) == []
     huge_id = PeopleTracks(stamp=1.0, tracks=[PersonTrack(track_id=2**31 - 1, x=0.0, y=0.0, vx=0.0, vy=0.0)])
     assert core.on_message(KEYS.tracker_people, huge_id, now=5.0) == []
     assert core.counts["path_refused"] == 1 and core.counts["people_refused"] == 1
-    assert "int32" in core.last_error or "does not fit" in core.last_error
+    assert "does not fit" in core.last_error
+    far_apart = Path(stamp=1.0, points=np.array([[1.7e308, 0.0], [-1.7e308, 0.0]]))
+    assert core.on_message(KEYS.planner_path, far_apart, now=5.0) == []
+    assert core.counts["path_refused"] == 2 and "too far apart" in core.last_error
     (ep, _), = core.on_message(KEYS.planner_path, Path(stamp=1.0, points=np.zeros((2, 2))), now=5.0)
     assert ep.ros_type == ros2.PATH, "the next good message goes out"
 

@@ -425,7 +425,10 @@ def path_to_ros(ros: RosTypes, path, frame_id: str) -> Any:
     """Our Path -> nav_msgs/Path; each pose faces along its segment (the last keeps the previous heading)."""
     points = np.asarray(path.points, dtype=float).reshape(-1, 2)
     if len(points) >= 2:
-        d = np.diff(points, axis=0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            d = np.diff(points, axis=0)
+        if not np.isfinite(d).all():
+            raise ValueError("path points too far apart for a heading (beyond ±1e308 m)")
         headings = np.append(np.arctan2(d[:, 1], d[:, 0]), np.arctan2(d[-1, 1], d[-1, 0]))
     else:
         headings = np.zeros(len(points))
