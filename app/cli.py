@@ -78,7 +78,6 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from common.contract import codec
     from common.contract.messages import Heartbeat
     from common.transport.bus import Bus, BusConfig, keys_from_section
     from deploy.supervision import heartbeat_states, state
