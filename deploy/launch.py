@@ -336,7 +336,7 @@ class Launcher:
                 bus_section[key] = value
         self._watch_bus = Bus(BusConfig(), "launch", "router", keys_from_section(bus_section), announce=False,
                               session=self._router_session)
-        self.watch = HeartbeatWatch(self._watch_bus)
+        self.watch = HeartbeatWatch(self._watch_bus, self.launch_id)
         if self.stall_timeout > 0:
             log.info("a service whose loop makes no progress for %g s is restarted", self.stall_timeout)
 

@@ -2,12 +2,13 @@
 
 Each service loop publishes a `Heartbeat` about once a second from its own thread
 (`common.runtime.node`), so a loop that hangs stops it. `HeartbeatWatch` runs beside the launcher's
-router: it hears every heartbeat, keeps by process id the last time the loop's turns grew
+router: it hears the heartbeats of its own launch (the ``launch`` field: a process id alone may be
+another host's), keeps by process id the last time the loop's turns grew
 (measured on the launcher's own monotonic clock, so a skewed host clock does not matter), and
 answers ``get`` on ``{ns}/health/**`` with the last heartbeat of each process it supervises —
 also of one that is frozen and can no longer answer for itself::
 
-    watch = HeartbeatWatch(bus)                 # a Bus on the launcher's router session
+    watch = HeartbeatWatch(bus, launch_id)      # a Bus on the launcher's router session
     watch.stalled_for(pid, time.monotonic())    # seconds without progress (None: never heard)
     watch.forget(pid)                           # the process is gone
 
@@ -22,6 +23,7 @@ import time
 from dataclasses import dataclass
 
 from common.contract import codec
+from common.contract.keys import MAX_ID
 from common.contract.messages import Heartbeat
 
 
@@ -36,8 +38,9 @@ class _Seen:
 class HeartbeatWatch:
     """The last heartbeat of every process, heard on a bus (see the module docstring)."""
 
-    def __init__(self, bus):
+    def __init__(self, bus, launch_id: str):
         self.bus = bus
+        self.launch_id = launch_id[:MAX_ID]
         self._lock = threading.Lock()
         self._seen: dict[int, _Seen] = {}
         self._gone: dict[tuple[str, str], int] = {}  # (service, instance) -> the pid of a process stopped for stalling
@@ -50,6 +53,8 @@ class HeartbeatWatch:
         except codec.DecodeError as exc:
             self.bus.bad.record(key, exc)
             return
+        if beat.launch != self.launch_id:
+            return  # another launch's service (another host's launcher supervises it)
         now = time.monotonic()
         with self._lock:
             old = self._seen.get(beat.pid)

@@ -214,6 +214,7 @@ def test_the_loop_publishes_its_heartbeat_and_a_follower_waiting_for_its_clock_d
         assert wait_for(lambda: beats[-1].handled == 1, timeout=3)
         last = beats[-1]
         assert (last.service, last.instance, last.pid, last.core_errors) == ("waiting", "r1", os.getpid(), 0)
+        assert last.launch == os.environ.get("SRS_LAUNCH_ID", "")
         assert beats[-1].turns > beats[0].turns
         assert abs(last.stamp - time.time()) < 2.0, "stamped on the wall clock"
         # Latched: a late joiner (srs status) asks for it.

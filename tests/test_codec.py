@@ -57,7 +57,7 @@ def sample_messages() -> list:
         state,
         messages.ControlRequest(op="reset", origin="A", seed=3),
         messages.ControlReply(ok=True, message="reset", state=state),
-        messages.Heartbeat(stamp=1.7e9, service="planner", instance="r1", pid=4242, turns=1200, handled=300, core_errors=1),
+        messages.Heartbeat(stamp=1.7e9, service="planner", instance="r1", pid=4242, launch="3f2a9c1d7b6e", turns=1200, handled=300, core_errors=1),
         messages.MapData(stamp=0.0, name="m", resolution=0.1, origin_x=0.0, origin_y=0.0,
                          free=np.ones((3, 4), np.uint8), origins={"A": [1.0, 1.0, 0.0]}),
     ]

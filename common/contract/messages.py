@@ -531,6 +531,7 @@ class Heartbeat:
     service: str = text(MAX_ID)
     instance: str = text(MAX_ID)
     pid: int = 0  # the process, so that a launcher knows which of its children this is
+    launch: str = text(MAX_ID, "")  # the launch that started it (SRS_LAUNCH_ID; '' outside one): pids repeat across hosts
     turns: int = 0  # turns of the loop since it started
     handled: int = 0  # samples handed to the core
     core_errors: int = 0  # core steps that raised

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from common.contract import codec
-from common.contract.keys import KEY_TABLE, Keys, key_matches
+from common.contract.keys import KEY_TABLE, MAX_ID, Keys, key_matches
 from common.contract.messages import Heartbeat
 from common.runtime.core import Core, Output
 from common.runtime.pacing import Pacing
@@ -304,7 +304,8 @@ class ServiceLoop:
     def heartbeat(self) -> Heartbeat:
         """The loop's progress as it stands (what `_beat` publishes)."""
         return Heartbeat(stamp=time.time(), service=self.bus.service, instance=self.bus.instance, pid=os.getpid(),
-                         turns=self.turns, handled=self.handled, core_errors=self.core_errors)
+                         launch=os.environ.get("SRS_LAUNCH_ID", "")[:MAX_ID], turns=self.turns, handled=self.handled,
+                         core_errors=self.core_errors)
 
     def _beat(self) -> float:
         """Publish the heartbeat when it is due (latched: `srs status` asks for it); seconds to the next one."""
