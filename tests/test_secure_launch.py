@@ -9,6 +9,7 @@ operator can neither read what they should not nor put what they should not; the
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -82,7 +83,10 @@ def test_srs_status_with_the_observer_profile_sees_every_service(system):
                            "--set", f'bus.connect=["{system["endpoint"]}"]'],
                           cwd=REPO, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
-    assert {entry["service"] for entry in json.loads(done.stdout)} == SERVICES
+    rows = json.loads(done.stdout)
+    assert {entry["service"] for entry in rows} == SERVICES
+    assert {entry["service"]: entry["state"] for entry in rows} == dict.fromkeys(SERVICES, "running"), \
+        "every service's heartbeat passes the access control"
 
 
 def test_the_robot_moves_and_the_observer_reads_it(system):
@@ -160,3 +164,21 @@ def test_an_operator_cannot_drive_the_robot_and_the_planner_can(system, stack):
     finally:
         for s in (operator, planner, observer_as_peer):
             s.close()
+
+
+def test_a_frozen_service_is_restarted_under_access_control(system):
+    """The launcher hears the heartbeats on its TLS router's own session: a SIGSTOPped tracker is restarted (last:
+    the tracker has a new process from here on)."""
+    out = system["out"]
+    started = [line for line in out.lines if "started tracker (pid" in line]
+    pid = int(started[-1].split("(pid ")[1].split(")")[0])
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        out.wait_for(lambda lines: any(f"tracker (pid {pid}) stalled" in line for line in lines), timeout=25)
+        out.wait_for(lambda lines: any("started tracker (pid" in line and "restart #1" in line for line in lines), timeout=10)
+    finally:
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+
