@@ -15,6 +15,7 @@ fields replaced, and garbage bytes. For every payload:
 
 and afterwards each core still works: real messages give outputs that decode, its counters are
 finite and non-negative, and the whole episode runs on (time advances, the planner commands the robot).
+The simulator's queryables (control, map) get the same treatment.
 """
 
 from __future__ import annotations
@@ -183,6 +184,32 @@ def test_hostile_payloads_on_every_subscription(system, name):
     _still_works(system, name)
 
 
+def test_hostile_requests_on_every_queryable(system):
+    """The simulator's control and map queryables, as a node answers them (`ServiceLoop._answer`)."""
+    for name, core in system.cores.items():
+        for q in core.queryables:
+            if q.request_type is not None:
+                _fuzz_queryable(system, name, q)
+    _still_works(system, "sim")
+
+
+def _fuzz_queryable(system: System, name: str, q) -> None:
+    bases = [m for m in sample_messages() if type(m) is q.request_type]
+
+    @FUZZ
+    @given(payload=payloads(q.request_type, bases))
+    def ask(payload: bytes) -> None:
+        try:
+            request = codec.decode(payload, q.request_type)
+        except codec.DecodeError:
+            return
+        reply, spent = _timed(q.handler, request, system.now)
+        assert spent < SLOW_S, f"{name} took {spent * 1000:.0f} ms to answer {request} on {q.key}"
+        _check_outputs(name, f"answering on {q.key}", [(q.key, reply)] if reply is not None else [])
+
+    ask()
+
+
 def test_the_episode_runs_on_after_the_fuzz(system):
     """Back to real traffic: the simulator's time advances and the planner commands the robot."""
     from common.contract.messages import EStop
@@ -190,9 +217,12 @@ def test_the_episode_runs_on_after_the_fuzz(system):
     runner = system.runner
     runner.now = system.now  # the fuzz moved the cores' time on
     runner.publish(KEYS.planner_estop, EStop(stamp=system.now, latched=False))  # the fuzz may have latched it
+    sim = system.cores["sim"]
+    if sim.stats()["phase"] != "running":  # a fuzzed control request may have paused, stepped or ended it
+        assert sim.reset(origin="A", seed=2, setup="collab_l3", mode="task", timeout=600)[0]
     commands = []
     runner.taps.append(lambda key, msg, now: commands.append(msg) if key == KEYS.robot_cmd_vel else None)
-    sim_t = system.cores["sim"].t
+    sim_t = sim.t
     runner.run(until=runner.now + 2.0, dt=system.dt)
-    assert system.cores["sim"].t >= sim_t + 1.9, f"the simulator's time stood still: {system.cores['sim'].stats()}"
+    assert sim.t >= sim_t + 1.9, f"the simulator's time stood still: {sim.stats()}"
     assert len(commands) >= 10, "the planner no longer commands the robot"
