@@ -31,9 +31,9 @@ under the same launch (`services.sim.node`). A service that exits is restarted a
 that doubles up to 10 s and resets once it has run for 30 s. A service whose loop has published no
 heartbeat with progress for ``stall_timeout`` (`deploy.supervision`: a hung core, a frozen process)
 is killed, with the reason in the log, and restarted the same way; one that never sent a heartbeat
-(a program that is not an srs service, or one still loading) is only restarted when it exits. Ctrl-C (or SIGTERM) stops everything
-within 3 s: SIGTERM to every process group, SIGKILL after 2 s. Children also get SIGKILL if the
-launcher itself dies (PR_SET_PDEATHSIG), so nothing is orphaned.
+(a program that is not an srs service, or one still loading) is only restarted when it exits.
+Ctrl-C (or SIGTERM) stops everything within 3 s: SIGTERM to every process group, SIGKILL after
+2 s. Children also get SIGKILL if the launcher itself dies (PR_SET_PDEATHSIG), so nothing is orphaned.
 """
 
 from __future__ import annotations
@@ -326,16 +326,20 @@ class Launcher:
 
     def _start_watch(self) -> None:
         """Hear the services' heartbeats on the router's own session (no credentials of its own needed)."""
-        from common.transport.bus import Bus, BusConfig, keys_from_section
+        from common.transport.bus import BUS, Bus, BusConfig, keys_from_section
         from deploy.supervision import HeartbeatWatch
 
-        bus_section = {"namespace": "srs", "robot_id": "r1", "human_id": "h1"}
-        for item in self._overrides:
-            section, key, value = parse_override(item)
-            if section == "bus" and key in bus_section:
-                bus_section[key] = value
-        self._watch_bus = Bus(BusConfig(), "launch", "router", keys_from_section(bus_section), announce=False,
-                              session=self._router_session)
+        bus_section = BUS.defaults()  # the namespace the services are given (--set bus.namespace=...)
+        try:
+            for item in self._overrides:
+                section, key, value = parse_override(item)
+                if section == "bus":
+                    bus_section[key] = value
+            keys = keys_from_section(bus_section)
+        except (ConfigError, ValueError) as exc:  # the services refuse it too, and say so
+            log.warning("no hang supervision: %s", exc)
+            return
+        self._watch_bus = Bus(BusConfig(), "launch", "router", keys, announce=False, session=self._router_session)
         self.watch = HeartbeatWatch(self._watch_bus, self.launch_id)
         if self.stall_timeout > 0:
             log.info("a service whose loop makes no progress for %g s is restarted", self.stall_timeout)

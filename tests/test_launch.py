@@ -122,6 +122,11 @@ def test_launch_file_errors_name_the_entry(tmp_path):
         read_launch_file(bad)
     with pytest.raises(LaunchError, match="not found"):
         read_launch_file(tmp_path / "missing.toml")
+    bad.write_text('[launch]\nstall_timeout = -1\n[hosts.a]\nlisten = ["tcp/127.0.0.1:1"]\n')
+    with pytest.raises(LaunchError, match=r"launch.stall_timeout: -1 is not allowed; expected a number in \[0.0, 3600.0\]"):
+        read_launch_file(bad)
+    bad.write_text('[launch]\nstall_timeout = 2.5\n[hosts.a]\nlisten = ["tcp/127.0.0.1:1"]\n')
+    assert read_launch_file(bad).stall_timeout == 2.5
 
 
 def test_shipped_launch_files_parse_and_split_by_host(monkeypatch, tmp_path):
