@@ -228,3 +228,49 @@ def test_the_loop_publishes_its_heartbeat_and_a_follower_waiting_for_its_clock_d
         thread.join(timeout=5)
         node_bus.close()
         client.close()
+
+
+def test_a_core_that_hangs_stops_the_heartbeat_and_srs_status_says_stalled(bus_config, router_endpoint):
+    """The heartbeat comes from the loop's own thread: a core stuck in on_message silences it (a timer thread
+    would not), while the process and its Zenoh threads live on. `HeartbeatWatch` sees no progress, and
+    `srs status` (answered by the hung service's own latest-value queryable) reports it stalled."""
+    from deploy.supervision import HeartbeatWatch
+
+    keys = Keys()
+    release = threading.Event()
+
+    class Hanging(Core):
+        name = "hanging"
+        tick_hz = 10.0
+
+        def __init__(self):
+            self.subscriptions = [Subscription(keys.robot_pose, Pose2D)]
+
+        def on_message(self, key, msg, now):
+            release.wait(30)  # hangs until the test lets it go
+            return []
+
+    node_bus = Bus(bus_config, "hanging", "r1", keys)
+    loop = ServiceLoop(Hanging(), node_bus, keys, FollowClock(WallClock()))
+    watcher = Bus(bus_config, "launch", "test", keys)
+    watch = HeartbeatWatch(watcher, os.environ.get("SRS_LAUNCH_ID", ""))
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        assert wait_for(lambda: watch.last(os.getpid()) is not None, timeout=5)
+        assert watch.stalled_for(os.getpid(), time.monotonic()) < 1.5
+        watcher.publish(keys.robot_pose, Pose2D(stamp=1.0, x=0.5, y=0.0, theta=0.0))
+        assert wait_for(lambda: watch.stalled_for(os.getpid(), time.monotonic()) > 2.5, timeout=6), "the heartbeat goes on"
+        out = subprocess.run([sys.executable, "-m", "app.cli", "status", "--json", "--timeout", "0.5", "--stall-timeout", "2",
+                              "--set", f'bus.connect=["{router_endpoint}"]'], capture_output=True, text=True, timeout=30)
+        assert out.returncode == 0, out.stderr
+        row = next(r for r in json.loads(out.stdout) if r["service"] == "hanging")
+        assert row["state"] == "stalled" and row["heartbeat_age"] > 2 and row["alive"], row
+        release.set()
+        assert wait_for(lambda: watch.stalled_for(os.getpid(), time.monotonic()) < 1.5, timeout=5), "it beats again"
+    finally:
+        release.set()
+        loop.stop.set()
+        thread.join(timeout=5)
+        node_bus.close()
+        watcher.close()
