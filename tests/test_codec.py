@@ -57,6 +57,7 @@ def sample_messages() -> list:
         state,
         messages.ControlRequest(op="reset", origin="A", seed=3),
         messages.ControlReply(ok=True, message="reset", state=state),
+        messages.Heartbeat(stamp=1.7e9, service="planner", instance="r1", pid=4242, launch="3f2a9c1d7b6e", turns=1200, handled=300, core_errors=1),
         messages.MapData(stamp=0.0, name="m", resolution=0.1, origin_x=0.0, origin_y=0.0,
                          free=np.ones((3, 4), np.uint8), origins={"A": [1.0, 1.0, 0.0]}),
     ]
@@ -271,3 +272,12 @@ def test_limits_are_data_a_fuzzer_can_read():
     data = codec.encode(at_limit)
     assert len(data) <= codec.max_payload(messages.Instruction)
     assert codec.decode(data, messages.Instruction).id == at_limit.id
+
+
+def test_a_scan_whose_angles_imply_too_many_beams_is_inconsistent_not_an_overflow():
+    """angle_min -1.8e308: (max - min) / increment is inf, which int() cannot take (found by fuzzing)."""
+    scan = dataclasses.replace(sample(messages.LaserScan), angle_min=-1.7976931348623157e308)
+    assert "beams" in scan.consistency_error()
+    scan = dataclasses.replace(sample(messages.LaserScan), angle_min=-1e6, angle_max=1e6)
+    assert "at most" in scan.consistency_error()
+

@@ -117,6 +117,9 @@ class LaserScan:
             return "angle_increment is zero"
         if not (0 <= self.range_min < self.range_max):
             return f"range_min {self.range_min} / range_max {self.range_max} are not 0 <= min < max"
+        span = (self.angle_max - self.angle_min) / self.angle_increment
+        if not abs(span) <= MAX_BEAMS:  # also inf and NaN (angles of ±1e308)
+            return f"the angles imply {span:.6g} beams, at most {MAX_BEAMS} are allowed"
         expected = self.beam_count_expected()
         if abs(len(self.ranges) - expected) > 1:
             return f"{len(self.ranges)} beams, the angles imply {expected}"
@@ -514,3 +517,26 @@ class MapData:
     origin_y: float
     free: np.ndarray = array("uint8", (None, None), max_shape=(MAX_MAP_SIDE, MAX_MAP_SIDE))
     origins: dict[str, list[float]] = entries(MAX_ORIGINS, MAX_ID, item_len=MAX_PARAMS)
+
+
+# --- supervision -----------------------------------------------------------------------------
+
+@message(1)
+class Heartbeat:
+    """A service loop's progress, published by the loop itself about once a second (`common.runtime.node`).
+
+    The loop publishes it between turns, so a loop that hangs (a core stuck in a tick, a frozen
+    process) stops it: the launcher restarts a service whose turns stopped growing, `srs status`
+    shows it stalled. ``stamp`` is wall-clock time (seconds since the epoch), not the run's clock:
+    a paused simulation is not a hang.
+    """
+
+    stamp: float
+    service: str = text(MAX_ID)
+    instance: str = text(MAX_ID)
+    pid: int = 0  # the process, so that a launcher knows which of its children this is
+    launch: str = text(MAX_ID, "")  # the launch that started it (SRS_LAUNCH_ID; '' outside one): pids repeat across hosts
+    turns: int = 0  # turns of the loop since it started
+    handled: int = 0  # samples handed to the core
+    core_errors: int = 0  # core steps that raised
+
