@@ -166,7 +166,7 @@ def test_one_point_in_bounds_equals_the_vectorised_test():
     rng = np.random.default_rng(5)
     points = np.concatenate([rng.uniform([1.0, -2.0], [7.0, 3.0], (2000, 2)),
                              [[2.0, -1.0], [6.0, 2.0], [np.nextafter(6.0, 0.0), np.nextafter(2.0, 0.0)],
-                              [np.nextafter(2.0, 0.0), 0.0], [np.nan, 0.0], [np.inf, 0.0], [3.0, -np.inf]]])
+                              [np.nextafter(2.0, 0.0), 0.0], [np.nan, 0.0], [np.inf, 0.0], [3.0, -np.inf], [0.0, 1.7976931348623157e308], [-1e308, 2.0]]])
     with np.errstate(invalid="ignore"):
         expected = grid.in_bounds(points).tolist()
     assert [grid.point_in_bounds(float(x), float(y)) for x, y in points] == expected

@@ -156,9 +156,10 @@ class OccupancyGrid:
         """`in_bounds` of one point in plain Python, the same arithmetic (the explorer asks for every pose, 40 a second)."""
         if not (math.isfinite(x) and math.isfinite(y)):
             return False  # NumPy's floor of a non-finite value casts to an index outside the map
-        ix = math.floor((x - self.origin[0]) / self.resolution)
-        iy = math.floor((y - self.origin[1]) / self.resolution)
-        return 0 <= iy < self.shape[0] and 0 <= ix < self.shape[1]
+        fx, fy = (x - self.origin[0]) / self.resolution, (y - self.origin[1]) / self.resolution
+        if not (math.isfinite(fx) and math.isfinite(fy)):
+            return False  # a finite coordinate near 1e308 overflows here: far outside, as NumPy has it
+        return 0 <= math.floor(fy) < self.shape[0] and 0 <= math.floor(fx) < self.shape[1]
 
     def is_free(self, xy) -> np.ndarray:
         return self._lookup(self.free, xy, outside=False)
