@@ -93,14 +93,17 @@ def test_latest_value_queryable_and_liveliness_across_processes(bus_config, rout
     proc = _peer(router_endpoint, "serve")
     try:
         assert proc.stdout.readline().strip() == "ready"
-        replies = bus.get(keys.robot_cmd_vel, Twist)
+        # The peer's queryable reaches this session through the router a moment after "ready": ask until it answers.
+        replies: list = []
+        assert wait_for(lambda: replies.extend(bus.get(keys.robot_cmd_vel, Twist)) or replies, timeout=5)
         assert [r.stamp for r in replies] == [8.0], "a late joiner gets the latest value only"
         assert wait_for(lambda: keys.alive("peer", "p1") in bus.alive(), timeout=5)
         proc.kill()  # liveliness must vanish when the process dies
         proc.wait()
         assert wait_for(lambda: (keys.alive("peer", "p1"), False) in events, timeout=5)
-        # The router answers liveliness queries from its own table, which may lag the event by a moment.
-        assert wait_for(lambda: keys.alive("peer", "p1") not in bus.alive(), timeout=5)
+        # A query may still be answered from a table that learns of the death only when the dead peer's
+        # link lease runs out (Zenoh's default: 10 s), although the token's subscriber heard it at once.
+        assert wait_for(lambda: keys.alive("peer", "p1") not in bus.alive(), timeout=12)
     finally:
         if proc.poll() is None:
             proc.kill()
