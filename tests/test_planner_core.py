@@ -220,8 +220,8 @@ def test_instructions_expire_and_bad_places_are_refused_with_a_reason():
     rig.instruct("been_here", 9.0, 1.5, 1.0, "b1")  # the explorer's: not answered here
     rig.run(1.0)
     assert rig.states("a1") == ["accepted", "expired"]
-    assert rig.states("g-wall") == ["refused"] and "free space" in rig.statuses[[s[0] for s in rig.statuses].index("g-wall")][2]
-    assert rig.states("g-far") == ["refused"] and rig.states("b1") == []
+    assert rig.states("g-wall") == ["unreachable"] and "free space" in rig.statuses[[s[0] for s in rig.statuses].index("g-wall")][2]
+    assert rig.states("g-far") == ["unreachable"] and rig.states("b1") == []
     assert rig.reason("g-far") == reach.OUTSIDE and rig.reason("g-wall") == reach.NO_ROOM
     assert rig.core.counters["instructions_unreachable"] == 2
 
@@ -242,8 +242,8 @@ def test_a_go_to_or_pass_through_the_robot_cannot_reach_is_refused_as_unreachabl
     rig.instruct("pass_through", 21.0, 17.0, 1.0, "p-pocket")
     rig.instruct("go_to", 21.0, 11.0, 0.5, "g-mouth")  # just outside the wall: reachable
     rig.run(0.05)  # answered at the message, no planning or waiting involved
-    assert rig.states("g-pocket") == ["refused"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
-    assert rig.states("p-pocket") == ["refused"] and rig.reason("p-pocket") == reach.NOT_CONNECTED
+    assert rig.states("g-pocket") == ["unreachable"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
+    assert rig.states("p-pocket") == ["unreachable"] and rig.reason("p-pocket") == reach.NOT_CONNECTED
     assert rig.states("g-mouth") == ["accepted"]
     assert {s.sid for s in rig.core.book} == {"obstacles", "go_to-g-mouth"}
     assert rig.core.counters["instructions_unreachable"] == 2
@@ -259,7 +259,7 @@ def test_an_instruction_that_arrives_before_the_first_pose_is_checked_once_the_p
     assert rig.states("g-pocket") == ["accepted"]  # the map alone allows it
     rig.feed = True
     rig.run(0.2)
-    assert rig.states("g-pocket") == ["accepted", "refused"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
+    assert rig.states("g-pocket") == ["accepted", "unreachable"] and rig.reason("g-pocket") == reach.NOT_CONNECTED
     assert "go_to-g-pocket" not in rig.core.book
 
 

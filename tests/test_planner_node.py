@@ -67,7 +67,7 @@ def test_planner_node_drives_to_a_go_to_and_holds_the_estop(bus_config, router_e
         assert wait_for(lambda: any(s.instruction_id == "g-wall" for s in statuses), 5.0)
         with lock:
             answer = [s for s in statuses if s.instruction_id == "g-wall"]
-        assert [s.state for s in answer] == ["refused"] and answer[0].reason.startswith("unreachable: ")
+        assert [s.state for s in answer] == ["unreachable"] and answer[0].reason.startswith("unreachable: ")
         paths = bus.get(KEYS.planner_path, PathMsg)  # latched: a late joiner gets the current plan
         assert paths and paths[0].valid and np.linalg.norm(paths[0].points[-1] - (14.0, 1.5)) <= 0.5
         bus.publish(KEYS.planner_estop, EStop(stamp=time.time(), latched=True, source="test"))

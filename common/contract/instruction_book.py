@@ -4,7 +4,8 @@ The planner and the explorer both act on the person's instructions (each on the 
 `common.contract.instructions.InstructionKind` names it a consumer) and keep the same books around
 different effects, so the books are written once, here. The consumer supplies what is its own:
 ``accept(instruction, now) -> (payload, reason)`` says what it makes of a new instruction (the
-planner: a source id; the explorer: the cells it covers) or why it refuses it, ``release(held)``
+planner: a source id; the explorer: the cells it covers) or why it refuses it — with a third
+element, the state of the answer (the planner's ``unreachable``; else ``refused``) —, ``release(held)``
 undoes that, and ``on_answer()`` runs after every answer (the explorer writes its state then)::
 
     book = InstructionBook("planner", keys, accept=place_source, release=remove_source, counters=core.counters)
@@ -25,7 +26,8 @@ The rules, the same for both consumers:
   many answers, and an instruction still in the HMI's set is taken when the author's rate allows;
 * an add that has already expired is answered ``expired``; one whose place is not valid for its
   kind (`Shape.error`, the kind's `ShapeRule`) or that ``accept`` refuses is answered ``refused``
-  with the reason (``instructions_refused``); else it is held and answered ``accepted``;
+  (or the state ``accept`` names) with the reason (``instructions_refused``); else it is held and
+  answered ``accepted``;
 * a cancel of a held instruction ends it as ``cancelled``; of any other, it is counted
   (``cancel_of_unknown_instruction``);
 * the set is authoritative for what it predates: a held instruction missing from a set stamped at or
@@ -86,7 +88,7 @@ class Held:
 class InstructionBook:
     """One consumer's held instructions and answers (see the module docstring)."""
 
-    def __init__(self, consumer: str, keys: Keys, accept: Callable[[Instruction, float], tuple[Any, str]],
+    def __init__(self, consumer: str, keys: Keys, accept: Callable[[Instruction, float], tuple],
                  release: Callable[[Held], None] | None = None, on_answer: Callable[[], None] | None = None,
                  counters: Counter | None = None):
         if consumer not in instructions.CONSUMERS:
@@ -172,7 +174,7 @@ class InstructionBook:
         for instruction in held:
             if not self.mine(instruction) or instructions.kind(instruction.kind).place_error(instruction.shape):
                 continue
-            payload, reason = self.accept(instruction, now)
+            payload, reason, *_ = self.accept(instruction, now)
             if not reason:
                 self.held[instruction.id] = Held(instruction, payload)
 
@@ -199,12 +201,13 @@ class InstructionBook:
         if instruction.expired(now):
             return self._answer(iid, "expired", "it had expired when it arrived", now)
         reason = instructions.kind(instruction.kind).place_error(instruction.shape)
-        payload = None
+        payload, state = None, "refused"
         if not reason:
-            payload, reason = self.accept(instruction, now)
+            payload, reason, *named = self.accept(instruction, now)
+            state = named[0] if named else state
         if reason:
             self.counters["instructions_refused"] += 1
-            return self._answer(iid, "refused", reason, now)
+            return self._answer(iid, state, reason, now)
         self.held[iid] = Held(instruction, payload)
         log.info("%s: accepted %s %s", self.consumer, instruction.kind, iid)
         return self._answer(iid, "accepted", "", now)

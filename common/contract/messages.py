@@ -50,7 +50,8 @@ INSTRUCTION_BURST = 20
 # Instruction kinds are a registry (common.contract.instructions), checked at decode like an enum.
 
 InstructionOp = Literal["add", "cancel"]
-InstructionState = Literal["accepted", "refused", "completed", "expired", "cancelled"]
+# "unreachable": refused because the robot cannot get there (the planner, with the reason).
+InstructionState = Literal["accepted", "refused", "unreachable", "completed", "expired", "cancelled"]
 TrackState = Literal["tentative", "confirmed", "coasting"]
 Setup = Literal["robot_only", "person_only", "collab_l1", "collab_l2", "collab_l3"]
 SETUPS: tuple[str, ...] = ("robot_only", "person_only", "collab_l1", "collab_l2", "collab_l3")

@@ -305,7 +305,7 @@ def _log_instruction(viz, key: str, msg, stamp: float) -> None:
 def _log_instruction_status(viz, key: str, msg, stamp: float) -> None:
     reason = f": {msg.reason}" if msg.reason else ""
     viz.event(stamp, f"{msg.consumer} {msg.state} instruction {msg.instruction_id}{reason}",
-              level="WARN" if msg.state == "refused" else "INFO")
+              level="WARN" if msg.state in ("refused", "unreachable") else "INFO")
 
 
 @handles("EStop")

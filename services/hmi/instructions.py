@@ -163,7 +163,7 @@ class InstructionManager:
         self.counters["statuses"] += 1
         entry.statuses[status.consumer] = (status.state, status.reason)
         consumers = instructions.kind(entry.instruction.kind).consumers
-        ends = status.state == "completed" or (status.state == "refused" and status.consumer in consumers)
+        ends = status.state == "completed" or (status.state in ("refused", "unreachable") and status.consumer in consumers)
         if entry.active and ends:
             entry.active = False
             entry.ended = now

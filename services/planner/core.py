@@ -249,7 +249,7 @@ class PlannerCore(Core):
             if why:
                 self.counters["instructions_unreachable"] += 1
                 log.info("planner: refused %s %s: %s", instr.kind, instr.id, why)
-                return None, why
+                return None, why, "unreachable"
             self._reach[instr.id] = (root, self.pose is not None)
         elif not bool(self.grid.in_bounds(np.array(instr.shape.centroid()))):
             return None, "the place is outside the map"
@@ -275,7 +275,7 @@ class PlannerCore(Core):
             if why:
                 self.counters["instructions_unreachable"] += 1
                 log.info("planner: refused %s %s: %s", held.instruction.kind, iid, why)
-                out += self.instruction_book.end(iid, "refused", why, now)
+                out += self.instruction_book.end(iid, "unreachable", why, now)
             else:
                 self._reach[iid] = (root, True)
         return out
