@@ -128,8 +128,10 @@ def system(tmp_path_factory):
         router.close()
 
 
-def _open(system, level: int, frames: list | None = None):
-    page = system["browser"].new_page()
+def _open(system, level: int, frames: list | None = None, has_touch: bool = False, init_script: str = ""):
+    page = system["browser"].new_page(has_touch=has_touch)
+    if init_script:
+        page.add_init_script(init_script)  # runs before the page's own script
     if frames is not None:
         page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append(payload)))
     page.goto(system["urls"][level])
@@ -192,14 +194,11 @@ def test_held_keys_move_the_avatar_and_releasing_them_stops_it(system):
 def test_a_gamepad_stick_moves_the_avatar_at_ten_hertz_or_more_and_centring_it_stops(system):
     """A DualShock-like pad, scripted: navigator.getGamepads() returns a pad whose left stick the test sets."""
     listener = system["listener"]
-    page = system["browser"].new_page()
-    page.add_init_script("""
+    page = _open(system, 3, init_script="""
         window.testStick = [0, 0];
         navigator.getGamepads = () => [{ id: "scripted DualShock 3", index: 0, connected: true, mapping: "standard",
                                          axes: [window.testStick[0], window.testStick[1], 0, 0], buttons: [] }];
     """)
-    page.goto(system["urls"][3])
-    page.wait_for_function("document.getElementById('map').dataset.loaded === '1' && window.srs.frames > 1", timeout=10000)
     page.click("#map")  # the page has the focus (commands only go out from a focused page)
     start = listener.partner()
     since = time.monotonic()
@@ -309,9 +308,7 @@ def _area_by(page, corners, tap: bool) -> None:
 @pytest.mark.parametrize("tap", [False, True], ids=["clicks", "touch"])
 def test_an_area_drawn_by_clicks_or_by_touch_is_placed_a_crossed_one_refused_and_one_cancelled(system, tap):
     listener = system["listener"]
-    page = system["browser"].new_page(has_touch=True)
-    page.goto(system["urls"][3])
-    page.wait_for_function("document.getElementById('map').dataset.loaded === '1' && window.srs.frames > 1", timeout=10000)
+    page = _open(system, 3, has_touch=True)
     page.click(".tool[data-kind=been_here]")
     page.check("#shape-polygon")
     since = time.monotonic()
