@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from common.contract import codec
+from common.contract.config import state_folder
 from common.contract.messages import Instruction, InstructionSet
 
 log = logging.getLogger("srs.explorer.state")
@@ -40,12 +41,7 @@ def default_state_path(robot_id: str, grid_hash: str, state_dir: str = "") -> Pa
     something on its own grid, so an explorer started on another world neither reads nor
     overwrites it, and coming back to a world finds that world's state.
     """
-    if state_dir:
-        base = Path(state_dir).expanduser()
-    elif os.environ.get("SRS_STATE_DIR"):
-        base = Path(os.environ["SRS_STATE_DIR"]) / "explorer"
-    else:
-        base = Path.home() / ".cache" / "srs-search" / "explorer"
+    base = state_folder(state_dir, "explorer")
     return base / f"{robot_id}-{grid_hash[:GRID_HASH_DIGITS]}.npz"
 
 

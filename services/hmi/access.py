@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 from urllib.parse import urlsplit
 
+from common.contract.config import state_folder
 from services.hmi.params import TOKEN_FORMAT
 
 REFUSAL_LOG_S = 10.0  # a stream of refusals of one kind: one line, then one at most this often with the count
@@ -61,12 +62,7 @@ def new_token() -> str:
 
 def token_path(state_dir: str, human_id: str, launch_id: str) -> Path:
     """``state_dir`` or ``$SRS_STATE_DIR/hmi`` or ``~/.cache/srs-search/hmi``, then ``<human id>-<launch id>.token``."""
-    if state_dir:
-        base = Path(state_dir).expanduser()
-    elif os.environ.get("SRS_STATE_DIR"):
-        base = Path(os.environ["SRS_STATE_DIR"]) / "hmi"
-    else:
-        base = Path.home() / ".cache" / "srs-search" / "hmi"
+    base = state_folder(state_dir, "hmi")
     return base / f"{human_id}-{launch_id}.token"
 
 

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from common.contract.config import state_folder
 from services.sim.people import People
 from services.sim.robot import Robot
 
@@ -51,12 +52,7 @@ class Checkpoint:
 
 def checkpoint_path(state_dir: str, robot_id: str, launch_id: str) -> Path:
     """``state_dir`` or ``$SRS_STATE_DIR/sim`` or ``~/.cache/srs-search/sim``, then ``<robot id>-<launch id>.npz``."""
-    if state_dir:
-        base = Path(state_dir).expanduser()
-    elif os.environ.get("SRS_STATE_DIR"):
-        base = Path(os.environ["SRS_STATE_DIR"]) / "sim"
-    else:
-        base = Path.home() / ".cache" / "srs-search" / "sim"
+    base = state_folder(state_dir, "sim")
     return base / f"{robot_id}-{launch_id}.npz"
 
 
