@@ -232,7 +232,10 @@ def test_tracker_tracks_a_person_from_bridged_ros_scans(bridge, router_endpoint,
 
         assert wait_for(walk, 30.0, interval=0.1), (tmp_path / "tracker.log").read_text()
         msg = next(m for m in reversed(tracks) if any(tr.state == "confirmed" for tr in m.tracks))
-        person = truth[round(msg.stamp, 6)]
+        # The scan's stamp went through ROS's integer nanoseconds: the nearest stamp walked, to a microsecond.
+        walked = min(truth, key=lambda stamp: abs(stamp - msg.stamp))
+        assert abs(walked - msg.stamp) < 1e-6, (walked, msg.stamp)
+        person = truth[walked]
         best = min(msg.tracks, key=lambda tr: np.hypot(tr.x - person[0], tr.y - person[1]))
         assert np.hypot(best.x - person[0], best.y - person[1]) < 0.3, (best, person)
         assert msg.frame_id == "map"
