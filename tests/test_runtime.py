@@ -157,3 +157,28 @@ def test_sim_clock_refuses_a_leap_and_recovers_at_the_next_message():
     assert clock.update(Clock(stamp=100.05, speed=0.0)), "leaps that do not agree with each other are never believed"
     assert clock.jumps == 0 and clock.refused == 3
     assert not clock.update(Clock(stamp=math.nan, speed=0.0))
+
+
+def test_a_state_file_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
+    import numpy as np
+
+    from common.runtime.state_files import state_folder, write_npz_atomically
+
+    path = tmp_path / "state" / "r1.npz"
+    write_npz_atomically(path, explored=np.arange(3))
+
+    class Broken:
+        def __array__(self, *args, **kwargs):
+            raise RuntimeError("the disk filled up")
+
+    try:
+        write_npz_atomically(path, explored=Broken())
+    except RuntimeError:
+        pass
+    else:
+        raise AssertionError("a failed write must raise")
+    with np.load(path) as kept:
+        assert kept["explored"].tolist() == [0, 1, 2]  # the old file, whole
+    assert [p.name for p in path.parent.iterdir()] == ["r1.npz"]  # and no temporary one left
+    monkeypatch.setenv("SRS_STATE_DIR", str(tmp_path / "all"))
+    assert state_folder("", "sim") == tmp_path / "all" / "sim" and state_folder(str(tmp_path), "sim") == tmp_path

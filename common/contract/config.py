@@ -19,7 +19,6 @@ range and description as comments.
 from __future__ import annotations
 
 import math
-import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -194,13 +193,3 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return repr(value)
-
-
-def state_folder(state_dir: str, service: str) -> Path:
-    """Where a service keeps state across restarts: its ``state_dir`` parameter if set, else
-    ``$SRS_STATE_DIR/<service>``, else ``~/.cache/srs-search/<service>``."""
-    if state_dir:
-        return Path(state_dir).expanduser()
-    if os.environ.get("SRS_STATE_DIR"):
-        return Path(os.environ["SRS_STATE_DIR"]) / service
-    return Path.home() / ".cache" / "srs-search" / service

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from common.contract import codec
-from common.contract.config import state_folder
 from common.contract.messages import Instruction, InstructionSet
+from common.runtime.state_files import state_folder, write_npz_atomically
 
 log = logging.getLogger("srs.explorer.state")
 
@@ -67,11 +65,8 @@ class StateStore:
         header = json.dumps({"format": STATE_FORMAT, "episode_id": state.episode_id, "grid_hash": state.grid_hash,
                              "answered": state.answered})
         instructions = codec.encode(InstructionSet(stamp=0.0, hid="", instructions=list(state.instructions)))
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=self.path.parent, prefix=self.path.stem, suffix=".tmp", delete=False) as tmp:
-            np.savez(tmp, header=np.array(header), explored=np.asarray(state.explored, dtype=np.uint8),
-                     instructions=np.frombuffer(instructions, dtype=np.uint8))
-        os.replace(tmp.name, self.path)
+        write_npz_atomically(self.path, header=np.array(header), explored=np.asarray(state.explored, dtype=np.uint8),
+                             instructions=np.frombuffer(instructions, dtype=np.uint8))
         self.writes += 1
 
     def load(self) -> ExplorerState | None:

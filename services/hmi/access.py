@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from common.contract.config import state_folder
+from common.runtime.state_files import state_folder
 from services.hmi.params import TOKEN_FORMAT
 
 REFUSAL_LOG_S = 10.0  # a stream of refusals of one kind: one line, then one at most this often with the count

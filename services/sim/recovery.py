@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from common.contract.config import state_folder
+from common.runtime.state_files import state_folder, write_npz_atomically
 from services.sim.people import People
 from services.sim.robot import Robot
 
@@ -70,10 +68,7 @@ class CheckpointStore:
         self.writes = 0
 
     def save(self, checkpoint: Checkpoint) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=self.path.parent, prefix=self.path.stem, suffix=".tmp", delete=False) as tmp:
-            np.savez(tmp, header=np.array(json.dumps(checkpoint.header, default=_plain)), **checkpoint.arrays)
-        os.replace(tmp.name, self.path)
+        write_npz_atomically(self.path, header=np.array(json.dumps(checkpoint.header, default=_plain)), **checkpoint.arrays)
         self.writes += 1
 
     def load(self) -> Checkpoint | None:
