@@ -171,12 +171,8 @@ def test_a_state_file_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
         def __array__(self, *args, **kwargs):
             raise RuntimeError("the disk filled up")
 
-    try:
+    with pytest.raises(RuntimeError, match="disk filled up"):
         write_npz_atomically(path, explored=Broken())
-    except RuntimeError:
-        pass
-    else:
-        raise AssertionError("a failed write must raise")
     with np.load(path) as kept:
         assert kept["explored"].tolist() == [0, 1, 2]  # the old file, whole
     assert [p.name for p in path.parent.iterdir()] == ["r1.npz"]  # and no temporary one left
