@@ -362,3 +362,31 @@ def test_theory_of_mind_predicts_the_unseen_partner_and_weighs_the_reward(search
     plain, plain_runner = make(search, tmp_path / "plain")
     send(plain_runner, KEYS.tracker_people, people(0.0, PARTNER_XY), 0.1)
     np.testing.assert_array_equal(plain.partner_searched(), certain.astype(float))
+
+
+def test_the_predicted_search_is_published_and_survives_a_restart(search, tmp_path):
+    core, runner = make(search, tmp_path, "explorer.theory_of_mind=true")
+    send(runner, KEYS.episode_state, EpisodeState(stamp=0.0, episode_id="e1", phase="running"), 0.0)
+    send(runner, KEYS.robot_pose, Pose2D(stamp=0.0, x=ROBOT_XY[0], y=ROBOT_XY[1], theta=0.0), 0.0)
+    send(runner, KEYS.tracker_people, people(0.0, PARTNER_XY), 0.1)
+    for k in range(1, 40):  # 20 s out of sight: a prediction grows
+        send(runner, KEYS.tracker_people, people(k * 0.5, PARTNER_XY, seen=False), k * 0.5)
+    runner.step(21.0)
+    published = latest_map(runner).partner_searched
+    q = core.partner_searched()
+    assert published.shape == (search.n_cells,) and published.dtype == np.uint8
+    np.testing.assert_array_equal(published, np.rint(q * 255).astype(np.uint8))
+    assert ((published > 0) & (published < 255)).sum() > 50  # predicted, not only certain
+
+    core._save()  # as a crash would find it after the last write
+    again, rerun = make(search, tmp_path, "explorer.theory_of_mind=true")
+    assert again.counters["restored"] == 1
+    np.testing.assert_allclose(again.partner_searched(), published / 255.0, atol=1e-6)
+    send(rerun, KEYS.episode_state, EpisodeState(stamp=21.5, episode_id="e1", phase="running"), 21.5)
+    rerun.step(23.0)
+    np.testing.assert_array_equal(latest_map(rerun).partner_searched, published)
+    # Without theory of mind nothing is published, and a prediction in the file is not taken back.
+    plain, plain_runner = make(search, tmp_path)
+    plain_runner.step(24.0)
+    assert latest_map(plain_runner).partner_searched.size == 0
+    np.testing.assert_array_equal(plain.partner_searched(), (plain.explored & EXPLORED_BY_PARTNER) != 0)

@@ -48,12 +48,12 @@ from common.contract.messages import (
 from services.hmi.core import HmiCore, clamp_speed
 from services.hmi.instructions import InstructionLimits, InstructionManager
 from services.hmi.server import HmiServer, control_request, parse_shape
-from services.hmi.view import build_view, level_for, map_frame, pack_bits, to_frame, unpack_bits
+from services.hmi.view import build_view, level_for, map_frame, pack_bits, to_frame, unpack_bits, unpack_levels
 
 KEYS = Keys()
 # The paper's five instructions, the built-in kinds of common.contract.instructions, in their order.
 INSTRUCTION_KINDS = ("go_to", "pass_through", "avoid", "going_to", "been_here")
-HIDDEN_AT_LEVEL_1 = ("path", "robot_explored", "robot_claimed", "robot_progress", "instructions")
+HIDDEN_AT_LEVEL_1 = ("path", "robot_explored", "robot_claimed", "robot_partner_searched", "robot_progress", "instructions")
 
 
 @pytest.fixture(scope="module")
@@ -72,11 +72,12 @@ def truth_for(search, explored_ids=(), person=(13.0, 17.5), robot=(13.0, 16.5), 
                  grid_hash=search.hash, explored=explored, progress=len(explored_ids) / search.n_cells)
 
 
-def belief_for(search, explored_ids=(0, 1, 2)) -> ExplorationMap:
+def belief_for(search, explored_ids=(0, 1, 2), partner_searched=None) -> ExplorationMap:
     explored = np.zeros(search.n_cells, dtype=np.uint8)
     explored[list(explored_ids)] = 1
+    extra = {} if partner_searched is None else {"partner_searched": partner_searched}
     return ExplorationMap(stamp=1.0, grid_hash=search.hash, explored=explored, claimed=np.zeros(search.n_cells, np.uint8),
-                          progress=len(explored_ids) / search.n_cells)
+                          progress=len(explored_ids) / search.n_cells, **extra)
 
 
 PATH = Path(stamp=1.0, points=np.array([[13.0, 16.5], [13.0, 12.0], [20.0, 11.0]]), length_m=12.0, goal_kind="search")
@@ -103,6 +104,21 @@ def test_level_1_view_has_progress_avatar_robot_and_nothing_of_the_robots_mind(p
     assert not set(HIDDEN_AT_LEVEL_1) & set(frame)
     assert np.flatnonzero(unpack_bits(frame["explored"], search.n_cells)).tolist() == [5, 6, 7]
     json.dumps(frame)  # the page gets JSON
+
+
+def test_the_robots_belief_of_the_persons_search_is_shown_from_level_2_in_four_shades(plaza):
+    grid, search, _ = plaza
+    scaled = np.zeros(search.n_cells, dtype=np.uint8)
+    scaled[[3, 4, 5, 6]] = [1, 85, 170, 255]  # p = 1/255, 1/3, 2/3, 1
+    belief = belief_for(search, partner_searched=scaled)
+    hidden = to_frame(build_view(level=1, search=search, truth=truth_for(search), explorer_map=belief))
+    assert "robot_partner_searched" not in hidden
+    frame = to_frame(build_view(level=2, search=search, truth=truth_for(search), explorer_map=belief))
+    levels = unpack_levels(frame["robot_partner_searched"], search.n_cells)
+    assert levels[[3, 4, 5, 6]].tolist() == [1, 1, 2, 3] and np.count_nonzero(levels) == 4
+    # Without theory of mind the explorer sends none, and the page draws none.
+    plain = to_frame(build_view(level=2, search=search, truth=truth_for(search), explorer_map=belief_for(search)))
+    assert "robot_partner_searched" not in plain and "robot_explored" in plain
 
 
 def test_level_2_adds_belief_and_path_level_3_adds_the_instructions(plaza):

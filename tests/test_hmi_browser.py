@@ -379,6 +379,39 @@ def test_level_1_hides_the_path_the_belief_and_the_tools_even_on_the_wire(system
     page.close()
 
 
+def _pixel(page, x: float, y: float) -> list[int]:
+    return page.evaluate("""([x, y]) => { const [px, py] = toCanvas(x, y);
+        return Array.from(document.getElementById('map').getContext('2d').getImageData(Math.round(px), Math.round(py), 1, 1).data); }""",
+                         [x, y])
+
+
+def test_the_robots_belief_of_where_you_searched_is_shaded_on_the_page(system):
+    from services.params import load_config
+    from common.world.maps import load_map
+    from common.world.map_source import search_grid_for
+
+    listener = system["listener"]
+    search = search_grid_for(load_map("plaza"), load_config(None, [])["search"])
+    page = _open(system, 3)
+    assert page.is_hidden("#legend-partner-searched")
+    spot = (1.5, 8.0)  # the west strip, away from the robot, the person and the placed instructions
+    before = _pixel(page, *spot)
+    west = (search.centers[:, 0] < 4.0).astype(np.uint8) * 255
+    plain = dict(stamp=0.0, grid_hash=search.hash, explored=np.ones(search.n_cells, np.uint8),
+                 claimed=np.zeros(search.n_cells, np.uint8), progress=1.0)
+    listener.bus.publish(KEYS.explorer_map, ExplorationMap(**plain, partner_searched=west))
+    try:
+        page.wait_for_function("window.srs.frame.robot_partner_searched !== undefined", timeout=10000)
+        page.wait_for_function("window.srs.frames > 0")  # drawn after the frame arrived
+        time.sleep(0.3)
+        after = _pixel(page, *spot)
+        assert after[0] - after[2] > before[0] - before[2] + 20, (before, after)  # more orange than before
+        assert page.is_visible("#legend-partner-searched")
+    finally:
+        listener.bus.publish(KEYS.explorer_map, ExplorationMap(**plain))  # as the other tests expect it
+        page.close()
+
+
 def test_closing_the_tab_stops_the_avatar(system):
     listener = system["listener"]
     page = _open(system, 3)

@@ -60,7 +60,8 @@ def log_samples(viz: VizLogger, keys: Keys, role: str, steps: int = 8) -> None:
                 m.PersonTrack(track_id=1, x=x + 2, y=y, vx=0.3, vy=0.0, partner=True, state="confirmed"),
                 m.PersonTrack(track_id=4, x=x - 2, y=y + 1, vx=0.0, vy=-0.2)], partner_id=1, partner_seen=True))
             viz.log(keys.explorer_map, m.ExplorationMap(stamp=t, grid_hash=sg.hash, explored=near, claimed=1 - near,
-                                                        progress=float(near.mean())))
+                                                        progress=float(near.mean()),
+                                                        partner_searched=((1 - near) * (40 + 20 * i)).astype(np.uint8)))
             reward = (0.5 * (1 - near)).astype(np.float32)
             viz.log(keys.explorer_reward, m.RewardField(stamp=t, grid_hash=sg.hash, reward=reward, observability=reward,
                                                         isolation=reward))

@@ -226,6 +226,8 @@ class PartnerChoice:
 EXPLORED_BY_ROBOT, EXPLORED_BY_PARTNER, EXPLORED_BY_INSTRUCTION = 1, 2, 4
 # The bits of Truth.explored (and of the simulator's first-seen record): who really saw a cell.
 SEEN_BY_ROBOT, SEEN_BY_PERSON = 1, 2
+# ExplorationMap.partner_searched holds a probability p as round(PROBABILITY_SCALE·p).
+PROBABILITY_SCALE = 255
 
 
 @message(1)
@@ -240,6 +242,9 @@ class ExplorationMap:
     progress: float = 0.0  # explored fraction of the explorable area
     contributions: dict[str, float] = entries(8, MAX_ID)  # explored fraction per source (robot, partner, instruction)
     episode_id: str = text(MAX_NAME, "")
+    # With theory of mind: q_h, the probability that the person has searched each cell, as round(PROBABILITY_SCALE·q_h);
+    # empty without it (and in payloads from before this field).
+    partner_searched: np.ndarray = array("uint8", (None,), max_shape=(MAX_CELLS,))
 
 
 @message(1)

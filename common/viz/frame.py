@@ -25,6 +25,7 @@ the last column is the message whose handler in `common.viz.handlers` draws it):
     world/truth/explored      truly explored cells (heavy)                   Truth
     world/belief/explored     robot's belief: robot / partner / instruction (heavy)   ExplorationMap
     world/belief/claimed      cells claimed by the person (heavy)            ExplorationMap
+    world/belief/partner_searched  probability the person searched a cell (theory of mind; heavy)   ExplorationMap
     world/reward              reward R heat map (heavy)                      RewardField
     world/planner/tree        S-RRT* tree edges (heavy)                      PlannerTree
     world/planner/path        selected path                                  Path
@@ -47,7 +48,7 @@ TIMELINE = "sim_time"
 ENTITY_PATHS = (
     "world/map", "world/robot/pose", "world/robot/footprint", "world/robot/laser", "world/tracks", "world/tracks/velocity",
     "world/truth/people", "world/truth/robot", "world/truth/object", "world/truth/explored", "world/belief/explored",
-    "world/belief/claimed", "world/reward", "world/planner/tree", "world/planner/path", "world/planner/sources",
+    "world/belief/claimed", "world/belief/partner_searched", "world/reward", "world/planner/tree", "world/planner/path", "world/planner/sources",
     "world/instructions", "plots/progress/truth", "plots/progress/belief", "plots/progress/robot", "plots/progress/human",
     "plots/planner/plan_time_ms", "plots/planner/nodes", "events",
 )

@@ -26,12 +26,12 @@ from typing import Any, Callable
 import numpy as np
 
 from common.contract import instructions
-from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, SEEN_BY_PERSON,
-                                      SEEN_BY_ROBOT)
+from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, PROBABILITY_SCALE,
+                                      SEEN_BY_PERSON, SEEN_BY_ROBOT)
 from common.viz import VizError
 from common.viz.frame import circle_outline, map_to_view, shape_outline
 from common.viz.style import (DRAW_ORDER, HEADING_ARROW_M, LASER_COLOR, LINE_RADIUS, OBJECT_COLOR,
-                              PARTNER_COLOR, PATH_COLOR, PERSON_RADIUS, POINT_RADIUS, ROBOT_COLOR, SOURCE_COLORS, TRACK_COLOR,
+                              PARTNER_COLOR, PARTNER_SEARCHED_LEVELS, PATH_COLOR, PERSON_RADIUS, POINT_RADIUS, ROBOT_COLOR, SOURCE_COLORS, TRACK_COLOR,
                               TREE_COLOR, TREE_RADIUS, TRUTH_PARTNER_COLOR, TRUTH_PERSON_COLOR, heat_classes, rgba32)
 
 # handler(viz, key, msg, stamp), viz being the calling common.viz.logger.VizLogger
@@ -198,6 +198,12 @@ def _log_exploration(viz, key: str, msg, stamp: float) -> None:
         claimed_ids = (claimed != 0).astype(np.uint8)
         viz.emit("world/belief/claimed", stamp, heavy,
                  lambda: viz.cell_image("world/belief/claimed", claimed_ids, DRAW_ORDER["claimed"]), digest=_digest(claimed))
+    searched = np.asarray(msg.partner_searched)
+    if searched.size == explored.size:  # theory of mind: q_h in tenths, 0 (transparent) where it is 0
+        searched_ids = heat_classes(searched / PROBABILITY_SCALE, 1.0, PARTNER_SEARCHED_LEVELS)
+        viz.emit("world/belief/partner_searched", stamp, heavy,
+                 lambda: viz.cell_image("world/belief/partner_searched", searched_ids, DRAW_ORDER["partner_searched"]),
+                 digest=_digest(searched_ids))
 
 
 @handles("RewardField")

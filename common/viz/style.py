@@ -1,6 +1,6 @@
 """How things look in the recording: colours (RGBA), per-cell layer classes, draw order, line widths.
 
-**Per-cell layers** (explored, claimed, reward) are class-id images, one byte a search cell, with
+**Per-cell layers** (explored, claimed, the person's predicted search, reward) are class-id images, one byte a search cell, with
 an ``AnnotationContext`` per entity giving each id its colour and alpha (`LAYER_CLASSES`; id 0 is
 transparent), so toggling layers in the viewer shows belief and truth separately over the map.
 Constant styles are logged once per entity, statically (`common.viz.logger.VizLogger.style`).
@@ -40,6 +40,12 @@ HEAT_LEVELS = 64  # reward classes 1..64; finer steps are invisible on a heat ma
 HEAT_ALPHA = 110  # the map's walls and the belief layers stay readable through it
 
 
+# The belief of the person's search (theory of mind): the partner's orange, more opaque the likelier.
+PARTNER_SEARCHED_LEVELS = 10
+PARTNER_SEARCHED_RGB = (255, 150, 40)
+PARTNER_SEARCHED_MAX_ALPHA = 170
+
+
 def _bit_classes(bits) -> list[tuple[int, str, tuple]]:
     classes = [(0, "unexplored", TRANSPARENT)]
     for code in range(1, 2 ** len(bits)):
@@ -71,11 +77,16 @@ LAYER_CLASSES: dict[str, list[tuple[int, str, tuple]]] = {
     "world/belief/explored": _bit_classes(_BELIEF_BITS),
     "world/truth/explored": _bit_classes(_TRUTH_BITS),
     "world/belief/claimed": [(0, "free", TRANSPARENT), (1, "claimed by the person", (230, 159, 0, 150))],
+    "world/belief/partner_searched": [(0, "the person probably has not searched here", TRANSPARENT)] + [
+        (i, f"searched by the person with p ≤ {i / PARTNER_SEARCHED_LEVELS:.1f}",
+         (*PARTNER_SEARCHED_RGB, round(PARTNER_SEARCHED_MAX_ALPHA * i / PARTNER_SEARCHED_LEVELS)))
+        for i in range(1, PARTNER_SEARCHED_LEVELS + 1)],
     "world/reward": [(0, "no reward", TRANSPARENT)] + [(i + 1, f"R {i + 1}/{HEAT_LEVELS} of log 2", tuple(int(c) for c in rgba))
                                                       for i, rgba in enumerate(heat_palette())],
 }
 # Draw order, back to front (Rerun draws higher values on top).
-DRAW_ORDER = {"map": -30.0, "reward": -25.0, "truth_explored": -22.0, "belief_explored": -21.0, "claimed": -20.0,
+DRAW_ORDER = {"map": -30.0, "reward": -25.0, "truth_explored": -22.0, "belief_explored": -21.0, "partner_searched": -20.5,
+              "claimed": -20.0,
               "tree": 5.0, "shapes": 10.0, "path": 15.0, "laser": 20.0, "people": 25.0, "robot": 30.0}
 # Line widths and point radii in metres.
 LINE_RADIUS, TREE_RADIUS, POINT_RADIUS, PERSON_RADIUS = 0.06, 0.025, 0.05, 0.3

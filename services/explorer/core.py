@@ -49,8 +49,9 @@ from common.contract import instructions
 from common.contract.episodes import EpisodeWatch
 from common.contract.instruction_book import InstructionBook
 from common.contract.keys import Keys
-from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, EpisodeState,
-                                      ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D, RewardField)
+from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, PROBABILITY_SCALE,
+                                      EpisodeState, ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D,
+                                      RewardField)
 from common.runtime.core import Core, Output, Subscription
 from common.world.search_grid import SearchGrid
 from services.explorer.partner_belief import PartnerBelief
@@ -273,6 +274,8 @@ class ExplorerCore(Core):
         self.explored = saved.explored.copy()
         self.instruction_book.restore(saved.instructions, saved.answered, now=0.0)
         self._apply_instruction_effects()
+        if self.partner is not None and saved.partner_searched.shape == (self.search.n_cells,):
+            self.partner.restore(saved.partner_searched.astype(np.float64) / PROBABILITY_SCALE)
         self.counters["restored"] += 1
         log.info("restored episode %r from %s: %.1f %% explored", self.episode_id, self.store.path, 100 * self.progress)
 
@@ -299,7 +302,8 @@ class ExplorerCore(Core):
             return
         held = [h.instruction for h in self.instruction_book.held.values()]
         try:
-            self.store.save(ExplorerState(self.episode_id, self.search.hash, self.explored, held, self.answered))
+            self.store.save(ExplorerState(self.episode_id, self.search.hash, self.explored, held, self.answered,
+                                          self._partner_searched_bytes()))
         except OSError as exc:
             self.counters["state_write_errors"] += 1
             log.warning("cannot write the state file %s: %s", self.store.path, exc)
@@ -342,11 +346,18 @@ class ExplorerCore(Core):
         contributions = {name: float(np.count_nonzero(self.explored & bit)) / n for name, bit in CONTRIBUTION_BITS.items()}
         belief = ExplorationMap(stamp=now, grid_hash=self.search.hash, explored=self.explored.copy(),
                                 claimed=self.claimed.astype(np.uint8), progress=self.progress,
-                                contributions=contributions, episode_id=self.episode_id)
+                                contributions=contributions, episode_id=self.episode_id,
+                                partner_searched=self._partner_searched_bytes())
         reward = RewardField(stamp=now, grid_hash=self.search.hash, reward=fields.reward.astype(np.float32),
                              observability=fields.observability.astype(np.float32),
                              isolation=fields.isolation.astype(np.float32), episode_id=self.episode_id)
         return [(self.keys.explorer_map, belief), (self.keys.explorer_reward, reward)]
+
+    def _partner_searched_bytes(self) -> np.ndarray:
+        """q_h as ExplorationMap.partner_searched carries it: round(PROBABILITY_SCALE·q_h), empty without theory of mind."""
+        if self.partner is None:
+            return np.zeros(0, dtype=np.uint8)
+        return np.rint(self.partner_searched() * PROBABILITY_SCALE).astype(np.uint8)
 
     def _reject(self, what: str, reason: str) -> Output:
         self.counters[f"rejected.{what}"] += 1

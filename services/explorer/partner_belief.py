@@ -121,6 +121,18 @@ class PartnerBelief:
         self._probability: np.ndarray | None = np.zeros(n)
         self.counters = {"resamples": 0, "reacquired": 0, "bridged": 0, "advances": 0}
 
+    def restore(self, probability: np.ndarray) -> None:
+        """Take back a saved q̂_h (after a restart): every hypothesis marks at least it, none knows where the person is.
+
+        What was predicted stays predicted (marks only grow with time); where the person went since comes with
+        the next sighting, which places every particle there as a first sighting does.
+        """
+        probability = np.asarray(probability, dtype=np.float32)
+        if probability.shape != (self.search.n_cells,):
+            raise ValueError(f"a saved prediction of {probability.shape} for {self.search.n_cells} cells")
+        np.maximum(self.marks, np.clip(probability, 0.0, 1.0)[None, :], out=self.marks)
+        self._probability = None
+
     # ----- evidence ---------------------------------------------------------------------------------
     def seen(self, xy, velocity, now: float) -> None:
         """The partner detected at ``xy`` moving at ``velocity`` (m/s, map frame) at ``now``."""

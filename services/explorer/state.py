@@ -2,7 +2,8 @@
 
 One ``.npz`` per robot and search grid holds the episode id, the grid hash, the explored bits, the instructions
 in force (their own encoding, so shapes and expiry come back exactly) and the ids of every
-instruction already answered. Writes go to a temporary file in the same directory and are renamed
+instruction already answered, and with theory of mind the predicted probability that the person searched each
+cell. Writes go to a temporary file in the same directory and are renamed
 over the old one (``os.replace`` is atomic), so a reader sees the old state or the new one, never
 half of either. A missing, unreadable or foreign file reads as "no state" with a logged reason.
 
@@ -52,6 +53,8 @@ class ExplorerState:
     explored: np.ndarray  # uint8 [n_cells], the ExplorationMap bits
     instructions: list[Instruction] = field(default_factory=list)  # accepted and still in force
     answered: dict[str, str] = field(default_factory=dict)  # instruction id -> last state answered
+    # With theory of mind: q_h as ExplorationMap.partner_searched carries it (uint8); empty without it.
+    partner_searched: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.uint8))
 
 
 class StateStore:
@@ -66,7 +69,8 @@ class StateStore:
                              "answered": state.answered})
         instructions = codec.encode(InstructionSet(stamp=0.0, hid="", instructions=list(state.instructions)))
         write_npz_atomically(self.path, header=np.array(header), explored=np.asarray(state.explored, dtype=np.uint8),
-                             instructions=np.frombuffer(instructions, dtype=np.uint8))
+                             instructions=np.frombuffer(instructions, dtype=np.uint8),
+                             partner_searched=np.asarray(state.partner_searched, dtype=np.uint8))
         self.writes += 1
 
     def load(self) -> ExplorerState | None:
@@ -77,6 +81,9 @@ class StateStore:
                 header = json.loads(str(archive["header"]))
                 explored = np.array(archive["explored"], dtype=np.uint8)
                 blob = archive["instructions"].tobytes()
+                # Files written before theory of mind was kept have no prediction: none is restored.
+                partner = (np.array(archive["partner_searched"], dtype=np.uint8) if "partner_searched" in archive.files
+                           else np.zeros(0, dtype=np.uint8))
             if header.get("format") != STATE_FORMAT:
                 log.warning("state file %s has format %r, expected %d: starting fresh", self.path,
                             header.get("format"), STATE_FORMAT)
@@ -84,7 +91,8 @@ class StateStore:
             instructions = codec.decode(blob, InstructionSet).instructions
             return ExplorerState(episode_id=str(header["episode_id"]), grid_hash=str(header["grid_hash"]),
                                  explored=explored, instructions=instructions,
-                                 answered={str(k): str(v) for k, v in header["answered"].items()})
+                                 answered={str(k): str(v) for k, v in header["answered"].items()},
+                                 partner_searched=partner)
         except (OSError, ValueError, KeyError, EOFError, TypeError, zipfile.BadZipFile, codec.DecodeError) as exc:
             log.warning("state file %s is unreadable (%s): starting fresh", self.path, exc)
             return None

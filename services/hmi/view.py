@@ -7,7 +7,7 @@ leaves the server (DESIGN.md §2.5, the paper's levels):
 | level | the person sees |
 |---|---|
 | 1 | their avatar and detection circle, the true joint exploration and progress, the robot's location, the episode |
-| 2 | + the robot's perceived exploration (its belief) and its planned path |
+| 2 | + the robot's perceived exploration (its belief), its planned path, and (theory of mind) how likely it thinks you searched each place |
 | 3 | + the instruction tools (every registered kind) and the active instructions with the robot's answers |
 
     view = build_view(level=2, search=search, truth=truth, robot_pose=pose, explorer_map=belief,
@@ -37,6 +37,7 @@ from common.world.maps import OccupancyGrid
 from common.contract.messages import (
     EpisodeState,
     ExplorationMap,
+    PROBABILITY_SCALE,
     Instruction,
     Path,
     Pose2D,
@@ -52,6 +53,8 @@ ALONE_LEVEL = {"person_only": 1}
 # Level from which each layer is shown.
 ROBOT_BELIEF_LEVEL = 2
 ROBOT_PATH_LEVEL = 2
+# The robot's belief of the person's search travels to the page in four shades (two bits a cell).
+PARTNER_SEARCHED_LEVELS = 4
 INSTRUCTION_LEVEL = 3
 
 
@@ -96,6 +99,9 @@ class View:
     robot_explored: np.ndarray | None = None  # level >= 2
     robot_claimed: np.ndarray | None = None  # level >= 2: cells the robot treats as claimed by the person
     robot_progress: float | None = None  # level >= 2
+    # level >= 2, with the explorer's theory of mind: how likely the robot thinks the person searched each cell,
+    # in PARTNER_SEARCHED_LEVELS steps (0: not at all), uint8 [n_cells]
+    robot_partner_searched: np.ndarray | None = None
     path: np.ndarray | None = None  # level >= 2, [k, 2]
     instructions: tuple[InstructionView, ...] = ()  # level 3
     tools: tuple[str, ...] = ()  # instruction kinds the person may place (level 3: every registered kind)
@@ -138,6 +144,8 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
             view["robot_explored"] = explorer_map.explored != 0
             if explorer_map.claimed.shape == (search.n_cells,):
                 view["robot_claimed"] = explorer_map.claimed != 0
+            if explorer_map.partner_searched.shape == (search.n_cells,):
+                view["robot_partner_searched"] = probability_levels(explorer_map.partner_searched)
             view["robot_progress"] = float(explorer_map.progress)
         else:
             notes.append("the explorer's search grid differs from the HMI's: the robot's belief is not shown")
@@ -156,6 +164,30 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
 def pack_bits(mask: np.ndarray) -> str:
     """A bool array as base64 of numpy packbits (MSB first); the page unpacks it per cell."""
     return base64.b64encode(np.packbits(np.asarray(mask, dtype=bool)).tobytes()).decode("ascii")
+
+
+def probability_levels(scaled: np.ndarray) -> np.ndarray:
+    """ExplorationMap.partner_searched (round(PROBABILITY_SCALE·p)) as levels 0..PARTNER_SEARCHED_LEVELS − 1:
+    0 only for p = 0, then equal steps; the page shades them, a finer scale would not be seen."""
+    top = PARTNER_SEARCHED_LEVELS - 1
+    levels = np.ceil(np.asarray(scaled, dtype=np.float64) / PROBABILITY_SCALE * top)
+    return np.clip(levels, 0, top).astype(np.uint8)
+
+
+def pack_levels(levels: np.ndarray) -> str:
+    """Levels 0..3 as base64, four cells a byte (cell 4j in the top two bits); the page unpacks them per cell."""
+    levels = np.asarray(levels, dtype=np.uint8)
+    padded = np.zeros(-(-len(levels) // 4) * 4, dtype=np.uint8)
+    padded[:len(levels)] = levels
+    quads = padded.reshape(-1, 4)
+    packed = (quads[:, 0] << 6) | (quads[:, 1] << 4) | (quads[:, 2] << 2) | quads[:, 3]
+    return base64.b64encode(packed.astype(np.uint8).tobytes()).decode("ascii")
+
+
+def unpack_levels(text: str, n: int) -> np.ndarray:
+    packed = np.frombuffer(base64.b64decode(text), dtype=np.uint8)
+    quads = np.stack([(packed >> shift) & 3 for shift in (6, 4, 2, 0)], axis=1)
+    return quads.ravel()[:n].astype(np.uint8)
 
 
 def unpack_bits(text: str, n: int) -> np.ndarray:
@@ -199,6 +231,8 @@ def to_frame(view: View) -> dict:
         frame["robot_progress"] = view.robot_progress
     if view.robot_claimed is not None:
         frame["robot_claimed"] = pack_bits(view.robot_claimed)
+    if view.robot_partner_searched is not None:
+        frame["robot_partner_searched"] = pack_levels(view.robot_partner_searched)
     if view.path is not None:
         frame["path"] = view.path.tolist()
     if view.level >= INSTRUCTION_LEVEL:

@@ -43,6 +43,14 @@ function unpackBits(b64, n) {
   return out;
 }
 
+// Two bits a cell, four cells a byte (cell 4j in the top bits): services/hmi/view.py pack_levels.
+function unpackLevels(b64, n) {
+  const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+  const out = new Uint8Array(n);
+  for (let i = 0; i < n; i++) out[i] = (bytes[i >> 2] >> (6 - 2 * (i & 3))) & 3;
+  return out;
+}
+
 // --- the map and the cell layer -----------------------------------------------------------------------------
 function onMap(m) {
   const fit = Math.min(900 / m.width_px, 700 / m.height_px);
@@ -66,14 +74,19 @@ function onMap(m) {
 }
 
 function paintCells(b64, rgba) {
+  paintValues(unpackBits(b64, state.cells.n), () => rgba);
+}
+
+// Cells shaded by value (0 is left transparent): colourOf(value) gives the RGBA.
+function paintValues(values, colourOf) {
   const c = state.cells;
-  const bits = unpackBits(b64, c.n);
   const lctx = c.layer.getContext("2d");
   const img = lctx.createImageData(c.nx, c.ny);
   for (let i = 0; i < c.n; i++) {
-    if (!bits[i]) continue;
+    if (!values[i]) continue;
     const f = c.flat[i], ix = f % c.nx, iy = Math.floor(f / c.nx);
     const o = ((c.ny - 1 - iy) * c.nx + ix) * 4; // image row 0 is the top, cell row 0 the lowest y
+    const rgba = colourOf(values[i]);
     img.data[o] = rgba[0]; img.data[o + 1] = rgba[1]; img.data[o + 2] = rgba[2]; img.data[o + 3] = rgba[3];
   }
   lctx.putImageData(img, 0, 0);
@@ -109,6 +122,10 @@ function draw() {
   if (f) {
     if (f.explored) paintCells(f.explored, [255, 213, 79, 170]);
     if (f.robot_explored) paintCells(f.robot_explored, [33, 150, 243, 110]);
+    // How likely the robot thinks you searched each place: orange, deeper the likelier (levels 1..3).
+    if (f.robot_partner_searched) {
+      paintValues(unpackLevels(f.robot_partner_searched, state.cells.n), (v) => [230, 120, 0, 40 + 45 * v]);
+    }
     for (const ins of f.instructions || []) if (ins.active) drawShape(ins.shape, kindColour(ins.kind), kindLabel(ins.kind));
     if (f.path && f.path.length > 1) {
       ctx.save(); ctx.strokeStyle = "#00bcd4"; ctx.lineWidth = 3; ctx.setLineDash([8, 5]); ctx.beginPath();
@@ -157,6 +174,7 @@ function onView(f) {
   if (f.robot_progress !== undefined) $("robot-progress").textContent = (100 * f.robot_progress).toFixed(1) + " %";
   document.querySelectorAll("#legend .l2").forEach((li) => { li.hidden = f.level < 2; });
   document.querySelectorAll("#legend .l3").forEach((li) => { li.hidden = f.level < 3; });
+  $("legend-partner-searched").hidden = !f.robot_partner_searched;
   $("tools").hidden = !(f.tools && f.tools.length);
   const e = f.episode;
   $("elapsed").textContent = e ? e.elapsed.toFixed(1) + " s" : "–";
