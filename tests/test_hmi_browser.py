@@ -24,7 +24,8 @@ import numpy as np
 import pytest
 
 from common.contract.keys import Keys
-from common.contract.messages import ExplorationMap, HumanCommand, Instruction, Path as PlannedPath, Truth
+from common.contract.messages import (ExplorationMap, HumanCommand, Instruction, PartnerChoice, Path as PlannedPath,
+                                      PeopleTracks, PersonTrack, Truth)
 from common.runtime.node import wait_for
 from common.transport.bus import Bus, BusConfig, open_router
 from tests.conftest import REPO, SRS, bus_overrides, free_port
@@ -49,7 +50,8 @@ class Listener:
         self.bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"]), "test", "browser", KEYS)
         self.lock = threading.Lock()
         self.got: dict[str, list[tuple[float, object]]] = {}
-        for key, cls in ((KEYS.hmi_instruction, Instruction), (KEYS.human_cmd_vel, HumanCommand), (KEYS.sim_truth, Truth)):
+        for key, cls in ((KEYS.hmi_instruction, Instruction), (KEYS.human_cmd_vel, HumanCommand), (KEYS.sim_truth, Truth),
+                         (KEYS.tracker_partner, PartnerChoice)):
             self.bus.subscribe_decoded(key, cls, self._add)
 
     def _add(self, key: str, msg) -> None:
@@ -410,6 +412,38 @@ def test_the_robots_belief_of_where_you_searched_is_shaded_on_the_page(system):
     finally:
         listener.bus.publish(KEYS.explorer_map, ExplorationMap(**plain))  # as the other tests expect it
         page.close()
+
+
+def test_a_person_the_robot_lost_is_told_so_and_names_their_track_from_the_keyboard_or_the_map(system):
+    listener = system["listener"]
+    page = _open(system, 3)
+    assert page.is_hidden("#partner")  # no tracker has spoken yet
+    seen = PeopleTracks(stamp=0.0, partner_id=-1, tracks=[
+        PersonTrack(track_id=4, x=1.5, y=8.0, vx=0.0, vy=0.0), PersonTrack(track_id=7, x=28.5, y=11.0, vx=0.0, vy=0.0)])
+    listener.bus.publish(KEYS.tracker_people, seen)
+    page.wait_for_selector("#partner.lost", timeout=15000)  # after hmi.partner_lost_after without a partner
+    assert "has lost you" in page.inner_text("#partner-state")
+    since = time.monotonic()
+    page.select_option("#partner-track", "4")
+    page.focus("#partner-me")
+    page.keyboard.press("Enter")
+    assert wait_for(lambda: listener.messages(KEYS.tracker_partner, since), 5.0), "no PartnerChoice on the bus"
+    choice = listener.messages(KEYS.tracker_partner, since)[-1]
+    assert choice.track_id == 4 and choice.source == "hmi/h1"
+    page.wait_for_function("document.getElementById('partner-error').textContent.includes('#4')")
+    # On the map: pick mode, then a click next to #7.
+    since = time.monotonic()
+    page.click("#partner-pick")
+    page.mouse.click(*_client_xy(page, 28.2, 11.3))
+    assert wait_for(lambda: listener.messages(KEYS.tracker_partner, since), 5.0)
+    assert listener.messages(KEYS.tracker_partner, since)[-1].track_id == 7
+    # A track the robot does not see is refused, visibly, and nothing goes to the tracker.
+    since = time.monotonic()
+    page.evaluate("thatIsMe(99)")
+    page.wait_for_function("document.getElementById('partner-error').textContent.includes('does not see a track #99')")
+    time.sleep(0.3)
+    assert not listener.messages(KEYS.tracker_partner, since)
+    page.close()
 
 
 def test_closing_the_tab_stops_the_avatar(system):

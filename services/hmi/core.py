@@ -10,6 +10,7 @@ see exactly the same thing at a level.
     core.view(now)                              # the current View (services.hmi.view)
     core.command(0.4, -0.2, now)                # -> [(keys.human_cmd_vel, HumanCommand)], clamped to max_speed
     core.place("go_to", Shape("circle", x=5, y=5, r=1), now)   # -> Result (ok, error, outputs)
+    core.that_is_me(4, now)                     # -> [(keys.tracker_partner, PartnerChoice)] ("that's me")
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from common.contract.messages import (
     HumanCommand,
     InstructionStatus,
     Path,
+    PeopleTracks,
     Pose2D,
     Shape,
     SourceSet,
@@ -31,6 +33,7 @@ from common.contract.messages import (
 )
 from common.runtime import Core, Output, Subscription
 from services.hmi.instructions import InstructionLimits, InstructionManager, Result
+from services.hmi.partner import PartnerWatch
 from services.hmi.view import View, build_view, level_for
 
 
@@ -63,13 +66,14 @@ class ViewInputs:
     def episode(self) -> EpisodeState | None:
         return self.latest.get(self.keys.episode_state)
 
-    def view(self, level: int, search, instructions=(), detection_radius: float = 5.0, now: float | None = None) -> View:
+    def view(self, level: int, search, instructions=(), detection_radius: float = 5.0, now: float | None = None,
+             partner=None) -> View:
         get = self.latest.get
         k = self.keys
         return build_view(level=level, search=search, truth=get(k.sim_truth), robot_pose=get(k.robot_pose),
                           explorer_map=get(k.explorer_map), path=get(k.planner_path), episode=get(k.episode_state),
                           instructions=instructions, sources=get(k.planner_sources), detection_radius=detection_radius,
-                          now=now)
+                          now=now, partner_status=partner)
 
 
 def clamp_speed(vx: float, vy: float, max_speed: float) -> tuple[float, float]:
@@ -96,8 +100,11 @@ class HmiCore(Core):
         self.detection_radius = detection_radius
         self.inputs = ViewInputs(keys)
         self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi), id_prefix=id_prefix)
+        # The page (not the participant) also tells the person whether the robot knows who they are.
+        self.partner = PartnerWatch(hmi["partner_lost_after"], hmi["partner_min_confidence"])
         self.subscriptions = self.inputs.subscriptions() + [
-            Subscription(keys.instruction_status, InstructionStatus, latest_only=False)]
+            Subscription(keys.instruction_status, InstructionStatus, latest_only=False),
+            Subscription(keys.tracker_people, PeopleTracks, latest_only=True)]
         self.episode = EpisodeWatch()
         self._first_episode = True
         self.counters = {"commands": 0, "commands_clamped": 0, "placed": 0, "refused_here": 0}
@@ -112,6 +119,9 @@ class HmiCore(Core):
             self.study.on_message(key, msg, now)
         if isinstance(msg, InstructionStatus):
             return self.manager.on_status(msg, now)
+        if isinstance(msg, PeopleTracks):
+            self.partner.update(msg, now)
+            return []
         verdict = self.episode.update(msg) if isinstance(msg, EpisodeState) else ""
         if verdict == "ignored":  # an idle simulator, a late message, another run's: not the person's episode
             return []
@@ -119,6 +129,7 @@ class HmiCore(Core):
         if verdict == "new":
             first = self._first_episode
             self._first_episode = False
+            self.partner.reset()
             if not first:  # a new episode starts with no instructions from the last one
                 return self.manager.clear(now)
         return []
@@ -134,7 +145,8 @@ class HmiCore(Core):
         return self.stop(now) if self.drove else []
 
     def view(self, now: float | None = None) -> View:
-        return self.inputs.view(self.level, self.search, self.manager.entries(), self.detection_radius, now)
+        partner = self.partner.status(now) if now is not None else None
+        return self.inputs.view(self.level, self.search, self.manager.entries(), self.detection_radius, now, partner)
 
     # --- the person's actions ----------------------------------------------------------------------
 
@@ -156,6 +168,13 @@ class HmiCore(Core):
 
     def cancel(self, instruction_id: str, now: float) -> Result:
         return self.manager.cancel(instruction_id, now)
+
+    def that_is_me(self, track_id, now: float) -> Output:
+        """The person names their own track ("that's me"): a PartnerChoice for the tracker; ValueError if it is not one
+        the robot sees now."""
+        choice = self.partner.choose(track_id, now, f"hmi/{self.keys.hid}")
+        self.counters["partner_named"] = self.counters.get("partner_named", 0) + 1
+        return [(self.keys.tracker_partner, choice)]
 
     def estop(self, latched: bool, now: float) -> Output:
         return self.manager.estop(latched, now)

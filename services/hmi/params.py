@@ -58,6 +58,10 @@ HMI = declare("hmi", [
     Param("history", 20, "", (0, 200), "finished instructions kept on the page with their last status"),
     Param("study_folder", "study", "", None, "folder of study-mode records (JSON lines + CSV, never overwritten)"),
     Param("world", "", "", None, "map to show ('' : fetch it from the map queryable)"),
+    Param("partner_lost_after", 3.0, "s", (0.0, 600.0), "the page tells the person the robot has lost them after this "
+          "long without a partner track (from level 2; a shorter gap is a tracker flicker)"),
+    Param("partner_min_confidence", 0.5, "", (0.0, 1.0), "a partner track the tracker is less sure of than this "
+          "counts as lost (PeopleTracks.partner_confidence)"),
     # --- the virtual participant --------------------------------------------------------------
     Param("participant_speed", 1.0, "m/s", (0.1, 1.0), "the virtual participant's walking speed"),
     Param("participant_style", "greedy", "", None, "how the participant searches: greedy (nearest unexplored), "

@@ -28,12 +28,13 @@ Websocket protocol (JSON objects with a "type"):
 | place | kind, shape {kind: circle, x, y, r} or {kind: polygon, points}, ttl_s (optional) |
 | cancel | id |
 | estop | latched (bool) |
+| partner | track_id: "that's me", one of the tracks the view lists (refused with the reason otherwise) |
 | control | op (reset, pause, resume, status), setup, origin, seed, mode, timeout |
 | study | action (begin: participant, age, knowledge; start; answer: efficiency, changed_plans; state) |
 
 The server sends "map" and "config" (rates, limits, setups, and ``kinds``: the instruction kinds
 the page builds its tools and legend from, `services.hmi.view.kind_catalogue`) once per connection, "view" frames (`services.hmi.view.to_frame`) at
-view_hz, "result" after each place/cancel/estop (ok, error), "control" after each control
+view_hz, "result" after each place/cancel/estop/partner (ok, error), "control" after each control
 request and "study" (the session's state, `services.hmi.study`) after each study request. A tab
 that closes, or stops sending commands for teleop_timeout while moving, gets a zero command
 published in its name (the simulator's 0.5 s watchdog backs this up).
@@ -324,6 +325,10 @@ class HmiServer(Adapter):
                     raise ValueError("latched must be true or false")
                 await self._act(lambda now: self.core.estop(latched, now))
                 return {"type": "result", "request": "estop", "ok": True, "error": "", "latched": latched}
+            if kind == "partner":  # "that's me": the person names their own track
+                track_id = request["track_id"]
+                await self._act(lambda now: self.core.that_is_me(track_id, now))
+                return {"type": "result", "request": "partner", "ok": True, "error": "", "track_id": track_id}
             if kind == "control":
                 return await self.run_control(control_request(request))
             if kind == "study":

@@ -7,7 +7,7 @@ leaves the server (DESIGN.md §2.5, the paper's levels):
 | level | the person sees |
 |---|---|
 | 1 | their avatar and detection circle, the true joint exploration and progress, the robot's location, the episode |
-| 2 | + the robot's perceived exploration (its belief), its planned path, and (theory of mind) how likely it thinks you searched each place |
+| 2 | + the robot's perceived exploration (its belief), its planned path, (theory of mind) how likely it thinks you searched each place, and whether it knows which track is you |
 | 3 | + the instruction tools (every registered kind) and the active instructions with the robot's answers |
 
     view = build_view(level=2, search=search, truth=truth, robot_pose=pose, explorer_map=belief,
@@ -33,6 +33,7 @@ import numpy as np
 from PIL import Image
 
 from common.contract import instructions as instruction_kinds  # build_view's `instructions` are the person's
+from services.hmi.partner import PartnerStatus
 from common.world.maps import OccupancyGrid
 from common.contract.messages import (
     EpisodeState,
@@ -53,6 +54,7 @@ ALONE_LEVEL = {"person_only": 1}
 # Level from which each layer is shown.
 ROBOT_BELIEF_LEVEL = 2
 ROBOT_PATH_LEVEL = 2
+PARTNER_STATUS_LEVEL = 2  # what the robot perceives of the person belongs with its belief
 # The robot's belief of the person's search travels to the page in four shades (two bits a cell).
 PARTNER_SEARCHED_LEVELS = 4
 INSTRUCTION_LEVEL = 3
@@ -105,13 +107,14 @@ class View:
     path: np.ndarray | None = None  # level >= 2, [k, 2]
     instructions: tuple[InstructionView, ...] = ()  # level 3
     tools: tuple[str, ...] = ()  # instruction kinds the person may place (level 3: every registered kind)
+    partner: PartnerStatus | None = None  # level >= 2: does the robot know who you are (services.hmi.partner)
     notes: tuple[str, ...] = field(default=())  # why something is missing (e.g. a grid mismatch)
 
 
 def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | None = None,
                explorer_map: ExplorationMap | None = None, path: Path | None = None,
                episode: EpisodeState | None = None, instructions=(), sources: SourceSet | None = None,
-               detection_radius: float = 5.0, now: float | None = None) -> View:
+               detection_radius: float = 5.0, now: float | None = None, partner_status: PartnerStatus | None = None) -> View:
     """The person's view at ``level``; parts of a higher level are not even computed."""
     if level not in LEVELS:
         raise ValueError(f"communication level {level!r}: expected one of {LEVELS}")
@@ -149,6 +152,8 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
             view["robot_progress"] = float(explorer_map.progress)
         else:
             notes.append("the explorer's search grid differs from the HMI's: the robot's belief is not shown")
+    if level >= PARTNER_STATUS_LEVEL and partner_status is not None:
+        view["partner"] = partner_status
     if level >= ROBOT_PATH_LEVEL and path is not None and path.valid:
         view["path"] = np.asarray(path.points, dtype=float).reshape(-1, 2)
     if level >= INSTRUCTION_LEVEL:
@@ -235,6 +240,11 @@ def to_frame(view: View) -> dict:
         frame["robot_partner_searched"] = pack_levels(view.robot_partner_searched)
     if view.path is not None:
         frame["path"] = view.path.tolist()
+    if view.partner is not None:
+        p = view.partner
+        frame["partner"] = {"identified": p.identified, "confidence": p.confidence, "lost": p.lost,
+                            "lost_for_s": _finite(p.lost_for_s),
+                            "tracks": [{"id": t.track_id, "x": t.x, "y": t.y} for t in p.tracks]}
     if view.level >= INSTRUCTION_LEVEL:
         frame["instructions"] = [
             {"id": iv.instruction.id, "kind": iv.instruction.kind, "shape": _shape_json(iv.instruction.shape),

@@ -17,7 +17,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   ws: null, map: null, mapImage: null, cells: null, frame: null, config: { teleop_hz: 20, max_speed: 1.0 },
-  keys: new Set(), zerosLeft: 0, tool: null, drag: null, corners: [], frames: 0, estop: false, kinds: {},
+  keys: new Set(), zerosLeft: 0, tool: null, drag: null, corners: [], frames: 0, estop: false, pickPartner: false, kinds: {},
 };
 window.srs = state; // for tests and the curious: the last frame, the map, counters
 
@@ -132,6 +132,7 @@ function draw() {
       f.path.forEach(([x, y], i) => { const [px, py] = toCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
       ctx.stroke(); ctx.restore();
     }
+    if (f.partner) drawTracks(f.partner);
     if (f.robot) drawAgent(f.robot, "#212121", 0.3);
     if (f.person) {
       const [px, py] = toCanvas(f.person.x, f.person.y);
@@ -165,6 +166,37 @@ function drawAgent(a, colour, radius) {
   ctx.restore();
 }
 
+// The people the robot sees, as small dots with their track ids (the partner's ringed), to pick oneself from.
+function drawTracks(partner) {
+  ctx.save(); ctx.font = "11px sans-serif";
+  for (const t of partner.tracks) {
+    const [px, py] = toCanvas(t.x, t.y);
+    ctx.fillStyle = "#0072b2"; ctx.beginPath(); ctx.arc(px, py, 4, 0, 2 * Math.PI); ctx.fill();
+    ctx.fillText("#" + t.id, px + 5, py - 5);
+  }
+  ctx.restore();
+}
+
+// "Does the robot know you?": identified, lost (for how long), and the tracks to say "that's me" with.
+function renderPartner(p) {
+  const box = $("partner");
+  box.hidden = !p;
+  if (!p) return;
+  box.classList.toggle("lost", p.lost);
+  $("partner-state").textContent = p.identified
+    ? `The robot follows you (sure to ${Math.round(100 * p.confidence)} %).`
+    : p.lost ? `The robot has lost you` + (p.lost_for_s !== null ? ` for ${Math.round(p.lost_for_s)} s` : "") +
+        (p.tracks.length ? ": if you are one of the people it sees, say which." : ". It sees nobody now.")
+      : "The robot is looking for you…";
+  const select = $("partner-track"), chosen = select.value;
+  select.innerHTML = "";
+  for (const t of p.tracks) select.add(new Option(`#${t.id} at (${t.x.toFixed(1)}, ${t.y.toFixed(1)})`, String(t.id)));
+  if ([...select.options].some((o) => o.value === chosen)) select.value = chosen;
+  $("partner-me").disabled = $("partner-pick").disabled = !p.tracks.length;
+}
+
+function thatIsMe(trackId) { send({ type: "partner", track_id: trackId }); }
+
 // --- frames -> the panels ---------------------------------------------------------------------------------
 function onView(f) {
   state.frame = f; state.frames++;
@@ -188,6 +220,7 @@ function onView(f) {
     banner.textContent = "Episode finished"; banner.hidden = false;
   } else banner.hidden = true;
   renderInstructions(f.instructions || []);
+  renderPartner(f.partner);
   draw();
 }
 
@@ -258,6 +291,7 @@ function onConfig(c) {
 }
 
 function onResult(r) {
+  if (r.request === "partner") { $("partner-error").textContent = r.ok ? `told the robot you are #${r.track_id}` : r.error; return; }
   $("error").textContent = r.ok ? "" : r.error;
   if (r.request === "estop" && r.ok) {
     state.estop = r.latched;
@@ -374,6 +408,7 @@ function closeArea() {
 // Pointer events: the mouse, a finger on a touch screen and a pen alike (the canvas takes no touch scrolling).
 canvas.addEventListener("pointerdown", (e) => {
   canvas.focus({ preventScroll: true }); // a scroll now would move the map under the pointer
+  if (state.pickPartner && state.map) { e.preventDefault(); pickPartnerAt(eventWorld(e)); return; }
   if (!state.tool || !state.map) return;
   e.preventDefault();
   const [x, y] = eventWorld(e);
@@ -477,6 +512,18 @@ $("start").onclick = () => send({ type: "control", op: "reset", setup: $("setup"
   seed: parseInt($("seed").value || "0", 10), mode: $("mode").value });
 $("pause").onclick = () => send({ type: "control", op: "pause" });
 $("resume").onclick = () => send({ type: "control", op: "resume" });
+// "Pick me on the map": the next click or tap names the nearest track within PICK_M metres.
+const PICK_M = 2.0;
+function pickPartnerAt([x, y]) {
+  state.pickPartner = false;
+  const tracks = (state.frame && state.frame.partner) ? state.frame.partner.tracks : [];
+  let best = null;
+  for (const t of tracks) { const d = Math.hypot(t.x - x, t.y - y); if (d <= PICK_M && (!best || d < best.d)) best = { d, t }; }
+  if (best) thatIsMe(best.t.id);
+  else $("partner-error").textContent = `nobody the robot sees within ${PICK_M} m of where you clicked`;
+}
+$("partner-me").onclick = () => { const v = $("partner-track").value; if (v !== "") thatIsMe(Number(v)); };
+$("partner-pick").onclick = () => { state.pickPartner = true; $("partner-error").textContent = "click or tap yourself on the map"; };
 $("estop").onclick = () => send({ type: "estop", latched: true });
 $("release").onclick = () => send({ type: "estop", latched: false });
 
