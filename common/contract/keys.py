@@ -41,7 +41,7 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("robot_odom", "{ns}/robot/{rid}/odom", "Odometry", "pub", "sim or bridge", "planner", False, "wheel odometry"),
     KeyInfo("robot_cmd_vel", "{ns}/robot/{rid}/cmd_vel", "Twist", "pub", "planner", "sim or bridge", False, "robot velocity command"),
     KeyInfo("human_cmd_vel", "{ns}/human/{hid}/cmd_vel", "HumanCommand", "pub", "hmi or participant", "sim", False, "person's velocity command, map frame"),
-    KeyInfo("tracker_people", "{ns}/tracker/{rid}/people", "PeopleTracks", "pub", "tracker", "explorer, planner, bridge, viz", False, "tracked people, partner flagged"),
+    KeyInfo("tracker_people", "{ns}/tracker/{rid}/people", "PeopleTracks", "pub", "tracker", "explorer, planner, hmi, bridge, viz", False, "tracked people, partner flagged"),
     KeyInfo("tracker_partner", "{ns}/tracker/{rid}/partner", "PartnerChoice", "pub", "hmi or any operator", "tracker", False, "names the partner's track"),
     KeyInfo("explorer_map", "{ns}/explorer/{rid}/map", "ExplorationMap", "pub", "explorer", "planner, hmi, participant", True, "robot's belief of the explored area"),
     KeyInfo("explorer_reward", "{ns}/explorer/{rid}/reward", "RewardField", "pub", "explorer", "planner, viz", True, "search reward R with O and I"),
