@@ -16,14 +16,14 @@ explorable cells). ``from-mesh`` imports a Wavefront OBJ model (see
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import sys
 import time
 
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from app.options import numbers_arg
 
 if TYPE_CHECKING:  # the map modules pull in numba and scipy: import them only when a command runs
     from PIL import Image
@@ -116,14 +116,7 @@ def register(subparsers) -> None:
     add_map_serve_parser(commands)
 
 
-def _xy(text: str) -> tuple[float, float]:
-    try:
-        x, y = (float(value) for value in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y in metres, got {text!r}") from None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise argparse.ArgumentTypeError(f"expected finite X,Y, got {text!r}")
-    return x, y
+_xy = numbers_arg((2,), "X,Y in metres")
 
 
 def map_facts(grid: OccupancyGrid, search: SearchGrid) -> dict:

@@ -31,3 +31,16 @@ def effective_config(args: argparse.Namespace) -> dict:
 def setup_logging(level: str, name: str) -> None:
     logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S", stream=sys.stderr)
+
+
+def numbers_arg(counts: tuple[int, ...], what: str):
+    """An argparse ``type=``: comma-separated numbers (`common.contract.config.parse_numbers`), the reason kept."""
+    from common.contract.config import parse_numbers
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            return parse_numbers(text, counts, what)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse

@@ -22,10 +22,11 @@ digits, and single ``-`` / ``_`` between them.
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 from typing import Any
+
+from common.contract.config import parse_numbers
 
 Pose = tuple[float, float, float]
 
@@ -54,12 +55,7 @@ def parse_origins(text: str) -> dict[str, Pose | None]:
 
 
 def _pose(name: str, text: str) -> Pose:
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
-        raise ValueError(f"origin {name!r}: a pose is x,y or x,y,theta (metres, radians), got {text!r}")
+    values = parse_numbers(text, (2, 3), f"origin {name!r}: a pose is x,y or x,y,theta (metres, radians)")
     return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
 
 

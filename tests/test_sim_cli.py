@@ -83,7 +83,7 @@ def test_sim_starts_at_a_pose_on_a_map_without_origins(tmp_path):
     x, y, _ = grid.origins["A"]
     bad = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--map", str(tmp_path / "plain.yaml"),
                           "--origin", "1,2,3,4"], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--origin '1,2,3,4': expected 2 or 3" in bad.stderr
+    assert bad.returncode == 2 and "--origin: expected 2 or 3 comma-separated finite numbers, got '1,2,3,4'" in bad.stderr
     refused = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--map", str(tmp_path / "plain.yaml")],
                              capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "unknown origin 'A'" in refused.stderr

@@ -203,7 +203,7 @@ def test_srs_track_names_what_is_wrong_with_the_bag(tmp_path, capsys):
     assert main(["track", str(tmp_path / "absent.bag"), "--scan-topic", "/scan", "--out", str(tracks)]) == 1
     assert "no such bag" in capsys.readouterr().err
     assert main(["track", str(bag), "--scan-topic", "/scan", "--out", str(tracks), "--laser-mount", "1,2"]) == 2
-    assert "expected X,Y,THETA" in capsys.readouterr().err
+    assert "expected X,Y,THETA (three finite numbers)" in capsys.readouterr().err
 
 
 def test_srs_tracker_node_fetches_the_map_and_tracks_over_zenoh(tmp_path, router_endpoint, bus_config):

@@ -147,6 +147,21 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
     return cfg
 
 
+def parse_numbers(text: str, counts: tuple[int, ...], what: str) -> tuple[float, ...]:
+    """``text`` as comma-separated finite numbers ("x,y", "x,y,theta", ...), as many as one of ``counts``.
+
+    A ValueError names ``what`` (an option, an origin), says what was expected and what was given.
+    """
+    try:
+        values = tuple(float(v) for v in str(text).split(","))
+    except ValueError:
+        values = ()
+    if len(values) not in counts or not all(math.isfinite(v) for v in values):
+        expected = " or ".join(str(c) for c in counts)
+        raise ValueError(f"{what}: expected {expected} comma-separated finite numbers, got {text!r}")
+    return values
+
+
 def parse_override(item: str) -> tuple[str, str, Any]:
     """Parse 'section.key=value' (value in TOML syntax; bare words are strings)."""
     if "=" not in item or "." not in item.split("=", 1)[0]:

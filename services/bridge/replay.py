@@ -26,6 +26,8 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
+from common.contract.config import parse_numbers
+
 log = logging.getLogger("srs.replay")
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -127,10 +129,8 @@ def play(samples: Iterable[TimedSample], publish: Callable[[str, bytes], None], 
 
 
 def _pose(text: str) -> tuple[float, float, float]:
-    parts = [float(v) for v in text.split(",")]
-    if len(parts) != 3:
-        raise ValueError(f"--pose {text!r}: expected x,y,theta")
-    return parts[0], parts[1], parts[2]
+    x, y, theta = parse_numbers(text, (3,), "--pose x,y,theta")
+    return x, y, theta
 
 
 def replay_main(args) -> int:

@@ -18,6 +18,7 @@ import json
 import sys
 
 from app.options import add_config_options, effective_config, setup_logging
+from common.contract.config import parse_numbers
 
 
 def register(subparsers) -> None:
@@ -62,12 +63,9 @@ def _run_node(args: argparse.Namespace) -> int:
 
 def _numbers(text: str, count: int, option: str) -> tuple[float, ...]:
     try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != count:
-        raise SystemExit(f"srs explorer fields: {option} expects {count} comma-separated numbers, got {text!r}")
-    return values
+        return parse_numbers(text, (count,), option)
+    except ValueError as exc:
+        raise SystemExit(f"srs explorer fields: {exc}") from None
 
 
 def _run_fields(args: argparse.Namespace) -> int:

@@ -15,21 +15,11 @@ import argparse
 import json
 import sys
 
-from app.options import add_config_options, effective_config, setup_logging
+from app.options import add_config_options, effective_config, numbers_arg, setup_logging
 
 
-def _point(text: str, sizes=(2, 3), what="x,y") -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {what} (numbers separated by commas)") from None
-    if len(values) not in sizes:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {what}")
-    return values
-
-
-def _circle(text: str) -> tuple[float, ...]:
-    return _point(text, sizes=(3,), what="x,y,r")
+_point = numbers_arg((2, 3), "x,y[,theta]")
+_circle = numbers_arg((3,), "x,y,r")
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:

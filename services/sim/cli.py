@@ -67,13 +67,9 @@ def register(subparsers) -> None:
 
 
 def _numbers(text: str, counts: tuple[int, ...], what: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise ValueError(f"{what} {text!r}: expected {' or '.join(map(str, counts))} comma-separated numbers") from None
-    if len(values) not in counts:
-        raise ValueError(f"{what} {text!r}: expected {' or '.join(map(str, counts))} comma-separated numbers")
-    return values
+    from common.contract.config import parse_numbers
+
+    return list(parse_numbers(text, counts, what))
 
 
 def _cmd_scan(args: argparse.Namespace) -> int:

@@ -125,13 +125,12 @@ def _cmd_track(args) -> int:
 
 def _pose_arg(text: str) -> tuple[float, float, float] | None:
     """X,Y,THETA as three finite floats, None if it is not that."""
-    import math
+    from common.contract.config import parse_numbers
 
     try:
-        values = tuple(float(v) for v in text.split(","))
+        return parse_numbers(text, (3,), "X,Y,THETA")
     except ValueError:
         return None
-    return values if len(values) == 3 and all(math.isfinite(v) for v in values) else None
 
 
 def _cmd_train(args) -> int:
