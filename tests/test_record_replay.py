@@ -14,10 +14,11 @@ import pytest
 
 from common.contract import codec
 from common.contract.keys import Keys
-from common.contract.messages import Clock, LaserScan, MapData, Pose2D, Twist
+from common.contract.messages import Clock, Heartbeat, LaserScan, MapData, Pose2D, Twist
 from common.runtime.node import wait_for
 from common.transport.bus import Bus
-from services.bridge.record import open_recording
+from services.bridge.record import McapRecorder, open_recording
+from services.bridge.replay import mcap_samples
 from tests.conftest import REPO, SRS, bus_overrides
 from tests.shared_data import shared_path
 
@@ -91,6 +92,9 @@ def test_record_then_replay_is_byte_identical(router_endpoint, bus_config, tmp_p
             payload = codec.encode(msg)
             bus.publish_bytes(key, payload)
             sent.append((key, payload))
+            if key == KEYS.robot_pose:  # a service's heartbeat is this run's process, not data: not recorded
+                bus.publish(KEYS.heartbeat_for("planner", "r1"), Heartbeat(stamp=time.time(), service="planner",
+                                                                          instance="r1", pid=1))
             time.sleep(0.01 if key != KEYS.robot_cmd_vel else 0.06)  # an uneven rhythm to reproduce
         time.sleep(0.3)
         assert stop(recorder) == 0, recorder.log.read_text()
@@ -113,6 +117,17 @@ def test_record_then_replay_is_byte_identical(router_endpoint, bus_config, tmp_p
         assert abs(gaps_replayed.sum() - gaps_recorded.sum()) < 0.05
     finally:
         bus.close()
+
+
+def test_replay_leaves_out_the_heartbeats_of_a_recording_made_with_them(tmp_path):
+    recorder = McapRecorder(tmp_path / "with_health.mcap")
+    beat = codec.encode(Heartbeat(stamp=1.0, service="planner", instance="r1", pid=1))
+    recorder.add(KEYS.sim_clock, codec.encode(Clock(stamp=1.0)), 1_000_000_000)
+    recorder.add(KEYS.heartbeat_for("planner", "r1"), beat, 1_100_000_000)
+    recorder.add(KEYS.sim_clock, codec.encode(Clock(stamp=1.2)), 1_200_000_000)
+    recorder.close()
+    assert len(read(tmp_path / "with_health.mcap")) == 3
+    assert [s.key for s in mcap_samples(tmp_path / "with_health.mcap", KEYS.heartbeat)] == [KEYS.sim_clock] * 2
 
 
 def test_replay_of_a_ros1_bag_publishes_scans_pose_and_clock(router_endpoint, bus_config, tmp_path):

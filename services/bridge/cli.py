@@ -35,6 +35,9 @@ def register(subparsers) -> None:
     p.add_argument("out", metavar="OUT.mcap", help="file to write")
     p.add_argument("--key", help="key expression to record (default: <namespace>/**)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--with-health", action="store_true",
+                   help="also record the services' heartbeats (<namespace>/health/**; left out by default: "
+                        "they describe this run's processes, and srs replay never publishes them)")
     add_config_options(p)
     p.set_defaults(func=_record)
 

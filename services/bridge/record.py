@@ -8,6 +8,9 @@ message keeps its exact payload bytes and its receive time (``log_time``, ns sin
     srs record run.mcap                       # everything under the namespace, until Ctrl-C
     srs record run.mcap --duration 60 --key 'srs/robot/**'
 
+The services' heartbeats (``{ns}/health/**``) are left out unless ``--with-health``: they describe the
+recorded run's processes, not its robot.
+
     with open_recording("run.mcap") as samples:      # reading one back
         for s in samples: s.key, s.payload, s.log_time_ns
 
@@ -85,6 +88,7 @@ def open_recording(path: str | Path) -> Iterator[Iterator[RecordedSample]]:
 def record_main(args) -> int:
     from app.options import effective_config, setup_logging
     from common.runtime.node import install_stop_signals
+    from common.contract.keys import key_matches
     from common.transport.bus import Bus, BusConfig, keys_from_section
 
     setup_logging(args.log_level, "record")
@@ -99,7 +103,8 @@ def record_main(args) -> int:
     queue: deque[tuple[str, bytes, int]] = deque()
     recorder = McapRecorder(args.out, message_type_of)
     bus = Bus(BusConfig.from_section(cfg["bus"]), "record", keys.rid, keys)
-    bus.subscribe(pattern, lambda key, payload: queue.append((key, payload, time.time_ns())))
+    keep = (lambda key: True) if args.with_health else (lambda key: not key_matches(keys.heartbeat, key))
+    bus.subscribe(pattern, lambda key, payload: queue.append((key, payload, time.time_ns())) if keep(key) else None)
     stop = threading.Event()
     install_stop_signals(stop)
     deadline = time.monotonic() + args.duration if args.duration else None

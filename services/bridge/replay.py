@@ -54,11 +54,17 @@ def is_srs_recording(path: Path) -> bool:
         return make_reader(f).get_header().profile != "ros2"
 
 
-def mcap_samples(path: Path) -> Iterator[TimedSample]:
+def mcap_samples(path: Path, heartbeat: str = "") -> Iterator[TimedSample]:
+    """The recording's samples; those matching ``heartbeat`` (a key expression) are left out: a recorded
+    heartbeat is a past run's process, and replayed it would show a long-gone service alive to the launcher
+    and `srs status`."""
+    from common.contract.keys import key_matches
     from services.bridge.record import open_recording
 
     with open_recording(path) as samples:
         for s in samples:
+            if heartbeat and key_matches(heartbeat, s.key):
+                continue
             yield TimedSample(s.log_time_ns * 1e-9, s.key, s.payload)
 
 
@@ -153,7 +159,7 @@ def replay_main(args) -> int:
 
     def samples(offset: float) -> Iterator[TimedSample]:
         if srs_recording:
-            return mcap_samples(path)  # byte for byte: a loop repeats the recorded stamps
+            return mcap_samples(path, keys.heartbeat)  # byte for byte: a loop repeats the recorded stamps
         return bag_samples(path, keys, cfg["bridge"], args.scan_topic, args.odom_topic, fixed_pose,
                            not args.no_clock, offset)
 
