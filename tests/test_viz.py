@@ -212,6 +212,19 @@ def test_messages_before_the_background_start_are_kept_latest_first(tmp_path):
     assert entity_rows(path, temporal_only=True)["world/planner/path"] == 1
 
 
+def test_closing_before_the_start_finished_says_what_was_not_logged(tmp_path, caplog):
+    keys = Keys()
+    viz = VizLogger(keys, save_path=tmp_path / "late.rrd")
+    viz.log(keys.planner_path, m.Path(stamp=0.0, points=np.array([[0.0, 0.0], [1.0, 1.0]])))
+    with caplog.at_level("WARNING", logger="srs.viz"):
+        viz.close(timeout_s=0.0)
+    if viz.stats()["ready"]:
+        pytest.skip("the background start finished before close (a fast machine): nothing to check")
+    assert viz.counters["dropped_unstarted"] == 1
+    assert "did not start within 0.0 s: 1 messages" in caplog.text
+    viz.wait_ready(30.0)  # let the background start end before the test's folder goes
+
+
 def test_from_env_needs_both_variables_and_respects_enabled(monkeypatch):
     monkeypatch.delenv(ENV_URL, raising=False)
     monkeypatch.setenv(ENV_RECORDING_ID, "r")

@@ -354,7 +354,13 @@ class VizLogger:
             for thread in self._background:
                 thread.join(max(0.0, deadline - time.monotonic()))
             if not self._ready.is_set():
-                return  # the start failed (reported) or did not finish in time: nothing to flush
+                # The start failed (reported) or did not finish in time: what waited for it is lost, and said so.
+                lost = len(self._early) + len(self._pending)
+                if lost and any(t.is_alive() for t in self._background):
+                    self.counters["dropped_unstarted"] += lost
+                    log.warning("%s: Rerun did not start within %.1f s: %d messages waiting for it are not logged",
+                                self.service or "viz", timeout_s, lost)
+                return
             self._catch_up()
             self._run_due_pending(force=True)
             self.recording.flush(timeout_sec=max(0.1, deadline - time.monotonic()))
