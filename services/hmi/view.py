@@ -7,7 +7,7 @@ leaves the server (DESIGN.md §2.5, the paper's levels):
 | level | the person sees |
 |---|---|
 | 1 | their avatar and detection circle, the true joint exploration and progress, the robot's location, the episode |
-| 2 | + the robot's perceived exploration (its belief) and its planned path |
+| 2 | + the robot's perceived exploration (its belief), its planned path, (theory of mind) how likely it thinks you searched each place, and whether it knows which track is you |
 | 3 | + the instruction tools (every registered kind) and the active instructions with the robot's answers |
 
     view = build_view(level=2, search=search, truth=truth, robot_pose=pose, explorer_map=belief,
@@ -33,10 +33,12 @@ import numpy as np
 from PIL import Image
 
 from common.contract import instructions as instruction_kinds  # build_view's `instructions` are the person's
+from services.hmi.partner import PartnerStatus
 from common.world.maps import OccupancyGrid
 from common.contract.messages import (
     EpisodeState,
     ExplorationMap,
+    PROBABILITY_SCALE,
     Instruction,
     Path,
     Pose2D,
@@ -52,6 +54,9 @@ ALONE_LEVEL = {"person_only": 1}
 # Level from which each layer is shown.
 ROBOT_BELIEF_LEVEL = 2
 ROBOT_PATH_LEVEL = 2
+PARTNER_STATUS_LEVEL = 2  # what the robot perceives of the person belongs with its belief
+# The robot's belief of the person's search travels to the page in four shades (two bits a cell).
+PARTNER_SEARCHED_LEVELS = 4
 INSTRUCTION_LEVEL = 3
 
 
@@ -96,16 +101,20 @@ class View:
     robot_explored: np.ndarray | None = None  # level >= 2
     robot_claimed: np.ndarray | None = None  # level >= 2: cells the robot treats as claimed by the person
     robot_progress: float | None = None  # level >= 2
+    # level >= 2, with the explorer's theory of mind: how likely the robot thinks the person searched each cell,
+    # in PARTNER_SEARCHED_LEVELS steps (0: not at all), uint8 [n_cells]
+    robot_partner_searched: np.ndarray | None = None
     path: np.ndarray | None = None  # level >= 2, [k, 2]
     instructions: tuple[InstructionView, ...] = ()  # level 3
     tools: tuple[str, ...] = ()  # instruction kinds the person may place (level 3: every registered kind)
+    partner: PartnerStatus | None = None  # level >= 2: does the robot know who you are (services.hmi.partner)
     notes: tuple[str, ...] = field(default=())  # why something is missing (e.g. a grid mismatch)
 
 
 def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | None = None,
                explorer_map: ExplorationMap | None = None, path: Path | None = None,
                episode: EpisodeState | None = None, instructions=(), sources: SourceSet | None = None,
-               detection_radius: float = 5.0, now: float | None = None) -> View:
+               detection_radius: float = 5.0, now: float | None = None, partner_status: PartnerStatus | None = None) -> View:
     """The person's view at ``level``; parts of a higher level are not even computed."""
     if level not in LEVELS:
         raise ValueError(f"communication level {level!r}: expected one of {LEVELS}")
@@ -138,9 +147,13 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
             view["robot_explored"] = explorer_map.explored != 0
             if explorer_map.claimed.shape == (search.n_cells,):
                 view["robot_claimed"] = explorer_map.claimed != 0
+            if explorer_map.partner_searched.shape == (search.n_cells,):
+                view["robot_partner_searched"] = probability_levels(explorer_map.partner_searched)
             view["robot_progress"] = float(explorer_map.progress)
         else:
             notes.append("the explorer's search grid differs from the HMI's: the robot's belief is not shown")
+    if level >= PARTNER_STATUS_LEVEL and partner_status is not None:
+        view["partner"] = partner_status
     if level >= ROBOT_PATH_LEVEL and path is not None and path.valid:
         view["path"] = np.asarray(path.points, dtype=float).reshape(-1, 2)
     if level >= INSTRUCTION_LEVEL:
@@ -156,6 +169,30 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
 def pack_bits(mask: np.ndarray) -> str:
     """A bool array as base64 of numpy packbits (MSB first); the page unpacks it per cell."""
     return base64.b64encode(np.packbits(np.asarray(mask, dtype=bool)).tobytes()).decode("ascii")
+
+
+def probability_levels(scaled: np.ndarray) -> np.ndarray:
+    """ExplorationMap.partner_searched (round(PROBABILITY_SCALE·p)) as levels 0..PARTNER_SEARCHED_LEVELS − 1:
+    0 only for p = 0, then equal steps; the page shades them, a finer scale would not be seen."""
+    top = PARTNER_SEARCHED_LEVELS - 1
+    levels = np.ceil(np.asarray(scaled, dtype=np.float64) / PROBABILITY_SCALE * top)
+    return np.clip(levels, 0, top).astype(np.uint8)
+
+
+def pack_levels(levels: np.ndarray) -> str:
+    """Levels 0..3 as base64, four cells a byte (cell 4j in the top two bits); the page unpacks them per cell."""
+    levels = np.asarray(levels, dtype=np.uint8)
+    padded = np.zeros(-(-len(levels) // 4) * 4, dtype=np.uint8)
+    padded[:len(levels)] = levels
+    quads = padded.reshape(-1, 4)
+    packed = (quads[:, 0] << 6) | (quads[:, 1] << 4) | (quads[:, 2] << 2) | quads[:, 3]
+    return base64.b64encode(packed.astype(np.uint8).tobytes()).decode("ascii")
+
+
+def unpack_levels(text: str, n: int) -> np.ndarray:
+    packed = np.frombuffer(base64.b64decode(text), dtype=np.uint8)
+    quads = np.stack([(packed >> shift) & 3 for shift in (6, 4, 2, 0)], axis=1)
+    return quads.ravel()[:n].astype(np.uint8)
 
 
 def unpack_bits(text: str, n: int) -> np.ndarray:
@@ -199,8 +236,15 @@ def to_frame(view: View) -> dict:
         frame["robot_progress"] = view.robot_progress
     if view.robot_claimed is not None:
         frame["robot_claimed"] = pack_bits(view.robot_claimed)
+    if view.robot_partner_searched is not None:
+        frame["robot_partner_searched"] = pack_levels(view.robot_partner_searched)
     if view.path is not None:
         frame["path"] = view.path.tolist()
+    if view.partner is not None:
+        p = view.partner
+        frame["partner"] = {"identified": p.identified, "confidence": p.confidence, "lost": p.lost,
+                            "lost_for_s": _finite(p.lost_for_s),
+                            "tracks": [{"id": t.track_id, "x": t.x, "y": t.y} for t in p.tracks]}
     if view.level >= INSTRUCTION_LEVEL:
         frame["instructions"] = [
             {"id": iv.instruction.id, "kind": iv.instruction.kind, "shape": _shape_json(iv.instruction.shape),
