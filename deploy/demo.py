@@ -24,7 +24,6 @@ import json
 import logging
 import math
 import signal
-import sys
 import threading
 import time
 from pathlib import Path
@@ -38,10 +37,7 @@ RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
 
 def demo_plan(args: argparse.Namespace, endpoint: str):
     """The demo's launch plan: one host, every service its own process."""
-    from deploy.launch import HostSpec, LaunchPlan, ServiceSpec
-
-    def srs(*argv: str) -> list[str]:
-        return [sys.executable, "-m", "app.cli", *argv]
+    from deploy.launch import HostSpec, LaunchPlan, ServiceSpec, srs_argv as srs
 
     # srs commands: the launcher appends the router endpoint and the overrides.
     services = [

@@ -8,6 +8,7 @@ A launch file is TOML::
     [launch]
     name = "local"
     stall_timeout = 10                 # restart a service whose loop stopped (deploy.params; 0 = off)
+    start_timeout = 60                 # ... and one that sent no heartbeat this long after its start
     [hosts.local]                      # one router per host (the rmw_zenoh topology)
     listen = ["tcp/127.0.0.1:7447"]    # where this host's router listens
     connect = []                       # other hosts' routers it joins
@@ -30,8 +31,9 @@ the one in the launcher's environment): a restarted simulator resumes the episod
 under the same launch (`services.sim.node`). A service that exits is restarted after a backoff
 that doubles up to 10 s and resets once it has run for 30 s. A service whose loop has published no
 heartbeat with progress for ``stall_timeout`` (`deploy.supervision`: a hung core, a frozen process)
-is killed, with the reason in the log, and restarted the same way; one that never sent a heartbeat
-(a program that is not an srs service, or one still loading) is only restarted when it exits.
+is killed, with the reason in the log, and restarted the same way; so is an srs service loop that
+sent no first heartbeat within ``start_timeout`` of its start (it hangs before its first turn). A
+program that is not an srs service loop is only restarted when it exits.
 Ctrl-C (or SIGTERM) stops everything within 3 s: SIGTERM to every process group, SIGKILL after
 2 s. Children also get SIGKILL if the launcher itself dies (PR_SET_PDEATHSIG), so nothing is orphaned.
 """
@@ -93,6 +95,24 @@ def _expand(value: str, where: str) -> str:
     return _ENV_REF.sub(sub, value)
 
 
+# The srs commands that run a service loop, and so publish heartbeats (`common.runtime.service.run_service`);
+# their one-shot subcommands (`sim scan`, `explorer fields`, ...) do not.
+LOOP_COMMANDS = frozenset({"sim", "tracker", "explorer", "planner", "hmi", "participant", "bridge", "baseline"})
+LOOP_SUBCOMMANDS = frozenset({("map", "serve"), ("bridge", "ros2")})
+
+
+def srs_argv(*args: str) -> list[str]:
+    """The argv of the srs command ``args`` in this interpreter (what a launch file's ``command`` runs)."""
+    return [sys.executable, "-m", "app.cli", *args]
+
+
+def runs_a_loop(args: list[str]) -> bool:
+    """Whether the srs command ``args`` (without the program) runs a service loop that sends heartbeats."""
+    if len(args) >= 2 and (args[0], args[1]) in LOOP_SUBCOMMANDS:
+        return True
+    return bool(args) and args[0] in LOOP_COMMANDS and (len(args) == 1 or args[1].startswith("-"))
+
+
 @dataclass
 class ServiceSpec:
     name: str
@@ -102,6 +122,12 @@ class ServiceSpec:
     restart: bool = True
     env: dict[str, str] = field(default_factory=dict)
 
+    @property
+    def heartbeats(self) -> bool:
+        """An srs service loop: it must send a first heartbeat within the launch's start_timeout."""
+        prefix = srs_argv()
+        return self.is_srs and self.argv[:len(prefix)] == prefix and runs_a_loop(self.argv[len(prefix):])
+
 
 @dataclass
 class LaunchPlan:
@@ -110,6 +136,7 @@ class LaunchPlan:
     services: list[ServiceSpec]
     path: Path
     stall_timeout: float = LAUNCH.params["stall_timeout"].default
+    start_timeout: float = LAUNCH.params["start_timeout"].default
 
     def services_on(self, host: str | None) -> list[ServiceSpec]:
         return [s for s in self.services if host is None or s.host == host]
@@ -126,9 +153,10 @@ def read_launch_file(path: str | Path, check_files: bool = True) -> LaunchPlan:
     except tomllib.TOMLDecodeError as exc:
         raise LaunchError(f"launch file {path}: not valid TOML ({exc})") from None
     name = data.get("launch", {}).get("name", path.stem)
-    stall = LAUNCH.params["stall_timeout"]
+    stall, start = LAUNCH.params["stall_timeout"], LAUNCH.params["start_timeout"]
     try:
         stall_timeout = stall.check(data.get("launch", {}).get("stall_timeout", stall.default), f"{path}: launch.stall_timeout")
+        start_timeout = start.check(data.get("launch", {}).get("start_timeout", start.default), f"{path}: launch.start_timeout")
     except ConfigError as exc:
         raise LaunchError(str(exc)) from None
     hosts = {}
@@ -166,12 +194,12 @@ def read_launch_file(path: str | Path, check_files: bool = True) -> LaunchPlan:
             raise LaunchError(f"{where} ({sname}): command/exec must be a non-empty list of strings")
         is_srs = "command" in s
         args = [_expand(a, where) for a in args]
-        argv = [sys.executable, "-m", "app.cli", *args] if is_srs else list(args)
+        argv = srs_argv(*args) if is_srs else list(args)
         env = s.get("env", {})
         if not isinstance(env, dict):
             raise LaunchError(f"{where} ({sname}): env must be a table")
         services.append(ServiceSpec(sname, host, argv, is_srs, bool(s.get("restart", True)), {k: str(v) for k, v in env.items()}))
-    return LaunchPlan(name, hosts, services, path, stall_timeout)
+    return LaunchPlan(name, hosts, services, path, stall_timeout, start_timeout)
 
 
 def _die_with_parent() -> None:
@@ -220,10 +248,21 @@ class Supervised:
             self.out.write(prefix + line if line.endswith("\n") else prefix + line + "\n")
             self.out.flush()
 
-    def check_stall(self, now: float, watch, timeout: float) -> None:
-        """Kill the process if its loop made no progress for timeout s (poll then restarts it)."""
-        idle = watch.stalled_for(self.proc.pid, now) if self.alive() else None
-        if idle is None or idle <= timeout or self.stalled:
+    def check_stall(self, now: float, watch, timeout: float, start_timeout: float = 0.0) -> None:
+        """Kill the process if its loop made no progress for timeout s, or (a service loop) sent no first heartbeat
+        within start_timeout s of its start (poll then restarts it); 0 turns either check off."""
+        if not self.alive() or self.stalled:
+            return
+        idle = watch.stalled_for(self.proc.pid, now)
+        if idle is None:
+            waited = now - self.started_at
+            if self.spec.heartbeats and start_timeout > 0 and waited > start_timeout:
+                self.stalled = (f"no heartbeat {waited:.1f} s after it started (start_timeout {start_timeout:g} s): "
+                                "it hangs before its loop's first turn")
+                log.warning("%s (pid %d) stalled: %s; killing it", self.spec.name, self.proc.pid, self.stalled)
+                _kill_group(self.proc.pid)
+            return
+        if timeout <= 0 or idle <= timeout:
             return
         beat = watch.last(self.proc.pid)
         self.stalled = (f"its loop made no progress for {idle:.1f} s (stall_timeout {timeout:g} s; last heartbeat: "
@@ -294,6 +333,7 @@ class Launcher:
         self._env = dict(env or {})
         self.launch_id = os.environ.get("SRS_LAUNCH_ID") or uuid.uuid4().hex[:12]
         self.stall_timeout = plan.stall_timeout if stall_timeout is None else stall_timeout
+        self.start_timeout = plan.start_timeout
         self.watch = None  # deploy.supervision.HeartbeatWatch on the router's session, once started
         self._watch_bus = None
 
@@ -348,8 +388,8 @@ class Launcher:
         """Restart whatever exited, or stalled, and is due (call this regularly when driving the launcher)."""
         now = time.monotonic()
         for p in self.procs:
-            if self.watch is not None and self.stall_timeout > 0:
-                p.check_stall(now, self.watch, self.stall_timeout)
+            if self.watch is not None:
+                p.check_stall(now, self.watch, self.stall_timeout, self.start_timeout)
             p.poll(now, self.watch)
 
     def run(self, until: float | None = None) -> None:

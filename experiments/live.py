@@ -44,13 +44,13 @@ RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
 
 def live_plan(spec: EpisodeSpec, endpoint: str, base_config: str | None = None):
     """The episode's launch plan: one host, the setup's services, each its own process (reading the run's --config)."""
-    from deploy.launch import HostSpec, LaunchPlan, ServiceSpec
+    from deploy.launch import HostSpec, LaunchPlan, ServiceSpec, srs_argv
 
     setup = SETUPS[spec.setup]
     config = ["--config", str(Path(base_config).resolve())] if base_config else []
 
     def srs(*argv: str) -> list[str]:
-        return [sys.executable, "-m", "app.cli", *argv, *config]
+        return srs_argv(*argv, *config)
 
     services = [ServiceSpec("sim", "local", srs("sim", "--no-autostart"), True)]
     if setup.robot is not None:

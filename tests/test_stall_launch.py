@@ -24,6 +24,7 @@ from tests.test_launch import _Lines
 
 pytestmark = pytest.mark.slow
 STALL = 4.0
+START = 6.0
 
 
 def _status(endpoint: str) -> dict[str, dict]:
@@ -94,3 +95,67 @@ command = ["tracker", "--map", "plaza"]
             proc.kill()
             proc.wait()
         proc.stdout.close()
+
+
+def test_a_service_frozen_before_its_first_heartbeat_is_restarted_after_start_timeout(tmp_path: Path):
+    """SIGSTOP the explorer while Python is still starting it (before its loop's first turn, so no heartbeat ever
+    came): stall_timeout cannot see it; start_timeout does."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    launch = tmp_path / "start.toml"
+    launch.write_text(f"""
+[launch]
+name = "start"
+stall_timeout = {STALL}
+start_timeout = {START}
+[hosts.here]
+listen = ["{endpoint}"]
+[[services]]
+name = "explorer"
+command = ["explorer", "--map", "plaza"]
+[[services]]
+name = "stopwatch"
+exec = ["sleep", "600"]
+""")
+    proc = subprocess.Popen([*SRS, "launch", str(launch), "--viewer", "none"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    out = _Lines(proc)
+    first = re.compile(r"started explorer \(pid (\d+)\)$")
+    try:
+        deadline = time.monotonic() + 20
+        while not any(first.search(l) for l in out.lines):
+            assert time.monotonic() < deadline, "\n".join(out.lines[-30:])
+            time.sleep(0.01)
+        pid = int(first.search(next(l for l in out.lines if first.search(l))).group(1))
+        os.kill(pid, signal.SIGSTOP)  # within a few ms of the start: Python has not even imported numpy
+        frozen_at = time.monotonic()
+        restart = re.compile(r"started explorer \(pid (\d+)\), restart #1")
+        while not any(restart.search(l) for l in out.lines):
+            assert time.monotonic() - frozen_at < START + 10, "\n".join(out.lines[-30:])
+            time.sleep(0.05)
+        restarted_after = time.monotonic() - frozen_at
+        why = [l for l in out.lines if "explorer (pid" in l and "stalled" in l]
+        assert why and "no heartbeat" in why[0] and "start_timeout" in why[0], "\n".join(out.lines[-30:])
+        assert START <= restarted_after <= START + 4.0, f"restarted {restarted_after:.1f} s after the freeze"
+        # A program that is not an srs service loop never sends a heartbeat and is left alone.
+        assert not any("stopwatch" in l and "stalled" in l for l in out.lines)
+        deadline = time.monotonic() + 30
+        while _status(endpoint).get("explorer", {}).get("state") != "running":
+            assert time.monotonic() < deadline, "the restarted explorer does not run"
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=10)
+        assert proc.returncode == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+
+
+def test_which_launched_commands_must_send_heartbeats():
+    from deploy.launch import ServiceSpec, runs_a_loop, srs_argv
+
+    assert runs_a_loop(["explorer", "--map", "plaza"]) and runs_a_loop(["planner"]) and runs_a_loop(["map", "serve", "x.yaml"])
+    assert runs_a_loop(["bridge", "ros2"]) and not runs_a_loop(["sim", "scan", "plaza"])
+    assert not runs_a_loop(["explorer", "fields", "plaza"]) and not runs_a_loop(["map", "generate", "indoor"])
+    assert ServiceSpec("x", "h", srs_argv("tracker"), True).heartbeats
+    assert not ServiceSpec("x", "h", ["tracker"], False).heartbeats  # a program of that name is not ours
