@@ -46,6 +46,16 @@ def test_stamp_guard_refuses_one_jump_and_follows_a_confirmed_one():
     assert guard.last == 0.075
 
 
+def test_the_followers_own_clock_vouches_for_a_stamp_far_ahead_but_not_beyond_it():
+    guard = StampGuard()
+    assert guard.check(0.0) == "ok"
+    # A busy follower kept only the latest pose: 5.9 s on, while its own clock says 6.0 s.
+    assert guard.check(5.9, now=6.0) == "ok"
+    assert guard.check(1e9, now=12.0) == "refused", "a leap beyond the follower's clock is still one refused stamp"
+    assert guard.check(3.0, now=12.0) == "refused", "nor does the clock vouch for a step back"
+    assert guard.check(40.0, now=36.0) == "ok" and guard.last == 40.0, "within MAX_JUMP of the clock"
+
+
 # --- the episode watch ------------------------------------------------------------------------------
 
 def test_episode_watch_ends_an_episode_only_for_a_real_new_one():
@@ -139,6 +149,17 @@ def test_one_scan_stamped_1e9_costs_one_scan_not_the_episode():
     back = [feed(0.05 * k) for k in range(1, 6)]
     assert [bool(o) for o in back] == [False] * (CONFIRMATIONS - 1) + [True] * (6 - CONFIRMATIONS)
     assert core.stats()["scan_time_jumps"] == 1 and math.isfinite(core.scan_stamps.last)
+
+
+def test_a_tracker_busy_for_seconds_takes_the_latest_pose_and_scan_without_complaint():
+    room = Room(bounds=(0.0, 0.0, 20.0, 15.0), pillars=[])
+    core = TrackerCore(load_config(None, [], sections=["tracker"])["tracker"], KEYS, room.grid(resolution=0.05))
+    robot, person, rng = (2.0, 7.5, 0.0), np.array([[5.0, 8.0, 0.0, 0.0]]), np.random.default_rng(0)
+    for stamp, now in ((0.0, 0.0), (5.9, 6.0)):  # only the latest of the 6 s of messages was kept
+        core.on_message(KEYS.robot_pose, Pose2D(stamp=stamp, x=robot[0], y=robot[1], theta=robot[2]), now)
+        assert core.on_message(KEYS.robot_scan, synth_scan(room, robot, person, stamp=stamp, rng=rng), now)
+    stats = core.stats()
+    assert stats["dropped_out_of_sequence"] == 0 and stats["poses_out_of_sequence"] == 0
 
 
 # --- the planner --------------------------------------------------------------------------------------

@@ -17,7 +17,9 @@ A single message must not take a follower's time anywhere: `StampGuard` accepts 
 moves forward by at most `MAX_JUMP` seconds, and refuses (and counts) one that jumps back or
 further forward. A discontinuity is believed only when `CONFIRMATIONS` consecutive refused stamps
 agree with each other (each within `MAX_JUMP` after the one before): a restarted simulator (time
-back), a simulator stepped far while paused or a link back after an outage (time forward). So a
+back), a simulator stepped far while paused or a link back after an outage (time forward). A stream
+a busy follower kept only the latest of may move further at once: the follower's own clock, when
+given, vouches for a stamp that is not ahead of it. So a
 Clock stamped 1e12 is one refused message, and a new run is followed within three of its messages.
 The same guard keeps the tracker's scan stamps (`services.tracker.core`).
 """
@@ -43,12 +45,18 @@ class StampGuard:
         self.jumps = 0  # discontinuities believed after confirmation
         self._candidates: list[float] = []
 
-    def check(self, stamp: float) -> str:
-        """'ok' (in sequence), 'jump' (a confirmed discontinuity: start over from here) or 'refused'."""
+    def check(self, stamp: float, now: float | None = None) -> str:
+        """'ok' (in sequence), 'jump' (a confirmed discontinuity: start over from here) or 'refused'.
+
+        ``now``, the follower's own (guarded) clock, vouches for a stamp further ahead than ``max_jump``
+        that is not ahead of it: the follower was busy (a first scan's kernels loading) while the stream
+        went on, and only the latest message of it was kept.
+        """
         if not math.isfinite(stamp):
             self.refused += 1
             return "refused"
-        if self.last is None or self.last <= stamp <= self.last + self.max_jump:
+        caught_up = now is not None and self.last is not None and self.last <= stamp <= now + self.max_jump
+        if self.last is None or self.last <= stamp <= self.last + self.max_jump or caught_up:
             self.last = stamp
             self._candidates.clear()
             return "ok"

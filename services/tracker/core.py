@@ -94,7 +94,7 @@ class TrackerCore(Core):
 
     def on_message(self, key: str, msg: Any, now: float) -> Output:
         if key == self.keys.robot_pose:
-            if not self._add_pose(msg):
+            if not self._add_pose(msg, now):
                 return []
             if self.pending_scan is not None and msg.stamp >= self.pending_scan.stamp - POSE_STAMP_SLACK_S:
                 return self._publish(self._process(self._take_pending()))
@@ -110,7 +110,7 @@ class TrackerCore(Core):
                 self.reset(msg.stamp - msg.elapsed)
             return []
         if key == self.keys.robot_scan:
-            if not self._accept(msg):
+            if not self._accept(msg, now):
                 return []
             out: Output = []
             if self.pending_scan is not None:  # no newer pose came: the held scan goes with the latest one
@@ -176,13 +176,13 @@ class TrackerCore(Core):
 
     # --- helpers ----------------------------------------------------------------------------------
 
-    def _accept(self, scan: LaserScan) -> bool:
+    def _accept(self, scan: LaserScan, now: float | None = None) -> bool:
         problem = scan.consistency_error()
         if problem:
             self._drop("dropped_inconsistent", f"scan at {scan.stamp}: {problem}")
             return False
         last = self.scan_stamps.last
-        verdict = self.scan_stamps.check(scan.stamp)
+        verdict = self.scan_stamps.check(scan.stamp, now)
         if verdict == "refused":
             self._drop("dropped_out_of_sequence", f"scan at {scan.stamp:.6g} s: out of sequence after {last:.6g} s")
             return False
@@ -195,9 +195,9 @@ class TrackerCore(Core):
                 self.scan_stamps.check(scan.stamp)
         return True
 
-    def _add_pose(self, pose: Pose2D) -> bool:
+    def _add_pose(self, pose: Pose2D, now: float | None = None) -> bool:
         last = self.pose_stamps.last
-        verdict = self.pose_stamps.check(pose.stamp)
+        verdict = self.pose_stamps.check(pose.stamp, now)
         if verdict == "refused":
             self._drop("poses_out_of_sequence", f"pose at {pose.stamp:.6g} s: out of sequence after {last:.6g} s")
             return False
