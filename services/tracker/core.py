@@ -66,14 +66,16 @@ class TrackerCore(Core):
         self.detector = LegDetector(self.params, leg_model)
         # Without a map, motion is what tells people from leg-like background.
         travel = 0.0 if self.grid is not None else params["unmapped_confirm_travel"]
-        self.tracker = MultiTracker(self.params, require_travel=travel)
+        moves = 0 if self.grid is not None else params["unmapped_confirm_moves"]
+        self.tracker = MultiTracker(self.params, require_travel=travel, require_moves=moves)
         reach = None
         if params["partner_reacquire"] == "reachable" and self.grid is not None:
             reach = Reachability(self.grid, params["partner_reach_cell"])
         self.partner = PartnerIdentifier(self.params, reach)
         self.partner.tracker = self.tracker
         self.background = BackgroundModel(self.params) if self.grid is None and params["learn_background"] else None
-        self.recent = RecentScans(self.params) if self.grid is not None and params["far_by_motion"] else None
+        # Recent scans: far people by motion (a map), or the motion a track must show to be confirmed (no map).
+        self.recent = RecentScans(self.params) if (params["far_by_motion"] if self.grid is not None else moves > 0) else None
         self.subscriptions = [
             Subscription(keys.robot_scan, LaserScan, latest_only=True),
             Subscription(keys.robot_pose, Pose2D, latest_only=True),
@@ -222,7 +224,7 @@ class TrackerCore(Core):
                       pose.theta + scan.mount_theta)
         anchors = self.tracker.predicted_positions(scan.stamp)
         followed = None
-        if self.recent is not None:
+        if self.recent is not None and self.grid is not None:
             followed = anchors[[t.state != "tentative" for t in self.tracker.tracks]] if len(anchors) else anchors
         det = self.detector.detect(scan, laser_pose, self.grid, self.background, anchors=anchors, recent=self.recent,
                                    followed=followed)
@@ -230,7 +232,7 @@ class TrackerCore(Core):
         if self.recent is not None:
             self.recent.add(scan, laser_pose)
         self.tracker.protected_id = self.partner.partner_id
-        self.tracker.step(scan.stamp, det.people, det.single, det.far)
+        self.tracker.step(scan.stamp, det.people, det.single, det.far, det.moved)
         self._drop_nonfinite_tracks()
         self.partner.update(scan.stamp, self.tracker.tracks, (pose.x, pose.y))
         self.counters["published"] += 1

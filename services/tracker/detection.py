@@ -80,6 +80,7 @@ class Detections:
     people: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     single: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     far: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # people[i] is a far blob (needs motion)
+    moved: np.ndarray | None = None  # no map, unmapped_confirm_moves: people[i] stands where the recent scans saw through
     segments: Segments | None = None  # the geometric detector's per-segment features (None with the learned one)
     static_returns: int = 0
     returns: int = 0
@@ -215,7 +216,8 @@ class LegDetector:
         anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired;
         recent: with far_by_motion and a map, the recent scans that must have seen through a far blob's place
         strictly, or once, within gate_max_distance of ``followed`` [F, 2] (confirmed tracks' predictions: a
-        person already tracked need prove less).
+        person already tracked need prove less); without a map, the recent scans that tell which people moved
+        (``det.moved``: a leg of theirs stands where the scans a moment ago saw through).
         """
         p = self.params
         cut = segment_scan(scan, laser_pose, p, grid, background)
@@ -236,8 +238,14 @@ class LegDetector:
             d = np.hypot(legs[:, None, 0] - anchors[None, :, 0], legs[:, None, 1] - anchors[None, :, 1])
             nearest = np.argmin(d, axis=1)
             owner = np.where(d[np.arange(len(legs)), nearest] <= p["leg_owner_radius"], nearest, -1)
-        people, single = pair_legs(legs, p["leg_pair_distance"], owner)
+        people, single, members = pair_legs_members(legs, p["leg_pair_distance"], owner)
         far = np.zeros(len(people), dtype=bool)
+        if recent is not None and grid is None and len(people):
+            # No map: did the person move there? A leg where the recent scans saw through (ego-motion
+            # undone by the poses) moved; furniture never does. Legs, not the pair's midpoint, which
+            # lies in the gap between two chair legs that beams pass through.
+            leg_moved = np.append(recent.free_before(legs, scan.stamp, returns_only=True), False)  # index -1: no second leg
+            result.moved = leg_moved[members].any(axis=1)
         if p["far_by_motion"] and grid is not None:
             blobs = far_blobs(cut, p, recent, scan.stamp, followed)
             blob_people, _ = pair_legs(blobs, p["leg_pair_distance"])
@@ -346,9 +354,15 @@ def pair_legs(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = 
     owner [L]: the track each leg is nearest to (-1: none); legs of two different tracks never pair,
     which keeps people walking side by side apart.
     """
+    people, single, _ = pair_legs_members(legs, max_distance, owner)
+    return people, single
+
+
+def pair_legs_members(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = None):
+    """`pair_legs`, and the legs of each person [P, 2] (indices into ``legs``; the second -1 for a single leg)."""
     n = len(legs)
     if n == 0:
-        return np.zeros((0, 2)), np.zeros(0, dtype=bool)
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool), np.zeros((0, 2), dtype=np.int64)
     d = np.hypot(legs[:, None, 0] - legs[None, :, 0], legs[:, None, 1] - legs[None, :, 1])
     iu, ju = np.triu_indices(n, k=1)
     close = d[iu, ju] <= max_distance
@@ -359,12 +373,16 @@ def pair_legs(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = 
     used = np.zeros(n, dtype=bool)
     people: list[np.ndarray] = []
     single: list[bool] = []
+    members: list[tuple[int, int]] = []
     for i, j in zip(iu[order], ju[order]):  # few candidate pairs: a handful of people per scan
         if not used[i] and not used[j]:
             used[i] = used[j] = True
             people.append(0.5 * (legs[i] + legs[j]))
             single.append(False)
+            members.append((int(i), int(j)))
     for i in np.flatnonzero(~used):
         people.append(legs[i])
         single.append(True)
-    return np.asarray(people, dtype=np.float64).reshape(-1, 2), np.asarray(single, dtype=bool)
+        members.append((int(i), -1))
+    return (np.asarray(people, dtype=np.float64).reshape(-1, 2), np.asarray(single, dtype=bool),
+            np.asarray(members, dtype=np.int64).reshape(-1, 2))

@@ -45,11 +45,13 @@ class RecentScans:
         while self.scans and scan.stamp - self.scans[0][0] > (LOOKS[-1] + 0.5) * self.lookback:
             self.scans.popleft()
 
-    def free_before(self, xy: np.ndarray, stamp: float, strict: bool = True) -> np.ndarray:
+    def free_before(self, xy: np.ndarray, stamp: float, strict: bool = True, returns_only: bool = False) -> np.ndarray:
         """[N] True where the look backs saw through the point (False without the earlier scans).
 
         strict: every look back, three beams (a new candidate); else any look back, the nearest beam
-        (a blob beside a person already followed: still moving).
+        (a blob beside a person already followed: still moving). returns_only: only beams that returned
+        from beyond count (real lasers miss dark and shiny furniture now and then: a no-return there
+        is not free space).
         """
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         moved = np.full(len(xy), strict)
@@ -67,6 +69,8 @@ class RecentScans:
             inside = (beam >= 1) & (beam < n - 1)
             b = np.clip(beam, 1, n - 2)
             reach = np.minimum(np.minimum(beyond[b - 1], beyond[b]), beyond[b + 1]) if strict else beyond[b]
+            if returns_only:  # a no-return may be a dark or shiny surface, not free space
+                reach = np.where(np.isfinite(beyond[b - 1]) & np.isfinite(beyond[b]) & np.isfinite(beyond[b + 1]), reach, 0.0)
             seen_through = inside & (reach >= np.hypot(dx, dy) + self.margin)
             moved = moved & seen_through if strict else moved | seen_through
         return moved

@@ -10,7 +10,8 @@ offline). Per scan::
     birth     an unassigned detection farther than `min_track_separation` from every track starts a
               tentative track
     life      tentative → confirmed once it has `confirm_hits` detections in its last `confirm_window`
-              scans (and, if `require_travel` > 0, has moved that far: background never walks; a
+              scans (and, if `require_travel` > 0, has moved that far: background never walks; with
+              `require_moves`, that many of its detections stood where the recent scans saw through; a
               track born from a far blob must have moved `far_confirm_travel` and be
               `far_confirm_time` old);
               confirmed → coasting on a miss; coasting → confirmed on a hit; deleted after
@@ -51,6 +52,7 @@ class Track:
     travelled: float = 0.0  # farthest distance from the birth position [m]
     updated_now: bool = True  # a detection updated it in the latest scan
     needs_travel: float = 0.0  # born from a far blob: confirmed only once it has moved this far [m]
+    moves: int = 0  # detections that stood where the recent scans saw through (moved there)
 
     @property
     def xy(self) -> np.ndarray:
@@ -64,9 +66,10 @@ class Track:
 class MultiTracker:
     """All people tracks in one frame; ``step`` once per scan with that scan's person detections."""
 
-    def __init__(self, params: dict[str, Any], require_travel: float = 0.0):
+    def __init__(self, params: dict[str, Any], require_travel: float = 0.0, require_moves: int = 0):
         self.p = dict(params)
         self.require_travel = require_travel
+        self.require_moves = require_moves
         self.tracks: list[Track] = []
         self.next_id = 1
         self.last_stamp: float | None = None
@@ -80,11 +83,14 @@ class MultiTracker:
 
     # --- one scan ---------------------------------------------------------------------------------
 
-    def step(self, stamp: float, people: np.ndarray, single: np.ndarray, far: np.ndarray | None = None) -> np.ndarray:
+    def step(self, stamp: float, people: np.ndarray, single: np.ndarray, far: np.ndarray | None = None,
+             moved: np.ndarray | None = None) -> np.ndarray:
         """Advance to ``stamp`` and absorb the detections; returns the track id of each detection (-1 none).
 
         far [P]: detections that are far blobs (no shape evidence): tracks born from them must move
         `far_confirm_travel` before they are confirmed, and survive `far_max_misses` misses meanwhile.
+        moved [P]: detections standing where the recent scans saw through; with ``require_moves`` a
+        track is confirmed only once that many of its detections were.
         """
         dt = 0.0 if self.last_stamp is None else max(0.0, stamp - self.last_stamp)
         self.last_stamp = stamp
@@ -105,12 +111,13 @@ class MultiTracker:
                 track.history |= 1
                 track.misses = 0
                 track.last_detection = stamp
+                track.moves += int(moved is not None and moved[dj])
                 track_of_det[dj] = track.id
             else:
                 track.misses += 1
         self._advance_states(stamp)
         self._merge_duplicates(stamp)
-        self._birth(stamp, people, meas_var, track_of_det, far)
+        self._birth(stamp, people, meas_var, track_of_det, far, moved)
         return track_of_det
 
     # --- Kalman filter ----------------------------------------------------------------------------
@@ -184,7 +191,7 @@ class MultiTracker:
                 if t.misses > (p["far_max_misses"] if t.needs_travel > 0 else p["tentative_max_misses"]):
                     continue
                 if hits >= p["confirm_hits"] and t.travelled >= max(self.require_travel, t.needs_travel) and \
-                        (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
+                        t.moves >= self.require_moves and (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
                     t.state = "confirmed"
             elif t.updated_now:
                 t.state = "confirmed"
@@ -222,7 +229,7 @@ class MultiTracker:
             self._close_since = {k: v for k, v in self._close_since.items() if k[0] not in touched and k[1] not in touched}
 
     def _birth(self, stamp: float, people: np.ndarray, meas_var: np.ndarray, track_of_det: np.ndarray,
-               far: np.ndarray | None) -> None:
+               far: np.ndarray | None, moved: np.ndarray | None = None) -> None:
         free = np.flatnonzero(track_of_det < 0)
         if free.size == 0:
             return
@@ -235,13 +242,14 @@ class MultiTracker:
             P = np.diag([meas_var[j], meas_var[j], self.p["initial_speed_sigma"] ** 2, self.p["initial_speed_sigma"] ** 2])
             # Velocity starts at zero with a wide sigma: a new person may walk any way.
             track = Track(id=self.next_id, x=np.array([z[0], z[1], 0.0, 0.0]), P=P, born=stamp,
-                          birth_xy=z.copy(), last_detection=stamp,
+                          birth_xy=z.copy(), last_detection=stamp, moves=int(moved is not None and moved[j]),
                           needs_travel=self.p["far_confirm_travel"] if far is not None and far[j] else 0.0)
             self.next_id += 1
             self.tracks.append(track)
             track_of_det[j] = track.id
             existing = np.vstack([existing, z[None]])
-            if self.p["confirm_hits"] <= 1 and self.require_travel <= 0 and track.needs_travel <= 0:
+            if self.p["confirm_hits"] <= 1 and self.require_travel <= 0 and track.needs_travel <= 0 and \
+                    track.moves >= self.require_moves:
                 track.state = "confirmed"
 
     def predicted_positions(self, stamp: float) -> np.ndarray:
