@@ -3,8 +3,9 @@
 The scans (sensor_msgs/LaserScan) go through the same `TrackerCore` as online. With an odometry
 topic (nav_msgs/Odometry) the laser's pose in the odometry's fixed frame is interpolated at each
 scan's stamp (header stamps; yaw unwrapped first) and tracks are in that frame (REP-105: odom);
-without it they are in the laser frame. The odometry is taken as the laser's pose unless a mount
-offset is given (`mount`).
+without it they are in the laser frame, or, with ``scan_odometry``, in the frame of the first scan
+with the laser's pose matched scan to scan. The odometry is taken as the laser's pose unless a
+mount offset is given (`mount`).
 
 With a map (``grid``), static removal is the live tracker's: returns on the map's blocked pixels
 are background, each scan judged at its own interpolated pose. The odometry frame is the map
@@ -130,23 +131,29 @@ def compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tup
 def track_bag(bag: str | Path, scan_topic: str, *, tracks_csv: str | Path, params: dict[str, Any],
               odom_topic: str | None = None, detections_csv: str | Path | None = None,
               mount: tuple[float, float, float] = (0.0, 0.0, 0.0), grid=None,
-              map_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> BagSummary:
+              map_offset: tuple[float, float, float] = (0.0, 0.0, 0.0), scan_odometry: bool = False) -> BagSummary:
     """Track people through a bag and write the CSV files; returns counts.
 
     grid: the map (an `OccupancyGrid`) for static removal, tracks in its frame; map_offset: the
-    odometry frame (or, without odometry, the laser) in the map frame.
+    odometry frame (or, without odometry, the laser) in the map frame. scan_odometry: without an
+    odometry topic, the laser's pose from its own scans (`services.tracker.scanmatch`): tracks are
+    then in the frame of the first scan (``scan_odometry``), where static things stay put.
     """
     from rosbags.highlevel import AnyReader, AnyReaderError
 
     path = Path(bag)
     if not path.exists():
         raise BagError(f"{path}: no such bag")
+    from services.tracker.scanmatch import ScanOdometry
+
     core = TrackerCore(params, Keys(), grid=grid)
     summary = BagSummary()
+    matcher = ScanOdometry() if scan_odometry and not odom_topic else None
     try:
         with AnyReader([path]) as reader:
             odom = read_odometry(reader, odom_topic) if odom_topic else None
-            summary.frame = "map" if grid is not None else odom.frame if odom is not None else ""
+            summary.frame = "map" if grid is not None else odom.frame if odom is not None else \
+                "scan_odometry" if matcher is not None else ""
             scan_conns = _connections(reader, scan_topic, "scan")
             with open(tracks_csv, "w", newline="") as tf, _maybe_open(detections_csv) as df:
                 tracks_out = csv.writer(tf)
@@ -163,6 +170,8 @@ def track_bag(bag: str | Path, scan_topic: str, *, tracks_csv: str | Path, param
                         if pose is None:
                             summary.skipped_no_odom += 1
                             continue
+                    elif matcher is not None:
+                        pose = matcher.update(scan)
                     else:
                         pose = (0.0, 0.0, 0.0)
                         summary.frame = summary.frame or scan.frame_id

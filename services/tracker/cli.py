@@ -44,6 +44,9 @@ def register(subparsers) -> None:
     t.add_argument("bag", metavar="BAG", help="ROS 1 .bag file, ROS 2 bag folder or .mcap file")
     t.add_argument("--scan-topic", required=True, help="sensor_msgs/LaserScan topic, e.g. /scan")
     t.add_argument("--odom-topic", help="nav_msgs/Odometry topic giving the laser's pose, e.g. /odom")
+    t.add_argument("--scan-odometry", action="store_true",
+                   help="without --odom-topic: the laser's pose from its own scans (scan matching), so furniture seen "
+                        "from a moving platform stays put; tracks are in the first scan's frame")
     t.add_argument("--out", required=True, metavar="TRACKS_CSV", help="tracks CSV to write")
     t.add_argument("--detections", metavar="DETECTIONS_CSV", help="also write the per-scan detections")
     t.add_argument("--laser-mount", metavar="X,Y,THETA", default="0,0,0",
@@ -111,7 +114,7 @@ def _cmd_track(args) -> int:
     try:
         summary = track_bag(args.bag, args.scan_topic, odom_topic=args.odom_topic, tracks_csv=args.out,
                             detections_csv=args.detections, params=cfg["tracker"], mount=mount, grid=grid,
-                            map_offset=offset)
+                            map_offset=offset, scan_odometry=args.scan_odometry)
     except BagError as exc:
         print(f"srs track: {exc}", file=sys.stderr)
         return 1

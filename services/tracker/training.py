@@ -334,17 +334,22 @@ def label_recall(source: Source, model, params: dict[str, Any], threshold: float
     return found / max(len(labels), 1)
 
 
-def confirmed_per_scan(scans: list[LaserScan], params: dict[str, Any], model=None) -> tuple[float, int]:
-    """Confirmed tracks per scan (and distinct confirmed ids) of the tracker without a map, laser frame."""
+def confirmed_per_scan(scans: list[LaserScan], params: dict[str, Any], model=None,
+                       scan_odometry: bool = False) -> tuple[float, int]:
+    """Confirmed tracks per scan (and distinct confirmed ids) of the tracker without a map, in the laser
+    frame or (``scan_odometry``) at the laser's pose matched from its scans, as ``srs track --scan-odometry``."""
     from common.contract.keys import Keys
     from common.contract.messages import Pose2D
     from services.tracker.core import TrackerCore
+    from services.tracker.scanmatch import ScanOdometry
 
     core = TrackerCore(params, Keys(), grid=None, leg_model=model)
-    core.on_message(core.keys.robot_pose, Pose2D(stamp=scans[0].stamp, x=0.0, y=0.0, theta=0.0, frame_id="laser"),
-                    scans[0].stamp)
+    matcher = ScanOdometry() if scan_odometry else None
     confirmed, ids = 0, set()
     for scan in scans:
+        x, y, theta = matcher.update(scan) if matcher is not None else (0.0, 0.0, 0.0)
+        core.on_message(core.keys.robot_pose, Pose2D(stamp=scan.stamp, x=x, y=y, theta=theta, frame_id="laser"),
+                        scan.stamp)
         out = core.process_scan(scan)
         if out is None:
             continue
@@ -456,8 +461,14 @@ def train(positives, negatives, background=(), sim_layouts: int = 0, params: dic
                 raise TrainingError(f"{text}: evaluated files must not be trained on")
             per_scan, ids = confirmed_per_scan(source.scans, learned, model)
             base, base_ids = confirmed_per_scan(source.scans, geometric)
-            report["tracker_on_held_out_negatives"][source.name] = {
-                "scans": len(source.scans), "confirmed_per_scan": round(per_scan, 4), "confirmed_tracks": ids,
-                "geometric_confirmed_per_scan": round(base, 4), "geometric_confirmed_tracks": base_ids}
-            log(f"tracker on {source.name}: {per_scan:.3f} confirmed per scan ({ids} tracks); geometric {base:.3f}")
+            row = {"scans": len(source.scans), "confirmed_per_scan": round(per_scan, 4), "confirmed_tracks": ids,
+                   "geometric_confirmed_per_scan": round(base, 4), "geometric_confirmed_tracks": base_ids}
+            # As `srs track --scan-odometry` runs: the laser's pose from its scans, and (with
+            # unmapped_confirm_moves) people must move before they are confirmed.
+            moving, moving_ids = confirmed_per_scan(source.scans, learned, model, scan_odometry=True)
+            row.update(scan_odometry_confirmed_per_scan=round(moving, 4), scan_odometry_confirmed_tracks=moving_ids,
+                       unmapped_confirm_moves=params["unmapped_confirm_moves"])
+            report["tracker_on_held_out_negatives"][source.name] = row
+            log(f"tracker on {source.name}: {per_scan:.3f} confirmed per scan ({ids} tracks), with scan odometry "
+                f"{moving:.3f} ({moving_ids}); geometric {base:.3f}")
     return model, report
