@@ -2,7 +2,7 @@
 
 A platform drives and turns through a room with leg-sized posts and no map; one person walks.
 In the laser frame every post moves with the platform. With `ScanOdometry` the posts stay put,
-and with ``unmapped_confirm_moves`` a track is confirmed only once its legs stood where the
+and with ``confirm_moves`` a track is confirmed only once its legs stood where the
 recent scans saw through: the posts never are, the walking person is.
 """
 
@@ -98,7 +98,7 @@ def near_posts(rows) -> int:
 @pytest.mark.parametrize("detector", ["geometric", "learned"])
 def test_posts_seen_from_a_moving_platform_are_not_people_once_it_must_move(detector):
     laser_frame = confirmed_positions({"detector": detector}, ego=False)
-    moving = confirmed_positions({"detector": detector, "unmapped_confirm_moves": 2}, ego=True)
+    moving = confirmed_positions({"detector": detector, "confirm_moves": 2}, ego=True)
     on_posts = near_posts(moving)
     person = [(t, x, y) for t, _, x, y in moving if math.hypot(x - walker(t)[0, 0], y - walker(t)[0, 1]) < 0.4]
     print(f"{detector}: laser frame {len(laser_frame)} confirmed rows ({near_posts(laser_frame)} on posts); "

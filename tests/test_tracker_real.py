@@ -22,6 +22,9 @@ from services.tracker.detection import LegDetector
 from tests.shared_data import shared_path
 
 MATCH_M = 0.15
+# The settings every issue-13 target is measured with (docs/tracker.md): the learned detector at a low
+# threshold, and tracks confirmed only on evidence a person gives (motion, or sure legs with a map).
+REAL_SETTINGS = {"detector": "learned", "leg_probability": 0.2, "confirm_moves": 2}
 WEDGE_RANGE_M = 5.0
 WEDGE_HALF_ANGLE = math.radians(15.0)
 
@@ -68,9 +71,10 @@ def test_leg_recall_and_precision_on_labelled_real_scans(name):
     assert recall >= 0.90 and precision >= 0.80
 
 
-def test_stationary_demo_no_tracks_on_background_and_people_keep_their_tracks():
+@pytest.mark.parametrize("settings", [{}, REAL_SETTINGS], ids=["defaults", "real_settings"])
+def test_stationary_demo_no_tracks_on_background_and_people_keep_their_tracks(settings):
     scans, data = npz_scans("demo_stationary_simple_environment")
-    core = TrackerCore(config(), Keys(), grid=None)
+    core = TrackerCore(dict(config(), **settings), Keys(), grid=None)
     core.on_message(core.keys.robot_pose, Pose2D(stamp=0.0, x=0.0, y=0.0, theta=0.0, frame_id="laser"), 0.0)
     # Static background, from the data itself: beams that return in ≥ 80 % of the scans, at their median range.
     ranges = data["scan_ranges"]
@@ -100,7 +104,7 @@ def test_stationary_demo_no_tracks_on_background_and_people_keep_their_tracks():
           f"background share per track {sorted(round(n / confirmed_scans[k], 2) for k, n in on_background.items())}")
     assert core.stats()["scans"] == len(scans)
     assert not ghost, f"tracks sitting on static background: {ghost}"
-    assert np.median(lives) >= 2.0
+    assert np.median(lives) >= 2.0 and len(lives) >= 8  # the people walking past are still tracked
 
 
 NPZ = "laser/leg_tracker_bsd/npz"
@@ -115,7 +119,8 @@ def learned_report():
              ("positive_1_extracted", "positive_2_extracted", "positive_3_extracted", "positive_4_extracted",
               "negative_2", "demo_stationary_simple_environment")}
     _, report = train([files[f"positive_{i}_extracted"] for i in (1, 2, 3, 4)], [files["negative_2"] + ":left_scan"],
-                      [files["demo_stationary_simple_environment"]], sim_layouts=20, params=config(),
+                      [files["demo_stationary_simple_environment"]], sim_layouts=20,
+                      params=dict(config(), **REAL_SETTINGS),
                       evaluate=[files["negative_2"] + ":rear_scan"])
     return report
 
@@ -123,27 +128,31 @@ def learned_report():
 def test_learned_leg_recall_cross_validated_by_file(learned_report):
     """Train on three positive files (and every negative), count the fourth file's labelled legs found.
 
-    The issue asks for >= 0.93 on every file; the model reaches 0.79-0.96 (docs/tracker.md): the legs
-    of the held-out recording look like furniture legs of the negative rooms to it.
+    At the real settings' threshold (0.2) every held-out file reaches the issue's 0.93 (0.93-0.99;
+    at the old 0.5, 0.78-0.96): what a low threshold lets through is left to the tracker, which
+    confirms a track only on evidence a person gives (the next test).
     """
     cv = learned_report["cross_validation"]["by_group"]
     recall = {name: row["label_recall"] for name, row in cv.items() if "label_recall" in row}
     print("learned label recall by held-out file:", recall)
+    assert learned_report["threshold"] == REAL_SETTINGS["leg_probability"]
     assert len(recall) == 4 and all(row["split"] == "by file" for name, row in cv.items() if name in recall)
-    assert min(recall.values()) >= 0.75 and np.mean(list(recall.values())) >= 0.84
+    assert min(recall.values()) >= 0.93
 
 
-def test_learned_detector_confirms_far_fewer_phantoms_on_held_out_negative_scans(learned_report):
+def test_learned_detector_confirms_no_phantoms_on_held_out_negative_scans(learned_report):
     """negative_2's /rear_scan (never trained on): rooms, no people, a moving platform, no odometry.
 
-    The issue asks for <= 0.05 confirmed people per scan; the learned detector gives ~2.8 against the
-    geometric rules' 7.4 (the tracker has no fixed frame here, so furniture seen from the moving
-    platform travels and gets confirmed: docs/tracker.md).
+    The issue asks for <= 0.05 confirmed people per scan with the model and threshold of the recall
+    test. In the laser frame the furniture moves with the platform and passes for people (~1 per
+    scan, with the geometric rules too); with the laser's pose from its scans (`srs track
+    --scan-odometry`) and tracks confirmed only once their legs stood where the scans a moment ago
+    saw through, none is.
     """
     row = learned_report["tracker_on_held_out_negatives"]["negative_2.npz:rear_scan"]
     print("confirmed phantoms per scan on rear_scan:", row)
-    assert row["geometric_confirmed_per_scan"] > 5.0
-    assert row["confirmed_per_scan"] <= 3.2 and row["confirmed_per_scan"] <= 0.45 * row["geometric_confirmed_per_scan"]
+    assert row["confirmed_per_scan"] > 0.5 and row["geometric_confirmed_per_scan"] > 0.5  # laser frame: furniture moves
+    assert row["scan_odometry_confirmed_per_scan"] <= 0.05 and row["confirm_moves"] == REAL_SETTINGS["confirm_moves"]
 
 
 def test_the_shipped_model_and_its_report_agree_on_the_real_data():
@@ -155,6 +164,8 @@ def test_the_shipped_model_and_its_report_agree_on_the_real_data():
 
     report = json.loads(SHIPPED_MODEL.with_suffix(".json").read_text())
     rear = load_source(str(shared_path(f"{NPZ}/negative_2.npz")) + ":rear_scan", "negative")
-    per_scan, ids = confirmed_per_scan(rear.scans, dict(config(), detector="learned"), load_leg_model())
     shipped = report["tracker_on_held_out_negatives"]["negative_2.npz:rear_scan"]
-    assert (round(per_scan, 4), ids) == (shipped["confirmed_per_scan"], shipped["confirmed_tracks"])
+    settings = dict(config(), detector="learned", leg_probability=report["threshold"], confirm_moves=shipped["confirm_moves"])
+    for scan_odometry, key in ((False, "confirmed"), (True, "scan_odometry_confirmed")):
+        per_scan, ids = confirmed_per_scan(rear.scans, settings, load_leg_model(), scan_odometry=scan_odometry)
+        assert (round(per_scan, 4), ids) == (shipped[f"{key}_per_scan"], shipped[f"{key}_tracks"])

@@ -66,8 +66,9 @@ class TrackerCore(Core):
         self.detector = LegDetector(self.params, leg_model)
         # Without a map, motion is what tells people from leg-like background.
         travel = 0.0 if self.grid is not None else params["unmapped_confirm_travel"]
-        moves = 0 if self.grid is not None else params["unmapped_confirm_moves"]
-        self.tracker = MultiTracker(self.params, require_travel=travel, require_moves=moves)
+        # With confirm_moves a track must show motion; with a map, sure legs standing still will do too.
+        self.tracker = MultiTracker(self.params, require_travel=travel, require_moves=params["confirm_moves"],
+                                    allow_static=self.grid is not None)
         reach = None
         if params["partner_reacquire"] == "reachable" and self.grid is not None:
             reach = Reachability(self.grid, params["partner_reach_cell"])
@@ -75,7 +76,8 @@ class TrackerCore(Core):
         self.partner.tracker = self.tracker
         self.background = BackgroundModel(self.params) if self.grid is None and params["learn_background"] else None
         # Recent scans: far people by motion (a map), or the motion a track must show to be confirmed (no map).
-        self.recent = RecentScans(self.params) if (params["far_by_motion"] if self.grid is not None else moves > 0) else None
+        far = params["far_by_motion"] and self.grid is not None
+        self.recent = RecentScans(self.params) if far or params["confirm_moves"] > 0 else None
         self.subscriptions = [
             Subscription(keys.robot_scan, LaserScan, latest_only=True),
             Subscription(keys.robot_pose, Pose2D, latest_only=True),
@@ -224,7 +226,7 @@ class TrackerCore(Core):
                       pose.theta + scan.mount_theta)
         anchors = self.tracker.predicted_positions(scan.stamp)
         followed = None
-        if self.recent is not None and self.grid is not None:
+        if self.recent is not None and self.grid is not None and self.params["far_by_motion"]:
             followed = anchors[[t.state != "tentative" for t in self.tracker.tracks]] if len(anchors) else anchors
         det = self.detector.detect(scan, laser_pose, self.grid, self.background, anchors=anchors, recent=self.recent,
                                    followed=followed)
@@ -232,7 +234,7 @@ class TrackerCore(Core):
         if self.recent is not None:
             self.recent.add(scan, laser_pose)
         self.tracker.protected_id = self.partner.partner_id
-        self.tracker.step(scan.stamp, det.people, det.single, det.far, det.moved)
+        self.tracker.step(scan.stamp, det.people, det.single, det.far, det.moved, det.strength)
         self._drop_nonfinite_tracks()
         self.partner.update(scan.stamp, self.tracker.tracks, (pose.x, pose.y))
         self.counters["published"] += 1

@@ -80,7 +80,8 @@ class Detections:
     people: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     single: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     far: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # people[i] is a far blob (needs motion)
-    moved: np.ndarray | None = None  # no map, unmapped_confirm_moves: people[i] stands where the recent scans saw through
+    moved: np.ndarray | None = None  # confirm_moves: people[i] stands where the recent scans saw through
+    strength: np.ndarray | None = None  # confirm_moves: leg probability of people[i] (its surer leg; 1: the rules')
     segments: Segments | None = None  # the geometric detector's per-segment features (None with the learned one)
     static_returns: int = 0
     returns: int = 0
@@ -216,8 +217,8 @@ class LegDetector:
         anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired;
         recent: with far_by_motion and a map, the recent scans that must have seen through a far blob's place
         strictly, or once, within gate_max_distance of ``followed`` [F, 2] (confirmed tracks' predictions: a
-        person already tracked need prove less); without a map, the recent scans that tell which people moved
-        (``det.moved``: a leg of theirs stands where the scans a moment ago saw through).
+        person already tracked need prove less); with confirm_moves, the recent scans that tell which people
+        moved (``det.moved``: a leg of theirs stands where the scans a moment ago saw through).
         """
         p = self.params
         cut = segment_scan(scan, laser_pose, p, grid, background)
@@ -225,7 +226,7 @@ class LegDetector:
         if cut.beams.size == 0:
             return result
         if self.model is not None:
-            legs = self._learned_legs(cut, scan.angle_increment)
+            legs, leg_probability = self._learned_legs(cut, scan.angle_increment)
         else:
             segments = self._features(cut.starts, cut.beams, cut.r, cut.x, cut.y, cut.ranges, cut.valid,
                                       scan.angle_increment)
@@ -233,6 +234,7 @@ class LegDetector:
             for rule in LEG_RULES.values():
                 is_leg &= rule(segments, p)
             legs, result.segments = segments.centroid[is_leg], segments
+            leg_probability = np.ones(len(legs))
         owner = None
         if anchors is not None and len(anchors) and len(legs):
             d = np.hypot(legs[:, None, 0] - anchors[None, :, 0], legs[:, None, 1] - anchors[None, :, 1])
@@ -240,12 +242,14 @@ class LegDetector:
             owner = np.where(d[np.arange(len(legs)), nearest] <= p["leg_owner_radius"], nearest, -1)
         people, single, members = pair_legs_members(legs, p["leg_pair_distance"], owner)
         far = np.zeros(len(people), dtype=bool)
-        if recent is not None and grid is None and len(people):
-            # No map: did the person move there? A leg where the recent scans saw through (ego-motion
-            # undone by the poses) moved; furniture never does. Legs, not the pair's midpoint, which
-            # lies in the gap between two chair legs that beams pass through.
-            leg_moved = np.append(recent.free_before(legs, scan.stamp, returns_only=True), False)  # index -1: no second leg
-            result.moved = leg_moved[members].any(axis=1)
+        if p["confirm_moves"] > 0:
+            # Did the person move there? A leg where the recent scans saw through (ego-motion undone
+            # by the poses) moved; furniture never does. Legs, not the pair's midpoint, which lies in
+            # the gap between two chair legs that beams pass through. Index -1: no second leg.
+            leg_moved = recent.free_before(legs, scan.stamp, returns_only=True) if recent is not None and len(legs) \
+                else np.zeros(len(legs), dtype=bool)
+            result.moved = np.append(leg_moved, False)[members].any(axis=1)
+            result.strength = np.append(leg_probability, 0.0)[members].max(axis=1)
         if p["far_by_motion"] and grid is not None:
             blobs = far_blobs(cut, p, recent, scan.stamp, followed)
             blob_people, _ = pair_legs(blobs, p["leg_pair_distance"])
@@ -253,13 +257,17 @@ class LegDetector:
                 d = np.hypot(blob_people[:, None, 0] - people[None, :, 0], blob_people[:, None, 1] - people[None, :, 1])
                 blob_people = blob_people[d.min(axis=1) > p["leg_pair_distance"]]
             far = np.concatenate([far, np.ones(len(blob_people), dtype=bool)])
+            if result.moved is not None:  # a far blob was seen through to be one; its shape says nothing
+                result.moved = np.concatenate([result.moved, np.ones(len(blob_people), dtype=bool)])
+                result.strength = np.concatenate([result.strength, np.zeros(len(blob_people))])
             people = np.vstack([people, blob_people])
             single = np.concatenate([single, np.ones(len(blob_people), dtype=bool)])
         result.legs, result.people, result.single, result.far = legs, people, single, far
         return result
 
-    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> np.ndarray:
-        """Centroids of the segments the model calls legs; the forest only judges plausible candidates."""
+    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> tuple[np.ndarray, np.ndarray]:
+        """Centroids of the segments the model calls legs, and their probability; the forest only judges
+        plausible candidates."""
         p = self.params
         features, geometry = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid,
                                          angle_increment, cut.laser_xy)
@@ -269,7 +277,8 @@ class LegDetector:
         probability = np.zeros(len(count))
         probability[candidate] = self.model.probability(features[candidate])
         self.last_probability = probability
-        return geometry[candidate & (probability >= p["leg_probability"]), :2]
+        leg = candidate & (probability >= p["leg_probability"])
+        return geometry[leg, :2], probability[leg]
 
     @staticmethod
     def _features(starts, beams, r, x, y, ranges, valid, angle_increment) -> Segments:

@@ -11,7 +11,8 @@ offline). Per scan::
               tentative track
     life      tentative → confirmed once it has `confirm_hits` detections in its last `confirm_window`
               scans (and, if `require_travel` > 0, has moved that far: background never walks; with
-              `require_moves`, that many of its detections stood where the recent scans saw through; a
+              `require_moves`, that many of its detections stood where the recent scans saw through, or,
+              ``allow_static`` (a map), `confirm_hits` of the last `confirm_window` were sure legs; a
               track born from a far blob must have moved `far_confirm_travel` and be
               `far_confirm_time` old);
               confirmed → coasting on a miss; coasting → confirmed on a hit; deleted after
@@ -53,6 +54,7 @@ class Track:
     updated_now: bool = True  # a detection updated it in the latest scan
     needs_travel: float = 0.0  # born from a far blob: confirmed only once it has moved this far [m]
     moves: int = 0  # detections that stood where the recent scans saw through (moved there)
+    sure: int = 0  # bit i set: a sure leg (probability >= static_confirm_probability) i scans ago, as ``history``
 
     @property
     def xy(self) -> np.ndarray:
@@ -66,10 +68,12 @@ class Track:
 class MultiTracker:
     """All people tracks in one frame; ``step`` once per scan with that scan's person detections."""
 
-    def __init__(self, params: dict[str, Any], require_travel: float = 0.0, require_moves: int = 0):
+    def __init__(self, params: dict[str, Any], require_travel: float = 0.0, require_moves: int = 0,
+                 allow_static: bool = False):
         self.p = dict(params)
         self.require_travel = require_travel
         self.require_moves = require_moves
+        self.allow_static = allow_static  # with require_moves: sure legs confirm a track that has not moved
         self.tracks: list[Track] = []
         self.next_id = 1
         self.last_stamp: float | None = None
@@ -84,13 +88,15 @@ class MultiTracker:
     # --- one scan ---------------------------------------------------------------------------------
 
     def step(self, stamp: float, people: np.ndarray, single: np.ndarray, far: np.ndarray | None = None,
-             moved: np.ndarray | None = None) -> np.ndarray:
+             moved: np.ndarray | None = None, strength: np.ndarray | None = None) -> np.ndarray:
         """Advance to ``stamp`` and absorb the detections; returns the track id of each detection (-1 none).
 
         far [P]: detections that are far blobs (no shape evidence): tracks born from them must move
         `far_confirm_travel` before they are confirmed, and survive `far_max_misses` misses meanwhile.
         moved [P]: detections standing where the recent scans saw through; with ``require_moves`` a
-        track is confirmed only once that many of its detections were.
+        track is confirmed only once that many of its detections were, or (``allow_static``) once
+        `confirm_hits` of its last `confirm_window` had a ``strength`` [P] (leg probability) of
+        `static_confirm_probability`: the N-of-M rule the detector at that threshold would give.
         """
         dt = 0.0 if self.last_stamp is None else max(0.0, stamp - self.last_stamp)
         self.last_stamp = stamp
@@ -106,18 +112,20 @@ class MultiTracker:
         for ti, track in enumerate(self.tracks):
             dj = det_of_track[ti]
             track.history = (track.history << 1) & window_mask
+            track.sure = (track.sure << 1) & window_mask
             track.updated_now = bool(dj >= 0)
             if dj >= 0:
                 track.history |= 1
                 track.misses = 0
                 track.last_detection = stamp
                 track.moves += int(moved is not None and moved[dj])
+                track.sure |= int(strength is not None and strength[dj] >= self.p["static_confirm_probability"])
                 track_of_det[dj] = track.id
             else:
                 track.misses += 1
         self._advance_states(stamp)
         self._merge_duplicates(stamp)
-        self._birth(stamp, people, meas_var, track_of_det, far, moved)
+        self._birth(stamp, people, meas_var, track_of_det, far, moved, strength)
         return track_of_det
 
     # --- Kalman filter ----------------------------------------------------------------------------
@@ -191,7 +199,7 @@ class MultiTracker:
                 if t.misses > (p["far_max_misses"] if t.needs_travel > 0 else p["tentative_max_misses"]):
                     continue
                 if hits >= p["confirm_hits"] and t.travelled >= max(self.require_travel, t.needs_travel) and \
-                        t.moves >= self.require_moves and (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
+                        self._shows_a_person(t) and (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
                     t.state = "confirmed"
             elif t.updated_now:
                 t.state = "confirmed"
@@ -201,6 +209,11 @@ class MultiTracker:
                     continue
             keep.append(t)
         self.tracks = keep
+
+    def _shows_a_person(self, t: Track) -> bool:
+        """Evidence only a person gives: it moved (`require_moves` times), or, if allowed, it stood on sure legs."""
+        return self.require_moves <= 0 or t.moves >= self.require_moves or \
+            (self.allow_static and bin(t.sure).count("1") >= self.p["confirm_hits"])
 
     def _merge_duplicates(self, stamp: float) -> None:
         """Two tracks on one person (split detections) take turns at its detections and never die:
@@ -229,7 +242,7 @@ class MultiTracker:
             self._close_since = {k: v for k, v in self._close_since.items() if k[0] not in touched and k[1] not in touched}
 
     def _birth(self, stamp: float, people: np.ndarray, meas_var: np.ndarray, track_of_det: np.ndarray,
-               far: np.ndarray | None, moved: np.ndarray | None = None) -> None:
+               far: np.ndarray | None, moved: np.ndarray | None = None, strength: np.ndarray | None = None) -> None:
         free = np.flatnonzero(track_of_det < 0)
         if free.size == 0:
             return
@@ -243,13 +256,14 @@ class MultiTracker:
             # Velocity starts at zero with a wide sigma: a new person may walk any way.
             track = Track(id=self.next_id, x=np.array([z[0], z[1], 0.0, 0.0]), P=P, born=stamp,
                           birth_xy=z.copy(), last_detection=stamp, moves=int(moved is not None and moved[j]),
+                          sure=int(strength is not None and strength[j] >= self.p["static_confirm_probability"]),
                           needs_travel=self.p["far_confirm_travel"] if far is not None and far[j] else 0.0)
             self.next_id += 1
             self.tracks.append(track)
             track_of_det[j] = track.id
             existing = np.vstack([existing, z[None]])
             if self.p["confirm_hits"] <= 1 and self.require_travel <= 0 and track.needs_travel <= 0 and \
-                    track.moves >= self.require_moves:
+                    self._shows_a_person(track):
                 track.state = "confirmed"
 
     def predicted_positions(self, stamp: float) -> np.ndarray:

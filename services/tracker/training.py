@@ -464,10 +464,10 @@ def train(positives, negatives, background=(), sim_layouts: int = 0, params: dic
             row = {"scans": len(source.scans), "confirmed_per_scan": round(per_scan, 4), "confirmed_tracks": ids,
                    "geometric_confirmed_per_scan": round(base, 4), "geometric_confirmed_tracks": base_ids}
             # As `srs track --scan-odometry` runs: the laser's pose from its scans, and (with
-            # unmapped_confirm_moves) people must move before they are confirmed.
+            # confirm_moves) people must move before they are confirmed.
             moving, moving_ids = confirmed_per_scan(source.scans, learned, model, scan_odometry=True)
             row.update(scan_odometry_confirmed_per_scan=round(moving, 4), scan_odometry_confirmed_tracks=moving_ids,
-                       unmapped_confirm_moves=params["unmapped_confirm_moves"])
+                       confirm_moves=params["confirm_moves"])
             report["tracker_on_held_out_negatives"][source.name] = row
             log(f"tracker on {source.name}: {per_scan:.3f} confirmed per scan ({ids} tracks), with scan odometry "
                 f"{moving:.3f} ({moving_ids}); geometric {base:.3f}")
