@@ -226,7 +226,7 @@ class LegDetector:
         if cut.beams.size == 0:
             return result
         if self.model is not None:
-            legs, leg_probability = self._learned_legs(cut, scan.angle_increment)
+            legs, leg_probability, leg_width = self._learned_legs(cut, scan.angle_increment)
         else:
             segments = self._features(cut.starts, cut.beams, cut.r, cut.x, cut.y, cut.ranges, cut.valid,
                                       scan.angle_increment)
@@ -234,7 +234,7 @@ class LegDetector:
             for rule in LEG_RULES.values():
                 is_leg &= rule(segments, p)
             legs, result.segments = segments.centroid[is_leg], segments
-            leg_probability = np.ones(len(legs))
+            leg_probability, leg_width = np.ones(len(legs)), segments.width[is_leg]
         owner = None
         if anchors is not None and len(anchors) and len(legs):
             d = np.hypot(legs[:, None, 0] - anchors[None, :, 0], legs[:, None, 1] - anchors[None, :, 1])
@@ -246,8 +246,8 @@ class LegDetector:
             # Did the person move there? A leg where the recent scans saw through (ego-motion undone
             # by the poses) moved; furniture never does. Legs, not the pair's midpoint, which lies in
             # the gap between two chair legs that beams pass through. Index -1: no second leg.
-            leg_moved = recent.free_before(legs, scan.stamp, returns_only=True) if recent is not None and len(legs) \
-                else np.zeros(len(legs), dtype=bool)
+            leg_moved = recent.free_before(legs, scan.stamp, returns_only=True, size=leg_width) \
+                if recent is not None and len(legs) else np.zeros(len(legs), dtype=bool)
             result.moved = np.append(leg_moved, False)[members].any(axis=1)
             result.strength = np.append(leg_probability, 0.0)[members].max(axis=1)
         if p["far_by_motion"] and grid is not None:
@@ -257,17 +257,17 @@ class LegDetector:
                 d = np.hypot(blob_people[:, None, 0] - people[None, :, 0], blob_people[:, None, 1] - people[None, :, 1])
                 blob_people = blob_people[d.min(axis=1) > p["leg_pair_distance"]]
             far = np.concatenate([far, np.ones(len(blob_people), dtype=bool)])
-            if result.moved is not None:  # a far blob was seen through to be one; its shape says nothing
-                result.moved = np.concatenate([result.moved, np.ones(len(blob_people), dtype=bool)])
+            if result.moved is not None:  # a far blob is judged by its own rule (tracks born from it must travel)
+                result.moved = np.concatenate([result.moved, np.zeros(len(blob_people), dtype=bool)])
                 result.strength = np.concatenate([result.strength, np.zeros(len(blob_people))])
             people = np.vstack([people, blob_people])
             single = np.concatenate([single, np.ones(len(blob_people), dtype=bool)])
         result.legs, result.people, result.single, result.far = legs, people, single, far
         return result
 
-    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> tuple[np.ndarray, np.ndarray]:
-        """Centroids of the segments the model calls legs, and their probability; the forest only judges
-        plausible candidates."""
+    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centroids of the segments the model calls legs, their probability and width; the forest only
+        judges plausible candidates."""
         p = self.params
         features, geometry = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid,
                                          angle_increment, cut.laser_xy)
@@ -278,7 +278,7 @@ class LegDetector:
         probability[candidate] = self.model.probability(features[candidate])
         self.last_probability = probability
         leg = candidate & (probability >= p["leg_probability"])
-        return geometry[leg, :2], probability[leg]
+        return geometry[leg, :2], probability[leg], features[leg, FEATURES.index("width")]
 
     @staticmethod
     def _features(starts, beams, r, x, y, ranges, valid, angle_increment) -> Segments:

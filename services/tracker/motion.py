@@ -45,13 +45,16 @@ class RecentScans:
         while self.scans and scan.stamp - self.scans[0][0] > (LOOKS[-1] + 0.5) * self.lookback:
             self.scans.popleft()
 
-    def free_before(self, xy: np.ndarray, stamp: float, strict: bool = True, returns_only: bool = False) -> np.ndarray:
+    def free_before(self, xy: np.ndarray, stamp: float, strict: bool = True, returns_only: bool = False,
+                    size: np.ndarray | None = None) -> np.ndarray:
         """[N] True where the look backs saw through the point (False without the earlier scans).
 
         strict: every look back, three beams (a new candidate); else any look back, the nearest beam
         (a blob beside a person already followed: still moving). returns_only: only beams that returned
         from beyond count (real lasers miss dark and shiny furniture now and then: a no-return there
-        is not free space).
+        is not free space). size [N]: how wide each thing is now [m]; a look counts only where its beams
+        were dense enough to hit a thing that wide (spaced at most 3/4 of it): a chair leg far away
+        falls between beams, and would seem to have moved there.
         """
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         moved = np.full(len(xy), strict)
@@ -71,7 +74,10 @@ class RecentScans:
             reach = np.minimum(np.minimum(beyond[b - 1], beyond[b]), beyond[b + 1]) if strict else beyond[b]
             if returns_only:  # a no-return may be a dark or shiny surface, not free space
                 reach = np.where(np.isfinite(beyond[b - 1]) & np.isfinite(beyond[b]) & np.isfinite(beyond[b + 1]), reach, 0.0)
-            seen_through = inside & (reach >= np.hypot(dx, dy) + self.margin)
+            distance = np.hypot(dx, dy)
+            seen_through = inside & (reach >= distance + self.margin)
+            if size is not None:
+                seen_through &= distance * abs(increment) <= 0.75 * size
             moved = moved & seen_through if strict else moved | seen_through
         return moved
 

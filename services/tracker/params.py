@@ -82,9 +82,12 @@ TRACKER = declare("tracker", [
           "a track is confirmed only once this many of its detections stood where the recent scans saw through (it "
           "moved there: far_lookback, far_free_margin; ego-motion undone by the poses), or, with a map, once "
           "confirm_hits of them were sure legs (static_confirm_probability): furniture never moves; 0: off"),
-    Param("static_confirm_probability", 0.5, "", (0.0, 1.0),
+    Param("static_confirm_probability", 0.7, "", (0.0, 1.0),
           "with confirm_moves and a map, a track that has not moved is confirmed on confirm_hits detections whose leg "
           "probability reaches this (a person standing; the geometric rules' legs count as sure); never without a map"),
+    Param("evidence_time", 3.0, "s", (0.1, 600.0),
+          "with confirm_moves, a confirmed track none of whose detections moved or was a sure leg for this long is "
+          "tentative again (left on clutter by a person walking past)"),
     Param("merge_distance", 0.3, "m", (0.0, 2.0), "two tracks closer than this ..."),
     Param("merge_time", 0.5, "s", (0.0, 60.0), "... for this long are one person: the younger goes (people keep ~0.5 m apart)"),
     Param("min_track_separation", 0.35, "m", (0.0, 2.0), "a new track is not started this close to an existing one"),

@@ -12,7 +12,9 @@ offline). Per scan::
     life      tentative → confirmed once it has `confirm_hits` detections in its last `confirm_window`
               scans (and, if `require_travel` > 0, has moved that far: background never walks; with
               `require_moves`, that many of its detections stood where the recent scans saw through, or,
-              ``allow_static`` (a map), `confirm_hits` of the last `confirm_window` were sure legs; a
+              ``allow_static`` (a map), `confirm_hits` of the last `confirm_window` were sure legs, and
+              a confirmed track with neither for `evidence_time` is tentative again, and one not seen
+              walking that long is reported confirmed only on a sure leg (else coasting); a
               track born from a far blob must have moved `far_confirm_travel` and be
               `far_confirm_time` old);
               confirmed → coasting on a miss; coasting → confirmed on a hit; deleted after
@@ -54,6 +56,8 @@ class Track:
     updated_now: bool = True  # a detection updated it in the latest scan
     needs_travel: float = 0.0  # born from a far blob: confirmed only once it has moved this far [m]
     moves: int = 0  # detections that stood where the recent scans saw through (moved there)
+    last_evidence: float = 0.0  # when a detection of it last moved or was a sure leg (require_moves)
+    walked_at: float = -math.inf  # when a detection of it last moved (or was a far blob)
     sure: int = 0  # bit i set: a sure leg (probability >= static_confirm_probability) i scans ago, as ``history``
 
     @property
@@ -120,6 +124,11 @@ class MultiTracker:
                 track.last_detection = stamp
                 track.moves += int(moved is not None and moved[dj])
                 track.sure |= int(strength is not None and strength[dj] >= self.p["static_confirm_probability"])
+                # A far blob was seen through to be one (its own rule): evidence, not a move of a leg track.
+                if (moved is not None and moved[dj]) or (far is not None and far[dj]):
+                    track.walked_at = stamp
+                if track.walked_at == stamp or track.sure & 1:
+                    track.last_evidence = stamp
                 track_of_det[dj] = track.id
             else:
                 track.misses += 1
@@ -201,8 +210,11 @@ class MultiTracker:
                 if hits >= p["confirm_hits"] and t.travelled >= max(self.require_travel, t.needs_travel) and \
                         self._shows_a_person(t) and (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
                     t.state = "confirmed"
-            elif t.updated_now:
-                t.state = "confirmed"
+            elif self.require_moves > 0 and stamp - t.last_evidence > p["evidence_time"]:
+                # No motion and no sure leg for this long: a track left on clutter by a person walking past.
+                t.state, t.moves, t.sure = "tentative", 0, 0
+            elif t.updated_now and (self.require_moves <= 0 or t.sure & 1 or stamp - t.walked_at <= p["evidence_time"]):
+                t.state = "confirmed"  # (with require_moves: seen walking lately, or a sure leg now, as the old rule)
             else:
                 t.state = "coasting"
                 if stamp - t.last_detection > p["coast_time"] or t.position_sigma > p["max_position_sigma"]:
@@ -211,8 +223,9 @@ class MultiTracker:
         self.tracks = keep
 
     def _shows_a_person(self, t: Track) -> bool:
-        """Evidence only a person gives: it moved (`require_moves` times), or, if allowed, it stood on sure legs."""
-        return self.require_moves <= 0 or t.moves >= self.require_moves or \
+        """Evidence only a person gives: it moved (`require_moves` times), or, if allowed, it stood on sure legs;
+        a track born from far blobs has the far rule's instead (it must travel `far_confirm_travel`)."""
+        return self.require_moves <= 0 or t.moves >= self.require_moves or t.needs_travel > 0 or \
             (self.allow_static and bin(t.sure).count("1") >= self.p["confirm_hits"])
 
     def _merge_duplicates(self, stamp: float) -> None:
@@ -255,7 +268,9 @@ class MultiTracker:
             P = np.diag([meas_var[j], meas_var[j], self.p["initial_speed_sigma"] ** 2, self.p["initial_speed_sigma"] ** 2])
             # Velocity starts at zero with a wide sigma: a new person may walk any way.
             track = Track(id=self.next_id, x=np.array([z[0], z[1], 0.0, 0.0]), P=P, born=stamp,
-                          birth_xy=z.copy(), last_detection=stamp, moves=int(moved is not None and moved[j]),
+                          birth_xy=z.copy(), last_detection=stamp, last_evidence=stamp,
+                          walked_at=stamp if (moved is not None and moved[j]) or (far is not None and far[j]) else -math.inf,
+                          moves=int(moved is not None and moved[j]),
                           sure=int(strength is not None and strength[j] >= self.p["static_confirm_probability"]),
                           needs_travel=self.p["far_confirm_travel"] if far is not None and far[j] else 0.0)
             self.next_id += 1
