@@ -7,7 +7,8 @@ Cases: with a map (static removal by the clearance transform, the online path) a
 among 40 unmapped clutter items (a generated layout, seed outside the training seeds: chairs,
 tables, cafe sets, benches, bins, bollards, trees) in a 30 x 20 m room, cast by the simulator's
 laser; and that case with far people by motion and the partner re-identified anywhere
-(`far_by_motion`, `partner_reacquire = "reachable"`). The other scenes are synthetic (`services.tracker.synthetic`): a 20 x 15 m room with a
+(`far_by_motion`, `partner_reacquire = "reachable"`), and with the settings all issue-13 targets are
+measured with (also `leg_probability = 0.2`, `confirm_moves = 2`: docs/tracker.md). The other scenes are synthetic (`services.tracker.synthetic`): a 20 x 15 m room with a
 pillar. 10 people walk straight lines, 20 Hz scans. Each timed call is `TrackerCore.process_scan`
 on a precomputed scan after 40 warm-up scans (tracks confirmed). Budget (DESIGN.md §6): 1 ms.
 """
@@ -100,6 +101,9 @@ def main() -> None:
     bench_case("tracker_update_1081_beams_10_people_40_clutter_geometric_map", served, scans, CLUTTER_LASER)
     bench_case("tracker_update_1081_beams_10_people_40_clutter_learned_far_reachable_map", served, scans, CLUTTER_LASER,
                ['tracker.detector="learned"', "tracker.far_by_motion=true", 'tracker.partner_reacquire="reachable"'])
+    bench_case("tracker_update_1081_beams_10_people_40_clutter_real_settings_map", served, scans, CLUTTER_LASER,
+               ['tracker.detector="learned"', "tracker.far_by_motion=true", 'tracker.partner_reacquire="reachable"',
+                "tracker.leg_probability=0.2", "tracker.confirm_moves=2"])
 
 
 if __name__ == "__main__":

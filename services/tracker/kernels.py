@@ -85,3 +85,29 @@ def cut(x, y, r, static, jump_base, jump_per_m):
         kept[m] = k
         m += 1
     return kept[:m], starts[:s]
+
+
+@njit(cache=True)
+def look_through(x, y, lx, ly, lth, angle_min, increment, reach, margin, strict, size):
+    """`motion.RecentScans.free_before` for one earlier scan: did its beams pass beyond each point (x, y)?
+
+    reach: that scan's ranges (no-return as inf, or as 0 with returns_only); strict: the nearest beam
+    and both neighbours must pass, else the nearest; size (empty: not judged): the thing's width now,
+    which the beams then must have been dense enough to hit (spaced at most 3/4 of it).
+    """
+    n = reach.shape[0]
+    out = np.zeros(x.shape[0], dtype=np.bool_)
+    step = abs(increment)
+    for i in range(x.shape[0]):
+        dx, dy = x[i] - lx, y[i] - ly
+        bearing = (math.atan2(dy, dx) - lth + math.pi) % (2 * math.pi) - math.pi  # in the laser's frame then
+        beam = int(np.rint((bearing - angle_min) / increment))
+        if beam < 1 or beam >= n - 1:
+            continue
+        far = reach[beam]
+        if strict:
+            far = min(min(reach[beam - 1], far), reach[beam + 1])
+        distance = math.hypot(dx, dy)
+        if far >= distance + margin and (size.shape[0] == 0 or distance * step <= 0.75 * size[i]):
+            out[i] = True
+    return out

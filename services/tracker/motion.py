@@ -22,12 +22,14 @@ nearest beam (``strict=False``).
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from collections import deque
 from typing import Any
 
 import numpy as np
 
 from common.contract.messages import LaserScan
+from services.tracker import kernels
 
 LOOKS = (1.0, 1.5, 2.0, 2.5, 3.0)  # how far back to look, in far_lookback
 
@@ -36,14 +38,20 @@ class RecentScans:
     def __init__(self, params: dict[str, Any]):
         self.lookback = params["far_lookback"]
         self.margin = params["far_free_margin"]
-        self.scans: deque[tuple[float, tuple[float, float, float], float, float, np.ndarray]] = deque()
+        # (stamp, laser pose, angle_min, increment, reach with no-returns as inf, reach with no-returns as 0)
+        self.scans: deque[tuple[float, tuple[float, float, float], float, float, np.ndarray, np.ndarray]] = deque()
+        self.stamps: deque[float] = deque()
 
     def add(self, scan: LaserScan, laser_pose: tuple[float, float, float]) -> None:
         ranges = np.asarray(scan.ranges, dtype=np.float64)
-        beyond = np.where(scan.valid_returns(), ranges, np.inf)  # a no-return saw through to the laser's range
-        self.scans.append((scan.stamp, laser_pose, scan.angle_min, scan.angle_increment, beyond))
+        valid = scan.valid_returns()
+        beyond = np.where(valid, ranges, np.inf)  # a no-return saw through to the laser's range ...
+        returned = np.where(valid, ranges, 0.0)  # ... or (returns_only) saw nothing
+        self.scans.append((scan.stamp, laser_pose, scan.angle_min, scan.angle_increment, beyond, returned))
+        self.stamps.append(scan.stamp)
         while self.scans and scan.stamp - self.scans[0][0] > (LOOKS[-1] + 0.5) * self.lookback:
             self.scans.popleft()
+            self.stamps.popleft()
 
     def free_before(self, xy: np.ndarray, stamp: float, strict: bool = True, returns_only: bool = False,
                     size: np.ndarray | None = None) -> np.ndarray:
@@ -57,6 +65,8 @@ class RecentScans:
         falls between beams, and would seem to have moved there.
         """
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+        size = np.zeros(0) if size is None else np.asarray(size, dtype=np.float64)
         moved = np.full(len(xy), strict)
         for look in LOOKS:
             then = self._scan_near(stamp - look * self.lookback)
@@ -64,27 +74,24 @@ class RecentScans:
                 if strict:
                     return np.zeros(len(xy), dtype=bool)
                 continue
-            _, (lx, ly, lth), angle_min, increment, beyond = then
-            dx, dy = xy[:, 0] - lx, xy[:, 1] - ly
-            bearing = (np.arctan2(dy, dx) - lth + np.pi) % (2 * np.pi) - np.pi  # in the laser's frame then
-            beam = np.rint((bearing - angle_min) / increment).astype(np.int64)
-            n = len(beyond)
-            inside = (beam >= 1) & (beam < n - 1)
-            b = np.clip(beam, 1, n - 2)
-            reach = np.minimum(np.minimum(beyond[b - 1], beyond[b]), beyond[b + 1]) if strict else beyond[b]
-            if returns_only:  # a no-return may be a dark or shiny surface, not free space
-                reach = np.where(np.isfinite(beyond[b - 1]) & np.isfinite(beyond[b]) & np.isfinite(beyond[b + 1]), reach, 0.0)
-            distance = np.hypot(dx, dy)
-            seen_through = inside & (reach >= distance + self.margin)
-            if size is not None:
-                seen_through &= distance * abs(increment) <= 0.75 * size
+            _, (lx, ly, lth), angle_min, increment, beyond, returned = then
+            # A no-return may be a dark or shiny surface, not free space (returns_only).
+            seen_through = kernels.look_through(x, y, lx, ly, lth, angle_min, increment,
+                                                returned if returns_only else beyond, self.margin, strict, size)
             moved = moved & seen_through if strict else moved | seen_through
+            if strict and not moved.any():
+                break
         return moved
 
     def _scan_near(self, stamp: float):
         """The kept scan nearest ``stamp`` if within a quarter look back of it."""
-        best = min(self.scans, key=lambda s: abs(s[0] - stamp), default=None)
-        return best if best is not None and abs(best[0] - stamp) <= 0.25 * self.lookback else None
+        i = bisect_left(self.stamps, stamp)
+        near = [k for k in (i - 1, i) if 0 <= k < len(self.stamps)]
+        if not near:
+            return None
+        best = self.scans[min(near, key=lambda k: abs(self.stamps[k] - stamp))]
+        return best if abs(best[0] - stamp) <= 0.25 * self.lookback else None
 
     def clear(self) -> None:
         self.scans.clear()
+        self.stamps.clear()
