@@ -72,3 +72,24 @@ def test_far_people_are_tracked_to_the_lasers_range_by_motion_against_the_map():
     assert far["recall_by_range"]["0-10"] >= 0.95 and far["recall_by_range"]["10-20"] >= 0.9
     assert far["mota"] >= 0.85 and far["idf1"] >= 0.80
     assert far["static_tracks"] == 0  # the unmapped cafe sets, chairs and bins stay put: never a track
+
+
+# The settings every issue-13 target is measured with (docs/tracker.md, tests/test_tracker_real.py).
+REAL = FAR + ('tracker.partner_reacquire="reachable"', "tracker.leg_probability=0.2", "tracker.confirm_moves=2")
+
+
+def test_a_driving_robot_among_unmapped_clutter_confirms_people_on_evidence_only_they_give():
+    """Campus driving, its clutter on (unmapped cafe sets, chairs, bins), 8 passers-by, seed 4.
+
+    With the low threshold of the real settings, and nothing asked of a track but N of M hits, the
+    chairs a driving robot sees from new sides become people; with confirm_moves a track must have
+    moved, or stood on sure legs (the detector at the old 0.5 threshold saw no more than that).
+    """
+    real = scene("campus", clutter="all", walkers=8, seed=4, detector="learned", duration=60.0, drive=True,
+                 min_beams=1, overrides=REAL)
+    eager = scene("campus", clutter="all", walkers=8, seed=4, detector="learned", duration=60.0, drive=True,
+                  min_beams=1, overrides=REAL[:-1])
+    print("real settings", real, "\nwithout confirm_moves", eager)
+    assert real["mota"] >= 0.85 and real["idf1"] >= 0.80 and real["static_tracks"] <= 1
+    assert real["recall_by_range"]["0-10"] >= 0.95 and real["sim_collisions"] == 0
+    assert eager["mota"] < 0 and eager["false_positives"] > 20 * max(real["false_positives"], 10)
