@@ -150,6 +150,25 @@ def test_srs_track_without_odometry_is_in_the_laser_frame_and_bad_topics_are_err
 
 
 
+def test_srs_track_with_scan_odometry_tracks_in_the_first_scans_frame(tmp_path, capsys):
+    """No odometry topic, --scan-odometry: the laser's pose from its scans; the person in the first scan's frame."""
+    from app.cli import main
+
+    bag = tmp_path / "run.bag"
+    write_bag(bag, 1)
+    tracks = tmp_path / "tracks.csv"
+    assert main(["track", str(bag), "--scan-topic", "/scan", "--scan-odometry", "--out", str(tracks)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["frame"] == "scan_odometry" and summary["tracked"] == 80
+    _, rows = read_csv(tracks)
+    assert len(rows) > 40
+    x0, y0, yaw0 = robot_pose(0.0)
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    for r in rows[-10:]:  # the room's person seen from the first laser pose, though the robot drove and turned
+        dx, dy = PERSON_START + PERSON_V * (float(r["stamp"]) - T0) - (x0, y0)
+        assert math.hypot(float(r["x"]) - (c * dx + s * dy), float(r["y"]) - (-s * dx + c * dy)) < 0.25
+
+
 def test_srs_track_with_a_map_removes_static_posts_and_tracks_in_the_map_frame(tmp_path, capsys):
     """Leg-sized posts on the map, the robot driving and turning: only the person is tracked, in map coordinates.
 
