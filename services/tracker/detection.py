@@ -45,7 +45,7 @@ from common.contract.messages import LaserScan
 from services.tracker import kernels
 from services.tracker.features import FEATURES, LEG_DIAMETER_M, features_of
 from services.tracker.leg_model import LegModel, load_leg_model
-from services.tracker.motion import RecentScans
+from services.tracker.motion import FAR_LOOKS, RecentScans
 
 # Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
 RANGE_NOISE_M = 0.005
@@ -345,7 +345,9 @@ def far_blobs(cut: ScanCut, p: dict[str, Any], recent: RecentScans | None = None
     returns = np.repeat(keep, count)
     xy = np.stack([cut.x[returns], cut.y[returns]], axis=1)
     sub_starts = np.concatenate([[0], np.cumsum(count[segments])[:-1]])
-    moved = np.add.reduceat(recent.free_before(xy, stamp).astype(np.int64), sub_starts)
+    # A far person is hidden behind nearer people and things in some of the looks (more so from a driving
+    # robot): FAR_LOOKS of them must see through, and none may have seen something there.
+    moved = np.add.reduceat(recent.free_before(xy, stamp, looks=FAR_LOOKS).astype(np.int64), sub_starts)
     ok = 2 * moved > count[segments]
     if followed is not None and len(followed):
         c = centroids[segments]

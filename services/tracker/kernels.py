@@ -89,14 +89,16 @@ def cut(x, y, r, static, jump_base, jump_per_m):
 
 @njit(cache=True)
 def look_through(x, y, lx, ly, lth, angle_min, increment, reach, margin, strict, size):
-    """`motion.RecentScans.free_before` for one earlier scan: did its beams pass beyond each point (x, y)?
+    """`motion.RecentScans.free_before` for one earlier scan: per point (x, y), 1 where its beams passed
+    beyond, -1 where one of them ended at it (something was there), 0 where they say nothing.
 
     reach: that scan's ranges (no-return as inf, or as 0 with returns_only); strict: the nearest beam
-    and both neighbours must pass, else the nearest; size (empty: not judged): the thing's width now,
-    which the beams then must have been dense enough to hit (spaced at most 3/4 of it).
+    and both neighbours, else the nearest alone; "beyond" and "at" within ``margin``; a beam ending
+    nearer, the point out of view, or (size, empty: not judged) beams too sparse to hit a thing that
+    wide (spaced more than 3/4 of it) say nothing.
     """
     n = reach.shape[0]
-    out = np.zeros(x.shape[0], dtype=np.bool_)
+    out = np.zeros(x.shape[0], dtype=np.int8)
     step = abs(increment)
     for i in range(x.shape[0]):
         dx, dy = x[i] - lx, y[i] - ly
@@ -104,10 +106,15 @@ def look_through(x, y, lx, ly, lth, angle_min, increment, reach, margin, strict,
         beam = int(np.rint((bearing - angle_min) / increment))
         if beam < 1 or beam >= n - 1:
             continue
-        far = reach[beam]
-        if strict:
-            far = min(min(reach[beam - 1], far), reach[beam + 1])
         distance = math.hypot(dx, dy)
-        if far >= distance + margin and (size.shape[0] == 0 or distance * step <= 0.75 * size[i]):
-            out[i] = True
+        if size.shape[0] != 0 and distance * step > 0.75 * size[i]:
+            continue
+        through, hit = True, False
+        lo, hi = (beam - 1, beam + 2) if strict else (beam, beam + 1)
+        for b in range(lo, hi):
+            if abs(reach[b] - distance) < margin:
+                hit = True
+            elif reach[b] < distance + margin:
+                through = False
+        out[i] = -1 if hit else (1 if through else 0)
     return out

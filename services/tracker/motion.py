@@ -16,7 +16,10 @@ A new candidate counts as moved when, in each of the scans `LOOKS` × `far_lookb
 both neighbours returned at least `far_free_margin` beyond it (a no-return counts as beyond).
 Three beams and five looks, because a thin static post far away falls between beams now and
 then: at 17 m a chair leg is missed by a 0.25° beam more often than hit, but not five times in a
-row. A blob beside a person already followed need only have been seen through once, by the
+row. A far blob needs only `FAR_LOOKS` of the five, if none saw something at its place: from a
+driving robot a far person is often hidden behind nearer people and things in a look or two (a
+look that says nothing), while a thin post is hit now and then (a look that says "something is
+there"). A blob beside a person already followed need only have been seen through once, by the
 nearest beam (``strict=False``).
 """
 
@@ -32,6 +35,7 @@ from common.contract.messages import LaserScan
 from services.tracker import kernels
 
 LOOKS = (1.0, 1.5, 2.0, 2.5, 3.0)  # how far back to look, in far_lookback
+FAR_LOOKS = 3  # a far blob: this many looks saw through (the others hidden behind nearer things), none hit
 
 
 class RecentScans:
@@ -54,7 +58,7 @@ class RecentScans:
             self.stamps.popleft()
 
     def free_before(self, xy: np.ndarray, stamp: float, strict: bool = True, returns_only: bool = False,
-                    size: np.ndarray | None = None) -> np.ndarray:
+                    size: np.ndarray | None = None, looks: int = len(LOOKS)) -> np.ndarray:
         """[N] True where the look backs saw through the point (False without the earlier scans).
 
         strict: every look back, three beams (a new candidate); else any look back, the nearest beam
@@ -62,12 +66,14 @@ class RecentScans:
         from beyond count (real lasers miss dark and shiny furniture now and then: a no-return there
         is not free space). size [N]: how wide each thing is now [m]; a look counts only where its beams
         were dense enough to hit a thing that wide (spaced at most 3/4 of it): a chair leg far away
-        falls between beams, and would seem to have moved there.
+        falls between beams, and would seem to have moved there. looks: how many of the looks must have
+        seen through (strictly; the rest said nothing: hidden behind nearer things, or out of view).
         """
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
         size = np.zeros(0) if size is None else np.asarray(size, dtype=np.float64)
-        moved = np.full(len(xy), strict)
+        through = np.zeros(len(xy), dtype=np.int64)
+        hit = np.zeros(len(xy), dtype=bool)
         for look in LOOKS:
             then = self._scan_near(stamp - look * self.lookback)
             if then is None:
@@ -76,12 +82,13 @@ class RecentScans:
                 continue
             _, (lx, ly, lth), angle_min, increment, beyond, returned = then
             # A no-return may be a dark or shiny surface, not free space (returns_only).
-            seen_through = kernels.look_through(x, y, lx, ly, lth, angle_min, increment,
-                                                returned if returns_only else beyond, self.margin, strict, size)
-            moved = moved & seen_through if strict else moved | seen_through
-            if strict and not moved.any():
-                break
-        return moved
+            seen = kernels.look_through(x, y, lx, ly, lth, angle_min, increment,
+                                        returned if returns_only else beyond, self.margin, strict, size)
+            through += seen > 0
+            hit |= seen < 0
+        if strict:  # ``looks`` of them saw through, and none saw something there
+            return (through >= looks) & ~hit
+        return through > 0
 
     def _scan_near(self, stamp: float):
         """The kept scan nearest ``stamp`` if within a quarter look back of it."""
