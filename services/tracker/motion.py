@@ -74,6 +74,7 @@ class RecentScans:
         size = np.zeros(0) if size is None else np.asarray(size, dtype=np.float64)
         through = np.zeros(len(xy), dtype=np.int64)
         hit = np.zeros(len(xy), dtype=bool)
+        done = 0
         for look in LOOKS:
             then = self._scan_near(stamp - look * self.lookback)
             if then is None:
@@ -86,6 +87,9 @@ class RecentScans:
                                         returned if returns_only else beyond, self.margin, strict, size)
             through += seen > 0
             hit |= seen < 0
+            done += 1
+            if strict and not np.any(~hit & (through + len(LOOKS) - done >= looks)):
+                break  # no point can pass any more
         if strict:  # ``looks`` of them saw through, and none saw something there
             return (through >= looks) & ~hit
         return through > 0
