@@ -45,7 +45,7 @@ from common.contract.messages import LaserScan
 from services.tracker import kernels
 from services.tracker.features import FEATURES, LEG_DIAMETER_M, features_of
 from services.tracker.leg_model import LegModel, load_leg_model
-from services.tracker.motion import RecentScans
+from services.tracker.motion import FAR_LOOKS, RecentScans
 
 # Straight-line residuals below this are sensor noise, whatever the segment's shape (metres).
 RANGE_NOISE_M = 0.005
@@ -80,6 +80,8 @@ class Detections:
     people: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     single: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     far: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # people[i] is a far blob (needs motion)
+    moved: np.ndarray | None = None  # confirm_moves: people[i] stands where the recent scans saw through
+    strength: np.ndarray | None = None  # confirm_moves: leg probability of people[i] (its surer leg; 1: the rules')
     segments: Segments | None = None  # the geometric detector's per-segment features (None with the learned one)
     static_returns: int = 0
     returns: int = 0
@@ -215,7 +217,8 @@ class LegDetector:
         anchors: predicted track positions [T, 2]: legs nearest to different tracks are not paired;
         recent: with far_by_motion and a map, the recent scans that must have seen through a far blob's place
         strictly, or once, within gate_max_distance of ``followed`` [F, 2] (confirmed tracks' predictions: a
-        person already tracked need prove less).
+        person already tracked need prove less); with confirm_moves, the recent scans that tell which people
+        moved (``det.moved``: a leg of theirs stands where the scans a moment ago saw through).
         """
         p = self.params
         cut = segment_scan(scan, laser_pose, p, grid, background)
@@ -223,7 +226,7 @@ class LegDetector:
         if cut.beams.size == 0:
             return result
         if self.model is not None:
-            legs = self._learned_legs(cut, scan.angle_increment)
+            legs, leg_probability, leg_width = self._learned_legs(cut, scan.angle_increment)
         else:
             segments = self._features(cut.starts, cut.beams, cut.r, cut.x, cut.y, cut.ranges, cut.valid,
                                       scan.angle_increment)
@@ -231,13 +234,22 @@ class LegDetector:
             for rule in LEG_RULES.values():
                 is_leg &= rule(segments, p)
             legs, result.segments = segments.centroid[is_leg], segments
+            leg_probability, leg_width = np.ones(len(legs)), segments.width[is_leg]
         owner = None
         if anchors is not None and len(anchors) and len(legs):
             d = np.hypot(legs[:, None, 0] - anchors[None, :, 0], legs[:, None, 1] - anchors[None, :, 1])
             nearest = np.argmin(d, axis=1)
             owner = np.where(d[np.arange(len(legs)), nearest] <= p["leg_owner_radius"], nearest, -1)
-        people, single = pair_legs(legs, p["leg_pair_distance"], owner)
+        people, single, members = pair_legs_members(legs, p["leg_pair_distance"], owner)
         far = np.zeros(len(people), dtype=bool)
+        if p["confirm_moves"] > 0:
+            # Did the person move there? A leg where the recent scans saw through (ego-motion undone
+            # by the poses) moved; furniture never does. Legs, not the pair's midpoint, which lies in
+            # the gap between two chair legs that beams pass through. Index -1: no second leg.
+            leg_moved = recent.free_before(legs, scan.stamp, returns_only=True, size=leg_width) \
+                if recent is not None and len(legs) else np.zeros(len(legs), dtype=bool)
+            result.moved = np.append(leg_moved, False)[members].any(axis=1)
+            result.strength = np.append(leg_probability, 0.0)[members].max(axis=1)
         if p["far_by_motion"] and grid is not None:
             blobs = far_blobs(cut, p, recent, scan.stamp, followed)
             blob_people, _ = pair_legs(blobs, p["leg_pair_distance"])
@@ -245,13 +257,17 @@ class LegDetector:
                 d = np.hypot(blob_people[:, None, 0] - people[None, :, 0], blob_people[:, None, 1] - people[None, :, 1])
                 blob_people = blob_people[d.min(axis=1) > p["leg_pair_distance"]]
             far = np.concatenate([far, np.ones(len(blob_people), dtype=bool)])
+            if result.moved is not None:  # a far blob is judged by its own rule (tracks born from it must travel)
+                result.moved = np.concatenate([result.moved, np.zeros(len(blob_people), dtype=bool)])
+                result.strength = np.concatenate([result.strength, np.zeros(len(blob_people))])
             people = np.vstack([people, blob_people])
             single = np.concatenate([single, np.ones(len(blob_people), dtype=bool)])
         result.legs, result.people, result.single, result.far = legs, people, single, far
         return result
 
-    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> np.ndarray:
-        """Centroids of the segments the model calls legs; the forest only judges plausible candidates."""
+    def _learned_legs(self, cut: ScanCut, angle_increment: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centroids of the segments the model calls legs, their probability and width; the forest only
+        judges plausible candidates."""
         p = self.params
         features, geometry = features_of(cut.x, cut.y, cut.r, cut.beams, cut.starts, cut.ranges, cut.valid,
                                          angle_increment, cut.laser_xy)
@@ -261,7 +277,8 @@ class LegDetector:
         probability = np.zeros(len(count))
         probability[candidate] = self.model.probability(features[candidate])
         self.last_probability = probability
-        return geometry[candidate & (probability >= p["leg_probability"]), :2]
+        leg = candidate & (probability >= p["leg_probability"])
+        return geometry[leg, :2], probability[leg], features[leg, FEATURES.index("width")]
 
     @staticmethod
     def _features(starts, beams, r, x, y, ranges, valid, angle_increment) -> Segments:
@@ -328,7 +345,9 @@ def far_blobs(cut: ScanCut, p: dict[str, Any], recent: RecentScans | None = None
     returns = np.repeat(keep, count)
     xy = np.stack([cut.x[returns], cut.y[returns]], axis=1)
     sub_starts = np.concatenate([[0], np.cumsum(count[segments])[:-1]])
-    moved = np.add.reduceat(recent.free_before(xy, stamp).astype(np.int64), sub_starts)
+    # A far person is hidden behind nearer people and things in some of the looks (more so from a driving
+    # robot): FAR_LOOKS of them must see through, and none may have seen something there.
+    moved = np.add.reduceat(recent.free_before(xy, stamp, looks=FAR_LOOKS).astype(np.int64), sub_starts)
     ok = 2 * moved > count[segments]
     if followed is not None and len(followed):
         c = centroids[segments]
@@ -346,9 +365,15 @@ def pair_legs(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = 
     owner [L]: the track each leg is nearest to (-1: none); legs of two different tracks never pair,
     which keeps people walking side by side apart.
     """
+    people, single, _ = pair_legs_members(legs, max_distance, owner)
+    return people, single
+
+
+def pair_legs_members(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = None):
+    """`pair_legs`, and the legs of each person [P, 2] (indices into ``legs``; the second -1 for a single leg)."""
     n = len(legs)
     if n == 0:
-        return np.zeros((0, 2)), np.zeros(0, dtype=bool)
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool), np.zeros((0, 2), dtype=np.int64)
     d = np.hypot(legs[:, None, 0] - legs[None, :, 0], legs[:, None, 1] - legs[None, :, 1])
     iu, ju = np.triu_indices(n, k=1)
     close = d[iu, ju] <= max_distance
@@ -359,12 +384,16 @@ def pair_legs(legs: np.ndarray, max_distance: float, owner: np.ndarray | None = 
     used = np.zeros(n, dtype=bool)
     people: list[np.ndarray] = []
     single: list[bool] = []
+    members: list[tuple[int, int]] = []
     for i, j in zip(iu[order], ju[order]):  # few candidate pairs: a handful of people per scan
         if not used[i] and not used[j]:
             used[i] = used[j] = True
             people.append(0.5 * (legs[i] + legs[j]))
             single.append(False)
+            members.append((int(i), int(j)))
     for i in np.flatnonzero(~used):
         people.append(legs[i])
         single.append(True)
-    return np.asarray(people, dtype=np.float64).reshape(-1, 2), np.asarray(single, dtype=bool)
+        members.append((int(i), -1))
+    return (np.asarray(people, dtype=np.float64).reshape(-1, 2), np.asarray(single, dtype=bool),
+            np.asarray(members, dtype=np.int64).reshape(-1, 2))

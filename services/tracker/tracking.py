@@ -10,7 +10,11 @@ offline). Per scan::
     birth     an unassigned detection farther than `min_track_separation` from every track starts a
               tentative track
     life      tentative → confirmed once it has `confirm_hits` detections in its last `confirm_window`
-              scans (and, if `require_travel` > 0, has moved that far: background never walks; a
+              scans (and, if `require_travel` > 0, has moved that far: background never walks; with
+              `require_moves`, that many of its detections stood where the recent scans saw through, or,
+              ``allow_static`` (a map), `confirm_hits` of the last `confirm_window` were sure legs, and
+              a confirmed track with neither for `evidence_time` is tentative again, and one not seen
+              walking that long is reported confirmed only on a sure leg (else coasting); a
               track born from a far blob must have moved `far_confirm_travel` and be
               `far_confirm_time` old);
               confirmed → coasting on a miss; coasting → confirmed on a hit; deleted after
@@ -51,6 +55,10 @@ class Track:
     travelled: float = 0.0  # farthest distance from the birth position [m]
     updated_now: bool = True  # a detection updated it in the latest scan
     needs_travel: float = 0.0  # born from a far blob: confirmed only once it has moved this far [m]
+    moves: int = 0  # detections that stood where the recent scans saw through (moved there)
+    last_evidence: float = 0.0  # when a detection of it last moved or was a sure leg (require_moves)
+    walked_at: float = -math.inf  # when a detection of it last moved (or was a far blob)
+    sure: int = 0  # bit i set: a sure leg (probability >= static_confirm_probability) i scans ago, as ``history``
 
     @property
     def xy(self) -> np.ndarray:
@@ -64,9 +72,12 @@ class Track:
 class MultiTracker:
     """All people tracks in one frame; ``step`` once per scan with that scan's person detections."""
 
-    def __init__(self, params: dict[str, Any], require_travel: float = 0.0):
+    def __init__(self, params: dict[str, Any], require_travel: float = 0.0, require_moves: int = 0,
+                 allow_static: bool = False):
         self.p = dict(params)
         self.require_travel = require_travel
+        self.require_moves = require_moves
+        self.allow_static = allow_static  # with require_moves: sure legs confirm a track that has not moved
         self.tracks: list[Track] = []
         self.next_id = 1
         self.last_stamp: float | None = None
@@ -80,11 +91,16 @@ class MultiTracker:
 
     # --- one scan ---------------------------------------------------------------------------------
 
-    def step(self, stamp: float, people: np.ndarray, single: np.ndarray, far: np.ndarray | None = None) -> np.ndarray:
+    def step(self, stamp: float, people: np.ndarray, single: np.ndarray, far: np.ndarray | None = None,
+             moved: np.ndarray | None = None, strength: np.ndarray | None = None) -> np.ndarray:
         """Advance to ``stamp`` and absorb the detections; returns the track id of each detection (-1 none).
 
         far [P]: detections that are far blobs (no shape evidence): tracks born from them must move
         `far_confirm_travel` before they are confirmed, and survive `far_max_misses` misses meanwhile.
+        moved [P]: detections standing where the recent scans saw through; with ``require_moves`` a
+        track is confirmed only once that many of its detections were, or (``allow_static``) once
+        `confirm_hits` of its last `confirm_window` had a ``strength`` [P] (leg probability) of
+        `static_confirm_probability`: the N-of-M rule the detector at that threshold would give.
         """
         dt = 0.0 if self.last_stamp is None else max(0.0, stamp - self.last_stamp)
         self.last_stamp = stamp
@@ -100,17 +116,25 @@ class MultiTracker:
         for ti, track in enumerate(self.tracks):
             dj = det_of_track[ti]
             track.history = (track.history << 1) & window_mask
+            track.sure = (track.sure << 1) & window_mask
             track.updated_now = bool(dj >= 0)
             if dj >= 0:
                 track.history |= 1
                 track.misses = 0
                 track.last_detection = stamp
+                track.moves += int(moved is not None and moved[dj])
+                track.sure |= int(strength is not None and strength[dj] >= self.p["static_confirm_probability"])
+                # A far blob was seen through to be one (its own rule): evidence, not a move of a leg track.
+                if (moved is not None and moved[dj]) or (far is not None and far[dj]):
+                    track.walked_at = stamp
+                if track.walked_at == stamp or track.sure & 1:
+                    track.last_evidence = stamp
                 track_of_det[dj] = track.id
             else:
                 track.misses += 1
         self._advance_states(stamp)
         self._merge_duplicates(stamp)
-        self._birth(stamp, people, meas_var, track_of_det, far)
+        self._birth(stamp, people, meas_var, track_of_det, far, moved, strength)
         return track_of_det
 
     # --- Kalman filter ----------------------------------------------------------------------------
@@ -184,16 +208,25 @@ class MultiTracker:
                 if t.misses > (p["far_max_misses"] if t.needs_travel > 0 else p["tentative_max_misses"]):
                     continue
                 if hits >= p["confirm_hits"] and t.travelled >= max(self.require_travel, t.needs_travel) and \
-                        (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
+                        self._shows_a_person(t) and (t.needs_travel <= 0 or stamp - t.born >= p["far_confirm_time"]):
                     t.state = "confirmed"
-            elif t.updated_now:
-                t.state = "confirmed"
+            elif self.require_moves > 0 and stamp - t.last_evidence > p["evidence_time"]:
+                # No motion and no sure leg for this long: a track left on clutter by a person walking past.
+                t.state, t.moves, t.sure = "tentative", 0, 0
+            elif t.updated_now and (self.require_moves <= 0 or t.sure & 1 or stamp - t.walked_at <= p["evidence_time"]):
+                t.state = "confirmed"  # (with require_moves: seen walking lately, or a sure leg now, as the old rule)
             else:
                 t.state = "coasting"
                 if stamp - t.last_detection > p["coast_time"] or t.position_sigma > p["max_position_sigma"]:
                     continue
             keep.append(t)
         self.tracks = keep
+
+    def _shows_a_person(self, t: Track) -> bool:
+        """Evidence only a person gives: it moved (`require_moves` times), or, if allowed, it stood on sure legs;
+        a track born from far blobs has the far rule's instead (it must travel `far_confirm_travel`)."""
+        return self.require_moves <= 0 or t.moves >= self.require_moves or t.needs_travel > 0 or \
+            (self.allow_static and bin(t.sure).count("1") >= self.p["confirm_hits"])
 
     def _merge_duplicates(self, stamp: float) -> None:
         """Two tracks on one person (split detections) take turns at its detections and never die:
@@ -222,7 +255,7 @@ class MultiTracker:
             self._close_since = {k: v for k, v in self._close_since.items() if k[0] not in touched and k[1] not in touched}
 
     def _birth(self, stamp: float, people: np.ndarray, meas_var: np.ndarray, track_of_det: np.ndarray,
-               far: np.ndarray | None) -> None:
+               far: np.ndarray | None, moved: np.ndarray | None = None, strength: np.ndarray | None = None) -> None:
         free = np.flatnonzero(track_of_det < 0)
         if free.size == 0:
             return
@@ -235,13 +268,17 @@ class MultiTracker:
             P = np.diag([meas_var[j], meas_var[j], self.p["initial_speed_sigma"] ** 2, self.p["initial_speed_sigma"] ** 2])
             # Velocity starts at zero with a wide sigma: a new person may walk any way.
             track = Track(id=self.next_id, x=np.array([z[0], z[1], 0.0, 0.0]), P=P, born=stamp,
-                          birth_xy=z.copy(), last_detection=stamp,
+                          birth_xy=z.copy(), last_detection=stamp, last_evidence=stamp,
+                          walked_at=stamp if (moved is not None and moved[j]) or (far is not None and far[j]) else -math.inf,
+                          moves=int(moved is not None and moved[j]),
+                          sure=int(strength is not None and strength[j] >= self.p["static_confirm_probability"]),
                           needs_travel=self.p["far_confirm_travel"] if far is not None and far[j] else 0.0)
             self.next_id += 1
             self.tracks.append(track)
             track_of_det[j] = track.id
             existing = np.vstack([existing, z[None]])
-            if self.p["confirm_hits"] <= 1 and self.require_travel <= 0 and track.needs_travel <= 0:
+            if self.p["confirm_hits"] <= 1 and self.require_travel <= 0 and track.needs_travel <= 0 and \
+                    self._shows_a_person(track):
                 track.state = "confirmed"
 
     def predicted_positions(self, stamp: float) -> np.ndarray:
