@@ -54,6 +54,7 @@ def test_the_followers_own_clock_vouches_for_a_stamp_far_ahead_but_not_beyond_it
     assert guard.check(1e9, now=12.0) == "refused", "a leap beyond the follower's clock is still one refused stamp"
     assert guard.check(3.0, now=12.0) == "refused", "nor does the clock vouch for a step back"
     assert guard.check(40.0, now=36.0) == "ok" and guard.last == 40.0, "within MAX_JUMP of the clock"
+    assert guard.check(1e9, now=1.7e9) == "refused", "a wall clock far beyond a leap does not vouch for it"
 
 
 # --- the episode watch ------------------------------------------------------------------------------

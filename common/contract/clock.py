@@ -19,7 +19,7 @@ further forward. A discontinuity is believed only when `CONFIRMATIONS` consecuti
 agree with each other (each within `MAX_JUMP` after the one before): a restarted simulator (time
 back), a simulator stepped far while paused or a link back after an outage (time forward). A stream
 a busy follower kept only the latest of may move further at once: the follower's own clock, when
-given, vouches for a stamp that is not ahead of it. So a
+given, vouches for a stamp within `MAX_JUMP` of it. So a
 Clock stamped 1e12 is one refused message, and a new run is followed within three of its messages.
 The same guard keeps the tracker's scan stamps (`services.tracker.core`).
 """
@@ -49,13 +49,15 @@ class StampGuard:
         """'ok' (in sequence), 'jump' (a confirmed discontinuity: start over from here) or 'refused'.
 
         ``now``, the follower's own (guarded) clock, vouches for a stamp further ahead than ``max_jump``
-        that is not ahead of it: the follower was busy (a first scan's kernels loading) while the stream
-        went on, and only the latest message of it was kept.
+        that lies within ``max_jump`` of it: the follower was busy (a first scan's kernels loading) while
+        the stream went on, and only the latest message of it was kept. A leap to anywhere else (1e9
+        under a wall clock at 1.7e9) is still refused.
         """
         if not math.isfinite(stamp):
             self.refused += 1
             return "refused"
-        caught_up = now is not None and self.last is not None and self.last <= stamp <= now + self.max_jump
+        caught_up = (now is not None and self.last is not None and self.last <= stamp
+                     and abs(stamp - now) <= self.max_jump)
         if self.last is None or self.last <= stamp <= self.last + self.max_jump or caught_up:
             self.last = stamp
             self._candidates.clear()
