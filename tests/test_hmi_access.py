@@ -20,12 +20,14 @@ import pytest
 from aiohttp import ClientSession, CookieJar, WSMsgType
 
 from common.contract.config import ConfigError, load_config
-from services.hmi.access import Access, kept_token, same_origin, token_path
+from common.contract.messages import EStop
+from services.hmi.access import Access, allowed, kept_token, same_origin, token_path
 from tests.conftest import REPO, SRS, bus_overrides, free_port
 from tests.test_hmi import plaza, serving  # noqa: F401  (plaza: the fixture)
 from tests.test_hmi_browser import _wait_serving
 
 TOKEN = "test-token-0123456789abcdef"
+OPERATOR = "test-operator-0123456789abcdef"
 
 
 def run(coroutine):
@@ -151,6 +153,58 @@ def test_one_tab_over_the_limit_is_refused_until_one_closes(plaza, bus_config, c
     assert any("2 tabs are open, [hmi] max_clients = 2" in r.getMessage() for r in caplog.records)
 
 
+def test_the_roles_tokens_differ_and_only_the_operator_releases_the_estop_or_controls_the_simulator():
+    access = Access(TOKEN, 8080, OPERATOR)
+    assert access.role(TOKEN) == "person" and access.role(None, OPERATOR) == "operator" and access.role("x" * 30) is None
+    assert access.url("http://h:1/", "operator") == f"http://h:1/?token={OPERATOR}"
+    assert Access(TOKEN, 8080).tokens["operator"] not in ("", TOKEN)
+    with pytest.raises(ValueError, match="must differ"):
+        Access(TOKEN, 8080, TOKEN)
+    assert allowed("person", "estop", {"latched": True}) and not allowed("person", "estop", {"latched": False})
+    assert not allowed("person", "estop", {"latched": "no"})
+    for op in ("reset", "pause", "resume"):
+        assert not allowed("person", "control", {"op": op}) and allowed("operator", "control", {"op": op})
+    assert allowed("person", "control", {"op": "status"}) and allowed("person", "cmd", {}) and allowed("operator", "estop", {})
+
+
+def test_a_persons_socket_latches_but_cannot_release_the_estop_and_an_operators_can(plaza, bus_config, caplog):  # noqa: F811
+    async def ask(ws, request: dict | None, answer: str) -> dict:
+        if request is not None:
+            await ws.send_str(json.dumps(request))
+        while True:
+            reply = json.loads((await ws.receive()).data)
+            if reply["type"] == answer:
+                return reply
+
+    async def visit(server):
+        async with ClientSession() as client:
+            async with client.ws_connect(server.url + "ws", params={"token": TOKEN}) as person:
+                config = await ask(person, None, "config")
+                assert config["role"] == "person"
+                latched = await ask(person, {"type": "estop", "latched": True}, "result")
+                released = await ask(person, {"type": "estop", "latched": False}, "result")
+                paused = await ask(person, {"type": "control", "op": "pause"}, "control")
+                status = await ask(person, {"type": "control", "op": "status"}, "control")
+            async with client.ws_connect(server.url + "ws", params={"token": OPERATOR}) as operator:
+                by_operator = await ask(operator, {"type": "estop", "latched": False}, "result")
+                operator_pause = await ask(operator, {"type": "control", "op": "pause"}, "control")
+            async with client.get(server.url + "api/stats", params={"token": OPERATOR}) as response:
+                stats = await response.json()
+        return latched, released, paused, status, by_operator, operator_pause, stats
+
+    caplog.set_level(logging.WARNING, "srs.hmi")
+    with serving(plaza, bus_config, token=TOKEN, operator_token=OPERATOR) as (server, published):
+        assert server.operator_url == f"{server.url}?token={OPERATOR}"
+        latched, released, paused, status, by_operator, operator_pause, stats = run(visit(server))
+        estops = [m.latched for k, m in published if isinstance(m, EStop)]
+    assert latched["ok"] and not released["ok"] and "releasing the e-stop needs the operator's page" in released["error"]
+    assert not paused["ok"] and "need the operator's page" in paused["message"]
+    assert "did not answer" in status["message"] and "did not answer" in operator_pause["message"]  # asked: no simulator here
+    assert by_operator["ok"] and estops == [True, False]
+    assert stats["refused_role"] == 2
+    assert any("refused a estop request from the person's page" in r.getMessage() for r in caplog.records)
+
+
 def test_a_launch_keeps_its_random_token_in_a_file_only_its_user_reads(tmp_path, monkeypatch):
     monkeypatch.setenv("SRS_STATE_DIR", str(tmp_path / "state"))
     path = token_path("", "h1", "launch1")
@@ -160,12 +214,14 @@ def test_a_launch_keeps_its_random_token_in_a_file_only_its_user_reads(tmp_path,
     path.write_text("not a token\n")
     assert kept_token(path) not in (token, "not a token") and sorted(p.name for p in path.parent.iterdir()) == [path.name]
     assert token_path(str(tmp_path / "own"), "h2", "l") == tmp_path / "own" / "h2-l.token"
+    assert token_path("", "h1", "launch1", "operator") == tmp_path / "state" / "hmi" / "h1-launch1.operator.token"
 
 
 def test_an_hmi_killed_under_a_launcher_comes_back_at_the_same_address(tmp_path, router_endpoint):
     env = dict(os.environ, PYTHONUNBUFFERED="1", SRS_LAUNCH_ID="launch1", SRS_STATE_DIR=str(tmp_path / "state"))
     port = free_port()
     path = tmp_path / "state" / "hmi" / "h1-launch1.token"
+    operator_path = tmp_path / "state" / "hmi" / "h1-launch1.operator.token"
 
     def start(n: int) -> subprocess.Popen:
         with open(tmp_path / f"hmi{n}.log", "w") as out:
@@ -185,18 +241,20 @@ def test_an_hmi_killed_under_a_launcher_comes_back_at_the_same_address(tmp_path,
     procs = [start(0)]
     try:
         url = _wait_serving(procs[0], tmp_path / "hmi0.log", timeout=60.0)
-        assert path.read_text().strip() in url
+        operator_url = _wait_serving(procs[0], tmp_path / "hmi0.log", role="operator")
+        assert path.read_text().strip() in url and operator_path.read_text().strip() in operator_url
 
         def restart():
             procs[0].send_signal(signal.SIGKILL)
             procs[0].wait(10)
             procs.append(start(1))
             assert _wait_serving(procs[1], tmp_path / "hmi1.log", timeout=60.0) == url
+            assert _wait_serving(procs[1], tmp_path / "hmi1.log", role="operator") == operator_url
 
         asyncio.run(asyncio.wait_for(reconnects(url, restart), 90.0))
         procs[1].send_signal(signal.SIGTERM)
         assert procs[1].wait(20) == 0, (tmp_path / "hmi1.log").read_text()
-        assert not path.exists(), "a clean stop removes the launch's token"
+        assert not path.exists() and not operator_path.exists(), "a clean stop removes the launch's tokens"
     finally:
         for proc in procs:
             if proc.poll() is None:

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from common.contract.keys import Keys
-from common.contract.messages import ExplorationMap, HumanCommand, Instruction, Path as PlannedPath, Truth
+from common.contract.messages import EStop, ExplorationMap, HumanCommand, Instruction, Path as PlannedPath, Truth
 from common.runtime.node import wait_for
 from common.transport.bus import Bus, BusConfig, open_router
 from tests.conftest import REPO, SRS, bus_overrides, free_port
@@ -49,7 +49,8 @@ class Listener:
         self.bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"]), "test", "browser", KEYS)
         self.lock = threading.Lock()
         self.got: dict[str, list[tuple[float, object]]] = {}
-        for key, cls in ((KEYS.hmi_instruction, Instruction), (KEYS.human_cmd_vel, HumanCommand), (KEYS.sim_truth, Truth)):
+        for key, cls in ((KEYS.hmi_instruction, Instruction), (KEYS.human_cmd_vel, HumanCommand), (KEYS.sim_truth, Truth),
+                         (KEYS.planner_estop, EStop)):
             self.bus.subscribe_decoded(key, cls, self._add)
 
     def _add(self, key: str, msg) -> None:
@@ -73,12 +74,14 @@ def _start(args: list[str], endpoint: str, log: Path) -> subprocess.Popen:
                                 env=env)
 
 
-def _wait_serving(proc: subprocess.Popen, log: Path, timeout: float = 20.0) -> str:
+def _wait_serving(proc: subprocess.Popen, log: Path, timeout: float = 20.0, role: str = "person") -> str:
+    """The address of the role's page, once `srs hmi` printed it."""
+    label = {"person": "HMI serving on", "operator": "HMI operator page on"}[role]
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for line in log.read_text().splitlines():
-            if "HMI serving on" in line:
-                return line.split("HMI serving on", 1)[1].strip()
+            if label in line:
+                return line.split(label, 1)[1].strip()
         if proc.poll() is not None:
             break
         time.sleep(0.1)
@@ -102,6 +105,7 @@ def system(tmp_path_factory):
             procs.append(_start(["hmi", "--map", "plaza", "--level", str(level), "--port", "0", *hid], endpoint, log))
             pages[level] = log
         urls = {level: _wait_serving(procs[-2 + i], log) for i, (level, log) in enumerate(pages.items())}
+        urls["operator"] = _wait_serving(procs[-2], pages[3], role="operator")  # the level-3 page's operator
         listener = Listener(endpoint)
         assert wait_for(lambda: listener.messages(KEYS.sim_truth), 20.0), (logs / "sim.log").read_text()
         # The robot's mind, as the planner and explorer would publish it: a path and a belief.
@@ -458,3 +462,33 @@ def test_a_page_of_another_origin_cannot_open_the_websocket_even_with_the_cookie
     finally:
         context.close()
         other.close()
+
+
+def test_the_persons_page_latches_the_estop_and_only_the_operators_releases_it(system):
+    listener, url = system["listener"], system["urls"][3]
+    person = _open(system, 3)
+    assert person.inner_text("#role") == "person"
+    since = time.monotonic()
+    before = _stats(url)["refused_role"]
+    person.click("#estop")
+    assert wait_for(lambda: [m.latched for m in listener.messages(KEYS.planner_estop, since)] == [True], 5.0)
+    person.wait_for_function("document.getElementById('estop').textContent === 'E-STOP LATCHED'", timeout=5000)
+    person.click("#release")
+    person.wait_for_function("document.getElementById('safety-message').textContent.includes("
+                             "\"releasing the e-stop needs the operator's page\")", timeout=5000)
+    person.click("#pause")
+    person.wait_for_function("document.getElementById('control-message').textContent.includes("
+                             "'need the operator')", timeout=5000)
+    time.sleep(0.5)  # a release that went out would be on the bus by now
+    assert [m.latched for m in listener.messages(KEYS.planner_estop, since)] == [True]
+    assert _stats(url)["refused_role"] == before + 2
+    person.close()
+
+    operator = system["browser"].new_page()
+    operator.goto(system["urls"]["operator"])
+    operator.wait_for_function("window.srs.frames > 1", timeout=10000)
+    assert operator.inner_text("#role") == "operator"
+    operator.click("#release")
+    assert wait_for(lambda: [m.latched for m in listener.messages(KEYS.planner_estop, since)] == [True, False], 5.0)
+    assert operator.inner_text("#safety-message") == ""
+    operator.close()

@@ -212,7 +212,8 @@ def test_a_kind_added_in_one_file_works_end_to_end(with_inspect, tmp_path):
         procs.append(_start(["explorer", "--map", "plaza", "--set", "explorer.persist=false"], endpoint,
                             tmp_path / "explorer.log", logged))
         procs.append(_start(["hmi", "--map", "plaza", "--level", "3", "--port", "0"], endpoint, tmp_path / "hmi.log", plain))
-        page_url = _wait_serving(procs[-1], tmp_path / "hmi.log", timeout=60.0)
+        # The operator's page: the test also releases the e-stop, which the person's page may not.
+        page_url = _wait_serving(procs[-1], tmp_path / "hmi.log", timeout=60.0, role="operator")
         listener = Bus_(endpoint)
         # Hold the robot at origin A until the instruction is placed: the planner starts with a latched e-stop.
         listener.bus.serve_latest(KEYS.planner_estop)

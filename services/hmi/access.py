@@ -1,13 +1,24 @@
-"""Who may use the HMI page: its token, the websocket's origin, and the refusals' counts and log lines.
+"""Who may use the HMI page: its tokens and roles, the websocket's origin, and the refusals' counts and log lines.
 
 Pure (no server, no bus); `services.hmi.server` asks these on every request::
 
-    access = Access(hmi["token"], port)      # '' : a random token, made now
-    access.url("http://127.0.0.1:8080/")     # 'http://127.0.0.1:8080/?token=...' (printed at start)
-    access.allows(query_token, cookie)       # the token given in the address or kept in the cookie
+    access = Access(hmi["token"], port, hmi["operator_token"])   # '' : a random token, made now
+    access.url("http://127.0.0.1:8080/")     # 'http://127.0.0.1:8080/?token=...' (the person's, printed at start)
+    access.url(base, "operator")             # the operator's address (printed at start too)
+    access.role(query_token, cookie)         # 'operator', 'person' or None: the token given in the address or the cookie
+    access.allows(query_token, cookie)       # any role at all
+    allowed(role, "estop", {"latched": False})    # False for the person: releasing an e-stop is the operator's
     same_origin(origin, host)                # a websocket opened by the page itself (or by no browser)
     refusals.refuse("token", "...")          # counted; logged once, then at most every REFUSAL_LOG_S
     kept_token(token_path("", "h1", launch_id))   # under a launcher: the launch's random token, kept in a file
+
+Two roles, each with its own token (so its own address): the **person** drives the avatar, places
+and cancels instructions and may latch the e-stop (anyone who sees danger must be able to stop the
+robot); the **operator** may do all that and also release a latched e-stop and control the simulator
+(start, pause, resume an episode). A request of the person's that is the operator's is refused with
+its reason on the page, counted (``refused_role``) and logged. Study mode's own steps (begin, start
+the next episode, answer) stay the participant's: its episodes follow the study's plan, not the page's
+choice.
 
 The token is what keeps other users of the machine or the network, and web pages of other sites
 on the same browser, from driving the person, placing instructions, releasing the e-stop or
@@ -40,30 +51,60 @@ from services.hmi.params import TOKEN_FORMAT
 REFUSAL_LOG_S = 10.0  # a stream of refusals of one kind: one line, then one at most this often with the count
 
 
-class Access:
-    """The page's token (the configured one, or a random one) and how a request shows it."""
+ROLES = ("operator", "person")  # the strongest first: a request showing both tokens is the operator's
+OPERATOR_CONTROL = ("reset", "pause", "resume")  # the simulator's control ops that change the run ('status' reads)
 
-    def __init__(self, token: str, port: int):
-        self.token = token or new_token()
+
+class Access:
+    """The page's tokens per role (the configured ones, or random ones) and how a request shows them."""
+
+    def __init__(self, token: str, port: int, operator_token: str = ""):
+        self.tokens = {"person": token or new_token(), "operator": operator_token or new_token()}
+        if self.tokens["person"] == self.tokens["operator"]:
+            raise ValueError("the person's and the operator's page tokens must differ ([hmi] token, operator_token)")
         self.cookie = f"srs_hmi_{port}"
 
-    def url(self, base: str) -> str:
-        return f"{base}?token={self.token}"
+    @property
+    def token(self) -> str:
+        """The person's token."""
+        return self.tokens["person"]
+
+    def url(self, base: str, role: str = "person") -> str:
+        return f"{base}?token={self.tokens[role]}"
+
+    def role(self, *given: str | None) -> str | None:
+        """The role whose token is among the given ones (from the address, the cookie), or None."""
+        for role in ROLES:
+            want = self.tokens[role].encode()
+            if any(g is not None and hmac.compare_digest(g.encode("utf-8", "replace"), want) for g in given):
+                return role
+        return None
 
     def allows(self, *given: str | None) -> bool:
-        """Whether any of the given tokens (from the address, the cookie) is the page's."""
-        want = self.token.encode()
-        return any(g is not None and hmac.compare_digest(g.encode("utf-8", "replace"), want) for g in given)
+        """Whether any of the given tokens is one of the page's."""
+        return self.role(*given) is not None
+
+
+def allowed(role: str, kind: str, request: dict) -> bool:
+    """Whether a websocket request of this kind may come from this role (see the module docstring)."""
+    if role == "operator":
+        return True
+    if kind == "estop":
+        return request.get("latched") is True
+    if kind == "control":
+        return request.get("op") not in OPERATOR_CONTROL
+    return True
 
 
 def new_token() -> str:
     return secrets.token_urlsafe(24)
 
 
-def token_path(state_dir: str, human_id: str, launch_id: str) -> Path:
-    """``state_dir`` or ``$SRS_STATE_DIR/hmi`` or ``~/.cache/srs-search/hmi``, then ``<human id>-<launch id>.token``."""
+def token_path(state_dir: str, human_id: str, launch_id: str, role: str = "person") -> Path:
+    """``state_dir`` or ``$SRS_STATE_DIR/hmi`` or ``~/.cache/srs-search/hmi``, then ``<human id>-<launch id>.token``
+    (the person's) or ``<human id>-<launch id>.<role>.token``."""
     base = state_folder(state_dir, "hmi")
-    return base / f"{human_id}-{launch_id}.token"
+    return base / (f"{human_id}-{launch_id}.token" if role == "person" else f"{human_id}-{launch_id}.{role}.token")
 
 
 def kept_token(path: Path) -> str:

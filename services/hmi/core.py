@@ -101,6 +101,10 @@ class HmiCore(Core):
         self.episode = EpisodeWatch()
         self._first_episode = True
         self.counters = {"commands": 0, "commands_clamped": 0, "placed": 0, "refused_here": 0}
+        # Messages from the robot's side (its pose, the truth around it, its belief and plan): the page's server
+        # watches this grow to tell the person when the link to the robot is lost.
+        self.robot_keys = frozenset((keys.robot_pose, keys.sim_truth, keys.explorer_map, keys.planner_path))
+        self.heard_from_robot = 0
 
     @property
     def level(self) -> int:
@@ -110,6 +114,8 @@ class HmiCore(Core):
     def on_message(self, key: str, msg, now: float) -> Output:
         if self.study is not None:
             self.study.on_message(key, msg, now)
+        if key in self.robot_keys:
+            self.heard_from_robot += 1
         if isinstance(msg, InstructionStatus):
             return self.manager.on_status(msg, now)
         verdict = self.episode.update(msg) if isinstance(msg, EpisodeState) else ""

@@ -7,8 +7,9 @@ server (`services.hmi.server.HmiServer`, an adapter around the core's loop); `ru
 episode into the session's folder (`EpisodeRecording`: a subscription to the whole namespace whose
 callback only enqueues, drained by a thread that does nothing but feed a
 `common.viz.recorder.EpisodeRecorder`, so that recording never slows the core's loop). Under a
-launcher (``SRS_LAUNCH_ID``) a random page token is kept for the launch (`services.hmi.access`,
-`TokenFile` removes it at a clean stop), so an HMI restarted after a crash has the same address::
+launcher (``SRS_LAUNCH_ID``) the random page tokens (the person's and the operator's) are kept for the
+launch (`services.hmi.access`, `TokenFile` removes them at a clean stop), so an HMI restarted after a
+crash has the same addresses::
 
     run(cfg, map_spec=None)                # serves http://127.0.0.1:8080/?token=... until SIGINT/SIGTERM
     run_participant(cfg, level=3, seed=7)
@@ -105,7 +106,7 @@ class EpisodeRecording(Adapter):
 
 
 class TokenFile(Adapter):
-    """The launch's kept page token: removed at a clean stop (no HMI of this launch will need it again)."""
+    """A launch's kept page token: removed at a clean stop (no HMI of this launch will need it again)."""
 
     def __init__(self, path: Path):
         self.path = path
@@ -114,16 +115,17 @@ class TokenFile(Adapter):
         self.path.unlink(missing_ok=True)
 
 
-def _launch_token(hmi: dict, setup: ServiceSetup) -> str:
-    """The configured token; under a launcher, else, the launch's kept one; '' : a random one for this process."""
+def _launch_token(hmi: dict, setup: ServiceSetup, role: str) -> str:
+    """The role's configured token; under a launcher, else, the launch's kept one; '' : a random one for this process."""
+    param = "token" if role == "person" else f"{role}_token"
     launch_id = os.environ.get("SRS_LAUNCH_ID", "")
-    if hmi["token"] or not launch_id:
-        return hmi["token"]
-    path = token_path(hmi["state_dir"], setup.keys.hid, launch_id)
+    if hmi[param] or not launch_id:
+        return hmi[param]
+    path = token_path(hmi["state_dir"], setup.keys.hid, launch_id, role)
     try:
         token = kept_token(path)
     except OSError as exc:
-        log.warning("cannot keep the page's token in %s (%s): a restarted HMI will have another address", path, exc)
+        log.warning("cannot keep the %s page's token in %s (%s): a restarted HMI will have another address", role, path, exc)
         return ""
     setup.attach(TokenFile(path))
     return token
@@ -143,7 +145,7 @@ def run(cfg: dict, map_spec: str | None = None, study_folder: str | None = None,
         # A restarted HMI must not reuse the ids of the instructions it gave before.
         core = HmiCore(setup.grid, setup.search, setup.keys, hmi, detection_radius=cfg["search"]["human_detection_radius"],
                        id_prefix=f"{setup.keys.hid}-{int(time.time()) % 10**8}", study=study)
-        page = dict(hmi, token=_launch_token(hmi, setup))
+        page = dict(hmi, token=_launch_token(hmi, setup, "person"), operator_token=_launch_token(hmi, setup, "operator"))
         setup.attach(HmiServer(core, setup.grid, setup.search, page, study=study))
         return core
 

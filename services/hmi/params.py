@@ -11,8 +11,11 @@ instructions through `services.hmi.instructions`, so their limits are the same n
 The page is not open to whoever reaches its port: ``token`` (a random one at each start unless
 set) is asked for once in the address (``/?token=...``, printed at start) and kept in a cookie; a
 websocket from another origin, a frame over ``max_frame_bytes`` and a tab over ``max_clients``
-are refused (`services.hmi.access`). Under a launcher a random token is kept for the launch, so
-a restarted HMI has the same address and open tabs reconnect by themselves.
+are refused (`services.hmi.access`). ``operator_token`` is the operator's: the page opened with it
+may also release a latched e-stop and control the simulator. Under a launcher random tokens are
+kept for the launch, so a restarted HMI has the same addresses and open tabs reconnect by
+themselves. Served beyond loopback the page needs ``tls_cert`` and ``tls_key`` (HTTPS, WSS): a
+token sent in clear over a network is anybody's.
 """
 
 import re
@@ -33,11 +36,19 @@ HMI = declare("hmi", [
     Param("token", "", "", None, "access token of the page, given once as /?token=... then kept in a cookie "
           "('': a random one, made at start or, under a launcher, kept for the launch; the address with it is printed "
           "and logged at start)", validate=check_token),
-    Param("state_dir", "", "", None, "under a launcher the random token is kept in <human id>-<launch id>.token here "
-          "(readable by its user only) for a restarted HMI; empty: $SRS_STATE_DIR/hmi, else ~/.cache/srs-search/hmi"),
+    Param("operator_token", "", "", None, "access token of the operator's page (the person's rights, and also "
+          "releasing a latched e-stop and controlling the simulator); '': a random one, like token's",
+          validate=check_token),
+    Param("tls_cert", "", "", None, "PEM certificate (chain) to serve the page over HTTPS and WSS (e.g. the "
+          "page-<host>.pem of `srs secure init`); '': plain HTTP, for loopback only"),
+    Param("tls_key", "", "", None, "PEM private key of tls_cert"),
+    Param("state_dir", "", "", None, "under a launcher the random tokens are kept in <human id>-<launch id>.token (the operator's: "
+          ".operator.token) here (readable by their user only) for a restarted HMI; empty: $SRS_STATE_DIR/hmi, else ~/.cache/srs-search/hmi"),
     Param("max_clients", 8, "", (1, 1000), "websockets (open tabs) at most; one more is refused (503)"),
     Param("max_frame_bytes", 65536, "B", (1024, 16 * 1024 * 1024),
           "largest websocket message a page may send (a 64-point polygon is ~3 kB); a larger one closes its socket"),
+    Param("link_timeout", 3.0, "s", (0.5, 60.0), "the page shows 'robot link lost' when nothing came from the robot's "
+          "side (its pose, the truth, its belief or plan) for this long"),
     Param("level", 3, "", (1, 3), "communication level when the episode's setup does not name one "
           "(1: progress + robot location, 2: + robot belief and path, 3: + the five instructions)"),
     Param("level_from_setup", True, "", None, "follow the episode's setup (collab_l1/l2/l3) for the level"),

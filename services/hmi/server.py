@@ -10,12 +10,17 @@ what the core returns goes out through the loop's ``publish``. Control requests 
 
     server = HmiServer(core, grid, search, cfg["hmi"])
     setup.attach(server)            # run_service starts it with the loop: server.url is http://host:port/,
-                                    # server.page_url the address with the token (printed and logged);
+                                    # server.page_url the person's address with its token, server.operator_url
+                                    # the operator's (both printed and logged);
                                     # it stops after the core's goodbye (a page that drove: a zero command)
 
-Access (`services.hmi.access`): every request but the icon carries the page's token, in the
+Access (`services.hmi.access`): every request but the icon carries one of the page's tokens, in the
 address or in the cookie the page's first load sets (``/?token=...`` answers with the cookie and a
-redirect to ``/``); without it: 401. A websocket whose Origin is another site's (403), one more
+redirect to ``/``); without it: 401. The token tells the socket's role: the person's may not release
+a latched e-stop nor start, pause or resume the simulator (refused with the reason, ``refused_role``).
+With ``tls_cert`` and ``tls_key`` the page is served over HTTPS (and its socket over WSS) only: a
+plain HTTP request on that port gets no answer; served beyond loopback without them, a warning says
+that the tokens cross the network in clear. A websocket whose Origin is another site's (403), one more
 than ``max_clients`` (503) and a frame over ``max_frame_bytes`` (its socket closed, 1009) are
 refused; each refusal is counted (``refused_token``, ``_origin``, ``_clients``, ``_frames`` in
 /api/stats) and logged, once and then at most every 10 s per kind.
@@ -45,7 +50,9 @@ import asyncio
 import contextlib
 import json
 import logging
+import ipaddress
 import math
+import ssl
 import threading
 import time
 from pathlib import Path
@@ -56,7 +63,7 @@ from aiohttp import WSCloseCode, WSMsgType, web
 
 from common.contract.messages import SETUPS, ControlReply, ControlRequest, Shape
 from common.runtime.node import Adapter, ServiceLoop, ServiceStopped, StartError
-from services.hmi.access import Access, Refusals, same_origin
+from services.hmi.access import Access, Refusals, allowed, same_origin
 from services.hmi.core import HmiCore
 from services.hmi.view import kind_catalogue, map_frame, to_frame
 
@@ -68,13 +75,18 @@ MODES = ("task", "coverage")
 STOP_TIMEOUT_S = 10.0  # closing the tabs and the site, at most
 NO_TOKEN = ("This page needs its access token: open the address `srs hmi` printed at start "
             "(http://<host>:<port>/?token=...), or the one its log shows.\n")
+OPERATORS_ONLY = {"estop": "releasing the e-stop needs the operator's page (the address `srs hmi` printed as "
+                           "'HMI operator page on'): the person may only latch it",
+                  "control": "starting, pausing and resuming the simulator need the operator's page (the address "
+                             "`srs hmi` printed as 'HMI operator page on')"}
 
 
 class _Tab:
     """One connected page: its socket and when it last asked to move."""
 
-    def __init__(self, ws: web.WebSocketResponse):
+    def __init__(self, ws: web.WebSocketResponse, role: str):
         self.ws = ws
+        self.role = role  # 'person' or 'operator': the token it connected with
         self.moving = False
         self.last_cmd = -math.inf  # time.monotonic() of the last command
 
@@ -91,11 +103,13 @@ class HmiServer(Adapter):
         self._runner: web.AppRunner | None = None
         self._pump_task: asyncio.Task | None = None
         self.url = ""
-        self.page_url = ""  # url with the token: what the person opens
+        self.page_url = ""  # url with the person's token: what the person opens
+        self.operator_url = ""  # url with the operator's token
         self.access: Access | None = None  # made when the port is known (the cookie is named after it)
-        self.refusals = Refusals(log, ("token", "origin", "clients", "frames"))
+        self.refusals = Refusals(log, ("token", "origin", "clients", "frames", "role"))
         self.last_frame: dict | None = None
-        self.counters = {"frames": 0, "bad_requests": 0, "zeroed": 0}
+        self.counters = {"frames": 0, "bad_requests": 0, "zeroed": 0, "link_losses": 0}
+        self._heard = (0, time.monotonic(), False)  # robot messages so far, when that count last grew, lost
 
     # --- lifecycle (the Adapter side, in the service loop's thread) -------------------------------------
 
@@ -116,11 +130,15 @@ class HmiServer(Adapter):
         self._thread.start()
         try:
             self.url = asyncio.run_coroutine_threadsafe(self._serve(), self._aio).result()
-        except OSError as exc:
+        except (OSError, ValueError) as exc:  # ValueError: the two roles' tokens are the same
             self._end_thread()
             raise StartError(f"cannot serve the page on {self.hmi['host']}:{self.hmi['port']}: {exc}") from exc
-        log.info("HMI at %s (level %d)", self.page_url, self.core.level)
+        log.info("HMI at %s (level %d); the operator's page at %s", self.page_url, self.core.level, self.operator_url)
         print(f"HMI serving on {self.page_url}", flush=True)
+        print(f"HMI operator page on {self.operator_url}", flush=True)
+        if not self.hmi["tls_cert"] and not _loopback(self.hmi["host"]):
+            log.warning("the page is served on %s in plain HTTP: its tokens cross the network in clear; "
+                        "set [hmi] tls_cert and tls_key (srs secure init writes page-<host>.pem/.key)", self.hmi["host"])
 
     def stop(self) -> None:
         """After the loop's goodbye (HmiCore.on_stop stops an avatar a page drove): close the tabs and the site."""
@@ -140,17 +158,19 @@ class HmiServer(Adapter):
     async def _serve(self) -> str:
         self._runner = web.AppRunner(self.app(), access_log=None)
         await self._runner.setup()
-        site = web.TCPSite(self._runner, self.hmi["host"], self.hmi["port"])
         try:
+            tls = tls_context(self.hmi["tls_cert"], self.hmi["tls_key"])
+            site = web.TCPSite(self._runner, self.hmi["host"], self.hmi["port"], ssl_context=tls)
             await site.start()
         except OSError:
             await self._runner.cleanup()
             raise
         port = site._server.sockets[0].getsockname()[1]
-        self.access = Access(self.hmi["token"], port)
-        self.page_url = self.access.url(f"http://{self.hmi['host']}:{port}/")
+        self.access = Access(self.hmi["token"], port, self.hmi["operator_token"])
+        base = f"{'https' if tls else 'http'}://{self.hmi['host']}:{port}/"
+        self.page_url, self.operator_url = self.access.url(base), self.access.url(base, "operator")
         self._pump_task = asyncio.create_task(self._pump())
-        return f"http://{self.hmi['host']}:{port}/"
+        return base
 
     async def _close(self) -> None:
         if self._pump_task is not None:
@@ -203,7 +223,23 @@ class HmiServer(Adapter):
     def _frame(self, now: float, zero: int) -> dict:
         for _ in range(zero):
             self._loop.publish(self.core.stop(now))
-        return to_frame(self.core.view(now))
+        return dict(to_frame(self.core.view(now)), robot_link=self._robot_link())
+
+    def _robot_link(self) -> dict:
+        """Whether the robot's side was heard from within link_timeout, on this host's monotonic clock: with the
+        link cut the run's clock stops too (it comes from the robot's side), so the core's time cannot tell."""
+        count, since, was_lost = self._heard
+        t = time.monotonic()
+        if self.core.heard_from_robot != count:
+            count, since = self.core.heard_from_robot, t
+        lost = t - since > self.hmi["link_timeout"]
+        if lost and not was_lost:
+            self.counters["link_losses"] += 1
+            log.warning("robot link lost: nothing heard from the robot's side for %.1f s", t - since)
+        elif was_lost and not lost:
+            log.info("robot link back")
+        self._heard = (count, since, lost)
+        return {"lost": lost, "silent_s": round(t - since, 1)}
 
     def _watchdog(self) -> int:
         """How many tabs stopped sending commands while moving (each gets a zero command)."""
@@ -231,7 +267,8 @@ class HmiServer(Adapter):
         if given is not None and request.path == "/":
             # Kept in a cookie, and out of the address bar, the history and any screen share.
             response = web.Response(status=303, headers={"Location": "/"})
-            response.set_cookie(self.access.cookie, self.access.token, path="/", httponly=True, samesite="Strict")
+            role = self.access.role(given) or self.access.role(kept)  # the address's token wins over the cookie's
+            response.set_cookie(self.access.cookie, self.access.tokens[role], path="/", httponly=True, samesite="Strict")
             return response
         return await handler(request)
 
@@ -259,7 +296,7 @@ class HmiServer(Adapter):
                                  f"[hmi] max_clients = {self.hmi['max_clients']}")
             return web.Response(status=503, text=f"{len(self.tabs)} tabs are open already: close one.\n")
         ws = web.WebSocketResponse(heartbeat=5.0, max_msg_size=self.hmi["max_frame_bytes"])
-        tab = _Tab(ws)
+        tab = _Tab(ws, self.access.role(request.query.get("token"), request.cookies.get(self.access.cookie)))
         self.tabs.add(tab)  # before the first await: the count is what the next request sees
         try:
             await ws.prepare(request)
@@ -268,7 +305,7 @@ class HmiServer(Adapter):
                                           "max_speed": self.hmi["max_speed"], "min_radius": self.hmi["min_radius"],
                                           "max_radius": self.hmi["max_radius"], "setups": list(SETUPS),
                                           "kinds": kind_catalogue(self.hmi["default_ttl"]), "max_ttl": self.hmi["max_ttl"],
-                                          "study": self.study is not None}))
+                                          "study": self.study is not None, "role": tab.role}))
             if self.last_frame is not None:
                 await ws.send_str(json.dumps(self.last_frame))
             async for message in ws:
@@ -300,6 +337,12 @@ class HmiServer(Adapter):
         except (ValueError, KeyError, TypeError):
             self.counters["bad_requests"] += 1
             return {"type": "result", "ok": False, "error": "the page sent something that is not a request"}
+        if not allowed(tab.role, kind, request):
+            self.refusals.refuse("role", f"refused a {kind} request from the person's page: only the operator's "
+                                 "page may release the e-stop or control the simulator")
+            if kind == "control":
+                return {"type": "control", "ok": False, "message": OPERATORS_ONLY[kind]}
+            return {"type": "result", "request": kind, "ok": False, "error": OPERATORS_ONLY[kind]}
         try:
             if kind == "cmd":
                 vx, vy = float(request["vx"]), float(request["vy"])
@@ -362,6 +405,26 @@ class HmiServer(Adapter):
             return {"type": "control", "ok": False, "message": "the simulator did not answer: is `srs sim` running?"}
         return {"type": "control", "ok": reply.ok, "message": reply.message,
                 "phase": reply.state.phase if reply.state else ""}
+
+
+def tls_context(cert: str, key: str) -> ssl.SSLContext | None:
+    """The server's TLS context from a PEM certificate and key, or None (plain HTTP) when no certificate is set;
+    OSError (ssl.SSLError, FileNotFoundError) when they cannot be loaded."""
+    if not cert:
+        return None
+    context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+    context.minimum_version = ssl.TLSVersion.TLSv1_2
+    context.load_cert_chain(cert, key or None)
+    return context
+
+
+def _loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def parse_shape(data: Any) -> Shape:

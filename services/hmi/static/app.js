@@ -162,6 +162,9 @@ function onView(f) {
   $("elapsed").textContent = e ? e.elapsed.toFixed(1) + " s" : "–";
   $("phase").textContent = e ? e.phase : "no simulator";
   const banner = $("banner");
+  const link = f.robot_link;  // the server's: how long since it last heard from the robot's side
+  $("link").hidden = !(link && link.lost);
+  if (link && link.lost) $("link").textContent = `robot link lost: nothing heard from the robot for ${link.silent_s.toFixed(0)} s`;
   if (e && e.found) {
     const who = e.found_by === "human" ? "you" : e.found_by === "robot" ? "the robot" : "someone";
     banner.textContent = `Object found by ${who}` + (e.found_time !== null ? ` after ${e.found_time.toFixed(1)} s` : "");
@@ -209,7 +212,7 @@ function lifetimeText(ins) {
 function send(obj) { if (state.ws && state.ws.readyState === WebSocket.OPEN) state.ws.send(JSON.stringify(obj)); }
 
 function connect() {
-  const ws = new WebSocket(`ws://${location.host}/ws`);
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
   state.ws = ws;
   ws.onopen = () => { $("connection").textContent = "connected"; $("connection").className = "good"; };
   ws.onclose = () => {
@@ -236,11 +239,16 @@ function onConfig(c) {
   for (const s of c.setups) setup.add(new Option(s, s));
   setup.value = "collab_l3";
   $("study").hidden = !c.study;
+  // The role comes with the token this page was opened with: the person's page may latch the e-stop, only the
+  // operator's may release it or control the simulator (the server refuses, and says why).
+  $("role").textContent = c.role;
+  document.body.dataset.role = c.role;
   if (c.study) send({ type: "study", action: "state" });
 }
 
 function onResult(r) {
   $("error").textContent = r.ok ? "" : r.error;
+  if (r.request === "estop") $("safety-message").textContent = r.ok ? "" : "refused: " + r.error;
   if (r.request === "estop" && r.ok) {
     state.estop = r.latched;
     $("estop").classList.toggle("latched", r.latched);
