@@ -19,6 +19,9 @@ What it writes (keys and passwords readable by the owner only):
 - per host of the launch file: ``router-<host>.pem``/``.key``/``.json5`` (TLS only, mutual
   authentication, the user/password dictionary ``users-<host>.txt`` of the identities placed there,
   and the access-control policy of `deploy.secure_policy`), and ``<host>.files``, the files that host needs;
+- per host that runs the HMI: ``page-<host>.pem``/``.key``, the web page's HTTPS certificate (server
+  authentication, the same names as the host's router: loopback and its ``--address``es), which
+  ``[hmi] tls_cert`` / ``tls_key`` take; a browser trusts it once ``ca.pem`` is imported as an authority;
 - ``policy.txt``: who may do what, readable.
 
 Placement comes from the launch file: a service runs where the file runs it (its identity is the
@@ -160,6 +163,9 @@ def init(folder: Path, plan, addresses: dict[str, list[str]], keys, ros_domain: 
         write_file(folder / f"{router}.json5", _json5(comment, config), private=True)
         files[host] = ["ca.pem", f"{router}.json5", f"{router}.pem", f"{router}.key", f"users-{host}.txt", "policy.txt",
                        *(f"{i}.{ext}" for i in local for ext in ("json5", "pem", "key"))]
+        if "hmi" in placed[host]:  # the page is served from here: its HTTPS certificate, under the router's names
+            write_pair(folder, f"page-{host}", *make_leaf(f"page-{host}", ca_key, ca_cert, days, server_names=names))
+            files[host] += [f"page-{host}.pem", f"page-{host}.key"]
         write_file(folder / f"{host}.files", "".join(f + "\n" for f in files[host]), private=False)
     where = "".join(f"  {h}: {', '.join(sorted(placed[h]))}\n" for h in plan.hosts)
     write_file(folder / "policy.txt", "Who may do what on the bus (derived from common/contract/keys.py's KEY_TABLE)\n\n"

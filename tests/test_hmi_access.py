@@ -260,3 +260,16 @@ def test_an_hmi_killed_under_a_launcher_comes_back_at_the_same_address(tmp_path,
             if proc.poll() is None:
                 proc.kill()
             proc.wait(10)
+
+
+def test_tls_needs_a_certificate_that_loads_and_loopback_is_told_apart(tmp_path):
+    from services.hmi.server import _loopback, tls_context
+
+    assert tls_context("", "") is None
+    with pytest.raises(OSError):
+        tls_context(str(tmp_path / "absent.pem"), "")
+    (tmp_path / "bad.pem").write_text("not a certificate\n")
+    with pytest.raises(OSError):  # ssl.SSLError is an OSError: the page says it cannot serve, and why
+        tls_context(str(tmp_path / "bad.pem"), str(tmp_path / "bad.pem"))
+    assert all(_loopback(h) for h in ("127.0.0.1", "127.1.2.3", "::1", "localhost"))
+    assert not any(_loopback(h) for h in ("0.0.0.0", "192.168.1.2", "robot.lan", "::"))

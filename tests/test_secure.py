@@ -138,6 +138,13 @@ def test_secure_init_writes_keys_configs_and_refuses_to_overwrite(tmp_path, monk
     names = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert {str(ip) for ip in names.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "::1", "192.168.1.10"}
     assert set(names.get_values_for_type(x509.DNSName)) == {"localhost", "robot.lan"}
+    # The page's HTTPS certificate: on the host serving it, for the names of that host, a server's.
+    assert {"page-operator.pem", "page-operator.key"} <= set(files["operator"]) and not (folder / "page-robot.pem").exists()
+    assert stat.S_IMODE((folder / "page-operator.key").stat().st_mode) == 0o600
+    page = x509.load_pem_x509_certificate((folder / "page-operator.pem").read_bytes())
+    assert x509.oid.ExtendedKeyUsageOID.SERVER_AUTH in page.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    assert {str(ip) for ip in page.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+            .get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "::1"}
     users = {line.split(":")[0] for line in (folder / "users-operator.txt").read_text().split()}
     assert users == {"hmi", "operator", "observer", "launcher", "router-robot"}
     profile = (folder / "planner.json5").read_text()

@@ -3,20 +3,30 @@
 One launch for the module (on a free port instead of 7447): every service a client of the TLS
 router with its own identity. Then, from outside: `srs status` with the observer's config sees every
 service and the robot moves; an anonymous client, a peer without credentials, the observer and the
-operator can neither read what they should not nor put what they should not; the planner can.
+operator can neither read what they should not nor put what they should not; the planner can. The
+page is served over HTTPS with the folder's page certificate: a Python client trusting ca.pem and real
+Chromium (trusting that certificate only) load it and its websocket over WSS; plain HTTP gets no page.
 """
 
 from __future__ import annotations
 
+import asyncio
+import base64
+import hashlib
+import http.client
 import json
 import os
 import signal
+import ssl
 import subprocess
 import sys
 import time
 from contextlib import ExitStack, closing
 
+import aiohttp
 import pytest
+from cryptography import x509
+from cryptography.hazmat.primitives import serialization
 
 from common.contract import codec
 from common.contract.keys import KEY_TABLE, Keys
@@ -182,3 +192,65 @@ def test_a_frozen_service_is_restarted_under_access_control(system):
         except ProcessLookupError:
             pass
 
+
+
+def _page_urls(out) -> dict[str, str]:
+    """The person's and the operator's addresses, as the launcher printed them."""
+    labels = {"person": "HMI serving on ", "operator": "HMI operator page on "}
+    lines = out.wait_for(lambda ls: any(labels["operator"] in line for line in ls), timeout=30)
+    return {role: next(line.split(label, 1)[1].strip() for line in lines if label in line) for role, label in labels.items()}
+
+
+def _spki_hash(cert_path) -> str:
+    """What Chromium's --ignore-certificate-errors-spki-list takes: base64(sha256(the certificate's public key info))."""
+    cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+    der = cert.public_key().public_bytes(serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo)
+    return base64.b64encode(hashlib.sha256(der).digest()).decode()
+
+
+def test_the_page_is_served_over_https_and_wss_only_with_the_folders_certificate(system):
+    folder, urls = system["folder"], _page_urls(system["out"])
+    assert urls["person"].startswith("https://127.0.0.1:") and urls["operator"].startswith("https://127.0.0.1:")
+    base, token = urls["person"].split("?token=")
+    trusting = ssl.create_default_context(cafile=str(folder / "ca.pem"))
+
+    async def visit():
+        async with aiohttp.ClientSession(cookie_jar=aiohttp.CookieJar(unsafe=True)) as client:
+            async with client.get(urls["person"], ssl=trusting) as response:
+                assert response.status == 200 and "<html" in (await response.text()).lower()
+            async with client.ws_connect(base.replace("https://", "wss://") + "ws", ssl=trusting) as ws:  # by the cookie
+                assert json.loads((await ws.receive()).data)["type"] == "map"
+        async with aiohttp.ClientSession() as client:  # the system's trust store does not know the private CA
+            with pytest.raises(aiohttp.ClientConnectorCertificateError):
+                await client.get(urls["person"])
+
+    asyncio.run(asyncio.wait_for(visit(), 30.0))
+    host, port = base.split("/")[2].split(":")
+    plain = http.client.HTTPConnection(host, int(port), timeout=5)
+    with pytest.raises((http.client.HTTPException, OSError)):  # the TLS port answers no plain HTTP request
+        plain.request("GET", f"/?token={token}")
+        plain.getresponse()
+    plain.close()
+
+    chromium = "/usr/bin/chromium"
+    if not os.path.exists(chromium):
+        pytest.skip(f"{chromium} is absent: the browser half is skipped (apt-get install chromium; .ci/run does it)")
+    from playwright.sync_api import sync_playwright
+
+    from tests.test_hmi_browser import CHROMIUM_ARGS
+
+    with sync_playwright() as p:
+        # Trust exactly the page's certificate, as a browser that imported ca.pem would; nothing else is waived.
+        browser = p.chromium.launch(executable_path=chromium, headless=True, args=[
+            *CHROMIUM_ARGS, f"--ignore-certificate-errors-spki-list={_spki_hash(folder / 'page-local.pem')}"])
+        try:
+            page = browser.new_page()
+            sockets: list[str] = []
+            page.on("websocket", lambda ws: sockets.append(ws.url))
+            assert page.goto(urls["operator"]).status == 200
+            page.wait_for_function("document.getElementById('map').dataset.loaded === '1' && window.srs.frames > 1",
+                                   timeout=15000)
+            assert page.evaluate("location.protocol") == "https:" and page.inner_text("#role") == "operator"
+            assert sockets and all(u.startswith("wss://") for u in sockets), sockets
+        finally:
+            browser.close()
