@@ -32,12 +32,13 @@ Websocket protocol (JSON objects with a "type"):
 | cmd | vx, vy (map frame, m/s; clamped to max_speed) |
 | place | kind, shape {kind: circle, x, y, r} or {kind: polygon, points}, ttl_s (optional) |
 | cancel | id |
-| estop | latched (bool) |
-| control | op (reset, pause, resume, status), setup, origin, seed, mode, timeout |
+| estop | latched (bool; false, a release, from the operator's page only) |
+| control | op (reset, pause, resume: the operator's page only; status), setup, origin, seed, mode, timeout |
 | study | action (begin: participant, age, knowledge; start; answer: efficiency, changed_plans; state) |
 
-The server sends "map" and "config" (rates, limits, setups, and ``kinds``: the instruction kinds
-the page builds its tools and legend from, `services.hmi.view.kind_catalogue`) once per connection, "view" frames (`services.hmi.view.to_frame`) at
+The server sends "map" and "config" (rates, limits, setups, the socket's ``role``, and ``kinds``: the
+instruction kinds the page builds its tools and legend from, `services.hmi.view.kind_catalogue`) once per
+connection, "view" frames (`services.hmi.view.to_frame`, plus ``robot_link``: lost, silent_s) at
 view_hz, "result" after each place/cancel/estop (ok, error), "control" after each control
 request and "study" (the session's state, `services.hmi.study`) after each study request. A tab
 that closes, or stops sending commands for teleop_timeout while moving, gets a zero command
