@@ -6,7 +6,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 ARGS ?=
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench soak venv clean
 
 $(STAMP): pyproject.toml
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -23,8 +23,12 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/srs demo $(ARGS)
 
+# The soak (2 simulated hours of the launched system, 15-25 min of wall time) is its own target.
 bench: $(STAMP)
-	@for b in bench/bench_*.py; do m=$$(basename $$b .py); echo "== $$m"; $(VENV)/bin/python -m bench.$$m || exit 1; done
+	@for b in bench/bench_*.py; do m=$$(basename $$b .py); [ $$m = bench_soak ] && continue; echo "== $$m"; $(VENV)/bin/python -m bench.$$m || exit 1; done
+
+soak: $(STAMP)
+	$(VENV)/bin/python -m bench.bench_soak $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -84,7 +84,10 @@ class Netns:
     @staticmethod
     def permitted() -> bool:
         name = f"srs-probe-{os.getpid()}"
-        if subprocess.run(["ip", "netns", "add", name], capture_output=True, timeout=10).returncode != 0:
+        try:
+            if subprocess.run(["ip", "netns", "add", name], capture_output=True, timeout=10).returncode != 0:
+                return False
+        except OSError:  # no `ip` (iproute2) on this machine
             return False
         subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
         return True

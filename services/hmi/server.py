@@ -22,7 +22,7 @@ With ``tls_cert`` and ``tls_key`` the page is served over HTTPS (and its socket 
 plain HTTP request on that port gets no answer; served beyond loopback without them, a warning says
 that the tokens cross the network in clear. A websocket whose Origin is another site's (403), one more
 than ``max_clients`` (503) and a frame over ``max_frame_bytes`` (its socket closed, 1009) are
-refused; each refusal is counted (``refused_token``, ``_origin``, ``_clients``, ``_frames`` in
+refused; each refusal is counted (``refused_token``, ``_origin``, ``_clients``, ``_frames``, ``_role`` in
 /api/stats) and logged, once and then at most every 10 s per kind.
 
 Websocket protocol (JSON objects with a "type"):
@@ -49,9 +49,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import json
 import logging
-import ipaddress
 import math
 import ssl
 import threading
@@ -157,6 +157,8 @@ class HmiServer(Adapter):
             self._aio.close()
 
     async def _serve(self) -> str:
+        if self.hmi["token"] and self.hmi["token"] == self.hmi["operator_token"]:
+            raise ValueError("[hmi] token and operator_token are the same: the person could release the e-stop")
         self._runner = web.AppRunner(self.app(), access_log=None)
         await self._runner.setup()
         try:
