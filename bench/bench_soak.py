@@ -78,6 +78,7 @@ class Heard:
         self.counts: dict[str, int] = {}
         self.sim_time = 0.0  # simulated seconds run, summed over episodes (a reset moves the clock back)
         self.last_stamp: float | None = None
+        self.first_clock_wall: float | None = None  # time.monotonic() of the first clock: the services are up
         self.episode: EpisodeState | None = None
 
     def on_sample(self, key: str, payload: bytes) -> None:
@@ -86,6 +87,8 @@ class Heard:
         if key == KEYS.sim_clock:
             stamp = codec.decode(payload, Clock).stamp
             with self.lock:
+                if self.first_clock_wall is None:
+                    self.first_clock_wall = time.monotonic()
                 if self.last_stamp is not None and 0.0 < stamp - self.last_stamp < 5.0:
                     self.sim_time += stamp - self.last_stamp
                 self.last_stamp = stamp
@@ -127,7 +130,7 @@ def summarise(samples: list[dict], warmup_s: float) -> dict:
         memory[proc] = {"rss_after_warmup_mb": round(start, 1), "rss_end_mb": round(end, 1), "rss_max_mb": round(float(mb.max()), 1),
                         "growth_pct": round(100.0 * (end - start) / start, 2), "slope_mb_per_sim_hour": round(slope, 2)}
     rates: dict = {}
-    if len(after) >= 8:
+    if len(after) >= 4:
         quarter = len(after) // 4
         first, last = after[: quarter + 1], after[-quarter - 1:]
         for key in sorted(after[-1]["counts"]):
@@ -206,6 +209,7 @@ def run(args: argparse.Namespace) -> tuple[dict, list[dict]]:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
     wall = time.monotonic() - wall0
+    running = time.monotonic() - (heard.first_clock_wall or wall0)  # from the first clock on
     sim_s = heard.snapshot()[0]
     # Warm-up: the first minutes fill caches (numba, the observability graph, zenoh's buffers), not leaks.
     warmup_s = min(args.warmup_minutes * 60.0, 0.5 * sim_s)
@@ -214,7 +218,8 @@ def run(args: argparse.Namespace) -> tuple[dict, list[dict]]:
     decay = {k: r["decay_pct"] for k, r in result["rates"].items()}
     return {
         "name": "soak", "sim_minutes_run": round(sim_s / 60.0, 1), "sim_minutes_asked": args.sim_minutes,
-        "wall_minutes": round(wall / 60.0, 1), "speed_asked": args.speed, "speed_achieved": round(sim_s / max(wall, 1e-9), 2),
+        "wall_minutes": round(wall / 60.0, 1), "speed_asked": args.speed, "speed_achieved": round(sim_s / max(running, 1e-9), 2),
+        "startup_wall_s": round((heard.first_clock_wall or wall0) - wall0, 1),
         "finished": sim_s >= args.sim_minutes * 60.0, "warmup_sim_minutes": round(warmup_s / 60.0, 1),
         "episodes": len(episodes), "resets": resets, "walkers": args.walkers, "samples": len(samples),
         "restarts": {name: n - 1 for name, n in starts.items() if n > 1},

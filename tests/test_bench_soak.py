@@ -35,7 +35,7 @@ def test_growth_is_measured_after_warm_up_and_decay_per_simulated_second():
 def test_a_short_soak_samples_every_process_and_every_busy_key(tmp_path):
     out = tmp_path / "soak.json"
     done = subprocess.run([sys.executable, "-m", "bench.bench_soak", "--sim-minutes", "1", "--speed", "8",
-                           "--warmup-minutes", "0.2", "--sample-s", "1", "--max-wall-minutes", "2", "--out", str(out)],
+                           "--warmup-minutes", "0.2", "--sample-s", "0.5", "--max-wall-minutes", "2", "--out", str(out)],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     result = json.loads(out.read_text())
@@ -44,4 +44,4 @@ def test_a_short_soak_samples_every_process_and_every_busy_key(tmp_path):
     for key in ("srs/robot/r1/scan", "srs/sim/clock", "srs/robot/r1/cmd_vel", "srs/tracker/r1/people", "srs/human/h1/cmd_vel"):
         assert result["rates"][key]["first_quarter_per_sim_s"] > 1.0, (key, result["rates"])
     assert result["budget"] == {"memory_growth_pct": 5.0, "rate_decay_pct": 5.0} and result["machine"]["cpus"] >= 1
-    assert len(result["every_sample"]) == result["samples"] >= 5
+    assert len(result["every_sample"]) == result["samples"] >= 10
