@@ -15,9 +15,11 @@ process and of the launcher (which hosts the router), and counts the messages of
 since (the bench subscribes to the whole namespace and decodes only the clock and the episode state).
 It prints one JSON object: per process the RSS after warm-up and at the end, its growth in % and its
 trend (a least-squares slope, MB per simulated hour); per key its rate in messages per simulated
-second in the first and the last quarter after warm-up and the decay in %; the achieved speed, the
-episodes, the services' restarts, the machine and the budget (memory growth ≤ 5 %, no rate decaying
-by more than 5 %).
+second in the first and the last quarter after warm-up and the decay in %, with the machine's load
+average in those quarters (the simulator publishes the latest scan of the physics steps of one turn
+of its loop, so on a machine shared with other jobs the scans per simulated second follow the load);
+the achieved speed, the episodes, the services' restarts, the machine and the budget (memory growth
+≤ 5 %, no rate decaying by more than 5 %).
 """
 
 from __future__ import annotations
@@ -143,7 +145,11 @@ def summarise(samples: list[dict], warmup_s: float) -> dict:
             if r0 >= MIN_RATE:
                 rates[key] = {"first_quarter_per_sim_s": round(r0, 2), "last_quarter_per_sim_s": round(r1, 2),
                               "decay_pct": round(100.0 * (r0 - r1) / r0, 2)}
-    return {"memory": memory, "rates": rates}
+        # The simulator publishes the latest scan of the steps it takes in one turn of its loop, so the scans per
+        # simulated second follow the machine's load (other jobs on its cores), not only the system's own health.
+        load = [round(float(np.mean([s.get("load", np.nan) for s in w])), 2) for w in (first, last)]
+        return {"memory": memory, "rates": rates, "load_first_last_quarter": load}
+    return {"memory": memory, "rates": rates, "load_first_last_quarter": None}
 
 
 def run(args: argparse.Namespace) -> tuple[dict, list[dict]]:
@@ -194,7 +200,7 @@ def run(args: argparse.Namespace) -> tuple[dict, list[dict]]:
                         heard.episode = replies[0].state
             if time.monotonic() >= next_sample:
                 sim_s, counts = heard.snapshot()
-                samples.append({"wall_s": time.monotonic() - wall0, "sim_s": sim_s, "counts": counts,
+                samples.append({"wall_s": time.monotonic() - wall0, "sim_s": sim_s, "counts": counts, "load": os.getloadavg()[0],
                                 "rss_mb": {name: rss_mb(pid) for name, pid in dict(pids).items()}})
                 next_sample += args.sample_s
             time.sleep(0.1)
@@ -223,7 +229,7 @@ def run(args: argparse.Namespace) -> tuple[dict, list[dict]]:
         "finished": sim_s >= args.sim_minutes * 60.0, "warmup_sim_minutes": round(warmup_s / 60.0, 1),
         "episodes": len(episodes), "resets": resets, "walkers": args.walkers, "samples": len(samples),
         "restarts": {name: n - 1 for name, n in starts.items() if n > 1},
-        "memory": result["memory"], "rates": result["rates"],
+        "memory": result["memory"], "rates": result["rates"], "load_first_last_quarter": result["load_first_last_quarter"],
         "max_growth_pct": max(growth.values(), default=None), "max_decay_pct": max(decay.values(), default=None),
         "budget": {"memory_growth_pct": BUDGET_GROWTH_PCT, "rate_decay_pct": BUDGET_DECAY_PCT},
         "within_budget": bool(growth) and max(growth.values()) <= BUDGET_GROWTH_PCT

@@ -24,6 +24,7 @@ import socket
 import subprocess
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -287,6 +288,8 @@ def test_a_cut_link_leaves_the_robot_searching_the_page_says_so_and_both_agree_a
 
             agreed_at = until(agrees, 10.0, "the page agrees with the robot")
             browser.close()
+        with urllib.request.urlopen(url.replace("/?token=", "/api/stats?token="), timeout=5) as response:
+            assert json.load(response)["link_losses"] == 1, "one loss, counted by the page's server"
 
         grew = probe.at("belief", cut_at + CUT_S)["progress"] - probe.at("belief", cut_at)["progress"]
         print(json.dumps({"link": type(link).__name__, "loss_shown_after_s": round(lost_shown, 2),

@@ -38,7 +38,7 @@ Websocket protocol (JSON objects with a "type"):
 
 The server sends "map" and "config" (rates, limits, setups, the socket's ``role``, and ``kinds``: the
 instruction kinds the page builds its tools and legend from, `services.hmi.view.kind_catalogue`) once per
-connection, "view" frames (`services.hmi.view.to_frame`, plus ``robot_link``: lost, silent_s) at
+connection, "view" frames (`services.hmi.view.to_frame`, plus ``robot_link``: lost, silent_s, heard) at
 view_hz, "result" after each place/cancel/estop (ok, error), "control" after each control
 request and "study" (the session's state, `services.hmi.study`) after each study request. A tab
 that closes, or stops sending commands for teleop_timeout while moving, gets a zero command
@@ -236,13 +236,13 @@ class HmiServer(Adapter):
         if self.core.heard_from_robot != count:
             count, since = self.core.heard_from_robot, t
         lost = t - since > self.hmi["link_timeout"]
-        if lost and not was_lost:
+        if lost and not was_lost and count > 0:  # a loss; before the robot was ever heard the page says so, quietly
             self.counters["link_losses"] += 1
             log.warning("robot link lost: nothing heard from the robot's side for %.1f s", t - since)
         elif was_lost and not lost:
-            log.info("robot link back")
+            log.info("robot link back" if self.counters["link_losses"] else "the robot's side is heard")
         self._heard = (count, since, lost)
-        return {"lost": lost, "silent_s": round(t - since, 1)}
+        return {"lost": lost, "silent_s": round(t - since, 1), "heard": count > 0}
 
     def _watchdog(self) -> int:
         """How many tabs stopped sending commands while moving (each gets a zero command)."""

@@ -164,7 +164,9 @@ function onView(f) {
   const banner = $("banner");
   const link = f.robot_link;  // the server's: how long since it last heard from the robot's side
   $("link").hidden = !(link && link.lost);
-  if (link && link.lost) $("link").textContent = `robot link lost: nothing heard from the robot for ${link.silent_s.toFixed(0)} s`;
+  if (link && link.lost) $("link").textContent = link.heard
+    ? `robot link lost: nothing heard from the robot for ${link.silent_s.toFixed(0)} s`
+    : `robot link lost: nothing heard from the robot since this page's server started ${link.silent_s.toFixed(0)} s ago`;
   if (e && e.found) {
     const who = e.found_by === "human" ? "you" : e.found_by === "robot" ? "the robot" : "someone";
     banner.textContent = `Object found by ${who}` + (e.found_time !== null ? ` after ${e.found_time.toFixed(1)} s` : "");
@@ -247,8 +249,8 @@ function onConfig(c) {
 }
 
 function onResult(r) {
-  $("error").textContent = r.ok ? "" : r.error;
   if (r.request === "estop") $("safety-message").textContent = r.ok ? "" : "refused: " + r.error;
+  else $("error").textContent = r.ok ? "" : r.error;
   if (r.request === "estop" && r.ok) {
     state.estop = r.latched;
     $("estop").classList.toggle("latched", r.latched);
