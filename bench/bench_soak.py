@@ -15,7 +15,8 @@ process and of the launcher (which hosts the router), and counts the messages of
 since (the bench subscribes to the whole namespace and decodes only the clock and the episode state).
 It prints one JSON object: per process the RSS after warm-up and at the end, its growth in % and its
 trend (a least-squares slope, MB per simulated hour); per key its rate in messages per simulated
-second in the first and the last quarter after warm-up and the decay in %, with the machine's load
+second in the first and the last quarter after warm-up and the decay in %, its spread over ten
+windows and its trend (% of its mean per simulated hour), with the machine's load
 average in those quarters (the simulator publishes the latest scan of the physics steps of one turn
 of its loop, so on a machine shared with other jobs the scans per simulated second follow the load);
 the achieved speed, the episodes, the services' restarts, the machine and the budget (memory growth
@@ -143,8 +144,15 @@ def summarise(samples: list[dict], warmup_s: float) -> dict:
 
             r0, r1 = rate(first), rate(last)
             if r0 >= MIN_RATE:
+                # Ten windows: the spread and the trend (least squares, % of the mean per simulated hour).
+                windows = [after[i: i + len(after) // 10 + 1] for i in range(0, len(after) - 1, max(1, len(after) // 10))]
+                mid = np.array([(w[0]["sim_s"] + w[-1]["sim_s"]) / 7200.0 for w in windows if len(w) > 1])
+                per = np.array([rate(w) for w in windows if len(w) > 1])
+                trend = float(np.polyfit(mid, per, 1)[0] / per.mean() * 100.0) if per.size > 2 and per.mean() > 0 else 0.0
                 rates[key] = {"first_quarter_per_sim_s": round(r0, 2), "last_quarter_per_sim_s": round(r1, 2),
-                              "decay_pct": round(100.0 * (r0 - r1) / r0, 2)}
+                              "decay_pct": round(100.0 * (r0 - r1) / r0, 2), "windows_min_max_per_sim_s":
+                              [round(float(per.min()), 2), round(float(per.max()), 2)] if per.size else None,
+                              "trend_pct_per_sim_hour": round(trend, 2)}
         # The simulator publishes the latest scan of the steps it takes in one turn of its loop, so the scans per
         # simulated second follow the machine's load (other jobs on its cores), not only the system's own health.
         load = [round(float(np.mean([s.get("load", np.nan) for s in w])), 2) for w in (first, last)]

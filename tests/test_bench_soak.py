@@ -30,6 +30,9 @@ def test_growth_is_measured_after_warm_up_and_decay_per_simulated_second():
     assert "gone" not in result["memory"] and "rare" not in result["rates"]
     assert result["rates"]["scan"]["decay_pct"] == 0.0 and result["rates"]["scan"]["first_quarter_per_sim_s"] == 40.0
     assert result["rates"]["slowing"]["decay_pct"] == pytest.approx(50.0, abs=1.0)
+    assert result["rates"]["scan"]["trend_pct_per_sim_hour"] == pytest.approx(0.0, abs=1e-6)
+    assert result["rates"]["slowing"]["trend_pct_per_sim_hour"] < -100.0  # halved within 0.1 sim hours
+    assert result["rates"]["scan"]["windows_min_max_per_sim_s"] == [40.0, 40.0]
 
 
 def test_a_short_soak_samples_every_process_and_every_busy_key(tmp_path):
