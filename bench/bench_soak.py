@@ -52,6 +52,9 @@ BUDGET_GROWTH_PCT = 5.0
 BUDGET_DECAY_PCT = 5.0
 MIN_RATE = 0.5  # msgs per sim second: keys rarer than this (instructions, statuses) are too sparse to judge a decay
 ORIGINS = ("A", "B", "C")
+# A consumer's output per input it was given: flat while it keeps up, whatever the simulator's own output rate
+# does on a loaded machine (the tracker answers each scan it gets with one PeopleTracks).
+RATIOS = {"tracker_people_per_scan": (KEYS.tracker_people, KEYS.robot_scan)}
 STARTED = re.compile(r"started (\w+) \(pid (\d+)\)")
 
 
@@ -230,6 +233,9 @@ def run(args: argparse.Namespace) -> tuple[dict, list[dict]]:
     result = summarise(samples, warmup_s)
     growth = {p: m["growth_pct"] for p, m in result["memory"].items()}
     decay = {k: r["decay_pct"] for k, r in result["rates"].items()}
+    ratios = {name: [round(result["rates"][out][q] / result["rates"][inp][q], 3) for q in ("first_quarter_per_sim_s",
+                                                                                         "last_quarter_per_sim_s")]
+              for name, (out, inp) in RATIOS.items() if out in result["rates"] and inp in result["rates"]}
     return {
         "name": "soak", "sim_minutes_run": round(sim_s / 60.0, 1), "sim_minutes_asked": args.sim_minutes,
         "wall_minutes": round(wall / 60.0, 1), "speed_asked": args.speed, "speed_achieved": round(sim_s / max(running, 1e-9), 2),
@@ -238,6 +244,7 @@ def run(args: argparse.Namespace) -> tuple[dict, list[dict]]:
         "episodes": len(episodes), "resets": resets, "walkers": args.walkers, "samples": len(samples),
         "restarts": {name: n - 1 for name, n in starts.items() if n > 1},
         "memory": result["memory"], "rates": result["rates"], "load_first_last_quarter": result["load_first_last_quarter"],
+        "ratios_first_last_quarter": ratios,
         "max_growth_pct": max(growth.values(), default=None), "max_decay_pct": max(decay.values(), default=None),
         "budget": {"memory_growth_pct": BUDGET_GROWTH_PCT, "rate_decay_pct": BUDGET_DECAY_PCT},
         "within_budget": bool(growth) and max(growth.values()) <= BUDGET_GROWTH_PCT

@@ -48,3 +48,5 @@ def test_a_short_soak_samples_every_process_and_every_busy_key(tmp_path):
         assert result["rates"][key]["first_quarter_per_sim_s"] > 1.0, (key, result["rates"])
     assert result["budget"] == {"memory_growth_pct": 5.0, "rate_decay_pct": 5.0} and result["machine"]["cpus"] >= 1
     assert len(result["every_sample"]) == result["samples"] >= 10
+    assert all(0.1 < r <= 1.0 for r in result["ratios_first_last_quarter"]["tracker_people_per_scan"]), result
+    assert len(result["load_first_last_quarter"]) == 2
