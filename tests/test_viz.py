@@ -60,7 +60,8 @@ def log_samples(viz: VizLogger, keys: Keys, role: str, steps: int = 8) -> None:
                 m.PersonTrack(track_id=1, x=x + 2, y=y, vx=0.3, vy=0.0, partner=True, state="confirmed"),
                 m.PersonTrack(track_id=4, x=x - 2, y=y + 1, vx=0.0, vy=-0.2)], partner_id=1, partner_seen=True))
             viz.log(keys.explorer_map, m.ExplorationMap(stamp=t, grid_hash=sg.hash, explored=near, claimed=1 - near,
-                                                        progress=float(near.mean())))
+                                                        progress=float(near.mean()),
+                                                        partner_searched=((1 - near) * (40 + 20 * i)).astype(np.uint8)))
             reward = (0.5 * (1 - near)).astype(np.float32)
             viz.log(keys.explorer_reward, m.RewardField(stamp=t, grid_hash=sg.hash, reward=reward, observability=reward,
                                                         isolation=reward))
@@ -209,6 +210,19 @@ def test_messages_before_the_background_start_are_kept_latest_first(tmp_path):
         pytest.skip("the background start finished before the first message (a fast machine): nothing to check")
     assert early["early_superseded"] == 4  # the latest path per key waits, older ones are superseded
     assert entity_rows(path, temporal_only=True)["world/planner/path"] == 1
+
+
+def test_closing_before_the_start_finished_says_what_was_not_logged(tmp_path, caplog):
+    keys = Keys()
+    viz = VizLogger(keys, save_path=tmp_path / "late.rrd")
+    viz.log(keys.planner_path, m.Path(stamp=0.0, points=np.array([[0.0, 0.0], [1.0, 1.0]])))
+    with caplog.at_level("WARNING", logger="srs.viz"):
+        viz.close(timeout_s=0.0)
+    if viz.stats()["ready"]:
+        pytest.skip("the background start finished before close (a fast machine): nothing to check")
+    assert viz.counters["dropped_unstarted"] == 1
+    assert "did not start within 0.0 s: 1 messages" in caplog.text
+    viz.wait_ready(30.0)  # let the background start end before the test's folder goes
 
 
 def test_from_env_needs_both_variables_and_respects_enabled(monkeypatch):

@@ -17,7 +17,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   ws: null, map: null, mapImage: null, cells: null, frame: null, config: { teleop_hz: 20, max_speed: 1.0 },
-  keys: new Set(), zerosLeft: 0, tool: null, drag: null, corners: [], frames: 0, estop: false, kinds: {},
+  keys: new Set(), zerosLeft: 0, tool: null, drag: null, corners: [], frames: 0, estop: false, pickPartner: false, kinds: {},
 };
 window.srs = state; // for tests and the curious: the last frame, the map, counters
 
@@ -40,6 +40,14 @@ function unpackBits(b64, n) {
   const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
   const out = new Uint8Array(n);
   for (let i = 0; i < n; i++) out[i] = (bytes[i >> 3] >> (7 - (i & 7))) & 1;
+  return out;
+}
+
+// Two bits a cell, four cells a byte (cell 4j in the top bits): services/hmi/view.py pack_levels.
+function unpackLevels(b64, n) {
+  const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+  const out = new Uint8Array(n);
+  for (let i = 0; i < n; i++) out[i] = (bytes[i >> 2] >> (6 - 2 * (i & 3))) & 3;
   return out;
 }
 
@@ -66,14 +74,19 @@ function onMap(m) {
 }
 
 function paintCells(b64, rgba) {
+  paintValues(unpackBits(b64, state.cells.n), () => rgba);
+}
+
+// Cells shaded by value (0 is left transparent): colourOf(value) gives the RGBA.
+function paintValues(values, colourOf) {
   const c = state.cells;
-  const bits = unpackBits(b64, c.n);
   const lctx = c.layer.getContext("2d");
   const img = lctx.createImageData(c.nx, c.ny);
   for (let i = 0; i < c.n; i++) {
-    if (!bits[i]) continue;
+    if (!values[i]) continue;
     const f = c.flat[i], ix = f % c.nx, iy = Math.floor(f / c.nx);
     const o = ((c.ny - 1 - iy) * c.nx + ix) * 4; // image row 0 is the top, cell row 0 the lowest y
+    const rgba = colourOf(values[i]);
     img.data[o] = rgba[0]; img.data[o + 1] = rgba[1]; img.data[o + 2] = rgba[2]; img.data[o + 3] = rgba[3];
   }
   lctx.putImageData(img, 0, 0);
@@ -109,12 +122,17 @@ function draw() {
   if (f) {
     if (f.explored) paintCells(f.explored, [255, 213, 79, 170]);
     if (f.robot_explored) paintCells(f.robot_explored, [33, 150, 243, 110]);
+    // How likely the robot thinks you searched each place: orange, deeper the likelier (levels 1..3).
+    if (f.robot_partner_searched) {
+      paintValues(unpackLevels(f.robot_partner_searched, state.cells.n), (v) => [230, 120, 0, 40 + 45 * v]);
+    }
     for (const ins of f.instructions || []) if (ins.active) drawShape(ins.shape, kindColour(ins.kind), kindLabel(ins.kind));
     if (f.path && f.path.length > 1) {
       ctx.save(); ctx.strokeStyle = "#00bcd4"; ctx.lineWidth = 3; ctx.setLineDash([8, 5]); ctx.beginPath();
       f.path.forEach(([x, y], i) => { const [px, py] = toCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
       ctx.stroke(); ctx.restore();
     }
+    if (f.partner) drawTracks(f.partner);
     if (f.robot) drawAgent(f.robot, "#212121", 0.3);
     if (f.person) {
       const [px, py] = toCanvas(f.person.x, f.person.y);
@@ -148,6 +166,37 @@ function drawAgent(a, colour, radius) {
   ctx.restore();
 }
 
+// The people the robot sees, as small dots with their track ids (the partner's ringed), to pick oneself from.
+function drawTracks(partner) {
+  ctx.save(); ctx.font = "11px sans-serif";
+  for (const t of partner.tracks) {
+    const [px, py] = toCanvas(t.x, t.y);
+    ctx.fillStyle = "#0072b2"; ctx.beginPath(); ctx.arc(px, py, 4, 0, 2 * Math.PI); ctx.fill();
+    ctx.fillText("#" + t.id, px + 5, py - 5);
+  }
+  ctx.restore();
+}
+
+// "Does the robot know you?": identified, lost (for how long), and the tracks to say "that's me" with.
+function renderPartner(p) {
+  const box = $("partner");
+  box.hidden = !p;
+  if (!p) return;
+  box.classList.toggle("lost", p.lost);
+  $("partner-state").textContent = p.identified
+    ? `The robot follows you (sure to ${Math.round(100 * p.confidence)} %).`
+    : p.lost ? `The robot has lost you` + (p.lost_for_s !== null ? ` for ${Math.round(p.lost_for_s)} s` : "") +
+        (p.tracks.length ? ": if you are one of the people it sees, say which." : ". It sees nobody now.")
+      : "The robot is looking for you…";
+  const select = $("partner-track"), chosen = select.value;
+  select.innerHTML = "";
+  for (const t of p.tracks) select.add(new Option(`#${t.id} at (${t.x.toFixed(1)}, ${t.y.toFixed(1)})`, String(t.id)));
+  if ([...select.options].some((o) => o.value === chosen)) select.value = chosen;
+  $("partner-me").disabled = $("partner-pick").disabled = !p.tracks.length;
+}
+
+function thatIsMe(trackId) { send({ type: "partner", track_id: trackId }); }
+
 // --- frames -> the panels ---------------------------------------------------------------------------------
 function onView(f) {
   state.frame = f; state.frames++;
@@ -157,6 +206,7 @@ function onView(f) {
   if (f.robot_progress !== undefined) $("robot-progress").textContent = (100 * f.robot_progress).toFixed(1) + " %";
   document.querySelectorAll("#legend .l2").forEach((li) => { li.hidden = f.level < 2; });
   document.querySelectorAll("#legend .l3").forEach((li) => { li.hidden = f.level < 3; });
+  $("legend-partner-searched").hidden = !f.robot_partner_searched;
   $("tools").hidden = !(f.tools && f.tools.length);
   const e = f.episode;
   $("elapsed").textContent = e ? e.elapsed.toFixed(1) + " s" : "–";
@@ -175,6 +225,7 @@ function onView(f) {
     banner.textContent = "Episode finished"; banner.hidden = false;
   } else banner.hidden = true;
   renderInstructions(f.instructions || []);
+  renderPartner(f.partner);
   draw();
 }
 
@@ -249,6 +300,7 @@ function onConfig(c) {
 }
 
 function onResult(r) {
+  if (r.request === "partner") { $("partner-error").textContent = r.ok ? `told the robot you are #${r.track_id}` : r.error; return; }
   if (r.request === "estop") $("safety-message").textContent = r.ok ? "" : "refused: " + r.error;
   else $("error").textContent = r.ok ? "" : r.error;
   if (r.request === "estop" && r.ok) {
@@ -366,6 +418,7 @@ function closeArea() {
 // Pointer events: the mouse, a finger on a touch screen and a pen alike (the canvas takes no touch scrolling).
 canvas.addEventListener("pointerdown", (e) => {
   canvas.focus({ preventScroll: true }); // a scroll now would move the map under the pointer
+  if (state.pickPartner && state.map) { e.preventDefault(); pickPartnerAt(eventWorld(e)); return; }
   if (!state.tool || !state.map) return;
   e.preventDefault();
   const [x, y] = eventWorld(e);
@@ -469,6 +522,18 @@ $("start").onclick = () => send({ type: "control", op: "reset", setup: $("setup"
   seed: parseInt($("seed").value || "0", 10), mode: $("mode").value });
 $("pause").onclick = () => send({ type: "control", op: "pause" });
 $("resume").onclick = () => send({ type: "control", op: "resume" });
+// "Pick me on the map": the next click or tap names the nearest track within PICK_M metres.
+const PICK_M = 2.0;
+function pickPartnerAt([x, y]) {
+  state.pickPartner = false;
+  const tracks = (state.frame && state.frame.partner) ? state.frame.partner.tracks : [];
+  let best = null;
+  for (const t of tracks) { const d = Math.hypot(t.x - x, t.y - y); if (d <= PICK_M && (!best || d < best.d)) best = { d, t }; }
+  if (best) thatIsMe(best.t.id);
+  else $("partner-error").textContent = `nobody the robot sees within ${PICK_M} m of where you clicked`;
+}
+$("partner-me").onclick = () => { const v = $("partner-track").value; if (v !== "") thatIsMe(Number(v)); };
+$("partner-pick").onclick = () => { state.pickPartner = true; $("partner-error").textContent = "click or tap yourself on the map"; };
 $("estop").onclick = () => send({ type: "estop", latched: true });
 $("release").onclick = () => send({ type: "estop", latched: false });
 
