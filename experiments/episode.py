@@ -34,25 +34,30 @@ def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys, world=None) ->
     """Fresh cores for the episode's setup, by role (sim first: it is the clock; the person last).
 
     grid is the served map; world (`common.world.world.World`, grid = world.map) adds its clutter to the simulator.
+    A team (``[sim] robots`` > 1) has one tracker, explorer and planner per robot: robot 1's are
+    "tracker", "explorer", "robot", robot r2's "tracker:r2", "explorer:r2", "robot:r2", ...
     """
     from services.sim.core import SimCore
 
     setup = SETUPS[spec.setup]
-    cores: dict[str, Any] = {"sim": SimCore(grid, search, cfg["sim"], cfg["search"], keys, world=world)}
+    sim = SimCore(grid, search, cfg["sim"], cfg["search"], keys, world=world)
+    cores: dict[str, Any] = {"sim": sim}
     if setup.robot is not None:
         from services.explorer.core import ExplorerCore
         from services.tracker.core import TrackerCore
 
-        cores["tracker"] = TrackerCore(cfg["tracker"], keys, grid=grid)
-        cores["explorer"] = ExplorerCore(search, keys, cfg["explorer"], cfg["search"])
-        if setup.robot == "srrt":
-            from services.planner.core import PlannerCore
+        for rid in sim.team.ids:
+            rkeys, suffix = sim.team.keys[rid], "" if rid == keys.rid else f":{rid}"
+            cores["tracker" + suffix] = TrackerCore(cfg["tracker"], rkeys, grid=grid)
+            cores["explorer" + suffix] = ExplorerCore(search, rkeys, cfg["explorer"], cfg["search"])
+            if setup.robot == "srrt":
+                from services.planner.core import PlannerCore
 
-            cores["robot"] = PlannerCore(grid, search, keys, cfg["planner"])
-        else:
-            from experiments.baselines import BASELINES
+                cores["robot" + suffix] = PlannerCore(grid, search, rkeys, cfg["planner"])
+            else:
+                from experiments.baselines import BASELINES
 
-            cores["robot"] = BASELINES[setup.robot](grid, search, keys, cfg["planner"], cfg["search"])
+                cores["robot" + suffix] = BASELINES[setup.robot](grid, search, rkeys, cfg["planner"], cfg["search"])
     if setup.level is not None:
         from services.hmi.participant import ParticipantCore
 
@@ -124,6 +129,7 @@ def run_episode(spec: EpisodeSpec, base_config: str | None = None, base_override
 
 def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_overrides: list[str] | None = None,
                      timer: Callable[[], float] | None = None, *, cfg: dict | None = None, grid=None,
+                     drop_robot: tuple[str, float] | None = None,
                      ) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], EpisodeMetrics]:
     """`run_episode`, plus the simulator's metrics it was summarised from (per-cell first-seen times and agents).
 
@@ -131,6 +137,8 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     ``cfg`` (the episode's effective config) and ``grid`` (its map) replace reading them from the
     config file and ``spec.world``: a cluster worker gets both with the task (`experiments.cluster`);
     such a grid has no clutter, so it is refused with ``[sim] clutter`` on.
+    ``drop_robot`` (robot id, elapsed s): that robot of a team is killed then: its cores stop and
+    the simulator removes it from the world (extras["dropped"] says when).
     """
     from common.contract.keys import Keys
     from common.contract.messages import Instruction
@@ -180,7 +188,10 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     dt = 1.0 / cfg["sim"]["physics_hz"]
     started, cpu_started = time.perf_counter(), time.process_time()
     recorder.sample(sim.truth_snapshot(), active_instructions())
+    dropped = None
     while sim.phase == "running":
+        if drop_robot is not None and dropped is None and sim.elapsed >= drop_robot[1]:
+            dropped = _drop_robot(runner, cores, sim, drop_robot[0])
         runner.step(runner.now + dt)
         if recorder.due(sim.elapsed) or sim.phase != "running":
             recorder.sample(sim.truth_snapshot(), active_instructions())
@@ -191,10 +202,38 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     truth = sim.metrics()
     row = summarise(spec, cfg, truth, series, search, instructions, wall, cpu=cpu, belief=score.row())
     stats = {name: core.stats() for name, core in cores.items()}
-    extras = {"instructions": instructions, "stats": stats}
+    extras = {"instructions": instructions, "stats": stats, "dropped": dropped}
     if timer is not None:
         extras["costs"] = dict(runner.costs)
     return row, series, extras, truth
+
+
+def _drop_robot(runner, cores: dict[str, Any], sim, rid: str) -> float:
+    """Kill robot ``rid`` of the team now: its tracker, explorer and planner stop, the robot leaves the world."""
+    suffix = "" if rid == sim.team.ids[0] else f":{rid}"
+    for role in ("tracker", "explorer", "robot"):
+        core = cores.get(role + suffix)
+        if core is not None:
+            runner.remove(core)
+    if not sim.remove_robot(rid):
+        raise ValueError(f"robot {rid!r} is not in the world (team: {', '.join(sim.team.ids)})")
+    return sim.elapsed
+
+
+def agent_contributions(truth: EpisodeMetrics) -> dict[str, float]:
+    """The fraction of cells each agent saw first (ties count for each), by agent id (robots, then the partner)."""
+    bits = truth.first_seen_agents
+    if bits is None or not truth.agents:
+        return {}
+    n = max(bits.size, 1)
+    return {agent: float(np.count_nonzero(bits & np.uint32(1 << i))) / n for i, agent in enumerate(truth.agents)}
+
+
+def _contributions_text(truth: EpisodeMetrics, has_robot: bool, has_person: bool) -> str:
+    """'r1=0.4123;r2=0.3987;h1=0.2010': each present agent's first-seen share (the robots, then the partner)."""
+    shares = list(agent_contributions(truth).items())
+    present = (shares[:-1] if has_robot else []) + (shares[-1:] if has_person and shares else [])
+    return ";".join(f"{agent}={share:.4f}" for agent, share in present)
 
 
 def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[str, np.ndarray], search, instructions: list,
@@ -225,7 +264,8 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[
     cell = object_cell(first, spec.seed)
     found_time = float(first[cell]) if cell >= 0 and math.isfinite(first[cell]) else math.nan
     found_by = FINDERS[int(by[cell])] if cell >= 0 else ""
-    agents = ([("robot", cfg["planner"]["max_v"], cfg["search"]["robot_detection_radius"])] if has_robot else []) + \
+    robots = setup.robots if has_robot else 0
+    agents = [("robot", cfg["planner"]["max_v"], cfg["search"]["robot_detection_radius"])] * robots + \
         ([("person", mean_speed(cfg["hmi"]["participant_speed_model"], cfg["hmi"]["participant_speed"]),
            cfg["search"]["human_detection_radius"])] if has_person else [])
     limit = metrics.physical_limit(search.area_m2, p0 * search.area_m2, [r for _, _, r in agents], [v for _, v, _ in agents])
@@ -253,6 +293,7 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[
         **flu, "robot_speed": speed["robot"][0], "robot_speed_moving": speed["robot"][1],
         "person_speed": speed["person"][0], "person_speed_moving": speed["person"][1],
         "instructions_given": sum(1 for i in instructions if i["op"] == "add"),
+        "robots": robots, "agent_contributions": _contributions_text(truth, has_robot, has_person),
         "wall_s": wall, "real_time_factor": duration / wall if wall > 0 else math.nan,
         # Per CPU second of this process: what the machine can do when the episode has a core to itself.
         "cpu_s": cpu, "real_time_factor_cpu": duration / cpu if cpu > 0 else math.nan, "live": live,

@@ -87,7 +87,8 @@ def check_origins(cfg: dict[str, Any], plan) -> dict[str, Pose]:
             continue
         starts[name] = pose if pose is not None else grid.origins[name]
     if starts:
-        sim = SimCore(grid, search_grid_for(grid, cfg["search"]), cfg["sim"], cfg["search"], Keys())
+        team = {**cfg["sim"], "robots": max(plan.robots, cfg["sim"]["robots"])}  # the largest team must fit too
+        sim = SimCore(grid, search_grid_for(grid, cfg["search"]), team, cfg["search"], Keys())
         for name, (x, y, theta) in starts.items():
             for team in plan.teams:
                 ok, why = sim.reset("", x, y, theta, setup=team, mode="coverage")

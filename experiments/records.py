@@ -37,7 +37,7 @@ RESULT_FIELDS = ("episode", "world", "setup", "origin", "seed", "participant_sty
                  "object_cell", "found_time", "found_by", "robot_contribution", "person_contribution",
                  "collisions", "person_contacts", "min_robot_person_distance", "robot_idle", "person_idle",
                  "concurrent", "functional_delay", "robot_speed", "robot_speed_moving", "person_speed",
-                 "person_speed_moving", "instructions_given", "wall_s", "real_time_factor", "cpu_s",
+                 "person_speed_moving", "instructions_given", "robots", "agent_contributions", "wall_s", "real_time_factor", "cpu_s",
                  "real_time_factor_cpu", "live")
 # Config that may change between invocations on the same folder without changing any result: it only
 # selects which episodes run (their ids carry setup, origin and seed) or how.

@@ -30,11 +30,13 @@ class Setup:
     level: int | None  # the virtual participant's communication level; None: no person
     overrides: tuple[str, ...] = ()  # config overrides (section.key=value): the ablations
     description: str = ""
+    robots: int = 1  # robots of the team (each its own tracker, explorer and planner; issue 19)
 
 
 NO_INFERENCE = ("explorer.partner_inference=false",)
 NO_ISOLATION = ("explorer.w_i=0.0",)
 TOM, NO_TOM = ("explorer.theory_of_mind=true",), ("explorer.theory_of_mind=false",)
+NO_TEAMWORK = ("explorer.team=false", "planner.team_paths=false")
 
 SETUPS: dict[str, Setup] = {s.name: s for s in (
     Setup("robot_only", "robot_only", "srrt", None, description="the SRS robot alone (paper)"),
@@ -56,6 +58,12 @@ SETUPS: dict[str, Setup] = {s.name: s for s in (
           description="L1 with the paper's seen-only belief of the person's search"),
     Setup("collab_l3_no_inference", "collab_l3", "srrt", 3, NO_INFERENCE,
           description="ablation: L3, the explorer infers nothing from the partner's track"),
+    Setup("robots2", "robot_only", "srrt", None, robots=2,
+          description="team: 2 SRS robots alone, sharing observations, the other's path repulsive (issue 19)"),
+    Setup("robots2_person", "collab_l2", "srrt", 2, robots=2,
+          description="team: 2 SRS robots + the virtual participant at L2 (robot r1's belief and path)"),
+    Setup("robots2_no_teamwork", "robot_only", "srrt", None, NO_TEAMWORK, robots=2,
+          description="ablation: 2 robots that neither share observations nor see each other's paths"),
 )}
 
 
@@ -104,6 +112,11 @@ class ExperimentPlan:
         return cls(exp["world"], setups, list(poses), episodes, poses)
 
     @property
+    def robots(self) -> int:
+        """The largest team of robots among the plan's setups."""
+        return max(SETUPS[s].robots for s in self.setups)
+
+    @property
     def teams(self) -> list[str]:
         """The simulator setups (who is in the world) of the plan's setups."""
         return sorted({SETUPS[s].sim_setup for s in self.setups})
@@ -111,7 +124,9 @@ class ExperimentPlan:
 
 def episode_overrides(spec: EpisodeSpec) -> list[str]:
     """What an episode adds to the run's config, in process and live alike: the setup's ablation, no state file, its seeds."""
-    return [*SETUPS[spec.setup].overrides, "explorer.persist=false", f"planner.seed={spec.seed}", f"sim.world={spec.world}"]
+    robots = SETUPS[spec.setup].robots
+    team = [f"sim.robots={robots}"] if robots > 1 else []
+    return [*SETUPS[spec.setup].overrides, *team, "explorer.persist=false", f"planner.seed={spec.seed}", f"sim.world={spec.world}"]
 
 
 def experiment_config(path: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> dict:

@@ -44,6 +44,7 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("tracker_people", "{ns}/tracker/{rid}/people", "PeopleTracks", "pub", "tracker", "explorer, planner, bridge, viz", False, "tracked people, partner flagged"),
     KeyInfo("tracker_partner", "{ns}/tracker/{rid}/partner", "PartnerChoice", "pub", "hmi or any operator", "tracker", False, "names the partner's track"),
     KeyInfo("explorer_map", "{ns}/explorer/{rid}/map", "ExplorationMap", "pub", "explorer", "planner, hmi, participant", True, "robot's belief of the explored area"),
+    KeyInfo("explorer_observed", "{ns}/explorer/{rid}/observed", "TeamObservations", "pub", "explorer", "explorer", True, "cells the robot itself has observed this episode (teams merge them)"),
     KeyInfo("explorer_reward", "{ns}/explorer/{rid}/reward", "RewardField", "pub", "explorer", "planner, viz", True, "search reward R with O and I"),
     KeyInfo("planner_path", "{ns}/planner/{rid}/path", "Path", "pub", "planner", "hmi, participant, bridge, viz", True, "selected path"),
     KeyInfo("planner_tree", "{ns}/planner/{rid}/tree", "PlannerTree", "pub", "planner", "viz", True, "S-RRT* tree (decimated)"),
@@ -86,6 +87,25 @@ class Keys:
     def _fill(self, pattern: str) -> str:
         return pattern.format(ns=self.namespace, rid=self.rid, hid=self.hid)
 
+    def for_robot(self, rid: str) -> "Keys":
+        """The same namespace and human id for another robot of the team."""
+        return Keys(self.namespace, rid, self.hid)
+
+    def robot_of(self, key: str, attr: str) -> str | None:
+        """The robot id in a concrete key of entry ``attr`` (e.g. 'r2' of 'srs/planner/r2/path'), None if it is not one."""
+        info = next(i for i in KEY_TABLE if i.attr == attr)
+        head, _, tail = info.pattern.partition("{rid}")
+        head, tail = head.format(ns=self.namespace, hid=self.hid), tail.format(ns=self.namespace, hid=self.hid)
+        if not (key.startswith(head) and key.endswith(tail)) or len(key) <= len(head) + len(tail):
+            return None
+        rid = key[len(head):len(key) - len(tail)]
+        return rid if _ID.match(rid) and len(rid) <= MAX_ID else None
+
+    def team_pattern(self, attr: str) -> str:
+        """Entry ``attr``'s key for every robot ('srs/planner/*/path'): what a team member subscribes to."""
+        info = next(i for i in KEY_TABLE if i.attr == attr)
+        return info.pattern.format(ns=self.namespace, rid="*", hid=self.hid)
+
     def instruction_status_for(self, instruction_id: str) -> str:
         return f"{self.namespace}/hmi/{self.hid}/instruction_status/{_check_id('instruction id', instruction_id)}"
 
@@ -112,6 +132,7 @@ class Keys:
     tracker_people: str
     tracker_partner: str
     explorer_map: str
+    explorer_observed: str
     explorer_reward: str
     planner_path: str
     planner_tree: str
@@ -128,6 +149,17 @@ class Keys:
     heartbeat: str
     alive_all: str
     everything: str
+
+
+def robot_ids(first: str, count: int) -> list[str]:
+    """The ids of a team of ``count`` robots: ``first``, then r2, r3, ... (skipping ``first``)."""
+    ids = [_check_id("robot id", first)]
+    n = 1
+    while len(ids) < count:
+        n += 1
+        if f"r{n}" != first:
+            ids.append(f"r{n}")
+    return ids
 
 
 def key_matches(pattern: str, key: str) -> bool:

@@ -224,6 +224,7 @@ class PartnerChoice:
 
 # The bits of ExplorationMap.explored: who the robot's belief says explored a cell.
 EXPLORED_BY_ROBOT, EXPLORED_BY_PARTNER, EXPLORED_BY_INSTRUCTION = 1, 2, 4
+EXPLORED_BY_TEAM = 8  # observed by another robot of the team (its TeamObservations, merged exactly)
 # The bits of Truth.explored (and of the simulator's first-seen record): who really saw a cell.
 SEEN_BY_ROBOT, SEEN_BY_PERSON = 1, 2
 
@@ -239,6 +240,22 @@ class ExplorationMap:
     claimed: np.ndarray = array("uint8", (None,), max_shape=(MAX_CELLS,))  # 1 while claimed by the person ("I'm going to")
     progress: float = 0.0  # explored fraction of the explorable area
     contributions: dict[str, float] = entries(8, MAX_ID)  # explored fraction per source (robot, partner, instruction)
+    episode_id: str = text(MAX_NAME, "")
+
+
+@message(1)
+class TeamObservations:
+    """Every cell one robot has itself observed this episode, as packed bits (np.packbits of the cell mask).
+
+    Published by that robot's explorer (latched: a robot joining late, or back from a dropout, gets
+    the whole set at once); the other explorers of the team OR it into their belief.
+    """
+
+    stamp: float
+    rid: str = text(MAX_ID)
+    grid_hash: str = text(MAX_HASH)
+    n_cells: int = 0
+    observed: np.ndarray = array("uint8", (None,), max_shape=((MAX_CELLS + 7) // 8,))  # np.packbits, n_cells bits
     episode_id: str = text(MAX_NAME, "")
 
 

@@ -38,6 +38,13 @@ class LocalRunner:
         # Key -> its subscribers, found once per key: cores declare their subscriptions when built, as a node does.
         self._routes: dict[str, list[tuple[deque, bool]]] = {}
 
+    def remove(self, core: Core) -> None:
+        """Stop stepping a core (it is killed: what it had not handled is lost, it publishes nothing more)."""
+        self.cores = [c for c in self.cores if c is not core]
+        self._inbox.pop(id(core), None)
+        self._next_tick.pop(id(core), None)
+        self._routes.clear()  # found again from the cores left
+
     def publish(self, key: str, msg: Any) -> None:
         """Publish as if from outside (a test, an experiment driver)."""
         self._route([(key, msg)])

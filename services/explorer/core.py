@@ -11,6 +11,8 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). It owns, per search-gri
   ``explored`` ("I've already been here");
 * ``claimed`` — cells inside an instruction whose kind's effect is ``claim`` ("I'm going to this
   place"): belief 0 while the claim lasts, released on cancel or expiry;
+* EXPLORED_BY_TEAM — observed by another robot of a team (``team``, `services.explorer.team`: each
+  explorer publishes its robot's observations on ``keys.explorer_observed`` and ORs the others');
 
 and from them the belief B (uniform over cells neither explored nor claimed) and the reward
 fields O, I, S, R. With ``theory_of_mind`` (DESIGN.md §2.5b) the person's part is a probability:
@@ -48,14 +50,16 @@ import numpy as np
 from common.contract import instructions
 from common.contract.episodes import EpisodeWatch
 from common.contract.instruction_book import InstructionBook
-from common.contract.keys import Keys
-from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, EpisodeState,
-                                      ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D, RewardField)
+from common.contract.keys import Keys, key_matches
+from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, EXPLORED_BY_TEAM,
+                                      EpisodeState, ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D,
+                                      RewardField, TeamObservations)
 from common.runtime.core import Core, Output, Subscription
 from common.world.search_grid import SearchGrid
 from services.explorer.partner_belief import PartnerBelief
 from services.explorer.reward import LEVELS, SearchFields, SearchReward, quantise
 from services.explorer.state import ExplorerState, StateStore
+from services.explorer.team import TeamMerge
 
 log = logging.getLogger("srs.explorer")
 
@@ -96,6 +100,9 @@ class ExplorerCore(Core):
             keys.hmi_instruction: self._on_instruction,
             keys.episode_state: self._on_episode,
         }
+        self.team = TeamMerge(search, keys) if params["team"] else None
+        if self.team is not None:
+            self.subscriptions.append(Subscription(self.team.pattern, TeamObservations, latest_only=True, fetch_latest=True))
         if not params["partner_inference"]:
             # The ablation: the explorer never hears of the partner's track, so nothing is inferred from it.
             self.subscriptions = [s for s in self.subscriptions if s.key != keys.tracker_people]
@@ -123,6 +130,8 @@ class ExplorerCore(Core):
 
     # ----- the Core interface ---------------------------------------------------------------------
     def on_message(self, key: str, msg: Any, now: float) -> Output:
+        if self.team is not None and key_matches(self.team.pattern, key):
+            return self._on_team(key, msg, now)
         handler = self._handlers.get(key)
         if handler is None:
             self.counters["unexpected_key"] += 1
@@ -192,6 +201,17 @@ class ExplorerCore(Core):
             self._changed(urgent=False)
         return []
 
+    def _on_team(self, key: str, msg: TeamObservations, now: float) -> Output:
+        cells, why = self.team.merge(self.keys.robot_of(key, "explorer_observed"), msg, self.episode_id)
+        if cells is None:
+            # Its own set comes back on the bus (and in process): nothing to do, and no publication at a new moment.
+            if why != "own":
+                self.counters["team_ignored" if why == "episode" else "rejected.team"] += 1
+            return []
+        self.counters["team_sets"] += 1
+        self._mark(cells, EXPLORED_BY_TEAM)
+        return self._after_change(now)
+
     def _mark(self, cells: np.ndarray, bit: int) -> None:
         if cells.size and not np.all(self.explored[cells] & bit):
             self.explored[cells] |= bit
@@ -254,6 +274,8 @@ class ExplorerCore(Core):
             return []
         log.info("episode %r: belief reset (was %r)", episode.episode_id, was)
         self.explored[:] = 0
+        if self.team is not None:
+            self.team.clear()
         if self.partner is not None:
             self.partner.reset()
         self.instruction_book.clear()
@@ -321,9 +343,9 @@ class ExplorerCore(Core):
             return ((self.explored == 0) & ~self.claimed).astype(np.int64) * LEVELS
         certain = (self.explored & (EXPLORED_BY_PARTNER | EXPLORED_BY_INSTRUCTION)) != 0
         unseen = now - self._partner_seen_at > self.params["partner_seen_window"]
-        self.partner.advance(now, certain | ((self.explored & EXPLORED_BY_ROBOT) != 0),
-                             self._robot_view if unseen else None)
-        robot = (self.explored & EXPLORED_BY_ROBOT) == 0
+        robots = EXPLORED_BY_ROBOT | EXPLORED_BY_TEAM
+        self.partner.advance(now, certain | ((self.explored & robots) != 0), self._robot_view if unseen else None)
+        robot = (self.explored & robots) == 0
         return quantise(robot * (1.0 - self.partner_searched()) * ~self.claimed)
 
     def _update_reward(self, now: float) -> SearchFields:
@@ -340,13 +362,18 @@ class ExplorerCore(Core):
         fields = self._update_reward(now)
         n = max(self.search.n_cells, 1)
         contributions = {name: float(np.count_nonzero(self.explored & bit)) / n for name, bit in CONTRIBUTION_BITS.items()}
+        if self.team is not None and self.team.observed:
+            contributions["team"] = float(np.count_nonzero(self.explored & EXPLORED_BY_TEAM)) / n
         belief = ExplorationMap(stamp=now, grid_hash=self.search.hash, explored=self.explored.copy(),
                                 claimed=self.claimed.astype(np.uint8), progress=self.progress,
                                 contributions=contributions, episode_id=self.episode_id)
         reward = RewardField(stamp=now, grid_hash=self.search.hash, reward=fields.reward.astype(np.float32),
                              observability=fields.observability.astype(np.float32),
                              isolation=fields.isolation.astype(np.float32), episode_id=self.episode_id)
-        return [(self.keys.explorer_map, belief), (self.keys.explorer_reward, reward)]
+        out = [(self.keys.explorer_map, belief), (self.keys.explorer_reward, reward)]
+        if self.team is not None:
+            out.append((self.keys.explorer_observed, self.team.message(self.explored, now, self.episode_id)))
+        return out
 
     def _reject(self, what: str, reason: str) -> Output:
         self.counters[f"rejected.{what}"] += 1

@@ -34,6 +34,9 @@ EXPLORER = declare("explorer", [
     Param("tom_clearance", 0.3, "m", (0.0, 2.0), "cells closer to a wall than this are not walked"),
     Param("tom_frontier_period", 10.0, "s", (0.5, 600.0), "period of the walking-distance field to unsearched cells"),
     Param("tom_seed", 0, "", (0, 2**31 - 1), "seed of the hypotheses' choices"),
+    Param("team", True, "", None,
+          "share the robot's own observations on explorer_observed and merge the other robots' (services.explorer.team); "
+          "false: an ablation, each robot of a team searches alone"),
     Param("publish_hz", 1.0, "Hz", (1.0, 50.0), "heartbeat rate of the map and reward messages (they also go out on change)"),
     Param("max_publish_hz", 10.0, "Hz", (1.0, 100.0), "ceiling on change-driven publications (a fast pose stream is coalesced)"),
     Param("persist", True, "", None, "keep the belief on disk so a crashed explorer restarts with it"),

@@ -24,6 +24,9 @@ the e-stop and the episode state. At the control rate (its tick) it
    laser sees and the map does not (`services.planner.obstacles`), and an obstacle appearing on
    the current path replans at once.
 
+In a team, the other robots' latest paths are repulsive selection sources (``team_paths``,
+`services.planner.team`), so the robots spread out without a central planner.
+
 A scan with an obstacle ahead and an e-stop answer at once (``on_message``), not at the next tick.
 The wall-time budget needs a timer the node injects (``timer=time.perf_counter``); with one, a
 plan also grows in slices of ``plan_slice`` (`busy` / `work`: the node loop handles messages
@@ -49,7 +52,7 @@ from common.contract import instructions
 from common.contract.episodes import EpisodeWatch
 from common.contract.instruction_book import Held, InstructionBook
 from common.contract.instructions import Motion
-from common.contract.keys import Keys
+from common.contract.keys import Keys, key_matches
 from common.world.maps import OccupancyGrid
 from common.contract.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, Odometry, Path,
                                       PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Shape, Twist)
@@ -61,6 +64,7 @@ from services.planner.reach import Reach
 from services.planner.recovery import Recovery, room_around
 from services.planner.sources import SourceBook
 from services.planner.srrt import PlanJob, PlanResult, SRRTStar, plan_and_select
+from services.planner.team import TeamPaths
 
 log = logging.getLogger("srs.planner")
 
@@ -113,6 +117,9 @@ class PlannerCore(Core):
             Subscription(keys.planner_estop, EStop, latest_only=True, fetch_latest=True),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
         ]
+        self.team = TeamPaths(keys, self.p) if self.p["team_paths"] else None
+        if self.team is not None:
+            self.subscriptions.append(Subscription(self.team.pattern, Path, latest_only=True, fetch_latest=True))
         self.pose: Pose2D | None = None
         self.scan: LaserScan | None = None
         self.gap = math.inf  # free corridor straight ahead [m]: the e-stop's
@@ -142,6 +149,10 @@ class PlannerCore(Core):
 
     # ----- inputs -----------------------------------------------------------------------------------
     def on_message(self, key: str, msg: Any, now: float) -> Output:
+        if self.team is not None and key_matches(self.team.pattern, key):
+            if self.team.on_path(key, msg, self.book):
+                self.counters["team_robots_changed"] += 1
+            return []
         handler = self._handlers().get(key)
         if handler is None:
             return []

@@ -23,7 +23,10 @@ that cannot be honoured gets ``ok=False`` and a message saying why, and changes 
 
 Setups: robot_only has no partner; person_only has no robot (then nothing is published on the
 robot's scan, pose and odometry keys, and Truth.robot is None); collab_l1..l3 have both.
-Passers-by (``walkers``) take part in every setup.
+Passers-by (``walkers``) take part in every setup. With ``[sim] robots`` > 1 every setup with a
+robot has a team (`services.sim.team`): robot 1 (``self.robot``, keys.rid) and robots 2..N, each on
+its own keys, all seeing and bumping into each other; the truth's explored bits count them all
+as the robot (SEEN_BY_ROBOT) and `metrics()` also says which agent saw each cell first.
 """
 
 from __future__ import annotations
@@ -41,13 +44,15 @@ from common.world.clutter import distance_to
 from common.world.maps import OccupancyGrid
 from common.world.world import World
 from common.contract.messages import (
-    SEEN_BY_PERSON, SEEN_BY_ROBOT, SETUPS, Clock, ControlReply, ControlRequest, EpisodeState, HumanCommand, Odometry,
+    SEEN_BY_PERSON, SEEN_BY_ROBOT, SETUPS, Clock, ControlRequest, EpisodeState, HumanCommand, Odometry,
     PersonTruth, Pose2D, Truth, Twist,
 )
 from common.runtime import Core, Output, Queryable, Subscription
 from services.sim.laser import Laser, LaserSpec
 from services.sim.people import People
 from services.sim.robot import Robot, RobotLimits
+from services.sim.control import SimControl
+from services.sim.team import Team
 from services.sim.truth import EpisodeMetrics, TruthSnapshot
 
 MODES = ("task", "coverage")
@@ -64,7 +69,7 @@ def _decimation(physics_hz: float, rate_hz: float, name: str) -> int:
     return every
 
 
-class SimCore(Core):
+class SimCore(SimControl, Core):
     name = "sim"
 
     def __init__(self, grid: OccupancyGrid, search, sim: dict[str, Any], search_params: dict[str, Any], keys: Keys,
@@ -90,7 +95,8 @@ class SimCore(Core):
         self.limits = RobotLimits.from_config(sim)
         self.brake_limits = dataclasses.replace(self.limits, max_acc=sim["robot_brake_acc"], max_alpha=sim["robot_brake_alpha"])
         # The commander's token (the planner's): gone means nobody drives, brake now, not after the watchdog.
-        self.liveliness = [keys.alive(sim["commander"], keys.rid)] if sim["commander"] else []
+        self.team = Team(self)
+        self.liveliness = [keys.alive(sim["commander"], rid) for rid in self.team.ids] if sim["commander"] else []
         self.commander_alive: bool | None = None  # None: never heard of (in process, or another commander)
         self.laser = Laser(self.world.walls, LaserSpec.from_config(sim), self.world.circles(), self.world.segments())
         # Bodies collide with the physical world: the walls and every active clutter item, mapped or not.
@@ -99,6 +105,8 @@ class SimCore(Core):
         self._main_region = grid.largest_free_region()
         self._map_message = map_to_message(grid)
         self.subscriptions = [Subscription(keys.robot_cmd_vel, Twist), Subscription(keys.human_cmd_vel, HumanCommand)]
+        self.subscriptions[1:1] = [Subscription(self.team.keys[rid].robot_cmd_vel, Twist) for rid in self.team.others]
+        self._team_cmd_keys = {self.team.keys[rid].robot_cmd_vel: rid for rid in self.team.others}
         self.queryables = [Queryable(keys.map, None, lambda request, now: self._map_message),
                            Queryable(keys.sim_control, ControlRequest, self._answer_control)]
         self._control_ops: dict[str, Callable[[ControlRequest], tuple[bool, str]]] = {
@@ -133,6 +141,7 @@ class SimCore(Core):
         self.explored = np.zeros(search.n_cells, dtype=np.uint8)
         self.first_seen_time = np.full(search.n_cells, np.inf)
         self.first_seen_by = np.zeros(search.n_cells, dtype=np.uint8)
+        self.first_seen_agents = np.zeros(search.n_cells, dtype=np.uint32)  # bit i: agent i of `agents` saw it first
         self.progress_at_start = 0.0
         self.min_robot_person_distance = math.inf
         self._seen_count = 0
@@ -195,6 +204,11 @@ class SimCore(Core):
             people.add_walkers(self.cfg["walkers"], robot_xy=(x, y) if robot else None, robot_radius=self.limits.radius)
         except ValueError as exc:
             return False, str(exc)
+        self.team.clear()
+        if robot is not None and self.team.others:
+            why = self.team.place(people, x, y, theta, robot)
+            if why:
+                return False, f"{where}: {why}"
         # Accepted: replace the episode.
         self.robot, self.people = robot, people
         self.episode_number += 1
@@ -207,6 +221,7 @@ class SimCore(Core):
         self.explored[:] = 0
         self.first_seen_time[:] = np.inf
         self.first_seen_by[:] = 0
+        self.first_seen_agents[:] = 0
         self._seen_count = 0
         self._obs_memo.clear()
         self._robot_cmd = (0.0, 0.0, -math.inf)
@@ -272,14 +287,20 @@ class SimCore(Core):
         return self.t - self.t_start
 
     # ----- commands -----------------------------------------------------------------------------
-    def command_robot(self, v: float, w: float) -> bool:
-        """Set the robot's command (as a Twist would); False if rejected as not finite or absurd."""
+    def command_robot(self, v: float, w: float, rid: str = "") -> bool:
+        """Set robot ``rid``'s command (default robot 1; as a Twist would); False if rejected as not finite or absurd."""
         factor = self.cfg["bad_command_factor"]
         if not (math.isfinite(v) and math.isfinite(w)) or abs(v) > factor * self.limits.max_v or \
                 abs(w) > factor * self.limits.max_w:
             self.counters["bad_robot_commands"] += 1
             self.last_refusal = f"robot command v={v!r} w={w!r} rejected: not finite or beyond {factor:g}x the limits"
             return False
+        if rid and rid != self.team.ids[0]:
+            if self.team.alive.get(rid) is False:
+                self.counters["commands_without_commander"] += 1
+                return False
+            self.team.command(rid, v, w, self.t)
+            return True
         if self.commander_alive is False:
             # Sent before the commander died, delivered after its token went: nobody stands behind it.
             self.counters["commands_without_commander"] += 1
@@ -291,6 +312,13 @@ class SimCore(Core):
 
     def on_liveliness(self, key: str, alive: bool, now: float) -> Output:
         """The commander's token came or went: gone, the robot brakes at once (``robot_brake_acc``)."""
+        rid = key.rsplit("/", 1)[-1]
+        if rid in self.team.others:
+            self.team.alive[rid] = alive
+            if not alive:
+                self.counters["commander_lost"] += 1
+                self.team.brake(rid, self.t)
+            return []
         self.commander_alive = alive
         if not alive:
             self.counters["commander_lost"] += 1
@@ -315,6 +343,8 @@ class SimCore(Core):
             self.command_robot(msg.v, msg.w)
         elif key == self.keys.human_cmd_vel:
             self.command_human(msg.vx, msg.vy)
+        elif key in self._team_cmd_keys:
+            self.command_robot(msg.v, msg.w, self._team_cmd_keys[key])
         return []
 
     # ----- stepping -----------------------------------------------------------------------------
@@ -355,13 +385,22 @@ class SimCore(Core):
             v, w, at = self._robot_cmd
             if self.t - at > watchdog:
                 v, w = 0.0, 0.0
-            if self.robot.step(dt, v, w, people_xy, self.cfg["person_radius"]) and self.world.clutter:
+            obstacles, radii = people_xy, self.cfg["person_radius"]
+            if self.team.robots:  # the others are discs of the robot's radius
+                others = self.team.positions(self.team.ids[0])
+                obstacles = np.vstack([people_xy, others])
+                radii = np.concatenate([np.full(len(people_xy), radii), np.full(len(others), self.limits.radius)])
+            if self.robot.step(dt, v, w, obstacles, radii) and self.world.clutter:
                 self._count_clutter_contact()
+        if self.team.robots:
+            self.team.step(dt, people_xy)
         if self.people is not None and self.people.count:
             vx, vy, at = self._human_cmd
             if self.t - at > watchdog:
                 vx, vy = 0.0, 0.0
             robot_xy = (self.robot.x, self.robot.y) if self.robot is not None else None
+            if self.team.robots:  # people give way to one robot: the nearest to the partner (services.sim.team)
+                robot_xy = self.team.nearest_to(self.people.pos[0])
             self.counters["person_contacts"] += self.people.step(dt, (vx, vy), robot_xy, self.limits.radius)
         self._track_distance()
         if self.phase == "running":
@@ -378,6 +417,10 @@ class SimCore(Core):
     def _track_distance(self) -> None:
         if self.robot is not None and self.people is not None and self.people.count:
             d = float(np.min(np.hypot(self.people.pos[:, 0] - self.robot.x, self.people.pos[:, 1] - self.robot.y)))
+            self.min_robot_person_distance = min(self.min_robot_person_distance, d)
+        if self.team.robots and self.people is not None and self.people.count:
+            xy = self.team.positions(self.team.ids[0])
+            d = float(np.min(np.hypot(self.people.pos[:, None, 0] - xy[:, 0], self.people.pos[:, None, 1] - xy[:, 1])))
             self.min_robot_person_distance = min(self.min_robot_person_distance, d)
 
     def _visible(self, agent: str, xy, radius: float) -> np.ndarray | None:
@@ -396,13 +439,23 @@ class SimCore(Core):
         self._obs_memo[agent] = (square, cell, (float(xy[0]), float(xy[1])))
         return self.search.visible_from(xy, radius)
 
+    @property
+    def agents(self) -> tuple[str, ...]:
+        """Who can see cells, in the order of `first_seen_agents`' bits: the robot ids, then the partner's human id."""
+        return (*self.team.ids, self.keys.hid)
+
     def _observe(self, elapsed: float) -> None:
         views = []
         if self.robot is not None:
-            views.append(("robot", SEEN_BY_ROBOT, self._visible("robot", (self.robot.x, self.robot.y), self.robot_radius_detect)))
+            views.append(("robot", SEEN_BY_ROBOT, self._visible("robot", (self.robot.x, self.robot.y), self.robot_radius_detect), 0))
+        for i, rid in enumerate(self.team.others, 1):
+            robot = self.team.robots.get(rid)
+            if robot is not None:
+                views.append((rid, SEEN_BY_ROBOT, self._visible(f"robot:{rid}", (robot.x, robot.y), self.robot_radius_detect), i))
         if self.people is not None and self.people.has_partner:
-            views.append(("human", SEEN_BY_PERSON, self._visible("human", self.people.pos[0], self.human_radius_detect)))
-        for agent, bit, ids in views:
+            views.append(("human", SEEN_BY_PERSON, self._visible("human", self.people.pos[0], self.human_radius_detect),
+                          len(self.team.ids)))
+        for agent, bit, ids, index in views:
             if ids is None or ids.size == 0:
                 continue
             self.explored[ids] |= bit
@@ -411,9 +464,10 @@ class SimCore(Core):
             # First seen by both agents in the same step: both bits.
             same = ids[self.first_seen_time[ids] == elapsed]
             self.first_seen_by[same] |= bit
+            self.first_seen_agents[same] |= np.uint32(1 << index)
             self._seen_count += int(new.size)
             if self.object_cell >= 0 and not self.found and np.any(ids == self.object_cell):
-                self.found, self.found_by, self.found_time = True, agent, elapsed
+                self.found, self.found_by, self.found_time = True, "robot" if bit == SEEN_BY_ROBOT else agent, elapsed
 
     def _check_end(self) -> None:
         if self.mode == "task" and self.found:
@@ -428,6 +482,13 @@ class SimCore(Core):
         self.ended = why
         self._state_changed = True
 
+    def remove_robot(self, rid: str) -> bool:
+        """Take robot ``rid`` out of the world (a robot killed or gone): not simulated, seen or published any more."""
+        if rid == self.team.ids[0] and self.robot is not None:
+            self.robot = None
+            return True
+        return self.team.remove(rid)
+
     def abort(self, why: str) -> None:
         """End the running (or paused) episode without a result: ``ended`` says "aborted: <why>"."""
         if self.phase in ("running", "paused"):
@@ -439,11 +500,15 @@ class SimCore(Core):
         pending[self.keys.sim_clock] = self.clock_message()
         if laser and self.robot is not None:
             legs = self.people.legs() if self.people is not None else np.zeros((0, 3))
+            if self.team.robots:
+                legs = np.vstack([legs, self.team.discs(self.team.ids[0])])
             ranges = self.laser.scan(self.robot.pose, legs, self._noise_rng)
             pending[self.keys.robot_scan] = self.laser.spec.message(ranges, self.t, self.laser_every * self.dt)
             x, y, theta = self.robot.pose
             pending[self.keys.robot_pose] = Pose2D(stamp=self.t, x=x, y=y, theta=theta)
             pending[self.keys.robot_odom] = Odometry(stamp=self.t, x=x, y=y, theta=theta, v=self.robot.v, w=self.robot.w)
+        if laser and self.team.robots:
+            self.team.outputs(pending, self.people.legs() if self.people is not None else np.zeros((0, 3)), self._noise_rng)
         if truth:
             pending[self.keys.sim_truth] = self.truth_message()
         if self._state_changed or self.steps % self.state_every == 0:
@@ -495,9 +560,11 @@ class SimCore(Core):
 
     def metrics(self) -> EpisodeMetrics:
         """What this episode measured so far (copies: later steps do not change them)."""
-        return EpisodeMetrics(self.first_seen_time.copy(), self.first_seen_by.copy(),
-                              int(self.robot.collisions) if self.robot is not None else 0,
-                              int(self.counters["person_contacts"]), float(self.min_robot_person_distance))
+        collisions = (int(self.robot.collisions) if self.robot is not None else 0) + \
+            sum(int(r.collisions) for r in self.team.robots.values())
+        return EpisodeMetrics(self.first_seen_time.copy(), self.first_seen_by.copy(), collisions,
+                              int(self.counters["person_contacts"]), float(self.min_robot_person_distance),
+                              self.agents, self.first_seen_agents.copy())
 
     def episode_state(self) -> EpisodeState:
         return EpisodeState(stamp=self.t, episode_id=self.episode_id, phase=self.phase, mode=self.mode,
@@ -506,62 +573,8 @@ class SimCore(Core):
                             elapsed=self.elapsed if self.phase != "idle" else 0.0, timeout=self.timeout,
                             world=self.grid.name, run_id=self.run_id, number=self.episode_number, ended=self.ended)
 
-    # ----- control ------------------------------------------------------------------------------
-    def control(self, request: ControlRequest) -> ControlReply:
-        """Apply one control request; a refusal changes nothing and says why."""
-        op = self._control_ops.get(request.op)
-        ok, message = op(request) if op is not None else (False, f"unknown op {request.op!r}")
-        if not ok:
-            self.counters["refused_controls"] += 1
-            self.last_refusal = message
-        return ControlReply(ok=ok, message=message, state=self.episode_state())
-
-    def _answer_control(self, request: ControlRequest | None, now: float) -> ControlReply:
-        if request is None:
-            return ControlReply(ok=False, message="empty request: send a ControlRequest", state=self.episode_state())
-        return self.control(request)
-
-    def _op_reset(self, r: ControlRequest) -> tuple[bool, str]:
-        return self.reset(r.origin, r.x, r.y, r.theta, seed=r.seed, setup=r.setup, mode=r.mode, timeout=r.timeout)
-
-    def _op_pause(self, r: ControlRequest) -> tuple[bool, str]:
-        if self.phase != "running":
-            return False, f"cannot pause: the episode is {self.phase}"
-        self.phase = "paused"
-        self._state_changed = True
-        self._pending[self.keys.episode_state] = self.episode_state()
-        return True, "paused"
-
-    def _op_resume(self, r: ControlRequest) -> tuple[bool, str]:
-        if self.phase != "paused":
-            return False, f"cannot resume: the episode is {self.phase}"
-        self.phase = "running"
-        self._state_changed = True
-        return True, "running"
-
-    def _op_step(self, r: ControlRequest) -> tuple[bool, str]:
-        if self.phase != "paused":
-            return False, f"step needs a paused episode (it is {self.phase}); pause first"
-        if not 1 <= r.steps <= 100_000:
-            return False, f"steps must be 1..100000, got {r.steps}"
-        self.phase = "running"
-        for _ in range(r.steps):
-            self.step()
-            if self.phase != "running":
-                break
-        if self.phase == "running":
-            self.phase = "paused"
-        self._state_changed = True
-        return True, f"stepped to t = {self.t:.3f} s"
-
-    def _op_speed(self, r: ControlRequest) -> tuple[bool, str]:
-        if not (math.isfinite(r.speed) and 0 <= r.speed <= 1000):
-            return False, f"speed must be in [0, 1000] (0 = lockstep), got {r.speed!r}"
-        self.speed = float(r.speed)
-        return True, "lockstep" if self.speed == 0 else f"speed x{self.speed:g}"
-
     def stats(self) -> dict[str, Any]:
         return {"t": self.t, "steps": self.steps, "phase": self.phase, "episode": self.episode_id,
-                "clutter_items": len(self.world.clutter), "clutter_mode": self.world.mode,
+                "robots": int(self.robot is not None) + len(self.team.robots), "clutter_items": len(self.world.clutter), "clutter_mode": self.world.mode,
                 "collisions": self.robot.collisions if self.robot is not None else 0,
                 "progress": self.progress, **self.counters, "last_refusal": self.last_refusal}

@@ -56,19 +56,19 @@ class Robot:
     def pose(self) -> tuple[float, float, float]:
         return self.x, self.y, self.theta
 
-    def fits(self, x: float, y: float, people_xy: np.ndarray, person_radius: float) -> bool:
-        """The footprint at (x, y) overlaps no blocked pixel and no person."""
+    def fits(self, x: float, y: float, people_xy: np.ndarray, person_radius) -> bool:
+        """The footprint at (x, y) overlaps no blocked pixel and no person (or other robot: a disc of its radius)."""
         res = self.grid.resolution
         px, py = (x - self.origin[0]) / res, (y - self.origin[1]) / res
         if not kernels.circle_clear(self.free, self.clearance_px, px, py, self.limits.radius / res):
             return False
         if len(people_xy):
             gap = np.hypot(people_xy[:, 0] - x, people_xy[:, 1] - y)
-            if gap.min() < self.limits.radius + person_radius:
+            if np.any(gap < self.limits.radius + person_radius):  # person_radius: one, or one per disc
                 return False
         return True
 
-    def step(self, dt: float, v_cmd: float, w_cmd: float, people_xy: np.ndarray, person_radius: float) -> bool:
+    def step(self, dt: float, v_cmd: float, w_cmd: float, people_xy: np.ndarray, person_radius) -> bool:
         """Advance dt under the command (already validated); True if a new collision began."""
         lim = self.limits
         v_goal = min(max(v_cmd, -lim.max_v), lim.max_v)

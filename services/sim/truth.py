@@ -54,3 +54,5 @@ class EpisodeMetrics:
     collisions: int = 0  # times the robot's motion was blocked by an obstacle or a person (each contact once)
     person_contacts: int = 0  # person steps the robot's body blocked
     min_robot_person_distance: float = math.inf  # m, centre to centre, over every person (+inf: never both present)
+    agents: tuple[str, ...] = ()  # who could see: the robot ids, then the partner's human id (SimCore.agents)
+    first_seen_agents: np.ndarray | None = None  # uint32 [n_cells]: bit i set if agents[i] saw the cell first

@@ -9,7 +9,9 @@ the laser's map pose is the robot pose at the scan's stamp composed with the sca
 (the simulator stamps pose and scan alike; a scan that arrives before its pose waits for it, at
 most until the next scan; poses of a localiser at another rate are interpolated). `LegDetector`
 finds people, `MultiTracker` updates the tracks, `PartnerIdentifier` says which one is the
-partner. A new episode on ``keys.episode_state`` (`common.contract.episodes.EpisodeWatch`: not an
+partner. Other robots of a team are never people: the returns within ``robot_mask_radius`` of
+another robot's latest pose (``{ns}/robot/*/pose``, at most ``robot_mask_age`` old) are removed
+from the scan before detection. A new episode on ``keys.episode_state`` (`common.contract.episodes.EpisodeWatch`: not an
 idle simulator, a late message or another run's) resets the tracks and looks for the partner
 beside the robot again.
 
@@ -24,6 +26,7 @@ one scan stamped 1e9 costs one scan, never the episode.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -79,7 +82,9 @@ class TrackerCore(Core):
             Subscription(keys.robot_pose, Pose2D, latest_only=True),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
             Subscription(keys.tracker_partner, PartnerChoice, latest_only=True),
+            Subscription(keys.team_pattern("robot_pose"), Pose2D, latest_only=True),  # after our own pose: the others
         ]
+        self.team_poses: dict[str, Pose2D] = {}  # the other robots' latest poses
         self.poses: deque[Pose2D] = deque(maxlen=POSE_HISTORY)
         self.pending_scan: LaserScan | None = None
         self.episode = EpisodeWatch()
@@ -88,16 +93,24 @@ class TrackerCore(Core):
         self.last_detections = Detections()
         self.counters = {"scans": 0, "published": 0, "dropped_inconsistent": 0, "dropped_out_of_sequence": 0,
                          "dropped_no_pose": 0, "tracks_nonfinite": 0, "episodes": 0, "scan_time_jumps": 0,
-                         "poses_out_of_sequence": 0, "pose_time_jumps": 0, "bad_partner_choice": 0}
+                         "poses_out_of_sequence": 0, "pose_time_jumps": 0, "bad_partner_choice": 0,
+                         "robot_returns_masked": 0}
 
     # --- Core interface ---------------------------------------------------------------------------
 
     def on_message(self, key: str, msg: Any, now: float) -> Output:
         if key == self.keys.robot_pose:
+            if self.poses and self.poses[-1] == msg:  # over the bus our own pose also comes through the team's subscription
+                return []
             if not self._add_pose(msg):
                 return []
             if self.pending_scan is not None and msg.stamp >= self.pending_scan.stamp - POSE_STAMP_SLACK_S:
                 return self._publish(self._process(self._take_pending()))
+            return []
+        if key != self.keys.robot_pose and key.endswith("/pose"):
+            rid = self.keys.robot_of(key, "robot_pose")
+            if rid is not None and all(math.isfinite(v) for v in (msg.x, msg.y, msg.stamp)):
+                self.team_poses[rid] = msg
             return []
         if key == self.keys.tracker_partner:
             if msg.track_id < 0:
@@ -220,6 +233,8 @@ class TrackerCore(Core):
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         laser_pose = (pose.x + c * scan.mount_x - s * scan.mount_y, pose.y + s * scan.mount_x + c * scan.mount_y,
                       pose.theta + scan.mount_theta)
+        if self.team_poses:
+            scan = self._mask_robots(scan, laser_pose)
         anchors = self.tracker.predicted_positions(scan.stamp)
         followed = None
         if self.recent is not None:
@@ -235,6 +250,26 @@ class TrackerCore(Core):
         self.partner.update(scan.stamp, self.tracker.tracks, (pose.x, pose.y))
         self.counters["published"] += 1
         return self._message(scan.stamp, pose.frame_id)
+
+    def _mask_robots(self, scan: LaserScan, laser_pose) -> LaserScan:
+        """The scan without the returns on the other robots' bodies (their latest fresh poses)."""
+        age, radius = self.params["robot_mask_age"], self.params["robot_mask_radius"]
+        robots = [(p.x, p.y) for p in self.team_poses.values() if abs(scan.stamp - p.stamp) <= age]
+        if not robots or radius <= 0.0:
+            return scan
+        ranges = np.asarray(scan.ranges, dtype=np.float64)
+        angles = laser_pose[2] + scan.angles()
+        with np.errstate(invalid="ignore"):
+            x, y = laser_pose[0] + ranges * np.cos(angles), laser_pose[1] + ranges * np.sin(angles)
+        hit = np.zeros(ranges.size, dtype=bool)
+        for rx, ry in robots:
+            hit |= np.isfinite(ranges) & (np.hypot(x - rx, y - ry) < radius)
+        if not hit.any():
+            return scan
+        self.counters["robot_returns_masked"] += int(np.count_nonzero(hit))
+        masked = np.array(scan.ranges, dtype=np.float32)
+        masked[hit] = np.inf
+        return dataclasses.replace(scan, ranges=masked)
 
     def _drop(self, counter: str, why: str) -> None:
         self.counters[counter] += 1

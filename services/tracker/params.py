@@ -12,6 +12,9 @@ from common.contract.config import Param, declare
 
 TRACKER = declare("tracker", [
     # --- static background (needs the map and the robot pose) -------------------------------------
+    Param("robot_mask_radius", 0.55, "m", (0.0, 5.0),
+          "laser returns this close to another robot of the team (its published pose) are no returns: a robot is never a person"),
+    Param("robot_mask_age", 1.0, "s", (0.0, 60.0), "another robot's pose older than this (at the scan's stamp) masks nothing"),
     Param("static_removal", True, "", None, "drop returns that lie on the map's blocked pixels (needs a map)"),
     Param("static_tolerance", 0.12, "m", (0.0, 1.0),
           "a return within this distance of a blocked map pixel is background (localisation + map error)"),
