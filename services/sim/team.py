@@ -88,6 +88,9 @@ class Team:
             return False
         self.commands.pop(rid, None)
         self.removed.append(rid)
+        keys = self.keys[rid]
+        for key in (keys.robot_scan, keys.robot_pose, keys.robot_odom):  # queued before it went: never sent
+            self.core._pending.pop(key, None)
         return True
 
     def command(self, rid: str, v: float, w: float, t: float) -> None:
