@@ -9,7 +9,7 @@ b to its target g_b) into two sources of the paper's kind (DESIGN.md §2.1), bot
     team-<b>-path   A_p · exp(-d(n, P_b)² / 2σ_p²)               path_proximity: d = distance to the polyline
 
 so C_sel(n) gains Σ_b [s_goal,b(n) + s_path,b(n)] at the end node n: a robot does not pick a
-target where another is heading or on its way, and the search reward elsewhere wins (A_g = 20 m
+target where another is heading or on its way, and the search reward elsewhere wins (A_p = 10 m, σ_p = 4 m; A_g = 20 m
 against w_R · log 2 ≈ 35 m at full reward; σ_g ≈ the detection radius, where two views overlap).
 Sources with a path are refreshed in place (the book's version does not change, so another robot's
 replanning does not make this one replan) and live ``team_path_ttl`` after the path's stamp: a
