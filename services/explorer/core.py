@@ -153,6 +153,7 @@ class ExplorerCore(Core):
     def stats(self) -> dict[str, Any]:
         return {"episode_id": self.episode_id, **self.episode.counters, "progress": self.progress, "claimed_cells": int(self.claimed.sum()),
                 "active_instructions": len(self.instruction_book),
+                "team_cells": int(np.count_nonzero(self.explored & EXPLORED_BY_TEAM)),
                 "last_update_ms": round(self.last_update_ms, 3), "state_writes": self.store.writes if self.store else 0,
                 **dict(self.counters)}
 
