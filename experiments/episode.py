@@ -63,6 +63,10 @@ def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys, world=None) ->
 
         cores["person"] = ParticipantCore(grid, search, keys, cfg["hmi"], level=setup.level, seed=spec.seed,
                                           detection_radius=cfg["search"]["human_detection_radius"])
+        for j, hid in enumerate(sim.team.humans[1:], 1):  # the other participants: their own keys, person, seed
+            cores[f"person:{hid}"] = ParticipantCore(grid, search, sim.team.human_keys[hid], cfg["hmi"], level=setup.level,
+                                                     seed=spec.seed + 7919 * j, person=f"partner-{hid}",
+                                                     detection_radius=cfg["search"]["human_detection_radius"])
     return cores
 
 
@@ -229,10 +233,11 @@ def agent_contributions(truth: EpisodeMetrics) -> dict[str, float]:
     return {agent: float(np.count_nonzero(bits & np.uint32(1 << i))) / n for i, agent in enumerate(truth.agents)}
 
 
-def _contributions_text(truth: EpisodeMetrics, has_robot: bool, has_person: bool) -> str:
+def _contributions_text(truth: EpisodeMetrics, has_robot: bool, has_person: bool, people: int) -> str:
     """'r1=0.4123;r2=0.3987;h1=0.2010': each present agent's first-seen share (the robots, then the partner)."""
     shares = list(agent_contributions(truth).items())
-    present = (shares[:-1] if has_robot else []) + (shares[-1:] if has_person and shares else [])
+    robots = [a for a, _ in shares if a in truth.agents[:len(truth.agents) - people]] if shares else []
+    present = [(a, v) for a, v in shares if (a in robots and has_robot) or (a not in robots and has_person)]
     return ";".join(f"{agent}={share:.4f}" for agent, share in present)
 
 
@@ -266,8 +271,8 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[
     found_by = FINDERS[int(by[cell])] if cell >= 0 else ""
     robots = setup.robots if has_robot else 0
     agents = [("robot", cfg["planner"]["max_v"], cfg["search"]["robot_detection_radius"])] * robots + \
-        ([("person", mean_speed(cfg["hmi"]["participant_speed_model"], cfg["hmi"]["participant_speed"]),
-           cfg["search"]["human_detection_radius"])] if has_person else [])
+        [("person", mean_speed(cfg["hmi"]["participant_speed_model"], cfg["hmi"]["participant_speed"]),
+          cfg["search"]["human_detection_radius"])] * (setup.people if has_person else 0)
     limit = metrics.physical_limit(search.area_m2, p0 * search.area_m2, [r for _, _, r in agents], [v for _, v, _ in agents])
     speed = {}
     for agent in ("robot", "person"):
@@ -293,7 +298,7 @@ def summarise(spec: EpisodeSpec, cfg: dict, truth: EpisodeMetrics, series: dict[
         **flu, "robot_speed": speed["robot"][0], "robot_speed_moving": speed["robot"][1],
         "person_speed": speed["person"][0], "person_speed_moving": speed["person"][1],
         "instructions_given": sum(1 for i in instructions if i["op"] == "add"),
-        "robots": robots, "agent_contributions": _contributions_text(truth, has_robot, has_person),
+        "robots": robots, "agent_contributions": _contributions_text(truth, has_robot, has_person, cfg["sim"]["people"]),
         "wall_s": wall, "real_time_factor": duration / wall if wall > 0 else math.nan,
         # Per CPU second of this process: what the machine can do when the episode has a core to itself.
         "cpu_s": cpu, "real_time_factor_cpu": duration / cpu if cpu > 0 else math.nan, "live": live,

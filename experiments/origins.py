@@ -87,7 +87,8 @@ def check_origins(cfg: dict[str, Any], plan) -> dict[str, Pose]:
             continue
         starts[name] = pose if pose is not None else grid.origins[name]
     if starts:
-        team = {**cfg["sim"], "robots": max(plan.robots, cfg["sim"]["robots"])}  # the largest team must fit too
+        # The largest team must fit too.
+        team = {**cfg["sim"], "robots": max(plan.robots, cfg["sim"]["robots"]), "people": max(plan.people, cfg["sim"]["people"])}
         sim = SimCore(grid, search_grid_for(grid, cfg["search"]), team, cfg["search"], Keys())
         for name, (x, y, theta) in starts.items():
             for team in plan.teams:

@@ -31,6 +31,7 @@ class Setup:
     overrides: tuple[str, ...] = ()  # config overrides (section.key=value): the ablations
     description: str = ""
     robots: int = 1  # robots of the team (each its own tracker, explorer and planner; issue 19)
+    people: int = 1  # virtual participants when level is set (the first is the robots' partner)
 
 
 NO_INFERENCE = ("explorer.partner_inference=false",)
@@ -62,6 +63,8 @@ SETUPS: dict[str, Setup] = {s.name: s for s in (
           description="team: 2 SRS robots alone, sharing observations, the other's path repulsive (issue 19)"),
     Setup("robots2_person", "collab_l2", "srrt", 2, robots=2,
           description="team: 2 SRS robots + the virtual participant at L2 (robot r1's belief and path)"),
+    Setup("robot_people2", "collab_l2", "srrt", 2, people=2,
+          description="team: 1 SRS robot + 2 virtual participants at L2 (the first is its partner)"),
     Setup("robots2_no_teamwork", "robot_only", "srrt", None, NO_TEAMWORK, robots=2,
           description="ablation: 2 robots that neither share observations nor see each other's paths"),
 )}
@@ -117,6 +120,11 @@ class ExperimentPlan:
         return max(SETUPS[s].robots for s in self.setups)
 
     @property
+    def people(self) -> int:
+        """The most people among the plan's setups."""
+        return max(SETUPS[s].people for s in self.setups)
+
+    @property
     def teams(self) -> list[str]:
         """The simulator setups (who is in the world) of the plan's setups."""
         return sorted({SETUPS[s].sim_setup for s in self.setups})
@@ -125,7 +133,9 @@ class ExperimentPlan:
 def episode_overrides(spec: EpisodeSpec) -> list[str]:
     """What an episode adds to the run's config, in process and live alike: the setup's ablation, no state file, its seeds."""
     robots = SETUPS[spec.setup].robots
+    people = SETUPS[spec.setup].people
     team = [f"sim.robots={robots}"] if robots > 1 else []
+    team += [f"sim.people={people}"] if people > 1 else []
     return [*SETUPS[spec.setup].overrides, *team, "explorer.persist=false", f"planner.seed={spec.seed}", f"sim.world={spec.world}"]
 
 

@@ -91,6 +91,10 @@ class Keys:
         """The same namespace and human id for another robot of the team."""
         return Keys(self.namespace, rid, self.hid)
 
+    def for_human(self, hid: str) -> "Keys":
+        """The same namespace and robot id for another person."""
+        return Keys(self.namespace, self.rid, hid)
+
     def robot_of(self, key: str, attr: str) -> str | None:
         """The robot id in a concrete key of entry ``attr`` (e.g. 'r2' of 'srs/planner/r2/path'), None if it is not one."""
         info = next(i for i in KEY_TABLE if i.attr == attr)
@@ -151,15 +155,20 @@ class Keys:
     everything: str
 
 
-def robot_ids(first: str, count: int) -> list[str]:
+def robot_ids(first: str, count: int, prefix: str = "r") -> list[str]:
     """The ids of a team of ``count`` robots: ``first``, then r2, r3, ... (skipping ``first``)."""
-    ids = [_check_id("robot id", first)]
+    ids = [_check_id("id", first)]
     n = 1
     while len(ids) < count:
         n += 1
-        if f"r{n}" != first:
-            ids.append(f"r{n}")
+        if f"{prefix}{n}" != first:
+            ids.append(f"{prefix}{n}")
     return ids
+
+
+def human_ids(first: str, count: int) -> list[str]:
+    """The ids of ``count`` people: ``first``, then h2, h3, ..."""
+    return robot_ids(first, count, "h")
 
 
 def key_matches(pattern: str, key: str) -> bool:

@@ -37,8 +37,9 @@ from services.hmi.view import View, build_view, level_for
 class ViewInputs:
     """The latest message of each topic a View is made of."""
 
-    def __init__(self, keys: Keys):
+    def __init__(self, keys: Keys, person: str = "partner"):
         self.keys = keys
+        self.person = person  # the truth's pid of the person this view is for
         self.topics = {
             keys.sim_truth: Truth,
             keys.robot_pose: Pose2D,
@@ -69,7 +70,7 @@ class ViewInputs:
         return build_view(level=level, search=search, truth=get(k.sim_truth), robot_pose=get(k.robot_pose),
                           explorer_map=get(k.explorer_map), path=get(k.planner_path), episode=get(k.episode_state),
                           instructions=instructions, sources=get(k.planner_sources), detection_radius=detection_radius,
-                          now=now)
+                          now=now, person=self.person)
 
 
 def clamp_speed(vx: float, vy: float, max_speed: float) -> tuple[float, float]:
@@ -94,7 +95,7 @@ class HmiCore(Core):
         self.drove = False  # a command went out in the person's name: leaving stops the avatar
         self.tick_hz = float(hmi["view_hz"])
         self.detection_radius = detection_radius
-        self.inputs = ViewInputs(keys)
+        self.inputs = ViewInputs(keys, hmi["person"])
         self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi), id_prefix=id_prefix)
         self.subscriptions = self.inputs.subscriptions() + [
             Subscription(keys.instruction_status, InstructionStatus, latest_only=False)]

@@ -28,6 +28,8 @@ def check_token(token: str) -> None:
         raise ValueError("16 to 128 characters among letters, digits, '_' and '-' (or '' for a random one)")
 
 HMI = declare("hmi", [
+    Param("person", "partner", "", None, "which simulated person this page or participant is: partner (the robots' "
+          "partner, the first human id) or partner-<human id> for person 2, 3, ... of [sim] people"),
     Param("host", "127.0.0.1", "", None, "address the web page is served on (loopback: nothing exposed by default)"),
     Param("port", 8080, "", (0, 65535), "TCP port of the web page (0: any free port, printed at start)"),
     Param("token", "", "", None, "access token of the page, given once as /?token=... then kept in a cookie "

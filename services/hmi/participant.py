@@ -450,13 +450,14 @@ class ParticipantCore(Core):
     name = "participant"
 
     def __init__(self, grid, search, keys: Keys, hmi: dict, level: int, seed: int = 0,
-                 detection_radius: float = 5.0, tick_hz: float = 10.0, id_prefix: str | None = None):
+                 detection_radius: float = 5.0, tick_hz: float = 10.0, id_prefix: str | None = None,
+                 person: str | None = None):
         if level not in (1, 2, 3):
             raise ValueError(f"participant level {level!r}: expected 1, 2 or 3")
         self.keys, self.level, self.search = keys, level, search
         self.tick_hz = tick_hz
         self.detection_radius = detection_radius
-        self.inputs = ViewInputs(keys)
+        self.inputs = ViewInputs(keys, person or hmi["person"])
         self.behaviour = ParticipantBehaviour(grid, search, hmi, detection_radius, seed)
         self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi),
                                           id_prefix=id_prefix or f"{keys.hid}-p{seed}")

@@ -107,6 +107,8 @@ class SimCore(SimControl, Core):
         self.subscriptions = [Subscription(keys.robot_cmd_vel, Twist), Subscription(keys.human_cmd_vel, HumanCommand)]
         self.subscriptions[1:1] = [Subscription(self.team.keys[rid].robot_cmd_vel, Twist) for rid in self.team.others]
         self._team_cmd_keys = {self.team.keys[rid].robot_cmd_vel: rid for rid in self.team.others}
+        self._people_cmd_keys = {self.team.human_keys[hid].human_cmd_vel: hid for hid in self.team.humans[1:]}
+        self.subscriptions += [Subscription(key, HumanCommand) for key in self._people_cmd_keys]
         self.queryables = [Queryable(keys.map, None, lambda request, now: self._map_message),
                            Queryable(keys.sim_control, ControlRequest, self._answer_control)]
         self._control_ops: dict[str, Callable[[ControlRequest], tuple[bool, str]]] = {
@@ -200,6 +202,9 @@ class SimCore(SimControl, Core):
             if spot is None:
                 return False, f"no room for the partner near {where}"
             people.add_partner(spot, theta)
+            why = self.team.place_people(people, x, y, theta, robot)
+            if why:
+                return False, f"{where}: {why}"
         try:
             people.add_walkers(self.cfg["walkers"], robot_xy=(x, y) if robot else None, robot_radius=self.limits.radius)
         except ValueError as exc:
@@ -327,13 +332,16 @@ class SimCore(SimControl, Core):
                 self.robot.limits = self.brake_limits
         return []
 
-    def command_human(self, vx: float, vy: float) -> bool:
-        """Set the partner's map-frame velocity command; False if rejected."""
+    def command_human(self, vx: float, vy: float, hid: str = "") -> bool:
+        """Set the partner's (or person ``hid``'s) map-frame velocity command; False if rejected."""
         factor = self.cfg["bad_command_factor"]
         if not (math.isfinite(vx) and math.isfinite(vy)) or math.hypot(vx, vy) > factor * self.cfg["person_max_v"]:
             self.counters["bad_human_commands"] += 1
             self.last_refusal = f"human command vx={vx!r} vy={vy!r} rejected: not finite or beyond {factor:g}x the limit"
             return False
+        if hid and hid != self.keys.hid:
+            self.team.command_person(hid, vx, vy, self.t)
+            return True
         self._human_cmd = (float(vx), float(vy), self.t)
         return True
 
@@ -343,6 +351,8 @@ class SimCore(SimControl, Core):
             self.command_robot(msg.v, msg.w)
         elif key == self.keys.human_cmd_vel:
             self.command_human(msg.vx, msg.vy)
+        elif key in self._people_cmd_keys:
+            self.command_human(msg.vx, msg.vy, self._people_cmd_keys[key])
         elif key in self._team_cmd_keys:
             self.command_robot(msg.v, msg.w, self._team_cmd_keys[key])
         return []
@@ -401,7 +411,8 @@ class SimCore(SimControl, Core):
             robot_xy = (self.robot.x, self.robot.y) if self.robot is not None else None
             if self.team.robots:  # people give way to one robot: the nearest to the partner (services.sim.team)
                 robot_xy = self.team.nearest_to(self.people.pos[0])
-            self.counters["person_contacts"] += self.people.step(dt, (vx, vy), robot_xy, self.limits.radius)
+            commands = self.team.person_commands((vx, vy)) if self.team.human_commands else (vx, vy)
+            self.counters["person_contacts"] += self.people.step(dt, commands, robot_xy, self.limits.radius)
         self._track_distance()
         if self.phase == "running":
             self._observe(self.elapsed)
@@ -442,7 +453,7 @@ class SimCore(SimControl, Core):
     @property
     def agents(self) -> tuple[str, ...]:
         """Who can see cells, in the order of `first_seen_agents`' bits: the robot ids, then the partner's human id."""
-        return (*self.team.ids, self.keys.hid)
+        return (*self.team.ids, *self.team.humans)
 
     def _observe(self, elapsed: float) -> None:
         views = []
@@ -453,8 +464,9 @@ class SimCore(SimControl, Core):
             if robot is not None:
                 views.append((rid, SEEN_BY_ROBOT, self._visible(f"robot:{rid}", (robot.x, robot.y), self.robot_radius_detect), i))
         if self.people is not None and self.people.has_partner:
-            views.append(("human", SEEN_BY_PERSON, self._visible("human", self.people.pos[0], self.human_radius_detect),
-                          len(self.team.ids)))
+            for j in range(self.people.first_walker):
+                views.append(("human", SEEN_BY_PERSON, self._visible("human" if j == 0 else f"human:{j}", self.people.pos[j],
+                                                                     self.human_radius_detect), len(self.team.ids) + j))
         for agent, bit, ids, index in views:
             if ids is None or ids.size == 0:
                 continue

@@ -24,6 +24,8 @@ SIM = declare("sim", [
     Param("robot_max_alpha", 3.0, "rad/s²", (0.01, 50.0), "robot angular acceleration limit"),
     Param("robot_radius", 0.30, "m", (0.05, 2.0), "radius of the robot's circular footprint"),
     Param("robots", 1, "", (1, 16), "robots in a setup with a robot: bus.robot_id, then r2, r3, ... (each its own keys)"),
+    Param("people", 1, "", (1, 8), "people driven by a command in a setup with a partner: bus.human_id (the robots' "
+          "partner), then h2, h3, ... (each its own command key; the others' search is not inferred by the robots)"),
     Param("robot_spacing", 1.0, "m", (0.2, 10.0), "the team's other robots start this far apart around the origin"),
     Param("watchdog", 0.5, "s", (0.05, 10.0), "without a command for this long, robot and partner decelerate to a stop"),
     Param("commander", "planner", "", None,

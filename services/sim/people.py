@@ -79,6 +79,7 @@ class People:
         self.phase = np.zeros(0)
         self.pids: list[str] = []
         self.has_partner = False
+        self.partners = 0  # people driven by a command (rows 0..partners-1): the partner, then other participants
         # Walkers (rows 1.. if there is a partner, else 0..): preferred speed, route, progress.
         self.preferred = np.zeros(0)
         self.routes: list[np.ndarray] = []
@@ -107,7 +108,7 @@ class People:
 
     @property
     def first_walker(self) -> int:
-        return 1 if self.has_partner else 0
+        return max(self.partners, 1 if self.has_partner else 0)
 
     def _append(self, pid: str, xy, heading: float) -> None:
         self.pos = np.vstack([self.pos, np.asarray(xy, dtype=np.float64).reshape(1, 2)])
@@ -116,10 +117,12 @@ class People:
         self.phase = np.append(self.phase, 0.0)
         self.pids.append(pid)
 
-    def add_partner(self, xy, heading: float) -> None:
-        if self.count:
-            raise ValueError("the partner must be added first")
-        self._append("partner", xy, heading)
+    def add_partner(self, xy, heading: float, pid: str = "partner") -> None:
+        """A person driven by a command: the robot's partner first, then the other participants (before the walkers)."""
+        if self.count != self.partners:
+            raise ValueError("the partners must be added first")
+        self._append(pid, xy, heading)
+        self.partners += 1
         self.has_partner = True
 
     def fits(self, xy, robot_xy=None, robot_radius: float = 0.0) -> bool:
@@ -203,8 +206,10 @@ class People:
             return 0
         old = self.pos.copy()
         contacts = 0
-        if self.has_partner:
-            contacts += self._step_partner(dt, np.asarray(partner_velocity, dtype=np.float64), robot_xy, robot_radius)
+        commands = np.asarray(partner_velocity, dtype=np.float64).reshape(-1, 2)  # one (vx, vy) per partner
+        for i in range(self.first_walker):
+            command = commands[i] if i < len(commands) else np.zeros(2)
+            contacts += self._step_partner(dt, command, robot_xy, robot_radius, i)
         if self.count > self.first_walker:
             contacts += self._step_walkers(dt, robot_xy, robot_radius)
         moved = np.hypot(*(self.pos - old).T)
@@ -214,18 +219,18 @@ class People:
         self.phase = (self.phase + math.pi * moved / self.step_length) % (2 * math.pi)
         return contacts
 
-    def _step_partner(self, dt: float, command: np.ndarray, robot_xy, robot_radius: float) -> int:
+    def _step_partner(self, dt: float, command: np.ndarray, robot_xy, robot_radius: float, i: int = 0) -> int:
         speed = math.hypot(*command)
         if speed > self.max_v:
             command = command * (self.max_v / speed)
-        change = command - self.vel[0]
+        change = command - self.vel[i]
         limit = self.max_acc * dt
         if math.hypot(*change) > limit:
             change *= limit / math.hypot(*change)
-        self.vel[0] += change
-        if self._move_people(np.array([0]), self.vel[:1] * dt, robot_xy, robot_radius)[0]:
-            self.vel[0] = 0.0
-            return int(robot_xy is not None and math.dist(self.pos[0], robot_xy) < self.radius + robot_radius + 0.05)
+        self.vel[i] += change
+        if self._move_people(np.array([i]), self.vel[i:i + 1] * dt, robot_xy, robot_radius)[0]:
+            self.vel[i] = 0.0
+            return int(robot_xy is not None and math.dist(self.pos[i], robot_xy) < self.radius + robot_radius + 0.05)
         return 0
 
     def _step_walkers(self, dt: float, robot_xy, robot_radius: float) -> int:

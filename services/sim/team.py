@@ -1,7 +1,9 @@
-"""The simulator's other robots: a team of ``[sim] robots`` (issue 19), robot 1 being `SimCore.robot`.
+"""The simulator's other robots and people: a team of ``[sim] robots`` and ``[sim] people`` (issue 19).
 
-Robot 1 keeps the single-robot code path untouched (so one robot behaves exactly as before);
-robots 2..N live here, each with its own keys (`Keys.for_robot`), command, laser scan, pose and
+Robot 1 (`SimCore.robot`) and the partner (person 1, driven on keys.human_cmd_vel) keep the
+single-agent code path untouched (so one robot and one person behave exactly as before); people
+2..P are more commanded persons (``partner-<hid>`` in the truth, each on its own
+``human/<hid>/cmd_vel``, placed beside the partner), and robots 2..N live here, each with its own keys (`Keys.for_robot`), command, laser scan, pose and
 odometry. Every robot is a disc of ``robot_radius``: robots collide with each other (a robot's
 move is refused where it would overlap another) and each one's laser sees the others as discs::
 
@@ -21,7 +23,7 @@ import math
 
 import numpy as np
 
-from common.contract.keys import robot_ids
+from common.contract.keys import human_ids, robot_ids
 from common.contract.messages import Odometry, Pose2D
 from services.sim.robot import Robot
 
@@ -30,6 +32,9 @@ from services.sim.robot import Robot
 SPOTS = ((-1.0, 0.0), (0.0, -1.0), (-1.0, -1.0), (-1.0, 1.0), (1.0, 0.0), (-2.0, 0.0), (0.0, -2.0),
          (-2.0, -1.0), (-2.0, 1.0), (1.0, -1.0), (1.0, 1.0), (2.0, 0.0), (-3.0, 0.0), (0.0, 2.0), (-2.0, -2.0),
          (-2.0, 2.0), (-3.0, -1.0), (-3.0, 1.0))
+# Where people 2..P start, in units of partner_offset (forward, left) from the origin.
+PEOPLE_SPOTS = ((-2.0, 0.0), (-2.0, 1.0), (-2.0, -1.0), (0.0, 2.0), (0.0, -2.0), (-3.0, 0.0), (2.0, 0.0), (-3.0, 1.0),
+                (-3.0, -1.0), (2.0, 1.0), (2.0, -1.0), (-4.0, 0.0))
 GAP = 0.05  # m between two robots' footprints at the start
 
 
@@ -44,6 +49,9 @@ class Team:
         self.commands: dict[str, tuple[float, float, float]] = {}  # v, w, sim time received
         self.removed: list[str] = []
         self.alive: dict[str, bool] = {}  # robot id -> its commander's liveliness (absent: never heard of)
+        self.humans = human_ids(core.keys.hid, int(core.cfg["people"]))
+        self.human_keys = {hid: core.keys.for_human(hid) for hid in self.humans}
+        self.human_commands: dict[str, tuple[float, float, float]] = {}  # people 2..P: vx, vy, sim time received
 
     @property
     def others(self) -> list[str]:
@@ -81,6 +89,37 @@ class Team:
             else:
                 return f"no room for robot {rid} within {3 * spacing:.1f} m of the origin"
         return ""
+
+    def place_people(self, people, x: float, y: float, theta: float, robot1: Robot | None) -> str:
+        """Put people 2..P beside the partner (before the walkers); '' or why they do not fit."""
+        self.human_commands = {}
+        core = self.core
+        forward = np.array([math.cos(theta), math.sin(theta)])
+        left = np.array([-forward[1], forward[0]])
+        step = max(core.cfg["partner_offset"], core.limits.radius + core.cfg["person_radius"] + 0.05)
+        robot_xy = (robot1.x, robot1.y) if robot1 is not None else None
+        for hid in self.humans[1:]:
+            # Behind the robot and further out than the partner: not boxing the robot in at its start.
+            spots = (np.array([x, y]) + step * (a * forward + b * left) for a, b in PEOPLE_SPOTS)
+            spot = next((p for p in spots if core.grid.in_bounds(p) and people.fits(p, robot_xy, core.limits.radius)), None)
+            if spot is None:
+                return f"no room for person {hid}"
+            people.add_partner(spot, theta, pid=f"partner-{hid}")
+            self.human_commands[hid] = (0.0, 0.0, -math.inf)
+        return ""
+
+    def command_person(self, hid: str, vx: float, vy: float, t: float) -> None:
+        if hid in self.human_commands:
+            self.human_commands[hid] = (float(vx), float(vy), t)
+
+    def person_commands(self, first: tuple[float, float]) -> np.ndarray:
+        """[P, 2] the commands of the partner (``first``) and of people 2..P (zero after the watchdog)."""
+        core = self.core
+        rows = [first]
+        for hid in self.humans[1:]:
+            vx, vy, at = self.human_commands.get(hid, (0.0, 0.0, -math.inf))
+            rows.append((vx, vy) if core.t - at <= core.cfg["watchdog"] else (0.0, 0.0))
+        return np.asarray(rows, dtype=np.float64)
 
     def remove(self, rid: str) -> bool:
         """Take robot ``rid`` (2..N) out of the world: it is no longer simulated, seen or published."""
