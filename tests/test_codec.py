@@ -40,6 +40,8 @@ def sample_messages() -> list:
         messages.PartnerChoice(stamp=1.0, track_id=3, source="hmi"),
         messages.ExplorationMap(stamp=1.0, grid_hash="abc", explored=np.array([0, 1, 3], np.uint8),
                                 claimed=np.zeros(3, np.uint8), progress=0.5, contributions={"robot": 0.3}),
+        messages.TeamObservations(stamp=1.0, rid="r2", grid_hash="abc", n_cells=10, observed=np.packbits(np.ones(10, bool)),
+                                  episode_id="ep1"),
         messages.RewardField(stamp=1.0, grid_hash="abc", reward=np.ones(3, np.float32),
                              observability=np.ones(3, np.float32), isolation=np.ones(3, np.float32)),
         messages.Path(stamp=1.0, points=np.array([[0.0, 0.0], [1.0, 1.0]]), cost=3.0, length_m=1.41, goal_kind="search"),

@@ -199,7 +199,8 @@ def test_another_robots_path_repels_its_goal_and_way_and_goes_with_it():
     moved = Path(stamp=2.0, points=np.array([[0.0, 0.0], [0.0, 10.0]]))
     assert not team.on_path(R2.planner_path, moved, book) and book.version == version  # refreshed in place
     assert goal.value(np.array([[0.0, 10.0]]), 2.0)[0] == pytest.approx(cfg["planner"]["team_goal_amplitude"])
-    assert book.get("team-r2-path").value(np.array([[10.0, 0.0]]), 2.0)[0] == pytest.approx(0.0)
+    assert book.get("team-r2-path").value(np.array([[30.0, 0.0]]), 2.0)[0] == pytest.approx(0.0)
+    assert book.get("team-r2-path").value(np.array([[0.0, 5.0]]), 2.0)[0] == pytest.approx(cfg["planner"]["team_path_amplitude"])
     # It expires team_path_ttl after its stamp (a robot gone), and an invalid path removes it at once.
     assert goal.strength(2.0 + cfg["planner"]["team_path_ttl"] + 0.1) == 0.0
     assert team.on_path(R2.planner_path, Path(stamp=3.0, points=np.zeros((0, 2)), valid=False), book)

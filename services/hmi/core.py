@@ -70,7 +70,7 @@ class ViewInputs:
         return build_view(level=level, search=search, truth=get(k.sim_truth), robot_pose=get(k.robot_pose),
                           explorer_map=get(k.explorer_map), path=get(k.planner_path), episode=get(k.episode_state),
                           instructions=instructions, sources=get(k.planner_sources), detection_radius=detection_radius,
-                          now=now, person=self.person)
+                          now=now, person_pid=self.person)
 
 
 def clamp_speed(vx: float, vy: float, max_speed: float) -> tuple[float, float]:

@@ -105,10 +105,10 @@ class View:
 def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | None = None,
                explorer_map: ExplorationMap | None = None, path: Path | None = None,
                episode: EpisodeState | None = None, instructions=(), sources: SourceSet | None = None,
-               detection_radius: float = 5.0, now: float | None = None, person: str = "partner") -> View:
+               detection_radius: float = 5.0, now: float | None = None, person_pid: str = "partner") -> View:
     """The person's view at ``level``; parts of a higher level are not even computed.
 
-    ``person``: which simulated person this is (the truth's pid): the robots' partner, or ``partner-<hid>``.
+    ``person_pid``: which simulated person this is (the truth's pid): the robots' partner, or ``partner-<hid>``.
     """
     if level not in LEVELS:
         raise ValueError(f"communication level {level!r}: expected one of {LEVELS}")
@@ -118,7 +118,7 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
     joint = None
     progress = 0.0
     if truth is not None:
-        partner = next((p for p in truth.people if (p.is_partner if person == "partner" else p.pid == person)), None)
+        partner = next((p for p in truth.people if (p.is_partner if person_pid == "partner" else p.pid == person_pid)), None)
         # Someone outside the map is not somewhere the person can be or see (a hostile truth at 1e18 m).
         if partner is not None and bool(search.grid.in_bounds((partner.x, partner.y))):
             person = AgentView(partner.x, partner.y, partner.theta)

@@ -100,7 +100,9 @@ class TrackerCore(Core):
 
     def on_message(self, key: str, msg: Any, now: float) -> Output:
         if key == self.keys.robot_pose:
-            if self.poses and self.poses[-1] == msg:  # over the bus our own pose also comes through the team's subscription
+            last = self.poses[-1] if self.poses else None
+            if last is not None and (last.stamp, last.x, last.y, last.theta) == (msg.stamp, msg.x, msg.y, msg.theta):
+                # Over the bus our own pose also comes through the team's subscription: once is enough.
                 return []
             if not self._add_pose(msg):
                 return []
