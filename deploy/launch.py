@@ -8,6 +8,8 @@ A launch file is TOML::
     [launch]
     name = "local"
     stall_timeout = 10                 # restart a service whose loop stopped (deploy.params; 0 = off)
+    robots = 2                         # a team (deploy.team): per-robot services once per robot
+    people = 2                         # and per-person services once per person (--robots / --people override)
     [hosts.local]                      # one router per host (the rmw_zenoh topology)
     listen = ["tcp/127.0.0.1:7447"]    # where this host's router listens
     connect = []                       # other hosts' routers it joins
@@ -110,6 +112,8 @@ class LaunchPlan:
     services: list[ServiceSpec]
     path: Path
     stall_timeout: float = LAUNCH.params["stall_timeout"].default
+    robots: int = 1
+    people: int = 1
 
     def services_on(self, host: str | None) -> list[ServiceSpec]:
         return [s for s in self.services if host is None or s.host == host]
@@ -129,6 +133,7 @@ def read_launch_file(path: str | Path, check_files: bool = True) -> LaunchPlan:
     stall = LAUNCH.params["stall_timeout"]
     try:
         stall_timeout = stall.check(data.get("launch", {}).get("stall_timeout", stall.default), f"{path}: launch.stall_timeout")
+        team = {k: LAUNCH.params[k].check(data.get("launch", {}).get(k, 1), f"{path}: launch.{k}") for k in ("robots", "people")}
     except ConfigError as exc:
         raise LaunchError(str(exc)) from None
     hosts = {}
@@ -171,7 +176,7 @@ def read_launch_file(path: str | Path, check_files: bool = True) -> LaunchPlan:
         if not isinstance(env, dict):
             raise LaunchError(f"{where} ({sname}): env must be a table")
         services.append(ServiceSpec(sname, host, argv, is_srs, bool(s.get("restart", True)), {k: str(v) for k, v in env.items()}))
-    return LaunchPlan(name, hosts, services, path, stall_timeout)
+    return LaunchPlan(name, hosts, services, path, stall_timeout, team["robots"], team["people"])
 
 
 def _die_with_parent() -> None:
@@ -443,7 +448,10 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     # A launch runs until stopped: without a display nothing is recorded unless asked (save FILE).
     viewer = ("spawn" if has_display() else "none") if args.viewer == "auto" else args.viewer
     try:
+        from deploy.team import expand_team
+
         plan = read_launch_file(args.file)
+        plan = expand_team(plan, args.robots or plan.robots, args.people or plan.people)
         env, finalize = viewer_env(viewer, args.viewer_arg, args.rerun_port or free_tcp_port())
         launcher = Launcher(plan, host=args.host, overrides=args.overrides, env=env, stall_timeout=args.stall_timeout)
     except (LaunchError, VizError) as exc:
@@ -469,6 +477,15 @@ def _stall_timeout(text: str) -> float:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _team_size(name: str):
+    def parse(text: str) -> int:
+        try:
+            return LAUNCH.params[name].check(int(text), f"--{name}")
+        except (ValueError, ConfigError) as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return parse
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("launch", help="host the router and start the services of a launch file",
                               description="Host a Zenoh router and start, supervise and restart the services a launch "
@@ -479,6 +496,10 @@ def register(subparsers) -> None:
     p.add_argument("--stall-timeout", type=_stall_timeout, default=None, metavar="S",
                    help="restart a service whose loop made no progress for S seconds (0: off; default: the launch "
                         f"file's [launch] stall_timeout, else {LAUNCH.params['stall_timeout'].default:g})")
+    p.add_argument("--robots", type=_team_size("robots"), default=0, metavar="N", help="robots of the team (default: the launch file's "
+                   "[launch] robots, else 1): tracker, explorer and planner run once per robot r1..rN")
+    p.add_argument("--people", type=_team_size("people"), default=0, metavar="N", help="people of the team (default: [launch] people, "
+                   "else 1): participant and hmi run once per person h1..hN")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
     add_viewer_options(p, "none")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",

@@ -9,4 +9,6 @@ from common.contract.config import Param, declare
 LAUNCH = declare("launch", [
     Param("stall_timeout", 10.0, "s", (0.0, 3600.0), "restart a service whose loop has made no progress (no new "
           "heartbeat) for this long; 0 = off (only services that exit are restarted)"),
+    Param("robots", 1, "", (1, 16), "robots of the team: the launch file's per-robot services run once per robot (deploy.team)"),
+    Param("people", 1, "", (1, 8), "people of the team: the launch file's per-person services run once per person"),
 ])
