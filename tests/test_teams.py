@@ -41,7 +41,7 @@ def test_team_ids_and_keys():
     assert KEYS.robot_of("srs/planner/r2/path", "planner_path") == "r2"
     assert KEYS.robot_of("srs/planner/r2/tree", "planner_path") is None
     assert KEYS.robot_of("srs/planner//path", "planner_path") is None
-    assert KEYS.team_pattern("explorer_observed") == "srs/explorer/*/observed"
+    assert KEYS.team_observed == "srs/explorer/*/observed" and KEYS.team_poses == "srs/robot/*/pose"
     assert R2.robot_scan == "srs/robot/r2/scan" and R2.hid == KEYS.hid
     assert R2.info(R2.explorer_observed).message == "TeamObservations"
 

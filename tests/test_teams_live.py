@@ -95,7 +95,7 @@ def test_two_robots_and_two_people_over_zenoh(tmp_path):
                 believed.append((msg.stamp, (msg.explored & EXPLORED_BY_TEAM) != 0))
 
         bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"], query_timeout=5.0), "test", "t1", keys)
-        bus.subscribe_decoded(keys.team_pattern("explorer_observed"), TeamObservations, on_observed)
+        bus.subscribe_decoded(keys.team_observed, TeamObservations, on_observed)
         bus.subscribe_decoded(keys.explorer_map, ExplorationMap, on_map)
         time.sleep(12.0)
         with lock:

@@ -58,6 +58,10 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("episode_state", "{ns}/episode/state", "EpisodeState", "pub", "sim", "all", True, "episode phase, setup, result"),
     KeyInfo("map", "{ns}/map", "MapData", "query", "sim or map serve", "all", False, "the occupancy grid (queryable)"),
     KeyInfo("sim_control", "{ns}/sim/control", "ControlRequest", "query", "sim", "hmi, launcher, experiments", False, "reset / pause / resume / step / speed (queryable, replies ControlReply)"),
+    # Teams (issue 19): every robot's key of a kind, for the other members of the team.
+    KeyInfo("team_poses", "{ns}/robot/*/pose", "Pose2D", "pub", "sim or bridge", "tracker", True, "every robot's pose: a tracker masks the other robots"),
+    KeyInfo("team_paths", "{ns}/planner/*/path", "Path", "pub", "planner", "planner", True, "every robot's path: the other robots' repel"),
+    KeyInfo("team_observed", "{ns}/explorer/*/observed", "TeamObservations", "pub", "explorer", "explorer", True, "every robot's own observations: merged exactly"),
     KeyInfo("heartbeat", "{ns}/health/*/*", "Heartbeat", "pub", "every srs service", "launcher, srs status", True, "loop progress {ns}/health/<service>/<instance>, about 1 Hz"),
     KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status, launcher, sim, bridge", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
     # Last: `Keys.info` returns the first entry that matches, and this one matches every key.
@@ -105,11 +109,6 @@ class Keys:
         rid = key[len(head):len(key) - len(tail)]
         return rid if _ID.match(rid) and len(rid) <= MAX_ID else None
 
-    def team_pattern(self, attr: str) -> str:
-        """Entry ``attr``'s key for every robot ('srs/planner/*/path'): what a team member subscribes to."""
-        info = next(i for i in KEY_TABLE if i.attr == attr)
-        return info.pattern.format(ns=self.namespace, rid="*", hid=self.hid)
-
     def instruction_status_for(self, instruction_id: str) -> str:
         return f"{self.namespace}/hmi/{self.hid}/instruction_status/{_check_id('instruction id', instruction_id)}"
 
@@ -150,6 +149,9 @@ class Keys:
     episode_state: str
     map: str
     sim_control: str
+    team_poses: str
+    team_paths: str
+    team_observed: str
     heartbeat: str
     alive_all: str
     everything: str

@@ -37,7 +37,7 @@ class TeamMerge:
     def __init__(self, search: SearchGrid, keys: Keys):
         self.search = search
         self.keys = keys
-        self.pattern = keys.team_pattern("explorer_observed")
+        self.pattern = keys.team_observed
         self.observed: dict[str, np.ndarray] = {}  # robot id -> bool [n_cells], its last set
 
     def clear(self) -> None:

@@ -73,7 +73,7 @@ class TeamPaths:
     def __init__(self, keys: Keys, p: dict):
         self.keys = keys
         self.p = p
-        self.pattern = keys.team_pattern("planner_path")
+        self.pattern = keys.team_paths
         self.robots: set[str] = set()
 
     def on_path(self, key: str, msg: Path, book) -> bool:

@@ -82,7 +82,7 @@ class TrackerCore(Core):
             Subscription(keys.robot_pose, Pose2D, latest_only=True),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
             Subscription(keys.tracker_partner, PartnerChoice, latest_only=True),
-            Subscription(keys.team_pattern("robot_pose"), Pose2D, latest_only=True),  # after our own pose: the others
+            Subscription(keys.team_poses, Pose2D, latest_only=True),  # after our own pose: the others
         ]
         self.team_poses: dict[str, Pose2D] = {}  # the other robots' latest poses
         self.poses: deque[Pose2D] = deque(maxlen=POSE_HISTORY)
