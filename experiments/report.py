@@ -29,6 +29,7 @@ from experiments import metrics, stats
 from experiments.claims import claims_section
 from experiments.records import read_results, read_series, write_results_csv
 from experiments.setups import SETUPS
+from experiments.team_report import team_tables
 
 PARTNER_DETECTABLE_M = 20.0  # the partner is detectable within this of the robot (issue 13's target range)
 PARTNER_MATCH_M = 1.0  # the tracker's partner track is the partner when this close to the person
@@ -413,6 +414,9 @@ def write_report(results: Path, study: Path | None = None) -> Path:
                              *[(k, f"{h} (%)", 1, 1) for k, h in FLUENCY]]),
               "", "![fluency](fluency.png)", "",
               "## Partner identification", "", *_partner_table(rows, series, world), ""]
+    teams = team_tables(rows)
+    if teams:
+        lines += ["## Teams", "", *teams, ""]
     belief = _partner_belief_table(rows)
     if belief:
         lines += ["## The robot's belief of the person's search", "", *belief, ""]

@@ -205,3 +205,17 @@ def test_another_robots_path_repels_its_goal_and_way_and_goes_with_it():
     assert goal.strength(2.0 + cfg["planner"]["team_path_ttl"] + 0.1) == 0.0
     assert team.on_path(R2.planner_path, Path(stamp=3.0, points=np.zeros((0, 2)), valid=False), book)
     assert len(book) == 0
+
+
+def test_the_team_table_pairs_seeds_and_gives_the_ratio_and_each_agents_share():
+    from experiments.team_report import team_tables
+
+    def row(setup, seed, t90, shares=""):
+        return {"setup": setup, "origin": "A", "seed": seed, "time_to_90": t90, "agent_contributions": shares}
+
+    rows = [row("robot_only", 0, 100.0, "r1=0.9"), row("robot_only", 1, 200.0, "r1=0.9"),
+            row("robots2", 0, 50.0, "r1=0.5;r2=0.4"), row("robots2", 1, 70.0, "r1=0.3;r2=0.6"), row("robots2", 2, 999.0)]
+    assert team_tables(rows[:2]) == []
+    line = team_tables(rows)[2]
+    # Paired: seeds 0 and 1 (seed 2 has no robot_only twin); the team's own mean counts all three.
+    assert line.startswith("| robots2 | A | 2 | 373.0 | 150.0 | 0.40 |") and "r1 40.0, r2 50.0" in line
