@@ -219,3 +219,34 @@ def test_the_team_table_pairs_seeds_and_gives_the_ratio_and_each_agents_share():
     line = team_tables(rows)[2]
     # Paired: seeds 0 and 1 (seed 2 has no robot_only twin); the team's own mean counts all three.
     assert line.startswith("| robots2 | A | 2 | 373.0 | 150.0 | 0.40 |") and "r1 40.0, r2 50.0" in line
+
+
+def test_an_instruction_addresses_one_robot_or_every_robot():
+    from common.contract.instruction_book import InstructionBook
+    from common.contract.messages import Instruction, Shape
+
+    def book(keys):
+        return InstructionBook("planner", keys, accept=lambda i, now: ("src", ""))
+
+    def go(iid, robot):
+        return Instruction(iid, "h1", "go_to", "add", Shape("circle", x=5.0, y=5.0, r=1.0), stamp=0.0, robot=robot)
+
+    r1, r2 = book(KEYS), book(R2)
+    for b in (r1, r2):
+        for iid, robot in (("all", ""), ("one", "r1"), ("two", "r2")):
+            b.on_instruction(go(iid, robot), 0.0)
+    assert set(r1.held) == {"all", "one"} and set(r2.held) == {"all", "two"}
+    assert r1.counters["instructions_for_others"] == 1
+
+
+def test_the_hmi_addresses_an_instruction_to_one_robot_and_its_cancel_too():
+    from common.contract.messages import Shape
+    from services.hmi.instructions import InstructionLimits, InstructionManager
+
+    cfg = load_config(None, [])
+    manager = InstructionManager(load_map("plaza"), KEYS, InstructionLimits.from_section(cfg["hmi"]), id_prefix="t")
+    result = manager.add("avoid", Shape("circle", x=12.0, y=8.0, r=2.0), now=1.0, level=3, robot="r2")
+    assert result.ok and result.instruction.robot == "r2"
+    assert manager.cancel(result.instruction.id, 2.0).outputs[0][1].robot == "r2"
+    refused = manager.add("avoid", Shape("circle", x=12.0, y=8.0, r=2.0), now=3.0, level=3, robot="R 2!")
+    assert not refused.ok and "robot id" in refused.error

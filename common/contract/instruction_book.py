@@ -108,9 +108,10 @@ class InstructionBook:
         return len(self.held)
 
     def mine(self, instruction: Instruction) -> bool:
-        """Does this consumer act on the instruction's kind?"""
+        """Does this consumer act on the instruction's kind, and is it for this robot (or for every robot)?"""
         spec = instructions.get(instruction.kind)
-        return spec is not None and self.consumer in spec.consumers
+        addressed = not instruction.robot or instruction.robot == self.keys.rid
+        return spec is not None and self.consumer in spec.consumers and addressed
 
     # --- what arrives ----------------------------------------------------------------------------
 

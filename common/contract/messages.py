@@ -417,6 +417,7 @@ class Instruction:
     shape: Shape
     ttl_s: float = 0.0
     stamp: float = 0.0
+    robot: str = text(MAX_ID, "")  # the robot it addresses ('' = every robot of the team; issue 19)
 
     def expired(self, now: float) -> bool:
         return self.ttl_s > 0 and now >= self.stamp + self.ttl_s

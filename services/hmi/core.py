@@ -150,8 +150,8 @@ class HmiCore(Core):
     def stop(self, now: float) -> Output:
         return [(self.keys.human_cmd_vel, HumanCommand(stamp=float(now), vx=0.0, vy=0.0))]
 
-    def place(self, kind: str, shape: Shape, now: float, ttl_s: float | None = None) -> Result:
-        result = self.manager.add(kind, shape, now, self.level, ttl_s)
+    def place(self, kind: str, shape: Shape, now: float, ttl_s: float | None = None, robot: str = "") -> Result:
+        result = self.manager.add(kind, shape, now, self.level, ttl_s, robot=robot)
         self.counters["placed" if result.ok else "refused_here"] += 1
         return result
 

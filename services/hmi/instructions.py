@@ -128,19 +128,27 @@ class InstructionManager:
             return f"the robot cannot stand at ({cx:.1f}, {cy:.1f}): the place is inside an obstacle"
         return ""
 
-    def add(self, kind: str, shape: Shape, now: float, level: int, ttl_s: float | None = None) -> Result:
-        """Give an instruction; without ttl_s it lasts its kind's default lifetime, else [hmi] default_ttl."""
+    def add(self, kind: str, shape: Shape, now: float, level: int, ttl_s: float | None = None, robot: str = "") -> Result:
+        """Give an instruction; without ttl_s it lasts its kind's default lifetime, else [hmi] default_ttl.
+
+        ``robot``: the robot of a team it addresses ('' = every robot).
+        """
         ttl = ttl_s
         if ttl is None:
             spec = instructions.get(kind)
             ttl = spec.default_ttl_s if spec is not None and spec.default_ttl_s is not None else self.limits.default_ttl
         error = self.validate(kind, shape, ttl, level)
+        if robot and not error:
+            try:
+                self.keys.for_robot(robot)
+            except ValueError as exc:
+                error = str(exc)
         if error:
             self.counters["rejected"] += 1
             return Result(False, error)
         self._counter += 1
         instruction = Instruction(id=f"{self.id_prefix}-{self._counter}", hid=self.keys.hid, kind=kind, op="add",
-                                  shape=shape, ttl_s=float(ttl), stamp=float(now))
+                                  shape=shape, ttl_s=float(ttl), stamp=float(now), robot=robot)
         self.entries_by_id[instruction.id] = Entry(instruction)
         self._order.append(instruction.id)
         self.counters["added"] += 1
@@ -228,7 +236,7 @@ class InstructionManager:
         entry.statuses["hmi"] = (state, "")
         original = entry.instruction
         event = Instruction(id=original.id, hid=original.hid, kind=original.kind, op="cancel", shape=original.shape,
-                            ttl_s=original.ttl_s, stamp=float(now))
+                            ttl_s=original.ttl_s, stamp=float(now), robot=original.robot)
         outputs: Output = [(self.keys.hmi_instruction, event)]
         if republish:
             outputs.append(self._set_output(now))

@@ -311,7 +311,8 @@ class HmiServer(Adapter):
                 shape = parse_shape(request["shape"])
                 what, ttl = str(request["kind"]), request.get("ttl_s")
                 ttl_s = None if ttl is None else float(ttl)
-                result = await self._in_loop(lambda now: self._place(what, shape, ttl_s, now))
+                robot = str(request.get("robot", ""))  # a team's robot it addresses; '' = every robot
+                result = await self._in_loop(lambda now: self._place(what, shape, ttl_s, now, robot))
                 return {"type": "result", "request": "place", "ok": result.ok, "error": result.error,
                         "id": result.instruction.id if result.ok else ""}
             if kind == "cancel":
@@ -346,8 +347,8 @@ class HmiServer(Adapter):
         self._loop.publish(result.outputs)
         return result
 
-    def _place(self, kind: str, shape: Shape, ttl_s: float | None, now: float):
-        result = self._published(self.core.place(kind, shape, now, ttl_s))
+    def _place(self, kind: str, shape: Shape, ttl_s: float | None, now: float, robot: str = ""):
+        result = self._published(self.core.place(kind, shape, now, ttl_s, robot))
         if result.ok and self.study is not None:
             self.study.on_instruction(result.instruction, now)
         return result
