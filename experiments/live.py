@@ -45,6 +45,7 @@ RESET_TIMEOUT = 10.0  # s to wait for the simulator's answer to the reset
 def live_plan(spec: EpisodeSpec, endpoint: str, base_config: str | None = None):
     """The episode's launch plan: one host, the setup's services, each its own process (reading the run's --config)."""
     from deploy.launch import HostSpec, LaunchPlan, ServiceSpec
+    from deploy.team import expand_team
 
     setup = SETUPS[spec.setup]
     config = ["--config", str(Path(base_config).resolve())] if base_config else []
@@ -61,8 +62,9 @@ def live_plan(spec: EpisodeSpec, endpoint: str, base_config: str | None = None):
     if setup.level is not None:
         services.append(ServiceSpec("participant", "local",
                                     srs("participant", "--level", str(setup.level), "--seed", str(spec.seed)), True))
-    return LaunchPlan(f"experiment-{spec.episode_id}", {"local": HostSpec("local", [endpoint])}, services,
+    plan = LaunchPlan(f"experiment-{spec.episode_id}", {"local": HostSpec("local", [endpoint])}, services,
                       REPO / "experiments" / "live.py")
+    return expand_team(plan, setup.robots, setup.people)  # a team setup: its services per robot and per person
 
 
 class BusRecorder:

@@ -163,7 +163,10 @@ def test_every_setup_runs_live_with_the_config_it_runs_in_process(tmp_path):
             argv = service.argv[service.argv.index("app.cli") + 1:] + [a for o in overrides for a in ("--set", o)]
             live = effective_config(parser.parse_args(argv))
             for section in ("search", "tracker", "explorer", "planner", "hmi"):
-                assert live[section] == in_process[section], (name, service.name, section)
+                expected = dict(in_process[section])
+                if section == "hmi" and service.name.startswith("participant-"):  # a team's person 2..P (deploy.team)
+                    expected["person"] = f"partner-{service.name.split('-', 1)[1]}"
+                assert live[section] == expected, (name, service.name, section)
             assert live["sim"] == {**in_process["sim"], "speed": 2.0}, (name, service.name)
             assert live["explorer"]["partner_inference"] is not name.endswith("_no_inference")
             assert live["explorer"]["w_i"] == (0.0 if name.endswith("_wi0") else 0.2)
