@@ -205,6 +205,10 @@ def test_another_robots_path_repels_its_goal_and_way_and_goes_with_it():
     assert goal.strength(2.0 + cfg["planner"]["team_path_ttl"] + 0.1) == 0.0
     assert team.on_path(R2.planner_path, Path(stamp=3.0, points=np.zeros((0, 2)), valid=False), book)
     assert len(book) == 0
+    long = Path(stamp=4.0, points=np.c_[np.arange(100.0), np.zeros(100)])  # decimated, its end kept
+    assert team.on_path(R2.planner_path, long, book)
+    kept = book.get("team-r2-path").model.points
+    assert len(kept) <= 24 and tuple(kept[-1]) == (99.0, 0.0) and tuple(kept[0]) == (0.0, 0.0)
 
 
 def test_the_team_table_pairs_seeds_and_gives_the_ratio_and_each_agents_share():
