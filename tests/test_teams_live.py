@@ -79,39 +79,38 @@ def test_two_robots_and_two_people_over_zenoh(tmp_path):
             entries = json.loads(status.stdout or "[]")
             alive = {(e["service"], e["instance"]) for e in entries if e.get("state") == "running"}
         assert alive == AGENTS, "\n".join(out.lines[-40:])
-        # What robot r2's explorer says it observed, and what robot r1's explorer believes, as they are published.
+        # What each robot's explorer says its robot observed, and what each believes, as they are published.
         keys = Keys()
         lock = threading.Lock()
-        observed: list[tuple[float, np.ndarray]] = []  # r2's sets (stamp, cells)
-        believed: list[tuple[float, np.ndarray]] = []  # r1's team bits (stamp, cells)
+        observed: dict[str, list] = {"r1": [], "r2": []}  # rid -> [(stamp, cells)] of its own sets
+        believed: dict[str, list] = {"r1": [], "r2": []}  # rid -> [(stamp, team cells)] of its maps
 
         def on_observed(key, msg):
-            if key.endswith("/r2/observed"):
-                with lock:
-                    observed.append((msg.stamp, np.unpackbits(msg.observed, count=msg.n_cells).astype(bool)))
+            with lock:
+                observed[msg.rid].append((msg.stamp, np.unpackbits(msg.observed, count=msg.n_cells).astype(bool)))
 
         def on_map(key, msg):
             with lock:
-                believed.append((msg.stamp, (msg.explored & EXPLORED_BY_TEAM) != 0))
+                believed[key.split("/")[-2]].append((msg.stamp, (msg.explored & EXPLORED_BY_TEAM) != 0))
 
         bus = Bus(BusConfig(connect=[endpoint], listen=["tcp/127.0.0.1:0"], query_timeout=5.0), "test", "t1", keys)
         bus.subscribe_decoded(keys.team_observed, TeamObservations, on_observed)
-        bus.subscribe_decoded(keys.explorer_map, ExplorationMap, on_map)
+        bus.subscribe_decoded(f"{keys.namespace}/explorer/*/map", ExplorationMap, on_map)
         time.sleep(12.0)
-        with lock:
-            sets, maps = list(observed), list(believed)
-        assert len(sets) >= 5 and len(maps) >= 5, "\n".join(out.lines[-30:])
-        grown = [(t, cells) for t, cells in sets if cells.sum() > sets[0][1].sum()]
-        assert grown, "robot r2 observed nothing new: is it searching?"
-        # Every set of r2 older than 1 s (sim time, ~ wall time at speed 1) is held by the latest belief of r1 ...
-        latest_t, latest_team = maps[-1]
-        for t, cells in sets:
-            if t <= latest_t - 1.0:
-                assert not np.any(cells & ~latest_team), f"r2's set at {t:.2f} s missing in r1's belief at {latest_t:.2f} s"
-        # ... and each one was held by r1 within 1 s of r2 publishing it.
-        for t, cells in sets[:-3]:
-            holder = next((tm for tm, team in maps if tm >= t and not np.any(cells & ~team)), None)
-            assert holder is not None and holder - t <= 1.0, f"r2's set at {t:.2f} s held by r1 only at {holder}"
+        for me, other in (("r1", "r2"), ("r2", "r1")):
+            with lock:
+                sets, maps = list(observed[other]), list(believed[me])
+            assert len(sets) >= 5 and len(maps) >= 5, "\n".join(out.lines[-30:])
+            assert any(cells.sum() > sets[0][1].sum() for _, cells in sets), f"robot {other} observed nothing new"
+            # Every set of the other robot older than 1 s (sim time, ~ wall time at speed 1) is in this one's belief ...
+            latest_t, latest_team = maps[-1]
+            for t, cells in sets:
+                if t <= latest_t - 1.0:
+                    assert not np.any(cells & ~latest_team), f"{other}'s set at {t:.2f} s missing in {me}'s belief"
+            # ... and each one was held within 1 s of its publication.
+            for t, cells in sets[:-3]:
+                holder = next((tm for tm, team in maps if tm >= t and not np.any(cells & ~team)), None)
+                assert holder is not None and holder - t <= 1.0, f"{other}'s set at {t:.2f} s held by {me} only at {holder}"
         assert not any("Traceback" in line for line in out.lines), "\n".join(out.lines)
     finally:
         if bus is not None:
