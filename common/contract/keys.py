@@ -44,6 +44,7 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("tracker_people", "{ns}/tracker/{rid}/people", "PeopleTracks", "pub", "tracker", "explorer, planner, hmi, bridge, viz", False, "tracked people, partner flagged"),
     KeyInfo("tracker_partner", "{ns}/tracker/{rid}/partner", "PartnerChoice", "pub", "hmi or any operator", "tracker", False, "names the partner's track"),
     KeyInfo("explorer_map", "{ns}/explorer/{rid}/map", "ExplorationMap", "pub", "explorer", "planner, hmi, participant", True, "robot's belief of the explored area"),
+    KeyInfo("explorer_observed", "{ns}/explorer/{rid}/observed", "TeamObservations", "pub", "explorer", "explorer", True, "cells the robot itself has observed this episode (teams merge them)"),
     KeyInfo("explorer_reward", "{ns}/explorer/{rid}/reward", "RewardField", "pub", "explorer", "planner, viz", True, "search reward R with O and I"),
     KeyInfo("planner_path", "{ns}/planner/{rid}/path", "Path", "pub", "planner", "hmi, participant, bridge, viz", True, "selected path"),
     KeyInfo("planner_tree", "{ns}/planner/{rid}/tree", "PlannerTree", "pub", "planner", "viz", True, "S-RRT* tree (decimated)"),
@@ -57,6 +58,10 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("episode_state", "{ns}/episode/state", "EpisodeState", "pub", "sim", "all", True, "episode phase, setup, result"),
     KeyInfo("map", "{ns}/map", "MapData", "query", "sim or map serve", "all", False, "the occupancy grid (queryable)"),
     KeyInfo("sim_control", "{ns}/sim/control", "ControlRequest", "query", "sim", "hmi, launcher, experiments", False, "reset / pause / resume / step / speed (queryable, replies ControlReply)"),
+    # Teams (issue 19): every robot's key of a kind, for the other members of the team.
+    KeyInfo("team_poses", "{ns}/robot/*/pose", "Pose2D", "pub", "sim or bridge", "tracker", True, "every robot's pose: a tracker masks the other robots"),
+    KeyInfo("team_paths", "{ns}/planner/*/path", "Path", "pub", "planner", "planner", True, "every robot's path: the other robots' repel"),
+    KeyInfo("team_observed", "{ns}/explorer/*/observed", "TeamObservations", "pub", "explorer", "explorer", True, "every robot's own observations: merged exactly"),
     KeyInfo("heartbeat", "{ns}/health/*/*", "Heartbeat", "pub", "every srs service", "launcher, srs status", True, "loop progress {ns}/health/<service>/<instance>, about 1 Hz"),
     KeyInfo("alive_all", "{ns}/@alive/**", "", "liveliness", "every service", "srs status, launcher, sim, bridge", False, "liveliness tokens {ns}/@alive/<service>/<instance>"),
     # Last: `Keys.info` returns the first entry that matches, and this one matches every key.
@@ -86,6 +91,24 @@ class Keys:
     def _fill(self, pattern: str) -> str:
         return pattern.format(ns=self.namespace, rid=self.rid, hid=self.hid)
 
+    def for_robot(self, rid: str) -> "Keys":
+        """The same namespace and human id for another robot of the team."""
+        return Keys(self.namespace, rid, self.hid)
+
+    def for_human(self, hid: str) -> "Keys":
+        """The same namespace and robot id for another person."""
+        return Keys(self.namespace, self.rid, hid)
+
+    def robot_of(self, key: str, attr: str) -> str | None:
+        """The robot id in a concrete key of entry ``attr`` (e.g. 'r2' of 'srs/planner/r2/path'), None if it is not one."""
+        info = next(i for i in KEY_TABLE if i.attr == attr)
+        head, _, tail = info.pattern.partition("{rid}")
+        head, tail = head.format(ns=self.namespace, hid=self.hid), tail.format(ns=self.namespace, hid=self.hid)
+        if not (key.startswith(head) and key.endswith(tail)) or len(key) <= len(head) + len(tail):
+            return None
+        rid = key[len(head):len(key) - len(tail)]
+        return rid if _ID.match(rid) and len(rid) <= MAX_ID else None
+
     def instruction_status_for(self, instruction_id: str) -> str:
         return f"{self.namespace}/hmi/{self.hid}/instruction_status/{_check_id('instruction id', instruction_id)}"
 
@@ -112,6 +135,7 @@ class Keys:
     tracker_people: str
     tracker_partner: str
     explorer_map: str
+    explorer_observed: str
     explorer_reward: str
     planner_path: str
     planner_tree: str
@@ -125,9 +149,28 @@ class Keys:
     episode_state: str
     map: str
     sim_control: str
+    team_poses: str
+    team_paths: str
+    team_observed: str
     heartbeat: str
     alive_all: str
     everything: str
+
+
+def robot_ids(first: str, count: int, prefix: str = "r") -> list[str]:
+    """The ids of a team of ``count`` robots: ``first``, then r2, r3, ... (skipping ``first``)."""
+    ids = [_check_id("id", first)]
+    n = 1
+    while len(ids) < count:
+        n += 1
+        if f"{prefix}{n}" != first:
+            ids.append(f"{prefix}{n}")
+    return ids
+
+
+def human_ids(first: str, count: int) -> list[str]:
+    """The ids of ``count`` people: ``first``, then h2, h3, ..."""
+    return robot_ids(first, count, "h")
 
 
 def key_matches(pattern: str, key: str) -> bool:

@@ -40,8 +40,9 @@ from services.hmi.view import View, build_view, level_for
 class ViewInputs:
     """The latest message of each topic a View is made of."""
 
-    def __init__(self, keys: Keys):
+    def __init__(self, keys: Keys, person: str = "partner"):
         self.keys = keys
+        self.person = person  # the truth's pid of the person this view is for
         self.topics = {
             keys.sim_truth: Truth,
             keys.robot_pose: Pose2D,
@@ -73,7 +74,7 @@ class ViewInputs:
         return build_view(level=level, search=search, truth=get(k.sim_truth), robot_pose=get(k.robot_pose),
                           explorer_map=get(k.explorer_map), path=get(k.planner_path), episode=get(k.episode_state),
                           instructions=instructions, sources=get(k.planner_sources), detection_radius=detection_radius,
-                          now=now, partner_status=partner)
+                          now=now, partner_status=partner, person_pid=self.person)
 
 
 def clamp_speed(vx: float, vy: float, max_speed: float) -> tuple[float, float]:
@@ -98,7 +99,7 @@ class HmiCore(Core):
         self.drove = False  # a command went out in the person's name: leaving stops the avatar
         self.tick_hz = float(hmi["view_hz"])
         self.detection_radius = detection_radius
-        self.inputs = ViewInputs(keys)
+        self.inputs = ViewInputs(keys, hmi["person"])
         self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi), id_prefix=id_prefix)
         # The page (not the participant) also tells the person whether the robot knows who they are.
         self.partner = PartnerWatch(hmi["partner_lost_after"], hmi["partner_min_confidence"])
@@ -167,8 +168,8 @@ class HmiCore(Core):
     def stop(self, now: float) -> Output:
         return [(self.keys.human_cmd_vel, HumanCommand(stamp=float(now), vx=0.0, vy=0.0))]
 
-    def place(self, kind: str, shape: Shape, now: float, ttl_s: float | None = None) -> Result:
-        result = self.manager.add(kind, shape, now, self.level, ttl_s)
+    def place(self, kind: str, shape: Shape, now: float, ttl_s: float | None = None, robot: str = "") -> Result:
+        result = self.manager.add(kind, shape, now, self.level, ttl_s, robot=robot)
         self.counters["placed" if result.ok else "refused_here"] += 1
         return result
 
