@@ -34,26 +34,32 @@ def _status(endpoint: str) -> dict[str, dict]:
     return {row["service"]: row for row in json.loads(done.stdout)}
 
 
-def test_a_frozen_service_is_reported_stalled_and_restarted(tmp_path: Path):
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    launch = tmp_path / "stall.toml"
+def _launch(tmp_path: Path, launch_table: str, services: str):
+    """`srs launch` of a one-host file with ``launch_table`` lines under [launch] and ``services`` (TOML):
+    (its process, its output lines, the router's endpoint)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    launch = tmp_path / "supervised.toml"
     launch.write_text(f"""
 [launch]
-name = "stall"
-stall_timeout = {STALL}
+name = "supervised"
+{launch_table}
 [hosts.here]
 listen = ["{endpoint}"]
+{services}
+""")
+    proc = subprocess.Popen([*SRS, "launch", str(launch), "--viewer", "none"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    return proc, _Lines(proc), endpoint
+
+
+def test_a_frozen_service_is_reported_stalled_and_restarted(tmp_path: Path):
+    proc, out, endpoint = _launch(tmp_path, f"stall_timeout = {STALL}", """
 [[services]]
 name = "explorer"
 command = ["explorer", "--map", "plaza"]
 [[services]]
 name = "tracker"
-command = ["tracker", "--map", "plaza"]
-""")
-    proc = subprocess.Popen([*SRS, "launch", str(launch), "--viewer", "none"], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
-    out = _Lines(proc)
+command = ["tracker", "--map", "plaza"]""")
     started = re.compile(r"started (\w+) \(pid (\d+)\)")
     try:
         deadline = time.monotonic() + 40
@@ -100,25 +106,13 @@ command = ["tracker", "--map", "plaza"]
 def test_a_service_frozen_before_its_first_heartbeat_is_restarted_after_start_timeout(tmp_path: Path):
     """SIGSTOP the explorer while Python is still starting it (before its loop's first turn, so no heartbeat ever
     came): stall_timeout cannot see it; start_timeout does."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    launch = tmp_path / "start.toml"
-    launch.write_text(f"""
-[launch]
-name = "start"
-stall_timeout = {STALL}
-start_timeout = {START}
-[hosts.here]
-listen = ["{endpoint}"]
+    proc, out, endpoint = _launch(tmp_path, f"stall_timeout = {STALL}\nstart_timeout = {START}", """
 [[services]]
 name = "explorer"
 command = ["explorer", "--map", "plaza"]
 [[services]]
 name = "stopwatch"
-exec = ["sleep", "600"]
-""")
-    proc = subprocess.Popen([*SRS, "launch", str(launch), "--viewer", "none"], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
-    out = _Lines(proc)
+exec = ["sleep", "600"]""")
     first = re.compile(r"started explorer \(pid (\d+)\)$")
     try:
         deadline = time.monotonic() + 20
