@@ -53,6 +53,9 @@ KEY_TABLE: tuple[KeyInfo, ...] = (
     KeyInfo("hmi_instruction", "{ns}/hmi/{hid}/instruction", "Instruction", "pub", "hmi or participant", "planner, explorer", False, "one instruction event (add / cancel)"),
     KeyInfo("hmi_instructions", "{ns}/hmi/{hid}/instructions", "InstructionSet", "pub", "hmi or participant", "planner, explorer", True, "the set of active instructions"),
     KeyInfo("instruction_status", "{ns}/hmi/{hid}/instruction_status/*", "InstructionStatus", "pub", "planner, explorer", "hmi, participant", False, "accepted / refused / completed, per instruction"),
+    KeyInfo("planner_proposal", "{ns}/planner/{rid}/proposal", "Proposal", "pub", "planner", "hmi, participant, explorer", True, "the robot's proposed split of the area and its state (level 3)"),
+    KeyInfo("proposal_answer", "{ns}/hmi/{hid}/proposal_answer", "ProposalAnswer", "pub", "hmi or participant", "planner", False, "the person's answer to a proposal (accept / reject / redraw)"),
+    KeyInfo("proposal_status", "{ns}/planner/{rid}/proposal_status", "ProposalStatus", "pub", "planner", "hmi, participant", False, "the planner's verdict on each answer (taken / refused with why)"),
     KeyInfo("sim_truth", "{ns}/sim/truth", "Truth", "pub", "sim", "hmi, participant, experiments, viz", True, "ground truth: people, true explored area"),
     KeyInfo("episode_state", "{ns}/episode/state", "EpisodeState", "pub", "sim", "all", True, "episode phase, setup, result"),
     KeyInfo("map", "{ns}/map", "MapData", "query", "sim or map serve", "all", False, "the occupancy grid (queryable)"),
@@ -121,6 +124,9 @@ class Keys:
     hmi_instruction: str
     hmi_instructions: str
     instruction_status: str
+    planner_proposal: str
+    proposal_answer: str
+    proposal_status: str
     sim_truth: str
     episode_state: str
     map: str

@@ -60,6 +60,11 @@ EpisodePhase = Literal["idle", "running", "paused", "finished"]
 Agent = Literal["", "robot", "human"]
 ControlOp = Literal["reset", "pause", "resume", "step", "speed", "status"]
 ShapeKind = Literal["circle", "polygon"]
+# A proposal's life (services.planner.agreement): open until answered or expired; accepted / redrawn: in force.
+ProposalState = Literal["open", "accepted", "redrawn", "rejected", "expired", "ended"]
+ProposalAnswerKind = Literal["accept", "reject", "redraw"]
+# What the planner said about one answer: taken, or refused with the reason (unknown id, no longer open, bad area).
+AnswerState = Literal["taken", "refused"]
 
 
 # --- time ------------------------------------------------------------------------------------
@@ -422,6 +427,57 @@ class InstructionStatus:
     instruction_id: str = text(MAX_ID)
     consumer: str = text(MAX_ID)  # "planner" or "explorer"
     state: InstructionState
+    reason: str = text(MAX_TEXT, "")
+
+
+# --- proposals and agreement (level 3, beyond the paper: DESIGN.md §2.5b) -------------------------
+
+@message(1)
+class Proposal:
+    """The robot's proposed division of the remaining area: it searches ``robot_part``, the person ``person_part``.
+
+    Published latched by the planner (`services.planner.agreement`) whenever its state changes:
+    ``open`` (awaiting the person's answer until ``stamp + ttl_s``), then ``accepted`` or ``redrawn``
+    (the agreement in force: ``person_part`` is then the part agreed, the person's own drawing after
+    a redraw), ``rejected``, ``expired`` or ``ended``. The split: the line n·p = offset, robot's side n·p > offset.
+    """
+
+    stamp: float
+    id: str = text(MAX_ID)
+    rid: str = text(MAX_ID)
+    state: ProposalState
+    robot_part: Shape
+    person_part: Shape
+    nx: float = 1.0
+    ny: float = 0.0
+    offset: float = 0.0
+    says: str = text(MAX_TEXT, "")  # what the robot says: "I'll take the east, you take the west"
+    ttl_s: float = 0.0  # an open proposal expires after this long
+    robot_cells: int = 0  # unexplored reachable cells (the robot's belief) in each part when proposed
+    person_cells: int = 0
+    episode_id: str = text(MAX_NAME, "")
+
+
+@message(1)
+class ProposalAnswer:
+    """The person's answer to an open proposal; a redraw gives the person's part as a polygon."""
+
+    stamp: float
+    proposal_id: str = text(MAX_ID)
+    hid: str = text(MAX_ID)
+    answer: ProposalAnswerKind
+    shape: Shape | None = None  # redraw: the part the person takes
+
+
+@message(1)
+class ProposalStatus:
+    """The planner's verdict on one answer (a refusal says why: the page shows it)."""
+
+    stamp: float
+    proposal_id: str = text(MAX_ID)
+    hid: str = text(MAX_ID)
+    answer: ProposalAnswerKind
+    state: AnswerState
     reason: str = text(MAX_TEXT, "")
 
 

@@ -10,7 +10,9 @@ Pure (no bus, no wall clock, no threads; DESIGN.md §3). It owns, per search-gri
   tracks at all); EXPLORED_BY_INSTRUCTION: inside an instruction whose kind's belief effect is
   ``explored`` ("I've already been here");
 * ``claimed`` — cells inside an instruction whose kind's effect is ``claim`` ("I'm going to this
-  place"): belief 0 while the claim lasts, released on cancel or expiry;
+  place"): belief 0 while the claim lasts, released on cancel or expiry; and cells of the person's
+  part of an agreed split (the planner's latched `Proposal`, accepted or redrawn: level 3 with
+  ``planner.proposals``), while the agreement holds;
 
 and from them the belief B (uniform over cells neither explored nor claimed) and the reward
 fields O, I, S, R. With ``theory_of_mind`` (DESIGN.md §2.5b) the person's part is a probability:
@@ -50,7 +52,8 @@ from common.contract.episodes import EpisodeWatch
 from common.contract.instruction_book import InstructionBook
 from common.contract.keys import Keys
 from common.contract.messages import (EXPLORED_BY_INSTRUCTION, EXPLORED_BY_PARTNER, EXPLORED_BY_ROBOT, EpisodeState,
-                                      ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D, RewardField)
+                                      ExplorationMap, Instruction, InstructionSet, PeopleTracks, Pose2D, Proposal,
+                                      RewardField)
 from common.runtime.core import Core, Output, Subscription
 from common.world.search_grid import SearchGrid
 from services.explorer.partner_belief import PartnerBelief
@@ -88,6 +91,7 @@ class ExplorerCore(Core):
             Subscription(keys.hmi_instructions, InstructionSet, latest_only=True, fetch_latest=True),
             Subscription(keys.hmi_instruction, Instruction, latest_only=False),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
+            Subscription(keys.planner_proposal, Proposal, latest_only=True, fetch_latest=True),
         ]
         self._handlers: dict[str, Callable[[Any, float], Output]] = {
             keys.robot_pose: self._on_pose,
@@ -95,6 +99,7 @@ class ExplorerCore(Core):
             keys.hmi_instructions: self._on_instruction_set,
             keys.hmi_instruction: self._on_instruction,
             keys.episode_state: self._on_episode,
+            keys.planner_proposal: self._on_proposal,
         }
         if not params["partner_inference"]:
             # The ablation: the explorer never hears of the partner's track, so nothing is inferred from it.
@@ -117,6 +122,7 @@ class ExplorerCore(Core):
         self.episode = EpisodeWatch()
         self.explored = np.zeros(search.n_cells, dtype=np.uint8)
         self.claimed = np.zeros(search.n_cells, dtype=bool)
+        self.agreed = np.zeros(search.n_cells, dtype=bool)  # the person's part of the agreement in force
         self.fields: SearchFields | None = None
         self._restore()
         self._update_reward(0.0)  # no clock before the first message; no partner seen yet either
@@ -214,9 +220,21 @@ class ExplorerCore(Core):
         self._apply_instruction_effects()
         self._changed(urgent=True)
 
+    def _on_proposal(self, proposal: Proposal, now: float) -> Output:
+        """An agreed split claims the person's part for as long as it holds; any other state releases it."""
+        agreed = proposal.state in ("accepted", "redrawn") and proposal.episode_id in ("", self.episode_id)
+        why = proposal.person_part.error() if agreed else ""
+        if why:
+            return self._reject("proposal", why)
+        cells = proposal.person_part.contains(self.search.centers) if agreed else np.zeros(self.search.n_cells, dtype=bool)
+        if not np.array_equal(cells, self.agreed):
+            self.agreed = cells
+            self._instructions_changed()
+        return []
+
     def _apply_instruction_effects(self) -> None:
         """Claims and instruction marks are the union of the instructions in force, by their kind's belief effect."""
-        self.claimed[:] = False
+        self.claimed[:] = self.agreed
         self.explored &= np.uint8(~EXPLORED_BY_INSTRUCTION & 0xFF)
         for held in self.instruction_book.held.values():
             effect = instructions.kind(held.instruction.kind).belief
@@ -257,6 +275,7 @@ class ExplorerCore(Core):
         if self.partner is not None:
             self.partner.reset()
         self.instruction_book.clear()
+        self.agreed[:] = False
         self._apply_instruction_effects()
         self.counters["episode_resets"] += 1
         self._changed(urgent=True)

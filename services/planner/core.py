@@ -51,10 +51,12 @@ from common.contract.instruction_book import Held, InstructionBook
 from common.contract.instructions import Motion
 from common.contract.keys import Keys
 from common.world.maps import OccupancyGrid
-from common.contract.messages import (EpisodeState, EStop, Instruction, InstructionSet, LaserScan, Odometry, Path,
-                                      PeopleTracks, PlannerStats, PlannerTree, Pose2D, RewardField, Shape, Twist)
+from common.contract.messages import (EpisodeState, EStop, ExplorationMap, Instruction, InstructionSet, LaserScan, Odometry,
+                                      Path, PeopleTracks, PlannerStats, PlannerTree, Pose2D, ProposalAnswer, RewardField,
+                                      Shape, Twist)
 from common.runtime.core import Core, Output, Subscription
 from services.planner import social
+from services.planner.agreement import AgreementDesk
 from services.planner.follower import Follower, free_distance_along, path_remaining, scan_xy
 from services.planner.obstacles import LaserObstacles
 from services.planner.reach import Reach
@@ -113,6 +115,12 @@ class PlannerCore(Core):
             Subscription(keys.planner_estop, EStop, latest_only=True, fetch_latest=True),
             Subscription(keys.episode_state, EpisodeState, latest_only=True, fetch_latest=True),
         ]
+        # Proposals (level 3, off by default): the desk needs the explorer's belief and hears the person's answers.
+        self.agreement = AgreementDesk(grid, search, keys, self.p, self.book, self.p["proposal_person_speed"]) \
+            if self.p["proposals"] else None
+        if self.agreement is not None:
+            self.subscriptions += [Subscription(keys.explorer_map, ExplorationMap, latest_only=True, fetch_latest=True),
+                                   Subscription(keys.proposal_answer, ProposalAnswer, latest_only=False)]
         self.pose: Pose2D | None = None
         self.scan: LaserScan | None = None
         self.gap = math.inf  # free corridor straight ahead [m]: the e-stop's
@@ -149,7 +157,8 @@ class PlannerCore(Core):
 
     def _handlers(self) -> dict[str, Callable[[Any, float], Output]]:
         k = self.keys
-        return {k.robot_pose: self._on_pose, k.robot_scan: self._on_scan, k.robot_odom: self._on_odom,
+        agreement = {} if self.agreement is None else {k.explorer_map: self._on_map, k.proposal_answer: self._on_answer}
+        return {**agreement, k.robot_pose: self._on_pose, k.robot_scan: self._on_scan, k.robot_odom: self._on_odom,
                 k.tracker_people: self._on_people, k.explorer_reward: self._on_reward,
                 k.hmi_instructions: self._on_instruction_set, k.hmi_instruction: self._on_instruction,
                 k.planner_estop: self._on_estop, k.episode_state: self._on_episode}
@@ -193,6 +202,8 @@ class PlannerCore(Core):
         tracks = PeopleTracks(stamp=msg.stamp, tracks=good, frame_id=msg.frame_id, partner_id=msg.partner_id,
                               partner_seen=msg.partner_seen, partner_confidence=msg.partner_confidence)
         self.people = [(t.x, t.y) for t in good]
+        if self.agreement is not None:
+            self.agreement.on_people(tracks)
         self.book.update_tracks(tracks, lambda tid: social.person_source(tid, self.p))
         return []
 
@@ -211,6 +222,19 @@ class PlannerCore(Core):
         self.counters["rewards"] += 1
         return []
 
+    def _on_map(self, msg: ExplorationMap, now: float) -> Output:
+        self.agreement.on_map(msg)
+        return []
+
+    def _on_answer(self, msg: ProposalAnswer, now: float) -> Output:
+        return self._with_sources(self.agreement.on_answer(msg, now), now)
+
+    def _with_sources(self, out: Output, now: float) -> Output:
+        """An agreement made or ended changes the sources: the set goes out now, not at the next plan."""
+        if any(key == self.keys.planner_proposal and msg.state != "open" for key, msg in out):
+            out = list(out) + [(self.keys.planner_sources, self.book.to_message(now))]
+        return out
+
     def _on_estop(self, msg: EStop, now: float) -> Output:
         self.estop = msg
         if msg.latched:
@@ -224,6 +248,10 @@ class PlannerCore(Core):
         if verdict == "ignored":  # an idle simulator, a late message, another run's: not ours
             self.counters["episode_states_ignored"] += 1
             return []
+        out: Output = []
+        if verdict == "new" and self.agreement is not None:
+            out = self._with_sources(self.agreement.end_episode(now), now)
+            self.agreement.reset(msg.episode_id)
         if verdict == "new" and self.episode is not None:
             self.path = self.target = None
             self.job = None
@@ -233,7 +261,7 @@ class PlannerCore(Core):
             if self.obstacles is not None:
                 self.obstacles.reset()
         self.episode = msg
-        return []
+        return out
 
     # ----- instructions ---------------------------------------------------------------------------
     def _accept(self, instr: Instruction, now: float) -> tuple[str | None, str]:
@@ -470,6 +498,9 @@ class PlannerCore(Core):
 
     def tick(self, now: float) -> Output:
         out = self._check_reach(now) + self._instruction_upkeep(now)
+        if self.agreement is not None and self._episode_running():
+            elapsed = self.episode.elapsed + max(now - self.episode.stamp, 0.0) if self.episode is not None else now
+            out += self._with_sources(self.agreement.tick(now, self._robot_xy(), elapsed), now)
         if self.recovery.mode and not self.recovery.active(now):
             # The manoeuvre is over: replan at once from where the robot is now, without the target it got stuck on.
             self.recovery.finish()
@@ -515,5 +546,6 @@ class PlannerCore(Core):
         return out + [(self.keys.robot_cmd_vel, Twist(stamp=now, v=v, w=w))]
 
     def stats(self) -> dict[str, Any]:
+        agreement = {} if self.agreement is None else {f"proposals_{k}": v for k, v in self.agreement.counters.items()}
         return {"status": self.last_status, "plans": self.plans, "sources": len(self.book), "owned": len(self.instruction_book),
-                **dict(self.counters)}
+                **dict(self.counters), **agreement}

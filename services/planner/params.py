@@ -91,5 +91,18 @@ PLANNER = declare("planner", [
     Param("recovery_turn_rate", 0.8, "rad/s", (0.05, 10.0), "turn rate on the spot when there is no room behind (at most max_w)"),
     Param("unreachable_time", 30.0, "s", (0.0, 3600.0), "a target the robot got stuck on is not selected again for this long"),
     Param("unreachable_radius", 1.0, "m", (0.05, 50.0), "end nodes within this of a target marked unreachable are not selected"),
+    # --- proposals and agreement (level 3, services/planner/agreement.py; beyond the paper) ----------
+    Param("proposals", False, "", None, "propose a split of the remaining area to the person (level 3); an accepted one "
+          "keeps the robot out of the person's part (off by default: the paper's robot proposes nothing)"),
+    Param("proposal_first", 20.0, "s", (0.0, 3600.0), "no proposal before this much of the episode has passed"),
+    Param("proposal_ttl", 30.0, "s", (1.0, 3600.0), "an unanswered proposal expires after this long"),
+    Param("proposal_cooldown", 60.0, "s", (0.0, 3600.0), "after a rejection or an expiry, the next proposal waits this long"),
+    Param("proposal_renew_share", 0.15, "", (0.0, 1.0), "an agreement ends (and what remains is split again) when either "
+          "part has less than this share of the unexplored cells it had"),
+    Param("proposal_min_cells", 200, "", (1, 10**7), "no proposal when fewer unexplored reachable cells remain (each part "
+          "needs a quarter of this)"),
+    Param("proposal_person_speed", 0.85, "m/s", (0.1, 3.0), "the person's speed the geodesic split assumes"),
+    Param("agreement_amplitude", 3.0, "", (0.0, 1e4), "density of the repulsive source over the person's agreed part "
+          "(extra metres of cost per metre driven inside)"),
     Param("tree_view_nodes", 1500, "", (0, 100000), "at most this many tree nodes are published for viewing (decimated)"),
 ])
