@@ -23,6 +23,7 @@ import numpy as np
 from common.contract.messages import SEEN_BY_PERSON, SEEN_BY_ROBOT
 from experiments import metrics
 from experiments.belief_score import FIELDS as BELIEF_FIELDS, BeliefScore
+from experiments.interaction import InteractionLog
 from experiments.setups import SETUPS, EpisodeSpec, episode_config
 from services.hmi.participant_styles import mean_speed, resolve_style
 from services.sim.truth import EpisodeMetrics, TruthSnapshot
@@ -57,7 +58,8 @@ def build_cores(spec: EpisodeSpec, cfg: dict, grid, search, keys, world=None) ->
         from services.hmi.participant import ParticipantCore
 
         cores["person"] = ParticipantCore(grid, search, keys, cfg["hmi"], level=setup.level, seed=spec.seed,
-                                          detection_radius=cfg["search"]["human_detection_radius"])
+                                          detection_radius=cfg["search"]["human_detection_radius"],
+                                          robot_radius=cfg["search"]["robot_detection_radius"])
     return cores
 
 
@@ -170,6 +172,8 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
                                  "x": shape.x, "y": shape.y, "r": shape.r, "ttl_s": msg.ttl_s})
 
     runner.taps.append(tap)
+    talk = InteractionLog(keys, lambda: sim.elapsed)
+    runner.taps.append(talk.tap)
     score = BeliefScore(cores, cfg, search, keys)
     runner.taps.append(score.tap)
     person = cores.get("person")
@@ -190,8 +194,9 @@ def simulate_episode(spec: EpisodeSpec, base_config: str | None = None, base_ove
     series = recorder.arrays()
     truth = sim.metrics()
     row = summarise(spec, cfg, truth, series, search, instructions, wall, cpu=cpu, belief=score.row())
+    row.update(talk.row())
     stats = {name: core.stats() for name, core in cores.items()}
-    extras = {"instructions": instructions, "stats": stats}
+    extras = {"instructions": instructions, "proposals": talk.events, "stats": stats}
     if timer is not None:
         extras["costs"] = dict(runner.costs)
     return row, series, extras, truth

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.interaction import FIELDS as INTERACTION_FIELDS
 from experiments.setups import SETUPS, EpisodeSpec, ExperimentPlan
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,7 +39,7 @@ RESULT_FIELDS = ("episode", "world", "setup", "origin", "seed", "participant_sty
                  "collisions", "person_contacts", "min_robot_person_distance", "robot_idle", "person_idle",
                  "concurrent", "functional_delay", "robot_speed", "robot_speed_moving", "person_speed",
                  "person_speed_moving", "instructions_given", "wall_s", "real_time_factor", "cpu_s",
-                 "real_time_factor_cpu", "live")
+                 "real_time_factor_cpu", "live", *INTERACTION_FIELDS)
 # Config that may change between invocations on the same folder without changing any result: it only
 # selects which episodes run (their ids carry setup, origin and seed) or how.
 RUN_ONLY_KEYS = {("experiment", k) for k in ("setups", "origins", "episodes", "seed", "jobs", "cluster",

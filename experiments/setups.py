@@ -34,6 +34,9 @@ class Setup:
 
 NO_INFERENCE = ("explorer.partner_inference=false",)
 NO_ISOLATION = ("explorer.w_i=0.0",)
+DIRECTOR = ("hmi.participant_policy=director",)
+PROPOSALS = (*DIRECTOR, "planner.proposals=true")
+CHOOSY = ("hmi.participant_proposal_accept=0.4", "hmi.participant_proposal_redraw=0.3")  # rejects 30 %, redraws 30 %
 TOM, NO_TOM = ("explorer.theory_of_mind=true",), ("explorer.theory_of_mind=false",)
 
 SETUPS: dict[str, Setup] = {s.name: s for s in (
@@ -54,6 +57,12 @@ SETUPS: dict[str, Setup] = {s.name: s for s in (
           description="L1 with the belief of the person's search while out of sight (theory of mind)"),
     Setup("collab_l1_no_tom", "collab_l1", "srrt", 1, NO_TOM,
           description="L1 with the paper's seen-only belief of the person's search"),
+    Setup("collab_l3_director", "collab_l3", "srrt", 3, DIRECTOR,
+          description="L3, the participant instructs like the paper's (orders where it is not going, informs sparingly)"),
+    Setup("collab_l3_proposals", "collab_l3", "srrt", 3, PROPOSALS,
+          description="L3 director + the robot proposes a split of the area, the participant accepts"),
+    Setup("collab_l3_proposals_choosy", "collab_l3", "srrt", 3, PROPOSALS + CHOOSY,
+          description="L3 proposals, the participant accepts 40 %, redraws 30 %, rejects 30 %"),
     Setup("collab_l3_no_inference", "collab_l3", "srrt", 3, NO_INFERENCE,
           description="ablation: L3, the explorer infers nothing from the partner's track"),
 )}

@@ -25,6 +25,9 @@ from common.contract.messages import (
     InstructionStatus,
     Path,
     Pose2D,
+    Proposal,
+    ProposalAnswer,
+    ProposalStatus,
     Shape,
     SourceSet,
     Truth,
@@ -46,14 +49,21 @@ class ViewInputs:
             keys.planner_path: Path,
             keys.planner_sources: SourceSet,
             keys.episode_state: EpisodeState,
+            keys.planner_proposal: Proposal,
         }
         self.latest: dict[str, object] = {}
+        self.answer: ProposalStatus | None = None  # the planner's verdict on this person's last answer
 
     def subscriptions(self) -> list[Subscription]:
-        return [Subscription(key, cls, latest_only=True, fetch_latest=True) for key, cls in self.topics.items()]
+        return [Subscription(key, cls, latest_only=True, fetch_latest=True) for key, cls in self.topics.items()] + [
+            Subscription(self.keys.proposal_status, ProposalStatus, latest_only=False)]
 
     def update(self, key: str, msg: object) -> bool:
         """Keep msg if it is one of the view's topics; True when it was."""
+        if key == self.keys.proposal_status and isinstance(msg, ProposalStatus):
+            if msg.hid == self.keys.hid:  # another person's answer is not ours to show
+                self.answer = msg
+            return True
         if key in self.topics and isinstance(msg, self.topics[key]):
             self.latest[key] = msg
             return True
@@ -69,7 +79,33 @@ class ViewInputs:
         return build_view(level=level, search=search, truth=get(k.sim_truth), robot_pose=get(k.robot_pose),
                           explorer_map=get(k.explorer_map), path=get(k.planner_path), episode=get(k.episode_state),
                           instructions=instructions, sources=get(k.planner_sources), detection_radius=detection_radius,
-                          now=now)
+                          now=now, proposal=get(k.planner_proposal), proposal_answer=self.answer)
+
+    def answer_proposal(self, proposal_id: str, answer: str, shape: Shape | None, level: int, now: float) -> Result:
+        """The person's answer to the open proposal, checked against what the person sees; the planner decides.
+
+        Refused here with the reason (and nothing published): below level 3, an id the person was never shown, a
+        proposal no longer open, an unknown answer, a redraw that is not a valid area.
+        """
+        shown = self.latest.get(self.keys.planner_proposal)
+        why = ""
+        if level < 3:
+            why = f"proposals are answered at communication level 3 (this page is at level {level})"
+        elif answer not in ("accept", "reject", "redraw"):
+            why = f"unknown answer {answer!r}: accept, reject or redraw"
+        elif shown is None or proposal_id != shown.id:
+            why = f"no proposal {proposal_id!r} was shown to you"
+        elif shown.state != "open":
+            why = f"proposal {proposal_id!r} is no longer open (it is {shown.state})"
+        elif answer == "redraw" and (shape is None or shape.kind != "polygon"):
+            why = "a redraw needs the part you take, drawn as an area"
+        elif answer == "redraw" and shape.error():
+            why = shape.error()
+        if why:
+            return Result(False, why)
+        msg = ProposalAnswer(stamp=float(now), proposal_id=proposal_id, hid=self.keys.hid, answer=answer,
+                             shape=shape if answer == "redraw" else None)
+        return Result(True, "", None, [(self.keys.proposal_answer, msg)])
 
 
 def clamp_speed(vx: float, vy: float, max_speed: float) -> tuple[float, float]:
@@ -100,7 +136,8 @@ class HmiCore(Core):
             Subscription(keys.instruction_status, InstructionStatus, latest_only=False)]
         self.episode = EpisodeWatch()
         self._first_episode = True
-        self.counters = {"commands": 0, "commands_clamped": 0, "placed": 0, "refused_here": 0}
+        self.counters = {"commands": 0, "commands_clamped": 0, "placed": 0, "refused_here": 0, "answers": 0,
+                         "answers_refused_here": 0}
 
     @property
     def level(self) -> int:
@@ -156,6 +193,11 @@ class HmiCore(Core):
 
     def cancel(self, instruction_id: str, now: float) -> Result:
         return self.manager.cancel(instruction_id, now)
+
+    def answer(self, proposal_id: str, answer: str, shape: Shape | None, now: float) -> Result:
+        result = self.inputs.answer_proposal(proposal_id, answer, shape, self.level, now)
+        self.counters["answers" if result.ok else "answers_refused_here"] += 1
+        return result
 
     def estop(self, latched: bool, now: float) -> Output:
         return self.manager.estop(latched, now)

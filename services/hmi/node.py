@@ -157,6 +157,7 @@ def run_participant(cfg: dict, level: int, seed: int, map_spec: str | None = Non
         log.info("virtual participant at level %d, seed %d, on %s", level, seed, setup.grid.name)
         return ParticipantCore(setup.grid, setup.search, setup.keys, cfg["hmi"], level=level, seed=seed,
                                detection_radius=cfg["search"]["human_detection_radius"],
+                               robot_radius=cfg["search"]["robot_detection_radius"],
                                id_prefix=f"{setup.keys.hid}-p{seed}-{int(time.time()) % 10**8}")
 
     return run_service("participant", build, cfg, map_spec=map_spec or cfg["hmi"]["world"] or None,

@@ -27,6 +27,11 @@ def check_token(token: str) -> None:
     if token and not TOKEN_FORMAT.match(token):
         raise ValueError("16 to 128 characters among letters, digits, '_' and '-' (or '' for a random one)")
 
+def _one_of(value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"expected one of {', '.join(allowed)}")
+
+
 HMI = declare("hmi", [
     Param("host", "127.0.0.1", "", None, "address the web page is served on (loopback: nothing exposed by default)"),
     Param("port", 8080, "", (0, 65535), "TCP port of the web page (0: any free port, printed at start)"),
@@ -73,5 +78,19 @@ HMI = declare("hmi", [
     Param("participant_instruct_period", 15.0, "s", (1.0, 600.0), "the participant gives at most one instruction per period"),
     Param("participant_avoid_probability", 0.3, "", (0.0, 1.0), "chance an instruction is 'avoid my region' "
           "instead of 'I'm going to'"),
+    Param("participant_policy", "announce", "", None, "how the participant instructs at level 3: announce (the original: "
+          "'I'm going to' / 'avoid' its target, 'I've been here') or director (like the paper's participants: orders "
+          "the robot where the person is not going, informs sparingly, uses the whole shown plan; "
+          "services.hmi.participant_policy)", validate=lambda v: _one_of(v, ("announce", "director"))),
+    Param("participant_order_period", 45.0, "s", (5.0, 600.0), "director: at least this long between two orders "
+          "(go to / pass through)"),
+    Param("participant_inform_period", 100.0, "s", (5.0, 3600.0), "director: at least this long between two "
+          "informative messages (I've been here, I'm going to, avoid)"),
+    Param("participant_pass_probability", 0.4, "", (0.0, 1.0), "director: chance an order is 'pass through' "
+          "rather than 'go to'"),
+    Param("participant_proposal_accept", 1.0, "", (0.0, 1.0), "share of the robot's proposals the participant accepts"),
+    Param("participant_proposal_redraw", 0.0, "", (0.0, 1.0), "share it redraws (its own part); the rest it rejects "
+          "(accept + redraw above 1: redraw takes what is left)"),
+    Param("participant_answer_delay", 4.0, "s", (0.0, 600.0), "how long the participant takes to answer a proposal"),
     Param("participant_seed", 0, "", (0, 2**31 - 1), "seed of the participant's choices"),
 ])

@@ -28,6 +28,9 @@ denominator. The current target keeps a (1 + independent) bonus: an independent 
 their plan, a cooperative one steers clear of the robot. That is the ``greedy`` style, the default;
 ``hmi.participant_style`` picks others (a sweeper, a wanderer, a plan follower) and
 ``hmi.participant_speed_model`` the paper's speeds (`services.hmi.participant_styles`).
+``hmi.participant_policy = "director"`` instructs like the paper's participants (orders, informative
+messages sparingly, the whole shown plan), and any participant answers the robot's proposals
+(`services.hmi.participant_policy`).
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ from common.runtime import Core, Output, Subscription
 from services.hmi import kernels
 from services.hmi.core import ViewInputs
 from services.hmi.instructions import InstructionLimits, InstructionManager
+from services.hmi.participant_policy import Director, ProposalAnswerer, searchable
 from services.hmi.participant_styles import (FOLLOWER_COOPERATIVE, FOLLOWER_REACH, SWEEP_MIN_GAIN, draw_speed,
                                              resolve_style, sweep_target, wander_target)
 from services.hmi.view import INSTRUCTION_LEVEL, View
@@ -161,7 +165,7 @@ class VisibleUnexplored:
 class ParticipantBehaviour:
     """The decisions of one simulated person, from Views to commands and instruction requests."""
 
-    def __init__(self, grid, search, hmi: dict, detection_radius: float, seed: int = 0):
+    def __init__(self, grid, search, hmi: dict, detection_radius: float, seed: int = 0, robot_radius: float = 5.0):
         self.grid, self.search = grid, search
         self.style = resolve_style(hmi["participant_style"], seed)
         self.speed_model = hmi["participant_speed_model"]
@@ -189,12 +193,16 @@ class ParticipantBehaviour:
         self.body_clearance = BODY_SHARE * float(hmi["participant_clearance"])
         self.obs = search.obs(self.radius)
         self.visible_unexplored = VisibleUnexplored(self.obs)
+        self.director = Director(self, hmi, seed) if hmi["participant_policy"] == "director" else None
+        self.obs_robot = search.obs(robot_radius) if self.director is not None else None
         self.reset()
 
     def restart_timers(self) -> None:
         """The clock jumped: what was due at a time of the old clock is due now."""
         self.next_replan = self.next_instruction = self.careful_until = -math.inf
         self.progress_mark = None
+        if self.director is not None:
+            self.director.restart_timers()
 
     def reset(self) -> None:
         self.target: int | None = None
@@ -210,6 +218,8 @@ class ParticipantBehaviour:
         self.target_changed = False
         self.careful_until = -math.inf
         self.stuck_events = 0
+        if self.director is not None:
+            self.director.reset()
 
     # --- choosing where to go ------------------------------------------------------------------------
 
@@ -259,7 +269,8 @@ class ParticipantBehaviour:
         return candidates, away
 
     def choose_target(self, view: View, here: int) -> None:
-        unexplored = ~view.joint_explored
+        # What the robot will search (its shown path, with the director; its part of an agreement) is left to it.
+        unexplored = searchable(view, self.search, self.obs_robot, self.director is not None)
         gain = self.visible_unexplored.update(unexplored)
         dist, pred = self.walker.from_cell(here)
         if self.style in ("sweeper", "wanderer"):
@@ -395,6 +406,8 @@ class ParticipantBehaviour:
         it so the robot searches elsewhere) and where I have been unseen ("I've been here"). When
         both are due they take turns.
         """
+        if view.level >= INSTRUCTION_LEVEL and self.director is not None:
+            return self.director.instructions(view, now, manager)
         if view.level < INSTRUCTION_LEVEL or now < self.next_instruction or view.person is None:
             return []
         due = []
@@ -450,14 +463,16 @@ class ParticipantCore(Core):
     name = "participant"
 
     def __init__(self, grid, search, keys: Keys, hmi: dict, level: int, seed: int = 0,
-                 detection_radius: float = 5.0, tick_hz: float = 10.0, id_prefix: str | None = None):
+                 detection_radius: float = 5.0, tick_hz: float = 10.0, id_prefix: str | None = None,
+                 robot_radius: float = 5.0):
         if level not in (1, 2, 3):
             raise ValueError(f"participant level {level!r}: expected 1, 2 or 3")
         self.keys, self.level, self.search = keys, level, search
         self.tick_hz = tick_hz
         self.detection_radius = detection_radius
         self.inputs = ViewInputs(keys)
-        self.behaviour = ParticipantBehaviour(grid, search, hmi, detection_radius, seed)
+        self.behaviour = ParticipantBehaviour(grid, search, hmi, detection_radius, seed, robot_radius)
+        self.answerer = ProposalAnswerer(keys, hmi, seed, search, detection_radius)
         self.manager = InstructionManager(grid, keys, InstructionLimits.from_section(hmi),
                                           id_prefix=id_prefix or f"{keys.hid}-p{seed}")
         self.subscriptions = self.inputs.subscriptions() + [
@@ -478,6 +493,7 @@ class ParticipantCore(Core):
             first = self._first_episode
             self._first_episode = False
             self.behaviour.reset()
+            self.answerer.reset()
             if not first:
                 return self.manager.clear(now)
         return []
@@ -504,6 +520,8 @@ class ParticipantCore(Core):
             vx, vy = self.behaviour.act(view, now)
             if self.level >= INSTRUCTION_LEVEL:
                 outputs += self.behaviour.instructions(view, now, self.manager)
+                target = self.behaviour.target
+                outputs += self.answerer.answer(view, None if target is None else self.search.centers[target], now)
         if vx or vy:
             self.counters["moving_ticks"] += 1
         outputs.append((self.keys.human_cmd_vel, HumanCommand(stamp=float(now), vx=vx, vy=vy)))
@@ -516,4 +534,6 @@ class ParticipantCore(Core):
         return len(self.manager.active()) if self.level >= INSTRUCTION_LEVEL else 0
 
     def stats(self) -> dict:
-        return dict(self.counters, replans=self.behaviour.replans, stuck=self.behaviour.stuck_events, **{f"instructions_{k}": v for k, v in self.manager.stats().items()})
+        return dict(self.counters, replans=self.behaviour.replans, stuck=self.behaviour.stuck_events,
+                    **{f"instructions_{k}": v for k, v in self.manager.stats().items()},
+                    **{f"answers_{k}": v for k, v in self.answerer.counters.items()})

@@ -40,6 +40,8 @@ from common.contract.messages import (
     Instruction,
     Path,
     Pose2D,
+    Proposal,
+    ProposalStatus,
     SourceSet,
     Truth,
 )
@@ -99,13 +101,17 @@ class View:
     path: np.ndarray | None = None  # level >= 2, [k, 2]
     instructions: tuple[InstructionView, ...] = ()  # level 3
     tools: tuple[str, ...] = ()  # instruction kinds the person may place (level 3: every registered kind)
+    proposal: Proposal | None = None  # level 3: the robot's latest proposed split (services.planner.agreement)
+    proposal_in_planner: bool = False  # level 3: the planner lists a source made from it (the agreement is in force)
+    proposal_answer: ProposalStatus | None = None  # level 3: the planner's verdict on the person's last answer
     notes: tuple[str, ...] = field(default=())  # why something is missing (e.g. a grid mismatch)
 
 
 def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | None = None,
                explorer_map: ExplorationMap | None = None, path: Path | None = None,
                episode: EpisodeState | None = None, instructions=(), sources: SourceSet | None = None,
-               detection_radius: float = 5.0, now: float | None = None) -> View:
+               detection_radius: float = 5.0, now: float | None = None, proposal: Proposal | None = None,
+               proposal_answer: ProposalStatus | None = None) -> View:
     """The person's view at ``level``; parts of a higher level are not even computed."""
     if level not in LEVELS:
         raise ValueError(f"communication level {level!r}: expected one of {LEVELS}")
@@ -148,6 +154,9 @@ def build_view(*, level: int, search, truth: Truth | None, robot_pose: Pose2D | 
         view["instructions"] = tuple(
             InstructionView(e.instruction, e.active, dict(e.statuses), e.instruction.id in planned) for e in instructions)
         view["tools"] = instruction_kinds.names()
+        if proposal is not None and (episode is None or proposal.episode_id in ("", episode.episode_id)):
+            view["proposal"], view["proposal_in_planner"] = proposal, proposal.id in planned
+        view["proposal_answer"] = proposal_answer
     return View(**view, notes=tuple(notes))
 
 
@@ -209,6 +218,14 @@ def to_frame(view: View) -> dict:
                               if iv.instruction.ttl_s > 0 else None),
              "statuses": {c: {"state": s, "reason": r} for c, (s, r) in iv.statuses.items()}, "in_planner": iv.in_planner}
             for iv in view.instructions]
+    if view.proposal is not None:
+        p = view.proposal
+        frame["proposal"] = {"id": p.id, "state": p.state, "says": p.says, "robot_part": _shape_json(p.robot_part),
+                             "person_part": _shape_json(p.person_part), "in_planner": view.proposal_in_planner,
+                             "expires_in_s": max(p.stamp + p.ttl_s - view.stamp, 0.0) if p.state == "open" else None}
+    if view.proposal_answer is not None:
+        a = view.proposal_answer
+        frame["proposal_answer"] = {"id": a.proposal_id, "answer": a.answer, "state": a.state, "reason": a.reason}
     return frame
 
 

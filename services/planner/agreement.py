@@ -48,6 +48,7 @@ from common.contract.keys import Keys
 from common.contract.messages import (MIN_POLYGON_POINTS, ExplorationMap, PeopleTracks, Proposal, ProposalAnswer,
                                       ProposalStatus, Shape)
 from common.runtime.core import Output
+from common.world.halfplane import box as bounds_box, clip_half_plane
 from services.planner.sources import Dynamics, Source, make_model
 
 DIRECTIONS = 16  # candidate split directions over the full circle (22.5° apart)
@@ -95,20 +96,6 @@ def cell_graph(search) -> sparse.csr_matrix:
                              shape=(search.n_cells, search.n_cells)).tocsr()
 
 
-def clip_half_plane(polygon: np.ndarray, n: np.ndarray, offset: float) -> np.ndarray:
-    """Sutherland–Hodgman: the part of a convex polygon [k, 2] where n·p >= offset."""
-    out = []
-    k = len(polygon)
-    for i in range(k):
-        p, q = polygon[i], polygon[(i + 1) % k]
-        dp, dq = float(p @ n) - offset, float(q @ n) - offset
-        if dp >= 0:
-            out.append(p)
-        if (dp >= 0) != (dq >= 0):
-            out.append(p + (q - p) * (dp / (dp - dq)))
-    return np.array(out, dtype=float).reshape(-1, 2)
-
-
 def split_area(search, graph, unexplored: np.ndarray, robot_xy, person_xy, v_robot: float, v_person: float,
                bounds) -> Split | None:
     """The straight split of the unexplored reachable cells that best follows the geodesic one (module docstring).
@@ -147,9 +134,8 @@ def split_area(search, graph, unexplored: np.ndarray, robot_xy, person_xy, v_rob
     if best is None:
         return None
     score, n, offset, robot_cells, person_cells = best
-    x0, y0, x1, y1 = bounds
-    box = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
-    robot_poly, person_poly = clip_half_plane(box, n, offset), clip_half_plane(box, -n, -offset)
+    corners = bounds_box(bounds)
+    robot_poly, person_poly = clip_half_plane(corners, n, offset), clip_half_plane(corners, -n, -offset)
     if len(robot_poly) < MIN_POLYGON_POINTS or len(person_poly) < MIN_POLYGON_POINTS:
         return None
     return Split(float(n[0]), float(n[1]), offset, Shape("polygon", points=robot_poly), Shape("polygon", points=person_poly),
@@ -218,8 +204,7 @@ class AgreementDesk:
         if msg.answer == "accept":
             agreed = replace(current, state="accepted", stamp=now)
         else:
-            x0, y0, x1, y1 = self.grid.bounds
-            everything = Shape("polygon", points=np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float))
+            everything = Shape("polygon", points=bounds_box(self.grid.bounds))
             agreed = replace(current, state="redrawn", stamp=now, person_part=msg.shape, robot_part=everything)
         if self.unexplored is not None:
             inside = self._inside(agreed.person_part)
