@@ -27,6 +27,9 @@ INDIVIDUAL = ("robot_only", "person_only")
 COLLABORATIVE = ("collab_l1", "collab_l2", "collab_l3")
 TARGET_ORIGINS = ("A", "C")
 EFFECTIVENESS = (("frontier", 0.85, "nearest frontier"), ("nbv", 0.95, "greedy next-best-view"))
+# Issue 18, at every origin: instructions must not slow the pair down (L3 ≤ L1), proposals must speed it up (≤ 0.9 × L1).
+AGAINST_L1 = (("collab_l3", 1.0), ("collab_l3_director", 1.0), ("collab_l3_proposals", 0.9),
+              ("collab_l3_proposals_choosy", 0.9))
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,10 @@ def claims(rows: list[dict], series: dict) -> list[Claim]:
             claim = compare(rows, series, origin, "robot_only", baseline, target)
             if claim is not None:
                 out.append(claim)
+        for setup, target in AGAINST_L1:
+            claim = compare(rows, series, origin, setup, "collab_l1", target)
+            if claim is not None:
+                out.append(claim)
     return out
 
 
@@ -123,8 +130,9 @@ def claims_section(rows: list[dict], series: dict) -> list[str]:
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for claim in found:
         c = claim.comparison
+        names = {b: n for b, _, n in EFFECTIVENESS}
         what = (f"{claim.a} < best individual ({claim.b})" if claim.target is None
-                else f"{claim.a} vs {dict((b, n) for b, _, n in EFFECTIVENESS)[claim.b]} ({claim.b})")
+                else f"{claim.a} vs {names[claim.b]} ({claim.b})" if claim.b in names else f"{claim.a} vs {claim.b}")
         lines.append(
             f"| {what} | {claim.origin} | {c['n']} | {claim.tau:.0f} | {c['mean_a']:.1f} [{100 * claim.unseen_a:.0f} %] "
             f"| {c['mean_b']:.1f} [{100 * claim.unseen_b:.0f} %] | {c['diff']:.1f}{_ci(c['diff_ci95'], 1)} "

@@ -13,6 +13,7 @@ A tap on the episode's messages (`experiments.episode`) fills the result row's i
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from common.contract.instructions import BUILT_IN
@@ -59,3 +60,39 @@ class InteractionLog:
         if self.agreed_since is not None:
             out["agreement_s"] += self.clock() - self.agreed_since
         return out
+
+
+def _mean(values) -> float:
+    values = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(float(v))]
+    return sum(values) / len(values) if values else math.nan
+
+
+def report_lines(rows: list[dict], ordered) -> list[str]:
+    """`srs report`'s table of what was said, per setup with a person at level 3 ([] when none)."""
+    said = [r for r in rows if r["setup"].startswith("collab_l3") and isinstance(r.get("instructions_go_to"), (int, float))
+            and math.isfinite(float(r["instructions_go_to"]))]
+    if not said:
+        return []
+    lines = ["Instructions per 2 minutes of episode (all episodes of the setup: their count over their duration), "
+             "the share of direct orders (go to, pass through), and the robot's proposals by outcome (summed).", "",
+             "| setup | n | per 2 min | " + " | ".join(KINDS) + " | orders (%) | robot idle (%) | proposals | accepted "
+             "| redrawn | rejected | expired | answers refused | agreement (% of time) |",
+             "|---|---|---|" + "---|" * len(KINDS) + "---|---|---|---|---|---|---|---|---|"]
+    for setup in ordered(r["setup"] for r in said):
+        chosen = [r for r in said if r["setup"] == setup]
+        minutes2 = sum(float(r["duration"]) for r in chosen) / 120.0
+        counts = {k: sum(float(r[f"instructions_{k}"]) for r in chosen) for k in KINDS}
+        total = sum(counts.values())
+        orders = sum(counts[k] for k in ORDERS)
+
+        def total_s(name: str) -> int:
+            return int(sum(float(r[name]) for r in chosen))
+
+        agreed = 100.0 * sum(float(r["agreement_s"]) for r in chosen) / max(sum(float(r["duration"]) for r in chosen), 1e-9)
+        lines.append(f"| {setup} | {len(chosen)} | {total / minutes2:.2f} | "
+                     + " | ".join(f"{counts[k] / minutes2:.2f}" for k in KINDS)
+                     + f" | {100.0 * orders / total if total else math.nan:.0f} | {_mean(r['robot_idle'] for r in chosen):.1f} "
+                     f"| {total_s('proposals_made')} | {total_s('proposals_accepted')} | {total_s('proposals_redrawn')} "
+                     f"| {total_s('proposals_rejected')} | {total_s('proposals_expired')} | {total_s('answers_refused')} "
+                     f"| {agreed:.0f} |")
+    return lines

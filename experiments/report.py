@@ -27,6 +27,7 @@ import numpy as np
 
 from experiments import metrics, stats
 from experiments.claims import claims_section
+from experiments.interaction import report_lines as interaction_lines
 from experiments.records import read_results, read_series, write_results_csv
 from experiments.setups import SETUPS
 
@@ -416,6 +417,9 @@ def write_report(results: Path, study: Path | None = None) -> Path:
     belief = _partner_belief_table(rows)
     if belief:
         lines += ["## The robot's belief of the person's search", "", *belief, ""]
+    talk = interaction_lines(rows, _ordered)
+    if talk:
+        lines += ["## Instructions and proposals (level 3)", "", *talk, ""]
     lines += ["## Safety, speeds and run time", "",
               *_table(rows, [("collisions", "collisions", 1, 1), ("min_robot_person_distance", "min robot–person (m)", 1, 2),
                              ("robot_speed", "robot speed (m/s)", 1, 2), ("person_speed", "person speed (m/s)", 1, 2),

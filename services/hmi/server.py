@@ -27,6 +27,7 @@ Websocket protocol (JSON objects with a "type"):
 | cmd | vx, vy (map frame, m/s; clamped to max_speed) |
 | place | kind, shape {kind: circle, x, y, r} or {kind: polygon, points}, ttl_s (optional) |
 | cancel | id |
+| answer | id (the proposal's), answer (accept, reject, redraw), shape (redraw: the person's part, a polygon) |
 | estop | latched (bool) |
 | control | op (reset, pause, resume, status), setup, origin, seed, mode, timeout |
 | study | action (begin: participant, age, knowledge; start; answer: efficiency, changed_plans; state) |
@@ -318,6 +319,11 @@ class HmiServer(Adapter):
                 iid = str(request["id"])
                 result = await self._in_loop(lambda now: self._published(self.core.cancel(iid, now)))
                 return {"type": "result", "request": "cancel", "ok": result.ok, "error": result.error}
+            if kind == "answer":
+                pid, answer = str(request["id"]), str(request["answer"])
+                shape = parse_shape(request["shape"]) if request.get("shape") is not None else None
+                result = await self._in_loop(lambda now: self._published(self.core.answer(pid, answer, shape, now)))
+                return {"type": "result", "request": "answer", "ok": result.ok, "error": result.error}
             if kind == "estop":
                 latched = request["latched"]
                 if not isinstance(latched, bool):

@@ -126,6 +126,7 @@ def split_area(search, graph, unexplored: np.ndarray, robot_xy, person_xy, v_rob
         cuts = np.concatenate([[sorted_proj[0] - 1.0], (sorted_proj[:-1] + sorted_proj[1:]) / 2, [sorted_proj[-1] + 1.0]])
         ok = (robot @ n > cuts) & (person @ n <= cuts)
         ok[0] = ok[-1] = False  # a split that gives one of them nothing is no split
+        ok[1:-1] &= sorted_proj[:-1] < sorted_proj[1:]  # never through cells: each is on one side only
         if not ok.any():
             continue
         i = int(np.argmax(np.where(ok, score, -1)))

@@ -18,7 +18,9 @@ const $ = (id) => document.getElementById(id);
 const state = {
   ws: null, map: null, mapImage: null, cells: null, frame: null, config: { teleop_hz: 20, max_speed: 1.0 },
   keys: new Set(), zerosLeft: 0, tool: null, drag: null, corners: [], frames: 0, estop: false, kinds: {},
+  redraw: null, // the id of the proposal whose part the person is redrawing (an area being drawn answers it)
 };
+const PROPOSAL_COLOUR = "#cc79a7"; // Okabe–Ito reddish purple: not an instruction kind's colour
 window.srs = state; // for tests and the curious: the last frame, the map, counters
 
 // How each instruction kind looks (services/hmi/view.py kind_catalogue); unknown kinds are grey.
@@ -110,6 +112,12 @@ function draw() {
     if (f.explored) paintCells(f.explored, [255, 213, 79, 170]);
     if (f.robot_explored) paintCells(f.robot_explored, [33, 150, 243, 110]);
     for (const ins of f.instructions || []) if (ins.active) drawShape(ins.shape, kindColour(ins.kind), kindLabel(ins.kind));
+    const p = f.proposal;
+    if (p && ["open", "accepted", "redrawn"].includes(p.state)) {
+      ctx.save(); ctx.setLineDash([10, 6]);
+      drawShape(p.person_part, PROPOSAL_COLOUR, p.state === "open" ? "yours?" : "yours");
+      ctx.restore();
+    }
     if (f.path && f.path.length > 1) {
       ctx.save(); ctx.strokeStyle = "#00bcd4"; ctx.lineWidth = 3; ctx.setLineDash([8, 5]); ctx.beginPath();
       f.path.forEach(([x, y], i) => { const [px, py] = toCanvas(x, y); i ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
@@ -124,7 +132,7 @@ function draw() {
     }
   }
   if (state.drag) drawShape({ kind: "circle", x: state.drag.x, y: state.drag.y, r: state.drag.r }, kindColour(state.tool));
-  if (state.corners.length) drawCorners(state.corners, kindColour(state.tool));
+  if (state.corners.length) drawCorners(state.corners, state.redraw ? PROPOSAL_COLOUR : kindColour(state.tool));
 }
 
 // An area being drawn: its corners so far, joined, the first one ringed (placing a corner there closes it).
@@ -170,7 +178,30 @@ function onView(f) {
     banner.textContent = "Episode finished"; banner.hidden = false;
   } else banner.hidden = true;
   renderInstructions(f.instructions || []);
+  renderProposal(f.proposal, f.proposal_answer);
   draw();
+}
+
+// The robot's proposal: what it says, its state, the answer buttons while open, and the planner's verdicts.
+const PROPOSAL_STATES = { open: "waiting for your answer", accepted: "agreed", redrawn: "agreed on your drawing",
+  rejected: "you rejected it", expired: "it expired unanswered", ended: "done: the robot will propose anew" };
+function renderProposal(p, verdict) {
+  $("proposal").hidden = !p;
+  if (!p) return;
+  $("proposal").dataset.id = p.id; $("proposal").dataset.state = p.state;
+  $("proposal-says").textContent = `“${p.says}”`;
+  const left = p.expires_in_s !== null ? ` (${Math.round(p.expires_in_s)} s left)` : "";
+  $("proposal-state").textContent = PROPOSAL_STATES[p.state] + left;
+  for (const id of ["proposal-accept", "proposal-reject", "proposal-redraw"]) $(id).disabled = p.state !== "open";
+  $("proposal-agreed").textContent = ["accepted", "redrawn"].includes(p.state)
+    ? (p.in_planner ? "In the robot's plan: it keeps out of your part." : "The robot has not yet put it in its plan…") : "";
+  if (verdict && verdict.id === p.id && verdict.state === "refused") $("proposal-error").textContent = "refused: " + verdict.reason;
+  if (p.state !== "open" && state.redraw) { state.redraw = null; $("proposal-redraw-hint").hidden = true; cancelArea(); }
+}
+function answer(kind, shape) {
+  const id = $("proposal").dataset.id;
+  $("proposal-error").textContent = "";
+  send({ type: "answer", id, answer: kind, shape: shape || null });
 }
 
 function renderInstructions(list) {
@@ -240,6 +271,7 @@ function onConfig(c) {
 }
 
 function onResult(r) {
+  if (r.request === "answer") { $("proposal-error").textContent = r.ok ? "" : r.error; return; }
   $("error").textContent = r.ok ? "" : r.error;
   if (r.request === "estop" && r.ok) {
     state.estop = r.latched;
@@ -332,13 +364,20 @@ function eventCanvas(e) {
   const rect = canvas.getBoundingClientRect();
   return [(e.clientX - rect.left) * canvas.width / rect.width, (e.clientY - rect.top) * canvas.height / rect.height];
 }
-function areaMode() { return $("shape-polygon").checked; }
+function areaMode() { return state.redraw !== null || $("shape-polygon").checked; }
 function lifetime() {
   // The lifetime as typed: the server checks it (a number, >= 0, <= its limit) and says what is wrong.
   const typed = $("lifetime").value.trim();
   return typed === "" ? null : Number(typed);
 }
-function place(shape) { send({ type: "place", kind: state.tool, shape, ttl_s: lifetime() }); }
+function place(shape) {
+  if (state.redraw !== null && shape.kind === "polygon") {
+    state.redraw = null; $("proposal-redraw-hint").hidden = true;
+    answer("redraw", shape);
+    return;
+  }
+  send({ type: "place", kind: state.tool, shape, ttl_s: lifetime() });
+}
 function cancelArea() { state.corners = []; draw(); }
 // Close the area being drawn: corners a double click or a second tap put on top of each other count once.
 function closeArea() {
@@ -356,11 +395,11 @@ function closeArea() {
 // Pointer events: the mouse, a finger on a touch screen and a pen alike (the canvas takes no touch scrolling).
 canvas.addEventListener("pointerdown", (e) => {
   canvas.focus({ preventScroll: true }); // a scroll now would move the map under the pointer
-  if (!state.tool || !state.map) return;
+  if ((!state.tool && state.redraw === null) || !state.map) return;
   e.preventDefault();
   const [x, y] = eventWorld(e);
   if (areaMode()) {
-    if (!state.kinds[state.tool].polygon) { $("error").textContent = `${kindLabel(state.tool)} takes a circle, not an area`; return; }
+    if (state.redraw === null && !state.kinds[state.tool].polygon) { $("error").textContent = `${kindLabel(state.tool)} takes a circle, not an area`; return; }
     const first = state.corners[0];
     if (state.corners.length >= 3) {
       const [fx, fy] = toCanvas(first[0], first[1]), [px, py] = eventCanvas(e);
@@ -399,11 +438,17 @@ window.addEventListener("pointerup", () => {
 });
 window.addEventListener("pointercancel", () => { state.drag = null; draw(); });
 window.addEventListener("keydown", (e) => {
-  if (!state.corners.length || ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName)) return;
-  if (e.key === "Escape") cancelArea();
+  if ((!state.corners.length && state.redraw === null) || ["INPUT", "SELECT", "TEXTAREA"].includes(e.target.tagName)) return;
+  if (e.key === "Escape") { cancelArea(); state.redraw = null; $("proposal-redraw-hint").hidden = true; }
   else if (e.key === "Enter") closeArea();
 });
 $("cancel-area").onclick = cancelArea;
+$("proposal-accept").onclick = () => answer("accept");
+$("proposal-reject").onclick = () => answer("reject");
+$("proposal-redraw").onclick = () => {
+  state.redraw = $("proposal").dataset.id; state.corners = [];
+  $("proposal-redraw-hint").hidden = false; canvas.focus({ preventScroll: true });
+};
 // From the keyboard (or a screen reader): the chosen tool at typed coordinates, in metres on the map.
 $("place-form").onsubmit = (e) => {
   e.preventDefault();
