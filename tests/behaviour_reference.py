@@ -30,11 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.interaction import FIELDS as INTERACTION_FIELDS
+
 DATA = Path(__file__).with_name("data")
 # Result-row fields that measure the machine, not the behaviour.
 MACHINE_FIELDS = ("wall_s", "real_time_factor", "cpu_s", "real_time_factor_cpu")
-# Result-row fields added after a reference was recorded (issue 14): compared once it is re-recorded with them.
-NEWER_FIELDS = ("participant_style", "theory_of_mind", "brier", "brier_seen_only", "brier_isotropic")
+# Result-row fields added after a reference was recorded (issues 14, 18): compared once it is re-recorded with them.
+NEWER_FIELDS = ("participant_style", "theory_of_mind", "brier", "brier_seen_only", "brier_isotropic",
+                *INTERACTION_FIELDS)
 
 
 @dataclass(frozen=True)

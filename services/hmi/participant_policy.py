@@ -18,7 +18,7 @@ is the original policy in `services.hmi.participant`):
   cancelled: the robot need not go there any more;
 * **informative messages**, at most one per ``participant_inform_period``, taking turns: "I've
   been here" (an area the robot's belief misses, ``BEEN_HERE_CELLS`` cells at least), "avoid" its
-  own target when the robot's shown path ends within 2r of it, "I'm going to" a target farther than
+  own target when the robot's shown path comes within r of it, "I'm going to" a target farther than
   ``GOING_TO_DISTANCE``;
 * **the whole shown plan** (from level 2, also without instructions): the cells the robot's path
   will see (its points every ``PATH_SAMPLE`` m, the robot's sight radius) are left to the robot
@@ -206,8 +206,8 @@ class Director:
         shape = self._target_circle()
         if shape is None or view.path is None or not len(view.path):
             return []
-        end = view.path[-1]
-        if np.hypot(end[0] - shape.x, end[1] - shape.y) > 2.0 * self.b.radius:
+        # The robot's shown path comes within sight of where I am going: keep it away from there.
+        if np.min(np.hypot(view.path[:, 0] - shape.x, view.path[:, 1] - shape.y)) > self.b.radius:
             return []
         result = manager.add("avoid", shape, now, view.level)
         return list(result.outputs) if result.ok else []
