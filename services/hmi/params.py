@@ -27,11 +27,6 @@ def check_token(token: str) -> None:
     if token and not TOKEN_FORMAT.match(token):
         raise ValueError("16 to 128 characters among letters, digits, '_' and '-' (or '' for a random one)")
 
-def _one_of(value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"expected one of {', '.join(allowed)}")
-
-
 HMI = declare("hmi", [
     Param("host", "127.0.0.1", "", None, "address the web page is served on (loopback: nothing exposed by default)"),
     Param("port", 8080, "", (0, 65535), "TCP port of the web page (0: any free port, printed at start)"),
@@ -78,10 +73,10 @@ HMI = declare("hmi", [
     Param("participant_instruct_period", 15.0, "s", (1.0, 600.0), "the participant gives at most one instruction per period"),
     Param("participant_avoid_probability", 0.3, "", (0.0, 1.0), "chance an instruction is 'avoid my region' "
           "instead of 'I'm going to'"),
-    Param("participant_policy", "announce", "", None, "how the participant instructs at level 3: announce (the original: "
+    Param("participant_policy", "announce", "", ("announce", "director"), "how the participant instructs at level 3: announce (the original: "
           "'I'm going to' / 'avoid' its target, 'I've been here') or director (like the paper's participants: orders "
           "the robot where the person is not going, informs sparingly, uses the whole shown plan; "
-          "services.hmi.participant_policy)", validate=lambda v: _one_of(v, ("announce", "director"))),
+          "services.hmi.participant_policy)"),
     Param("participant_order_period", 45.0, "s", (5.0, 600.0), "director: at least this long between two orders "
           "(go to / pass through)"),
     Param("participant_inform_period", 100.0, "s", (5.0, 3600.0), "director: at least this long between two "
