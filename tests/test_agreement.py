@@ -170,3 +170,12 @@ def test_the_page_refuses_an_answer_to_a_proposal_it_never_showed_or_one_no_long
                                                    person_part=part), 3.0)
     assert "no longer open (it is expired)" in hmi.answer("r1-prop1", "accept", None, 3.0).error
     assert hmi.stats()["answers_refused_here"] == 3
+
+
+def test_an_agreement_ends_after_its_hold_and_what_remains_is_proposed_again():
+    desk = Desk(proposal_hold=20.0)
+    desk.until(5.2)
+    desk.answer("r1-prop1", "accept")
+    assert _of(desk.until(25.0), Proposal) == []
+    assert [(p.id, p.state) for p in _of(desk.until(25.4), Proposal)] == [("r1-prop1", "ended"), ("r1-prop2", "open")]
+    assert SOURCE_PREFIX + "r1-prop1" not in desk.core.book

@@ -26,8 +26,11 @@ expires after ``proposal_ttl``; after a rejection or an expiry the next waits ``
 Accept: the person's part becomes a repulsive, cumulative source of density ``agreement_amplitude``
 over the person's part (the robot stays out of it unless told: a go-to's reward is far larger);
 redraw: the person's own polygon is their part (the robot's part is then the rest of the map). The
-agreement ends when either part has less than ``proposal_renew_share`` of its unexplored cells left
-(a new split of what remains is proposed at once), or with the episode. An answer to an unknown
+agreement ends when either part has less than ``proposal_renew_share`` of its unexplored cells left,
+or after ``proposal_hold`` s (the robot cannot see what the person searched out of its sight, so its
+belief of the person's part goes stale, and residual cells the robot cannot see from where it can
+drive would hold it in a done part), and a new split of what remains is proposed at once; or with
+the episode. An answer to an unknown
 proposal, or to one no longer open, is refused with the reason (``ProposalStatus``).
 
     desk = AgreementDesk(grid, search, keys, cfg["planner"], book)
@@ -235,7 +238,8 @@ class AgreementDesk:
                 return [self._publish(replace(current, state="expired", stamp=now))]
             return []
         if current is not None and current.state in ("accepted", "redrawn"):
-            if not self._agreement_done():
+            hold = self.p["proposal_hold"]
+            if not (self._agreement_done() or (hold > 0 and now >= current.stamp + hold)):
                 return []
             self.book.remove(SOURCE_PREFIX + current.id)
             out = [self._publish(replace(current, state="ended", stamp=now))]

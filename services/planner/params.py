@@ -99,6 +99,8 @@ PLANNER = declare("planner", [
     Param("proposal_cooldown", 60.0, "s", (0.0, 3600.0), "after a rejection or an expiry, the next proposal waits this long"),
     Param("proposal_renew_share", 0.15, "", (0.0, 1.0), "an agreement ends (and what remains is split again) when either "
           "part has less than this share of the unexplored cells it had"),
+    Param("proposal_hold", 150.0, "s", (0.0, 86400.0), "an agreement ends after this long at most and what remains is "
+          "split again (the robot's belief of the person's part is stale; 0: no limit)"),
     Param("proposal_min_cells", 200, "", (1, 10**7), "no proposal when fewer unexplored reachable cells remain (each part "
           "needs a quarter of this)"),
     Param("proposal_person_speed", 0.85, "m/s", (0.1, 3.0), "the person's speed the geodesic split assumes"),
