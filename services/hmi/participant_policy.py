@@ -17,8 +17,9 @@ is the original policy in `services.hmi.participant`):
   done. An order whose place the view shows searched (``ORDER_DONE_SHARE`` of its cells) is
   cancelled: the robot need not go there any more;
 * **informative messages**, at most one per ``participant_inform_period``, taking turns: "I've
-  been here" (an area the robot's belief misses, ``BEEN_HERE_CELLS`` cells at least), "avoid" its
-  own target when the robot's shown path comes within r of it, "I'm going to" a target farther than
+  been here" (an area the robot's belief misses, ``BEEN_HERE_CELLS`` cells at least), "avoid" the
+  stretch of its own walk nearest to the end of the robot's shown path when that end is within r of it
+  (its target is never on the path: the path's cells are left to the robot), "I'm going to" a target farther than
   ``GOING_TO_DISTANCE``;
 * **the whole shown plan** (from level 2, also without instructions): the cells the robot's path
   will see (its points every ``PATH_SAMPLE`` m, the robot's sight radius) are left to the robot
@@ -203,12 +204,16 @@ class Director:
         return Shape("circle", x=x, y=y, r=float(np.clip(b.radius, b.min_radius, b.max_radius)))
 
     def _avoid(self, view, now: float, manager) -> list:
-        shape = self._target_circle()
-        if shape is None or view.path is None or not len(view.path):
+        """The robot's shown path ends within sight of my walk: "avoid" the stretch of my walk nearest to its end."""
+        b = self.b
+        if b.route is None or not len(b.route) or view.path is None or not len(view.path):
             return []
-        # The robot's shown path comes within sight of where I am going: keep it away from there.
-        if np.min(np.hypot(view.path[:, 0] - shape.x, view.path[:, 1] - shape.y)) > self.b.radius:
+        d = np.hypot(b.route[:, 0] - view.path[-1, 0], b.route[:, 1] - view.path[-1, 1])
+        nearest = int(np.argmin(d))
+        if d[nearest] > b.radius:
             return []
+        x, y = (float(v) for v in b.route[nearest])
+        shape = Shape("circle", x=x, y=y, r=float(np.clip(b.radius, b.min_radius, b.max_radius)))
         result = manager.add("avoid", shape, now, view.level)
         return list(result.outputs) if result.ok else []
 
