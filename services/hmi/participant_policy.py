@@ -18,7 +18,7 @@ is the original policy in `services.hmi.participant`):
   cancelled: the robot need not go there any more;
 * **informative messages**, at most one per ``participant_inform_period``, taking turns: "I've
   been here" (an area the robot's belief misses, ``BEEN_HERE_CELLS`` cells at least), "avoid" the
-  stretch of its own walk nearest to the end of the robot's shown path when that end is within r of it
+  stretch of its own walk nearest to the end of the robot's shown path when that end is within 3r of it
   (its target is never on the path: the path's cells are left to the robot), "I'm going to" a target farther than
   ``GOING_TO_DISTANCE``;
 * **the whole shown plan** (from level 2, also without instructions): the cells the robot's path
@@ -54,6 +54,9 @@ GOING_TO_DISTANCE = 15.0  # m
 PATH_SAMPLE = 1.0  # m
 MIN_SEARCHABLE = 40  # cells
 REDRAW_SHIFT = 5.0  # m
+# In sight radii: where the robot's path ends this near my walk it will search what I am about to (within r the rule
+# never fired on campus: the director's orders and the path's cells left to the robot keep them apart).
+AVOID_REACH = 3.0
 AGREED = ("accepted", "redrawn")
 
 
@@ -204,13 +207,13 @@ class Director:
         return Shape("circle", x=x, y=y, r=float(np.clip(b.radius, b.min_radius, b.max_radius)))
 
     def _avoid(self, view, now: float, manager) -> list:
-        """The robot's shown path ends within sight of my walk: "avoid" the stretch of my walk nearest to its end."""
+        """The robot's shown path ends near my walk (within AVOID_REACH): "avoid" the stretch of it nearest to that end."""
         b = self.b
         if b.route is None or not len(b.route) or view.path is None or not len(view.path):
             return []
         d = np.hypot(b.route[:, 0] - view.path[-1, 0], b.route[:, 1] - view.path[-1, 1])
         nearest = int(np.argmin(d))
-        if d[nearest] > b.radius:
+        if d[nearest] > AVOID_REACH * b.radius:
             return []
         x, y = (float(v) for v in b.route[nearest])
         shape = Shape("circle", x=x, y=y, r=float(np.clip(b.radius, b.min_radius, b.max_radius)))
