@@ -52,6 +52,14 @@ def test_the_straight_split_gives_each_agent_its_side_and_follows_the_geodesic_o
     assert split.robot_cells + split.person_cells == int(np.count_nonzero(reachable))
     # The robot is slower: its side is the smaller one.
     assert split.robot_cells < split.person_cells
+    # With the person in the middle (plaza's origin B), who reaches first leaves the robot 29 %; balanced, the robot
+    # takes its share of the speeds (45 %) within 0.1.
+    middle = (21.0, 14.0)
+    free = split_area(SEARCH, graph, unexplored, WEST, middle, 0.7, 0.85, GRID.bounds)
+    fair = split_area(SEARCH, graph, unexplored, WEST, middle, 0.7, 0.85, GRID.bounds, balance=0.1)
+    total = fair.robot_cells + fair.person_cells
+    assert abs(free.robot_cells / total - 0.7 / 1.55) > 0.1 >= abs(fair.robot_cells / total - 0.7 / 1.55)
+    assert fair.agreement < free.agreement
     # Nothing left, or an agent off the cells: no split.
     assert split_area(SEARCH, graph, np.zeros(SEARCH.n_cells, dtype=bool), WEST, EAST, 0.7, 0.85, GRID.bounds) is None
     assert split_area(SEARCH, graph, unexplored, (-5.0, -5.0), EAST, 0.7, 0.85, GRID.bounds) is None

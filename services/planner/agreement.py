@@ -19,7 +19,9 @@ agreement with V_r,
     A(n, o) = |{c ∈ V_r : n·c > o}| + |{c ∈ U ∖ V_r : n·c ≤ o}|
 
 (one sweep over the sorted projections per direction), with the robot on its side (n·robot > o) and
-the person on theirs. The parts are the map's bounds clipped by the half-planes (convex polygons).
+the person on theirs, and the work balanced: the robot's share of U within ``proposal_balance`` of
+v_r / (v_r + v_h) (the geodesic split alone gave the robot 73 % of campus from origin B, where the
+person starts in a small zone: the person finished its part and waited). The parts are the map's bounds clipped by the half-planes (convex polygons).
 
 **Its life** (`AgreementDesk`): no proposal before ``proposal_first`` s of the episode; an open one
 expires after ``proposal_ttl``; after a rejection or an expiry the next waits ``proposal_cooldown``.
@@ -100,7 +102,7 @@ def cell_graph(search) -> sparse.csr_matrix:
 
 
 def split_area(search, graph, unexplored: np.ndarray, robot_xy, person_xy, v_robot: float, v_person: float,
-               bounds) -> Split | None:
+               bounds, balance: float = 1.0) -> Split | None:
     """The straight split of the unexplored reachable cells that best follows the geodesic one (module docstring).
 
     None when the robot or the person is off the cells, nothing is left, or no line separates them.
@@ -130,6 +132,9 @@ def split_area(search, graph, unexplored: np.ndarray, robot_xy, person_xy, v_rob
         ok = (robot @ n > cuts) & (person @ n <= cuts)
         ok[0] = ok[-1] = False  # a split that gives one of them nothing is no split
         ok[1:-1] &= sorted_proj[:-1] < sorted_proj[1:]  # never through cells: each is on one side only
+        # Equal work: the robot's share of the cells within `balance` of its share of the speed.
+        robot_share = (cells.size - np.arange(cells.size + 1)) / cells.size
+        ok &= np.abs(robot_share - v_robot / (v_robot + v_person)) <= balance
         if not ok.any():
             continue
         i = int(np.argmax(np.where(ok, score, -1)))
@@ -265,7 +270,7 @@ class AgreementDesk:
         if np.count_nonzero(self.unexplored) < self.p["proposal_min_cells"]:
             return []
         split = split_area(self.search, self.graph, self.unexplored, robot_xy, self.person_xy, self.p["max_v"],
-                           self.person_speed, self.grid.bounds)
+                           self.person_speed, self.grid.bounds, self.p["proposal_balance"])
         if split is None or min(split.robot_cells, split.person_cells) < self.p["proposal_min_cells"] / 4:
             self.next_proposal = now + self.p["proposal_cooldown"]
             return []

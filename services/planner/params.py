@@ -103,6 +103,8 @@ PLANNER = declare("planner", [
           "split again (the robot's belief of the person's part is stale; 0: no limit)"),
     Param("proposal_min_cells", 200, "", (1, 10**7), "no proposal when fewer unexplored reachable cells remain (each part "
           "needs a quarter of this)"),
+    Param("proposal_balance", 0.1, "", (0.0, 1.0), "the robot's share of the remaining cells may differ from its share "
+          "of the two speeds by at most this (1: the split follows who reaches each cell first, however uneven)"),
     Param("proposal_person_speed", 0.85, "m/s", (0.1, 3.0), "the person's speed the geodesic split assumes"),
     Param("agreement_amplitude", 3.0, "", (0.0, 1e4), "density of the repulsive source over the person's agreed part "
           "(extra metres of cost per metre driven inside)"),
