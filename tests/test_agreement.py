@@ -40,7 +40,7 @@ def test_the_straight_split_gives_each_agent_its_side_and_follows_the_geodesic_o
     split = split_area(SEARCH, graph, unexplored, WEST, EAST, 0.7, 0.85, GRID.bounds)
     assert split is not None
     for part in (split.robot_part, split.person_part):
-        assert part.error() == ""
+        assert part.error() == "" and np.all(GRID.in_bounds(part.points))
     assert bool(split.robot_part.contains(np.array(WEST))) and bool(split.person_part.contains(np.array(EAST)))
     assert split.text() == "I'll take the west part, you take the east"
     # The reference: who reaches each cell first at their speed (the geodesic split), cell by cell.

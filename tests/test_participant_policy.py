@@ -78,5 +78,5 @@ def test_proposals_are_answered_after_the_delay_at_the_configured_rates_and_a_re
     share = {a: np.mean([x.answer == a for x in answers]) for a in ("accept", "redraw", "reject")}
     assert abs(share["accept"] - 0.4) < 0.08 and abs(share["redraw"] - 0.3) < 0.08 and abs(share["reject"] - 0.3) < 0.08
     for drawn in (a.shape for a in answers if a.answer == "redraw"):
-        assert drawn.error() == "" and bool(drawn.contains(target))
+        assert drawn.error() == "" and bool(drawn.contains(target)) and np.all(grid.in_bounds(drawn.points))
         assert drawn.area() > person_part.area()  # moved 5 m into the robot's part: the person takes more

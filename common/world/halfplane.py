@@ -1,6 +1,6 @@
 """Half-planes over a map's bounds: the straight splits of an area that proposals are made of.
 
-    part = clip_half_plane(box(grid.bounds), n, offset)     # the convex polygon where n·p >= offset
+    part = clip_half_plane(box(grid.bounds, grid.resolution / 2), n, offset)   # on the map, where n·p >= offset
 """
 
 from __future__ import annotations
@@ -8,9 +8,14 @@ from __future__ import annotations
 import numpy as np
 
 
-def box(bounds) -> np.ndarray:
-    """The corners [4, 2] of bounds (x0, y0, x1, y1), counter-clockwise."""
+def box(bounds, inset: float = 0.0) -> np.ndarray:
+    """The corners [4, 2] of bounds (x0, y0, x1, y1) moved ``inset`` inwards, counter-clockwise.
+
+    A map's upper bounds are outside it (`OccupancyGrid.in_bounds` counts pixels from the lower-left
+    one), so a part meant to lie on the map is cut from the bounds inset by half a pixel.
+    """
     x0, y0, x1, y1 = bounds
+    x0, y0, x1, y1 = x0 + inset, y0 + inset, x1 - inset, y1 - inset
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
 
 

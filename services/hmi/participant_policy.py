@@ -272,5 +272,6 @@ class ProposalAnswerer:
         offset = p.offset + REDRAW_SHIFT
         if target_xy is not None:
             offset = max(offset, float(np.asarray(target_xy) @ n) + 2.0 * self.radius)
-        corners = clip_half_plane(box(self.search.grid.bounds), -n, -offset)
+        grid = self.search.grid
+        corners = clip_half_plane(box(grid.bounds, grid.resolution / 2), -n, -offset)
         return Shape("polygon", points=corners) if len(corners) >= 3 else None

@@ -143,7 +143,7 @@ def split_area(search, graph, unexplored: np.ndarray, robot_xy, person_xy, v_rob
     if best is None:
         return None
     score, n, offset, robot_cells, person_cells = best
-    corners = bounds_box(bounds)
+    corners = bounds_box(bounds, search.grid.resolution / 2)
     robot_poly, person_poly = clip_half_plane(corners, n, offset), clip_half_plane(corners, -n, -offset)
     if len(robot_poly) < MIN_POLYGON_POINTS or len(person_poly) < MIN_POLYGON_POINTS:
         return None
@@ -213,7 +213,7 @@ class AgreementDesk:
         if msg.answer == "accept":
             agreed = replace(current, state="accepted", stamp=now)
         else:
-            everything = Shape("polygon", points=bounds_box(self.grid.bounds))
+            everything = Shape("polygon", points=bounds_box(self.grid.bounds, self.grid.resolution / 2))
             agreed = replace(current, state="redrawn", stamp=now, person_part=msg.shape, robot_part=everything)
         if self.unexplored is not None:
             inside = self._inside(agreed.person_part)
