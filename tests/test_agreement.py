@@ -187,3 +187,16 @@ def test_an_agreement_ends_after_its_hold_and_what_remains_is_proposed_again():
     assert _of(desk.until(25.0), Proposal) == []
     assert [(p.id, p.state) for p in _of(desk.until(25.4), Proposal)] == [("r1-prop1", "ended"), ("r1-prop2", "open")]
     assert SOURCE_PREFIX + "r1-prop1" not in desk.core.book
+
+
+def test_when_no_line_is_that_even_the_balance_is_widened_until_one_separates_them():
+    graph = cell_graph(SEARCH)
+    unexplored = np.ones(SEARCH.n_cells, dtype=bool)
+    near = (3.0, 11.0)  # the person next to the robot, and a balance of 0: no line is exactly that even
+    assert split_area(SEARCH, graph, unexplored, WEST, near, 0.7, 0.85, GRID.bounds, balance=0.0) is None
+    desk = Desk(proposal_balance=0.0)
+    track = PersonTrack(track_id=1, x=near[0], y=near[1], vx=0.0, vy=0.0, confidence=1.0, state="confirmed",
+                        last_detection=0.0, partner=True)
+    desk.feed(PeopleTracks(stamp=0.0, tracks=[track], partner_id=1, partner_seen=True))
+    proposal = _of(desk.until(5.2), Proposal)[0]
+    assert bool(proposal.robot_part.contains(np.array(WEST))) and bool(proposal.person_part.contains(np.array(near)))

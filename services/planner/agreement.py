@@ -269,8 +269,15 @@ class AgreementDesk:
             return []
         if np.count_nonzero(self.unexplored) < self.p["proposal_min_cells"]:
             return []
-        split = split_area(self.search, self.graph, self.unexplored, robot_xy, self.person_xy, self.p["max_v"],
-                           self.person_speed, self.grid.bounds, self.p["proposal_balance"])
+        # The balance is widened (doubled) until a line separates the two: from some places none is that even
+        # (campus C at 915a718: one proposal in 1200 s, then none).
+        balance, split = self.p["proposal_balance"], None
+        while split is None:
+            split = split_area(self.search, self.graph, self.unexplored, robot_xy, self.person_xy, self.p["max_v"],
+                               self.person_speed, self.grid.bounds, balance)
+            if balance >= 1.0:
+                break
+            balance = min(1.0, 2.0 * balance if balance > 0 else 0.05)
         if split is None or min(split.robot_cells, split.person_cells) < self.p["proposal_min_cells"] / 4:
             self.next_proposal = now + self.p["proposal_cooldown"]
             return []
