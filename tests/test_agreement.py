@@ -63,6 +63,10 @@ def test_the_straight_split_gives_each_agent_its_side_and_follows_the_geodesic_o
     # Nothing left, or an agent off the cells: no split.
     assert split_area(SEARCH, graph, np.zeros(SEARCH.n_cells, dtype=bool), WEST, EAST, 0.7, 0.85, GRID.bounds) is None
     assert split_area(SEARCH, graph, unexplored, (-5.0, -5.0), EAST, 0.7, 0.85, GRID.bounds) is None
+    # A track just off the cells (by a block's wall, south strip) is taken to the nearest cell.
+    off = (7.0, 3.4)
+    assert int(SEARCH.cell_id(np.array(off))) < 0
+    assert split_area(SEARCH, graph, unexplored, off, EAST, 0.7, 0.85, GRID.bounds) is not None
 
 
 class Desk:

@@ -56,6 +56,7 @@ from common.runtime.core import Output
 from common.world.halfplane import box as bounds_box, clip_half_plane
 from services.planner.sources import Dynamics, Source, make_model
 
+NEAREST_CELL = 2.0  # m: an agent's position off the search cells (a track by a wall) is taken to the nearest within this
 DIRECTIONS = 16  # candidate split directions over the full circle (22.5° apart)
 SOURCE_PREFIX = "agreement-"
 COMPASS = ("east", "north-east", "north", "north-west", "west", "south-west", "south", "south-east")
@@ -101,13 +102,24 @@ def cell_graph(search) -> sparse.csr_matrix:
                              shape=(search.n_cells, search.n_cells)).tocsr()
 
 
+def _nearest_cell(search, xy, within: float = NEAREST_CELL) -> int:
+    """The search cell at xy, else the nearest one within ``within`` m (a track by a wall may be off the cells); -1."""
+    xy = np.asarray(xy, dtype=float)
+    own = int(search.cell_id(xy))
+    if own >= 0:
+        return own
+    d = np.hypot(search.centers[:, 0] - xy[0], search.centers[:, 1] - xy[1])
+    best = int(np.argmin(d))
+    return best if d[best] <= within else -1
+
+
 def split_area(search, graph, unexplored: np.ndarray, robot_xy, person_xy, v_robot: float, v_person: float,
                bounds, balance: float = 1.0) -> Split | None:
     """The straight split of the unexplored reachable cells that best follows the geodesic one (module docstring).
 
     None when the robot or the person is off the cells, nothing is left, or no line separates them.
     """
-    r_cell, h_cell = (int(search.cell_id(np.asarray(p, dtype=float))) for p in (robot_xy, person_xy))
+    r_cell, h_cell = (_nearest_cell(search, p) for p in (robot_xy, person_xy))
     if r_cell < 0 or h_cell < 0:
         return None
     dist = dijkstra(graph, directed=True, indices=[r_cell, h_cell])
