@@ -32,6 +32,7 @@ Websocket protocol (JSON objects with a "type"):
 | cmd | vx, vy (map frame, m/s; clamped to max_speed) |
 | place | kind, shape {kind: circle, x, y, r} or {kind: polygon, points}, ttl_s (optional) |
 | cancel | id |
+| answer | id (the proposal's), answer (accept, reject, redraw), shape (redraw: the person's part, a polygon) |
 | estop | latched (bool; false, a release, from the operator's page only) |
 | partner | track_id: "that's me", one of the tracks the view lists (refused with the reason otherwise) |
 | control | op (reset, pause, resume: the operator's page only; status), setup, origin, seed, mode, timeout |
@@ -366,6 +367,11 @@ class HmiServer(Adapter):
                 iid = str(request["id"])
                 result = await self._in_loop(lambda now: self._published(self.core.cancel(iid, now)))
                 return {"type": "result", "request": "cancel", "ok": result.ok, "error": result.error}
+            if kind == "answer":
+                pid, answer = str(request["id"]), str(request["answer"])
+                shape = parse_shape(request["shape"]) if request.get("shape") is not None else None
+                result = await self._in_loop(lambda now: self._published(self.core.answer(pid, answer, shape, now)))
+                return {"type": "result", "request": "answer", "ok": result.ok, "error": result.error}
             if kind == "estop":
                 latched = request["latched"]
                 if not isinstance(latched, bool):
