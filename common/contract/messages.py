@@ -23,6 +23,7 @@ import numpy as np
 
 from common.contract import instructions
 from common.contract.codec import array, entries, items, message, nonfinite, one_of, text
+from common.contract.geometry import first_self_crossing, polygon_area, polygon_contains
 from common.contract.keys import MAX_ID
 
 # --- size limits ---------------------------------------------------------------------------------
@@ -287,26 +288,6 @@ class RewardField:
 MIN_POLYGON_POINTS, MAX_POLYGON_POINTS = 3, 64
 
 
-def _self_crossing(points: np.ndarray) -> tuple[int, int] | None:
-    """The first two edges of the closed outline that cross (edge i runs from corner i to i + 1), or None.
-
-    Edges that share a corner never count; at most 64 corners, so the pairs are checked directly.
-    """
-    n = len(points)
-    a, b = points, np.roll(points, -1, axis=0)
-
-    def side(p, q, r) -> float:
-        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
-
-    for i in range(n):
-        for j in range(i + 2, n):
-            if i == 0 and j == n - 1:
-                continue  # neighbours through the closing corner
-            if side(a[j], b[j], a[i]) * side(a[j], b[j], b[i]) < 0 and side(a[i], b[i], a[j]) * side(a[i], b[i], b[j]) < 0:
-                return i, j
-    return None
-
-
 @message(1)
 class Shape:
     """A place: circle (x, y, r) or polygon (points, metres, map frame)."""
@@ -322,11 +303,7 @@ class Shape:
         xy = np.asarray(xy, dtype=float)
         if self.kind == "circle":
             return np.hypot(xy[..., 0] - self.x, xy[..., 1] - self.y) <= self.r
-        px, py = self.points[:, 0], self.points[:, 1]
-        x, y = xy[..., 0, None], xy[..., 1, None]
-        qx, qy = np.roll(px, -1), np.roll(py, -1)
-        crosses = ((py > y) != (qy > y)) & (x < (qx - px) * (y - py) / np.where(qy == py, 1e-300, qy - py) + px)
-        return np.count_nonzero(crosses, axis=-1) % 2 == 1
+        return polygon_contains(self.points, xy)
 
     def centroid(self) -> tuple[float, float]:
         if self.kind == "circle":
@@ -338,8 +315,7 @@ class Shape:
         """Enclosed area [m²] (shoelace formula for a polygon)."""
         if self.kind == "circle":
             return math.pi * self.r**2
-        x, y = self.points[:, 0], self.points[:, 1]
-        return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+        return polygon_area(self.points)
 
     def error(self) -> str:
         """'' when this is a place at all (finite, r >= 0, 3 to 64 corners), else why not: the check every receiver makes."""
@@ -355,7 +331,7 @@ class Shape:
                 return f"an area needs {MIN_POLYGON_POINTS} to {MAX_POLYGON_POINTS} points, got {len(points)}"
             if not np.all(np.isfinite(points)):
                 return "the area has a coordinate that is not a number"
-            crossing = _self_crossing(points)
+            crossing = first_self_crossing(points)
             if crossing:
                 return f"the area's outline crosses itself (edges {crossing[0]} and {crossing[1]}): draw its corners in order"
             return ""
