@@ -143,6 +143,26 @@ def test_explorers_merge_each_others_observations_exactly(plaza_search):
     assert not np.any(e1.explored & EXPLORED_BY_TEAM)
 
 
+def test_a_set_heard_before_its_episode_is_merged_when_the_episode_begins(plaza_search):
+    e1, _ = explorers(plaza_search)
+    runner = LocalRunner([e1], encode=True)
+    runner.publish(KEYS.episode_state, episode(1))
+    runner.step(0.0)
+    early = np.zeros(plaza_search.n_cells, dtype=bool)
+    early[:40] = True
+    runner.publish(R2.explorer_observed, TeamObservations(stamp=0.5, rid="r2", grid_hash=plaza_search.hash,
+                                                          n_cells=plaza_search.n_cells, observed=np.packbits(early),
+                                                          episode_id="run-ep2"))
+    runner.step(0.5)  # robot 2 is in episode 2 already; robot 1 is not: kept, not merged
+    assert not np.any(e1.explored & EXPLORED_BY_TEAM) and e1.counters["team_ignored"] == 1
+    runner.publish(KEYS.episode_state, episode(2))
+    runner.step(1.0)
+    assert np.array_equal((e1.explored & EXPLORED_BY_TEAM) != 0, early), "merged once its episode began here"
+    runner.publish(KEYS.episode_state, episode(3))
+    runner.step(2.0)
+    assert not np.any(e1.explored & EXPLORED_BY_TEAM), "taken once: a later episode starts with nothing"
+
+
 def test_without_teamwork_nothing_is_shared(plaza_search):
     e1, e2 = explorers(plaza_search, "explorer.team=false")
     runner = LocalRunner([e1, e2])

@@ -301,6 +301,12 @@ class ExplorerCore(Core):
         self._apply_instruction_effects()
         self.counters["episode_resets"] += 1
         self._changed(urgent=True)
+        if self.team is not None:  # the others' sets of this episode that came before it did
+            for rid, msg in self.team.waiting_for(self.episode_id):
+                cells, _ = self.team.merge(rid, msg, self.episode_id)
+                if cells is not None:
+                    self.counters["team_sets"] += 1
+                    self._mark(cells, EXPLORED_BY_TEAM)
         return []
 
     def _restore(self) -> None:
