@@ -3,6 +3,7 @@ command line that runs `srs` from this checkout."""
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 
@@ -35,3 +36,16 @@ def bus_config(router_endpoint) -> BusConfig:
 def bus_overrides(endpoint: str) -> list[str]:
     """--set arguments that point a subprocess's bus at the test router."""
     return ["--set", f'bus.connect=["{endpoint}"]']
+
+
+def stop_processes(procs, grace: float = 5.0) -> None:
+    """SIGTERM every process, then wait for each up to ``grace`` seconds and SIGKILL the ones still running."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

@@ -28,7 +28,7 @@ from common.contract.messages import (EStop, ExplorationMap, HumanCommand, Instr
                                       Path as PlannedPath, PeopleTracks, PersonTrack, Truth)
 from common.runtime.node import wait_for
 from common.transport.bus import Bus, BusConfig, open_router
-from tests.conftest import REPO, SRS, bus_overrides, free_port
+from tests.conftest import REPO, SRS, bus_overrides, free_port, stop_processes
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -123,13 +123,7 @@ def system(tmp_path_factory):
             browser.close()
         listener.bus.close()
     finally:
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(procs)
         router.close()
 
 

@@ -18,7 +18,7 @@ from common.contract.messages import (ExplorationMap, PeopleTracks, PersonTrack,
                                       Truth)
 from common.runtime.node import wait_for
 from common.transport.bus import Bus, BusConfig, open_router
-from tests.conftest import free_port
+from tests.conftest import free_port, stop_processes
 from tests.test_hmi_browser import CHROMIUM, CHROMIUM_ARGS, _start, _wait_serving
 
 KEYS = Keys()
@@ -114,11 +114,5 @@ def test_a_proposal_is_shown_accepted_from_the_keyboard_and_becomes_the_robots_s
             browser.close()
         stage.bus.close()
     finally:
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=5)
-            except Exception:
-                proc.kill()
+        stop_processes(procs)
         router.close()

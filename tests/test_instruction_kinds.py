@@ -19,7 +19,6 @@ import os
 import re
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +41,7 @@ from common.viz.style import SOURCE_COLORS
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
 from services.hmi.instructions import InstructionLimits, InstructionManager
-from tests.conftest import SRS, bus_overrides
+from tests.conftest import SRS, bus_overrides, stop_processes
 from tests.test_hmi_browser import CHROMIUM, CHROMIUM_ARGS, _place, _wait_serving
 
 REPO = Path(__file__).resolve().parents[1]
@@ -291,13 +290,7 @@ def test_a_kind_added_in_one_file_works_end_to_end(with_inspect, tmp_path):
             viewer.close()
         if listener is not None:
             listener.bus.close()
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(procs, grace=10.0)
         router.close()
         saved = finalize()
     assert saved == rrd

@@ -26,7 +26,7 @@ from common.viz.server import verify_rrd
 from common.viz.recorder import EpisodeRecorder, recording_name
 from common.world.map_source import search_grid_for
 from common.world.maps import load_map
-from tests.conftest import REPO, SRS, bus_overrides, free_port
+from tests.conftest import REPO, SRS, bus_overrides, free_port, stop_processes
 
 KEYS = Keys()
 
@@ -222,14 +222,7 @@ def test_srs_hmi_study_records_each_episode_into_the_session_folder(tmp_path, ro
     finally:
         if bus is not None:
             bus.close()
-        for proc in procs:
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(procs, grace=10.0)
     # The episode the simulator started on its own ran before the session began: not recorded.
     recordings = sorted(session.glob("*.rrd"))
     assert recordings == sorted(session / recording_name(e) for e in episodes), recordings
