@@ -289,3 +289,14 @@ def test_a_scan_whose_angles_imply_too_many_beams_is_inconsistent_not_an_overflo
     scan = dataclasses.replace(sample(messages.LaserScan), angle_min=-1e6, angle_max=1e6)
     assert "at most" in scan.consistency_error()
 
+
+
+def test_a_place_far_beyond_any_map_is_refused_before_its_geometry_is_computed():
+    import warnings
+
+    far = np.array([[0.0, 0.0], [1e200, 0.0], [0.0, 1e200]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an overflow in the geometry would raise here
+        assert "more than 1e+06 m" in messages.Shape(kind="polygon", points=far).error()
+        assert "more than 1e+06 m" in messages.Shape(kind="circle", x=2e6, y=0.0, r=1.0).error()
+    assert messages.Shape(kind="polygon", points=np.array([[0.0, 0.0], [9e5, 0.0], [0.0, 9e5]])).error() == ""

@@ -1,5 +1,6 @@
 """Plane geometry of the places in messages (`common.contract.messages.Shape`): polygons, vectorised with numpy.
 
+    place_error("polygon", 0, 0, 0, points)    # '' for a place at all, else why not
     inside = polygon_contains(points, xy)      # bool [...] for points xy [..., 2]
     polygon_area(points)                       # m², shoelace formula
     first_self_crossing(points)                # (i, j) of two crossing edges, or None
@@ -7,7 +8,39 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+# A polygon needs three corners to enclose anything; more than 64 is not a place a person draws.
+MIN_POLYGON_POINTS, MAX_POLYGON_POINTS = 3, 64
+MAX_COORDINATE_M = 1e6  # no map is 1000 km across; beyond it products of coordinates overflow
+
+
+def place_error(kind: str, x: float, y: float, r: float, points) -> str:
+    """'' when this is a place at all (finite, within MAX_COORDINATE_M, r >= 0, 3 to 64 corners that do not cross),
+    else why not."""
+    if kind == "circle":
+        if not all(math.isfinite(v) for v in (x, y, r)):
+            return "the place has a coordinate that is not a number"
+        if max(abs(x), abs(y), r) > MAX_COORDINATE_M:
+            return f"the place lies more than {MAX_COORDINATE_M:g} m from the map's origin"
+        if r < 0:
+            return f"radius {r:.2f} m is negative"
+        return ""
+    if kind == "polygon":
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 2 or not MIN_POLYGON_POINTS <= len(points) <= MAX_POLYGON_POINTS:
+            return f"an area needs {MIN_POLYGON_POINTS} to {MAX_POLYGON_POINTS} points, got {len(points)}"
+        if not np.all(np.isfinite(points)):
+            return "the area has a coordinate that is not a number"
+        if np.abs(points).max() > MAX_COORDINATE_M:
+            return f"the area has a corner more than {MAX_COORDINATE_M:g} m from the map's origin"
+        crossing = first_self_crossing(points)
+        if crossing:
+            return f"the area's outline crosses itself (edges {crossing[0]} and {crossing[1]}): draw its corners in order"
+        return ""
+    return f"unknown shape {kind!r}; use a circle or a polygon"
 
 
 def polygon_contains(points: np.ndarray, xy: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ import numpy as np
 
 from common.contract import instructions
 from common.contract.codec import array, entries, items, message, nonfinite, one_of, text
-from common.contract.geometry import first_self_crossing, polygon_area, polygon_contains
+from common.contract.geometry import MAX_POLYGON_POINTS, place_error, polygon_area, polygon_contains
 from common.contract.keys import MAX_ID
 
 # --- size limits ---------------------------------------------------------------------------------
@@ -284,8 +284,6 @@ class RewardField:
 
 # --- planning ------------------------------------------------------------------------------------
 
-# A polygon needs three corners to enclose anything; more than 64 is not a place a person draws.
-MIN_POLYGON_POINTS, MAX_POLYGON_POINTS = 3, 64
 
 
 @message(1)
@@ -318,24 +316,8 @@ class Shape:
         return polygon_area(self.points)
 
     def error(self) -> str:
-        """'' when this is a place at all (finite, r >= 0, 3 to 64 corners), else why not: the check every receiver makes."""
-        if self.kind == "circle":
-            if not all(math.isfinite(v) for v in (self.x, self.y, self.r)):
-                return "the place has a coordinate that is not a number"
-            if self.r < 0:
-                return f"radius {self.r:.2f} m is negative"
-            return ""
-        if self.kind == "polygon":
-            points = np.asarray(self.points, dtype=float)
-            if points.ndim != 2 or points.shape[1] != 2 or not MIN_POLYGON_POINTS <= len(points) <= MAX_POLYGON_POINTS:
-                return f"an area needs {MIN_POLYGON_POINTS} to {MAX_POLYGON_POINTS} points, got {len(points)}"
-            if not np.all(np.isfinite(points)):
-                return "the area has a coordinate that is not a number"
-            crossing = first_self_crossing(points)
-            if crossing:
-                return f"the area's outline crosses itself (edges {crossing[0]} and {crossing[1]}): draw its corners in order"
-            return ""
-        return f"unknown shape {self.kind!r}; use a circle or a polygon"
+        """'' when this is a place at all, else why not: the check every receiver makes (`geometry.place_error`)."""
+        return place_error(self.kind, self.x, self.y, self.r, self.points)
 
 
 @message(1)

@@ -49,9 +49,9 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 
+from common.contract.geometry import MIN_POLYGON_POINTS
 from common.contract.keys import Keys
-from common.contract.messages import (MIN_POLYGON_POINTS, ExplorationMap, PeopleTracks, Proposal, ProposalAnswer,
-                                      ProposalStatus, Shape)
+from common.contract.messages import ExplorationMap, PeopleTracks, Proposal, ProposalAnswer, ProposalStatus, Shape
 from common.runtime.core import Output
 from common.world.halfplane import box as bounds_box, clip_half_plane
 from services.planner.sources import Dynamics, Source, make_model
