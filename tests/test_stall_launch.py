@@ -34,6 +34,26 @@ def _status(endpoint: str) -> dict[str, dict]:
     return {row["service"]: row for row in json.loads(done.stdout)}
 
 
+def _wait_running(endpoint: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while _status(endpoint).get("explorer", {}).get("state") != "running":
+        assert time.monotonic() < deadline, "the restarted explorer does not run"
+
+
+def _stop_cleanly(proc: subprocess.Popen) -> None:
+    """Ctrl-C to the launcher: it stops everything and exits 0."""
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=10)
+    assert proc.returncode == 0
+
+
+def _reap(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    proc.stdout.close()
+
+
 def _launch(tmp_path: Path, launch_table: str, services: str):
     """`srs launch` of a one-host file with ``launch_table`` lines under [launch] and ``services`` (TOML):
     (its process, its output lines, the router's endpoint)."""
@@ -89,18 +109,11 @@ command = ["tracker", "--map", "plaza"]""")
 
         new_pid = int(restart.search(next(l for l in lines if restart.search(l))).group(1))
         assert new_pid != pids["explorer"]
-        deadline = time.monotonic() + 20
-        while _status(endpoint).get("explorer", {}).get("state") != "running":
-            assert time.monotonic() < deadline, "the restarted explorer does not run"
+        _wait_running(endpoint, 20)
         assert not any("started tracker" in l and "restart" in l for l in out.lines), "the tracker was left alone"
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=10)
-        assert proc.returncode == 0
+        _stop_cleanly(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stdout.close()
+        _reap(proc)
 
 
 def test_a_service_frozen_before_its_first_heartbeat_is_restarted_after_start_timeout(tmp_path: Path):
@@ -132,17 +145,10 @@ exec = ["sleep", "600"]""")
         assert START <= restarted_after <= START + 4.0, f"restarted {restarted_after:.1f} s after the freeze"
         # A program that is not an srs service loop never sends a heartbeat and is left alone.
         assert not any("stopwatch" in l and "stalled" in l for l in out.lines)
-        deadline = time.monotonic() + 30
-        while _status(endpoint).get("explorer", {}).get("state") != "running":
-            assert time.monotonic() < deadline, "the restarted explorer does not run"
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=10)
-        assert proc.returncode == 0
+        _wait_running(endpoint, 30)
+        _stop_cleanly(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stdout.close()
+        _reap(proc)
 
 
 def test_which_launched_commands_must_send_heartbeats():
